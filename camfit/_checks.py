@@ -1,0 +1,60 @@
+"""Input checks shared by the public functions.
+
+Every check raises ``ValueError`` with one sentence that names the argument and
+the problem. Checks on *values* (not shapes) only run on concrete arrays: under
+``jit``/``vmap``/``grad`` the values are tracers and the check is skipped, so the
+functions stay traceable.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def as_float_array(name: str, x) -> jax.Array:
+    """Return ``x`` as a floating JAX array (integers become the default float)."""
+    try:
+        arr = jnp.asarray(x)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"argument `{name}` must be an array of numbers, got {type(x).__name__}.") from err
+    if not jnp.issubdtype(arr.dtype, jnp.floating):
+        if jnp.issubdtype(arr.dtype, jnp.complexfloating) or arr.dtype == jnp.bool_:
+            raise ValueError(f"argument `{name}` must be real numbers, got dtype {arr.dtype}.")
+        arr = arr.astype(jnp.result_type(float))
+    return arr
+
+
+def check_trailing(name: str, x, trailing: tuple[int, ...]) -> jax.Array:
+    """Convert ``x`` and check that its last axes are ``trailing``; leading axes are batch axes."""
+    arr = as_float_array(name, x)
+    k = len(trailing)
+    if arr.ndim < k or tuple(arr.shape[arr.ndim - k :]) != tuple(trailing):
+        want = "(*batch, " + ", ".join(str(t) for t in trailing) + ")" if k else "(*batch,)"
+        raise ValueError(f"argument `{name}` must have shape {want}, got shape {tuple(arr.shape)}.")
+    return arr
+
+
+def is_concrete(x) -> bool:
+    """True when ``x`` holds values now (not a tracer inside jit/vmap/grad)."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_finite(name: str, x) -> None:
+    """Raise if a concrete ``x`` holds NaN or infinity."""
+    if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
+        raise ValueError(f"argument `{name}` holds NaN or infinite values.")
+
+
+def safe_norm(x: jax.Array, axis: int = -1, keepdims: bool = False) -> tuple[jax.Array, jax.Array]:
+    """Euclidean norm with a finite gradient at zero.
+
+    Returns ``(norm, is_zero)``. Uses the "double where" guard: the squared norm
+    is replaced by 1 before the square root where it is zero, so neither the
+    value nor the gradient of the discarded branch can be NaN.
+    """
+    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    zero = sq == 0
+    safe_sq = jnp.where(zero, jnp.ones_like(sq), sq)
+    return jnp.where(zero, jnp.zeros_like(sq), jnp.sqrt(safe_sq)), zero

@@ -1,0 +1,1 @@
+"""The ``camfit`` command line (one module per subcommand)."""

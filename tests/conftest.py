@@ -1,0 +1,24 @@
+"""Tests run in float64: every precision claim in the suite is a float64 claim."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def stereo_9x6_dir() -> Path:
+    """../shared/data/opencv_stereo_9x6 beside the clone (CI lays shared/ there)."""
+    d = SHARED_DATA / "opencv_stereo_9x6"
+    if not d.is_dir():
+        raise FileNotFoundError(f"the shared data folder {d} is missing; CI lays ../shared beside the clone.")
+    return d
