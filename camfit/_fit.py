@@ -1,0 +1,199 @@
+"""Fit eye pose(s), IPD and frustum (and distortion) to observed 2D projections.
+
+``fit(problem, model)`` runs the linear start, then nonlinear least squares in
+tangent space (R = R_ref·Exp(δ), re-centred once at the solution), and returns
+a ``FitResult`` with the parameters, status, residuals, covariance and an
+identifiability report. ``fit_arrays`` is the pure core: a function of the
+arrays only, so it jits, vmaps over many problems (``fit_batch``) and can be
+differentiated (implicitly) with respect to the observations and the fixed
+values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._fit_init import initial_theta
+from ._fit_model import Layout, build_layout, expand_values, residuals
+from ._fit_problem import FitModel, FitProblem, FitStructure
+from ._quaternion import quat_exp, quat_multiply, quat_normalize
+from ._solvers import canonical_solver, default_tol, solve_least_squares
+
+
+def given_values(layout: Layout, structure: FitStructure, model: FitModel):
+    """θ-sized (values, initial-or-fixed mask) from the model's ``fixed``/``initial`` and near/far defaults."""
+    vals = np.zeros(layout.size)
+    mask = np.zeros(layout.size, bool)
+    for row in layout.frustum:
+        vals[row[4]], vals[row[5]] = model.near, model.far
+        mask[row[4]] = mask[row[5]] = True
+    for src, field in ((model.initial_dict, "initial"), (model.fixed_dict, "fixed")):
+        for i, v in expand_values(layout.names, src, field).items():
+            vals[i] = v
+            mask[i] = True
+    for row in layout.frustum:
+        if vals[row[5]] >= vals[row[4]] or vals[row[4]] >= 0:
+            raise ValueError("fields `near`/`far` must satisfy far < near < 0.")
+    return vals, mask
+
+
+def _recentre(theta, qref, layout: Layout):
+    rot = np.array(layout.pose_rot)
+    q = quat_normalize(quat_multiply(qref[:-1], quat_exp(theta[rot])))
+    qref = qref.at[:-1].set(q)
+    theta = theta.at[rot.reshape(-1)].set(0.0)
+    if layout.rel_rot is not None:
+        rr = np.array(layout.rel_rot)
+        qref = qref.at[-1].set(quat_normalize(quat_multiply(qref[-1], quat_exp(theta[rr]))))
+        theta = theta.at[rr].set(0.0)
+    return theta, qref
+
+
+def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: FitStructure, model: FitModel,
+               solver: str = "optimistix.levenberg_marquardt", max_steps: int = 200, tol: float | None = None,
+               given_mask: tuple | None = None):
+    """The pure core of ``fit``: arrays in, arrays out.
+
+    Returns ``(theta, qref, converged, steps, reason_code)``. ``theta_given``
+    holds the fixed and initial values (θ-sized); which entries are fixed is
+    static (the model). Differentiable in ``points``, ``pixels``, ``depth`` and
+    ``theta_given`` by implicit differentiation.
+    """
+    layout = build_layout(structure, model)
+    free = layout.free_index
+    gmask = np.asarray(given_mask if given_mask is not None else np.zeros(layout.size, bool))
+    tol = default_tol(pixels.dtype) if tol is None else tol
+    if depth is None:
+        depth = jnp.zeros(structure.n_obs, pixels.dtype)
+        depth_mask = jnp.zeros(structure.n_obs, bool)
+    theta0, qref = jax.lax.stop_gradient(
+        initial_theta(points, pixels, structure, layout, theta_given, gmask))
+    fixed_mask = ~np.array(layout.free)
+    # Fixed entries carry their given values (and their derivatives) into the residuals.
+    theta_base = jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0)
+
+    def fn(x, args):
+        base, q, pts, pix, dep = args
+        th = base.at[free].set(x)
+        return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model)
+
+    x, ok1, n1, _ = solve_least_squares(fn, theta_base[free], (theta_base, qref, points, pixels, depth), solver,
+                                        max_steps, tol)
+    theta = theta_base.at[free].set(x)
+    theta, qref = _recentre(theta, qref, layout)
+    x2, ok, n2, code = solve_least_squares(fn, theta[free], (theta, qref, points, pixels, depth), solver,
+                                           max_steps, tol)
+    theta = theta.at[free].set(x2)
+    return theta, qref, ok1 & ok, n1 + n2, code
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What a fit returns (see docs/formats.md for RESULT.json)."""
+
+    layout: Layout
+    structure: FitStructure
+    model: FitModel
+    solver: str
+    theta: np.ndarray
+    qref: np.ndarray
+    converged: bool
+    iterations: int
+    reason: str
+    residuals_px: np.ndarray       # (M, 2) predicted − observed, OpenCV pixels
+    rms_px: float
+    cost: float
+    sigma2: float
+    covariance: np.ndarray         # over the free parameters
+    stddev: dict
+    rank: int
+    n_free: int
+    unidentifiable: list
+    null_combinations: list
+    outliers: np.ndarray           # indices of observations flagged as outliers (robust losses)
+    warnings: list
+
+    def param(self, name: str) -> float:
+        return float(self.theta[self.layout.index(name)])
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted_core(structure, model, solver, max_steps, tol, given_mask):
+    return jax.jit(functools.partial(fit_arrays, structure=structure, model=model, solver=solver,
+                                     max_steps=max_steps, tol=tol, given_mask=given_mask))
+
+
+def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = "optimistix.levenberg_marquardt",
+        max_steps: int = 200, tol: float | None = None, dtype=None) -> FitResult:
+    """Fit the model to a problem with no initial guess; see the module docstring."""
+    from ._fit_report import make_result
+
+    model = model or FitModel()
+    solver = canonical_solver(solver)
+    st = problem.structure
+    layout = build_layout(st, model)
+    check_counts(layout, st)
+    vals, gmask = given_values(layout, st, model)
+    dtype = dtype or jnp.result_type(float)
+    core = _jitted_core(st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
+    depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
+    dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    theta, qref, ok, steps, code = core(jnp.asarray(problem.points, dtype), jnp.asarray(problem.pixels, dtype),
+                                        depth, dmask, jnp.asarray(vals, dtype))
+    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code)
+
+
+def check_counts(layout: Layout, st: FitStructure) -> None:
+    """Refuse problems with fewer residuals than free parameters, or too few points per image for the start."""
+    n_res = 2 * st.n_obs + (st.n_obs if st.has_depth else 0)
+    n_free = int(np.sum(layout.free))
+    if n_res < n_free:
+        raise ValueError(f"argument `observations` gives {n_res} residuals for {n_free} free parameters: "
+                         "too few points for the free parameters.")
+    counts = np.bincount(np.array(st.obs_image), minlength=st.n_images)
+    need = 4 if st.planar else 6
+    if np.any(counts < need):
+        i = int(np.argmin(counts))
+        raise ValueError(f"field `observations[{i}]` sees {counts[i]} points; the linear start needs at least "
+                         f"{need} ({'planar' if st.planar else 'non-planar'} points).")
+
+
+def fit_batch(points, pixels, structure: FitStructure, model: FitModel | None = None, *,
+              solver: str = "optimistix.levenberg_marquardt", max_steps: int = 200, tol: float | None = None,
+              depth=None, depth_mask=None):
+    """Many independent problems of one structure in one vmapped, jitted call.
+
+    ``points`` (B, N, 3), ``pixels`` (B, M, 2). Returns a dict of arrays:
+    ``theta`` (B, P), ``qref`` (B, P_rot, 4), ``converged``, ``steps``,
+    ``reason``, ``rms_px`` and ``names`` (the θ names).
+    """
+    model = model or FitModel()
+    solver = canonical_solver(solver)
+    layout = build_layout(structure, model)
+    check_counts(layout, structure)
+    vals, gmask = given_values(layout, structure, model)
+    points = jnp.asarray(points)
+    pixels = jnp.asarray(pixels)
+    B = pixels.shape[0]
+    core = functools.partial(fit_arrays, structure=structure, model=model, solver=solver, max_steps=max_steps,
+                             tol=tol, given_mask=tuple(bool(b) for b in gmask))
+    tg = jnp.broadcast_to(jnp.asarray(vals, pixels.dtype), (B, layout.size))
+    if depth is None:
+        fn = jax.jit(jax.vmap(lambda p, x, t: core(p, x, None, None, t)))
+        theta, qref, ok, steps, code = fn(points, pixels, tg)
+    else:
+        fn = jax.jit(jax.vmap(core))
+        theta, qref, ok, steps, code = fn(points, pixels, jnp.asarray(depth), jnp.asarray(depth_mask), tg)
+
+    def rms(th, q, p, x):
+        r = residuals(th, q, p, x, None, None, layout, dataclasses.replace(structure, has_depth=False), model,
+                      robust=False)
+        return jnp.sqrt(jnp.mean(r ** 2) * 2)
+
+    r = jax.jit(jax.vmap(rms))(theta, qref, points, pixels)
+    return dict(theta=theta, qref=qref, converged=ok, steps=steps, reason=code, rms_px=r, names=layout.names)

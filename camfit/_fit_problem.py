@@ -1,0 +1,194 @@
+"""The fitting problem: known 3D points, their observed 2D projections, and the model.
+
+Observations are stored flat: row m says which point (``obs_point[m]``) was
+seen in which image (``obs_image[m]``) at which OpenCV pixel (``pixels[m]``).
+Each image belongs to one eye (``image_eye``: 0 left, 1 right, 2 mono) and one
+rig pose (``image_pose``). The structure (indices, sizes, model) is static; the
+values (points, pixels, depths) are arrays that ``jax.vmap`` can batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+EYE_CODES = {"left": 0, "right": 1, "mono": 2}
+EYE_NAMES = ("left", "right", "mono")
+LOSSES = ("l2", "huber", "cauchy")
+DISTORTIONS = ("none", "radtan5", "rational8")
+DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+
+@dataclasses.dataclass(frozen=True)
+class FitModel:
+    """What is fitted.
+
+    - ``stereo``: ``"ipd"`` — the seed's rig (3.50)-(3.52): eyes at ∓t/2 on the
+      cyclopean x̂, t free; ``"free"`` — a general relative rotation and
+      translation of the right eye from the left (cv2.stereoCalibrate);
+      ``"mono"`` — one eye (chosen automatically when every image is mono).
+    - ``frustum``: ``"shared"`` by both eyes (the seed) or ``"per_eye"``.
+    - ``distortion``: ``"none"``, ``"radtan5"`` (k1 k2 p1 p2 k3) or
+      ``"rational8"`` (+ k4 k5 k6), per eye, in OpenCV's order.
+    - ``loss``: ``"l2"``, ``"huber"`` or ``"cauchy"`` with scale ``loss_scale`` px.
+    - ``fixed``: parameter name (or alias: ``near``, ``far``, ``ipd``,
+      ``k1`` … ``k6``, ``p1``, ``p2``) → value, held fixed.
+    - ``initial``: parameter name → starting value (overrides the linear start).
+    """
+
+    stereo: Literal["ipd", "free", "mono"] = "ipd"
+    frustum: Literal["shared", "per_eye"] = "shared"
+    distortion: Literal["none", "radtan5", "rational8"] = "none"
+    loss: Literal["l2", "huber", "cauchy"] = "l2"
+    loss_scale: float = 1.0
+    fixed: tuple = ()
+    initial: tuple = ()
+    near: float = -0.1
+    far: float = -100.0
+    depth_sigma: float = 1e-3
+
+    def __post_init__(self):
+        if self.stereo not in ("ipd", "free", "mono"):
+            raise ValueError(f"argument `stereo` must be 'ipd', 'free' or 'mono', got {self.stereo!r}.")
+        if self.frustum not in ("shared", "per_eye"):
+            raise ValueError(f"argument `frustum` must be 'shared' or 'per_eye', got {self.frustum!r}.")
+        if self.distortion not in DISTORTIONS:
+            raise ValueError(f"argument `distortion` must be one of {DISTORTIONS}, got {self.distortion!r}.")
+        if self.loss not in LOSSES:
+            raise ValueError(f"argument `loss` must be one of {LOSSES}, got {self.loss!r}.")
+        if not self.loss_scale > 0:
+            raise ValueError(f"argument `loss_scale` must be positive, got {self.loss_scale}.")
+        if isinstance(self.fixed, dict):
+            object.__setattr__(self, "fixed", tuple(sorted(self.fixed.items())))
+        if isinstance(self.initial, dict):
+            object.__setattr__(self, "initial", tuple(sorted(self.initial.items())))
+        if not (self.far < self.near < 0):
+            raise ValueError(f"arguments `near` and `far` must satisfy far < near < 0, got {self.near}, {self.far}.")
+
+    @property
+    def fixed_dict(self) -> dict:
+        return dict(self.fixed)
+
+    @property
+    def initial_dict(self) -> dict:
+        return dict(self.initial)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitStructure:
+    """The static part of a problem: sizes and indices (hashable, so jit can key on it)."""
+
+    image_size: tuple[int, int]
+    n_points: int
+    n_poses: int
+    image_eye: tuple[int, ...]
+    image_pose: tuple[int, ...]
+    obs_point: tuple[int, ...]
+    obs_image: tuple[int, ...]
+    has_depth: bool
+    planar: bool
+
+    @property
+    def n_images(self) -> int:
+        return len(self.image_eye)
+
+    @property
+    def n_obs(self) -> int:
+        return len(self.obs_point)
+
+    @property
+    def eyes_present(self) -> tuple[int, ...]:
+        return tuple(sorted(set(self.image_eye)))
+
+
+@dataclasses.dataclass
+class FitProblem:
+    """A whole problem: structure plus the arrays (points (N,3) world, pixels (M,2) OpenCV, depth (M,) NDC z)."""
+
+    structure: FitStructure
+    points: np.ndarray
+    pixels: np.ndarray
+    depth: np.ndarray | None = None
+    depth_mask: np.ndarray | None = None
+
+
+def make_problem(points, observations, image_size, *, pixel_convention: str = "opencv") -> FitProblem:
+    """Build a ``FitProblem`` from world points and a list of images.
+
+    ``observations`` is a list of dicts ``{"eye": "left"|"right"|"mono",
+    "rig_pose": int, "point_index": [i, …], "pixels": [[u, v], …]}``, with
+    optional ``"ndc_z": [z, …]`` (observed depth after T_can). Pixels are
+    OpenCV's (origin at the centre of the top-left pixel, v down) unless
+    ``pixel_convention="seed"`` ((3.49)'s, origin bottom-left). Raises
+    ``ValueError`` naming the field on bad input.
+    """
+    W, H = (int(v) for v in image_size)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"argument `points` must have shape (N, 3) with N ≥ 1, got {pts.shape}.")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("argument `points` holds NaN or infinite values.")
+    if pixel_convention not in ("opencv", "seed"):
+        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
+    if not isinstance(observations, (list, tuple)) or len(observations) == 0:
+        raise ValueError("argument `observations` must be a non-empty list of images.")
+    image_eye, image_pose, obs_point, obs_image, pix, depth, dmask = [], [], [], [], [], [], []
+    for i, ob in enumerate(observations):
+        f = f"observations[{i}]"
+        eye = ob.get("eye")
+        if eye not in EYE_CODES:
+            raise ValueError(f"field `{f}.eye` must be 'left', 'right' or 'mono', got {eye!r}.")
+        pose = ob.get("rig_pose", 0)
+        if isinstance(pose, bool) or not isinstance(pose, (int, np.integer)) or pose < 0:
+            raise ValueError(f"field `{f}.rig_pose` must be a non-negative integer, got {pose!r}.")
+        idx = np.asarray(ob.get("point_index", []))
+        uv = np.asarray(ob.get("pixels", []), dtype=np.float64)
+        if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"field `{f}.point_index` must be a non-empty list of integers.")
+        if uv.shape != (len(idx), 2):
+            raise ValueError(f"field `{f}.pixels` must hold {len(idx)} pairs [u, v] (one per point_index), "
+                             f"got shape {uv.shape}.")
+        if np.any(idx < 0) or np.any(idx >= len(pts)):
+            bad = int(idx[(idx < 0) | (idx >= len(pts))][0])
+            raise ValueError(f"field `{f}.point_index` holds {bad}, out of range for {len(pts)} points.")
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError(f"field `{f}.point_index` lists a point twice.")
+        if not np.all(np.isfinite(uv)):
+            raise ValueError(f"field `{f}.pixels` holds NaN or infinite values.")
+        if pixel_convention == "seed":
+            uv = np.stack([uv[:, 0], (H - 1) - uv[:, 1]], 1)
+        if "ndc_z" in ob and ob["ndc_z"] is not None:
+            dz = np.asarray(ob["ndc_z"], dtype=np.float64)
+            if dz.shape != (len(idx),) or not np.all(np.isfinite(dz)):
+                raise ValueError(f"field `{f}.ndc_z` must hold {len(idx)} finite numbers.")
+            depth.append(dz)
+            dmask.append(np.ones(len(idx), bool))
+        else:
+            depth.append(np.zeros(len(idx)))
+            dmask.append(np.zeros(len(idx), bool))
+        image_eye.append(EYE_CODES[eye])
+        image_pose.append(int(pose))
+        obs_point += idx.astype(int).tolist()
+        obs_image += [i] * len(idx)
+        pix.append(uv)
+    eyes = set(image_eye)
+    if 2 in eyes and len(eyes) > 1:
+        raise ValueError("argument `observations` mixes 'mono' images with 'left'/'right' ones; use one or the other.")
+    n_poses = max(image_pose) + 1
+    missing = sorted(set(range(n_poses)) - set(image_pose))
+    if missing:
+        raise ValueError(f"field `observations[*].rig_pose` skips pose {missing[0]}: every pose 0…{n_poses - 1} "
+                         "needs at least one image.")
+    centred = pts - pts.mean(0)
+    s = np.linalg.svd(centred, compute_uv=False) if len(pts) >= 3 else np.array([1.0, 0.0, 0.0])
+    scale = max(s[0], 1e-300)
+    if len(pts) < 3 or s[1] / scale < 1e-9:
+        raise ValueError("argument `points` is degenerate: all points lie on one line (or coincide).")
+    planar = bool(s[2] / scale < 1e-9)
+    dm = np.concatenate(dmask)
+    st = FitStructure((W, H), len(pts), n_poses, tuple(image_eye), tuple(image_pose), tuple(obs_point),
+                      tuple(obs_image), bool(dm.any()), planar)
+    return FitProblem(st, pts, np.concatenate(pix), np.concatenate(depth) if dm.any() else None,
+                      dm if dm.any() else None)

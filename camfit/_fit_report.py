@@ -1,0 +1,186 @@
+"""What a fit reports: residuals, covariance σ²(JᵀJ)⁻¹, identifiability, and the
+eyes in OpenCV and OpenXR terms (RESULT.json)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._fit_init import tangents_to_k
+from ._fit_model import _match, image_transforms, residuals, rig_transforms
+from ._fit_problem import EYE_NAMES
+from ._opencv import eye_to_opencv
+from ._quaternion import quat_canonical, quat_from_matrix
+from ._solvers import REASONS
+
+RANK_RTOL = 1e-8     # singular values below RANK_RTOL·s_max of the column-scaled J count as zero
+NULL_SHARE = 0.05    # a parameter takes part in a null combination when its squared share exceeds this
+
+
+def jacobian(theta, qref, problem, layout, model, which):
+    """J of the plain (non-robust) residuals with respect to θ[which] (tangent coordinates for rotations)."""
+    st = problem.structure
+    pts = jnp.asarray(problem.points, theta.dtype)
+    pix = jnp.asarray(problem.pixels, theta.dtype)
+    dep = None if problem.depth is None else jnp.asarray(problem.depth, theta.dtype)
+    dm = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+
+    def f(x):
+        return residuals(theta.at[which].set(x), qref, pts, pix, dep, dm, layout, st, model, robust=False)
+
+    return np.asarray(jax.jacfwd(f)(theta[which])), np.asarray(f(theta[which]))
+
+
+def identifiability(J, names):
+    """Rank of J and the null combinations of its (column-normalised) columns, by name."""
+    norms = np.linalg.norm(J, axis=0)
+    zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
+    Jn = J / np.where(zero, 1.0, norms)
+    Jn[:, zero] = 0.0
+    _, s, Vt = np.linalg.svd(Jn, full_matrices=True)
+    s_full = np.zeros(J.shape[1])
+    s_full[: len(s)] = s
+    null = s_full <= RANK_RTOL * max(s_full.max(initial=0.0), 1e-300)
+    rank = int(np.sum(~null))
+    combos = []
+    for v in Vt[null]:
+        share = v ** 2
+        idx = np.nonzero(share > NULL_SHARE)[0]
+        combos.append({names[i]: round(float(v[i]), 6) for i in idx[np.argsort(-share[idx])]})
+    unident = sorted({n for c in combos for n in c}, key=list(names).index)
+    return rank, unident, combos
+
+
+def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
+    from ._fit import FitResult
+
+    st = problem.structure
+    theta = jnp.asarray(theta)
+    free = layout.free_index
+    # Candidates for the identifiability report: the free parameters, plus near/far when they are
+    # held at defaults only because no depth was observed (so the report can name them).
+    user_fixed = set()
+    for key in model.fixed_dict:
+        user_fixed.update(_match(layout.names, key))
+    cand = sorted(set(free.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
+                                         if row[i] not in user_fixed})
+    Jc, r = jacobian(theta, qref, problem, layout, model, np.array(cand))
+    cand_names = [layout.names[i] for i in cand]
+    rank, unident, combos = identifiability(Jc, cand_names)
+    col = [cand.index(i) for i in free]
+    J = Jc[:, col]
+    m, p = J.shape
+    rank_free, _, _ = identifiability(J, [layout.names[i] for i in free]) if p else (0, [], [])
+    ssr = float(np.sum(r ** 2))
+    dof = m - rank_free
+    sigma2 = ssr / dof if dof > 0 else float("nan")
+    JtJ = J.T @ J
+    cov = sigma2 * np.linalg.pinv(JtJ, rcond=1e-12, hermitian=True) if p else np.zeros((0, 0))
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
+    stddev = {}
+    for j, i in enumerate(free):
+        stddev[layout.names[i]] = None if layout.names[i] in unident else float(sd[j])
+    n_pix = 2 * st.n_obs
+    res_px = r[:n_pix].reshape(-1, 2)
+    per_point = np.linalg.norm(res_px, axis=1)
+    rms = float(np.sqrt(np.mean(per_point ** 2)))
+    if model.loss != "l2":
+        outliers = np.nonzero(per_point > 3.0 * model.loss_scale)[0]
+    else:
+        mad = np.median(per_point) * 1.4826
+        outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
+    warnings = []
+    if not bool(ok):
+        warnings.append(f"the solver stopped without converging ({REASONS[int(code)]}).")
+    depth_eye = np.asarray(image_transforms(theta, qref, layout, st))
+    X = np.asarray(problem.points)[np.array(st.obs_point)]
+    z = np.einsum("nij,nj->ni", depth_eye[np.array(st.obs_image)][:, :3, :3], X) + \
+        depth_eye[np.array(st.obs_image)][:, :3, 3]
+    behind = int(np.sum(z[:, 2] >= 0))
+    if behind:
+        warnings.append(f"{behind} observed points lie behind their eye in the fitted model.")
+    return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
+                     REASONS[int(code)], res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
+                     outliers, warnings)
+
+
+def _frustum_of(res, g):
+    row = res.layout.frustum[g]
+    tl, tr, td, tu, n, f = (res.theta[i] for i in row)
+    an = -n
+    return dict(l=tl * an, r=tr * an, b=td * an, t=tu * an, n=n, f=f)
+
+
+def result_to_dict(res) -> dict:
+    """RESULT.json (documented in docs/formats.md)."""
+    lay, st = res.layout, res.structure
+    W, H = st.image_size
+    theta = jnp.asarray(res.theta)
+    qref = jnp.asarray(res.qref)
+    T_rig, E = rig_transforms(theta, qref, lay)
+    T_rig, E = np.asarray(T_rig), np.asarray(E)
+    eyes_present = st.eyes_present
+    eyes_out = {}
+    for e in eyes_present:
+        name = EYE_NAMES[e]
+        g = lay.eye_group[e]
+        fr = _frustum_of(res, g)
+        tans = np.array([res.theta[i] for i in lay.frustum[g][:4]])
+        K = np.asarray(tangents_to_k(jnp.asarray(tans), W, H))
+        fov = dict(angle_left=float(np.arctan(tans[0])), angle_right=float(np.arctan(tans[1])),
+                   angle_up=float(np.arctan(tans[3])), angle_down=float(np.arctan(tans[2])))
+        per_pose = []
+        for k in range(st.n_poses):
+            Ek = E[e] @ T_rig[k]
+            cam = eye_to_opencv(jnp.asarray(Ek), jnp.asarray([fr[c] for c in "lrbtnf"]), (W, H))
+            Rwe = Ek[:3, :3].T
+            per_pose.append(dict(rvec=np.asarray(cam.rvec).tolist(), tvec=np.asarray(cam.tvec).tolist(),
+                                 position=(-Rwe @ Ek[:3, 3]).tolist(),
+                                 quaternion_wxyz=np.asarray(quat_canonical(quat_from_matrix(jnp.asarray(Rwe))))
+                                 .tolist()))
+        entry = dict(fov=fov, frustum={k: float(v) for k, v in fr.items()},
+                     opencv=dict(K=K.tolist(), poses=per_pose,
+                                 dist=[0.0] * 5 if lay.dist is None else
+                                 [float(res.theta[i]) for i in lay.dist[lay.eye_dist[e]]]
+                                 [: (5 if res.model.distortion == "radtan5" else 8)]))
+        eyes_out[name] = entry
+    # Rig poses: the cyclopean eye (for "free": midpoint of the eye centres, left eye's orientation).
+    rig = []
+    for k in range(st.n_poses):
+        Rwe = T_rig[k][:3, :3].T
+        c = -Rwe @ T_rig[k][:3, 3]
+        if lay.stereo == "free":
+            Er = E[1] @ T_rig[k]
+            c_r = -Er[:3, :3].T @ Er[:3, 3]
+            c = (c + c_r) / 2
+        q = np.asarray(quat_canonical(quat_from_matrix(jnp.asarray(Rwe))))
+        rig.append(dict(position=c.tolist(), quaternion_wxyz=q.tolist()))
+    out = dict(
+        status=dict(converged=res.converged, iterations=res.iterations, reason=res.reason, solver=res.solver,
+                    warnings=res.warnings),
+        rms_px=res.rms_px,
+        model=dict(stereo=lay.stereo, frustum=res.model.frustum, distortion=res.model.distortion,
+                   loss=res.model.loss),
+        ipd=None, rig_poses=rig, eyes=eyes_out,
+        stddev=res.stddev, sigma2_px2=res.sigma2,
+        rank=res.rank, n_free=res.n_free, unidentifiable=res.unidentifiable,
+        null_combinations=res.null_combinations,
+        residuals_px=res.residuals_px.tolist(), outliers=res.outliers.tolist(),
+        parameters={n: float(v) for n, v in zip(lay.names, res.theta)},
+    )
+    if lay.stereo == "ipd":
+        out["ipd"] = res.param("ipd")
+    elif lay.stereo == "free":
+        Rrl = E[1][:3, :3]
+        Rcv = np.diag([1.0, -1, -1]) @ Rrl @ np.diag([1.0, -1, -1])
+        Tcv = np.diag([1.0, -1, -1]) @ E[1][:3, 3]
+        out["ipd"] = float(np.linalg.norm(E[1][:3, 3]))
+        out["stereo_opencv"] = dict(R=Rcv.tolist(), T=Tcv.tolist())
+    if lay.stereo in ("ipd",) and set(eyes_present) == {0, 1}:
+        Rrl = E[1] @ np.linalg.inv(E[0])
+        F = np.diag([1.0, -1, -1])
+        out["stereo_opencv"] = dict(R=(F @ Rrl[:3, :3] @ F).tolist(), T=(F @ Rrl[:3, 3]).tolist())
+    return out
+
+
