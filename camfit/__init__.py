@@ -14,6 +14,16 @@ from ._euler import ypr_to_matrix as ypr_to_matrix
 from ._eye import eye_transform as eye_transform
 from ._eye import look_at as look_at
 from ._eye import look_at_rotation as look_at_rotation
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._fit import fit_arrays as fit_arrays
+from ._fit import fit_batch as fit_batch
+from ._fit_problem import FitModel as FitModel
+from ._fit_problem import FitProblem as FitProblem
+from ._fit_problem import FitStructure as FitStructure
+from ._fit_problem import make_problem as make_problem
+from ._fit_report import result_to_dict as result_to_dict
+from ._solvers import SOLVERS as SOLVERS
 from ._frustum import FOV_FIELDS as FOV_FIELDS
 from ._frustum import FRUSTUM_FIELDS as FRUSTUM_FIELDS
 from ._frustum import check_frustum as check_frustum

@@ -166,36 +166,39 @@ OPENCV_ITERATIONS = 5
 _BACKTRACK = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
 
 
-def _pd_and_step(x, xd, d8):
-    """Residual norm², positive-definiteness of J and the Newton step at x."""
-    r = _distort(x, d8) - xd
+def _on_sheet(x, d8):
+    """True where x lies on the unfolded sheet: radial's numerator and denominator are
+    positive (before any pole or sign change) and J is positive definite (J is
+    symmetric: iff J00 > 0 and det J > 0)."""
+    r2 = jnp.sum(x * x, -1)
+    num, den, _, _ = _radial_parts(r2, d8)
     j00, j01, j11 = _jacobian_xy(x, d8)
     det = j00 * j11 - j01 * j01
-    # J is symmetric: positive definite iff j00 > 0 and det > 0.
-    pd = (det > 0) & (j00 > 0) & jnp.isfinite(det)
-    sdet = jnp.where(pd, det, jnp.ones_like(det))
-    dx = jnp.stack([j11 * r[..., 0] - j01 * r[..., 1], j00 * r[..., 1] - j01 * r[..., 0]], -1) / sdet[..., None]
-    pd = pd & jnp.all(jnp.isfinite(dx), -1)
-    return jnp.sum(r * r, -1), pd, jnp.where(pd[..., None], dx, 0)
+    return (num > 0) & (den > 0) & (j00 > 0) & (det > 0) & jnp.isfinite(det), (j00, j01, j11, det)
 
 
 def _newton_solve(xd, d8, iterations):
     def step(_, x):
-        f2, pd, dx = _pd_and_step(x, xd, d8)
+        r = _distort(x, d8) - xd
+        f2 = jnp.sum(r * r, -1)
+        pd, (j00, j01, j11, det) = _on_sheet(x, d8)
+        sdet = jnp.where(pd, det, jnp.ones_like(det))
+        dx = jnp.stack([j11 * r[..., 0] - j01 * r[..., 1], j00 * r[..., 1] - j01 * r[..., 0]], -1) / sdet[..., None]
+        pd = pd & jnp.all(jnp.isfinite(dx), -1)
+        dx = jnp.where(pd[..., None], dx, 0)
         # Backtracking: the longest of the steps 1, 1/2, ..., 1/32 that lowers the
-        # residual and stays where J is positive definite (the unfolded sheet).
+        # residual and stays on the unfolded sheet.
         new, found = x, jnp.zeros(pd.shape, bool)
         for t in reversed(_BACKTRACK):
             cand = x - t * dx
-            r = _distort(cand, d8) - xd
-            j00, j01, j11 = _jacobian_xy(cand, d8)
-            good = (jnp.sum(r * r, -1) < f2) & (j00 > 0) & (j00 * j11 - j01 * j01 > 0)
+            rc = _distort(cand, d8) - xd
+            good = (jnp.sum(rc * rc, -1) < f2) & _on_sheet(cand, d8)[0]
             new = jnp.where(good[..., None], cand, new)
             found = found | good
-        # Off the unfolded sheet (J not positive definite) a Newton step runs away
-        # from the principal solution, and at the fold itself (J nearly singular)
-        # no step helps: then pull the iterate half-way to the centre, where J ≈ I.
-        # (A Newton direction always lowers the residual for a short enough step, so
+        # Off the sheet (beyond a fold or a pole) a Newton step runs away from the
+        # principal solution, and at the fold itself (J nearly singular) no step
+        # helps: then pull the iterate half-way to the centre, where J ≈ I. (A
+        # Newton direction always lowers the residual for a short enough step, so
         # "no step helps" with a small step means the residual is at rounding level.)
         small = jnp.sum(dx * dx, -1) <= 1e-6 * (1 + jnp.sum(x * x, -1))
         keep = pd & (found | small)
@@ -335,8 +338,7 @@ def _undistortion(x, xd, d8, tol, scale=None):
         err = scale(err)
     residual = jnp.sqrt(jnp.sum(err * err, -1))
     tol = _default_tol(x.dtype, xd) if tol is None else jnp.asarray(tol, x.dtype)
-    j00, j01, j11 = _jacobian_xy(xs, d8)
-    converged = (residual <= tol) & (j00 * j11 - j01 * j01 > 0) & (j00 > 0)
+    converged = (residual <= tol) & _on_sheet(xs, d8)[0]
     return Undistortion(x, jax.lax.stop_gradient(residual), converged)
 
 
@@ -484,14 +486,16 @@ def undistort_pixels(
 class RadialMonotonicity(NamedTuple):
     """Result of ``radial_monotonic_limit`` / ``radial_monotonic_over_image`` (NumPy, per coefficient set).
 
-    - ``monotonic``: the radial map g(r) = r·radial(r) is strictly increasing
-      over the range asked about.
-    - ``r_limit``: the smallest undistorted radius r > 0 where g′(r) = 0 or the
-      rational denominator vanishes (``inf`` when there is none): the fold.
-    - ``rd_limit``: g(r_limit), the largest distorted radius the unfolded model
-      reaches (``inf`` when r_limit is): image points at a distorted radius
-      below it have one undistorted preimage with r < r_limit (radially).
-    - ``r_max``: the radius checked against: the undistorted ``r_max`` given to
+    - ``monotonic``: the radial map g(r) = r·radial(r) is increasing, with slope
+      g′ > ``min_slope``, over the range asked about.
+    - ``r_limit``: the smallest undistorted radius r > 0 where g′(r) = min_slope
+      (with the default 0: the fold, where g stops being monotonic) or where the
+      rational denominator vanishes (a pole); ``inf`` when there is none.
+    - ``rd_limit``: g(r_limit), the largest distorted radius reached before
+      r_limit (``inf`` for a pole approached from below or when r_limit is
+      ``inf``): image points at a distorted radius below it have exactly one
+      undistorted preimage with r < r_limit (radially).
+    - ``r_max``: what was checked against: the undistorted ``r_max`` given to
       ``radial_monotonic_limit``, or the *distorted* corner radius of the image
       for ``radial_monotonic_over_image``.
     """
@@ -502,41 +506,40 @@ class RadialMonotonicity(NamedTuple):
     r_max: np.ndarray
 
 
-def _fold_radius(k: np.ndarray) -> float:
-    """First r > 0 where d/dr[r N(r²)/D(r²)] = 0 or D(r²) = 0, for one coefficient set (float64)."""
+def _radial_limit(k: np.ndarray, min_slope: float) -> tuple[float, float]:
+    """(r_limit, rd_limit) of one coefficient set, in float64."""
     k1, k2, _, _, k3, k4, k5, k6 = (float(v) for v in k)
     P = np.polynomial.Polynomial
     N, D = P([1.0, k1, k2, k3]), P([1.0, k4, k5, k6])
     s = P([0.0, 1.0])
-    # g'(r) = [N·D + 2s (N′D − N D′)] / D², with s = r².
-    num = N * D + 2 * s * (N.deriv() * D - N * D.deriv())
-    cands = []
-    for poly in (num.trim(), D.trim()):
+    # g′(r) = G(s) / D(s)², with s = r² and G = N·D + 2s (N′D − N D′) (primes: d/ds).
+    # g′ > m  ⟺  G − m·D² > 0 wherever D ≠ 0; at s = 0 it is 1 − m > 0.
+    slope = N * D + 2 * s * (N.deriv() * D - N * D.deriv()) - min_slope * D * D
+
+    def first_positive_root(poly):
+        poly = poly.trim()
         if poly.degree() < 1:
-            continue
-        for root in poly.roots():
-            if abs(root.imag) <= 1e-9 * max(1.0, abs(root.real)) and root.real > 0:
-                cands.append(root.real)
-    if not cands:
-        return np.inf
-    s_star = min(cands)
-    # Polish the root on whichever polynomial it belongs to (a few Newton steps in s).
-    for poly in (num, D):
+            return np.inf
+        roots = poly.roots()
+        real = roots[(np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)].real
+        if real.size == 0:
+            return np.inf
+        root = float(real.min())
         dp = poly.deriv()
-        if abs(poly(s_star)) <= 1e-6 * max(1.0, np.max(np.abs(poly.coef))):
-            for _ in range(3):
-                d = dp(s_star)
-                if d == 0:
-                    break
-                s_star -= poly(s_star) / d
-            break
-    return float(np.sqrt(max(s_star, 0.0)))
+        for _ in range(3):  # polish (roots of a degree-6 polynomial lose a few digits)
+            d = dp(root)
+            if d == 0 or not np.isfinite(d):
+                break
+            root = root - poly(root) / d
+        return root
 
-
-def _g(r: float, k: np.ndarray) -> float:
-    k1, k2, _, _, k3, k4, k5, k6 = (float(v) for v in k)
-    s = r * r
-    return r * (1 + s * (k1 + s * (k2 + s * k3))) / (1 + s * (k4 + s * (k5 + s * k6)))
+    s_fold, s_pole = first_positive_root(slope), first_positive_root(D)
+    if np.isinf(s_fold) and np.isinf(s_pole):
+        return np.inf, np.inf
+    if s_pole <= s_fold:  # g rises to +inf at the pole (else g′ would have vanished first)
+        return float(np.sqrt(s_pole)), np.inf
+    r = float(np.sqrt(s_fold))
+    return r, r * float(N(s_fold)) / float(D(s_fold))
 
 
 def _concrete_dist(dist) -> np.ndarray:
@@ -549,25 +552,32 @@ def _concrete_dist(dist) -> np.ndarray:
     return d
 
 
-def radial_monotonic_limit(dist: Float[Array, "*batch K"], r_max=np.inf) -> RadialMonotonicity:
-    """Where the radial model r ↦ r·radial(r) stops being monotonic, and whether it is up to ``r_max``.
+def radial_monotonic_limit(dist: Float[Array, "*batch K"], r_max=np.inf, *, min_slope: float = 0.0) -> RadialMonotonicity:
+    """Where the radial model g(r) = r·radial(r) stops being monotonic, and whether it is up to ``r_max``.
 
-    The fold is the smallest positive root of g′ (a degree-6 polynomial in r²
-    for the rational model), found exactly with NumPy's polynomial roots, or a
-    pole of the denominator. For k1 < 0 alone it is r = sqrt(−1/(3 k1)). The
-    tangential terms are not part of this radial check (they are small for real
-    lenses; ``Undistortion.converged`` checks the full 2D Jacobian per point).
-    ``r_max`` is an *undistorted* normalised radius; ``dist`` may be batched
-    (the result then has its batch shape). NumPy only: not traceable.
+    The limit is the smallest positive root of g′(r) − ``min_slope`` (a
+    polynomial of degree ≤ 6 in r² after clearing the denominator), found with
+    NumPy's polynomial roots and polished, or the first pole of the rational
+    denominator. For k1 < 0 alone it is r = sqrt(−1/(3 k1)). ``r_max`` is an
+    *undistorted* normalised radius; ``dist`` may be batched (the result has its
+    batch shape). NumPy only: not traceable.
+
+    The tangential terms are not part of this radial check. They are small for
+    real lenses, but where g′ gets small (a slope comparable to 6·|p1|, 6·|p2|)
+    they can fold the 2D map before the radial fold: use ``min_slope`` (e.g.
+    0.2) for a margin; ``Undistortion.converged`` checks the full 2D Jacobian
+    per point.
     """
     d = _concrete_dist(dist)
+    m = float(min_slope)
+    if not 0.0 <= m < 1.0:
+        raise ValueError(f"argument `min_slope` must be in [0, 1) (the slope at r = 0 is 1), got {min_slope!r}.")
     rmax = np.asarray(r_max, dtype=np.float64)
     batch = d.shape[:-1]
     r_lim = np.empty(batch)
     rd_lim = np.empty(batch)
     for idx in np.ndindex(batch):
-        r_lim[idx] = _fold_radius(d[idx])
-        rd_lim[idx] = np.inf if np.isinf(r_lim[idx]) else _g(r_lim[idx], d[idx])
+        r_lim[idx], rd_lim[idx] = _radial_limit(d[idx], m)
     rmax_b = np.broadcast_to(rmax, np.broadcast_shapes(batch, rmax.shape))
     return RadialMonotonicity(np.asarray(r_lim > rmax_b), r_lim, rd_lim, rmax_b)
 
@@ -587,7 +597,7 @@ def max_normalized_radius(K: Float[Array, "*batch 3 3"], image_size) -> Float[Ar
 
 
 def radial_monotonic_over_image(dist: Float[Array, "*batch K"], K: Float[Array, "*batch 3 3"],
-                                image_size) -> RadialMonotonicity:
+                                image_size, *, min_slope: float = 0.0) -> RadialMonotonicity:
     """Is the radial model unfolded over the whole image? ``monotonic`` = rd_limit > corner radius.
 
     The image corners' distorted radius (``max_normalized_radius``) must lie
@@ -596,7 +606,7 @@ def radial_monotonic_over_image(dist: Float[Array, "*batch K"], K: Float[Array, 
     where ``undistort_normalized``'s bound holds. ``r_max`` in the result is the
     corner radius (distorted).
     """
-    res = radial_monotonic_limit(dist)
+    res = radial_monotonic_limit(dist, min_slope=min_slope)
     rd_img = np.asarray(max_normalized_radius(K, image_size), dtype=np.float64)
     shape = np.broadcast_shapes(res.rd_limit.shape, rd_img.shape)
     rd_img = np.broadcast_to(rd_img, shape)

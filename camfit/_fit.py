@@ -82,14 +82,16 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
         th = base.at[free].set(x)
         return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model)
 
-    x, ok1, n1, _ = solve_least_squares(fn, theta_base[free], (theta_base, qref, points, pixels, depth), solver,
-                                        max_steps, tol)
-    theta = theta_base.at[free].set(x)
-    theta, qref = _recentre(theta, qref, layout)
-    x2, ok, n2, code = solve_least_squares(fn, theta[free], (theta, qref, points, pixels, depth), solver,
-                                           max_steps, tol)
-    theta = theta.at[free].set(x2)
-    return theta, qref, ok1 & ok, n1 + n2, code
+    def outer(carry, _):
+        # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
+        th, q, _, steps, _ = carry
+        x, ok, n, code = solve_least_squares(fn, th[free], (th, q, points, pixels, depth), solver, max_steps, tol)
+        th, q = _recentre(th.at[free].set(x), q, layout)
+        return (th, q, ok, steps + n, code), None
+
+    init = (theta_base, qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
+    (theta, qref, ok, steps, code), _ = jax.lax.scan(outer, init, None, length=2)
+    return theta, qref, ok, steps, code
 
 
 @dataclasses.dataclass

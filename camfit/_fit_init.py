@@ -12,6 +12,7 @@ in one ``vmap``. The result is turned into the fitter's θ by ``initial_theta``.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -152,7 +153,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
     if structure.planar:
         c, B = plane_frame(points)
         x2 = ((X - c) @ B)[:, :2]
-        Hs = jnp.stack([dlt_homography(x2, pixels, masks[i]) for i in range(I)])
+        Hs = jax.vmap(dlt_homography, in_axes=(None, None, 0))(x2, pixels, masks)
         cx, cy = (W - 1) / 2, (H - 1) / 2
         f0 = 0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0))
         Ks = []
@@ -167,19 +168,11 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
         K_img = jnp.stack([Kd[int(e)] for e in eyes])
         if K_known is not None:
             K_img = K_known
-        Rs, ts = [], []
-        for i in range(I):
-            Rp, tp = pose_from_homography(Hs[i], K_img[i])
-            Rs.append(Rp @ B.T)
-            ts.append(tp - Rp @ B.T @ c)
-        return K_img, jnp.stack(Rs), jnp.stack(ts)
-    Ks, Rs, ts = [], [], []
-    for i in range(I):
-        K, R, t = decompose_projection(dlt_projection(X, pixels, masks[i]))
-        Ks.append(K)
-        Rs.append(R)
-        ts.append(t)
-    return jnp.stack(Ks), jnp.stack(Rs), jnp.stack(ts)
+        Rp, tp = jax.vmap(pose_from_homography)(Hs, K_img)
+        Rs = Rp @ B.T
+        return K_img, Rs, tp - jnp.einsum("nij,j->ni", Rs, c)
+    Ps = jax.vmap(dlt_projection, in_axes=(None, None, 0))(X, pixels, masks)
+    return jax.vmap(decompose_projection)(Ps)
 
 
 def _mean_quat(qs, w):

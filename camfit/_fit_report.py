@@ -3,6 +3,7 @@ eyes in OpenCV and OpenXR terms (RESULT.json)."""
 
 from __future__ import annotations
 
+import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,15 +22,26 @@ NULL_SHARE = 0.05    # a parameter takes part in a null combination when its squ
 def jacobian(theta, qref, problem, layout, model, which):
     """J of the plain (non-robust) residuals with respect to θ[which] (tangent coordinates for rotations)."""
     st = problem.structure
-    pts = jnp.asarray(problem.points, theta.dtype)
-    pix = jnp.asarray(problem.pixels, theta.dtype)
-    dep = None if problem.depth is None else jnp.asarray(problem.depth, theta.dtype)
+    dt = theta.dtype
+    pts = jnp.asarray(problem.points, dt)
+    pix = jnp.asarray(problem.pixels, dt)
+    dep = None if problem.depth is None else jnp.asarray(problem.depth, dt)
     dm = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    J, r = _jac_fn(layout, st, model, tuple(int(i) for i in which))(theta, qref, pts, pix, dep, dm)
+    return np.asarray(J), np.asarray(r)
 
-    def f(x):
-        return residuals(theta.at[which].set(x), qref, pts, pix, dep, dm, layout, st, model, robust=False)
 
-    return np.asarray(jax.jacfwd(f)(theta[which])), np.asarray(f(theta[which]))
+@functools.lru_cache(maxsize=32)
+def _jac_fn(layout, st, model, which):
+    which = np.array(which, dtype=int)
+
+    def both(theta, qref, pts, pix, dep, dm):
+        def f(x):
+            return residuals(theta.at[which].set(x), qref, pts, pix, dep, dm, layout, st, model, robust=False)
+
+        return jax.jacfwd(f)(theta[which]), f(theta[which])
+
+    return jax.jit(both)
 
 
 def identifiability(J, names):

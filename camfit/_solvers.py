@@ -46,15 +46,17 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     import jaxopt
 
     kind = solver.split(".", 1)[1]
+    gtol = tol * 1e4
 
     def res(x, a):
         return fn(x, a)
 
     if kind == "levenberg_marquardt":
-        s = jaxopt.LevenbergMarquardt(residual_fun=res, maxiter=max_steps, tol=tol, xtol=tol, gtol=tol,
+        # jaxopt stops on the gradient norm ‖Jᵀr‖ (pixel units): scale its tolerance accordingly.
+        s = jaxopt.LevenbergMarquardt(residual_fun=res, maxiter=max_steps, tol=gtol, xtol=tol, gtol=gtol,
                                       implicit_diff=True, jit=True)
     else:
-        s = jaxopt.GaussNewton(residual_fun=res, maxiter=max_steps, tol=tol, implicit_diff=True, jit=True)
+        s = jaxopt.GaussNewton(residual_fun=res, maxiter=max_steps, tol=gtol, implicit_diff=True, jit=True)
     x, state = s.run(x0, args)
     steps = state.iter_num
     finite = jnp.all(jnp.isfinite(x))
