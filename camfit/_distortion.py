@@ -146,9 +146,11 @@ class Undistortion(NamedTuple):
     - ``residual``: |distort(points) − input|, the error of the inverse: in
       normalised units for ``undistort_normalized``, in pixels of K (the input
       pixels re-projected) for ``undistort_pixels``. Computed before R and P.
-    - ``converged``: residual ≤ tol and the Jacobian of the distortion at the
-      answer has a positive determinant (the answer lies on the unfolded sheet
-      of the model, not on a folded copy beyond the monotonic limit).
+    - ``converged``: residual ≤ tol and the answer lies on the model's
+      unfolded sheet (numerator and denominator of ``radial`` positive, the
+      2×2 Jacobian of the distortion positive definite), not on a folded copy
+      beyond a fold or a pole. It cannot tell two preimages on the sheet apart
+      (see the bound in ``undistort_normalized``).
     """
 
     points: Float[Array, "*batch 2"]
@@ -156,7 +158,7 @@ class Undistortion(NamedTuple):
     converged: Bool[Array, "*batch"]
 
 
-NEWTON_ITERATIONS = 10
+NEWTON_ITERATIONS = 15
 """Default number of Newton steps in ``undistort_normalized`` (see its convergence bound)."""
 
 OPENCV_ITERATIONS = 5
@@ -177,6 +179,7 @@ def _on_sheet(x, d8):
     return (num > 0) & (den > 0) & (j00 > 0) & (det > 0) & jnp.isfinite(det), (j00, j01, j11, det)
 
 
+@partial(jax.jit, static_argnums=2)
 def _newton_solve(xd, d8, iterations):
     def step(_, x):
         r = _distort(x, d8) - xd
@@ -187,14 +190,14 @@ def _newton_solve(xd, d8, iterations):
         pd = pd & jnp.all(jnp.isfinite(dx), -1)
         dx = jnp.where(pd[..., None], dx, 0)
         # Backtracking: the longest of the steps 1, 1/2, ..., 1/32 that lowers the
-        # residual and stays on the unfolded sheet.
-        new, found = x, jnp.zeros(pd.shape, bool)
-        for t in reversed(_BACKTRACK):
-            cand = x - t * dx
-            rc = _distort(cand, d8) - xd
-            good = (jnp.sum(rc * rc, -1) < f2) & _on_sheet(cand, d8)[0]
-            new = jnp.where(good[..., None], cand, new)
-            found = found | good
+        # residual and stays on the unfolded sheet (all candidates in one batch).
+        t = jnp.asarray(_BACKTRACK, x.dtype).reshape((-1,) + (1,) * x.ndim)
+        cand = x - t * dx
+        rc = _distort(cand, d8[None]) - xd[None]
+        good = (jnp.sum(rc * rc, -1) < f2[None]) & _on_sheet(cand, d8[None])[0]
+        first = jnp.argmax(good, 0)  # the first (longest) good step
+        new = jnp.take_along_axis(cand, first[None, ..., None], 0)[0]
+        found = jnp.any(good, 0)
         # Off the sheet (beyond a fold or a pole) a Newton step runs away from the
         # principal solution, and at the fold itself (J nearly singular) no step
         # helps: then pull the iterate half-way to the centre, where J ≈ I. (A
@@ -208,11 +211,12 @@ def _newton_solve(xd, d8, iterations):
 
 
 def _initial_guess(xd, d8):
-    """One step of OpenCV's iteration from x_d: x₀ = (x_d − δ_tangential(x_d)) / radial(x_d).
+    """Newton's start: one step of OpenCV's iteration from x_d, kept on the unfolded sheet.
 
-    For a radial profile that is monotonic in r (barrel or pincushion), x₀ lies
-    between x_d and the solution, on the unfolded sheet. Where radial(x_d) ≤ 0
-    (beyond a pole or a sign change) it is x_d itself.
+    x₀ = (x_d − δ_tangential(x_d)) / radial(x_d). For a radial profile that is
+    monotonic (barrel or pincushion) x₀ lies between x_d and the solution.
+    Where that point is off the sheet (beyond a fold or a pole: see
+    ``_on_sheet``), the start is x_d·2⁻ʲ for the smallest j ≤ 12 that is on it.
     """
     x, y = xd[..., 0], xd[..., 1]
     p1, p2 = d8[..., 2], d8[..., 3]
@@ -223,9 +227,16 @@ def _initial_guess(xd, d8):
     gx = (x - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) * icdist
     gy = (y - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) * icdist
     g = jnp.stack([gx, gy], -1)
-    return jnp.where((good & jnp.all(jnp.isfinite(g), -1))[..., None], g, xd)
+    good = good & jnp.all(jnp.isfinite(g), -1) & _on_sheet(g, d8)[0]
+    scale = (2.0 ** -jnp.arange(13)).astype(xd.dtype).reshape((-1,) + (1,) * xd.ndim)
+    cand = xd * scale
+    on = _on_sheet(cand, d8[None])[0]
+    first = jnp.where(jnp.any(on, 0), jnp.argmax(on, 0), 12)  # the least-shrunk x_d on the sheet
+    start = jnp.take_along_axis(cand, first[None, ..., None], 0)[0]
+    return jnp.where(good[..., None], g, start)
 
 
+@partial(jax.jit, static_argnums=2)
 def _fixed_point_solve(xd, d8, iterations):
     """cv2.undistortPoints' iteration: x ← (x₀ − δ_tangential(x)) / radial(x), stopping at radial < 0."""
     k = d8
@@ -252,9 +263,15 @@ def _fixed_point_solve(xd, d8, iterations):
 
 @partial(jax.custom_jvp, nondiff_argnums=(2, 3))
 def _undistort_core(xd, d8, iterations, method):
-    if method == "newton":
-        return _newton_solve(xd, d8, iterations)
-    return _fixed_point_solve(xd, d8, iterations)
+    # The solvers are jitted on flat arrays padded to a power of two (at least 64
+    # points), so eager calls with different batch shapes share few compilations.
+    batch = xd.shape[:-1]
+    n = int(np.prod(batch, dtype=np.int64))
+    size = max(64, 1 << max(n - 1, 0).bit_length())
+    flat_x = jnp.zeros((size, 2), xd.dtype).at[:n].set(xd.reshape(n, 2))
+    flat_d = jnp.zeros((size, 8), d8.dtype).at[:n].set(d8.reshape(n, 8))
+    solve = _newton_solve if method == "newton" else _fixed_point_solve
+    return solve(flat_x, flat_d, iterations)[:n].reshape(batch + (2,))
 
 
 @_undistort_core.defjvp
@@ -292,27 +309,44 @@ def undistort_normalized(
     Methods:
 
     - ``"newton"`` (default): Newton's method on distort(x) − x_d = 0 with the
-      analytic 2×2 Jacobian, started at x = x_d. Where the Jacobian is not
-      positive definite-ish (det ≤ 0: beyond the fold of the model) the iterate
-      is pulled half-way to the centre instead, so it cannot run off to a folded
-      copy of the solution.
+      analytic 2×2 Jacobian J (symmetric), a backtracking line search (steps
+      1, 1/2, …, 1/32 that lower the residual), and a guard that keeps the
+      iterate on the model's unfolded sheet: numerator and denominator of
+      ``radial`` positive and J positive definite. Off the sheet (beyond a
+      fold or a pole, where Newton would converge to a folded copy of the
+      answer, or run away) the iterate is pulled half-way to the centre. It
+      starts from one step of OpenCV's iteration, which for a monotonic
+      radial profile lies between x_d and the answer.
     - ``"fixed_point"``: OpenCV's iteration (cv2.undistortPoints with criteria
       COUNT), x ← (x_d − δ_tangential(x)) / radial(x), including OpenCV's reset
       to x_d when radial(x) < 0. It converges linearly, slowly for strong
-      distortion, and can diverge where Newton does not; with
+      distortion, and diverges for some lenses where Newton does not; with
       ``iterations=5`` (its default) it reproduces cv2.undistortPoints' default.
 
-    Convergence bound (measured, float64, Newton, ``iterations=10``, on 2000
-    random coefficient sets with k1 ∈ [−0.4, 0.4], k2 ∈ [−0.2, 0.2],
-    p1, p2 ∈ [−0.01, 0.01], k3 ∈ [−0.1, 0.1], k4..k6 ∈ [−0.05, 0.05], and
-    200 points each, uniform in the disc of undistorted radius
-    r ≤ min(0.9·r_limit, 1.5) where r_limit is ``radial_monotonic_limit``'s
-    fold radius): the residual |distort(x) − x_d| was ≤ 4e-16 for every point,
-    and the largest error |x − x_true| was 4e-15. Within 0.9·r_limit, 6 steps
-    already reach 1e-12. Close to the fold the Jacobian tends to singular and
-    Newton slows to linear convergence: raise ``iterations`` and read
-    ``converged``. Nothing is guaranteed beyond the fold (``r > r_limit``),
-    where the inverse is not unique.
+    Convergence bound (Newton, float64; measured on 2000 random coefficient
+    sets × 200 points uniform in a disc of undistorted radius, for each of
+    three seeds, with k1 ∈ [−0.4, 0.4], k2 ∈ [−0.2, 0.2], p1, p2 ∈ [−0.01,
+    0.01], k3 ∈ [−0.1, 0.1], k4, k5, k6 ∈ [−0.05, 0.05]; r_limit below is
+    ``radial_monotonic_limit(dist, min_slope=0.2).r_limit``, the radius where
+    the radial slope d(r·radial)/dr first drops to 0.2):
+
+    - r ≤ min(r_limit, 1.0) (fields of view up to 90° and more): after 6 steps
+      every residual |distort(x) − x_d| was ≤ 5e-14, after 8 steps ≤ 1e-15,
+      with |x − x_true| ≤ 3e-15.
+    - r ≤ min(r_limit, 1.5) and |x_d| ≤ 2 (strong pincushion, and rational
+      models with a pole just past the disc): after 15 steps (the default)
+      every residual was ≤ 2e-15 and |x − x_true| ≤ 8e-15; after 10 steps
+      about 1 point in 30000 was still above 1e-12.
+
+    So with the default 15 steps the residual is below 1e-14 wherever the
+    radial slope stays above 0.2 and |x_d| ≤ 2. Closer to the fold (slope → 0)
+    J tends to singular and Newton slows to linear convergence; and there the
+    tangential terms can fold the 2D map before the radial fold, so that two
+    points share one image: with the margin 0 instead of 0.2 (r ≤ 0.9·fold
+    radius), a few points converged, residual 7e-16 and ``converged`` true, to
+    the other preimage, 4e-3 away. Nothing is promised beyond the fold, where
+    the inverse is not unique; check the image with
+    ``radial_monotonic_over_image(..., min_slope=0.2)``.
 
     Derivatives (jax.grad/jvp/jacfwd, any order) are those of the exact inverse
     by the implicit function theorem, dx = J⁻¹(dx_d − ∂distort/∂dist · d dist),
@@ -579,7 +613,7 @@ def radial_monotonic_limit(dist: Float[Array, "*batch K"], r_max=np.inf, *, min_
     for idx in np.ndindex(batch):
         r_lim[idx], rd_lim[idx] = _radial_limit(d[idx], m)
     rmax_b = np.broadcast_to(rmax, np.broadcast_shapes(batch, rmax.shape))
-    return RadialMonotonicity(np.asarray(r_lim > rmax_b), r_lim, rd_lim, rmax_b)
+    return RadialMonotonicity(np.asarray((r_lim > rmax_b) | np.isinf(r_lim)), r_lim, rd_lim, rmax_b)
 
 
 def max_normalized_radius(K: Float[Array, "*batch 3 3"], image_size) -> Float[Array, "*batch"]:
@@ -611,4 +645,4 @@ def radial_monotonic_over_image(dist: Float[Array, "*batch K"], K: Float[Array, 
     shape = np.broadcast_shapes(res.rd_limit.shape, rd_img.shape)
     rd_img = np.broadcast_to(rd_img, shape)
     rd_lim = np.broadcast_to(res.rd_limit, shape)
-    return RadialMonotonicity(np.asarray(rd_lim > rd_img), np.broadcast_to(res.r_limit, shape), rd_lim, rd_img)
+    return RadialMonotonicity(np.asarray((rd_lim > rd_img) | np.isinf(rd_lim)), np.broadcast_to(res.r_limit, shape), rd_lim, rd_img)

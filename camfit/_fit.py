@@ -119,6 +119,8 @@ class FitResult:
     null_combinations: list
     outliers: np.ndarray           # indices of observations flagged as outliers (robust losses)
     warnings: list
+    T_rig: np.ndarray              # (P, 4, 4) world → rig eye of each pose
+    E_offsets: np.ndarray          # (3, 4, 4) rig eye → left, right, mono eye
 
     def param(self, name: str) -> float:
         return float(self.theta[self.layout.index(name)])

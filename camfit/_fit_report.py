@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._fit_init import tangents_to_k
-from ._fit_model import _match, image_transforms, residuals, rig_transforms
+from ._fit_model import _match, residuals, rig_transforms
 from ._fit_problem import EYE_NAMES
-from ._opencv import eye_to_opencv
+from ._rotvec import matrix_to_rotvec
 from ._quaternion import quat_canonical, quat_from_matrix
 from ._solvers import REASONS
 
@@ -20,15 +20,16 @@ NULL_SHARE = 0.05    # a parameter takes part in a null combination when its squ
 
 
 def jacobian(theta, qref, problem, layout, model, which):
-    """J of the plain (non-robust) residuals with respect to θ[which] (tangent coordinates for rotations)."""
+    """J of the plain (non-robust) residuals with respect to θ[which] (tangent coordinates for rotations),
+    the residuals, and the rig transforms (T_rig (P,4,4), eye offsets E (3,4,4)), in one compiled call."""
     st = problem.structure
     dt = theta.dtype
     pts = jnp.asarray(problem.points, dt)
     pix = jnp.asarray(problem.pixels, dt)
     dep = None if problem.depth is None else jnp.asarray(problem.depth, dt)
     dm = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    J, r = _jac_fn(layout, st, model, tuple(int(i) for i in which))(theta, qref, pts, pix, dep, dm)
-    return np.asarray(J), np.asarray(r)
+    out = _jac_fn(layout, st, model, tuple(int(i) for i in which))(theta, qref, pts, pix, dep, dm)
+    return tuple(np.asarray(o) for o in out)
 
 
 @functools.lru_cache(maxsize=32)
@@ -39,9 +40,21 @@ def _jac_fn(layout, st, model, which):
         def f(x):
             return residuals(theta.at[which].set(x), qref, pts, pix, dep, dm, layout, st, model, robust=False)
 
-        return jax.jacfwd(f)(theta[which]), f(theta[which])
+        T_rig, E = rig_transforms(theta, qref, layout)
+        return jax.jacfwd(f)(theta[which]), f(theta[which]), T_rig, E
 
     return jax.jit(both)
+
+
+@jax.jit
+def _opencv_poses(E_eye_world):
+    """rvec, tvec (OpenCV axes) and R_world_eye quaternion (w ≥ 0) of a stack of world → eye transforms."""
+    F = jnp.diag(jnp.array([1.0, -1.0, -1.0], E_eye_world.dtype))
+    R_cv = F @ E_eye_world[..., :3, :3]
+    t_cv = jnp.einsum("ij,...j->...i", F, E_eye_world[..., :3, 3])
+    Rwe = jnp.swapaxes(E_eye_world[..., :3, :3], -1, -2)
+    centre = -jnp.einsum("...ij,...j->...i", Rwe, E_eye_world[..., :3, 3])
+    return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
 
 
 def identifiability(J, names):
@@ -77,7 +90,7 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
         user_fixed.update(_match(layout.names, key))
     cand = sorted(set(free.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
                                          if row[i] not in user_fixed})
-    Jc, r = jacobian(theta, qref, problem, layout, model, np.array(cand))
+    Jc, r, T_rig, E_off = jacobian(theta, qref, problem, layout, model, np.array(cand))
     cand_names = [layout.names[i] for i in cand]
     rank, unident, combos = identifiability(Jc, cand_names)
     col = [cand.index(i) for i in free]
@@ -105,16 +118,16 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     warnings = []
     if not bool(ok):
         warnings.append(f"the solver stopped without converging ({REASONS[int(code)]}).")
-    depth_eye = np.asarray(image_transforms(theta, qref, layout, st))
+    E_img = E_off[np.array(st.image_eye)] @ T_rig[np.array(st.image_pose)]
     X = np.asarray(problem.points)[np.array(st.obs_point)]
-    z = np.einsum("nij,nj->ni", depth_eye[np.array(st.obs_image)][:, :3, :3], X) + \
-        depth_eye[np.array(st.obs_image)][:, :3, 3]
-    behind = int(np.sum(z[:, 2] >= 0))
+    Eo = E_img[np.array(st.obs_image)]
+    z = np.einsum("nj,nj->n", Eo[:, 2, :3], X) + Eo[:, 2, 3]
+    behind = int(np.sum(z >= 0))
     if behind:
         warnings.append(f"{behind} observed points lie behind their eye in the fitted model.")
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
                      REASONS[int(code)], res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
-                     outliers, warnings)
+                     outliers, warnings, T_rig, E_off)
 
 
 def _frustum_of(res, g):
@@ -128,46 +141,39 @@ def result_to_dict(res) -> dict:
     """RESULT.json (documented in docs/formats.md)."""
     lay, st = res.layout, res.structure
     W, H = st.image_size
-    theta = jnp.asarray(res.theta)
-    qref = jnp.asarray(res.qref)
-    T_rig, E = rig_transforms(theta, qref, lay)
-    T_rig, E = np.asarray(T_rig), np.asarray(E)
+    T_rig, E = res.T_rig, res.E_offsets
     eyes_present = st.eyes_present
+    P = st.n_poses
+    stack = np.stack([E[e] @ T_rig[k] for e in eyes_present for k in range(P)] +
+                     [T_rig[k] for k in range(P)] + [E[1] @ T_rig[k] for k in range(P)])
+    rv, tv, centres, quats = (np.asarray(a) for a in _opencv_poses(jnp.asarray(stack)))
     eyes_out = {}
-    for e in eyes_present:
+    for j, e in enumerate(eyes_present):
         name = EYE_NAMES[e]
         g = lay.eye_group[e]
         fr = _frustum_of(res, g)
         tans = np.array([res.theta[i] for i in lay.frustum[g][:4]])
-        K = np.asarray(tangents_to_k(jnp.asarray(tans), W, H))
+        K = np.asarray(tangents_to_k(tans, W, H))
         fov = dict(angle_left=float(np.arctan(tans[0])), angle_right=float(np.arctan(tans[1])),
                    angle_up=float(np.arctan(tans[3])), angle_down=float(np.arctan(tans[2])))
-        per_pose = []
-        for k in range(st.n_poses):
-            Ek = E[e] @ T_rig[k]
-            cam = eye_to_opencv(jnp.asarray(Ek), jnp.asarray([fr[c] for c in "lrbtnf"]), (W, H))
-            Rwe = Ek[:3, :3].T
-            per_pose.append(dict(rvec=np.asarray(cam.rvec).tolist(), tvec=np.asarray(cam.tvec).tolist(),
-                                 position=(-Rwe @ Ek[:3, 3]).tolist(),
-                                 quaternion_wxyz=np.asarray(quat_canonical(quat_from_matrix(jnp.asarray(Rwe))))
-                                 .tolist()))
-        entry = dict(fov=fov, frustum={k: float(v) for k, v in fr.items()},
-                     opencv=dict(K=K.tolist(), poses=per_pose,
-                                 dist=[0.0] * 5 if lay.dist is None else
-                                 [float(res.theta[i]) for i in lay.dist[lay.eye_dist[e]]]
-                                 [: (5 if res.model.distortion == "radtan5" else 8)]))
-        eyes_out[name] = entry
+        per_pose = [dict(rvec=rv[j * P + k].tolist(), tvec=tv[j * P + k].tolist(),
+                         position=centres[j * P + k].tolist(), quaternion_wxyz=quats[j * P + k].tolist())
+                    for k in range(P)]
+        if lay.dist is None:
+            dist = [0.0] * 5
+        else:
+            dist = [float(res.theta[i]) for i in lay.dist[lay.eye_dist[e]]][: (5 if res.model.distortion ==
+                                                                                "radtan5" else 8)]
+        eyes_out[name] = dict(fov=fov, frustum={k: float(v) for k, v in fr.items()},
+                              opencv=dict(K=K.tolist(), dist=dist, poses=per_pose))
     # Rig poses: the cyclopean eye (for "free": midpoint of the eye centres, left eye's orientation).
+    n_e = len(eyes_present)
     rig = []
-    for k in range(st.n_poses):
-        Rwe = T_rig[k][:3, :3].T
-        c = -Rwe @ T_rig[k][:3, 3]
+    for k in range(P):
+        c = centres[n_e * P + k]
         if lay.stereo == "free":
-            Er = E[1] @ T_rig[k]
-            c_r = -Er[:3, :3].T @ Er[:3, 3]
-            c = (c + c_r) / 2
-        q = np.asarray(quat_canonical(quat_from_matrix(jnp.asarray(Rwe))))
-        rig.append(dict(position=c.tolist(), quaternion_wxyz=q.tolist()))
+            c = (c + centres[(n_e + 1) * P + k]) / 2
+        rig.append(dict(position=c.tolist(), quaternion_wxyz=quats[n_e * P + k].tolist()))
     out = dict(
         status=dict(converged=res.converged, iterations=res.iterations, reason=res.reason, solver=res.solver,
                     warnings=res.warnings),

@@ -75,7 +75,7 @@ class HalfEdges:
         return self.origin[self.next]
 
     def vertex_face_index(self) -> tuple[IntArr, IntArr]:
-        """CSR index vertex → triangles: the triangles of ``v`` are ``faces[start[v]:start[v + 1]]`` (computed once)."""
+        """CSR index vertex → triangles: ``v``'s triangles are ``faces[start[v]:start[v + 1]]`` (cached)."""
         if "vf" not in self._cache:
             order = np.argsort(self.origin, kind="stable")
             counts = np.bincount(self.origin, minlength=self.n_vertices)
@@ -85,14 +85,24 @@ class HalfEdges:
         return self._cache["vf"]
 
 
+def index_dtype(n_vertices: int, n_halfedges: int) -> np.dtype:
+    """int32 when every index fits (fewer than 2³¹ − 1 vertices and half-edges), else int64."""
+    return np.dtype(np.int32) if max(n_vertices, n_halfedges) < 2**31 - 1 else np.dtype(np.int64)
+
+
 def build_halfedges(triangles: Int[np.ndarray, "F 3"], n_vertices: int | None = None) -> HalfEdges:
-    """Build the half-edge structure of ``triangles`` (F, 3) over ``n_vertices`` vertices (default: max index + 1)."""
+    """The half-edge structure of ``triangles`` (F, 3) over ``n_vertices`` vertices (default: max index + 1).
+
+    All index arrays share one integer dtype, ``index_dtype(V, H)`` (int32 for any
+    mesh below 2³¹ half-edges, halving the memory traffic); ``triangles`` stays int64.
+    """
     tri = check_triangles(triangles, n_vertices)
     V = int(n_vertices) if n_vertices is not None else (int(tri.max()) + 1 if tri.size else 0)
     F = tri.shape[0]
     H = 3 * F
-    h = np.arange(H, dtype=np.int64)
-    origin = tri.reshape(-1)
+    it = index_dtype(V, H)
+    h = np.arange(H, dtype=it)
+    origin = tri.reshape(-1).astype(it)
     nxt = h + 1
     nxt[2::3] -= 3
     prv = h - 1
@@ -101,35 +111,35 @@ def build_halfedges(triangles: Int[np.ndarray, "F 3"], n_vertices: int | None = 
     dest = origin[nxt]
     lo = np.minimum(origin, dest)
     hi = np.maximum(origin, dest)
-    key = (lo * max(V, 1) + hi) * 2 + (origin > dest)
-    order = np.argsort(key)
+    # One int64 key per half-edge: its undirected edge, then its direction in the lowest bit.
+    key = (lo.astype(np.int64) * max(V, 1) + hi) * 2 + (origin > dest)
+    order = np.argsort(key).astype(it, copy=False)
     skey = key[order]
-    ukey = skey >> 1
     first = np.empty(H, dtype=bool)
     if H:
         first[0] = True
-        np.not_equal(ukey[1:], ukey[:-1], out=first[1:])
-    starts = np.flatnonzero(first)
-    edge_start = np.append(starts, H).astype(np.int64)
+        np.not_equal(skey[1:] >> 1, skey[:-1] >> 1, out=first[1:])
+    starts = np.flatnonzero(first).astype(it, copy=False)
+    edge_start = np.append(starts, np.asarray(H, dtype=it))
     valence = np.diff(edge_start)
-    edge = np.empty(H, dtype=np.int64)
-    edge[order] = np.cumsum(first) - 1
+    edge = np.empty(H, dtype=it)
+    edge[order] = np.cumsum(first, dtype=it) - 1
     h0 = order[starts]
     edges = np.stack([lo[h0], hi[h0]], axis=-1)
     # Twins: an edge of exactly two half-edges with opposite direction bits.
     pair = starts[valence == 2]
     opposite = (skey[pair] & 1) != (skey[pair + 1] & 1)
     a, b = order[pair[opposite]], order[pair[opposite] + 1]
-    twin = np.full(H, -1, dtype=np.int64)
+    twin = np.full(H, -1, dtype=it)
     twin[a] = b
     twin[b] = a
     boundary = valence[edge] == 1
-    vertex_halfedge = np.full(V, -1, dtype=np.int64)
+    vertex_halfedge = np.full(V, -1, dtype=it)
     vertex_halfedge[origin] = h
-    bh = np.flatnonzero(boundary)
+    bh = np.flatnonzero(boundary).astype(it, copy=False)
     vertex_halfedge[origin[bh]] = bh
     return HalfEdges(V, tri, origin, twin, nxt, prv, face, edge, boundary, edges, valence,
-                     edge_start, order.astype(np.int64), vertex_halfedge)
+                     edge_start, order, vertex_halfedge)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,7 +166,7 @@ def edge_faces(he: HalfEdges, e: int) -> IntArr:
 
 
 def triangles_sharing_edge(he: HalfEdges, f: int) -> IntArr:
-    """The other triangles that share an edge with triangle ``f`` (sorted; all of them on non-manifold edges)."""
+    """The other triangles sharing an edge with triangle ``f`` (sorted; all of them on non-manifold edges)."""
     f = _check_face(he, f)
     e = he.edge[3 * f:3 * f + 3]
     hs = np.concatenate([he.edge_halfedges[he.edge_start[k]:he.edge_start[k + 1]] for k in e])
@@ -165,7 +175,7 @@ def triangles_sharing_edge(he: HalfEdges, f: int) -> IntArr:
 
 
 def triangles_sharing_vertex(he: HalfEdges, f: int) -> IntArr:
-    """The other triangles that share at least one vertex with triangle ``f`` (sorted; includes edge neighbours)."""
+    """The other triangles sharing at least one vertex with triangle ``f`` (sorted; edge neighbours too)."""
     f = _check_face(he, f)
     start, faces = he.vertex_face_index()
     out = np.unique(np.concatenate([faces[start[v]:start[v + 1]] for v in he.triangles[f]]))
@@ -250,8 +260,22 @@ def boundary_next(he: HalfEdges) -> IntArr:
     return out
 
 
+def boundary_loop_labels(he: HalfEdges) -> IntArr:
+    """(H,) for each boundary half-edge the lowest half-edge of its loop (or open chain); −1 elsewhere.
+
+    The vectorised count behind ``mesh_report``: the loops are the components of
+    the boundary-successor graph. ``boundary_loops`` gives them in walking order.
+    """
+    nxt = boundary_next(he)
+    bh = np.flatnonzero(nxt >= 0)
+    label = union_find_labels(he.n_halfedges, np.stack([bh, nxt[bh]], -1))
+    return np.where(he.boundary, label, -1)
+
+
 def boundary_loops(he: HalfEdges) -> list[IntArr]:
-    """The boundary loops, each an array of boundary half-edges in walking order (their vertices: ``he.origin[loop]``).
+    """The boundary loops, each an array of boundary half-edges in walking order.
+
+    A loop's vertices are ``he.origin[loop]``.
 
     A closed mesh has none; removing one triangle from it leaves one loop of
     three half-edges. Where non-manifold edges break a loop, the open chain is
@@ -279,7 +303,7 @@ def boundary_loops(he: HalfEdges) -> list[IntArr]:
 
 
 def union_find_labels(n: int, pairs: Int[np.ndarray, "k 2"]) -> IntArr:
-    """Connected components of ``n`` nodes joined by ``pairs``: each node's label is the lowest node of its component.
+    """Connected components of ``n`` nodes joined by ``pairs``; a node's label is its component's lowest node.
 
     Vectorised hook-and-compress: roots are hooked onto the smaller root of
     each pair, then paths are halved by pointer jumping, until no pair joins

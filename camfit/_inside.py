@@ -28,7 +28,7 @@ from ._mesh_report import MeshReport, mesh_report
 
 
 class InsideResult(NamedTuple):
-    """Result of ``inside``.
+    """Result of ``inside_mesh``.
 
     - ``defined``: False when the mesh is not coherent; then ``inside`` and
       ``winding`` are None and ``reason`` names the defects.
@@ -85,7 +85,8 @@ def winding_number(points: Float[np.ndarray, "*batch 3"], mesh: Mesh, *,
     return out.reshape(shape)
 
 
-def inside(mesh: Mesh, points: Float[np.ndarray, "*batch 3"], *, report: MeshReport | None = None) -> InsideResult:
+def inside_mesh(mesh: Mesh, points: Float[np.ndarray, "*batch 3"], *,
+                report: MeshReport | None = None) -> InsideResult:
     """Whether each point lies inside ``mesh``; undefined (``defined = False``) unless the mesh is coherent.
 
     A point exactly on the surface has winding number ½ there and is reported

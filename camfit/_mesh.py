@@ -131,7 +131,7 @@ def degenerate_triangles(mesh: Mesh, area_tol: float = 0.0) -> DegenerateTriangl
 
 
 class WeldResult(NamedTuple):
-    """Result of ``weld_vertices``: the welded mesh, ``index_map`` old vertex → new vertex, and the merge count."""
+    """Result of ``weld_vertices``: the welded mesh, ``index_map`` (old vertex → new vertex), merge count."""
 
     mesh: Mesh
     index_map: Int[np.ndarray, " V"]

@@ -66,12 +66,13 @@ def read_obj(path: str | os.PathLike) -> Mesh:
         parts = line.split()
         tag = parts[0]
         if tag == "v":
+            bad = f"file {str(path)!r} line {lineno}: a vertex needs three numbers, got {raw!r}."
             try:
                 xyz = [float(x) for x in parts[1:4]]
             except ValueError as err:
-                raise ValueError(f"file {str(path)!r} line {lineno}: a vertex needs three numbers, got {raw!r}.") from err
+                raise ValueError(bad) from err
             if len(xyz) != 3:
-                raise ValueError(f"file {str(path)!r} line {lineno}: a vertex needs three numbers, got {raw!r}.")
+                raise ValueError(bad)
             verts.append(xyz)
         elif tag == "f":
             poly = []
@@ -292,7 +293,7 @@ def read_ply(path: str | os.PathLike) -> Mesh:
     t = np.zeros((0, 3), np.int64)
     face = found.get("face")
     if face is not None:
-        key = "vertex_indices" if "vertex_indices" in face else "vertex_index" if "vertex_index" in face else None
+        key = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
         if key is None or not isinstance(face[key], tuple):
             raise ValueError(f"file {str(path)!r}: the PLY face element has no vertex_indices list.")
         counts, flat = face[key]

@@ -20,6 +20,12 @@ Definitions of the counts:
   defect); ``zero_area_triangles``: distinct indices but zero area (reported,
   not a coherence defect).
 - ``isolated_vertices``: vertices no triangle uses (reported, left out of V in χ).
+- ``consistently_oriented``: no inconsistent edges and no non-manifold edges
+  (around which two orientations cannot be compared); ``closed``: no boundary
+  edges; ``volume``: the signed volume (positive for outward normals), only
+  for a coherent mesh.
+- ``components``: components of the mesh graph (vertices joined by edges), so
+  two triangles touching at one vertex are one component.
 """
 
 from __future__ import annotations
@@ -28,7 +34,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._halfedge import HalfEdges, boundary_loops, build_halfedges, connected_components, union_find_labels
+from ._halfedge import (
+    HalfEdges,
+    boundary_loop_labels,
+    build_halfedges,
+    connected_components,
+    union_find_labels,
+)
 from ._mesh import Mesh, degenerate_triangles
 
 
@@ -95,7 +107,8 @@ def non_manifold_vertex_mask(he: HalfEdges) -> np.ndarray:
     c2w = np.where(same, he.next[h2], h2)
     links = np.concatenate([np.stack([c1u, c2u], -1), np.stack([c1w, c2w], -1)])
     label = union_find_labels(he.n_halfedges, links)
-    fans = np.unique(np.stack([he.origin, label], -1), axis=0)[:, 0] if he.n_halfedges else np.zeros(0, np.int64)
+    H = max(he.n_halfedges, 1)
+    fans = np.unique(he.origin.astype(np.int64) * H + label) // H  # one entry per (vertex, fan)
     n_fans = np.bincount(fans, minlength=V)
     on_nm_edge = np.zeros(V, dtype=bool)
     nm = he.edges[he.edge_valence > 2]
@@ -124,7 +137,8 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
     used = np.zeros(V, dtype=bool)
     used[he.origin] = True
     n_isolated = int(V - used.sum())
-    loops = boundary_loops(he)
+    loop_label = boundary_loop_labels(he)
+    loop_roots = np.unique(loop_label[loop_label >= 0])
 
     n_comp, flabel, vlabel = connected_components(he)
     elabel = vlabel[he.edges[:, 0]] if E else np.zeros(0, np.int64)
@@ -132,7 +146,7 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
     cF = np.bincount(flabel, minlength=n_comp)
     cE = np.bincount(elabel, minlength=n_comp)
     cB = np.bincount(elabel[val == 1], minlength=n_comp)
-    cL = np.bincount(np.asarray([vlabel[he.origin[lp[0]]] for lp in loops], dtype=np.int64), minlength=n_comp)
+    cL = np.bincount(vlabel[he.origin[loop_roots]], minlength=n_comp)
     bad = np.zeros(n_comp, dtype=np.int64)
     bad += np.bincount(elabel[val > 2], minlength=n_comp)
     bad += np.bincount(elabel[he.edge[he.edge_halfedges[pair[inconsistent]]]], minlength=n_comp)
@@ -165,7 +179,7 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
         t = mesh.triangles
         volume = float(np.einsum("fi,fi->", v[t[:, 0]], np.cross(v[t[:, 1]], v[t[:, 2]])) / 6.0)
     return MeshReport(
-        vertices=V, triangles=F, edges=E, boundary_edges=n_boundary, boundary_loops=len(loops),
+        vertices=V, triangles=F, edges=E, boundary_edges=n_boundary, boundary_loops=int(loop_roots.size),
         non_manifold_edges=n_nm_edges, inconsistent_edges=n_inconsistent, non_manifold_vertices=n_nm_vertices,
         degenerate_triangles=int(deg.repeated_index.size), zero_area_triangles=int(deg.zero_area.size),
         isolated_vertices=n_isolated, components=n_comp, euler_characteristic=int(used.sum() - E + F),

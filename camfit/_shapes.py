@@ -81,8 +81,9 @@ def icosphere(subdivisions: int = 2, radius: float = 1.0) -> Mesh:
     t = _orient_outward(v, t)
     for _ in range(k):
         e = np.sort(t[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        uniq, inv = np.unique(e, axis=0, return_inverse=True)
-        mid = v[uniq[:, 0]] + v[uniq[:, 1]]
+        V = v.shape[0]
+        ukey, inv = np.unique(e[:, 0] * V + e[:, 1], return_inverse=True)
+        mid = v[ukey // V] + v[ukey % V]
         mid /= np.linalg.norm(mid, axis=1, keepdims=True)
         m = inv.reshape(-1, 3) + v.shape[0]  # midpoints of (a,b), (b,c), (c,a)
         a, b, c = t[:, 0], t[:, 1], t[:, 2]

@@ -140,6 +140,8 @@ def test_fin_on_an_edge_is_non_manifold():
     assert rep.non_manifold_vertices == 0  # the fin's vertices are counted through the edge
     assert any("non-manifold edge" in p for p in rep.problems)
     he = build_halfedges(t, v.shape[0])
+    # The fin's two free edges form one open chain: broken at the non-manifold edge.
+    assert [lp.size for lp in boundary_loops(he)] == [2] and rep.boundary_loops == 1
     e = he.edge[0]
     assert edge_faces(he, int(e)).size == 3
     assert set(triangles_sharing_edge(he, len(t) - 1).tolist()) >= {0}
@@ -300,3 +302,22 @@ def test_empty_mesh_is_not_coherent():
     rep = mesh_report(Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
     assert not rep.coherent and rep.problems == ("no triangles",)
     assert rep.edges == 0 and rep.components == 0
+
+
+def test_several_holes_counted_by_loops_and_genus():
+    mesh = icosphere(3)
+    he0 = build_halfedges(mesh.triangles, mesh.n_vertices)
+    centroids = np.asarray(mesh.vertices)[mesh.triangles].mean(1)
+    far = int(np.argmin(centroids @ centroids[0]))  # the triangle opposite triangle 0
+    g = int(he0.face[he0.twin[0]])  # the triangle across triangle 0's first edge
+    t = np.delete(mesh.triangles, [0, g, far], axis=0)  # two adjacent triangles and one far away
+    holed = Mesh(mesh.vertices, t)
+    he = build_halfedges(t, mesh.n_vertices)
+    loops = boundary_loops(he)
+    assert sorted(lp.size for lp in loops) == [3, 4]
+    rep = mesh_report(holed)
+    assert rep.boundary_loops == 2 and rep.boundary_edges == 7
+    assert rep.edges == 1920 - 1  # the edge between the two adjacent removed triangles is gone
+    assert rep.euler_characteristic == 2 - 2  # χ = 2 − 2g − b for a sphere with b = 2 holes
+    assert rep.component_reports[0].genus == 0  # a sphere with two holes
+    assert len(_tm(holed).outline().entities) == 2

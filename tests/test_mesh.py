@@ -95,7 +95,7 @@ def test_weld_keeps_lowest_index_and_order_and_tolerance_zero():
     loose = weld_vertices(Mesh(v, t), 2e-3)
     np.testing.assert_array_equal(loose.index_map, [0, 1, 0, 2, 1])
     np.testing.assert_array_equal(loose.mesh.vertices, v[[0, 1, 3]])
-    # The second triangle now repeats vertex 1? No: (0, 2, 1) — distinct; nothing degenerate here.
+    np.testing.assert_array_equal(loose.mesh.triangles, [[0, 1, 2], [0, 2, 1]])
     assert degenerate_triangles(loose.mesh).count == 0
     with pytest.raises(ValueError, match="`tol`"):
         weld_vertices(Mesh(v, t), -1.0)
@@ -152,7 +152,7 @@ def test_project_mesh_matches_opencv_and_visible_cap():
     sphere = icosphere(3)
     eye = np.array([0.3, 0.2, 5.0])
     T_eye_world = camfit.look_at(jnp.asarray(eye), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]))
-    frustum = camfit.make_frustum(-0.1, 0.1, -0.075, 0.075, -0.5, -100.0)
+    frustum = camfit.make_frustum(-0.2, 0.2, -0.15, 0.15, -0.5, -100.0)
     size = (640, 480)
     T_rb = camfit.translation_matrix(jnp.array([0.1, -0.05, 0.0]))
     mp = project_mesh(sphere, T_eye_world, frustum, size, T_world_model=T_rb)
@@ -178,10 +178,42 @@ def test_project_mesh_matches_opencv_and_visible_cap():
 
 def test_project_mesh_flags_vertices_behind_the_eye():
     m = cube(1.0, center=(0.0, 0.0, 0.0))
-    T_eye_world = camfit.look_at(jnp.array([0.0, 0.0, 0.2]), jnp.array([0.0, 0.0, -1.0]), jnp.array([0.0, 1.0, 0.0]))
+    up = jnp.array([0.0, 1.0, 0.0])
+    T_eye_world = camfit.look_at(jnp.array([0.0, 0.0, 0.2]), jnp.array([0.0, 0.0, -1.0]), up)
     frustum = camfit.make_frustum(-0.1, 0.1, -0.1, 0.1, -0.1, -10.0)
     mp = project_mesh(m, T_eye_world, frustum, (100, 100))
     z = np.asarray(m.vertices)[:, 2]
     np.testing.assert_array_equal(np.asarray(mp.vertices.in_front), z < 0.2)
-    assert not bool(np.any(mp.triangle_in_frustum))  # each triangle has a corner out of the window
     assert np.all(np.isnan(np.asarray(mp.vertices.pixels)[z > 0.2]))
+    # Only the far face z = −0.5 lies wholly in the 90° frustum (|x|/|z_eye| = 0.5/0.7 < 1).
+    far = np.all(z[m.triangles] < 0, axis=1)
+    assert far.sum() == 2
+    np.testing.assert_array_equal(np.asarray(mp.triangle_in_frustum), far)
+    # The eye is inside the closed, outward-oriented cube: it sees only back faces.
+    assert not bool(np.any(mp.triangle_front_facing))
+    outside = project_mesh(m, camfit.look_at(jnp.array([0.0, 0.0, 3.0]), jnp.zeros(3), up), frustum, (100, 100))
+    # From (0, 0, 3) only the face z = +0.5 faces the eye.
+    np.testing.assert_array_equal(np.asarray(outside.triangle_front_facing), np.all(z[m.triangles] > 0, axis=1))
+
+
+def test_shapes_geometry_and_argument_checks():
+    s = icosphere(2, radius=2.5)
+    np.testing.assert_allclose(np.linalg.norm(s.vertices, axis=1), 2.5, rtol=1e-15)
+    R, r = 2.0, 0.5
+    t = torus(R, r, 20, 10)
+    v = np.asarray(t.vertices)
+    # Every vertex lies on the analytic torus around the y axis.
+    np.testing.assert_allclose(np.hypot(np.hypot(v[:, 0], v[:, 2]) - R, v[:, 1]), r, rtol=1e-14)
+    assert (t.n_vertices, t.n_triangles) == (200, 400)
+    c = cube(2.0, center=(1.0, 2.0, 3.0))
+    np.testing.assert_allclose(np.asarray(c.vertices).min(0), [0, 1, 2])
+    np.testing.assert_allclose(np.asarray(c.vertices).max(0), [2, 3, 4])
+    assert mesh_report(c).volume == pytest.approx(8.0, rel=1e-15)
+    with pytest.raises(ValueError, match="`r`"):
+        torus(1.0, 1.0)
+    with pytest.raises(ValueError, match="`n_minor`"):
+        torus(1.0, 0.5, 8, 2)
+    with pytest.raises(ValueError, match="`subdivisions`"):
+        icosphere(-1)
+    with pytest.raises(ValueError, match="`size`"):
+        cube(0.0)

@@ -51,7 +51,7 @@ def _parse_point(text: str) -> tuple[float, float, float]:
 
 
 def run(args) -> int:
-    from .._inside import inside
+    from .._inside import inside_mesh
     from .._mesh_io import read_mesh
     from .._mesh_report import mesh_report
 
@@ -63,7 +63,7 @@ def run(args) -> int:
     rep = mesh_report(mesh)
     out = {"file": str(args.file), **rep.to_dict()}
     if points is not None:
-        res = inside(mesh, points, report=rep) if points else None
+        res = inside_mesh(mesh, points, report=rep) if points else None
         if res is not None and res.defined:
             out["inside"] = [bool(b) for b in res.inside]
             out["winding"] = [float(w) for w in res.winding]

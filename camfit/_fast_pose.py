@@ -1,0 +1,529 @@
+"""Fast batched eye-pose fitting (6 DoF, known intrinsics) and a fused projection.
+
+``fit_pose_batch`` solves many perspective-n-point problems at once: B problems
+of N known world points each, their observed pixels, and known intrinsics
+(OpenCV's K, or a frustum and image size), with no initial guess. It returns
+each eye's pose in camfit's conventions (``T_eye_world``, R_world_eye as a
+quaternion (w, x, y, z), eye position) and OpenCV's (rvec, tvec).
+
+It is the specialised fast path of ``camfit.fit`` for this one model (mono eye,
+frustum fixed, no distortion, squared pixel error): the same optimum, reached
+another way.
+
+- Internally it works in OpenCV's camera frame (x right, y down, looking down
+  +z): p = R_cv·X + t_cv. The map to the eye is exact:
+  T_eye_world = [F·R_cv | F·t_cv] with F = diag(1, −1, −1), and
+  R_world_eye = R_cvᵀ·F, whose quaternion is conj(q_cv)·(0, 1, 0, 0)
+  (F is the half-turn about x).
+- Layout: the batch is the last array axis, (3, N, B), so every operation is
+  an elementwise operation over B problems that XLA vectorises, and the sums
+  over points are one variadic reduction per pass (one read of the data).
+- Start (closed form, no guess): the DLT with known K, scaled by the depth of
+  the points' centroid (which is positive for points in front), eliminated down
+  to a 3×3 system from 35 moments of the data; its 3×3 part is made a rotation
+  by Newton's polar iteration. For (near-)planar points the same elimination in
+  the plane's frame gives the homography start; where the points are flat
+  enough to matter, both starts are scored by their pixel error and the better
+  one is kept.
+- Refinement: Levenberg–Marquardt on the 6-vector (τ, δ) of the update
+  R ← Exp(δ)·R, d ← d + τ, where d is the centroid in the camera frame (the
+  rotation is about the centroid, which decouples it from the translation).
+  The Jacobian of the chain (rotate, translate, divide, intrinsics) is written
+  out analytically; the 6×6 normal equations are solved by an unrolled
+  Cholesky factorisation. One pass over the points per iteration gives the
+  candidate's cost, JᵀJ and Jᵀr together. Each problem has its own damping and
+  convergence flag; a converged problem is frozen, and the loop
+  (``lax.while_loop``) stops when every problem has converged.
+
+``project_fast`` is the fused projection through the whole chain (3.41) with
+the in-front / in-frustum flags, for throughput (``camfit.project`` returns
+every intermediate as well).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._checks import check_trailing, is_concrete
+from ._opencv import frustum_to_intrinsics
+from ._projection import canonical_view_matrix, check_image_size
+from ._quaternion import quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_multiply, quat_to_matrix
+from ._rigid import rigid_transform
+from ._rotvec import matrix_to_rotvec
+
+_FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
+
+
+class PoseFitResult(NamedTuple):
+    """What ``fit_pose_batch`` returns (B problems).
+
+    - ``T_eye_world`` (B, 4, 4): world → eye (camfit's eye: looks down −z, y up).
+    - ``quaternion`` (B, 4): R_world_eye as (w, x, y, z), w ≥ 0.
+    - ``position`` (B, 3): the eye's centre in the world.
+    - ``rvec``, ``tvec`` (B, 3): OpenCV's world → camera pose (solvePnP's output).
+    - ``rms_px`` (B,): root mean square pixel error over the 2N coordinates.
+    - ``converged`` (B,): the step fell below ``xtol``.
+    - ``iterations`` (B,): Levenberg–Marquardt iterations used by each problem.
+    """
+
+    T_eye_world: Float[Array, "B 4 4"]
+    quaternion: Float[Array, "B 4"]
+    position: Float[Array, "B 3"]
+    rvec: Float[Array, "B 3"]
+    tvec: Float[Array, "B 3"]
+    rms_px: Float[Array, " B"]
+    converged: Bool[Array, " B"]
+    iterations: Int[Array, " B"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Small dense algebra on (k, k, B) arrays: the batch stays the last axis, and each operation is a
+# handful of whole-array ops (few, well-fused XLA kernels, so compilation stays quick).
+
+
+def _sum0(x):
+    """Sum over a short leading axis as unrolled adds (they fuse; a reduction would be its own kernel)."""
+    out = x[0]
+    for i in range(1, x.shape[0]):
+        out = out + x[i]
+    return out
+
+
+def _mm(a, b):
+    """(i, k, B) @ (k, j, B) -> (i, j, B)."""
+    return _sum0(jnp.stack([a[:, k, None, :] * b[None, k] for k in range(a.shape[1])]))
+
+
+def _mv(a, v):
+    """(i, k, B) @ (k, B) -> (i, B)."""
+    return _sum0(jnp.stack([a[:, k] * v[k] for k in range(a.shape[1])]))
+
+
+def _t(a):
+    return jnp.swapaxes(a, 0, 1)
+
+
+def _safe_div(x, y):
+    """x / y with y = 0 read as 1 (the caller discards or never produces such entries)."""
+    return x / jnp.where(y == 0, jnp.ones_like(y), y)
+
+
+def _cof3(m):
+    """Cofactor matrix of (3, 3, B): adj(m) = cof(m)ᵀ, det(m) = Σ_j m[0, j]·cof[0, j]."""
+    def c(i, j):
+        i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+        return m[i1, j1] * m[i2, j2] - m[i1, j2] * m[i2, j1]
+    return jnp.stack([jnp.stack([c(i, j) for j in range(3)]) for i in range(3)])
+
+
+def _det3(m):
+    return _sum0(m[0] * _cof3(m)[0])
+
+
+def _inv(m):
+    """Inverse of (2, 2, B) or (3, 3, B) by cofactors."""
+    if m.shape[0] == 2:
+        det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+        adj = jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])])
+        return _safe_div(adj, det)
+    c = _cof3(m)
+    return _safe_div(_t(c), _sum0(m[0] * c[0]))
+
+
+def _cross(u, v):
+    """Cross product of (3, B) vectors."""
+    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
+def _unit(v):
+    n2 = _sum0(v * v)
+    return v * jax.lax.rsqrt(jnp.where(n2 > 0, n2, jnp.ones_like(n2)))
+
+
+_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def _sum_points(terms):
+    """Σ over the point axis (axis 0) of each (N, B) term, in one variadic reduction (one read of the data)."""
+    dtype = terms[0].dtype
+    init = [jnp.zeros((), dtype)] * len(terms)
+    return jnp.stack(jax.lax.reduce(terms, init, lambda x, y: [a + b for a, b in zip(x, y)], (0,)), 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The closed-form start
+
+
+def _linear_solve(C, Ma, Mb, Qm, va, vb, qv, ma, mb, n):
+    """The DLT with t_z = 1 (known K), its translation rows eliminated: returns A (3, k, B) and g (2, B).
+
+    Unknowns: p ∝ A·Y + (g₁, g₂, 1) for centred points Y (k coordinates), with
+    the algebraic residuals a·(A₃·Y + 1) − (A₁·Y + g₁) and likewise for b. The
+    normal equations give A₁ = C⁻¹(M_a A₃ + v_a), g₁ = (v_a·A₃ + m_a)/N, and a
+    k×k system for A₃ (the Schur complement).
+    """
+    Ci = _inv(C)
+    CiMa, CiMb = _mm(Ci, Ma), _mm(Ci, Mb)
+    S = Qm - _mm(Ma, CiMa) - _mm(Mb, CiMb) - (va[:, None] * va[None] + vb[:, None] * vb[None]) / n
+    rhs = _mv(Ma, _mv(Ci, va)) + _mv(Mb, _mv(Ci, vb)) + (ma * va + mb * vb) / n - qv
+    A3 = _mv(_inv(S), rhs)
+    A1 = _mv(Ci, _mv(Ma, A3) + va)
+    A2 = _mv(Ci, _mv(Mb, A3) + vb)
+    g = jnp.stack([(_sum0(va * A3) + ma) / n, (_sum0(vb * A3) + mb) / n])
+    return jnp.stack([A1, A2, A3]), g
+
+
+def _polar_rotation(A, iterations: int = 8):
+    """The rotation nearest to s·A (s = sign det A) by Newton's scaled polar iteration, and the scale tr(RᵀA)/3."""
+    sgn = jnp.where(_det3(A) < 0, -1.0, 1.0).astype(A.dtype)
+
+    def step(_, X):
+        c = _cof3(X)                   # X⁻ᵀ = cof(X) / det(X)
+        det = _sum0(X[0] * c[0])
+        det = jnp.where(det == 0, jnp.ones_like(det), det)
+        gam = jnp.abs(det) ** (-1.0 / 3.0)
+        return 0.5 * (gam * X + c / (gam * det))
+
+    X = jax.lax.fori_loop(0, iterations, step, A * sgn)
+    s = _sum0(_sum0(X * A)) * sgn / 3.0
+    return X, s
+
+
+def _start_from_rows(A, g):
+    """(q_cv (B, 4), d (3, B)) of the camera from the linear rows A ≈ R/d_z and g ≈ (d_x, d_y)/d_z."""
+    X, s = _polar_rotation(A)
+    q = quat_from_matrix(jnp.moveaxis(X, -1, 0))
+    dz = _safe_div(jnp.ones_like(s), s)
+    return q, jnp.stack([g[0] * dz, g[1] * dz, dz])
+
+
+def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
+    """Closed-form pose of each problem: the 3D DLT, and the homography where the points are (near) planar."""
+    n = jnp.asarray(Y[0].shape[0], Y[0].dtype)
+    y0, y1, y2 = Y
+    yy = [y0 * y0, y0 * y1, y0 * y2, y1 * y1, y1 * y2, y2 * y2]
+    w2 = a * a + b * b
+    terms = (yy + [a * t for t in yy] + [b * t for t in yy] + [w2 * t for t in yy]
+             + [a * y for y in Y] + [b * y for y in Y] + [w2 * y for y in Y] + [a, b])
+    mom = _sum_points(terms)
+    C, Ma, Mb, Qm = (mom[6 * i:6 * i + 6][_SYM3] for i in range(4))
+    va, vb, qv = mom[24:27], mom[27:30], mom[30:33]
+    ma, mb = mom[33], mom[34]
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    Cr = C + (1e-12 * tr) * jnp.eye(3, dtype=C.dtype)[:, :, None]
+    A3d, g3d = _linear_solve(Cr, Ma, Mb, Qm, va, vb, qv, ma, mb, n)
+
+    # The plane's normal: the dominant column of adj(C) (∝ n nᵀ for planar points), refined twice by
+    # inverse iteration; ratio = λ_min / tr(C) says how flat the points are.
+    adj = _t(_cof3(Cr))
+    best = jnp.argmax(_sum0(adj * adj), 0)
+    nvec = jnp.take_along_axis(adj, best[None, None, :], axis=1)[:, 0]
+    for _ in range(2):
+        nvec = _mv(adj, _unit(nvec))
+    nrm = _unit(nvec)
+    ratio = _safe_div(_sum0(nrm * _mv(C, nrm)), tr)
+    # The homography start in the plane's frame (e1, e2, n).
+    ref = jnp.abs(nrm[0]) < 0.9
+    axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
+    e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
+    e2 = _cross(nrm, e1)
+    E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
+    C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
+    va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
+    Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
+    c1, c2 = Hm[:, 0], Hm[:, 1]
+    scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
+    cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
+    Ap = _mm(cols, _t(jnp.stack([e1, e2, nrm], 1)))
+
+    # Both starts at once (a batch of 2B), scored by their pixel error where the points are flat.
+    B = a.shape[1]
+    q2, d2 = _start_from_rows(jnp.concatenate([A3d, Ap], -1), jnp.concatenate([g3d, gp], -1))
+    R2 = _bl(quat_to_matrix(q2))
+    cost3 = _cost(R2[..., :B], d2[:, :B], Y, a, b, fx, fy)
+    costp = _cost(R2[..., B:], d2[:, B:], Y, a, b, fx, fy)
+    use_p = ((ratio < planar_ratio) & (costp < cost3)) | ~jnp.isfinite(cost3)
+    return jnp.where(use_p[:, None], q2[B:], q2[:B]), jnp.where(use_p, d2[:, B:], d2[:, :B])
+
+
+# ---------------------------------------------------------------------------------------------
+# The chain, its cost and its analytic Jacobian
+
+
+def _camera_points(R, d, Y):
+    """w = R·Y (rotated centred points) and p = w + d: R (3, 3, B), d (3, B), Y (3, N, B)."""
+    w = jnp.stack([R[i, 0] * Y[0] + R[i, 1] * Y[1] + R[i, 2] * Y[2] for i in range(3)])
+    return w, w + d[:, None, :]
+
+
+def _cost(R, d, Y, a, b, fx, fy):
+    """Σ squared pixel error of each problem, (B,)."""
+    _, p = _camera_points(R, d, Y)
+    iz = 1.0 / p[2]
+    ru = fx * (p[0] * iz - a)
+    rv = fy * (p[1] * iz - b)
+    c = jnp.sum(ru * ru + rv * rv, 0)
+    return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+
+def _jacobian_layout():
+    """Which entries of the two Jacobian rows are structurally zero, and where JᵀJ's entries land."""
+    ju = (True, False, True, True, True, True)
+    jv = (False, True, True, True, True, True)
+    pairs = [(k, l) for k in range(6) for l in range(k, 6) if (ju[k] and ju[l]) or (jv[k] and jv[l])]
+    return ju, jv, pairs
+
+
+_JU, _JV, _PAIRS = _jacobian_layout()
+# JᵀJ (6, 6) gathered from the summed pairs; structurally zero entries read the appended zero.
+_H_INDEX = np.full((6, 6), len(_PAIRS))
+for _i, (_k, _l) in enumerate(_PAIRS):
+    _H_INDEX[_k, _l] = _H_INDEX[_l, _k] = _i
+
+
+def _normal_equations(R, d, Y, a, b, fx, fy):
+    """One pass over the points: cost (B,), JᵀJ (6, 6, B) and Jᵀr (6, B).
+
+    Residuals r = (fx·(x/z − a), fy·(y/z − b)) in pixels; parameters (τ, δ) with
+    p = Exp(δ)·w + d + τ, so ∂p/∂τ = I and ∂p/∂δ = −[w]× (w = R·Y):
+    ∂r_u = fx/z·(1, 0, −x', −x'w_y, w_z + x'w_x, −w_y),
+    ∂r_v = fy/z·(0, 1, −y', −w_z − y'w_y, y'w_x, w_x), with x' = x/z, y' = y/z.
+    """
+    w, p = _camera_points(R, d, Y)
+    iz = 1.0 / p[2]
+    xp, yp = p[0] * iz, p[1] * iz
+    ru, rv = fx * (xp - a), fy * (yp - b)
+    fi, gi = fx * iz, fy * iz
+    wx, wy, wz = w[0], w[1], w[2]
+    ju = [fi, None, -xp * fi, -xp * wy * fi, (wz + xp * wx) * fi, -wy * fi]
+    jv = [None, gi, -yp * gi, -(wz + yp * wy) * gi, yp * wx * gi, wx * gi]
+
+    def prod(u1, u2, v1, v2):
+        t = None if u1 is None or u2 is None else u1 * u2
+        if v1 is not None and v2 is not None:
+            t = v1 * v2 if t is None else t + v1 * v2
+        return t
+
+    terms = [prod(ju[k], ju[l], jv[k], jv[l]) for k, l in _PAIRS]
+    terms += [prod(ju[k], ru, jv[k], rv) for k in range(6)]
+    terms.append(ru * ru + rv * rv)
+    sums = _sum_points(terms)
+    n_h = len(_PAIRS)
+    H = jnp.concatenate([sums[:n_h], jnp.zeros_like(sums[:1])])[_H_INDEX]
+    cost = sums[-1]
+    return jnp.where(jnp.isfinite(cost), cost, jnp.inf), H, sums[n_h:n_h + 6]
+
+
+def _solve_damped(H, g, lam):
+    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr, per problem, by Gauss–Jordan elimination without pivoting (the damped
+    normal matrix is symmetric positive definite, so the pivots are positive); unrolled, 6×6."""
+    tiny = jnp.finfo(g.dtype).tiny
+    A = H * (1.0 + lam * jnp.eye(6, dtype=H.dtype)[:, :, None])
+    M = jnp.concatenate([A, -g[:, None, :]], 1)       # (6, 7, B)
+    rows = jnp.arange(6)[:, None, None]
+
+    def step(k, M):
+        rowk = jax.lax.dynamic_index_in_dim(M, k, 0, keepdims=False)     # (7, B)
+        colk = jax.lax.dynamic_index_in_dim(M, k, 1, keepdims=False)     # (6, B)
+        piv = jax.lax.dynamic_index_in_dim(rowk, k, 0, keepdims=False)
+        row = rowk / jnp.where(piv > tiny, piv, tiny)
+        return jnp.where(rows == k, row[None], M - colk[:, None, :] * row[None])
+
+    return jax.lax.fori_loop(0, 6, step, M)[:, 6]
+
+
+# ---------------------------------------------------------------------------------------------
+# The solver
+
+
+def _bl(R):
+    """(B, 3, 3) -> (3, 3, B)."""
+    return jnp.moveaxis(R, 0, -1)
+
+
+def _fit_core(points, pixels, fx, fy, cx, cy, *, max_iterations: int, xtol: float, planar_ratio: float):
+    """Arrays in, arrays out: points (B, N, 3), pixels (B, N, 2), intrinsics (B,). Jitted by ``fit_pose_batch``."""
+    dtype = points.dtype
+    X = jnp.transpose(points, (2, 1, 0))             # (3, N, B)
+    c = jnp.mean(X, 1)                                # (3, B)
+    Y = X - c[:, None, :]
+    a = (jnp.swapaxes(pixels[..., 0], 0, 1) - cx) / fx
+    b = (jnp.swapaxes(pixels[..., 1], 0, 1) - cy) / fy
+    q, d = _linear_start(Y, a, b, fx, fy, planar_ratio)
+    B = q.shape[0]
+    # The first pass of the loop evaluates the start itself: with g = 0 its step is zero and its cost
+    # (against +inf) is accepted; this saves compiling a separate first pass.
+    cost = jnp.full((B,), jnp.inf, dtype)
+    H = jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B))
+    g = jnp.zeros((6, B), dtype)
+    lam = jnp.full((B,), 1e-3, dtype)
+    done = jnp.zeros((B,), bool)
+    converged = jnp.zeros((B,), bool)
+    steps = jnp.full((B,), -1, jnp.int32)
+    eps = jnp.finfo(dtype).eps
+
+    def cond(state):
+        it, done = state[0], state[7]
+        return (it <= max_iterations) & ~jnp.all(done)
+
+    def body(state):
+        it, q, d, cost, H, g, lam, done, converged, steps = state
+        x = _solve_damped(H, g, lam)
+        tau, delta = x[:3], x[3:]
+        q_new = quat_multiply(quat_exp(_t(delta)), q)
+        d_new = d + tau
+        cost_new, H_new, g_new = _normal_equations(_bl(quat_to_matrix(q_new)), d_new, Y, a, b, fx, fy)
+        rel = jnp.sqrt(jnp.maximum(_sum0(delta * delta), _safe_div(_sum0(tau * tau), _sum0(d * d))))
+        active = ~done
+        accept = active & (cost_new <= cost)
+        # Converged: a tiny step that does not raise the cost beyond rounding (not the first pass).
+        conv = active & (it > 0) & (rel < xtol) & (cost_new <= cost * (1 + 1e3 * eps))
+        stuck = active & ((lam > 1e12) | ~jnp.isfinite(cost_new))
+        q = jnp.where(accept[:, None], q_new, q)
+        d = jnp.where(accept, d_new, d)
+        cost = jnp.where(accept, cost_new, cost)
+        H = jnp.where(accept, H_new, H)
+        g = jnp.where(accept, g_new, g)
+        lam = jnp.where(active & (it > 0), jnp.where(accept, jnp.maximum(lam * 0.1, 1e-9), lam * 10.0), lam)
+        steps = steps + active.astype(jnp.int32)
+        return it + 1, q, d, cost, H, g, lam, done | conv | stuck, converged | conv, steps
+
+    state = (jnp.asarray(0), q, d, cost, H, g, lam, done, converged, steps)
+    _, q, d, cost, _, _, _, _, converged, steps = jax.lax.while_loop(cond, body, state)
+
+    # Back to OpenCV's (R_cv, t_cv = d − R_cv·c) and camfit's eye.
+    R_cv = quat_to_matrix(q)
+    t_cv = _t(d) - jnp.einsum("bij,bj->bi", R_cv, _t(c))
+    F = jnp.asarray(np.diag([1.0, -1.0, -1.0]), dtype)
+    T_eye_world = rigid_transform(F @ R_cv, jnp.einsum("ij,bj->bi", F, t_cv))
+    q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(_FLIP_QUAT, dtype)))
+    position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
+    rms = jnp.sqrt(cost / (2 * points.shape[1]))
+    return PoseFitResult(T_eye_world, q_we, position, matrix_to_rotvec(R_cv), t_cv, rms, converged, steps)
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted(max_iterations: int, xtol: float, planar_ratio: float):
+    return jax.jit(functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol,
+                                     planar_ratio=planar_ratio))
+
+
+def default_xtol(dtype) -> float:
+    """The relative step (radians, and translation over centroid depth) below which a fit has converged."""
+    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+
+
+def _intrinsics(K, frustum, image_size, B, dtype):
+    if (K is None) == (frustum is None):
+        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
+    if frustum is not None:
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with `frustum`.")
+        K = frustum_to_intrinsics(frustum, image_size)
+    K = check_trailing("K", K, (3, 3)).astype(dtype)
+    if K.ndim > 3:
+        raise ValueError(f"argument `K` must have shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}.")
+    if is_concrete(K):
+        k = np.asarray(K, dtype=np.float64)
+        if np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :2] != 0):
+            raise ValueError("argument `K` must be an upper-triangular camera matrix with zero skew "
+                             "(a frustum cannot represent skew).")
+        if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0):
+            raise ValueError("argument `K` must have positive focal lengths fx, fy.")
+    K = jnp.broadcast_to(K, (B, 3, 3))
+    return K[:, 0, 0] / K[:, 2, 2], K[:, 1, 1] / K[:, 2, 2], K[:, 0, 2] / K[:, 2, 2], K[:, 1, 2] / K[:, 2, 2]
+
+
+def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
+                   frustum=None, image_size=None, pixel_convention: str = "opencv",
+                   max_iterations: int = 20, xtol: float | None = None,
+                   planar_ratio: float = 1e-2) -> PoseFitResult:
+    """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
+
+    ``points_world`` (B, N, 3) or (N, 3) (the same target for every problem);
+    ``pixels`` (B, N, 2), OpenCV's (origin at the centre of the top-left pixel,
+    v down) or the seed's (3.49) with ``pixel_convention="seed"``. The
+    intrinsics are ``K`` ((3, 3) or (B, 3, 3), zero skew) or ``frustum`` ((6,)
+    or (B, 6)) with ``image_size`` (W, H). N ≥ 6 points for non-planar targets,
+    N ≥ 4 for planar ones; every point must be in front of the eye. Works in
+    float32 and float64 (the dtype of ``pixels``). Compiled once per
+    (B, N, dtype, max_iterations, xtol).
+    """
+    pix = check_trailing("pixels", pixels, (2,))
+    if pix.ndim == 2:
+        pix = pix[None]
+    if pix.ndim != 3:
+        raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
+    B, N = pix.shape[0], pix.shape[1]
+    pts = check_trailing("points_world", points_world, (3,)).astype(pix.dtype)
+    if pts.shape not in ((N, 3), (B, N, 3)):
+        raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
+                         f"got {tuple(pts.shape)}.")
+    if N < 4:
+        raise ValueError(f"argument `pixels` holds {N} points per problem; a pose needs at least 4.")
+    if pixel_convention not in ("opencv", "seed"):
+        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
+    if int(max_iterations) < 1:
+        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    pts = jnp.broadcast_to(pts, (B, N, 3))
+    if pixel_convention == "seed":
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
+        H_img = check_image_size(image_size)[1]
+        pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+    fx, fy, cx, cy = _intrinsics(K, frustum, image_size, B, pix.dtype)
+    tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
+    return _jitted(int(max_iterations), tol, float(planar_ratio))(pts, pix, fx, fy, cx, cy)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fused projection
+
+
+class FastProjection(NamedTuple):
+    """What ``project_fast`` returns: OpenCV pixels (NaN behind the eye) and the two flags of ``camfit.project``."""
+
+    pixels: Float[Array, "*batch 2"]
+    in_front: Bool[Array, "*batch"]
+    in_frustum: Bool[Array, "*batch"]
+
+
+def project_fast(points_world: Float[Array, "*batch 3"], T_eye_world: Float[Array, "4 4"], frustum,
+                 image_size) -> FastProjection:
+    """The whole chain T_vp·T_can·T_eye (3.41) as one 4×4 matrix applied to each point, with the flags.
+
+    Agrees with ``camfit.project(...).pixels``, ``.in_front`` and ``.in_frustum``
+    (one eye, one frustum). ``in_frustum`` is tested before the divide:
+    |v_i| ≤ |w| for the three canonical coordinates, with w = z_eye < 0.
+    """
+    W, H = check_image_size(image_size)
+    pts = check_trailing("points_world", points_world, (3,))
+    E = check_trailing("T_eye_world", T_eye_world, (4, 4)).astype(pts.dtype)
+    C = canonical_view_matrix(frustum).astype(pts.dtype)
+    M = C @ E                                   # rows 0-2: canonical v, row 3: w = z_eye
+    # Pixel rows: x_pix·w = (W/2)·v₀ + ((W−1)/2)·w; OpenCV's v = (H−1) − y_pix.
+    Pu = (W / 2) * M[0] + ((W - 1) / 2) * M[3]
+    Pv = -(H / 2) * M[1] + ((H - 1) / 2) * M[3]
+    x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+
+    def row(r):
+        return r[0] * x + r[1] * y + r[2] * z + r[3]
+
+    w = row(M[3])
+    in_front = w < 0
+    aw = -w
+    inside = (jnp.abs(row(M[0])) <= aw) & (jnp.abs(row(M[1])) <= aw) & (jnp.abs(row(M[2])) <= aw)
+    w_safe = jnp.where(in_front, w, -jnp.ones_like(w))
+    nan = jnp.asarray(jnp.nan, pts.dtype)
+    u = jnp.where(in_front, row(Pu) / w_safe, nan)
+    v = jnp.where(in_front, row(Pv) / w_safe, nan)
+    return FastProjection(jnp.stack([u, v], -1), in_front, in_front & inside)
+
+
+__all__ = ["PoseFitResult", "FastProjection", "fit_pose_batch", "project_fast", "default_xtol"]
