@@ -120,14 +120,14 @@ def _jacobian_xy(xy, d8):
     return j00, j01, j11
 
 
-def distort_normalized(xy: Float[Array, "*batch 2"], dist: Float[Array, "*batch K"]) -> Float[Array, "*batch 2"]:
+def distort_normalized(xy: Float[Array, "*batch 2"], dist: Float[Array, "*batch ncoef"]) -> Float[Array, "*batch 2"]:
     """Apply OpenCV's distortion to normalised camera coordinates (x, y) = (X/Z, Y/Z).
 
     ``dist`` holds 4, 5 or 8 coefficients in OpenCV's order (k1, k2, p1, p2, k3,
     k4, k5, k6), the rest taken as zero; it broadcasts against ``xy``. The formula
     is the module's (that of cv2.projectPoints). It is a polynomial/rational map:
-    values and gradients are finite everywhere, r = 0 included, except on a pole
-    of the rational denominator.
+    values and gradients are finite everywhere, r = 0 included (on an exact pole
+    of the rational denominator the value is meaningless but finite).
     """
     xy = check_trailing("xy", xy, (2,))
     xy, d8 = _broadcast(xy, dist_to_8(dist))
@@ -192,7 +192,7 @@ def _newton_solve(xd, d8, iterations):
         # Backtracking: the longest of the steps 1, 1/2, ..., 1/32 that lowers the
         # residual and stays on the unfolded sheet (all candidates in one batch).
         t = jnp.asarray(_BACKTRACK, x.dtype).reshape((-1,) + (1,) * x.ndim)
-        cand = x - t * dx
+        cand = x[None] - t * dx[None]
         rc = _distort(cand, d8[None]) - xd[None]
         good = (jnp.sum(rc * rc, -1) < f2[None]) & _on_sheet(cand, d8[None])[0]
         first = jnp.argmax(good, 0)  # the first (longest) good step
@@ -229,7 +229,7 @@ def _initial_guess(xd, d8):
     g = jnp.stack([gx, gy], -1)
     good = good & jnp.all(jnp.isfinite(g), -1) & _on_sheet(g, d8)[0]
     scale = (2.0 ** -jnp.arange(13)).astype(xd.dtype).reshape((-1,) + (1,) * xd.ndim)
-    cand = xd * scale
+    cand = xd[None] * scale
     on = _on_sheet(cand, d8[None])[0]
     first = jnp.where(jnp.any(on, 0), jnp.argmax(on, 0), 12)  # the least-shrunk x_d on the sheet
     start = jnp.take_along_axis(cand, first[None, ..., None], 0)[0]
@@ -263,11 +263,11 @@ def _fixed_point_solve(xd, d8, iterations):
 
 @partial(jax.custom_jvp, nondiff_argnums=(2, 3))
 def _undistort_core(xd, d8, iterations, method):
-    # The solvers are jitted on flat arrays padded to a power of two (at least 64
-    # points), so eager calls with different batch shapes share few compilations.
+    # The solvers are jitted on flat arrays; eager calls pad them to a power of two
+    # (at least 64 points), so different batch shapes share few compilations.
     batch = xd.shape[:-1]
     n = int(np.prod(batch, dtype=np.int64))
-    size = max(64, 1 << max(n - 1, 0).bit_length())
+    size = max(64, 1 << max(n - 1, 0).bit_length()) if is_concrete(xd) and is_concrete(d8) else n
     flat_x = jnp.zeros((size, 2), xd.dtype).at[:n].set(xd.reshape(n, 2))
     flat_d = jnp.zeros((size, 8), d8.dtype).at[:n].set(d8.reshape(n, 8))
     solve = _newton_solve if method == "newton" else _fixed_point_solve
@@ -291,6 +291,16 @@ def _undistort_core_jvp(iterations, method, primals, tangents):
     return x, dx
 
 
+def _check_solver(method: str, iterations) -> int:
+    if method not in ("newton", "fixed_point"):
+        raise ValueError(f"argument `method` must be 'newton' or 'fixed_point', got {method!r}.")
+    if iterations is None:
+        return NEWTON_ITERATIONS if method == "newton" else OPENCV_ITERATIONS
+    if not isinstance(iterations, (int, np.integer)) or isinstance(iterations, bool) or iterations < 0:
+        raise ValueError(f"argument `iterations` must be a non-negative integer, got {iterations!r}.")
+    return int(iterations)
+
+
 def _default_tol(dtype, xd):
     eps = jnp.finfo(dtype).eps
     return 100 * eps * jnp.maximum(1.0, jnp.linalg.norm(xd, axis=-1))
@@ -298,7 +308,7 @@ def _default_tol(dtype, xd):
 
 def undistort_normalized(
     xy_distorted: Float[Array, "*batch 2"],
-    dist: Float[Array, "*batch K"],
+    dist: Float[Array, "*batch ncoef"],
     *,
     iterations: int | None = None,
     method: str = "newton",
@@ -355,13 +365,7 @@ def undistort_normalized(
     """
     xd = check_trailing("xy_distorted", xy_distorted, (2,))
     xd, d8 = _broadcast(xd, dist_to_8(dist))
-    if method not in ("newton", "fixed_point"):
-        raise ValueError(f"argument `method` must be 'newton' or 'fixed_point', got {method!r}.")
-    if iterations is None:
-        iterations = NEWTON_ITERATIONS if method == "newton" else OPENCV_ITERATIONS
-    if not isinstance(iterations, (int, np.integer)) or isinstance(iterations, bool) or iterations < 0:
-        raise ValueError(f"argument `iterations` must be a non-negative integer, got {iterations!r}.")
-    x = _undistort_core(xd, d8, int(iterations), method)
+    x = _undistort_core(xd, d8, _check_solver(method, iterations), method)
     return _undistortion(x, xd, d8, tol)
 
 
@@ -423,7 +427,7 @@ def _remove_K(p, K):
 def project_opencv(
     points: Float[Array, "*batch 3"],
     K: Float[Array, "*batch 3 3"],
-    dist: Float[Array, "*batch K"] | None = None,
+    dist: Float[Array, "*batch ncoef"] | None = None,
     rvec: Float[Array, "*batch 3"] | None = None,
     tvec: Float[Array, "*batch 3"] | None = None,
 ) -> Float[Array, "*batch 2"]:
@@ -443,7 +447,9 @@ def project_opencv(
     if rvec is not None:
         R = rotvec_to_matrix(check_trailing("rvec", rvec, (3,)))
         t = check_trailing("tvec", tvec, (3,))
-        X = jnp.einsum("...ij,...j->...i", R, X) + t
+        batch = jnp.broadcast_shapes(X.shape[:-1], R.shape[:-2], t.shape[:-1])
+        R = jnp.broadcast_to(R, batch + (3, 3))
+        X = jnp.einsum("...ij,...j->...i", R, jnp.broadcast_to(X, batch + (3,))) + jnp.broadcast_to(t, batch + (3,))
     d8 = _dist8_or_zeros(dist, X.dtype)
     z = X[..., 2]
     zero = z == 0
@@ -456,7 +462,7 @@ def project_opencv(
 def undistort_pixels(
     pixels: Float[Array, "*batch 2"],
     K: Float[Array, "*batch 3 3"],
-    dist: Float[Array, "*batch K"] | None = None,
+    dist: Float[Array, "*batch ncoef"] | None = None,
     *,
     R: Float[Array, "*batch 3 3"] | None = None,
     P: Float[Array, "*batch 3 N"] | None = None,
@@ -485,13 +491,7 @@ def undistort_pixels(
     if tol is None:
         f = jnp.maximum(jnp.abs(K[..., 0, 0]), jnp.abs(K[..., 1, 1]))
         tol = _default_tol(xd.dtype, xd) * f
-    if method not in ("newton", "fixed_point"):
-        raise ValueError(f"argument `method` must be 'newton' or 'fixed_point', got {method!r}.")
-    if iterations is None:
-        iterations = NEWTON_ITERATIONS if method == "newton" else OPENCV_ITERATIONS
-    if not isinstance(iterations, (int, np.integer)) or isinstance(iterations, bool) or iterations < 0:
-        raise ValueError(f"argument `iterations` must be a non-negative integer, got {iterations!r}.")
-    x = _undistort_core(xd, d8, int(iterations), method)
+    x = _undistort_core(xd, d8, _check_solver(method, iterations), method)
     # Residual in pixels of K: K's linear part applied to the normalised error.
     Kb = jnp.broadcast_to(K, xd.shape[:-1] + (3, 3))
 
@@ -586,7 +586,7 @@ def _concrete_dist(dist) -> np.ndarray:
     return d
 
 
-def radial_monotonic_limit(dist: Float[Array, "*batch K"], r_max=np.inf, *, min_slope: float = 0.0) -> RadialMonotonicity:
+def radial_monotonic_limit(dist: Float[Array, "*batch ncoef"], r_max=np.inf, *, min_slope: float = 0.0) -> RadialMonotonicity:
     """Where the radial model g(r) = r·radial(r) stops being monotonic, and whether it is up to ``r_max``.
 
     The limit is the smallest positive root of g′(r) − ``min_slope`` (a
@@ -630,7 +630,7 @@ def max_normalized_radius(K: Float[Array, "*batch 3 3"], image_size) -> Float[Ar
     return jnp.max(jnp.sqrt(jnp.sum(xy * xy, -1)), -1)
 
 
-def radial_monotonic_over_image(dist: Float[Array, "*batch K"], K: Float[Array, "*batch 3 3"],
+def radial_monotonic_over_image(dist: Float[Array, "*batch ncoef"], K: Float[Array, "*batch 3 3"],
                                 image_size, *, min_slope: float = 0.0) -> RadialMonotonicity:
     """Is the radial model unfolded over the whole image? ``monotonic`` = rd_limit > corner radius.
 

@@ -53,9 +53,9 @@ from jaxtyping import Array, Bool, Float, Int
 from ._checks import check_trailing, is_concrete
 from ._opencv import frustum_to_intrinsics
 from ._projection import canonical_view_matrix, check_image_size
-from ._quaternion import quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_multiply, quat_to_matrix
+from ._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
+                          quat_to_matrix)
 from ._rigid import rigid_transform
-from ._rotvec import matrix_to_rotvec
 
 _FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
 
@@ -67,9 +67,10 @@ class PoseFitResult(NamedTuple):
     - ``quaternion`` (B, 4): R_world_eye as (w, x, y, z), w ≥ 0.
     - ``position`` (B, 3): the eye's centre in the world.
     - ``rvec``, ``tvec`` (B, 3): OpenCV's world → camera pose (solvePnP's output).
-    - ``rms_px`` (B,): root mean square pixel error over the 2N coordinates.
+    - ``rms_px`` (B,): sqrt(Σ‖r_i‖²/N), the root mean square pixel error per point (as ``fit_batch``).
     - ``converged`` (B,): the step fell below ``xtol``.
-    - ``iterations`` (B,): Levenberg–Marquardt iterations used by each problem.
+    - ``iterations`` (B,): passes over the points (Jacobian evaluations; the first evaluates the start),
+      one Levenberg–Marquardt step each.
     """
 
     T_eye_world: Float[Array, "B 4 4"]
@@ -245,10 +246,15 @@ def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
     # Both starts at once (a batch of 2B), scored by their pixel error where the points are flat.
     B = a.shape[1]
     q2, d2 = _start_from_rows(jnp.concatenate([A3d, Ap], -1), jnp.concatenate([g3d, gp], -1))
-    R2 = _bl(quat_to_matrix(q2))
-    cost3 = _cost(R2[..., :B], d2[:, :B], Y, a, b, fx, fy)
-    costp = _cost(R2[..., B:], d2[:, B:], Y, a, b, fx, fy)
-    use_p = ((ratio < planar_ratio) & (costp < cost3)) | ~jnp.isfinite(cost3)
+    flat = ratio < planar_ratio
+
+    def score():
+        R2 = _bl(quat_to_matrix(q2))
+        cost3 = _cost(R2[..., :B], d2[:, :B], Y, a, b, fx, fy)
+        costp = _cost(R2[..., B:], d2[:, B:], Y, a, b, fx, fy)
+        return flat & ((costp < cost3) | ~jnp.isfinite(cost3))
+
+    use_p = jax.lax.cond(jnp.any(flat), score, lambda: jnp.zeros_like(flat))
     return jnp.where(use_p[:, None], q2[B:], q2[:B]), jnp.where(use_p, d2[:, B:], d2[:, :B])
 
 
@@ -257,9 +263,10 @@ def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
 
 
 def _camera_points(R, d, Y):
-    """w = R·Y (rotated centred points) and p = w + d: R (3, 3, B), d (3, B), Y (3, N, B)."""
-    w = jnp.stack([R[i, 0] * Y[0] + R[i, 1] * Y[1] + R[i, 2] * Y[2] for i in range(3)])
-    return w, w + d[:, None, :]
+    """w = R·Y (rotated centred points) and p = w + d as lists of three (N, B) arrays (never stacked:
+    a stack would be materialised); R (3, 3, B), d (3, B), Y (3, N, B)."""
+    w = [R[i, 0] * Y[0] + R[i, 1] * Y[1] + R[i, 2] * Y[2] for i in range(3)]
+    return w, [w[i] + d[i] for i in range(3)]
 
 
 def _cost(R, d, Y, a, b, fx, fy):
@@ -347,55 +354,54 @@ def _bl(R):
     return jnp.moveaxis(R, 0, -1)
 
 
-def _fit_core(points, pixels, fx, fy, cx, cy, *, max_iterations: int, xtol: float, planar_ratio: float):
-    """Arrays in, arrays out: points (B, N, 3), pixels (B, N, 2), intrinsics (B,). Jitted by ``fit_pose_batch``."""
-    dtype = points.dtype
-    X = jnp.transpose(points, (2, 1, 0))             # (3, N, B)
-    c = jnp.mean(X, 1)                                # (3, B)
+def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_ratio: float):
+    """Arrays in, arrays out: points (B, N, 3), OpenCV pixels (B, N, 2), K (B, 3, 3). Compiled by ``fit_pose_batch``."""
+    dtype = pixels.dtype
+    B = pixels.shape[0]
+    K = jnp.broadcast_to(K.astype(dtype), (B, 3, 3))
+    fx, fy = K[:, 0, 0] / K[:, 2, 2], K[:, 1, 1] / K[:, 2, 2]
+    cx, cy = K[:, 0, 2] / K[:, 2, 2], K[:, 1, 2] / K[:, 2, 2]
+    X = jnp.transpose(points.astype(dtype), (2, 1, 0))  # (3, N, B)
+    c = jnp.mean(X, 1)                                # (3, B): the centroid
     Y = X - c[:, None, :]
-    a = (jnp.swapaxes(pixels[..., 0], 0, 1) - cx) / fx
+    a = (jnp.swapaxes(pixels[..., 0], 0, 1) - cx) / fx     # normalised image coordinates (N, B)
     b = (jnp.swapaxes(pixels[..., 1], 0, 1) - cy) / fy
     q, d = _linear_start(Y, a, b, fx, fy, planar_ratio)
-    B = q.shape[0]
-    # The first pass of the loop evaluates the start itself: with g = 0 its step is zero and its cost
-    # (against +inf) is accepted; this saves compiling a separate first pass.
-    cost = jnp.full((B,), jnp.inf, dtype)
-    H = jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B))
-    g = jnp.zeros((6, B), dtype)
-    lam = jnp.full((B,), 1e-3, dtype)
-    done = jnp.zeros((B,), bool)
-    converged = jnp.zeros((B,), bool)
-    steps = jnp.full((B,), -1, jnp.int32)
-    eps = jnp.finfo(dtype).eps
 
+    # Loop state: the accepted pose (q, d) with its cost, JᵀJ and Jᵀr, and the candidate (q_c, d_c) to
+    # evaluate next. The first pass evaluates the start itself against a cost of +inf. A problem is done
+    # when its step is below xtol (that tiny step is applied without another pass) or when it is stuck.
     def cond(state):
-        it, done = state[0], state[7]
-        return (it <= max_iterations) & ~jnp.all(done)
+        return (state[0] < max_iterations) & ~jnp.all(state[9])
 
     def body(state):
-        it, q, d, cost, H, g, lam, done, converged, steps = state
+        it, q, d, cost, H, g, q_c, d_c, lam, done, converged, passes = state
+        cost_c, H_c, g_c = _normal_equations(_bl(quat_to_matrix(q_c)), d_c, Y, a, b, fx, fy)
+        active = ~done
+        accept = active & (cost_c <= cost)
+        q = jnp.where(accept[:, None], q_c, q)
+        d = jnp.where(accept, d_c, d)
+        cost = jnp.where(accept, cost_c, cost)
+        H = jnp.where(accept, H_c, H)
+        g = jnp.where(accept, g_c, g)
+        lam = jnp.where(active & (it > 0), jnp.where(accept, jnp.maximum(lam * 0.1, 1e-9), lam * 10.0), lam)
         x = _solve_damped(H, g, lam)
         tau, delta = x[:3], x[3:]
-        q_new = quat_multiply(quat_exp(_t(delta)), q)
-        d_new = d + tau
-        cost_new, H_new, g_new = _normal_equations(_bl(quat_to_matrix(q_new)), d_new, Y, a, b, fx, fy)
+        q_n = quat_multiply(quat_exp(_t(delta)), q)
+        d_n = d + tau
         rel = jnp.sqrt(jnp.maximum(_sum0(delta * delta), _safe_div(_sum0(tau * tau), _sum0(d * d))))
-        active = ~done
-        accept = active & (cost_new <= cost)
-        # Converged: a tiny step that does not raise the cost beyond rounding (not the first pass).
-        conv = active & (it > 0) & (rel < xtol) & (cost_new <= cost * (1 + 1e3 * eps))
-        stuck = active & ((lam > 1e12) | ~jnp.isfinite(cost_new))
-        q = jnp.where(accept[:, None], q_new, q)
-        d = jnp.where(accept, d_new, d)
-        cost = jnp.where(accept, cost_new, cost)
-        H = jnp.where(accept, H_new, H)
-        g = jnp.where(accept, g_new, g)
-        lam = jnp.where(active & (it > 0), jnp.where(accept, jnp.maximum(lam * 0.1, 1e-9), lam * 10.0), lam)
-        steps = steps + active.astype(jnp.int32)
-        return it + 1, q, d, cost, H, g, lam, done | conv | stuck, converged | conv, steps
+        conv = active & (rel < xtol) & (lam <= 0.1) & jnp.isfinite(cost)
+        stuck = active & ~conv & ((lam > 1e12) | ~jnp.isfinite(cost))
+        q = jnp.where(conv[:, None], q_n, q)
+        d = jnp.where(conv, d_n, d)
+        passes = passes + active.astype(jnp.int32)
+        return it + 1, q, d, cost, H, g, q_n, d_n, lam, done | conv | stuck, converged | conv, passes
 
-    state = (jnp.asarray(0), q, d, cost, H, g, lam, done, converged, steps)
-    _, q, d, cost, _, _, _, _, converged, steps = jax.lax.while_loop(cond, body, state)
+    zeros_b = jnp.zeros((B,), bool)
+    state = (jnp.asarray(0), q, d, jnp.full((B,), jnp.inf, dtype),
+             jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B)), jnp.zeros((6, B), dtype),
+             q, d, jnp.full((B,), 1e-3, dtype), zeros_b, zeros_b, jnp.zeros((B,), jnp.int32))
+    _, q, d, cost, *_, converged, passes = jax.lax.while_loop(cond, body, state)
 
     # Back to OpenCV's (R_cv, t_cv = d − R_cv·c) and camfit's eye.
     R_cv = quat_to_matrix(q)
@@ -404,29 +410,41 @@ def _fit_core(points, pixels, fx, fy, cx, cy, *, max_iterations: int, xtol: floa
     T_eye_world = rigid_transform(F @ R_cv, jnp.einsum("ij,bj->bi", F, t_cv))
     q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(_FLIP_QUAT, dtype)))
     position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
-    rms = jnp.sqrt(cost / (2 * points.shape[1]))
-    return PoseFitResult(T_eye_world, q_we, position, matrix_to_rotvec(R_cv), t_cv, rms, converged, steps)
+    rms = jnp.sqrt(cost / pixels.shape[1])
+    return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)
 
 
-@functools.lru_cache(maxsize=32)
-def _jitted(max_iterations: int, xtol: float, planar_ratio: float):
-    return jax.jit(functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol,
-                                     planar_ratio=planar_ratio))
+# XLA CPU options for this computation only (per compilation, nothing global): the loop emitters, without
+# YNNPACK reductions, run these many-output reductions over the point axis about twice as fast.
+_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
+_COMPILED: dict = {}
+
+
+def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float):
+    platform = next(iter(pixels.devices())).platform
+    key = (points.shape, points.dtype, pixels.shape, pixels.dtype, K.shape, K.dtype, platform,
+           max_iterations, xtol, planar_ratio)
+    fn = _COMPILED.get(key)
+    if fn is None:
+        lowered = jax.jit(functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol,
+                                            planar_ratio=planar_ratio)).lower(points, pixels, K)
+        try:
+            fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
+        except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
+            fn = lowered.compile()
+        if len(_COMPILED) >= 64:
+            _COMPILED.clear()
+        _COMPILED[key] = fn
+    return fn
 
 
 def default_xtol(dtype) -> float:
     """The relative step (radians, and translation over centroid depth) below which a fit has converged."""
-    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+    return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
-def _intrinsics(K, frustum, image_size, B, dtype):
-    if (K is None) == (frustum is None):
-        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
-    if frustum is not None:
-        if image_size is None:
-            raise ValueError("argument `image_size` is required with `frustum`.")
-        K = frustum_to_intrinsics(frustum, image_size)
-    K = check_trailing("K", K, (3, 3)).astype(dtype)
+def _check_K(K):
+    K = check_trailing("K", K, (3, 3))
     if K.ndim > 3:
         raise ValueError(f"argument `K` must have shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}.")
     if is_concrete(K):
@@ -434,10 +452,9 @@ def _intrinsics(K, frustum, image_size, B, dtype):
         if np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :2] != 0):
             raise ValueError("argument `K` must be an upper-triangular camera matrix with zero skew "
                              "(a frustum cannot represent skew).")
-        if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0):
-            raise ValueError("argument `K` must have positive focal lengths fx, fy.")
-    K = jnp.broadcast_to(K, (B, 3, 3))
-    return K[:, 0, 0] / K[:, 2, 2], K[:, 1, 1] / K[:, 2, 2], K[:, 0, 2] / K[:, 2, 2], K[:, 1, 2] / K[:, 2, 2]
+        if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0) or np.any(k[..., 2, 2] <= 0):
+            raise ValueError("argument `K` must have positive fx, fy and K[2, 2].")
+    return K
 
 
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
@@ -446,14 +463,17 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
                    planar_ratio: float = 1e-2) -> PoseFitResult:
     """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
 
-    ``points_world`` (B, N, 3) or (N, 3) (the same target for every problem);
+    ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;
     ``pixels`` (B, N, 2), OpenCV's (origin at the centre of the top-left pixel,
-    v down) or the seed's (3.49) with ``pixel_convention="seed"``. The
+    v down), or the seed's (3.49) with ``pixel_convention="seed"``. The
     intrinsics are ``K`` ((3, 3) or (B, 3, 3), zero skew) or ``frustum`` ((6,)
     or (B, 6)) with ``image_size`` (W, H). N ≥ 6 points for non-planar targets,
-    N ≥ 4 for planar ones; every point must be in front of the eye. Works in
-    float32 and float64 (the dtype of ``pixels``). Compiled once per
-    (B, N, dtype, max_iterations, xtol).
+    N ≥ 4 for planar ones, all in front of the eye. ``max_iterations`` bounds the
+    passes over the points (each gives one Levenberg–Marquardt step);
+    ``xtol`` is the relative step of convergence (``default_xtol``);
+    ``planar_ratio``: where λ_min/tr of the points' scatter is below it, the
+    homography start is tried as well. Works in float32 and float64 (the dtype
+    of ``pixels``). Compiled once per (shapes, dtypes, options).
     """
     pix = check_trailing("pixels", pixels, (2,))
     if pix.ndim == 2:
@@ -461,7 +481,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     if pix.ndim != 3:
         raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
     B, N = pix.shape[0], pix.shape[1]
-    pts = check_trailing("points_world", points_world, (3,)).astype(pix.dtype)
+    pts = check_trailing("points_world", points_world, (3,))
     if pts.shape not in ((N, 3), (B, N, 3)):
         raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
                          f"got {tuple(pts.shape)}.")
@@ -471,15 +491,23 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
-    pts = jnp.broadcast_to(pts, (B, N, 3))
+    if (K is None) == (frustum is None):
+        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
+    if frustum is not None:
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with `frustum`.")
+        K = frustum_to_intrinsics(frustum, image_size)
+    K = _check_K(K)
     if pixel_convention == "seed":
         if image_size is None:
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
         H_img = check_image_size(image_size)[1]
         pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
-    fx, fy, cx, cy = _intrinsics(K, frustum, image_size, B, pix.dtype)
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
-    return _jitted(int(max_iterations), tol, float(planar_ratio))(pts, pix, fx, fy, cx, cy)
+    pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
+    K = K.astype(pix.dtype)
+    fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
+    return fn(pts, pix, K)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -100,8 +100,12 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     ssr = float(np.sum(r ** 2))
     dof = m - rank_free
     sigma2 = ssr / dof if dof > 0 else float("nan")
-    JtJ = J.T @ J
-    cov = sigma2 * np.linalg.pinv(JtJ, rcond=1e-12, hermitian=True) if p else np.zeros((0, 0))
+    # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
+    # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
+    cs = np.linalg.norm(J, axis=0) if p else np.zeros(0)
+    cs = np.where(cs > 0, cs, 1.0)
+    Js = J / cs
+    cov = sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p else np.zeros((0, 0))
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
     stddev = {}
     for j, i in enumerate(free):

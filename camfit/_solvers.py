@@ -35,9 +35,14 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     if solver.startswith("optimistix."):
         import optimistix as optx
 
+        import lineax as lx
+
         cls = {"levenberg_marquardt": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton,
                "dogleg": optx.Dogleg}[solver.split(".", 1)[1]]
-        s = cls(rtol=tol, atol=tol)
+        # Normal equations by Cholesky: XLA's CPU QR of the tall (m × p) Jacobian is ~50× slower
+        # (measured: 450 ms against ~5 ms for a 1491 × 87 system), and JᵀJ is well conditioned
+        # enough in float64 for these problems (the damping keeps it positive definite).
+        s = cls(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
         sol = optx.least_squares(fn, s, x0, args=args, max_steps=max_steps, throw=False)
         ok = sol.result == optx.RESULTS.successful
         maxed = sol.result == optx.RESULTS.max_steps_reached

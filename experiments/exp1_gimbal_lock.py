@@ -185,8 +185,11 @@ def jacobians_at_truth(frustum, trials):
     sy, st, Jy = np.asarray(sy), np.asarray(st), np.asarray(Jy)
     cond_y = sy[:, 0] / np.maximum(sy[:, -1], 1e-300)
     cond_t = st[:, 0] / np.maximum(st[:, -1], 1e-300)
-    sd_yaw = np.array([SIGMA * np.sqrt(np.linalg.pinv(J.T @ J, rcond=1e-15)[0, 0]) for J in Jy])
-    return np.minimum(cond_y, 1e17), cond_t, np.degrees(sd_yaw)
+    sd_yaw = []
+    for J in Jy:   # (JᵀJ)⁻¹ = V diag(1/s²) Vᵀ from the SVD of J itself (no squaring of the condition number)
+        _, s_, Vt = np.linalg.svd(J, full_matrices=False)
+        sd_yaw.append(SIGMA * np.sqrt(np.sum(Vt[:, 0] ** 2 / np.maximum(s_, 1e-300) ** 2)))
+    return np.minimum(cond_y, 1e17), cond_t, np.minimum(np.degrees(np.array(sd_yaw)), 180.0)
 
 
 def _wrap_deg(a):
@@ -301,8 +304,8 @@ def main(argv=None):
             f"ok: the solver reports convergence and the orientation is within {SUCCESS_DEG}° of the truth. "
             "cond J: the condition number of the residuals' Jacobian at the truth (yaw/pitch/roll: with respect to "
             "(α, β, γ); tangent: δ at 0). CRB σ yaw: σ·√((JᵀJ)⁻¹)₀₀ at the truth, the best any unbiased "
-            "estimator of the yaw angle can do (at exactly ±90° it is infinite: only α ∓ γ is determined, 3.27); "
-            "capped at 1e17 where J is singular.")
+            "estimator of the yaw angle can do (at exactly ±90° it is infinite: only α ∓ γ is determined, 3.27; "
+            "shown capped at 180°); cond J is capped at 1e17 where J is singular.")
     sections = [("Setup", text), ("Summary", _common.table(summary, fmt={k: ".4g" for k in summary[0]})),
                 ("Per pitch (medians over the trials)", _common.table(rows, list(rows[0]), fmt)),
                 ("Figure", "![gimbal lock](gimbal_lock.png)")]

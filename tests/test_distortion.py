@@ -385,8 +385,22 @@ def test_check_grads_through_undistortion():
     dist = jnp.asarray(random_dist(rng, 1, 8)[0])
     xd = jnp.asarray(rng.uniform(-0.5, 0.5, (5, 2)))
     check_grads(_undistort_norm, (xd, dist), order=2, modes=("fwd", "rev"))
-    pix = jnp.asarray(rng.uniform([0, 0], [640, 480], (5, 2)))
-    check_grads(_undistort_px, (pix, dist, jnp.array([700.0, 690.0, 320.0, 240.0])), order=1, modes=("fwd", "rev"))
+
+
+def test_undistort_pixels_jacobian_is_K_Jinv_Kinv():
+    # With P = K: out = K·undistort(K⁻¹·pix), so d out/d pix = A·J⁻¹·A⁻¹ with A = K[:2, :2]
+    # and J the distortion's Jacobian at the answer (from distort_normalized).
+    rng = np.random.default_rng(83)
+    dist = jnp.asarray(random_dist(rng, 1, 8)[0])
+    kp = jnp.array([700.0, 690.0, 320.0, 240.0])
+    pix = jnp.asarray(rng.uniform([0, 0], [640, 480], (3, 2)))
+    G = np.asarray(jax.jit(jax.jacfwd(_undistort_px))(pix, dist, kp))  # (3, 2, 3, 2)
+    A = np.asarray(_K(kp))[:2, :2]
+    x = np.asarray(undistort_pixels(pix, _K(kp), dist).points)
+    for i in range(3):
+        J = np.asarray(jax.jacfwd(distort_normalized)(x[i], dist))
+        assert np.max(np.abs(G[i, :, i, :] - A @ np.linalg.inv(J) @ np.linalg.inv(A))) <= 1e-12
+        assert np.all(G[i, :, (i + 1) % 3, :] == 0)
 
 
 def test_undistort_gradient_is_inverse_jacobian_and_finite_differences():
@@ -395,14 +409,13 @@ def test_undistort_gradient_is_inverse_jacobian_and_finite_differences():
     x = np.array([0.4, -0.3])
     xd = np.asarray(distort_normalized(x, dist))
     J_dist = np.asarray(jax.jacfwd(distort_normalized)(x, dist))
-    J_und = np.asarray(jax.jacfwd(lambda a: undistort_normalized(a, dist).points)(xd))
-    assert np.max(np.abs(J_und - np.linalg.inv(J_dist))) <= 1e-12
-    # d x / d dist by central differences of the converged inverse.
-    G = np.asarray(jax.jacrev(lambda d: undistort_normalized(xd, d).points)(dist))
+    J_und, G = jax.jit(jax.jacrev(_undistort_norm, argnums=(0, 1)))(xd, dist)
+    assert np.max(np.abs(np.asarray(J_und) - np.linalg.inv(J_dist))) <= 1e-12
+    # d x / d dist by central differences of the converged inverse (one batched call).
     h = 1e-6
-    fd = np.stack([(np.asarray(undistort_normalized(xd, dist + h * e).points)
-                    - np.asarray(undistort_normalized(xd, dist - h * e).points)) / (2 * h) for e in np.eye(8)], -1)
-    assert np.max(np.abs(G - fd)) <= 1e-8
+    shifted = undistort_normalized(np.broadcast_to(xd, (16, 2)), np.concatenate([dist + h * np.eye(8), dist - h * np.eye(8)]))
+    fd = ((np.asarray(shifted.points[:8]) - np.asarray(shifted.points[8:])) / (2 * h)).T
+    assert np.max(np.abs(np.asarray(G) - fd)) <= 1e-8
 
 
 def test_no_nan_at_the_centre():

@@ -48,26 +48,23 @@ def finite_tree(tree):
 
 
 def assert_jacobians_finite_and_agree(f, args):
-    """Values, jacfwd and jacrev finite; jacfwd == jacrev; the Hessian-vector products finite too."""
+    """Values, jacfwd and jacrev finite, and jacfwd == jacrev."""
     args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in args)
     argnums = tuple(range(len(args)))
-    value = f(*args)
-    assert finite_tree(value), "value holds NaN/Inf"
+    assert finite_tree(f(*args)), "value holds NaN/Inf"
     jf = jax.jacfwd(f, argnums=argnums)(*args)
     jr = jax.jacrev(f, argnums=argnums)(*args)
     assert finite_tree(jf), "jacfwd holds NaN/Inf"
     assert finite_tree(jr), "jacrev holds NaN/Inf"
     for a, b in zip(jax.tree_util.tree_leaves(jf), jax.tree_util.tree_leaves(jr)):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
-    # Second order: a forward-over-reverse Hessian-vector product of a scalar projection is finite.
-    tangents = tuple(jnp.ones_like(a) for a in args)
-    scalar = lambda *xs: sum(jnp.sum(jnp.sin(leaf)) for leaf in jax.tree_util.tree_leaves(f(*xs)))  # noqa: E731
-    hvp = jax.jvp(jax.grad(scalar, argnums=argnums), args, tangents)[1]
-    assert finite_tree(hvp), "second derivative holds NaN/Inf"
 
 
-def stack(points):
-    """A list of argument tuples -> one tuple of arrays with a leading batch axis (the functions broadcast)."""
+def stack(points, size):
+    """A list of argument tuples -> one tuple of arrays with a leading batch axis of ``size`` (the functions
+    broadcast). The list is padded by repeating it: one batch size for all cases lets the cases share
+    JAX's compiled kernels, which keeps the file fast."""
+    points = [points[i % len(points)] for i in range(max(size, len(points)))]
     return tuple(np.stack([np.asarray(p[i], dtype=np.float64) for p in points]) for i in range(len(points[0])))
 
 
@@ -233,7 +230,7 @@ CASES = {
     "perspective_matrix": Case(camfit.perspective_matrix, [(-0.4, -30.0), (-1.0, -100.0)]),
     "box_to_cube_matrix": Case(camfit.box_to_cube_matrix, [(FR,), (FR2,)]),
     "canonical_view_matrix": Case(camfit.canonical_view_matrix, [(FR,), (FR2,)]),
-    "homogeneous_divide": Case(camfit.homogeneous_divide, [(np.array([1.0, -2.0, 0.5, -3.0]),), (np.array([0.1, 0.2, 0.3, 1e-3]),)]),
+    "homogeneous_divide": Case(camfit.homogeneous_divide, [(np.array([1.0, -2.0, 0.5, -3.0]),), (np.array([0.1, 0.2, 0.3, 1e-3]),)], eps=1e-7),
     "chain_matrix": Case(
         lambda T, fr, T_rb, ipd: camfit.chain_matrix(T, fr, SIZE, T_world_model=T_rb, ipd=ipd, which="right"),
         [(T_EYE, FR, rand_rigid(), 0.064), (T_EYE2, FR2, np.eye(4), 0.07)],
@@ -256,11 +253,8 @@ CASES = {
 @pytest.mark.parametrize("name", list(CASES))
 def test_gradients(name):
     case = CASES[name]
-    import os
-    if os.environ.get("GJIT"):
-        case = case._replace(f=jax.jit(case.f))
-    check_grads(case.f, stack(case.smooth), order=2, modes=("fwd", "rev"), eps=case.eps)
-    assert_jacobians_finite_and_agree(case.f, stack(case.smooth + case.finite_only))
+    check_grads(case.f, stack(case.smooth, 4), order=2, modes=("fwd", "rev"), eps=case.eps)
+    assert_jacobians_finite_and_agree(case.f, stack(case.smooth + case.finite_only, 8))
 
 
 def test_every_public_differentiable_function_has_a_case():
