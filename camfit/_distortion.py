@@ -88,7 +88,7 @@ def _radial_parts(r2, d8):
 
 def _safe_den(den):
     # A vanishing denominator is a pole of the rational model; replace it before the
-    # division (double-where) so values stay finite (and huge) and gradients NaN-free.
+    # division (double-where) so values stay finite and gradients NaN-free.
     return jnp.where(den == 0, jnp.ones_like(den), den)
 
 
@@ -340,12 +340,12 @@ def undistort_normalized(
     ``radial_monotonic_limit(dist, min_slope=0.2).r_limit``, the radius where
     the radial slope d(r·radial)/dr first drops to 0.2):
 
-    - r ≤ min(r_limit, 1.0) (fields of view up to 90° and more): after 6 steps
-      every residual |distort(x) − x_d| was ≤ 5e-14, after 8 steps ≤ 1e-15,
-      with |x − x_true| ≤ 3e-15.
+    - r ≤ min(r_limit, 1.0) (up to 45° off the axis): after 6 steps every
+      residual |distort(x) − x_d| was ≤ 5e-14, after 8 steps ≤ 1e-15, with
+      |x − x_true| ≤ 3e-15.
     - r ≤ min(r_limit, 1.5) and |x_d| ≤ 2 (strong pincushion, and rational
       models with a pole just past the disc): after 15 steps (the default)
-      every residual was ≤ 2e-15 and |x − x_true| ≤ 8e-15; after 10 steps
+      every residual was ≤ 3e-15 and |x − x_true| ≤ 8e-15; after 10 steps
       about 1 point in 30000 was still above 1e-12.
 
     So with the default 15 steps the residual is below 1e-14 wherever the
@@ -626,6 +626,7 @@ def max_normalized_radius(K: Float[Array, "*batch 3 3"], image_size) -> Float[Ar
     W, H = check_image_size(image_size)
     K = _check_K(K)
     corners = jnp.asarray([[-0.5, -0.5], [W - 0.5, -0.5], [-0.5, H - 0.5], [W - 0.5, H - 0.5]], K.dtype)
+    corners = jnp.broadcast_to(corners, K.shape[:-2] + (4, 2))
     xy = _remove_K(corners, K[..., None, :, :])
     return jnp.max(jnp.sqrt(jnp.sum(xy * xy, -1)), -1)
 

@@ -97,13 +97,19 @@ def _sum0(x):
 
 
 def _mm(a, b):
-    """(i, k, B) @ (k, j, B) -> (i, j, B)."""
-    return _sum0(jnp.stack([a[:, k, None, :] * b[None, k] for k in range(a.shape[1])]))
+    """(i, k, B) @ (k, j, B) -> (i, j, B), as k broadcast products added up (one fused loop)."""
+    out = a[:, 0, None, :] * b[None, 0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k, None, :] * b[None, k]
+    return out
 
 
 def _mv(a, v):
     """(i, k, B) @ (k, B) -> (i, B)."""
-    return _sum0(jnp.stack([a[:, k] * v[k] for k in range(a.shape[1])]))
+    out = a[:, 0] * v[0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k] * v[k]
+    return out
 
 
 def _t(a):
@@ -229,33 +235,30 @@ def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
         nvec = _mv(adj, _unit(nvec))
     nrm = _unit(nvec)
     ratio = _safe_div(_sum0(nrm * _mv(C, nrm)), tr)
-    # The homography start in the plane's frame (e1, e2, n).
-    ref = jnp.abs(nrm[0]) < 0.9
-    axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
-    e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
-    e2 = _cross(nrm, e1)
-    E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
-    C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
-    va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
-    Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
-    c1, c2 = Hm[:, 0], Hm[:, 1]
-    scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
-    cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
-    Ap = _mm(cols, _t(jnp.stack([e1, e2, nrm], 1)))
-
-    # Both starts at once (a batch of 2B), scored by their pixel error where the points are flat.
-    B = a.shape[1]
-    q2, d2 = _start_from_rows(jnp.concatenate([A3d, Ap], -1), jnp.concatenate([g3d, gp], -1))
+    q3, d3 = _start_from_rows(A3d, g3d)
     flat = ratio < planar_ratio
 
-    def score():
-        R2 = _bl(quat_to_matrix(q2))
-        cost3 = _cost(R2[..., :B], d2[:, :B], Y, a, b, fx, fy)
-        costp = _cost(R2[..., B:], d2[:, B:], Y, a, b, fx, fy)
-        return flat & ((costp < cost3) | ~jnp.isfinite(cost3))
+    def with_homography():
+        # The homography start in the plane's frame (e1, e2, n), kept where the points are flat and it
+        # gives the smaller pixel error.
+        ref = jnp.abs(nrm[0]) < 0.9
+        axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
+        e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
+        e2 = _cross(nrm, e1)
+        E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
+        C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
+        va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
+        Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
+        c1, c2 = Hm[:, 0], Hm[:, 1]
+        scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
+        cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
+        qp, dp = _start_from_rows(_mm(cols, _t(jnp.stack([e1, e2, nrm], 1))), gp)
+        cost3 = _cost(_bl(quat_to_matrix(q3)), d3, Y, a, b, fx, fy)
+        costp = _cost(_bl(quat_to_matrix(qp)), dp, Y, a, b, fx, fy)
+        use = flat & ((costp < cost3) | ~jnp.isfinite(cost3))
+        return jnp.where(use[:, None], qp, q3), jnp.where(use, dp, d3)
 
-    use_p = jax.lax.cond(jnp.any(flat), score, lambda: jnp.zeros_like(flat))
-    return jnp.where(use_p[:, None], q2[B:], q2[:B]), jnp.where(use_p, d2[:, B:], d2[:, :B])
+    return jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,21 +331,29 @@ def _normal_equations(R, d, Y, a, b, fx, fy):
 
 
 def _solve_damped(H, g, lam):
-    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr, per problem, by Gauss–Jordan elimination without pivoting (the damped
-    normal matrix is symmetric positive definite, so the pivots are positive); unrolled, 6×6."""
+    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr per problem, by an unrolled LDLᵀ factorisation (6×6, no square roots).
+
+    The damped normal matrix is symmetric positive definite; a pivot that rounding
+    makes non-positive is clamped to the smallest normal number.
+    """
     tiny = jnp.finfo(g.dtype).tiny
-    A = H * (1.0 + lam * jnp.eye(6, dtype=H.dtype)[:, :, None])
-    M = jnp.concatenate([A, -g[:, None, :]], 1)       # (6, 7, B)
-    rows = jnp.arange(6)[:, None, None]
-
-    def step(k, M):
-        rowk = jax.lax.dynamic_index_in_dim(M, k, 0, keepdims=False)     # (7, B)
-        colk = jax.lax.dynamic_index_in_dim(M, k, 1, keepdims=False)     # (6, B)
-        piv = jax.lax.dynamic_index_in_dim(rowk, k, 0, keepdims=False)
-        row = rowk / jnp.where(piv > tiny, piv, tiny)
-        return jnp.where(rows == k, row[None], M - colk[:, None, :] * row[None])
-
-    return jax.lax.fori_loop(0, 6, step, M)[:, 6]
+    A = [[H[i, j] * (1.0 + lam) if i == j else H[i, j] for j in range(6)] for i in range(6)]
+    L = [[None] * 6 for _ in range(6)]
+    D, Di = [None] * 6, [None] * 6
+    for j in range(6):
+        D[j] = A[j][j] - sum(L[j][k] * L[j][k] * D[k] for k in range(j)) if j else A[j][j]
+        Di[j] = 1.0 / jnp.maximum(D[j], tiny)
+        for i in range(j + 1, 6):
+            s = A[i][j] - sum(L[i][k] * L[j][k] * D[k] for k in range(j)) if j else A[i][j]
+            L[i][j] = s * Di[j]
+    y = [None] * 6
+    for i in range(6):
+        y[i] = -g[i] - sum(L[i][k] * y[k] for k in range(i)) if i else -g[i]
+    x = [None] * 6
+    for i in reversed(range(6)):
+        z = y[i] * Di[i]
+        x[i] = z - sum(L[k][i] * x[k] for k in range(i + 1, 6)) if i < 5 else z
+    return jnp.stack(x)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -133,12 +133,41 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask):
 
 
 def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = "optimistix.levenberg_marquardt",
-        max_steps: int = 200, tol: float | None = None, dtype=None) -> FitResult:
-    """Fit the model to a problem with no initial guess; see the module docstring."""
-    from ._fit_report import make_result
+        max_steps: int = 200, tol: float | None = None, dtype=None, restarts: bool = True) -> FitResult:
+    """Fit the model to a problem with no initial guess; see the module docstring.
 
+    Starts: the linear start (DLT or homography). If that run does not converge
+    or leaves observed points behind their eye, a second start is tried with a
+    symmetric 90° × 74° frustum as the intrinsics guess (the poses then come from
+    the linear start with those intrinsics), and the better converged result is
+    kept; the result's ``warnings`` say so.
+    """
     model = model or FitModel()
     solver = canonical_solver(solver)
+    res = _fit_once(problem, model, solver, max_steps, tol, dtype)
+    if restarts and (not res.converged or any("behind" in w for w in res.warnings)):
+        layout = res.layout
+        guess = dict(zip(("tan_left", "tan_right", "tan_down", "tan_up"), (-1.0, 1.0, -0.75, 0.75)))
+        initial = dict(model.initial_dict)
+        fixed = set(model.fixed_dict)
+        for g in layout.group_names:
+            for t, v in guess.items():
+                name = f"frustum.{g}.{t}"
+                if name not in fixed and name not in initial:
+                    initial[name] = v
+        alt = _fit_once(problem, dataclasses.replace(model, initial=tuple(sorted(initial.items()))), solver,
+                        max_steps, tol, dtype)
+        better = alt.converged and (not res.converged or alt.cost < res.cost)
+        note = (f"the linear start {'did not converge' if not res.converged else 'left points behind the eye'}; "
+                f"a second start (default frustum) was {'kept' if better else 'tried and not better'}.")
+        res = alt if better else res
+        res.warnings.append(note)
+    return res
+
+
+def _fit_once(problem, model, solver, max_steps, tol, dtype) -> FitResult:
+    from ._fit_report import make_result
+
     st = problem.structure
     layout = build_layout(st, model)
     check_counts(layout, st)

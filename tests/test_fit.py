@@ -237,7 +237,9 @@ def test_implicit_derivatives_match_finite_differences():
     direction = jnp.asarray(rng.normal(size=pix0.shape))
     _, jvp = jax.jvp(f, (pix0,), (direction,))
     g = jax.jit(jax.grad(lambda p: out(p)[0]))(pix0)
-    h = 1e-4
+    # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
+    # solver's own convergence error (~1e-11) stays far below h·(derivative).
+    h = 1e-2
     fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)

@@ -88,7 +88,8 @@ def ypr_tuple(R):
 
 
 def project_floats(points, T, frustum, ipd):
-    p = camfit.project(points, T, frustum, SIZE, ipd=ipd, which="left")
+    """Points (*batch, P, 3) seen by one eye per batch entry."""
+    p = camfit.project(points, T[..., None, :, :], frustum[..., None, :], SIZE, ipd=ipd[..., None], which="left")
     return p.pixels, p.pixels_seed, p.ndc, p.depth
 
 

@@ -6,7 +6,8 @@ the parsed arguments and returning the exit code.
 
 Exit codes (stable, for scripts): 0 success; 1 the job ran but its check
 failed (for example a parity or fit check); 2 bad input or usage (one-line
-message on stderr naming the field).
+message on stderr naming the field); 3 an internal error (one line; the
+traceback with CAMFIT_DEBUG=1).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench")
@@ -53,6 +55,15 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as err:
         print(f"camfit {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"camfit {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # noqa: BLE001 - the one place that turns a crash into one line
+        if os.environ.get("CAMFIT_DEBUG"):
+            raise
+        print(f"camfit {args.command}: internal error: {type(err).__name__}: {err} "
+              "(set CAMFIT_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":
