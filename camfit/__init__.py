@@ -115,3 +115,17 @@ from ._mesh_report import mesh_report as mesh_report
 from ._shapes import cube as cube
 from ._shapes import icosphere as icosphere
 from ._shapes import torus as torus
+from ._distortion import DIST_FIELDS as DIST_FIELDS
+from ._distortion import DIST_MODELS as DIST_MODELS
+from ._distortion import RadialMonotonicity as RadialMonotonicity
+from ._distortion import Undistortion as Undistortion
+from ._distortion import dist_to_8 as dist_to_8
+from ._distortion import distort_normalized as distort_normalized
+from ._distortion import max_normalized_radius as max_normalized_radius
+from ._distortion import normalized_to_pixels as normalized_to_pixels
+from ._distortion import pixels_to_normalized as pixels_to_normalized
+from ._distortion import project_opencv as project_opencv
+from ._distortion import radial_monotonic_limit as radial_monotonic_limit
+from ._distortion import radial_monotonic_over_image as radial_monotonic_over_image
+from ._distortion import undistort_normalized as undistort_normalized
+from ._distortion import undistort_pixels as undistort_pixels

@@ -63,7 +63,8 @@ def identifiability(J, names):
     zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
     Jn = J / np.where(zero, 1.0, norms)
     Jn[:, zero] = 0.0
-    _, s, Vt = np.linalg.svd(Jn, full_matrices=True)
+    # Only V is needed: the full U of a tall J (m × m) costs seconds for a board calibration.
+    _, s, Vt = np.linalg.svd(Jn, full_matrices=Jn.shape[0] < Jn.shape[1])
     s_full = np.zeros(J.shape[1])
     s_full[: len(s)] = s
     null = s_full <= RANK_RTOL * max(s_full.max(initial=0.0), 1e-300)

@@ -377,7 +377,16 @@ def test_check_grads_through_distorted_projection():
     dist = jnp.asarray(random_dist(rng, 1, 8)[0])
     pts = jnp.asarray(np.concatenate([rng.uniform(-1, 1, (6, 2)), rng.uniform(3, 5, (6, 1))], -1))
     args = (pts, jnp.array([700.0, 690.0, 320.0, 240.0]), dist, jnp.array([0.1, -0.2, 0.05]), jnp.array([0.1, 0.0, 0.2]))
-    check_grads(_chain, args, order=2, modes=("fwd", "rev"), atol=1e-5, rtol=1e-5)
+    # One flat parameter vector (points, fx fy cx cy, dist, rvec, tvec): fewer compilations.
+    cuts = np.cumsum([a.size for a in args])[:-1]
+
+    @jax.jit
+    def flat_chain(theta):
+        parts = jnp.split(theta, cuts)
+        return _chain(*(p.reshape(a.shape) for p, a in zip(parts, args)))
+
+    check_grads(flat_chain, (jnp.concatenate([a.reshape(-1) for a in args]),), order=2, modes=("fwd", "rev"),
+                atol=1e-5, rtol=1e-5)
 
 
 def test_check_grads_through_undistortion():
