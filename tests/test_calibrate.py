@@ -74,3 +74,31 @@ def test_reference_file_agrees(data, stereo_9x6_dir):
     sec = calibration_section(data[3])
     K_ref = np.array(ref["left_9x6"]["K_default"])
     np.testing.assert_allclose(np.array(sec["left"]["K"]), K_ref, atol=0.05)
+
+
+def test_radial_model_monotonic_over_the_image(data):
+    """OpenCV's fitted left model (k3 = 0.25) — the check runs on each camera and reports the radius."""
+    sec = calibration_section(data[3])
+    for eye in ("left", "right"):
+        c = sec[eye]
+        assert c["image_max_radius_normalized"] > 0.5
+        if c["radial_monotonic"]:
+            assert c["radial_limit_normalized"] is None or c["radial_limit_normalized"] > c["image_max_radius_normalized"]
+        else:
+            assert c["radial_limit_normalized"] <= c["image_max_radius_normalized"]
+
+
+def test_fix_k3_matches_calib_fix_k3(data):
+    import cv2
+
+    obj, size, views, _ = data
+    from camfit._calibrate import calibrate_camera
+
+    names = sorted(views["left"])
+    res = calibrate_camera(obj, [views["left"][v] for v in names], size, fix={"k3": 0.0})
+    rms, K, dist, _, _ = cv2.calibrateCamera([obj.astype(np.float32)] * len(names),
+                                             [views["left"][v].astype(np.float32).reshape(-1, 1, 2) for v in names],
+                                             tuple(size), None, None, flags=cv2.CALIB_FIX_K3)
+    assert res.param("distortion.mono.k3") == 0.0
+    assert abs(res.param("distortion.mono.k1") - dist.ravel()[0]) < 1e-3
+    assert abs(res.rms_px - rms) < 1e-3

@@ -124,9 +124,17 @@ def run(args) -> int:
 def _camera(res):
     from .._fit_report import result_to_dict
 
+    from .._distortion import radial_monotonic_over_image
+
     e = result_to_dict(res)["eyes"]["mono"]
+    mono = radial_monotonic_over_image(np.array(e["opencv"]["dist"]), np.array(e["opencv"]["K"]),
+                                       res.structure.image_size)
+    r_limit = float(np.asarray(mono.r_limit))
     return dict(K=e["opencv"]["K"], dist=e["opencv"]["dist"], rms_px=res.rms_px, converged=res.converged,
-                iterations=res.iterations, stddev={k: v for k, v in res.stddev.items() if not k.startswith("rig")})
+                iterations=res.iterations, stddev={k: v for k, v in res.stddev.items() if not k.startswith("rig")},
+                radial_monotonic=bool(np.asarray(mono.monotonic)),
+                radial_limit_normalized=None if not np.isfinite(r_limit) else r_limit,
+                image_max_radius_normalized=float(np.asarray(mono.r_max)))
 
 
 def calibration_section(cal) -> dict:
@@ -177,6 +185,9 @@ def summary(cal) -> str:
             K = c["K"]
             lines.append(f"{eye}: fx={K[0][0]:.4f} fy={K[1][1]:.4f} cx={K[0][2]:.4f} cy={K[1][2]:.4f} "
                          f"dist={np.round(c['dist'], 6).tolist()} RMS {c['rms_px']:.4f} px")
+            mono = ("monotonic over the image" if c["radial_monotonic"] else
+                    f"NOT monotonic: r·radial(r) turns back at normalised radius {c['radial_limit_normalized']:.4f}")
+            lines.append(f"      radial model {mono} (image corners reach r = {c['image_max_radius_normalized']:.4f})")
     if "stereo" in sec:
         f, s = sec["stereo"]["free"], sec["stereo"]["seed_ipd"]
         lines.append(f"stereo, free R,T:   T = {np.round(f['T'], 6).tolist()} m (baseline {f['baseline_m'] * 1000:.3f} mm),"
