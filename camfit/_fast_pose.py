@@ -30,10 +30,15 @@ another way.
   rotation is about the centroid, which decouples it from the translation).
   The Jacobian of the chain (rotate, translate, divide, intrinsics) is written
   out analytically; the 6×6 normal equations are solved by an unrolled
-  Cholesky factorisation. One pass over the points per iteration gives the
+  LDLᵀ factorisation. One pass over the points per iteration gives the
   candidate's cost, JᵀJ and Jᵀr together. Each problem has its own damping and
-  convergence flag; a converged problem is frozen, and the loop
-  (``lax.while_loop``) stops when every problem has converged.
+  convergence flag; a problem whose step falls below ``xtol`` takes that last
+  (tiny) step and is frozen, and the loop (``lax.while_loop``) stops when every
+  problem is done. With 0.5 px noise the closed-form start is within about
+  10⁻³ rad, and three or four passes reach the rounding floor.
+- Compilation: once per (shapes, dtype, options), with per-computation XLA CPU
+  options (no global flags); JAX's persistent compilation cache, where the
+  caller enables it, keeps the executable across processes.
 
 ``project_fast`` is the fused projection through the whole chain (3.41) with
 the in-front / in-frustum flags, for throughput (``camfit.project`` returns
@@ -89,7 +94,7 @@ class PoseFitResult(NamedTuple):
 
 
 def _sum0(x):
-    """Sum over a short leading axis as unrolled adds (they fuse; a reduction would be its own kernel)."""
+    """Sum over a short leading axis as unrolled adds (they fuse; a reduce would be a kernel of its own)."""
     out = x[0]
     for i in range(1, x.shape[0]):
         out = out + x[i]
@@ -187,7 +192,8 @@ def _linear_solve(C, Ma, Mb, Qm, va, vb, qv, ma, mb, n):
 
 
 def _polar_rotation(A, iterations: int = 8):
-    """The rotation nearest to s·A (s = sign det A) by Newton's scaled polar iteration, and the scale tr(RᵀA)/3."""
+    """The rotation nearest to s·A (s = sign det A) by Newton's polar iteration (determinant-scaled), and the
+    scale tr(RᵀA)/3."""
     sgn = jnp.where(_det3(A) < 0, -1.0, 1.0).astype(A.dtype)
 
     def step(_, X):
@@ -282,16 +288,11 @@ def _cost(R, d, Y, a, b, fx, fy):
     return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
 
-def _jacobian_layout():
-    """Which entries of the two Jacobian rows are structurally zero, and where JᵀJ's entries land."""
-    ju = (True, False, True, True, True, True)
-    jv = (False, True, True, True, True, True)
-    pairs = [(k, l) for k in range(6) for l in range(k, 6) if (ju[k] and ju[l]) or (jv[k] and jv[l])]
-    return ju, jv, pairs
-
-
-_JU, _JV, _PAIRS = _jacobian_layout()
-# JᵀJ (6, 6) gathered from the summed pairs; structurally zero entries read the appended zero.
+# The Jacobian rows' structural zeros: ∂r_u/∂τ_y = ∂r_v/∂τ_x = 0, so JᵀJ[τ_x, τ_y] = 0 and 20 of its 21
+# upper-triangle entries are summed; _H_INDEX gathers them into (6, 6), the zero from an appended row.
+_JU = (True, False, True, True, True, True)
+_JV = (False, True, True, True, True, True)
+_PAIRS = [(k, l) for k in range(6) for l in range(k, 6) if (_JU[k] and _JU[l]) or (_JV[k] and _JV[l])]
 _H_INDEX = np.full((6, 6), len(_PAIRS))
 for _i, (_k, _l) in enumerate(_PAIRS):
     _H_INDEX[_k, _l] = _H_INDEX[_l, _k] = _i
@@ -331,7 +332,7 @@ def _normal_equations(R, d, Y, a, b, fx, fy):
 
 
 def _solve_damped(H, g, lam):
-    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr per problem, by an unrolled LDLᵀ factorisation (6×6, no square roots).
+    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr per problem by an unrolled LDLᵀ factorisation (6×6, no roots).
 
     The damped normal matrix is symmetric positive definite; a pivot that rounding
     makes non-positive is clamped to the smallest normal number.
@@ -366,7 +367,7 @@ def _bl(R):
 
 
 def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_ratio: float):
-    """Arrays in, arrays out: points (B, N, 3), OpenCV pixels (B, N, 2), K (B, 3, 3). Compiled by ``fit_pose_batch``."""
+    """Arrays in, arrays out: points (B, N, 3), OpenCV pixels (B, N, 2), K (3, 3) or (B, 3, 3)."""
     dtype = pixels.dtype
     B = pixels.shape[0]
     K = jnp.broadcast_to(K.astype(dtype), (B, 3, 3))
@@ -451,7 +452,7 @@ def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ra
 
 def default_xtol(dtype) -> float:
     """The relative step (radians, and translation over centroid depth) below which a fit has converged."""
-    return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+    return 1e-7 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
 def _check_K(K):
@@ -537,14 +538,21 @@ def project_fast(points_world: Float[Array, "*batch 3"], T_eye_world: Float[Arra
                  image_size) -> FastProjection:
     """The whole chain T_vp·T_can·T_eye (3.41) as one 4×4 matrix applied to each point, with the flags.
 
-    Agrees with ``camfit.project(...).pixels``, ``.in_front`` and ``.in_frustum``
-    (one eye, one frustum). ``in_frustum`` is tested before the divide:
-    |v_i| ≤ |w| for the three canonical coordinates, with w = z_eye < 0.
+    One eye (``T_eye_world`` (4, 4): for a stereo eye pass its own
+    T_left|right·T_eye) and one frustum (6,), any number of points. Agrees with
+    ``camfit.project(...).pixels``, ``.in_front`` and ``.in_frustum``;
+    ``in_frustum`` is tested before the divide, |v_i| ≤ |w| for the three
+    canonical coordinates with w = z_eye < 0. The pixels are OpenCV's (NaN
+    behind the eye).
     """
     W, H = check_image_size(image_size)
     pts = check_trailing("points_world", points_world, (3,))
     E = check_trailing("T_eye_world", T_eye_world, (4, 4)).astype(pts.dtype)
+    if E.shape != (4, 4):
+        raise ValueError(f"argument `T_eye_world` must be one 4×4 transform, got shape {tuple(E.shape)}.")
     C = canonical_view_matrix(frustum).astype(pts.dtype)
+    if C.shape != (4, 4):
+        raise ValueError("argument `frustum` must be one frustum (l, r, b, t, n, f).")
     M = C @ E                                   # rows 0-2: canonical v, row 3: w = z_eye
     # Pixel rows: x_pix·w = (W/2)·v₀ + ((W−1)/2)·w; OpenCV's v = (H−1) − y_pix.
     Pu = (W / 2) * M[0] + ((W - 1) / 2) * M[3]

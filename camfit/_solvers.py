@@ -8,6 +8,7 @@ optimum's first-order condition), never by unrolling the iterations.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 SOLVERS = (
@@ -51,7 +52,11 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     import jaxopt
 
     kind = solver.split(".", 1)[1]
-    gtol = tol * 1e4
+    # jaxopt stops on the gradient norm ‖Jᵀr‖ alone, whose floor at the optimum is set by rounding
+    # (∝ ‖J‖·‖r‖): make the tolerance relative to the start's gradient and cost.
+    r0 = fn(x0, args)
+    g0 = jax.grad(lambda x: 0.5 * jnp.sum(fn(x, args) ** 2))(x0)
+    gtol = jax.lax.stop_gradient(tol * 1e3 * (1.0 + jnp.sqrt(jnp.sum(g0 * g0)) + jnp.sum(r0 * r0)))
 
     def res(x, a):
         return fn(x, a)

@@ -70,7 +70,8 @@ def _K():
 def _rot_err_deg(Ra, Rb):
     """Angle of Ra·Rbᵀ, by atan2 of its sine and cosine (arccos alone is blind near zero)."""
     D = np.einsum("bij,bkj->bik", Ra, Rb)
-    s = np.linalg.norm(np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1), axis=-1)
+    vee = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1)
+    s = np.linalg.norm(vee, axis=-1)
     return np.degrees(np.arctan2(s / 2, (np.trace(D, axis1=1, axis2=2) - 1) / 2))
 
 

@@ -148,7 +148,8 @@ def pose_problems(batch: int, points: int, noise: float, seed: int = 0):
 
 def _rotation_error_deg(Ra, Rb):
     D = np.einsum("bij,bkj->bik", Ra, Rb)
-    s = np.linalg.norm(np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1), axis=-1)
+    vee = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1)
+    s = np.linalg.norm(vee, axis=-1)
     return np.degrees(np.arctan2(s / 2, (np.trace(D, axis1=1, axis2=2) - 1) / 2))
 
 
@@ -394,7 +395,8 @@ def _summary_lines(rec: dict) -> list[str]:
                  f"  compile {rec['compile_s']:.2f} s (CPU {rec['compile_cpu_s']:.2f} s)"]
         for k in us:
             lines.append(f"  {k:10s} {us[k]:9.2f} us/problem (CPU {cu[k]:8.2f})  max rot err "
-                         f"{rec['max_rotation_error_deg'][k]:.4f} deg  max pos err {rec['max_translation_error'][k]:.5f}")
+                         f"{rec['max_rotation_error_deg'][k]:.4f} deg  "
+                         f"max pos err {rec['max_translation_error'][k]:.5f}")
         for k in ("iterative", "sqpnp"):
             if f"speedup_vs_solvepnp_{k}" in rec:
                 lines.append(f"  speedup vs solvePnP {k}: {rec[f'speedup_vs_solvepnp_{k}']:.1f}x wall, "
@@ -410,8 +412,8 @@ def _summary_lines(rec: dict) -> list[str]:
         return lines
     lines = ["scaling (us per problem, CPU time; camfit / iterative / sqpnp)"]
     for r in rec["by_batch"] + rec["by_points"]:
-        lines.append(f"  B={r['batch']:6d} N={r['points']:6d}: {r['camfit_cpu_us']:10.2f} {r['iterative_cpu_us']:10.2f} "
-                     f"{r['sqpnp_cpu_us']:10.2f}")
+        lines.append(f"  B={r['batch']:6d} N={r['points']:6d}: {r['camfit_cpu_us']:10.2f} "
+                     f"{r['iterative_cpu_us']:10.2f} {r['sqpnp_cpu_us']:10.2f}")
     if "plot" in rec:
         lines.append(f"  plot: {rec['plot']}")
     return lines
