@@ -129,3 +129,7 @@ from ._distortion import radial_monotonic_limit as radial_monotonic_limit
 from ._distortion import radial_monotonic_over_image as radial_monotonic_over_image
 from ._distortion import undistort_normalized as undistort_normalized
 from ._distortion import undistort_pixels as undistort_pixels
+from ._fast_pose import FastProjection as FastProjection
+from ._fast_pose import PoseFitResult as PoseFitResult
+from ._fast_pose import fit_pose_batch as fit_pose_batch
+from ._fast_pose import project_fast as project_fast

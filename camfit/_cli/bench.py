@@ -277,8 +277,10 @@ def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtyp
     box = {}
     times["cv2.projectPoints"] = best_of(
         lambda: box.__setitem__("uv", cv2.projectPoints(pts, rvec, tvec, K, None)[0]), max(1, min(repeats, 3)))
-    front = np.asarray(fast(P, Tj, fr).in_front)
-    diff = np.abs(np.asarray(full(P, Tj, fr).pixels, np.float64)[front] - box["uv"][front, 0])
+    seen = np.asarray(fast(P, Tj, fr).in_frustum)      # pixels inside the image (far from the z = 0 blow-up)
+    uv_cv = box["uv"][seen, 0]
+    diff = {k: float(np.max(np.abs(np.asarray(fn(P, Tj, fr).pixels, np.float64)[seen] - uv_cv)))
+            for k, fn in (("camfit.project", full), ("camfit.project_fast", fast))}
     rate = {k: points / v["wall_s"] for k, v in times.items()}
     cpu_rate = {k: points / v["cpu_s"] for k, v in times.items()}
     rec.update({
@@ -286,7 +288,7 @@ def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtyp
         "speedup_vs_projectpoints": {k: rate[k] / rate["cv2.projectPoints"] for k in rate if k.startswith("camfit")},
         "cpu_speedup_vs_projectpoints": {k: cpu_rate[k] / cpu_rate["cv2.projectPoints"]
                                          for k in rate if k.startswith("camfit")},
-        "first_call": comp, "max_pixel_difference_vs_opencv": float(diff.max()),
+        "first_call": comp, "max_pixel_difference_vs_opencv_in_frustum": diff,
         "note": "cv2.projectPoints returns pixels only (no in-front / in-frustum flags); camfit computes the flags too",
         "machine": info,
     })
