@@ -161,7 +161,8 @@ def run_opencv(kind, trials, method):
             dt = time.perf_counter() - t
             uv, _ = cv2.projectPoints(tr["points"], rvec, tvec, tr["K"], None)
             rms = float(np.sqrt(np.mean(np.sum((uv[:, 0] - tr["pixels"]) ** 2, 1))))
-            recs.append(dict(ok=bool(ok), iters=None, seconds=dt, rms=rms, **pnp_errors(tr, *cv_pose_to_eye(rvec, tvec))))
+            recs.append(dict(ok=bool(ok), iters=None, seconds=dt, rms=rms,
+                             **pnp_errors(tr, *cv_pose_to_eye(rvec, tvec))))
             continue
         objp = board_frame_points(tr)
         W, H = tr.image_size

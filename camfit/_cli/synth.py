@@ -43,7 +43,8 @@ def _board(text: str):
 
 def register(sub) -> None:
     p = sub.add_parser("synth", help="write a seeded synthetic PROBLEM.json and TRUTH.json",
-                       description=__doc__.split("\n\n", 1)[0] + "\n\n" + __doc__.split("\n\n", 1)[1],
+                       description="Write a seeded synthetic PROBLEM.json and its TRUTH.json.\n\n"
+                                   + __doc__.split("\n\n", 1)[1],
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("kind", choices=("stereo-rig", "mono", "calibration-board", "mesh"), help="what to generate")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
