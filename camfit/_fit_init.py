@@ -67,6 +67,36 @@ def dlt_homography(x2, uv, w):
     return jnp.linalg.inv(Tu) @ Hn @ Tx
 
 
+IRLS_ROUNDS = 4
+
+
+def _cauchy_weights(err, w):
+    """Cauchy weights 1/(1 + (e/c)²), c = 2.5 × the median error of the rows in use (w > 0)."""
+    med = jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
+    c = 2.5 * jnp.maximum(med, 1e-12)
+    return w / (1.0 + (err / c) ** 2)
+
+
+def robust_dlt_projection(X, uv, w):
+    """``dlt_projection`` made robust to gross outliers by a few Cauchy-reweighted rounds."""
+    P = dlt_projection(X, uv, w)
+    for _ in range(IRLS_ROUNDS):
+        x = _hom(X) @ P.T
+        err = jnp.linalg.norm(x[:, :2] / jnp.where(x[:, 2:3] == 0, 1e-300, x[:, 2:3]) - uv, axis=-1)
+        P = dlt_projection(X, uv, _cauchy_weights(err, w))
+    return P
+
+
+def robust_dlt_homography(x2, uv, w):
+    """``dlt_homography`` made robust to gross outliers by a few Cauchy-reweighted rounds."""
+    Hm = dlt_homography(x2, uv, w)
+    for _ in range(IRLS_ROUNDS):
+        x = _hom(x2) @ Hm.T
+        err = jnp.linalg.norm(x[:, :2] / jnp.where(x[:, 2:3] == 0, 1e-300, x[:, 2:3]) - uv, axis=-1)
+        Hm = dlt_homography(x2, uv, _cauchy_weights(err, w))
+    return Hm
+
+
 def decompose_projection(P):
     """P = λ·K·[R | t] → (K with K[2,2] = 1, R proper, t): RQ by QR of the flipped matrix."""
     P = P * jnp.sign(jnp.linalg.det(P[:, :3]))
@@ -153,7 +183,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
     if structure.planar:
         c, B = plane_frame(points)
         x2 = ((X - c) @ B)[:, :2]
-        Hs = jax.vmap(dlt_homography, in_axes=(None, None, 0))(x2, pixels, masks)
+        Hs = jax.vmap(robust_dlt_homography, in_axes=(None, None, 0))(x2, pixels, masks)
         cx, cy = (W - 1) / 2, (H - 1) / 2
         f0 = 0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0))
         Ks = []
@@ -171,7 +201,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
         Rp, tp = jax.vmap(pose_from_homography)(Hs, K_img)
         Rs = Rp @ B.T
         return K_img, Rs, tp - jnp.einsum("nij,j->ni", Rs, c)
-    Ps = jax.vmap(dlt_projection, in_axes=(None, None, 0))(X, pixels, masks)
+    Ps = jax.vmap(robust_dlt_projection, in_axes=(None, None, 0))(X, pixels, masks)
     return jax.vmap(decompose_projection)(Ps)
 
 

@@ -98,19 +98,6 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     J = Jc[:, col]
     m, p = J.shape
     rank_free, _, _ = identifiability(J, [layout.names[i] for i in free]) if p else (0, [], [])
-    ssr = float(np.sum(r ** 2))
-    dof = m - rank_free
-    sigma2 = ssr / dof if dof > 0 else float("nan")
-    # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
-    # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
-    cs = np.linalg.norm(J, axis=0) if p else np.zeros(0)
-    cs = np.where(cs > 0, cs, 1.0)
-    Js = J / cs
-    cov = sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p else np.zeros((0, 0))
-    sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
-    stddev = {}
-    for j, i in enumerate(free):
-        stddev[layout.names[i]] = None if layout.names[i] in unident else float(sd[j])
     n_pix = 2 * st.n_obs
     res_px = r[:n_pix].reshape(-1, 2)
     per_point = np.linalg.norm(res_px, axis=1)
@@ -120,6 +107,25 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     else:
         mad = np.median(per_point) * 1.4826
         outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
+    # The noise estimate and JᵀJ: with a robust loss the flagged outliers carry (almost) no weight
+    # in the fit, so they are left out here too; with plain least squares every row counts.
+    keep = np.ones(len(r), bool)
+    if model.loss != "l2" and len(outliers):
+        keep[np.concatenate([2 * outliers, 2 * outliers + 1])] = False
+    Jk, rk = J[keep], r[keep]
+    ssr = float(np.sum(r ** 2))
+    dof = int(np.sum(keep)) - rank_free
+    sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
+    # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
+    # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
+    cs = np.linalg.norm(Jk, axis=0) if p else np.zeros(0)
+    cs = np.where(cs > 0, cs, 1.0)
+    Js = Jk / cs
+    cov = sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p else np.zeros((0, 0))
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
+    stddev = {}
+    for j, i in enumerate(free):
+        stddev[layout.names[i]] = None if layout.names[i] in unident else float(sd[j])
     warnings = []
     if not bool(ok):
         warnings.append(f"the solver stopped without converging ({REASONS[int(code)]}).")
