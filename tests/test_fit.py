@@ -275,3 +275,22 @@ def test_degenerate_and_underdetermined_problems():
     obs, pts, _ = make_scene(rng, stereo=False, n_points=5)
     with pytest.raises(ValueError, match="at least 6"):
         camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel())
+
+
+def test_gross_outliers_do_not_break_the_linear_start():
+    """A stereo board sequence with 3% outliers (data_synth seed 3), Huber loss: the Cauchy-reweighted
+    homography start keeps the fit on track (with the plain DLT start this case diverged to
+    RMS 4e9 px; checked by setting IRLS_ROUNDS = 0)."""
+    import dataclasses
+
+    import data_synth
+    from camfit._cli.fit import parse_problem
+
+    ds = data_synth.generate("calibration-board", 3, outlier_fraction=0.03)
+    prob, model = parse_problem(ds.problem)
+    res = camfit.fit(prob, dataclasses.replace(model, loss="huber", loss_scale=2.0), restarts=False)
+    d = camfit.result_to_dict(res)
+    assert res.converged
+    assert abs(d["ipd"] - ds.truth["ipd"]) < 3 * res.stddev["ipd"]
+    K, K_true = np.array(d["eyes"]["left"]["opencv"]["K"]), np.array(ds.truth["eyes"]["left"]["opencv"]["K"])
+    assert np.max(np.abs(K - K_true)) < 5.0
