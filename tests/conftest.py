@@ -3,6 +3,10 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite's time is XLA compilation, not running: skip LLVM's backend optimisation (measured:
+# test_fit.py's recovery and solver tests 82 s -> 67 s on 2 cores). Results are unaffected at the
+# suite's tolerances; nothing here is timed.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax  # noqa: E402
 
