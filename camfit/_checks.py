@@ -36,6 +36,15 @@ def check_trailing(name: str, x, trailing: tuple[int, ...]) -> jax.Array:
     return arr
 
 
+def broadcast_named(**arrays) -> list[jax.Array]:
+    """``jnp.broadcast_arrays`` of the named arrays, with a ValueError naming them when they do not broadcast."""
+    try:
+        return jnp.broadcast_arrays(*arrays.values())
+    except ValueError as err:
+        names = ", ".join(f"`{k}` {tuple(jnp.shape(v))}" for k, v in arrays.items())
+        raise ValueError(f"arguments {names} have batch shapes that do not broadcast together.") from err
+
+
 def is_concrete(x) -> bool:
     """True when ``x`` holds values now (not a tracer inside jit/vmap/grad)."""
     return not isinstance(x, jax.core.Tracer)

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._checks import as_float_array, check_trailing
+from ._checks import as_float_array, broadcast_named, check_trailing
 
 Mat3 = Float[Array, "*batch 3 3"]
 
@@ -44,8 +44,8 @@ def rotation_yaw(alpha: Float[Array, "*batch"]) -> Mat3:
 
 def ypr_to_matrix(yaw, pitch, roll) -> Mat3:
     """R(α, β, γ) = R_y(α) R_x(β) R_z(γ) (3.19); the three angles broadcast together."""
-    yaw, pitch, roll = jnp.broadcast_arrays(
-        as_float_array("yaw", yaw), as_float_array("pitch", pitch), as_float_array("roll", roll)
+    yaw, pitch, roll = broadcast_named(
+        yaw=as_float_array("yaw", yaw), pitch=as_float_array("pitch", pitch), roll=as_float_array("roll", roll)
     )
     return rotation_yaw(yaw) @ rotation_pitch(pitch) @ rotation_roll(roll)
 

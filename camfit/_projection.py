@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._checks import as_float_array, check_trailing, is_concrete
+from ._checks import as_float_array, broadcast_named, check_trailing, is_concrete
 from ._frustum import check_frustum
 from ._rigid import transform_points
 from ._stereo import stereo_offset
@@ -59,7 +59,7 @@ def perspective_matrix(near, far) -> Mat4:
     """T_p (3.45): [[n,0,0,0],[0,n,0,0],[0,0,n+f,−fn],[0,0,1,0]]."""
     n = as_float_array("near", near)
     f = jnp.asarray(far, dtype=n.dtype)
-    n, f = jnp.broadcast_arrays(n, f)
+    n, f = broadcast_named(near=n, far=f)
     z, o = jnp.zeros_like(n), jnp.ones_like(n)
     rows = [[n, z, z, z], [z, n, z, z], [z, z, n + f, -f * n], [z, z, o, z]]
     return jnp.stack([jnp.stack(r, -1) for r in rows], -2)

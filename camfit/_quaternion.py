@@ -65,9 +65,9 @@ def quat_inverse(q: Quat) -> Quat:
     return quat_conjugate(q) / sq
 
 
-def _reject_zero(q) -> None:
+def _reject_zero(q, name: str = "q") -> None:
     if is_concrete(q) and bool(np.any(np.sum(np.asarray(q, dtype=np.float64) ** 2, -1) == 0)):
-        raise ValueError("argument `q` holds a zero quaternion, which is no rotation.")
+        raise ValueError(f"argument `{name}` holds a zero quaternion, which is no rotation.")
 
 
 def quat_normalize(q: Quat) -> Quat:
@@ -117,7 +117,7 @@ def quat_to_matrix(q: Quat) -> Float[Array, "*batch 3 3"]:
 
 
 def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
-    """The unit quaternion (w ≥ 0) of a rotation matrix, by Shepperd's method.
+    """The canonical unit quaternion (w ≥ 0, see ``quat_canonical``) of a rotation matrix, by Shepperd's method.
 
     Of the four algebraically equal formulas the one with the largest pivot
     (1 + trace, or 1 + 2R_ii − trace) is used, so the square root never sees a
@@ -149,7 +149,7 @@ def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
         -2,
     )
     q = jnp.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
-    q = q * jnp.where(q[..., :1] < 0, -1.0, 1.0).astype(q.dtype)
+    q = quat_canonical(q)  # also unique for half turns (w = 0), where both signs have w ≥ 0
     return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
 
 
@@ -220,6 +220,10 @@ def quat_slerp(q0: Quat, q1: Quat, t: Float[Array, "*batch"]) -> Quat:
     Computed as q0 · exp(t · log(q0⁻¹ q1)), which is exact for t ∈ [0, 1], finite
     when q0 = ±q1, and takes the short way (q1 is flipped to the hemisphere of q0).
     """
+    q0 = check_trailing("q0", q0, (4,))
+    q1 = check_trailing("q1", q1, (4,))
+    _reject_zero(q0, "q0")
+    _reject_zero(q1, "q1")
     q0 = quat_normalize(q0)
     q1 = quat_normalize(q1)
     t = jnp.asarray(t, dtype=q0.dtype)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array
+from ._checks import as_float_array, check_trailing
 from ._rigid import translation_matrix
 
 EYES = ("left", "right", "cyclopean")
@@ -34,4 +34,5 @@ def stereo_offset(ipd: Float[Array, "*batch"], which: str) -> Float[Array, "*bat
 
 def stereo_eye_transform(T_cyc_world: Float[Array, "*batch 4 4"], ipd, which: str) -> Float[Array, "*batch 4 4"]:
     """T_left·T_eye or T_right·T_eye: world → the chosen eye's frame (3.51)."""
-    return stereo_offset(ipd, which) @ jnp.asarray(T_cyc_world)
+    T_cyc_world = check_trailing("T_cyc_world", T_cyc_world, (4, 4))
+    return stereo_offset(ipd, which) @ T_cyc_world

@@ -18,6 +18,8 @@ import json
 import math
 import re
 
+import argparse
+
 from .main import EXIT_OK, InputError
 
 
@@ -27,6 +29,9 @@ def register(subparsers) -> None:
         help="coherence report of a triangle mesh (OBJ/PLY), and inside/outside tests",
         description="Report a mesh's topology and defects (edges in two triangles, orientation, "
                     "non-manifold edges and vertices, Euler characteristic) and test points inside it.",
+        epilog="examples:\n  camfit mesh bunny.obj\n  camfit mesh model.ply --json\n"
+               "  camfit mesh torus.obj --inside 0,0,0 1.5,0,0 --json   (true / false / null per point)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", metavar="FILE", help="an .obj or .ply file")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")

@@ -1,0 +1,300 @@
+"""Bad input: wrong shapes raise ValueError naming the argument; the non-unit quaternion policy;
+bad frusta; look-at with a zero-length view; float32 inputs stay float32.
+
+The quaternion policy is the one documented in camfit/_quaternion.py: functions
+that read a quaternion as a rotation normalise it first; the zero quaternion
+raises ValueError when concrete and is read as the identity (with finite
+gradients) under tracing.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camfit
+
+FR = np.array([-0.3, 0.5, -0.2, 0.25, -0.4, -30.0])
+SIZE = (64, 48)
+Q = np.array([0.5, -0.1, 0.7, 0.2])
+P = np.array([0.1, 0.2, -2.0])
+K = np.asarray(camfit.frustum_to_intrinsics(FR, SIZE))
+I4, I3 = np.eye(4), np.eye(3)
+
+WRONG_SHAPES = [
+    ("quat_multiply q1", lambda: camfit.quat_multiply(np.ones(3), Q), "q1"),
+    ("quat_multiply q2", lambda: camfit.quat_multiply(Q, np.ones(5)), "q2"),
+    ("quat_conjugate", lambda: camfit.quat_conjugate(np.ones((2, 3))), "q"),
+    ("quat_inverse", lambda: camfit.quat_inverse(np.ones(3)), "q"),
+    ("quat_normalize", lambda: camfit.quat_normalize(np.ones(2)), "q"),
+    ("quat_canonical", lambda: camfit.quat_canonical(np.ones(3)), "q"),
+    ("quat_rotate q", lambda: camfit.quat_rotate(np.ones(3), P), "q"),
+    ("quat_rotate p", lambda: camfit.quat_rotate(Q, np.ones(4)), "p"),
+    ("quat_to_matrix", lambda: camfit.quat_to_matrix(np.ones((4, 1))), "q"),
+    ("quat_from_matrix", lambda: camfit.quat_from_matrix(np.ones((3, 4))), "R"),
+    ("quat_from_axis_angle", lambda: camfit.quat_from_axis_angle(np.ones(4), 1.0), "axis"),
+    ("quat_to_axis_angle", lambda: camfit.quat_to_axis_angle(np.ones(3)), "q"),
+    ("quat_exp", lambda: camfit.quat_exp(np.ones(4)), "rotvec"),
+    ("quat_log", lambda: camfit.quat_log(np.ones(3)), "q"),
+    ("quat_slerp q0", lambda: camfit.quat_slerp(np.ones(3), Q, 0.5), "q0"),
+    ("quat_slerp q1", lambda: camfit.quat_slerp(Q, np.ones(5), 0.5), "q1"),
+    ("rotvec_to_matrix", lambda: camfit.rotvec_to_matrix(np.ones(4)), "rotvec"),
+    ("matrix_to_rotvec", lambda: camfit.matrix_to_rotvec(np.ones(3)), "R"),
+    ("matrix_to_ypr", lambda: camfit.matrix_to_ypr(I4), "R"),
+    ("ypr_to_matrix broadcast", lambda: camfit.ypr_to_matrix(np.zeros(2), np.zeros(3), 0.0), "pitch"),
+    ("rotation_2d not numbers", lambda: camfit.rotation_2d("half a turn"), "theta"),
+    ("classify_linear_map", lambda: camfit.classify_linear_map(I4), "M"),
+    ("translation_matrix", lambda: camfit.translation_matrix(np.ones(4)), "t"),
+    ("rigid_transform R", lambda: camfit.rigid_transform(I4, P), "R"),
+    ("rigid_transform t", lambda: camfit.rigid_transform(I3, np.ones(2)), "t"),
+    ("rigid_inverse", lambda: camfit.rigid_inverse(I3), "T"),
+    ("rigid_rotation", lambda: camfit.rigid_rotation(I3), "T"),
+    ("rigid_translation", lambda: camfit.rigid_translation(np.ones(4)), "T"),
+    ("compose", lambda: camfit.compose(I4, I3), "transforms[1]"),
+    ("compose empty", lambda: camfit.compose(), "transforms"),
+    ("transform_points T", lambda: camfit.transform_points(I3, P), "T"),
+    ("transform_points points", lambda: camfit.transform_points(I4, np.ones(4)), "points"),
+    ("eye_transform position", lambda: camfit.eye_transform(np.ones(2), I3), "position"),
+    ("eye_transform R", lambda: camfit.eye_transform(P, I4), "R_world_eye"),
+    ("look_at position", lambda: camfit.look_at(np.ones(4), P, P), "position"),
+    ("look_at target", lambda: camfit.look_at(P, np.ones(2), P), "target"),
+    ("look_at up", lambda: camfit.look_at(P, -P, np.ones(2)), "up"),
+    ("frustum_to_fov", lambda: camfit.frustum_to_fov(FR[:5]), "frustum"),
+    ("fov_to_frustum", lambda: camfit.fov_to_frustum(np.ones(3), -1.0, -2.0), "fov"),
+    ("box_to_cube_matrix", lambda: camfit.box_to_cube_matrix(np.ones(7)), "frustum"),
+    ("canonical_view_matrix", lambda: camfit.canonical_view_matrix(FR[None, :4]), "frustum"),
+    ("perspective_matrix broadcast", lambda: camfit.perspective_matrix(-np.ones(2), -np.ones(3)), "far"),
+    ("perspective_project", lambda: camfit.perspective_project(np.ones(2), -1.0), "points_eye"),
+    ("orthographic_project", lambda: camfit.orthographic_project(np.ones(4)), "points_eye"),
+    ("homogeneous_divide", lambda: camfit.homogeneous_divide(np.ones(3)), "v"),
+    ("viewport_matrix", lambda: camfit.viewport_matrix((640,)), "image_size"),
+    ("project points", lambda: camfit.project(np.ones(2), I4, FR, SIZE), "points_world"),
+    ("project T", lambda: camfit.project(P, I3, FR, SIZE), "T_eye_world"),
+    ("project frustum", lambda: camfit.project(P, I4, FR[:5], SIZE), "frustum"),
+    ("project image_size", lambda: camfit.project(P, I4, FR, (64, 48, 3)), "image_size"),
+    ("project image_size float", lambda: camfit.project(P, I4, FR, (64.5, 48)), "image_size"),
+    ("project image_size zero", lambda: camfit.project(P, I4, FR, (0, 48)), "image_size"),
+    ("project which", lambda: camfit.project(P, I4, FR, SIZE, ipd=0.06, which="middle"), "which"),
+    ("project ipd missing", lambda: camfit.project(P, I4, FR, SIZE, which="left"), "ipd"),
+    ("project T_world_model", lambda: camfit.project(P, I4, FR, SIZE, T_world_model=I3), "T_world_model"),
+    ("chain_matrix T", lambda: camfit.chain_matrix(np.ones((4, 3)), FR, SIZE), "T_eye_world"),
+    ("chain_matrix T_world_model", lambda: camfit.chain_matrix(I4, FR, SIZE, T_world_model=I3), "T_world_model"),
+    ("stereo_offset which", lambda: camfit.stereo_offset(0.064, "center"), "which"),
+    ("stereo_eye_transform T", lambda: camfit.stereo_eye_transform(I3, 0.064, "left"), "T_cyc_world"),
+    ("frustum_to_intrinsics", lambda: camfit.frustum_to_intrinsics(FR[:4], SIZE), "frustum"),
+    ("intrinsics_to_frustum K", lambda: camfit.intrinsics_to_frustum(K[:2], SIZE, -1.0, -2.0), "K"),
+    ("eye_to_opencv T", lambda: camfit.eye_to_opencv(I3, FR, SIZE), "T_eye_world"),
+    ("eye_to_opencv frustum", lambda: camfit.eye_to_opencv(I4, FR[:3], SIZE), "frustum"),
+    ("opencv_to_eye rvec", lambda: camfit.opencv_to_eye(K, np.ones(4), P, SIZE, -1.0, -2.0), "rvec"),
+    ("opencv_to_eye tvec", lambda: camfit.opencv_to_eye(K, P, np.ones(2), SIZE, -1.0, -2.0), "tvec"),
+    ("opencv_to_eye ipd missing", lambda: camfit.opencv_to_eye(K, P, P, SIZE, -1.0, -2.0, which="right"), "ipd"),
+    ("seed_to_opencv_pixels", lambda: camfit.seed_to_opencv_pixels(np.ones(3), SIZE), "pixels_seed"),
+    ("opencv_to_seed_pixels", lambda: camfit.opencv_to_seed_pixels(np.ones((2, 1)), SIZE), "pixels"),
+]
+
+
+@pytest.mark.parametrize("what,call,arg", WRONG_SHAPES, ids=[w[0] for w in WRONG_SHAPES])
+def test_bad_shapes_raise_value_error_naming_the_argument(what, call, arg):
+    with pytest.raises(ValueError) as info:
+        call()
+    assert f"`{arg}`" in str(info.value)
+
+
+def test_non_numbers_are_rejected_by_name():
+    with pytest.raises(ValueError, match="`q`"):
+        camfit.quat_to_matrix(np.array([1j, 0, 0, 0]))
+    with pytest.raises(ValueError, match="`points_world`"):
+        camfit.project(np.array([True, False, True]), I4, FR, SIZE)
+
+
+# ---- the non-unit quaternion policy
+
+
+@pytest.mark.parametrize("scale", [1e-3, 0.5, 3.0, -2.0, 1e4])
+def test_non_unit_quaternions_are_normalised(scale):
+    u = Q / np.linalg.norm(Q)
+    q = scale * Q
+    np.testing.assert_allclose(camfit.quat_to_matrix(q), camfit.quat_to_matrix(u), atol=1e-14)
+    np.testing.assert_allclose(camfit.quat_rotate(q, P), camfit.quat_rotate(u, P), atol=1e-14)
+    np.testing.assert_allclose(camfit.quat_log(q), camfit.quat_log(u), atol=1e-14)
+    axis, angle = camfit.quat_to_axis_angle(q)
+    axis_u, angle_u = camfit.quat_to_axis_angle(u)
+    np.testing.assert_allclose(axis, axis_u, atol=1e-14)
+    assert float(angle) == pytest.approx(float(angle_u), abs=1e-14)
+    # slerp starts at q0's sign (-q is the same rotation), so compare the rotations.
+    np.testing.assert_allclose(
+        camfit.quat_to_matrix(camfit.quat_slerp(q, 2 * q[::-1], 0.3)),
+        camfit.quat_to_matrix(camfit.quat_slerp(u, u[::-1], 0.3)), atol=1e-14,
+    )
+    np.testing.assert_allclose(np.linalg.norm(camfit.quat_normalize(q)), 1.0, atol=1e-15)
+
+
+def test_algebraic_functions_keep_the_norm():
+    # quat_multiply and quat_conjugate work on any quaternion; quat_inverse is q*/|q|^2.
+    a, b = 2.0 * Q, np.array([0.0, 3.0, 0.0, 4.0])
+    assert np.linalg.norm(camfit.quat_multiply(a, b)) == pytest.approx(np.linalg.norm(a) * np.linalg.norm(b), rel=1e-14)
+    np.testing.assert_allclose(camfit.quat_inverse(b), np.asarray(camfit.quat_conjugate(b)) / 25.0, atol=1e-16)
+
+
+ZERO_Q_CALLS = [
+    ("quat_normalize", lambda z: camfit.quat_normalize(z), "q"),
+    ("quat_inverse", lambda z: camfit.quat_inverse(z), "q"),
+    ("quat_to_matrix", lambda z: camfit.quat_to_matrix(z), "q"),
+    ("quat_rotate", lambda z: camfit.quat_rotate(z, P), "q"),
+    ("quat_to_axis_angle", lambda z: camfit.quat_to_axis_angle(z), "q"),
+    ("quat_log", lambda z: camfit.quat_log(z), "q"),
+    ("quat_slerp q0", lambda z: camfit.quat_slerp(z, Q, 0.5), "q0"),
+    ("quat_slerp q1", lambda z: camfit.quat_slerp(Q, z, 0.5), "q1"),
+]
+
+
+@pytest.mark.parametrize("what,call,arg", ZERO_Q_CALLS, ids=[c[0] for c in ZERO_Q_CALLS])
+def test_zero_quaternion_raises_when_concrete(what, call, arg):
+    with pytest.raises(ValueError, match=f"`{arg}` holds a zero quaternion"):
+        call(np.zeros(4))
+    with pytest.raises(ValueError, match="zero quaternion"):  # one zero in a batch is enough
+        call(np.stack([Q, np.zeros(4)]))
+
+
+def test_zero_quaternion_under_tracing_is_the_identity_with_finite_gradients():
+    z = jnp.zeros(4)
+    np.testing.assert_array_equal(jax.jit(camfit.quat_to_matrix)(z), np.eye(3))
+    np.testing.assert_array_equal(jax.jit(camfit.quat_normalize)(z), [1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(jax.jit(camfit.quat_rotate)(z, P), P)
+    g = jax.grad(lambda q: jnp.sum(camfit.quat_to_matrix(q) ** 2) + jnp.sum(camfit.quat_rotate(q, P)))(z)
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+# ---- bad frusta
+
+BAD_FRUSTA = {
+    "n = 0": [-1, 1, -1, 1, 0.0, -10],
+    "n > 0 (OpenGL's positive distance)": [-1, 1, -1, 1, 0.1, 10],
+    "l = r": [0.5, 0.5, -1, 1, -1, -10],
+    "l > r": [1, -1, -1, 1, -1, -10],
+    "b = t": [-1, 1, 0.2, 0.2, -1, -10],
+    "b > t": [-1, 1, 1, -1, -1, -10],
+    "f = n": [-1, 1, -1, 1, -1, -1],
+    "f beyond the eye side of n": [-1, 1, -1, 1, -1, -0.5],
+    "NaN": [-1, 1, -1, np.nan, -1, -10],
+    "inf": [-1, np.inf, -1, 1, -1, -10],
+}
+
+
+@pytest.mark.parametrize("fr", list(BAD_FRUSTA.values()), ids=list(BAD_FRUSTA))
+def test_bad_frustum_raises(fr):
+    fr = np.array(fr, dtype=float)
+    for call in (
+        lambda: camfit.check_frustum(fr),
+        lambda: camfit.make_frustum(*fr),
+        lambda: camfit.frustum_to_fov(fr),
+        lambda: camfit.frustum_to_intrinsics(fr, SIZE),
+        lambda: camfit.project(P, I4, fr, SIZE),
+        lambda: camfit.box_to_cube_matrix(np.stack([FR, fr])),  # one bad frustum in a batch
+    ):
+        with pytest.raises(ValueError, match="`frustum`"):
+            call()
+
+
+def test_bad_fov_and_intrinsics_raise():
+    with pytest.raises(ValueError, match="`fov`"):
+        camfit.fov_to_frustum(np.array([-0.5, np.pi / 2, 0.5, -0.5]), -1.0, -10.0)  # 90 degrees to one side
+    with pytest.raises(ValueError, match="`fov`"):
+        camfit.fov_to_frustum(np.array([0.5, -0.5, 0.5, -0.5]), -1.0, -10.0)  # left > right
+    with pytest.raises(ValueError, match="`frustum`"):
+        camfit.fov_to_frustum(np.array([-0.5, 0.5, 0.5, -0.5]), 1.0, 10.0)  # OpenGL-style positive near/far
+    skewed = K.copy()
+    skewed[0, 1] = 0.1
+    with pytest.raises(ValueError, match="`K`"):
+        camfit.intrinsics_to_frustum(skewed, SIZE, -1.0, -10.0)
+    flipped = K.copy()
+    flipped[1, 1] = -flipped[1, 1]
+    with pytest.raises(ValueError, match="`K`"):
+        camfit.intrinsics_to_frustum(flipped, SIZE, -1.0, -10.0)
+
+
+# ---- look-at with a zero-length view direction
+
+
+def test_look_at_target_equal_to_position_raises():
+    e = np.array([1.0, 2.0, 3.0])
+    for call in (camfit.look_at, camfit.look_at_rotation):
+        with pytest.raises(ValueError, match="`target`.*`position`"):
+            call(e, e.copy(), np.array([0.0, 1.0, 0.0]))
+        with pytest.raises(ValueError, match="`target`"):  # one eye of a batch
+            call(np.stack([e, e]), np.stack([e + 1, e]), np.array([0.0, 1.0, 0.0]))
+    # Under tracing the look direction falls back to world -z (documented), with finite values.
+    R = jax.jit(camfit.look_at_rotation)(e, e, jnp.array([0.0, 1.0, 0.0]))
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-15)
+
+
+# ---- float32 in, float32 out
+
+F32 = np.float32
+
+
+def f32(x):
+    return np.asarray(x, dtype=F32)
+
+
+def test_float32_inputs_stay_float32_eager():
+    T = f32(camfit.look_at(f32([0.1, 0.2, 1.0]), f32([0.0, 0.0, -1.0]), f32([0.0, 1.0, 0.0])))
+    proj = camfit.project(f32([[0.1, 0.0, -1.0], [0.0, 0.1, -3.0]]), T, f32(FR), SIZE, ipd=F32(0.064), which="left")
+    for field in ("pixels", "pixels_seed", "ndc", "depth"):
+        assert getattr(proj, field).dtype == jnp.float32, field
+    # float32 agrees with float64 to float32 precision.
+    ref = camfit.project(np.array([[0.1, 0.0, -1.0], [0.0, 0.1, -3.0]]), np.asarray(T, float), FR, SIZE, ipd=0.064, which="left")
+    np.testing.assert_allclose(proj.pixels, ref.pixels, atol=1e-3)
+    cam = camfit.eye_to_opencv(T, f32(FR), SIZE, ipd=F32(0.064), which="right")
+    assert all(x.dtype == jnp.float32 for x in cam)
+    assert camfit.look_at(f32([0, 0, 0]), f32([1, 0, 0]), f32([0, 1, 0])).dtype == jnp.float32
+    assert camfit.quat_from_matrix(f32(np.eye(3))).dtype == jnp.float32
+
+
+FLOAT32_CALLS = {
+    "rotation_2d": lambda: camfit.rotation_2d(F32(0.3)),
+    "ypr_to_matrix": lambda: camfit.ypr_to_matrix(F32(0.1), F32(0.2), F32(0.3)),
+    "matrix_to_ypr": lambda: tuple(camfit.matrix_to_ypr(f32(I3)))[:3],
+    "quat_multiply": lambda: camfit.quat_multiply(f32(Q), f32(Q)),
+    "quat_inverse": lambda: camfit.quat_inverse(f32(Q)),
+    "quat_canonical": lambda: camfit.quat_canonical(f32(-Q)),
+    "quat_rotate": lambda: camfit.quat_rotate(f32(Q), f32(P)),
+    "quat_to_matrix": lambda: camfit.quat_to_matrix(f32(Q)),
+    "quat_from_matrix": lambda: camfit.quat_from_matrix(f32(I3)),
+    "quat_from_axis_angle": lambda: camfit.quat_from_axis_angle(f32(P), F32(1.0)),
+    "quat_to_axis_angle": lambda: camfit.quat_to_axis_angle(f32(Q)),
+    "quat_exp": lambda: camfit.quat_exp(f32(P)),
+    "quat_log": lambda: camfit.quat_log(f32(Q)),
+    "quat_slerp": lambda: camfit.quat_slerp(f32(Q), f32(Q[::-1]), F32(0.3)),
+    "rotvec_to_matrix": lambda: camfit.rotvec_to_matrix(f32(P)),
+    "matrix_to_rotvec": lambda: camfit.matrix_to_rotvec(f32(I3)),
+    "translation_matrix": lambda: camfit.translation_matrix(f32(P)),
+    "rigid_transform": lambda: camfit.rigid_transform(f32(I3), f32(P)),
+    "rigid_inverse": lambda: camfit.rigid_inverse(f32(I4)),
+    "compose": lambda: camfit.compose(f32(I4), f32(I4)),
+    "transform_points": lambda: camfit.transform_points(f32(I4), f32(P)),
+    "eye_transform": lambda: camfit.eye_transform(f32(P), f32(I3)),
+    "look_at_rotation": lambda: camfit.look_at_rotation(f32(P), f32(-P), f32([0, 1, 0])),
+    "frustum_to_fov": lambda: camfit.frustum_to_fov(f32(FR)),
+    "fov_to_frustum": lambda: camfit.fov_to_frustum(f32([-0.5, 0.5, 0.4, -0.4]), F32(-1.0), F32(-10.0)),
+    "perspective_project": lambda: camfit.perspective_project(f32(P), F32(-1.0)),
+    "perspective_matrix": lambda: camfit.perspective_matrix(F32(-1.0), F32(-10.0)),
+    "box_to_cube_matrix": lambda: camfit.box_to_cube_matrix(f32(FR)),
+    "canonical_view_matrix": lambda: camfit.canonical_view_matrix(f32(FR)),
+    "homogeneous_divide": lambda: camfit.homogeneous_divide(f32([1, 2, 3, 4])),
+    "viewport_matrix": lambda: camfit.viewport_matrix(SIZE, dtype=jnp.float32),
+    "chain_matrix": lambda: camfit.chain_matrix(f32(I4), f32(FR), SIZE, ipd=F32(0.06), which="left"),
+    "stereo_offset": lambda: camfit.stereo_offset(F32(0.064), "right"),
+    "frustum_to_intrinsics": lambda: camfit.frustum_to_intrinsics(f32(FR), SIZE),
+    "intrinsics_to_frustum": lambda: camfit.intrinsics_to_frustum(f32(K), SIZE, F32(-0.4), F32(-30.0)),
+    "opencv_to_eye": lambda: camfit.opencv_to_eye(f32(K), f32(P), f32(P), SIZE, F32(-0.4), F32(-30.0)),
+    "seed_to_opencv_pixels": lambda: camfit.seed_to_opencv_pixels(f32([1, 2]), SIZE),
+}
+
+
+def test_float32_inputs_stay_float32_everywhere():
+    # One traced program over all the calls (cheap to compile once); the dtypes are those of eager calls.
+    outs = jax.jit(lambda: {name: call() for name, call in FLOAT32_CALLS.items()})()
+    for name, out in outs.items():
+        for leaf in jax.tree_util.tree_leaves(out):
+            assert leaf.dtype == jnp.float32, name
