@@ -215,16 +215,25 @@ def test_gradients_finite_for_in_front_points_beside_points_behind():
         proj = camfit.project(p, T, FR, SIZE)
         return jnp.sum(jnp.where(proj.in_front[:, None], proj.pixels, 0.0) ** 2)
 
-    g = np.asarray(jax.grad(loss)(pts))
+    # One compiled program: the gradient of the loss and the full Jacobian of the pixels.
+    grads = jax.jit(lambda p: (jax.grad(loss)(p), jax.jacrev(lambda q: camfit.project(q, T, FR, SIZE).pixels)(p)))
+    g, J = (np.asarray(a) for a in grads(pts))
     assert np.all(np.isfinite(g))
     np.testing.assert_array_equal(g[[1, 3]], 0.0)
     assert np.all(np.abs(g[[0, 2]]).sum(-1) > 0)
-    # ...and the in-front gradient equals the one computed without the points behind.
-    g_alone = np.asarray(jax.grad(loss)(pts[[0, 2]]))
-    np.testing.assert_allclose(g[[0, 2]], g_alone, rtol=1e-13)
     # The Jacobian of the pixels is finite for every point, including those behind the eye.
-    J = np.asarray(jax.jacrev(lambda p: camfit.project(p, T, FR, SIZE).pixels)(pts))
     assert np.all(np.isfinite(J))
+    # ...and the in-front gradient equals the one computed without the points behind
+    # (each point's term depends on that point only; replace the points behind by in-front ones).
+    g_alone, _ = grads(pts[[0, 2, 0, 2]])
+    np.testing.assert_allclose(g[[0, 2]], np.asarray(g_alone)[:2], rtol=1e-13)
+    # Against finite differences, for an in-front point.
+    h = 1e-6
+    for k in range(3):
+        d = np.zeros_like(pts)
+        d[2, k] = h
+        fd = (float(loss(pts + d)) - float(loss(pts - d))) / (2 * h)
+        assert fd == pytest.approx(g[2, k], rel=1e-6, abs=1e-3)
 
 
 # ---- frustum <-> field-of-view angles (OpenXR) <-> OpenCV intrinsics
@@ -255,7 +264,7 @@ def test_fov_angles_are_openxr_definitions():
 def test_frustum_fov_round_trip_exact():
     fr, _ = random_frusta(500, 5)
     back = np.asarray(camfit.fov_to_frustum(camfit.frustum_to_fov(fr), fr[:, 4], fr[:, 5]))
-    np.testing.assert_allclose(back, fr, rtol=4e-15, atol=0)
+    np.testing.assert_allclose(back, fr, rtol=1e-15, atol=0)
     fov = np.asarray(camfit.frustum_to_fov(fr))
     again = np.asarray(camfit.frustum_to_fov(camfit.fov_to_frustum(fov, fr[:, 4], fr[:, 5])))
     np.testing.assert_allclose(again, fov, rtol=4e-15, atol=1e-17)

@@ -59,20 +59,6 @@ def assert_jacobians_finite_and_agree(f, args):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def fast_compiles():
-    """Turn XLA's optimisation passes off while this module runs.
-
-    The checks below run hundreds of small programs once each, so compiling them
-    costs far more than running them (about a third less with the passes off);
-    they compare derivatives, not speed. The flag is restored afterwards.
-    """
-    old = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)
-
-
 def stack(points, size):
     """A list of argument tuples -> one tuple of arrays with a leading batch axis of ``size`` (the functions
     broadcast). The list is padded by repeating it: one batch size for all cases lets the cases share

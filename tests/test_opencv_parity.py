@@ -93,15 +93,16 @@ def test_project_matches_cv2_projectPoints_on_1000_eyes(rig):
 
 
 def test_opencv_R_is_rodrigues_of_rvec_and_the_flip(rig):
-    idx = np.arange(0, N_EYES, 7)
-    cam = camfit.eye_to_opencv(rig["T"][idx], rig["fr"][idx], SIZES[0], ipd=rig["ipd"][idx], which="left")
-    E = np.asarray(camfit.stereo_eye_transform(rig["T"][idx], rig["ipd"][idx], "left"))
+    # All eyes at once (the shapes of the test above, so nothing new is compiled); check every 7th.
+    cam = camfit.eye_to_opencv(rig["T"], rig["fr"], SIZES[0], ipd=rig["ipd"], which="left")
+    R, rvec, tvec = (np.asarray(x) for x in (cam.R, cam.rvec, cam.tvec))
+    E = np.asarray(camfit.stereo_eye_transform(rig["T"], rig["ipd"], "left"))
     F = np.diag([1.0, -1.0, -1.0])
-    for j in range(len(idx)):
-        R_cv, _ = cv2.Rodrigues(np.asarray(cam.rvec[j]))
-        np.testing.assert_allclose(R_cv, cam.R[j], atol=1e-14)
-        np.testing.assert_allclose(cam.R[j], F @ E[j, :3, :3], atol=1e-15)
-        np.testing.assert_allclose(cam.tvec[j], F @ E[j, :3, 3], atol=1e-15)
+    for j in range(0, N_EYES, 7):
+        R_cv, _ = cv2.Rodrigues(rvec[j])
+        np.testing.assert_allclose(R_cv, R[j], atol=1e-14)
+        np.testing.assert_allclose(R[j], F @ E[j, :3, :3], atol=1e-15)
+        np.testing.assert_allclose(tvec[j], F @ E[j, :3, 3], atol=1e-15)
 
 
 def test_opencv_to_eye_inverts_eye_to_opencv(rig):

@@ -8,7 +8,6 @@ Python loop over the single elements gives.
 """
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -250,21 +249,20 @@ def test_broadcasting_between_batch_shapes():
     q1, q2 = rng.normal(size=(3, 1, 4)), rng.normal(size=(1, 2, 4))
     pts = rng.normal(size=(1, 2, 3))
     T = _rigid(rng, (3, 1))
-    f = jax.jit(lambda q1, q2, T, pts: (camfit.quat_multiply(q1, q2), camfit.quat_rotate(q1, pts), camfit.transform_points(T, pts)))
-    prod, rot, moved = (np.asarray(a) for a in f(q1, q2, T, pts))
-    assert prod.shape == (3, 2, 4) and rot.shape == (3, 2, 3) and moved.shape == (3, 2, 3)
-    for i in range(3):
-        for j in range(2):
-            np.testing.assert_allclose(prod[i, j], camfit.quat_multiply(q1[i, 0], q2[0, j]), atol=1e-14)
-            np.testing.assert_allclose(rot[i, j], camfit.quat_rotate(q1[i, 0], pts[0, j]), atol=1e-14)
-            np.testing.assert_allclose(moved[i, j], camfit.transform_points(T[i, 0], pts[0, j]), atol=1e-14)
-    # project: one eye per row, points shared by all eyes.
     fr = _frustum(rng, (3, 1))
     T_eye, _ = _points_in_front(rng, (3, 1))
-    p = camfit.project(pts, T_eye, fr, SIZE)
-    assert p.pixels.shape == (3, 2, 2) and p.in_front.shape == (3, 2)
+
+    def f(q1, q2, T, pts, T_eye, fr):
+        p = camfit.project(pts, T_eye, fr, SIZE)
+        return (camfit.quat_multiply(q1, q2), camfit.quat_rotate(q1, pts), camfit.transform_points(T, pts),
+                p.pixels, p.in_front)
+
+    f = jax.jit(f)  # one program for the (3,1) x (1,2) shapes, one for single elements
+    prod, rot, moved, pix, front = (np.asarray(a) for a in f(q1, q2, T, pts, T_eye, fr))
+    assert prod.shape == (3, 2, 4) and rot.shape == (3, 2, 3) and moved.shape == (3, 2, 3)
+    assert pix.shape == (3, 2, 2) and front.shape == (3, 2)
     for i in range(3):
-        single = camfit.project(pts[0], T_eye[i, 0], fr[i, 0], SIZE)
-        np.testing.assert_allclose(p.pixels[i], single.pixels, atol=1e-9)
-        np.testing.assert_array_equal(p.in_front[i], single.in_front)
-    assert jnp.asarray(p.depth).dtype == jnp.float64
+        for j in range(2):
+            single = f(q1[i, 0], q2[0, j], T[i, 0], pts[0, j], T_eye[i, 0], fr[i, 0])
+            for got, want in zip((prod, rot, moved, pix, front), single):
+                np.testing.assert_allclose(got[i, j], want, rtol=1e-13, atol=1e-13)

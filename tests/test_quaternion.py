@@ -255,17 +255,17 @@ def test_canonical_sign():
 def test_slerp_matches_scipy_and_kornia():
     q0, q1 = random_quats(20, 14), random_quats(20, 15)
     ts = np.array([0.0, 0.1, 0.35, 0.5, 0.9, 1.0])
+    ours = np.asarray(camfit.quat_slerp(q0[:, None], q1[:, None], ts))  # (20, 6, 4), all pairs at once
+    k35 = KQuaternion(to_torch(q0)).slerp(KQuaternion(to_torch(q1)), 0.35).data.numpy()
     for i in range(20):
-        ours = np.asarray(camfit.quat_slerp(q0[i], q1[i], ts))
         key = Rotation.from_quat(np.stack([q0[i], q1[i]]), scalar_first=True)
         ref = Slerp([0.0, 1.0], key)(ts).as_quat(scalar_first=True)  # scipy takes the short arc too
-        same_rotation_quat(ours, ref, atol=1e-13)
-        kq = KQuaternion(to_torch(q0[i][None])).slerp(KQuaternion(to_torch(q1[i][None])), 0.35).data.numpy()[0]
-        same_rotation_quat(ours[2], kq, atol=1e-12)
+        same_rotation_quat(ours[i], ref, atol=1e-13)
+        same_rotation_quat(ours[i, 2], k35[i], atol=1e-12)
     # Endpoints, and q1 and -q1 give the same path (the shorter arc).
-    np.testing.assert_allclose(camfit.quat_slerp(q0[0], q1[0], 0.0), q0[0], atol=1e-15)
-    same_rotation_quat(camfit.quat_slerp(q0[0], q1[0], 1.0), q1[0], atol=1e-15)
-    same_rotation_quat(camfit.quat_slerp(q0, -q1, 0.3), camfit.quat_slerp(q0, q1, 0.3), atol=1e-14)
+    np.testing.assert_allclose(ours[:, 0], q0, atol=1e-15)
+    same_rotation_quat(ours[:, -1], q1, atol=1e-15)
+    same_rotation_quat(camfit.quat_slerp(q0[:, None], -q1[:, None], ts), ours, atol=1e-14)
 
 
 def test_slerp_constant_angular_speed():
