@@ -337,7 +337,8 @@ def bench_scaling(batches=(1, 10, 100, 1000, 10000), points_list=(10, 100, 1000,
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
-        rec["plot"] = plot_scaling(rec, os.path.join(out_dir, "scaling.png"))
+        # Recorded relative to the working directory, so no machine path lands in a committed record.
+        rec["plot"] = os.path.relpath(plot_scaling(rec, os.path.join(out_dir, "scaling.png")))
     return rec
 
 
