@@ -123,13 +123,8 @@ def calibrate_camera(object_points, views: list, image_size, *, distortion: str 
     """One camera from many views of a board (cv2.calibrateCamera's model). ``fix``: e.g. {"k3": 0}."""
     obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(object_points))), pixels=np.asarray(c).tolist())
            for k, c in enumerate(views)]
-    fixed = {**_inactive_dist(distortion), **(fix or {})}
     prob = make_problem(object_points, obs, image_size)
-    return fit(prob, _model_for(distortion, fixed), solver=solver, max_steps=max_steps)
-
-
-def _inactive_dist(distortion):
-    return {}
+    return fit(prob, _model_for(distortion, fix), solver=solver, max_steps=max_steps)
 
 
 def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:

@@ -223,7 +223,7 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     dtype = points.dtype
     eyes = np.array(structure.image_eye)
     poses = np.array(structure.image_pose)
-    I, P = structure.n_images, structure.n_poses
+    P = structure.n_poses
     fr_idx = np.array(layout.frustum)
     groups = np.array(layout.eye_group)[eyes]
     # Known intrinsics (all four tangents of the image's frustum group given) replace the DLT's K.
@@ -308,12 +308,3 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     theta = jnp.where(given_mask, theta_given, theta)
     qref = jnp.concatenate([jnp.stack(q_pose), q_rel[None]], 0)
     return theta, qref
-
-
-def apply_rotation_values(theta, qref, layout: Layout, quats: dict):
-    """Replace reference orientations (and zero their tangents) with given unit quaternions {pose: q}."""
-    for k, q in quats.items():
-        qref = qref.at[k].set(quat_normalize(jnp.asarray(q, qref.dtype)))
-        theta = theta.at[np.array(layout.pose_rot[k])].set(0.0)
-    return theta, qref
-

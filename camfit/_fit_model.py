@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -115,7 +114,7 @@ def build_layout(structure: FitStructure, model: FitModel) -> Layout:
         nd = N_DIST[model.distortion]
         for row in dist:
             for j in range(8):
-                if _dist_order_position(j) >= nd:
+                if j >= nd:  # DIST_NAMES is OpenCV's order: the first nd are the model's
                     free[row[j]] = False
     for key in fixed:
         hit = _match(names, key)
@@ -128,11 +127,6 @@ def build_layout(structure: FitStructure, model: FitModel) -> Layout:
             raise ValueError(f"field `initial.{key}` names no parameter of this model.")
     return Layout(tuple(names), tuple(bool(f) for f in free), tuple(pose_pos), tuple(pose_rot), ipd, rel_pos,
                   rel_rot, tuple(frustum), dist, eye_group, eye_dist, group_names, dist_eyes, stereo)
-
-
-def _dist_order_position(j: int) -> int:
-    """Position of DIST_NAMES[j] in OpenCV's order (the same order): k1 k2 p1 p2 k3 k4 k5 k6."""
-    return j
 
 
 def _match(names, key: str) -> list[int]:
@@ -247,7 +241,3 @@ def residuals(theta, qref, points, pixels, depth, depth_mask, layout: Layout, st
     if structure.has_depth:
         out.append(jnp.where(depth_mask, (ndc_z - depth) / model.depth_sigma, 0.0))
     return jnp.concatenate(out)
-
-
-def tree_size(x) -> int:
-    return sum(np.size(leaf) for leaf in jax.tree_util.tree_leaves(x))

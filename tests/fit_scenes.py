@@ -12,6 +12,18 @@ FRUSTUM_L = np.array([-0.115, 0.085, -0.09, 0.078, -0.1, -100.0])   # asymmetric
 FRUSTUM_R = np.array([-0.085, 0.115, -0.088, 0.08, -0.1, -100.0])
 
 
+def _observe(rng, pts, T, fr, which, k, stereo, ipd, free_rel, noise):
+    """One image of the points by one eye of rig pose k (T = the rig's T_eye_world), with pixel noise."""
+    if free_rel is not None:  # the left eye is the rig pose; the right one is free_rel from it
+        pr = camfit.project(pts, free_rel @ T if which == "right" else T, fr, (W, H))
+    else:
+        pr = camfit.project(pts, T, fr, (W, H), ipd=ipd if stereo else None, which=which if stereo else "cyclopean")
+    if not bool(np.all(pr.in_frustum)):
+        raise RuntimeError("test scene has points outside the frustum; change the seed.")
+    px = np.asarray(pr.pixels) + rng.normal(size=(len(pts), 2)) * noise
+    return dict(eye=which, rig_pose=k, point_index=list(range(len(pts))), pixels=px.tolist())
+
+
 def rig_pose(rng, pitch=None):
     """A random cyclopean pose (position, R_world_eye); ``pitch`` in radians pins the pitch (±π/2: straight up/down)."""
     yaw = rng.uniform(-np.pi, np.pi)
@@ -59,15 +71,7 @@ def make_scene(rng, *, stereo=True, per_eye=False, n_poses=1, n_points=30, ipd=0
         eyes = ("left", "right") if stereo else ("mono",)
         for which in eyes:
             fr = fr_r if which == "right" else fr_l
-            if free_rel is not None:  # the left eye is the rig pose; the right one is free_rel from it
-                pr = camfit.project(pts, free_rel @ T if which == "right" else T, fr, (W, H))
-            else:
-                pr = camfit.project(pts, T, fr, (W, H), ipd=ipd if stereo else None,
-                                    which=which if stereo else "cyclopean")
-            if not bool(np.all(pr.in_frustum)):
-                raise RuntimeError("test scene has points outside the frustum; change the seed.")
-            px = np.asarray(pr.pixels) + rng.normal(size=(len(pts), 2)) * noise
-            obs.append(dict(eye=which, rig_pose=k, point_index=list(range(len(pts))), pixels=px.tolist()))
+            obs.append(_observe(rng, pts, T, fr, which, k, stereo, ipd, free_rel, noise))
     truth["frusta"] = dict(left=fr_l, right=fr_r)
     return obs, pts, truth
 
@@ -95,13 +99,5 @@ def board_sequence(rng, n_views=8, stereo=True, ipd=0.0635, noise=0.3, free_rel=
         truth["Ts"].append(T)
         for which in (("left", "right") if stereo else ("mono",)):
             fr = FRUSTUM_R if (which == "right" and per_eye) else FRUSTUM_L
-            if free_rel is not None:  # the left eye is the rig pose; the right one is free_rel from it
-                pr = camfit.project(pts, free_rel @ T if which == "right" else T, fr, (W, H))
-            else:
-                pr = camfit.project(pts, T, fr, (W, H), ipd=ipd if stereo else None,
-                                    which=which if stereo else "cyclopean")
-            if not bool(np.all(pr.in_frustum)):
-                raise RuntimeError("board outside the frustum; change the seed.")
-            px = np.asarray(pr.pixels) + rng.normal(size=(len(pts), 2)) * noise
-            obs.append(dict(eye=which, rig_pose=k, point_index=list(range(len(pts))), pixels=px.tolist()))
+            obs.append(_observe(rng, pts, T, fr, which, k, stereo, ipd, free_rel, noise))
     return obs, pts, truth
