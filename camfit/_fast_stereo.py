@@ -1,0 +1,436 @@
+"""Fast whole stereo calibration from views of a planar board (cv2.stereoCalibrate's model).
+
+``calibrate_stereo_fast`` fits, jointly, both cameras' intrinsics (fx, fy, cx,
+cy) and distortion (OpenCV's k1 k2 p1 p2 k3), the board's pose in the left
+camera for every view, and the stereo relation p_right = R·p_left + T, from the
+board's corners seen by both cameras — the problem cv2.stereoCalibrate solves.
+It needs no initial guess (like stereoCalibrate without
+CALIB_USE_INTRINSIC_GUESS); given intrinsics it starts from them (like
+CALIB_USE_INTRINSIC_GUESS) or holds them (``fix_intrinsics=True``, like
+CALIB_FIX_INTRINSIC). It is the specialised fast path of ``camfit.fit`` for this
+model (free stereo, per-eye frustum, radtan5 distortion): the same optimum,
+reached another way.
+
+- Frames: OpenCV's camera frame (x right, y down, looking down +z) throughout,
+  p_left = R_v·X + t_v for view v; the map to camfit's eyes is
+  ``camfit.opencv_to_eye`` / F = diag(1, −1, −1) (docs/conventions.md).
+- Start (closed form, inside the same compiled call): each image's homography
+  (Hartley-normalised DLT); without intrinsics, each camera's focal lengths by
+  Zhang's constraints with the principal point at the image centre and no
+  distortion (as cv2.calibrateCamera starts); the poses from the homographies;
+  the stereo relation as the per-component median over views of the relative
+  poses (as cv2.stereoCalibrate starts). With given distortion the corners are
+  undistorted (Newton) before the homographies.
+- Refinement: Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's
+  damping update) on 24 global parameters (9 intrinsics per eye, 6 for R, T)
+  and 6 per view. Rotations are updated in the tangent space, R ← Exp(δ)·R.
+  The Jacobian is analytic: the distortion's ∂/∂(x, y) from
+  ``camfit._distortion`` (the one home of the model), ∂/∂coefficients and the
+  rigid chain written out. One pass over the corners per iteration gives the
+  cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
+  the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
+  solved by Cholesky. A step whose predicted decrease of the squared error is
+  below ``xtol²``·cost is applied and ends the fit.
+- Compilation: once per (views, corners, dtype, options); everything — start,
+  iterations, result — is one XLA executable. It is pure JAX, so ``jax.vmap``
+  over many rigs works.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._checks import check_trailing, is_concrete
+from ._distortion import _distort, _jacobian_xy, undistort_normalized
+from ._fit_init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
+from ._projection import check_image_size
+from ._rotvec import matrix_to_rotvec, rotvec_to_matrix
+
+EYES = ("left", "right")
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+N_GLOBAL = 24  # 9 intrinsics per eye, then R (3, tangent), T (3)
+_ORDER8 = np.array([4, 5, 6, 7, 8, 8, 8, 8])  # intrinsics[4:9] = k1 k2 p1 p2 k3 → OpenCV's 8 (k4..k6 = 0)
+
+
+class StereoCalibration(NamedTuple):
+    """What ``calibrate_stereo_fast`` returns (OpenCV's conventions and units of the board).
+
+    - ``K_left``, ``K_right``: (3, 3) camera matrices; ``dist_left``, ``dist_right``: (5,) k1 k2 p1 p2 k3.
+    - ``R``, ``T``: p_right = R·p_left + T (as cv2.stereoCalibrate).
+    - ``rvecs``, ``tvecs``: (V, 3) board → left camera per view (as cv2.calibrateCamera's).
+    - ``rms``: √(mean squared corner error) over both cameras' corners (stereoCalibrate's return value).
+    - ``per_view_rms``: (V, 2) the same per view and camera.
+    - ``iterations``: Levenberg–Marquardt passes; ``converged``: the step criterion was met.
+    """
+
+    K_left: Float[Array, "*B 3 3"]
+    dist_left: Float[Array, "*B 5"]
+    K_right: Float[Array, "*B 3 3"]
+    dist_right: Float[Array, "*B 5"]
+    R: Float[Array, "*B 3 3"]
+    T: Float[Array, "*B 3"]
+    rvecs: Float[Array, "*B V 3"]
+    tvecs: Float[Array, "*B V 3"]
+    rms: Float[Array, "*B"]
+    per_view_rms: Float[Array, "*B V 2"]
+    iterations: Int[Array, "*B"]
+    converged: Bool[Array, "*B"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The model and its Jacobian
+
+
+def _d8(intr):
+    """OpenCV's 8 distortion coefficients of a 9-vector of intrinsics (k4..k6 zero)."""
+    z = jnp.zeros((1,), intr.dtype)
+    return jnp.concatenate([intr[4:9], z, z, z])
+
+
+def _eye_rows(p, intr, uv):
+    """Residuals (V, N, 2), and the Jacobian's rows for u and for v (each (V, N, ·)): ∂/∂p (3), ∂/∂intrinsics (9)."""
+    z = p[..., 2]
+    iz = 1.0 / z
+    xy = p[..., :2] * iz[..., None]
+    x, y = xy[..., 0], xy[..., 1]
+    d8 = jnp.broadcast_to(_d8(intr), xy.shape[:-1] + (8,))
+    xyd = _distort(xy, d8)
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    res = jnp.stack([fx * xyd[..., 0] + cx, fy * xyd[..., 1] + cy], -1) - uv
+    j00, j01, j11 = _jacobian_xy(xy, d8)
+    zero, one = jnp.zeros_like(x), jnp.ones_like(x)
+    ju = jnp.stack([j00, j01, -(j00 * x + j01 * y)], -1) * (fx * iz)[..., None]
+    jv = jnp.stack([j01, j11, -(j01 * x + j11 * y)], -1) * (fy * iz)[..., None]
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    a1 = 2 * x * y
+    iu = jnp.stack([xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x),
+                    fx * x * r4 * r2], -1)
+    iv = jnp.stack([zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1,
+                    fy * y * r4 * r2], -1)
+    return res, (ju, jv), (iu, iv)
+
+
+def _columns(rows_u, rows_v):
+    """(V, C, 2N): the Jacobian's columns over the u rows then the v rows of each view (rows last)."""
+    return jnp.concatenate([jnp.swapaxes(jnp.concatenate(rows_u, -1), -1, -2),
+                            jnp.swapaxes(jnp.concatenate(rows_v, -1), -1, -2)], -1)
+
+
+def _evaluate(params, X, uvL, uvR):
+    """Cost Σr², and the normal equations' blocks: left (V, 15, 15) over [intrL 9 | pose 6], right
+    (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21)."""
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
+    pl = q + tv[:, None, :]
+    s = jnp.einsum("ij,vnj->vni", Rs, pl)                # R p_left
+    pr = s + Ts
+    rL, JpL, JiL = _eye_rows(pl, intrL, uvL)
+    rR, JpR, JiR = _eye_rows(pr, intrR, uvR)
+    # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
+    cols = []
+    for k in range(2):
+        jl, jr = JpL[k], JpR[k]
+        jr_l = jnp.einsum("vnj,ji->vni", jr, Rs)                         # rows of ∂uv_r/∂p_left
+        cols.append(([JiL[k], jnp.cross(q, jl), jl], [JiR[k], jnp.cross(s, jr), jr, jnp.cross(q, jr_l), jr_l]))
+    AL = _columns(cols[0][0], cols[1][0])
+    AR = _columns(cols[0][1], cols[1][1])
+    V = X.shape[0]
+    r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
+    r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
+    ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
+    MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
+    gL = jnp.einsum("vcr,vr->vc", AL, r_L)
+    gR = jnp.einsum("vcr,vr->vc", AR, r_R)
+    del V
+    return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
+
+
+def _blocks(M, g):
+    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks."""
+    ML, MR = M
+    gL, gR = g
+    U = jnp.zeros((N_GLOBAL, N_GLOBAL), ML.dtype)
+    U = U.at[:9, :9].set(jnp.sum(ML[:, :9, :9], 0)).at[9:, 9:].set(jnp.sum(MR[:, :15, :15], 0))
+    W = jnp.concatenate([ML[:, :9, 9:], MR[:, :15, 15:]], 1)                 # (V, 24, 6)
+    Vb = ML[:, 9:, 9:] + MR[:, 15:, 15:]
+    gg = jnp.concatenate([jnp.sum(gL[:, :9], 0), jnp.sum(gR[:, :15], 0)])
+    gv = gL[:, 9:] + gR[:, 15:]
+    return U, W, Vb, gg, gv
+
+
+def _residuals(params, X, uvL, uvR):
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    pl = jnp.einsum("vij,vnj->vni", Rv, X) + tv[:, None, :]
+    pr = jnp.einsum("ij,vnj->vni", Rs, pl) + Ts
+    return _eye_rows(pl, intrL, uvL)[0], _eye_rows(pr, intrR, uvR)[0]
+
+
+def _chol_solve(A, b):
+    L = jnp.linalg.cholesky(A)
+    y = jax.scipy.linalg.solve_triangular(L, b, lower=True)
+    return jax.scipy.linalg.solve_triangular(jnp.swapaxes(L, -1, -2), y, lower=False)
+
+
+def _damped_step(M, g, lam, free):
+    """The LM step (Schur complement over the per-view 6×6 blocks) and its predicted decrease of Σr²."""
+    U, W, Vb, gg, gv = _blocks(M, g)
+    m = free.astype(U.dtype)
+    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
+    W = W * m[None, :, None]
+    bg, bv = -gg * m, -gv
+    tiny = jnp.finfo(U.dtype).tiny ** 0.5
+    dU = jnp.diagonal(U) * lam + tiny
+    dV = jnp.diagonal(Vb, axis1=-2, axis2=-1) * lam + tiny
+    Ud = U + jnp.diag(dU)
+    Vd = Vb + jax.vmap(jnp.diag)(dV)
+    Y = jnp.swapaxes(_chol_solve(Vd, jnp.swapaxes(W, -1, -2)), -1, -2)   # W V⁻¹ (V, 24, 6)
+    S = Ud - jnp.einsum("vij,vkj->ik", Y, W)
+    rhs = bg - jnp.einsum("vij,vj->i", Y, bv)
+    dg = _chol_solve(S, rhs[:, None])[:, 0] * m
+    dv = _chol_solve(Vd, (bv - jnp.einsum("vij,i->vj", W, dg))[..., None])[..., 0]
+    # Predicted decrease of Σr² for the damped step: Δᵀb + λΔᵀDΔ (b = −Jᵀr) — minus the model's own.
+    pred = dg @ bg + jnp.sum(dv * bv) + jnp.sum(dg * dg * (dU - tiny)) + jnp.sum(dv * dv * (dV - tiny))
+    return dg, dv, pred
+
+
+def _apply(params, dg, dv):
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    Rs = rotvec_to_matrix(dg[18:21]) @ Rs
+    Rv = rotvec_to_matrix(dv[:, :3]) @ Rv
+    return (intrL + dg[:9], intrR + dg[9:18], Rs, Ts + dg[21:24], Rv, tv + dv[:, 3:])
+
+
+def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
+    cost, M, g = _evaluate(params, X, uvL, uvR)
+    dtype = cost.dtype
+
+    def cond(st):
+        return (st[5] < max_iterations) & ~st[6]
+
+    def body(st):
+        params, cost, M, g, lam, it, done, nu = st
+        dg, dv, pred = _damped_step(M, g, lam, free)
+        cand = _apply(params, dg, dv)
+        small = pred <= xtol * xtol * cost
+        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR)
+        rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
+        ok = jnp.isfinite(c_new) & (c_new < cost) | small
+        lam_ok = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+        pick = lambda a, b: jax.tree.map(lambda u, w: jnp.where(ok, u, w), a, b)  # noqa: E731
+        params, cost, M, g = pick((cand, jnp.where(small & ~(c_new < cost), cost, c_new), M_new, g_new),
+                                  (params, cost, M, g))
+        lam = jnp.where(ok, jnp.maximum(lam_ok, 1e-12), lam * nu)
+        nu = jnp.where(ok, 2.0, nu * 2.0)
+        stalled = lam > 1e12
+        return params, cost, M, g, lam, it + 1, small | stalled, nu
+
+    st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype))
+    params, cost, M, g, lam, it, done, _ = jax.lax.while_loop(cond, body, st)
+    return params, it, done & (lam <= 1e12)
+
+
+# ---------------------------------------------------------------------------------------------
+# The closed-form start
+
+
+def _board_frame(X):
+    """Plane coordinates (V, N, 2) of each view's board and the map back: X = c + B·[x, y, 0]."""
+    c, B = jax.vmap(plane_frame)(X)
+    x2 = jnp.einsum("vni,vij->vnj", X - c[:, None, :], B)[..., :2]
+    return x2, c, B
+
+
+def _homographies(x2, uv):
+    return jax.vmap(dlt_homography)(x2, uv, jnp.ones(uv.shape[:2], uv.dtype))
+
+
+def _poses(Hs, K, c, B):
+    """Board → camera poses (V, 3, 3), (V, 3) from the homographies of the plane coordinates and K."""
+    Rp, tp = jax.vmap(pose_from_homography)(Hs, jnp.broadcast_to(K, Hs.shape))
+    R = Rp @ jnp.swapaxes(B, -1, -2)
+    return R, tp - jnp.einsum("vij,vj->vi", R, c)
+
+
+def _k_matrix(i):
+    z, o = jnp.zeros_like(i[0]), jnp.ones_like(i[0])
+    return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
+
+
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H):
+    """One camera's intrinsics 9-vector and per-view poses from the closed form."""
+    if have_intrinsics:
+        # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
+        # then the homographies of normalised points give the poses with K = I.
+        xd = jnp.stack([(uv[..., 0] - intr0[2]) / intr0[0], (uv[..., 1] - intr0[3]) / intr0[1]], -1)
+        xn = undistort_normalized(xd, jnp.broadcast_to(_d8(intr0), xd.shape[:-1] + (8,)), method="fixed_point",
+                                  iterations=5).points
+        R, t = _poses(_homographies(x2, xn), jnp.eye(3, dtype=uv.dtype), c, B)
+        return intr0, R, t
+    # Zhang's constraints with the principal point at the image centre and no distortion.
+    Hs = _homographies(x2, uv)
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    f0 = 0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0))
+    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
+    intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
+                            jnp.zeros((5,), uv.dtype)])
+    R, t = _poses(Hs, _k_matrix(intr), c, B)
+    return intr, R, t
+
+
+def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H):
+    x2, c, B = _board_frame(X)
+    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:9], have_intrinsics, W, H)
+    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[9:], have_intrinsics, W, H)
+    Rrel = RR @ jnp.swapaxes(RL, -1, -2)
+    trel = tR - jnp.einsum("vij,vj->vi", Rrel, tL)
+    Rs = rotvec_to_matrix(jnp.median(matrix_to_rotvec(Rrel), axis=0))
+    Ts = jnp.median(trel, axis=0)
+    return (intrL, intrR, Rs, Ts, RL, tL)
+
+
+def _core(X, uvL, uvR, intr0, *, free, have_intrinsics, W, H, max_iterations, xtol):
+    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H)
+    params, it, ok = _refine(params, X, uvL, uvR, jnp.asarray(free), max_iterations, xtol)
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    rL, rR = _residuals(params, X, uvL, uvR)
+    eL, eR = jnp.sum(rL * rL, -1), jnp.sum(rR * rR, -1)                 # (V, N)
+    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (eL.size + eR.size))
+    per_view = jnp.sqrt(jnp.stack([jnp.mean(eL, -1), jnp.mean(eR, -1)], -1))
+
+    return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv), tv, rms,
+                             per_view, it, ok)
+
+
+# XLA CPU options for this computation only, as in ``camfit._fast_pose`` (nothing global).
+_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
+_COMPILED: dict = {}
+
+
+def _compiled(args, static: dict):
+    platform = next(iter(args[1].devices())).platform
+    key = tuple((a.shape, a.dtype) for a in args) + (platform,) + tuple(sorted(static.items()))
+    fn = _COMPILED.get(key)
+    if fn is None:
+        lowered = jax.jit(functools.partial(_core, **static)).lower(*args)
+        try:
+            fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
+        except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
+            fn = lowered.compile()
+        if len(_COMPILED) >= 32:
+            _COMPILED.clear()
+        _COMPILED[key] = fn
+    return fn
+
+
+def _free_mask(fix_intrinsics: bool, fix: Sequence[str]) -> tuple:
+    free = np.ones(N_GLOBAL, bool)
+    if fix_intrinsics:
+        free[:18] = False
+    for name in fix:
+        eye, _, coef = name.rpartition(".")
+        if coef not in INTRINSIC_NAMES or eye not in ("", *EYES):
+            raise ValueError(f"argument `fix` names {name!r}; use one of {', '.join(INTRINSIC_NAMES)}, "
+                             "optionally prefixed by 'left.' or 'right.'.")
+        j = INTRINSIC_NAMES.index(coef)
+        for e, eye_name in enumerate(EYES):
+            if eye in ("", eye_name):
+                free[9 * e + j] = False
+    return tuple(bool(v) for v in free)
+
+
+def _intrinsics_vector(K, dist, name: str, dtype):
+    K = check_trailing(f"K_{name}", K, (3, 3)).astype(dtype)
+    d = jnp.asarray(dist if dist is not None else jnp.zeros(5), dtype).reshape(-1)
+    if d.shape[0] not in (4, 5):
+        raise ValueError(f"argument `dist_{name}` must hold 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
+                         f"got {d.shape[0]}.")
+    if d.shape[0] == 4:
+        d = jnp.concatenate([d, jnp.zeros(1, dtype)])
+    if is_concrete(K):
+        k = np.asarray(K)
+        if k[0, 1] != 0 or k[1, 0] != 0 or np.any(k[2] != [0, 0, 1]) or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
+    return jnp.concatenate([jnp.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), d])
+
+
+def default_xtol(dtype) -> float:
+    """√(predicted decrease / cost) below which a fit has converged."""
+    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+
+
+def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Float[Array, "V N 2"],
+                          pixels_right: Float[Array, "V N 2"], image_size, *, K_left=None, dist_left=None,
+                          K_right=None, dist_right=None, fix_intrinsics: bool = False, fix: Sequence[str] = (),
+                          max_iterations: int = 100, xtol: float | None = None, dtype=None) -> StereoCalibration:
+    """Calibrate a stereo rig from V views of a planar board; see the module docstring.
+
+    ``object_points``: the board's N corners, (N, 3) (the same board in every
+    view) or (V, N, 3), planar. ``pixels_left``/``pixels_right``: (V, N, 2) the
+    corners in OpenCV pixels (origin at the centre of the top-left pixel), every
+    corner seen in both images of a view. ``image_size``: (W, H). Without
+    ``K_left``/``K_right`` the intrinsics start from the closed form (distortion
+    zero); with them (and optional ``dist_left``/``dist_right``, 4 or 5
+    coefficients) the fit starts there, and ``fix_intrinsics=True`` holds them.
+    ``fix``: intrinsic names held at their start, e.g. ``("k3",)`` (both eyes,
+    = CALIB_FIX_K3) or ``("right.p1",)``. ``dtype``: float64 (the default
+    where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
+    are computed on in float64 then) or float32. Compiled once per (shapes,
+    dtype, options).
+    """
+    uvL = check_trailing("pixels_left", pixels_left, (2,))
+    uvR = check_trailing("pixels_right", pixels_right, (2,))
+    if uvL.ndim != 3:
+        raise ValueError(f"argument `pixels_left` must have shape (V, N, 2), got {tuple(uvL.shape)}.")
+    if uvR.shape != uvL.shape:
+        raise ValueError(f"argument `pixels_right` must have the shape of `pixels_left` {tuple(uvL.shape)}, "
+                         f"got {tuple(uvR.shape)}.")
+    V, N = uvL.shape[:2]
+    if V < 2:
+        raise ValueError(f"argument `pixels_left` holds {V} view; a calibration needs at least 2 (3 or more "
+                         "for free intrinsics).")
+    if N < 4:
+        raise ValueError(f"argument `pixels_left` holds {N} corners per view; a homography needs at least 4.")
+    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
+        raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
+    uvL, uvR = uvL.astype(dtype), uvR.astype(dtype)
+    X = check_trailing("object_points", object_points, (3,)).astype(dtype)
+    if X.shape not in ((N, 3), (V, N, 3)):
+        raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
+                         f"pixels, got {tuple(X.shape)}.")
+    X = jnp.broadcast_to(X, (V, N, 3))
+    if is_concrete(X):
+        sv = np.linalg.svd(np.asarray(X) - np.asarray(X).mean(1, keepdims=True), compute_uv=False)
+        if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
+            raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
+    if is_concrete(uvL) and not (np.all(np.isfinite(np.asarray(uvL))) and np.all(np.isfinite(np.asarray(uvR)))):
+        raise ValueError("arguments `pixels_left`/`pixels_right` must be finite (every corner seen in both images).")
+    W, H = check_image_size(image_size)
+    have = K_left is not None or K_right is not None
+    if have and (K_left is None or K_right is None):
+        raise ValueError("arguments `K_left` and `K_right` go together: give both or neither.")
+    if not have and (dist_left is not None or dist_right is not None):
+        raise ValueError("arguments `dist_left`/`dist_right` need `K_left`/`K_right`.")
+    if fix_intrinsics and not have:
+        raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
+    if have:
+        intr0 = jnp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype),
+                                 _intrinsics_vector(K_right, dist_right, "right", dtype)])
+    else:
+        intr0 = jnp.zeros(18, dtype)
+    if int(max_iterations) < 1:
+        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
+                  max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
+    args = (X, uvL, uvR, intr0)
+    return _compiled(args, static)(*args)
+
+
+__all__ = ["StereoCalibration", "calibrate_stereo_fast"]
