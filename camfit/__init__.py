@@ -133,3 +133,5 @@ from ._fast_pose import FastProjection as FastProjection
 from ._fast_pose import PoseFitResult as PoseFitResult
 from ._fast_pose import fit_pose_batch as fit_pose_batch
 from ._fast_pose import project_fast as project_fast
+from ._fast_stereo import StereoCalibration as StereoCalibration
+from ._fast_stereo import calibrate_stereo_fast as calibrate_stereo_fast

@@ -30,7 +30,8 @@ reached another way.
   cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
   the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
   solved by Cholesky. A step whose predicted decrease of the squared error is
-  below ``xtol²``·cost is applied and ends the fit.
+  below ``xtol²``·cost (or, for a step that fails to lower the cost, below
+  the cost's rounding) is applied and ends the fit.
 - Compilation: once per (views, corners, dtype, options); everything — start,
   iterations, result — is one XLA executable. It is pure JAX, so ``jax.vmap``
   over many rigs works.
@@ -210,6 +211,8 @@ def _apply(params, dg, dv):
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
     cost, M, g = _evaluate(params, X, uvL, uvR)
     dtype = cost.dtype
+    # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
+    floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
 
     def cond(st):
         return (st[5] < max_iterations) & ~st[6]
@@ -218,9 +221,11 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
         params, cost, M, g, lam, it, done, nu = st
         dg, dv, pred = _damped_step(M, g, lam, free)
         cand = _apply(params, dg, dv)
-        small = pred <= xtol * xtol * cost
+        small = pred <= xtol * xtol * cost + floor
         c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR)
         rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
+        # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
+        small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
         ok = jnp.isfinite(c_new) & (c_new < cost) | small
         lam_ok = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
         pick = lambda a, b: jax.tree.map(lambda u, w: jnp.where(ok, u, w), a, b)  # noqa: E731
@@ -233,7 +238,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
 
     st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype))
     params, cost, M, g, lam, it, done, _ = jax.lax.while_loop(cond, body, st)
-    return params, it, done & (lam <= 1e12)
+    return params, it, done & (lam <= 1e12)   # stopped on the step criterion, not by a damping run-away
 
 
 # ---------------------------------------------------------------------------------------------
@@ -362,7 +367,7 @@ def _intrinsics_vector(K, dist, name: str, dtype):
 
 def default_xtol(dtype) -> float:
     """√(predicted decrease / cost) below which a fit has converged."""
-    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+    return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
 def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Float[Array, "V N 2"],

@@ -1,4 +1,4 @@
-"""``camfit bench pose|project|scaling``: camfit against OpenCV, measured side by side in one process.
+"""``camfit bench pose|project|stereo|scaling``: camfit against OpenCV, measured side by side in one process.
 
 - ``pose``: B eye-pose problems (N known points each, Gaussian pixel noise, known
   intrinsics, no initial guess): ``camfit``'s batched fast fit against a loop of
@@ -7,6 +7,9 @@
 - ``project``: points through the whole chain with the in-front / in-frustum
   flags (``camfit.project`` jitted, and the fused ``project_fast``) against
   ``cv2.projectPoints``.
+- ``stereo``: whole stereo calibration (both cameras' intrinsics and distortion,
+  the board pose per view, R and T) on OpenCV's own stereo sample corners:
+  ``camfit.calibrate_stereo_fast`` against ``cv2.stereoCalibrate``.
 - ``scaling``: time per problem against the batch size and against the points
   per problem, plotted (PNG).
 
@@ -38,6 +41,7 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n", 1)[0],
                        epilog="examples:\n  camfit bench pose --batch 1000 --points 50 --json\n"
                               "  camfit bench project --points 1000000 --json\n"
+                              "  camfit bench stereo --json\n"
                               "  camfit bench scaling --out-dir benchmarks/results",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
@@ -55,6 +59,10 @@ def register(sub) -> None:
     proj = kinds.add_parser("project", parents=[common], help="projection throughput against cv2.projectPoints")
     proj.add_argument("--points", type=int, default=1_000_000)
     proj.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    st = kinds.add_parser("stereo", parents=[common], help="whole stereo calibration against cv2.stereoCalibrate")
+    st.add_argument("--corners", default=None,
+                    help="stored corners (.npz/.json as `camfit calibrate --corners`); default: OpenCV's 9x6 "
+                         "stereo sample shipped with camfit")
     sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
     sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
     sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")
@@ -241,6 +249,97 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
     return rec
 
 
+def stereo_corners_default() -> str:
+    """The corners of OpenCV's stereo sample (13 pairs, 9 × 6 board) shipped in camfit/data."""
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data",
+                        "opencv_stereo_9x6_corners.npz")
+
+
+def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None) -> dict:
+    """Target 2 of issue 7: whole stereo calibration, camfit's fast path against cv2.stereoCalibrate.
+
+    Three settings, each timed for both on the same corners (OpenCV's default criteria, 30 iterations /
+    1e-6): from scratch (cv2: flags 0, which runs its own intrinsic start), intrinsics free from a guess
+    (cv2: CALIB_USE_INTRINSIC_GUESS; camfit: K and distortion as starts), intrinsics fixed (cv2:
+    CALIB_FIX_INTRINSIC; camfit: ``fix_intrinsics=True``); the guesses are cv2.calibrateCamera's.
+    """
+    import cv2
+    import jax
+
+    from .._calibrate import load_stored_corners
+    from .._fast_stereo import calibrate_stereo_fast
+
+    jax.config.update("jax_enable_x64", True)
+    _enable_cache(cache_dir)
+    info = machine_info()
+    path = corners or stereo_corners_default()
+    obj, size, views = load_stored_corners(path)
+    names = sorted(set(views["left"]) & set(views["right"]))
+    if len(names) < 3:
+        raise InputError(f"corners file {path!r} holds {len(names)} paired views; the benchmark needs 3.")
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(names)
+    Lc = [x.astype(np.float32).reshape(-1, 1, 2) for x in L]
+    Rc = [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
+    cal_l = cv2.calibrateCamera(O, Lc, size, None, None)
+    cal_r = cv2.calibrateCamera(O, Rc, size, None, None)
+    guess = dict(K_left=cal_l[1].copy(), dist_left=cal_l[2].ravel()[:5].copy(), K_right=cal_r[1].copy(),
+                 dist_right=cal_r[2].ravel()[:5].copy())
+    settings = {
+        "from_scratch": ({}, dict(cameraMatrix1=None, distCoeffs1=None, cameraMatrix2=None, distCoeffs2=None,
+                                  flags=0)),
+        "intrinsics_free": (guess, dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
+                                        distCoeffs2=cal_r[2], flags=cv2.CALIB_USE_INTRINSIC_GUESS)),
+        "intrinsics_fixed": ({**guess, "fix_intrinsics": True},
+                             dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
+                                  distCoeffs2=cal_r[2], flags=cv2.CALIB_FIX_INTRINSIC)),
+    }
+    out = {}
+    for name, (kw, cvkw) in settings.items():
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw))
+        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        t_cf = best_of(lambda kw=kw: jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw)), repeats)
+
+        def cv_run(cvkw=cvkw):
+            # stereoCalibrate writes its results into the camera matrices it is given: pass copies.
+            args = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in cvkw.items()}
+            return cv2.stereoCalibrate(O, Lc, Rc, imageSize=size, **args)
+
+        ref = cv_run()
+        t_cv = best_of(cv_run, repeats)
+        rms_cv, K1, D1, K2, D2, Rcv, Tcv = ref[:7]
+        out[name] = {
+            "camfit_ms": t_cf["wall_s"] * 1e3, "camfit_cpu_ms": t_cf["cpu_s"] * 1e3,
+            "opencv_ms": t_cv["wall_s"] * 1e3, "opencv_cpu_ms": t_cv["cpu_s"] * 1e3,
+            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+            "camfit_rms_px": float(res.rms), "opencv_rms_px": float(rms_cv),
+            "camfit_iterations": int(res.iterations), "camfit_converged": bool(res.converged),
+            "max_abs_diff_vs_opencv": {
+                "K": float(max(np.abs(np.asarray(res.K_left) - K1).max(), np.abs(np.asarray(res.K_right) - K2).max())),
+                "dist": float(max(np.abs(np.asarray(res.dist_left) - D1.ravel()[:5]).max(),
+                                  np.abs(np.asarray(res.dist_right) - D2.ravel()[:5]).max())),
+                "R": float(np.abs(np.asarray(res.R) - Rcv).max()),
+                "T": float(np.abs(np.asarray(res.T) - Tcv.ravel()).max()),
+            },
+            "camfit": {"K_left": np.asarray(res.K_left).tolist(), "dist_left": np.asarray(res.dist_left).tolist(),
+                       "K_right": np.asarray(res.K_right).tolist(), "dist_right": np.asarray(res.dist_right).tolist(),
+                       "R": np.asarray(res.R).tolist(), "T": np.asarray(res.T).tolist()},
+        }
+    rec = {"benchmark": "stereo", "corners": os.path.basename(path), "views": len(names), "corners_per_view": len(obj),
+           "image_size": list(size), "model": "fx fy cx cy k1 k2 p1 p2 k3 per camera, board pose per view, R T",
+           "opencv_criteria": "default (COUNT+EPS, 30, 1e-6)", "settings": out, "repeats": repeats,
+           "speedup_vs_stereocalibrate_intrinsics_free": out["intrinsics_free"]["speedup"],
+           "speedup_vs_stereocalibrate_intrinsics_fixed": out["intrinsics_fixed"]["speedup"],
+           "camfit_from_scratch_vs_stereocalibrate_guess":
+               out["intrinsics_free"]["opencv_ms"] / out["from_scratch"]["camfit_ms"],
+           "machine": info}
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
+
+
 def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtype: str = "float64",
                   cache_dir=None) -> dict:
     """Target 3 of issue 7: projection throughput through the whole chain with the flags."""
@@ -405,6 +504,15 @@ def _summary_lines(rec: dict) -> list[str]:
                 lines.append(f"  speedup vs solvePnP {k}: {rec[f'speedup_vs_solvepnp_{k}']:.1f}x wall, "
                              f"{rec[f'cpu_speedup_vs_solvepnp_{k}']:.1f}x CPU time")
         return lines
+    if rec["benchmark"] == "stereo":
+        lines = [f"stereo calibration: {rec['views']} views x {rec['corners_per_view']} corners x 2 cameras "
+                 f"({rec['corners']})"]
+        for k, v in rec["settings"].items():
+            lines.append(f"  {k:17s} camfit {v['camfit_ms']:7.2f} ms (CPU {v['camfit_cpu_ms']:6.2f})  "
+                         f"cv2.stereoCalibrate {v['opencv_ms']:7.2f} ms (CPU {v['opencv_cpu_ms']:6.2f})  "
+                         f"{v['speedup']:.1f}x wall, {v['cpu_speedup']:.1f}x CPU  "
+                         f"RMS {v['camfit_rms_px']:.9f} / {v['opencv_rms_px']:.9f} px  compile {v['compile_s']:.1f} s")
+        return lines
     if rec["benchmark"] == "project":
         lines = [f"project: {rec['points']} points, {rec['dtype']}"]
         for k, v in rec["points_per_s"].items():
@@ -437,6 +545,11 @@ def run(args) -> int:
         if not args.noise >= 0:
             raise InputError("argument `--noise` must be non-negative.")
         rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir)
+    elif kind == "stereo":
+        try:
+            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir)
+        except ValueError as err:
+            raise InputError(str(err)) from err
     elif kind == "project":
         if args.points < 1:
             raise InputError("argument `--points` must be at least 1.")

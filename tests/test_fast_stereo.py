@@ -1,0 +1,209 @@
+"""The fast stereo calibration (issue 7, target 2) against forward-mode derivatives, the general
+optimistix fitter, cv2.stereoCalibrate (computed here, in the same run) and a noise-free synthetic rig."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from camfit import _fast_stereo as fs
+from camfit._calibrate import load_stored_corners
+from camfit._fast_stereo import calibrate_stereo_fast
+
+CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
+
+
+@pytest.fixture(scope="module")
+def corners(stereo_9x6_dir):
+    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
+    names = sorted(set(views["left"]) & set(views["right"]))
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return obj, size, L, R
+
+
+def _cv(obj, L, R):
+    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(L)
+    return O, [x.astype(np.float32).reshape(-1, 1, 2) for x in L], [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
+
+
+@pytest.fixture(scope="module")
+def from_scratch(corners):
+    obj, size, L, R = corners
+    return calibrate_stereo_fast(obj, L, R, size)
+
+
+def test_jacobian_normal_equations_match_forward_mode(corners):
+    """JᵀJ and Jᵀr from the analytic blocks equal those of jax.jacfwd through the tangent update."""
+    obj, size, L, R = corners
+    X = jnp.broadcast_to(jnp.asarray(obj), L.shape[:2] + (3,))
+    L, R = jnp.asarray(L), jnp.asarray(R)
+    params = fs._start(X, L, R, jnp.zeros(18), False, *size)
+    # Move off the start so that distortion and all terms are non-zero.
+    params = (params[0].at[4:9].set(jnp.array([-0.2, 0.1, 1e-3, -2e-3, 0.05])),
+              params[1].at[4:9].set(jnp.array([-0.25, 0.05, -1e-3, 1e-3, -0.02])), *params[2:])
+    V = X.shape[0]
+
+    def flat(delta):
+        p = fs._apply(params, delta[:24], delta[24:].reshape(V, 6))
+        rL, rR = fs._residuals(p, X, L, R)
+        return jnp.concatenate([rL.reshape(-1), rR.reshape(-1)])
+
+    d0 = jnp.zeros(24 + 6 * V)
+    J = jax.jit(jax.jacfwd(flat))(d0)
+    r = flat(d0)
+    H_ref, g_ref = J.T @ J, J.T @ r
+    cost, M, g = fs._evaluate(params, X, L, R)
+    U, W, Vb, gg, gv = fs._blocks(M, g)
+    H = jnp.zeros_like(H_ref).at[:24, :24].set(U)
+    for v in range(V):
+        s = slice(24 + 6 * v, 30 + 6 * v)
+        H = H.at[:24, s].set(W[v]).at[s, :24].set(W[v].T).at[s, s].set(Vb[v])
+    scale = jnp.sqrt(jnp.outer(jnp.diag(H_ref), jnp.diag(H_ref)))
+    assert float(jnp.max(jnp.abs(H - H_ref) / scale)) < 1e-10
+    g_all = jnp.concatenate([gg, gv.reshape(-1)])
+    assert float(jnp.max(jnp.abs(g_all - g_ref) / jnp.sqrt(jnp.diag(H_ref) * cost))) < 1e-10
+    assert abs(float(cost) - float(r @ r)) < 1e-10 * float(cost)
+
+
+def test_agrees_with_the_general_optimistix_fitter(corners, from_scratch):
+    """Issue 7: the fast path and camfit.fit (optimistix LM, free stereo, per-eye frustum, radtan5)
+    reach the same optimum to 1e-8 on the same corners."""
+    from camfit._fit import fit
+    from camfit._fit_problem import FitModel, make_problem
+    from camfit._fit_report import result_to_dict
+
+    obj, size, L, R = corners
+    n = len(obj)
+    obs = []
+    for k, (cl, cr) in enumerate(zip(L, R)):
+        obs.append(dict(eye="left", rig_pose=k, point_index=list(range(n)), pixels=cl.tolist()))
+        obs.append(dict(eye="right", rig_pose=k, point_index=list(range(n)), pixels=cr.tolist()))
+    res = fit(make_problem(obj, obs, size), FitModel(stereo="free", frustum="per_eye", distortion="radtan5"),
+              max_steps=500)
+    assert res.converged and from_scratch.converged
+    d = result_to_dict(res)
+    fast = from_scratch
+    for eye, K, D in (("left", fast.K_left, fast.dist_left), ("right", fast.K_right, fast.dist_right)):
+        e = d["eyes"][eye]["opencv"]
+        np.testing.assert_allclose(np.asarray(K), np.array(e["K"]), rtol=1e-8, atol=1e-8 * 500)
+        np.testing.assert_allclose(np.asarray(D), np.array(e["dist"])[:5], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.R), np.array(d["stereo_opencv"]["R"]), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.T), np.array(d["stereo_opencv"]["T"]).ravel(), rtol=0,
+                               atol=1e-8 * 0.0836)
+    assert abs(float(fast.rms) - res.rms_px) < 1e-10
+
+
+def test_from_scratch_matches_stereocalibrate(corners, from_scratch):
+    """cv2.stereoCalibrate with flags=0 (its own start, everything free), run to its tightest criteria."""
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    rms, K1, D1, K2, D2, Rcv, Tcv = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0,
+                                                        criteria=CRIT)[:7]
+    fast = from_scratch
+    # The same optimum: equal RMS (camfit's not above OpenCV's) and the same rig.
+    assert float(fast.rms) <= rms + 1e-12
+    assert abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7          # metres (baseline 8.4 cm)
+    assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-6
+    # OpenCV stops short along the intrinsics' weakest direction; within 0.01 px there.
+    assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
+    assert np.max(np.abs(np.asarray(fast.K_right) - K2)) < 1e-2
+    assert fast.per_view_rms.shape == (len(L), 2)
+    np.testing.assert_allclose(float(jnp.sqrt(jnp.mean(fast.per_view_rms ** 2))), float(fast.rms), rtol=1e-12)
+
+
+def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    cl = cv2.calibrateCamera(O, Lc, size, None, None)
+    cr = cv2.calibrateCamera(O, Rc, size, None, None)
+    out = cv2.stereoCalibrateExtended(O, Lc, Rc, cl[1].copy(), cl[2].copy(), cr[1].copy(), cr[2].copy(), size,
+                                      None, None, flags=cv2.CALIB_FIX_INTRINSIC, criteria=CRIT)
+    rms, Rcv, Tcv, rvecs, tvecs, per_view = out[0], out[5], out[6], out[9], out[10], out[11]
+    fast = calibrate_stereo_fast(obj, L, R, size, K_left=cl[1], dist_left=cl[2].ravel(), K_right=cr[1],
+                                 dist_right=cr[2].ravel(), fix_intrinsics=True)
+    assert bool(fast.converged)
+    np.testing.assert_array_equal(np.asarray(fast.K_left), cl[1])
+    np.testing.assert_array_equal(np.asarray(fast.dist_right), cr[2].ravel())
+    assert abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-8
+    assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-8
+    # The board pose in the left camera per view, and the per-view RMS of each camera.
+    assert np.max(np.abs(np.asarray(fast.rvecs) - np.stack([r.ravel() for r in rvecs]))) < 1e-7
+    assert np.max(np.abs(np.asarray(fast.tvecs) - np.stack([t.ravel() for t in tvecs]))) < 1e-8
+    np.testing.assert_allclose(np.asarray(fast.per_view_rms), per_view, rtol=0, atol=1e-6)   # OpenCV: float32 sums
+
+
+def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
+    """Pixels from cv2.projectPoints of a known rig (k3 = 0); calibrate from scratch with fix=('k3',)."""
+    rng = np.random.default_rng(3)
+    cols, rows, sq = 7, 5, 0.03
+    g = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2) * sq
+    obj = np.column_stack([g, np.zeros(len(g))])
+    K1 = np.array([[610.0, 0, 318.0], [0, 605.0, 243.0], [0, 0, 1]])
+    K2 = np.array([[590.0, 0, 325.0], [0, 596.0, 236.0], [0, 0, 1]])
+    D1 = np.array([-0.21, 0.09, 8e-4, -5e-4, 0.0])
+    D2 = np.array([-0.18, 0.05, -6e-4, 3e-4, 0.0])
+    rs, Ts = np.array([0.01, -0.03, 0.005]), np.array([-0.065, 0.001, 0.002])
+    Rs = cv2.Rodrigues(rs)[0]
+    L, R, rv_true, tv_true = [], [], [], []
+    for _ in range(8):
+        rv = rng.normal(0, 0.3, 3) + np.array([np.pi, 0, 0])
+        Rv = cv2.Rodrigues(rv)[0]
+        tv = -Rv @ obj.mean(0) + np.array([0.0, 0.0, 0.45]) + rng.normal(0, 0.02, 3)   # board centre ahead
+        L.append(cv2.projectPoints(obj, rv, tv, K1, D1)[0].reshape(-1, 2))
+        rr = cv2.Rodrigues(Rs @ Rv)[0]
+        R.append(cv2.projectPoints(obj, rr, Rs @ tv + Ts, K2, D2)[0].reshape(-1, 2))
+        rv_true.append(cv2.Rodrigues(Rv)[0].ravel())
+        tv_true.append(tv)
+    L, R = np.stack(L), np.stack(R)
+    assert np.all((L > 0) & (L < [640, 480])) and np.all((R > 0) & (R < [640, 480]))
+    fast = calibrate_stereo_fast(obj, L, R, (640, 480), fix=("k3",))
+    assert bool(fast.converged)
+    assert float(fast.rms) < 1e-9
+    np.testing.assert_allclose(np.asarray(fast.K_left), K1, rtol=1e-8, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(fast.K_right), K2, rtol=1e-8, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(fast.dist_left), D1, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.dist_right), D2, rtol=0, atol=1e-8)
+    assert float(fast.dist_left[4]) == 0.0 and float(fast.dist_right[4]) == 0.0
+    np.testing.assert_allclose(np.asarray(fast.R), Rs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(fast.T), Ts, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(fast.tvecs), np.stack(tv_true), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(fast.rvecs), np.stack(rv_true), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(K_left=np.eye(3)), "K_left` and `K_right"),
+    (dict(dist_left=np.zeros(5)), "dist_left"),
+    (dict(fix_intrinsics=True), "fix_intrinsics"),
+    (dict(fix=("k7",)), "fix"),
+    (dict(fix=("middle.k1",)), "fix"),
+    (dict(max_iterations=0), "max_iterations"),
+    (dict(dtype="int32"), "dtype"),
+])
+def test_bad_options_name_the_argument(corners, kwargs, match):
+    obj, size, L, R = corners
+    with pytest.raises(ValueError, match=match):
+        calibrate_stereo_fast(obj, L, R, size, **kwargs)
+
+
+def test_bad_arrays_name_the_argument(corners):
+    obj, size, L, R = corners
+    with pytest.raises(ValueError, match="pixels_right"):
+        calibrate_stereo_fast(obj, L, R[:, :10], size)
+    with pytest.raises(ValueError, match="object_points"):
+        calibrate_stereo_fast(obj[:10], L, R, size)
+    bent = obj.copy()
+    bent[5, 2] = 0.05
+    with pytest.raises(ValueError, match="planar"):
+        calibrate_stereo_fast(bent, L, R, size)
+    Ln = L.copy()
+    Ln[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        calibrate_stereo_fast(obj, Ln, R, size)
+    with pytest.raises(ValueError, match="K_left"):
+        calibrate_stereo_fast(obj, L, R, size, K_left=np.diag([-1.0, 1, 1]), K_right=np.eye(3))
