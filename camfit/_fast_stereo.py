@@ -323,7 +323,9 @@ def _compiled(args, static: dict):
     key = tuple((a.shape, a.dtype) for a in args) + (platform,) + tuple(sorted(static.items()))
     fn = _COMPILED.get(key)
     if fn is None:
-        lowered = jax.jit(functools.partial(_core, **static)).lower(*args)
+        static = dict(static)
+        core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
+        lowered = jax.jit(jax.vmap(core) if static["batched"] else core).lower(*args)
         try:
             fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
         except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
@@ -350,19 +352,26 @@ def _free_mask(fix_intrinsics: bool, fix: Sequence[str]) -> tuple:
     return tuple(bool(v) for v in free)
 
 
-def _intrinsics_vector(K, dist, name: str, dtype):
+def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple):
+    """(*batch, 9) fx fy cx cy k1 k2 p1 p2 k3 from K (3, 3) or (B, 3, 3) and dist (4,)/(5,) or (B, 4|5)."""
     K = check_trailing(f"K_{name}", K, (3, 3)).astype(dtype)
-    d = jnp.asarray(dist if dist is not None else jnp.zeros(5), dtype).reshape(-1)
-    if d.shape[0] not in (4, 5):
+    d = jnp.asarray(dist if dist is not None else jnp.zeros(5), dtype)
+    if d.ndim == 0 or d.shape[-1] not in (4, 5):
         raise ValueError(f"argument `dist_{name}` must hold 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
-                         f"got {d.shape[0]}.")
-    if d.shape[0] == 4:
-        d = jnp.concatenate([d, jnp.zeros(1, dtype)])
+                         f"got shape {tuple(d.shape)}.")
+    if d.shape[-1] == 4:
+        d = jnp.concatenate([d, jnp.zeros(d.shape[:-1] + (1,), dtype)], -1)
+    for arg, lead in ((f"K_{name}", K.shape[:-2]), (f"dist_{name}", d.shape[:-1])):
+        if lead not in ((), batch):
+            raise ValueError(f"argument `{arg}` has batch shape {lead}; the pixels' is {batch} (or give one for all).")
     if is_concrete(K):
         k = np.asarray(K)
-        if k[0, 1] != 0 or k[1, 0] != 0 or np.any(k[2] != [0, 0, 1]) or k[0, 0] <= 0 or k[1, 1] <= 0:
+        if (np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :] != [0, 0, 1])
+                or np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0)):
             raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
-    return jnp.concatenate([jnp.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), d])
+    v = jnp.concatenate([jnp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1),
+                         jnp.broadcast_to(d, K.shape[:-2] + (5,)) if K.ndim > 2 else d], -1)
+    return jnp.broadcast_to(v, batch + (9,))
 
 
 def default_xtol(dtype) -> float:
@@ -370,8 +379,8 @@ def default_xtol(dtype) -> float:
     return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
-def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Float[Array, "V N 2"],
-                          pixels_right: Float[Array, "V N 2"], image_size, *, K_left=None, dist_left=None,
+def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: Float[Array, "*B V N 2"],
+                          pixels_right: Float[Array, "*B V N 2"], image_size, *, K_left=None, dist_left=None,
                           K_right=None, dist_right=None, fix_intrinsics: bool = False, fix: Sequence[str] = (),
                           max_iterations: int = 100, xtol: float | None = None, dtype=None) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
@@ -388,15 +397,22 @@ def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Fl
     where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
     are computed on in float64 then) or float32. Compiled once per (shapes,
     dtype, options).
+
+    Batches: pixels (B, V, N, 2) calibrate B rigs in one call (one compiled
+    ``jax.vmap``; each rig stops on its own criterion, the call when all have);
+    ``object_points`` then (N, 3), (V, N, 3) or (B, V, N, 3), and each of
+    ``K_*``/``dist_*`` one for all or (B, 3, 3)/(B, 5). The result's fields get
+    the leading B.
     """
     uvL = check_trailing("pixels_left", pixels_left, (2,))
     uvR = check_trailing("pixels_right", pixels_right, (2,))
-    if uvL.ndim != 3:
-        raise ValueError(f"argument `pixels_left` must have shape (V, N, 2), got {tuple(uvL.shape)}.")
+    if uvL.ndim not in (3, 4):
+        raise ValueError(f"argument `pixels_left` must have shape (V, N, 2) or (B, V, N, 2), got {tuple(uvL.shape)}.")
     if uvR.shape != uvL.shape:
         raise ValueError(f"argument `pixels_right` must have the shape of `pixels_left` {tuple(uvL.shape)}, "
                          f"got {tuple(uvR.shape)}.")
-    V, N = uvL.shape[:2]
+    batch = tuple(uvL.shape[:-3])
+    V, N = uvL.shape[-3:-1]
     if V < 2:
         raise ValueError(f"argument `pixels_left` holds {V} view; a calibration needs at least 2 (3 or more "
                          "for free intrinsics).")
@@ -407,12 +423,13 @@ def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Fl
         raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
     uvL, uvR = uvL.astype(dtype), uvR.astype(dtype)
     X = check_trailing("object_points", object_points, (3,)).astype(dtype)
-    if X.shape not in ((N, 3), (V, N, 3)):
+    if X.shape not in ((N, 3), (V, N, 3), batch + (V, N, 3)):
         raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
                          f"pixels, got {tuple(X.shape)}.")
-    X = jnp.broadcast_to(X, (V, N, 3))
+    X = jnp.broadcast_to(X, batch + (V, N, 3))
     if is_concrete(X):
-        sv = np.linalg.svd(np.asarray(X) - np.asarray(X).mean(1, keepdims=True), compute_uv=False)
+        x = np.asarray(X).reshape(-1, N, 3)
+        sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
         if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
     if is_concrete(uvL) and not (np.all(np.isfinite(np.asarray(uvL))) and np.all(np.isfinite(np.asarray(uvR)))):
@@ -426,13 +443,14 @@ def calibrate_stereo_fast(object_points: Float[Array, "*V N 3"], pixels_left: Fl
     if fix_intrinsics and not have:
         raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
     if have:
-        intr0 = jnp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype),
-                                 _intrinsics_vector(K_right, dist_right, "right", dtype)])
+        intr0 = jnp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch),
+                                 _intrinsics_vector(K_right, dist_right, "right", dtype, batch)], -1)
     else:
-        intr0 = jnp.zeros(18, dtype)
+        intr0 = jnp.zeros(batch + (18,), dtype)
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
+                  batched=bool(batch),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
     args = (X, uvL, uvR, intr0)
     return _compiled(args, static)(*args)

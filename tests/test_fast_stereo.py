@@ -207,3 +207,24 @@ def test_bad_arrays_name_the_argument(corners):
         calibrate_stereo_fast(obj, Ln, R, size)
     with pytest.raises(ValueError, match="K_left"):
         calibrate_stereo_fast(obj, L, R, size, K_left=np.diag([-1.0, 1, 1]), K_right=np.eye(3))
+
+
+def test_a_batch_of_rigs_equals_one_call_per_rig(corners, from_scratch):
+    """Pixels (B, V, N, 2): B rigs in one vmapped call give each rig's own optimum."""
+    obj, size, L, R = corners
+    rng = np.random.default_rng(7)
+    # Perturbed corners rounded to float32, so that OpenCV (which takes float32) sees the same data.
+    LB = np.stack([L, L + rng.normal(0, 0.3, L.shape)]).astype(np.float32).astype(np.float64)
+    RB = np.stack([R, R + rng.normal(0, 0.3, R.shape)]).astype(np.float32).astype(np.float64)
+    batch = calibrate_stereo_fast(obj, LB, RB, size)
+    assert batch.K_left.shape == (2, 3, 3) and batch.rvecs.shape == (2, len(L), 3)
+    assert bool(np.all(np.asarray(batch.converged)))
+    # Rig 0 is the unperturbed data: the same optimum as the single call (and so as OpenCV's, above).
+    np.testing.assert_allclose(np.asarray(batch.K_left[0]), np.asarray(from_scratch.K_left), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(batch.T[0]), np.asarray(from_scratch.T), rtol=0, atol=1e-12)
+    # Rig 1 against cv2.stereoCalibrate on the perturbed corners.
+    O, Lc, Rc = _cv(obj, LB[1], RB[1])
+    rms, *_ = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)
+    assert float(batch.rms[1]) <= rms + 1e-12 and abs(float(batch.rms[1]) - rms) < 1e-9
+    with pytest.raises(ValueError, match="K_left"):
+        calibrate_stereo_fast(obj, LB, RB, size, K_left=np.stack([np.eye(3)] * 3), K_right=np.eye(3))
