@@ -95,7 +95,8 @@ def _d8(intr):
 
 
 def _eye_rows(p, intr, uv):
-    """Residuals (V, N, 2), and the Jacobian's rows for u and for v (each (V, N, ·)): ∂/∂p (3), ∂/∂intrinsics (9)."""
+    """Residuals (V, N, 2), and the Jacobian's rows for u and for v as lists of (V, N) arrays:
+    ∂/∂p (3 each), ∂/∂intrinsics (9 each)."""
     z = p[..., 2]
     iz = 1.0 / z
     xy = p[..., :2] * iz[..., None]
@@ -106,22 +107,20 @@ def _eye_rows(p, intr, uv):
     res = jnp.stack([fx * xyd[..., 0] + cx, fy * xyd[..., 1] + cy], -1) - uv
     j00, j01, j11 = _jacobian_xy(xy, d8)
     zero, one = jnp.zeros_like(x), jnp.ones_like(x)
-    ju = jnp.stack([j00, j01, -(j00 * x + j01 * y)], -1) * (fx * iz)[..., None]
-    jv = jnp.stack([j01, j11, -(j01 * x + j11 * y)], -1) * (fy * iz)[..., None]
+    su, sv = fx * iz, fy * iz
+    ju = [j00 * su, j01 * su, -(j00 * x + j01 * y) * su]
+    jv = [j01 * sv, j11 * sv, -(j01 * x + j11 * y) * sv]
     r2 = x * x + y * y
     r4 = r2 * r2
     a1 = 2 * x * y
-    iu = jnp.stack([xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x),
-                    fx * x * r4 * r2], -1)
-    iv = jnp.stack([zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1,
-                    fy * y * r4 * r2], -1)
+    iu = [xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x), fx * x * r4 * r2]
+    iv = [zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1, fy * y * r4 * r2]
     return res, (ju, jv), (iu, iv)
 
 
-def _columns(rows_u, rows_v):
-    """(V, C, 2N): the Jacobian's columns over the u rows then the v rows of each view (rows last)."""
-    return jnp.concatenate([jnp.swapaxes(jnp.concatenate(rows_u, -1), -1, -2),
-                            jnp.swapaxes(jnp.concatenate(rows_v, -1), -1, -2)], -1)
+def _cross(a, b):
+    """a × b for a (V, N, 3) and b a list of three (V, N) components: the list of the three components."""
+    return [a[..., 1] * b[2] - a[..., 2] * b[1], a[..., 2] * b[0] - a[..., 0] * b[2], a[..., 0] * b[1] - a[..., 1] * b[0]]
 
 
 def _evaluate(params, X, uvL, uvR):
@@ -135,21 +134,20 @@ def _evaluate(params, X, uvL, uvR):
     rL, JpL, JiL = _eye_rows(pl, intrL, uvL)
     rR, JpR, JiR = _eye_rows(pr, intrR, uvR)
     # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
-    cols = []
-    for k in range(2):
+    colsL, colsR = [], []
+    for k in range(2):                                   # u rows, then v rows
         jl, jr = JpL[k], JpR[k]
-        jr_l = jnp.einsum("vnj,ji->vni", jr, Rs)                         # rows of ∂uv_r/∂p_left
-        cols.append(([JiL[k], jnp.cross(q, jl), jl], [JiR[k], jnp.cross(s, jr), jr, jnp.cross(q, jr_l), jr_l]))
-    AL = _columns(cols[0][0], cols[1][0])
-    AR = _columns(cols[0][1], cols[1][1])
-    V = X.shape[0]
+        jr_l = [sum(jr[i] * Rs[i, j] for i in range(3)) for j in range(3)]   # rows of ∂uv_r/∂p_left
+        colsL.append(jnp.stack(JiL[k] + _cross(q, jl) + jl, 1))                       # (V, 15, N)
+        colsR.append(jnp.stack(JiR[k] + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
+    AL = jnp.concatenate(colsL, -1)
+    AR = jnp.concatenate(colsR, -1)
     r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
     r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
     ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
     MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
     gL = jnp.einsum("vcr,vr->vc", AL, r_L)
     gR = jnp.einsum("vcr,vr->vc", AR, r_R)
-    del V
     return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
 
 
@@ -313,23 +311,18 @@ def _core(X, uvL, uvR, intr0, *, free, have_intrinsics, W, H, max_iterations, xt
                              per_view, it, ok)
 
 
-# XLA CPU options for this computation only, as in ``camfit._fast_pose`` (nothing global).
-_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
 _COMPILED: dict = {}
 
 
 def _compiled(args, static: dict):
+    """The executable for these shapes and options (XLA's default options: the per-computation CPU options
+    of ``camfit._fast_pose`` measured slower here)."""
     platform = next(iter(args[1].devices())).platform
     key = tuple((a.shape, a.dtype) for a in args) + (platform,) + tuple(sorted(static.items()))
     fn = _COMPILED.get(key)
     if fn is None:
-        static = dict(static)
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
-        lowered = jax.jit(jax.vmap(core) if static["batched"] else core).lower(*args)
-        try:
-            fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
-        except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
-            fn = lowered.compile()
+        fn = jax.jit(jax.vmap(core) if static["batched"] else core).lower(*args).compile()
         if len(_COMPILED) >= 32:
             _COMPILED.clear()
         _COMPILED[key] = fn

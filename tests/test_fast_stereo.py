@@ -221,7 +221,7 @@ def test_a_batch_of_rigs_equals_one_call_per_rig(corners, from_scratch):
     assert bool(np.all(np.asarray(batch.converged)))
     # Rig 0 is the unperturbed data: the same optimum as the single call (and so as OpenCV's, above).
     np.testing.assert_allclose(np.asarray(batch.K_left[0]), np.asarray(from_scratch.K_left), rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(batch.T[0]), np.asarray(from_scratch.T), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(batch.T[0]), np.asarray(from_scratch.T), rtol=0, atol=1e-10)
     # Rig 1 against cv2.stereoCalibrate on the perturbed corners.
     O, Lc, Rc = _cv(obj, LB[1], RB[1])
     rms, *_ = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)

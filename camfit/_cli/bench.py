@@ -63,6 +63,9 @@ def register(sub) -> None:
     st.add_argument("--corners", default=None,
                     help="stored corners (.npz/.json as `camfit calibrate --corners`); default: OpenCV's 9x6 "
                          "stereo sample shipped with camfit")
+    st.add_argument("--batch", type=int, default=0,
+                    help="also B noisy copies of the rig in one camfit call against a loop of cv2.stereoCalibrate")
+    st.add_argument("--noise", type=float, default=0.2, help="pixel noise sigma added for --batch (0.2)")
     sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
     sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
     sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")
@@ -255,13 +258,17 @@ def stereo_corners_default() -> str:
                         "opencv_stereo_9x6_corners.npz")
 
 
-def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None) -> dict:
+def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, batch: int = 0, noise: float = 0.2,
+                 seed: int = 0) -> dict:
     """Target 2 of issue 7: whole stereo calibration, camfit's fast path against cv2.stereoCalibrate.
 
     Three settings, each timed for both on the same corners (OpenCV's default criteria, 30 iterations /
     1e-6): from scratch (cv2: flags 0, which runs its own intrinsic start), intrinsics free from a guess
     (cv2: CALIB_USE_INTRINSIC_GUESS; camfit: K and distortion as starts), intrinsics fixed (cv2:
     CALIB_FIX_INTRINSIC; camfit: ``fix_intrinsics=True``); the guesses are cv2.calibrateCamera's.
+    With ``batch`` > 0, also ``batch`` rigs from the same corners with Gaussian ``noise`` (px) added
+    (rounded to float32, as OpenCV takes them): one batched camfit call from scratch against a loop of
+    cv2.stereoCalibrate (flags 0).
     """
     import cv2
     import jax
@@ -328,6 +335,36 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None) 
                        "K_right": np.asarray(res.K_right).tolist(), "dist_right": np.asarray(res.dist_right).tolist(),
                        "R": np.asarray(res.R).tolist(), "T": np.asarray(res.T).tolist()},
         }
+    batch_rec = None
+    if batch > 0:
+        rng = np.random.default_rng(seed)
+        LB = (L + rng.normal(0, noise, (batch,) + L.shape)).astype(np.float32).astype(np.float64)
+        RB = (R + rng.normal(0, noise, (batch,) + R.shape)).astype(np.float32).astype(np.float64)
+        c0, t0 = time.process_time(), time.perf_counter()
+        resb = jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size))
+        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size)), max(1, repeats // 5))
+        rms_cv = np.zeros(batch)
+
+        def cv_loop():
+            for b in range(batch):
+                Ob, Lb, Rb = O, [x.astype(np.float32).reshape(-1, 1, 2) for x in LB[b]], \
+                    [x.astype(np.float32).reshape(-1, 1, 2) for x in RB[b]]
+                rms_cv[b] = cv2.stereoCalibrate(Ob, Lb, Rb, None, None, None, None, size, flags=0)[0]
+
+        t_cv = best_of(cv_loop, 1)
+        rms_cf = np.asarray(resb.rms)
+        batch_rec = {
+            "batch": batch, "noise_px": noise, "camfit_ms_per_rig": t_cf["wall_s"] * 1e3 / batch,
+            "camfit_cpu_ms_per_rig": t_cf["cpu_s"] * 1e3 / batch,
+            "opencv_ms_per_rig": t_cv["wall_s"] * 1e3 / batch, "opencv_cpu_ms_per_rig": t_cv["cpu_s"] * 1e3 / batch,
+            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+            "camfit_converged": float(np.mean(np.asarray(resb.converged))),
+            "camfit_rms_not_above_opencv": float(np.mean(rms_cf <= rms_cv + 1e-12)),
+            "max_rms_excess_over_opencv_px": float(np.max(rms_cf - rms_cv)),
+            "camfit_iterations_histogram": np.bincount(np.asarray(resb.iterations)).tolist(),
+        }
     rec = {"benchmark": "stereo", "corners": os.path.basename(path), "views": len(names), "corners_per_view": len(obj),
            "image_size": list(size), "model": "fx fy cx cy k1 k2 p1 p2 k3 per camera, board pose per view, R T",
            "opencv_criteria": "default (COUNT+EPS, 30, 1e-6)", "settings": out, "repeats": repeats,
@@ -336,6 +373,8 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None) 
            "camfit_from_scratch_vs_stereocalibrate_guess":
                out["intrinsics_free"]["opencv_ms"] / out["from_scratch"]["camfit_ms"],
            "machine": info}
+    if batch_rec is not None:
+        rec["batch"] = batch_rec
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return rec
 
@@ -512,6 +551,12 @@ def _summary_lines(rec: dict) -> list[str]:
                          f"cv2.stereoCalibrate {v['opencv_ms']:7.2f} ms (CPU {v['opencv_cpu_ms']:6.2f})  "
                          f"{v['speedup']:.1f}x wall, {v['cpu_speedup']:.1f}x CPU  "
                          f"RMS {v['camfit_rms_px']:.9f} / {v['opencv_rms_px']:.9f} px  compile {v['compile_s']:.1f} s")
+        if "batch" in rec:
+            b = rec["batch"]
+            lines.append(f"  batch of {b['batch']} rigs ({b['noise_px']} px noise): camfit {b['camfit_ms_per_rig']:.2f} "
+                         f"ms/rig, cv2.stereoCalibrate loop {b['opencv_ms_per_rig']:.2f} ms/rig: {b['speedup']:.1f}x "
+                         f"wall, {b['cpu_speedup']:.1f}x CPU; RMS not above OpenCV's on "
+                         f"{100 * b['camfit_rms_not_above_opencv']:.0f}%")
         return lines
     if rec["benchmark"] == "project":
         lines = [f"project: {rec['points']} points, {rec['dtype']}"]
@@ -547,7 +592,9 @@ def run(args) -> int:
         rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir)
     elif kind == "stereo":
         try:
-            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir)
+            if args.batch < 0 or not args.noise >= 0:
+                raise InputError("arguments `--batch` and `--noise` must be non-negative.")
+            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed)
         except ValueError as err:
             raise InputError(str(err)) from err
     elif kind == "project":
