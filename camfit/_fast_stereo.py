@@ -123,9 +123,10 @@ def _cross(a, b):
     return [a[..., 1] * b[2] - a[..., 2] * b[1], a[..., 2] * b[0] - a[..., 0] * b[2], a[..., 0] * b[1] - a[..., 1] * b[0]]
 
 
-def _evaluate(params, X, uvL, uvR):
+def _evaluate(params, X, uvL, uvR, intrinsics: bool = True):
     """Cost Σr², and the normal equations' blocks: left (V, 15, 15) over [intrL 9 | pose 6], right
-    (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21)."""
+    (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21). With
+    ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero."""
     intrL, intrR, Rs, Ts, Rv, tv = params
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     pl = q + tv[:, None, :]
@@ -138,8 +139,9 @@ def _evaluate(params, X, uvL, uvR):
     for k in range(2):                                   # u rows, then v rows
         jl, jr = JpL[k], JpR[k]
         jr_l = [sum(jr[i] * Rs[i, j] for i in range(3)) for j in range(3)]   # rows of ∂uv_r/∂p_left
-        colsL.append(jnp.stack(JiL[k] + _cross(q, jl) + jl, 1))                       # (V, 15, N)
-        colsR.append(jnp.stack(JiR[k] + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
+        iL, iR = (JiL[k], JiR[k]) if intrinsics else ([], [])
+        colsL.append(jnp.stack(iL + _cross(q, jl) + jl, 1))                       # (V, 15, N)
+        colsR.append(jnp.stack(iR + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
     AL = jnp.concatenate(colsL, -1)
     AR = jnp.concatenate(colsR, -1)
     r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
@@ -148,6 +150,10 @@ def _evaluate(params, X, uvL, uvR):
     MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
     gL = jnp.einsum("vcr,vr->vc", AL, r_L)
     gR = jnp.einsum("vcr,vr->vc", AR, r_R)
+    if not intrinsics:
+        pad = [(0, 0), (9, 0)]
+        ML, MR = jnp.pad(ML, pad + [(9, 0)]), jnp.pad(MR, pad + [(9, 0)])
+        gL, gR = jnp.pad(gL, pad), jnp.pad(gR, pad)
     return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
 
 
@@ -207,7 +213,8 @@ def _apply(params, dg, dv):
 
 
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
-    cost, M, g = _evaluate(params, X, uvL, uvR)
+    intrinsics = bool(np.any(np.asarray(free)[:18]))
+    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics)
     dtype = cost.dtype
     # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
     floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
@@ -217,10 +224,10 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
 
     def body(st):
         params, cost, M, g, lam, it, done, nu = st
-        dg, dv, pred = _damped_step(M, g, lam, free)
+        dg, dv, pred = _damped_step(M, g, lam, jnp.asarray(free))
         cand = _apply(params, dg, dv)
         small = pred <= xtol * xtol * cost + floor
-        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR)
+        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics)
         rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
         # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
         small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
@@ -300,7 +307,7 @@ def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H):
 
 def _core(X, uvL, uvR, intr0, *, free, have_intrinsics, W, H, max_iterations, xtol):
     params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H)
-    params, it, ok = _refine(params, X, uvL, uvR, jnp.asarray(free), max_iterations, xtol)
+    params, it, ok = _refine(params, X, uvL, uvR, free, max_iterations, xtol)
     intrL, intrR, Rs, Ts, Rv, tv = params
     rL, rR = _residuals(params, X, uvL, uvR)
     eL, eR = jnp.sum(rL * rL, -1), jnp.sum(rR * rR, -1)                 # (V, N)
@@ -317,8 +324,8 @@ _COMPILED: dict = {}
 def _compiled(args, static: dict):
     """The executable for these shapes and options (XLA's default options: the per-computation CPU options
     of ``camfit._fast_pose`` measured slower here)."""
-    platform = next(iter(args[1].devices())).platform
-    key = tuple((a.shape, a.dtype) for a in args) + (platform,) + tuple(sorted(static.items()))
+    platform = jax.default_backend() if isinstance(args[1], np.ndarray) else next(iter(args[1].devices())).platform
+    key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform,) + tuple(sorted(static.items()))
     fn = _COMPILED.get(key)
     if fn is None:
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
@@ -345,26 +352,44 @@ def _free_mask(fix_intrinsics: bool, fix: Sequence[str]) -> tuple:
     return tuple(bool(v) for v in free)
 
 
-def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple):
+def _array(name: str, x, trailing: tuple, xp, dtype):
+    """``x`` as an array of ``dtype`` (numpy on the host where concrete, else jnp) with the trailing shape."""
+    if xp is np:
+        try:
+            a = np.asarray(x)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"argument `{name}` is not an array: {err}") from err
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"argument `{name}` must hold real numbers, got dtype {a.dtype}.")
+    else:
+        a = check_trailing(name, x, trailing)
+    if a.ndim < len(trailing) or tuple(a.shape[a.ndim - len(trailing):]) != tuple(trailing):
+        raise ValueError(f"argument `{name}` must have shape (..., {', '.join(map(str, trailing))}), "
+                         f"got {tuple(a.shape)}.")
+    return a.astype(dtype)
+
+
+def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp):
     """(*batch, 9) fx fy cx cy k1 k2 p1 p2 k3 from K (3, 3) or (B, 3, 3) and dist (4,)/(5,) or (B, 4|5)."""
-    K = check_trailing(f"K_{name}", K, (3, 3)).astype(dtype)
-    d = jnp.asarray(dist if dist is not None else jnp.zeros(5), dtype)
+    K = _array(f"K_{name}", K, (3, 3), xp, dtype)
+    d = xp.asarray(dist if dist is not None else np.zeros(5)).astype(dtype)
     if d.ndim == 0 or d.shape[-1] not in (4, 5):
         raise ValueError(f"argument `dist_{name}` must hold 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
                          f"got shape {tuple(d.shape)}.")
+    if d.ndim == 2 and d.shape[0] == 1 and batch != (1,):
+        d = d[0]                                              # OpenCV's (1, 5)
     if d.shape[-1] == 4:
-        d = jnp.concatenate([d, jnp.zeros(d.shape[:-1] + (1,), dtype)], -1)
+        d = xp.concatenate([d, xp.zeros(d.shape[:-1] + (1,), dtype)], -1)
     for arg, lead in ((f"K_{name}", K.shape[:-2]), (f"dist_{name}", d.shape[:-1])):
-        if lead not in ((), batch):
-            raise ValueError(f"argument `{arg}` has batch shape {lead}; the pixels' is {batch} (or give one for all).")
-    if is_concrete(K):
-        k = np.asarray(K)
-        if (np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :] != [0, 0, 1])
-                or np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0)):
+        if tuple(lead) not in ((), batch):
+            raise ValueError(f"argument `{arg}` has batch shape {tuple(lead)}; the pixels' is {batch} "
+                             "(or give one for all).")
+    if xp is np:
+        if (np.any(K[..., 0, 1] != 0) or np.any(K[..., 1, 0] != 0) or np.any(K[..., 2, :] != [0, 0, 1])
+                or np.any(K[..., 0, 0] <= 0) or np.any(K[..., 1, 1] <= 0)):
             raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
-    v = jnp.concatenate([jnp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1),
-                         jnp.broadcast_to(d, K.shape[:-2] + (5,)) if K.ndim > 2 else d], -1)
-    return jnp.broadcast_to(v, batch + (9,))
+    k4 = xp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1)
+    return xp.concatenate([xp.broadcast_to(k4, batch + (4,)), xp.broadcast_to(d, batch + (5,))], -1)
 
 
 def default_xtol(dtype) -> float:
@@ -389,7 +414,10 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     = CALIB_FIX_K3) or ``("right.p1",)``. ``dtype``: float64 (the default
     where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
     are computed on in float64 then) or float32. Compiled once per (shapes,
-    dtype, options).
+    dtype, options). It may be called inside the caller's ``jax.jit``/``jax.vmap``
+    (then traced into it); it is not reverse-mode differentiable (the
+    iterations are a ``lax.while_loop``): for derivatives of a fit with respect
+    to the observations use ``camfit.fit_arrays`` (implicit differentiation).
 
     Batches: pixels (B, V, N, 2) calibrate B rigs in one call (one compiled
     ``jax.vmap``; each rig stops on its own criterion, the call when all have);
@@ -397,8 +425,15 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     ``K_*``/``dist_*`` one for all or (B, 3, 3)/(B, 5). The result's fields get
     the leading B.
     """
-    uvL = check_trailing("pixels_left", pixels_left, (2,))
-    uvR = check_trailing("pixels_right", pixels_right, (2,))
+    # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
+    # would cost more than the compiled fit itself.
+    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right)
+    xp = np if all(is_concrete(a) for a in given if a is not None) else jnp
+    dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
+    uvL = _array("pixels_left", pixels_left, (2,), xp, dtype)
+    uvR = _array("pixels_right", pixels_right, (2,), xp, dtype)
     if uvL.ndim not in (3, 4):
         raise ValueError(f"argument `pixels_left` must have shape (V, N, 2) or (B, V, N, 2), got {tuple(uvL.shape)}.")
     if uvR.shape != uvL.shape:
@@ -411,22 +446,19 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
                          "for free intrinsics).")
     if N < 4:
         raise ValueError(f"argument `pixels_left` holds {N} corners per view; a homography needs at least 4.")
-    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
-    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
-        raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
-    uvL, uvR = uvL.astype(dtype), uvR.astype(dtype)
-    X = check_trailing("object_points", object_points, (3,)).astype(dtype)
+    X = _array("object_points", object_points, (3,), xp, dtype)
     if X.shape not in ((N, 3), (V, N, 3), batch + (V, N, 3)):
         raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
                          f"pixels, got {tuple(X.shape)}.")
-    X = jnp.broadcast_to(X, batch + (V, N, 3))
-    if is_concrete(X):
-        x = np.asarray(X).reshape(-1, N, 3)
+    if xp is np:
+        x = X.reshape(-1, N, 3)
         sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
         if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
-    if is_concrete(uvL) and not (np.all(np.isfinite(np.asarray(uvL))) and np.all(np.isfinite(np.asarray(uvR)))):
-        raise ValueError("arguments `pixels_left`/`pixels_right` must be finite (every corner seen in both images).")
+        if not (np.all(np.isfinite(uvL)) and np.all(np.isfinite(uvR)) and np.all(np.isfinite(X))):
+            raise ValueError("arguments `pixels_left`/`pixels_right`/`object_points` must be finite (every corner "
+                             "seen in both images).")
+    X = xp.broadcast_to(X, batch + (V, N, 3))
     W, H = check_image_size(image_size)
     have = K_left is not None or K_right is not None
     if have and (K_left is None or K_right is None):
@@ -436,16 +468,19 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if fix_intrinsics and not have:
         raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
     if have:
-        intr0 = jnp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch),
-                                 _intrinsics_vector(K_right, dist_right, "right", dtype, batch)], -1)
+        intr0 = xp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch, xp),
+                                _intrinsics_vector(K_right, dist_right, "right", dtype, batch, xp)], -1)
     else:
-        intr0 = jnp.zeros(batch + (18,), dtype)
+        intr0 = xp.zeros(batch + (18,), dtype)
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
                   batched=bool(batch),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
     args = (X, uvL, uvR, intr0)
+    if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
+        core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
+        return (jax.vmap(core) if batch else core)(*args)
     return _compiled(args, static)(*args)
 
 

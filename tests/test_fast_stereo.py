@@ -228,3 +228,11 @@ def test_a_batch_of_rigs_equals_one_call_per_rig(corners, from_scratch):
     assert float(batch.rms[1]) <= rms + 1e-12 and abs(float(batch.rms[1]) - rms) < 1e-9
     with pytest.raises(ValueError, match="K_left"):
         calibrate_stereo_fast(obj, LB, RB, size, K_left=np.stack([np.eye(3)] * 3), K_right=np.eye(3))
+
+
+def test_inside_the_callers_jit_gives_the_same_fit(corners, from_scratch):
+    obj, size, L, R = corners
+    f = jax.jit(lambda a, b: calibrate_stereo_fast(obj, a, b, size))
+    res = f(jnp.asarray(L), jnp.asarray(R))
+    np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=1e-9)
+    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-12
