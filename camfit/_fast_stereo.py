@@ -68,6 +68,11 @@ class StereoCalibration(NamedTuple):
     - ``rms``: √(mean squared corner error) over both cameras' corners (stereoCalibrate's return value).
     - ``per_view_rms``: (V, 2) the same per view and camera.
     - ``iterations``: Levenberg–Marquardt passes; ``converged``: the step criterion was met.
+    - ``stddev_left``, ``stddev_right``: (9,) standard deviations of fx fy cx cy k1 k2 p1 p2 k3;
+      ``stddev_R`` (3,) of R's rotation vector (radians, a left perturbation R ← Exp(δ)R),
+      ``stddev_T`` (3,) of T: σ²·(JᵀJ)⁻¹ with σ² = Σr² / (2·corners − free parameters) (as
+      cv2.calibrateCameraExtended's stdDeviations), the per-view poses eliminated. Held
+      parameters have 0.
     """
 
     K_left: Float[Array, "*B 3 3"]
@@ -82,6 +87,10 @@ class StereoCalibration(NamedTuple):
     per_view_rms: Float[Array, "*B V 2"]
     iterations: Int[Array, "*B"]
     converged: Bool[Array, "*B"]
+    stddev_left: Float[Array, "*B 9"]
+    stddev_right: Float[Array, "*B 9"]
+    stddev_R: Float[Array, "*B 3"]
+    stddev_T: Float[Array, "*B 3"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -313,9 +322,27 @@ def _core(X, uvL, uvR, intr0, *, free, have_intrinsics, W, H, max_iterations, xt
     eL, eR = jnp.sum(rL * rL, -1), jnp.sum(rR * rR, -1)                 # (V, N)
     rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (eL.size + eR.size))
     per_view = jnp.sqrt(jnp.stack([jnp.mean(eL, -1), jnp.mean(eR, -1)], -1))
+    sd = _global_stddev(params, X, uvL, uvR, free)
+    return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
+                             tv, rms, per_view, it, ok, sd[:9], sd[9:18], sd[18:21], sd[21:24])
 
-    return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv), tv, rms,
-                             per_view, it, ok)
+
+def _global_stddev(params, X, uvL, uvR, free):
+    """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses."""
+    cost, M, g = _evaluate(params, X, uvL, uvR, bool(np.any(np.asarray(free)[:18])))
+    U, Wb, Vb, _, _ = _blocks(M, g)
+    m = jnp.asarray(free, U.dtype)
+    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
+    Wb = Wb * m[None, :, None]
+    Y = jnp.swapaxes(_chol_solve(Vb, jnp.swapaxes(Wb, -1, -2)), -1, -2)
+    S = U - jnp.einsum("vij,vkj->ik", Y, Wb)
+    # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
+    d = jnp.sqrt(jnp.diagonal(S))
+    Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(N_GLOBAL, dtype=S.dtype)) / jnp.outer(d, d)
+    n_res = 4 * uvL.shape[0] * uvL.shape[1]
+    dof = n_res - (int(np.sum(free)) + 6 * uvL.shape[0])
+    sigma2 = cost / max(dof, 1)
+    return jnp.sqrt(jnp.clip(jnp.diagonal(Sinv) * sigma2, 0.0, None)) * m
 
 
 _COMPILED: dict = {}

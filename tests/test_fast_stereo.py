@@ -95,6 +95,13 @@ def test_agrees_with_the_general_optimistix_fitter(corners, from_scratch):
     np.testing.assert_allclose(np.asarray(fast.T), np.array(d["stereo_opencv"]["T"]).ravel(), rtol=0,
                                atol=1e-8 * 0.0836)
     assert abs(float(fast.rms) - res.rms_px) < 1e-10
+    # The reported uncertainties: the same σ²·(JᵀJ)⁻¹ as the general fitter's report, where both use the
+    # same parameters (distortion coefficients; T, whose OpenCV axes differ from the eye's by signs only).
+    for e, sd in (("left", fast.stddev_left), ("right", fast.stddev_right)):
+        for j, c in enumerate(("k1", "k2", "p1", "p2", "k3")):
+            np.testing.assert_allclose(float(sd[4 + j]), res.stddev[f"distortion.{e}.{c}"], rtol=1e-6)
+    for j, c in enumerate("xyz"):
+        np.testing.assert_allclose(float(fast.stddev_T[j]), res.stddev[f"stereo.translation.{c}"], rtol=1e-6)
 
 
 def test_from_scratch_matches_stereocalibrate(corners, from_scratch):
@@ -129,6 +136,7 @@ def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
     assert bool(fast.converged)
     np.testing.assert_array_equal(np.asarray(fast.K_left), cl[1])
     np.testing.assert_array_equal(np.asarray(fast.dist_right), cr[2].ravel())
+    assert float(np.max(np.abs(fast.stddev_left))) == 0.0 and float(np.min(fast.stddev_T)) > 0
     assert abs(float(fast.rms) - rms) < 1e-10
     assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-8
     assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-8
