@@ -12,13 +12,13 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._checks import as_float_array, broadcast_named, check_trailing, is_concrete
 from ._frustum import check_frustum
-from ._rigid import transform_points
 from ._stereo import stereo_offset
 
 Mat4 = Float[Array, "*batch 4 4"]
@@ -170,25 +170,77 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
     if T_world_model is not None:
         E = E @ check_trailing("T_world_model", T_world_model, (4, 4))
     fr = check_frustum(frustum).astype(pts.dtype)
-    p_eye = transform_points(E.astype(pts.dtype), pts)
-    z = p_eye[..., 2]
-    in_front = z < 0
-    # Homogeneous coordinates after T_can (3.45, 3.47); w = z (last row of T_p).
-    C = canonical_view_matrix(fr)
-    v = jnp.einsum("...ij,...j->...i", C[..., :3, :3], p_eye) + C[..., :3, 3]
-    w_safe = jnp.where(in_front, z, -jnp.ones_like(z))
-    ndc = v / w_safe[..., None]
-    inside = jnp.all(jnp.abs(ndc) <= 1.0, axis=-1)
+    # One 4×4, T_can·T_eye(·T_rb): rows 0–2 give the homogeneous canonical
+    # coordinates (3.45, 3.47); row 3 is (0, 0, 1, 0)·E, so w is z in the eye frame.
+    M = canonical_view_matrix(fr) @ E.astype(pts.dtype)
+    # Each coordinate as its own (*batch) array: XLA then runs every output as one
+    # vectorised loop over the points (an einsum over the size-3 axis does not).
+    x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+    v0, v1, v2, w = (_affine_row(M[..., i, :], x, y, z) for i in range(4))
+    in_front = w < 0
+    inv_w = 1 / jnp.where(in_front, w, -jnp.ones_like(w))      # double-where: never 1/0
     nan = jnp.asarray(jnp.nan, dtype=pts.dtype)
-    ndc = jnp.where(in_front[..., None], ndc, nan)
-    x_pix = (W / 2) * ndc[..., 0] + (W - 1) / 2
-    y_pix = (H / 2) * ndc[..., 1] + (H - 1) / 2
-    seed = jnp.stack([x_pix, y_pix], -1)
+    ndc = [jnp.where(in_front, vi * inv_w, nan) for vi in (v0, v1, v2)]
+    inside = (jnp.abs(ndc[0]) <= 1.0) & (jnp.abs(ndc[1]) <= 1.0) & (jnp.abs(ndc[2]) <= 1.0)
+    # T_vp (3.49) rows x, y on (ndc, 1), then the OpenCV pixel map: both from their own homes.
+    with jax.ensure_compile_time_eval():
+        vp_rows = np.asarray(viewport_matrix((W, H)), np.float64)[:2]
+    seed = _apply_affine_rows(vp_rows, ndc)
+    pixels = _apply_affine_rows(_affine_rows(lambda q: seed_to_opencv_pixels(q, (W, H)), 2), seed)
     return Projection(
-        pixels=seed_to_opencv_pixels(seed, (W, H)),
-        pixels_seed=seed,
-        ndc=ndc,
-        depth=-z,
+        pixels=_stack_last(pixels),
+        pixels_seed=_stack_last(seed),
+        ndc=_stack_last(ndc),
+        depth=-w,
         in_front=in_front,
         in_frustum=in_front & inside,
     )
+
+
+def _affine_rows(f, k: int) -> np.ndarray:
+    """[A | b], shape (m, k + 1), of an affine map f on (k,) vectors, read off at e_j and 0."""
+    with jax.ensure_compile_time_eval():
+        at = np.asarray(f(jnp.asarray(np.vstack([np.eye(k), np.zeros((1, k))]))), np.float64)
+    b = at[-1]
+    return np.column_stack([(at[:-1] - b).T, b])
+
+
+def _affine_row(m: Float[Array, "*batch 4"], x, y, z):
+    """One row of a 4×4 applied to (x, y, z, 1), each coordinate its own array."""
+    return m[..., 0] * x + m[..., 1] * y + m[..., 2] * z + m[..., 3]
+
+
+def _apply_affine_rows(Ab: np.ndarray, comps: list) -> list:
+    """out_i = Σ_j A_ij·comps_j + b_i for a constant [A | b], skipping zero terms.
+
+    Skipping keeps identities and sign flips exact (and costs nothing per point);
+    the coefficients enter as Python floats so float32 inputs stay float32.
+    """
+    out = []
+    for row in Ab:
+        acc = None
+        for a, c in zip(row[:-1], comps):
+            if a != 0:
+                term = c if a == 1 else float(a) * c
+                acc = term if acc is None else acc + term
+        if acc is None:
+            acc = jnp.full_like(comps[0], float(row[-1]))
+        elif row[-1] != 0:
+            acc = acc + float(row[-1])
+        out.append(acc)
+    return out
+
+
+def _stack_last(comps: list) -> Array:
+    """``jnp.stack(comps, -1)`` written as selects on the last index.
+
+    On XLA's CPU backend these selects fuse into the producers' loops faster than
+    a concatenate along a size-2/3 trailing axis (measured on 10⁶ points, float64,
+    2 cores: the whole jitted ``project`` 17 → 12 ms).
+    """
+    k = len(comps)
+    idx = jnp.arange(k)
+    out = comps[-1][..., None]
+    for j in range(k - 2, -1, -1):
+        out = jnp.where(idx == j, comps[j][..., None], out)
+    return out
