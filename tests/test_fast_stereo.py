@@ -244,3 +244,28 @@ def test_inside_the_callers_jit_gives_the_same_fit(corners, from_scratch):
     res = f(jnp.asarray(L), jnp.asarray(R))
     np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=1e-9)
     assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-12
+
+
+def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_scratch, tmp_path, capsys):
+    """`camfit calibrate --corners … --fast`: calibration.yml/json hold the fast path's optimum, whose RMS is
+    cv2.stereoCalibrate's (flags 0) computed here; bad options exit 2 naming the option."""
+    from camfit._cli.main import main
+
+    path = str(stereo_9x6_dir / "corners_9x6_subpix.npz")
+    assert main(["calibrate", "--corners", path, "--fast", "--no-figures", "-o", str(tmp_path)]) == 0
+    fsr = cv2.FileStorage(str(tmp_path / "calibration.yml"), cv2.FILE_STORAGE_READ)
+    np.testing.assert_allclose(fsr.getNode("camera_matrix_left").mat(), np.asarray(from_scratch.K_left), rtol=1e-9)
+    np.testing.assert_allclose(fsr.getNode("T").mat().ravel(), np.asarray(from_scratch.T), rtol=0, atol=1e-10)
+    rms_yml = fsr.getNode("rms_stereo").real()
+    fsr.release()
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    rms = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)[0]
+    assert abs(rms_yml - rms) < 1e-9
+    import json
+
+    d = json.loads((tmp_path / "calibration.json").read_text())
+    assert d["converged"] and len(d["views"]) == len(L)
+    assert d["left"]["stddev"]["k1"] == pytest.approx(float(from_scratch.stddev_left[4]), rel=1e-9)
+    assert main(["calibrate", "--corners", path, "--fast", "--fix", "k3=0.1", "-o", str(tmp_path)]) == 2
+    assert "--fix k3=0.1" in capsys.readouterr().err

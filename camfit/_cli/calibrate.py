@@ -21,6 +21,7 @@ EXAMPLES = """examples:
   camfit calibrate --left 'data/left*.jpg' --right 'data/right*.jpg' --board 9x6 --square 0.025 -o calib
   camfit calibrate --corners corners_9x6_subpix.npz -o calib
   camfit calibrate --left 'cam/*.png' --board 9x6 --square 0.025 --fix k3=0 -o calib   (one camera)
+  camfit calibrate --corners corners_9x6_subpix.npz --fast -o calib      (joint stereo fit in seconds)
 """
 
 
@@ -39,6 +40,10 @@ def register(sub) -> None:
     p.add_argument("--solver", default="optimistix.levenberg_marquardt")
     p.add_argument("-o", "--out", default="camfit-calib", help="output folder (default camfit-calib)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--fast", action="store_true",
+                   help="stereo only: one joint fit of everything (camfit.calibrate_stereo_fast, "
+                        "cv2.stereoCalibrate's model, radtan5) instead of the per-camera fits, the free and the "
+                        "seed-IPD stereo fits; seconds instead of about a minute of compilation")
     p.set_defaults(func=run)
 
 
@@ -99,6 +104,8 @@ def run(args) -> int:
             paths = views.pop("paths", {})
         else:
             raise InputError("give `--left` (and optionally `--right`) image globs, or `--corners`.")
+        if args.fast:
+            return _run_fast(args, obj, size, views, fix)
         cal = run_calibration(obj, size, views, distortion=args.distortion, fix=fix, solver=args.solver,
                               progress=lambda m: print(m, file=sys.stderr))
     except ValueError as err:
@@ -152,6 +159,92 @@ def calibration_section(cal) -> dict:
             seed_ipd=dict(rms_px=cal.stereo_ipd.rms_px, ipd_m=ipd["ipd"], stddev_m=cal.stereo_ipd.stddev.get("ipd")),
         )
     return out
+
+
+def _run_fast(args, obj, size, views, fix) -> int:
+    """``--fast``: the joint stereo calibration of ``camfit.calibrate_stereo_fast``."""
+    import time
+
+    import cv2
+    import jax
+
+    from .._fast_stereo import INTRINSIC_NAMES, calibrate_stereo_fast
+
+    if args.distortion != "radtan5":
+        raise InputError("option `--fast` fits OpenCV's 5-coefficient model: use it with --distortion radtan5.")
+    bad = [k for k, v in fix.items() if v != 0.0]
+    if bad:
+        raise InputError(f"option `--fast` holds coefficients at 0 only (the start); got --fix {bad[0]}={fix[bad[0]]}.")
+    left = {v: c for v, c in views.get("left", {}).items() if c is not None}
+    right = {v: c for v, c in views.get("right", {}).items() if c is not None}
+    pairs = sorted(set(left) & set(right))
+    if len(pairs) < 3:
+        raise InputError(f"option `--fast` needs a stereo pair of views with the board in both images in at least 3 "
+                         f"views; found {len(pairs)}.")
+    L = np.stack([left[v] for v in pairs]).astype(np.float64)
+    R = np.stack([right[v] for v in pairs]).astype(np.float64)
+    print(f"fitting the stereo rig jointly on {len(pairs)} paired views (fast path) …", file=sys.stderr)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, fix=tuple(fix)))
+    t1 = time.perf_counter()
+    jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, fix=tuple(fix)))
+    t2 = time.perf_counter()
+    os.makedirs(args.out, exist_ok=True)
+    out = {"model": "joint stereo calibration (camfit.calibrate_stereo_fast; cv2.stereoCalibrate's model)",
+           "image_size": list(size), "views": pairs, "fixed_at_zero": sorted(fix), "rms_px": float(res.rms),
+           "converged": bool(res.converged), "iterations": int(res.iterations),
+           "per_view_rms_px": {v: np.asarray(res.per_view_rms[i]).tolist() for i, v in enumerate(pairs)},
+           "seconds": {"first_call_with_compilation": t1 - t0, "second_call": t2 - t1}}
+    for eye, K, D, sd in (("left", res.K_left, res.dist_left, res.stddev_left),
+                          ("right", res.K_right, res.dist_right, res.stddev_right)):
+        out[eye] = {"K": np.asarray(K).tolist(), "dist": np.asarray(D).tolist(),
+                    "stddev": dict(zip(INTRINSIC_NAMES, np.asarray(sd).tolist()))}
+    out["stereo"] = {"R": np.asarray(res.R).tolist(), "T": np.asarray(res.T).tolist(),
+                     "baseline": float(np.linalg.norm(np.asarray(res.T))),
+                     "stddev_rotvec_rad": np.asarray(res.stddev_R).tolist(), "stddev_T": np.asarray(res.stddev_T).tolist()}
+    with open(os.path.join(args.out, "calibration.json"), "w") as fh:
+        json.dump(out, fh, indent=1)
+    fs = cv2.FileStorage(os.path.join(args.out, "calibration.yml"), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", int(size[0]))
+    fs.write("image_height", int(size[1]))
+    for eye in ("left", "right"):
+        fs.write(f"camera_matrix_{eye}", np.array(out[eye]["K"]))
+        fs.write(f"dist_coeffs_{eye}", np.array(out[eye]["dist"]).reshape(1, -1))
+    fs.write("R", np.array(out["stereo"]["R"]))
+    fs.write("T", np.array(out["stereo"]["T"]).reshape(3, 1))
+    fs.write("rms_stereo", float(res.rms))
+    fs.release()
+    for eye in ("left", "right"):
+        K, sd = out[eye]["K"], out[eye]["stddev"]
+        print(f"{eye}: fx={K[0][0]:.4f}±{sd['fx']:.4f} fy={K[1][1]:.4f}±{sd['fy']:.4f} "
+              f"cx={K[0][2]:.4f}±{sd['cx']:.4f} cy={K[1][2]:.4f}±{sd['cy']:.4f} dist={np.round(out[eye]['dist'], 6).tolist()}")
+    T = out["stereo"]["T"]
+    print(f"stereo: T = {np.round(T, 6).tolist()} ± {np.round(out['stereo']['stddev_T'], 6).tolist()} "
+          f"(baseline {out['stereo']['baseline']:.6f} in the board's units), RMS {res.rms:.6f} px, "
+          f"{'converged' if res.converged else 'NOT converged'} in {int(res.iterations)} iterations")
+    print(f"time: {t1 - t0:.2f} s with compilation, {1000 * (t2 - t1):.1f} ms once compiled")
+    if not args.no_figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        pv = np.asarray(res.per_view_rms)
+        fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(pairs) + 2), 3.6), constrained_layout=True)
+        for j, eye in enumerate(("left", "right")):
+            ax.bar(np.arange(len(pairs)) + 0.4 * j, pv[:, j], 0.4, label=eye)
+        ax.set_xticks(np.arange(len(pairs)) + 0.2)
+        ax.set_xticklabels(pairs, rotation=45)
+        ax.axhline(float(res.rms), color="k", lw=0.8, ls="--", label=f"overall {float(res.rms):.3f} px")
+        ax.set_ylabel("RMS reprojection error [px]")
+        ax.set_xlabel("view")
+        ax.set_title("camfit calibrate --fast: joint stereo fit")
+        ax.legend()
+        fig.savefig(os.path.join(args.out, "per_view_rms.png"), dpi=90)
+        plt.close(fig)
+        print(f"figure: {os.path.join(args.out, 'per_view_rms.png')}")
+    print(f"wrote {os.path.join(args.out, 'calibration.json')} and {os.path.join(args.out, 'calibration.yml')}")
+    return 0 if bool(res.converged) else 1
 
 
 def write_yaml(cal, path):
