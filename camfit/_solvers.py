@@ -8,6 +8,8 @@ optimum's first-order condition), never by unrolling the iterations.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -50,29 +52,70 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         code = jnp.where(ok, 0, jnp.where(maxed, 1, 2))
         return sol.value, ok, sol.stats["num_steps"], code
     import jaxopt
+    from jaxopt.linear_solve import solve_lu
 
     kind = solver.split(".", 1)[1]
-    # jaxopt stops on the gradient norm ‖Jᵀr‖ alone, whose floor at the optimum is set by rounding
-    # (∝ ‖J‖·‖r‖): make the tolerance relative to the start's gradient and cost.
-    r0 = fn(x0, args)
-    g0 = jax.grad(lambda x: 0.5 * jnp.sum(fn(x, args) ** 2))(x0)
-    gtol = jax.lax.stop_gradient(tol * 1e3 * (1.0 + jnp.sqrt(jnp.sum(g0 * g0)) + jnp.sum(r0 * r0)))
-
-    def res(x, a):
-        return fn(x, a)
-
     if kind == "levenberg_marquardt":
-        # jaxopt stops on the gradient norm ‖Jᵀr‖ (pixel units): scale its tolerance accordingly.
-        s = jaxopt.LevenbergMarquardt(residual_fun=res, maxiter=max_steps, tol=gtol, xtol=tol, gtol=gtol,
-                                      implicit_diff=True, jit=True)
+        # Why jaxopt's own stopping rules are not used: its default "grad-l2-norm" stops on
+        # ‖Jᵀr‖ ≤ `tol` alone (`xtol`/`gtol` are ignored), and at the optimum ‖Jᵀr‖ cannot go below
+        # its rounding floor ≈ eps·‖JᵀJ‖·‖x‖, which is above a fixed gradient tolerance on noisy
+        # multi-view fits (measured, free-stereo board fit: floor ~2e-6, the threshold camfit used
+        # 5e-7; optimistix's optimum has ‖Jᵀr‖ = 2e-6…2e-5 there). The loop then ran to maxiter with
+        # the damping pinned at jaxopt's 2^32 cap: "not converged", though at the optimum. Its
+        # "madsen-nielsen" rule tests ‖δ‖ ≤ xtol·(‖x‖ − xtol), relative only: it never holds when
+        # the optimum is x = 0 (measured: a noise-free pose at the world origin ran to maxiter).
+        # So the loop stops on the optimistix branch's step test (see _lm_stopped).
+        # Steps come from the materialised JᵀJ + µI by Cholesky (as the optimistix branch), not
+        # from jaxopt's default matrix-free CG (inexact; measured: a first, compiling free-stereo
+        # board fit took 34 s with it against 17 s).
+        # The implicit derivative's linear system (the Hessian of ½‖r‖² at the optimum) is solved
+        # by LU, not by jaxopt's default CG on the normal equations (condition number squared,
+        # relative tolerance 1e-5), which gave derivatives 2.5 % off on a 12-point stereo fit.
+        # Every setting is a Python number: a traced one, stored on the solver, leaks out of the
+        # implicit-differentiation rule (UnexpectedTracerError under jax.grad).
+        s = _jaxopt_lm()(residual_fun=fn, maxiter=max_steps, xtol=tol, solver="cholesky",
+                         materialize_jac=True, implicit_diff=True, implicit_diff_solve=solve_lu,
+                         jit=True)
+        x, state = s.run(x0, args)
+        stopped = _lm_stopped(x, state.delta, tol)   # the loop's own test, re-evaluated at the end
     else:
-        s = jaxopt.GaussNewton(residual_fun=res, maxiter=max_steps, tol=gtol, implicit_diff=True, jit=True)
-    x, state = s.run(x0, args)
+        # jaxopt stops on the gradient norm ‖Jᵀr‖ alone: make its tolerance relative to the start's
+        # gradient and cost.
+        r0 = fn(x0, args)
+        g0 = jax.grad(lambda x: 0.5 * jnp.sum(fn(x, args) ** 2))(x0)
+        gtol = jax.lax.stop_gradient(
+            tol * 1e3 * (1.0 + jnp.sqrt(jnp.sum(g0 * g0)) + jnp.sum(r0 * r0)))
+        s = jaxopt.GaussNewton(residual_fun=fn, maxiter=max_steps, tol=gtol, implicit_diff=True,
+                               jit=True)
+        x, state = s.run(x0, args)
+        stopped = state.iter_num < max_steps
     steps = state.iter_num
     finite = jnp.all(jnp.isfinite(x))
-    ok = (steps < max_steps) & finite
+    ok = stopped & finite
     code = jnp.where(ok, 0, jnp.where(finite, 1, 2))
     return x, ok, steps, code
+
+
+def _lm_stopped(x, delta, tol):
+    """The step half of the optimistix branch's test (atol = rtol = tol): all |δᵢ| ≤ tol·(1 + |xᵢ|).
+
+    ``delta`` is the last proposed step, taken or not: near the optimum the steps that rounding
+    makes fail raise the damping until the proposed step is that small.
+    """
+    return jnp.all(jnp.abs(delta) <= tol * (1.0 + jnp.abs(x)))
+
+
+@functools.cache
+def _jaxopt_lm():
+    """jaxopt.LevenbergMarquardt with its loop test replaced by ``_lm_stopped`` (tol = ``xtol``)."""
+    import jaxopt
+
+    class LevenbergMarquardt(jaxopt.LevenbergMarquardt):
+        def _cond_fun(self, inputs):
+            params, state = inputs[0]
+            return ~_lm_stopped(params, state.delta, self.xtol)
+
+    return LevenbergMarquardt
 
 
 def default_tol(dtype) -> float:
