@@ -140,8 +140,13 @@ def focal_from_homographies(Hs, ws, cx, cy, default_f):
     scale = 1.0 / jnp.maximum(jnp.linalg.norm(Hc[:, :, :2], axis=(1, 2)) ** 2, 1e-300)
     A = jnp.concatenate([a1 * (scale * ws)[:, None], a2 * (scale * ws)[:, None]], 0)
     b = jnp.concatenate([b1 * scale * ws, b2 * scale * ws], 0)
-    A = A * default_f ** 2  # unknowns (f0/fx)², (f0/fy)² are O(1)
+    # The constraints are linear in (1/fx², 1/fy²); solve for u = (f0/fx)², (f0/fy)², which are O(1):
+    # a·(1/f²) = (a/f0²)·u. (Until session 2 this multiplied by f0², so u came out ~1e-12, failed the
+    # positivity test and the start always fell back to f0.)
+    A = A / default_f ** 2
     sol, *_ = jnp.linalg.lstsq(A, b)
+    # As OpenCV's initIntrinsicParams2D: |u| (noise can flip the sign of a weakly constrained one).
+    sol = jnp.abs(sol)
     ok = jnp.all(sol > 1e-6) & jnp.all(jnp.isfinite(sol))
     sol = jnp.where(ok, sol, jnp.ones_like(sol))
     return default_f / jnp.sqrt(sol[0]), default_f / jnp.sqrt(sol[1]), ok
