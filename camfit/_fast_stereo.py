@@ -295,7 +295,7 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H):
     # Zhang's constraints with the principal point at the image centre and no distortion.
     Hs = _homographies(x2, uv)
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
-    f0 = 0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0))
+    f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
     fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
     intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
                             jnp.zeros((5,), uv.dtype)])

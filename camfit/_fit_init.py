@@ -190,7 +190,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
         x2 = ((X - c) @ B)[:, :2]
         Hs = jax.vmap(robust_dlt_homography, in_axes=(None, None, 0))(x2, pixels, masks)
         cx, cy = (W - 1) / 2, (H - 1) / 2
-        f0 = 0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0))
+        f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
         Ks = []
         eyes = np.array(structure.image_eye)
         for e in sorted(set(eyes.tolist())):

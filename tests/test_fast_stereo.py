@@ -269,3 +269,13 @@ def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_s
     assert d["left"]["stddev"]["k1"] == pytest.approx(float(from_scratch.stddev_left[4]), rel=1e-9)
     assert main(["calibrate", "--corners", path, "--fast", "--fix", "k3=0.1", "-o", str(tmp_path)]) == 2
     assert "--fix k3=0.1" in capsys.readouterr().err
+
+
+def test_float32_stays_float32_and_near_the_float64_optimum(corners, from_scratch):
+    obj, size, L, R = corners
+    res = calibrate_stereo_fast(obj, L, R, size, dtype="float32")
+    assert res.K_left.dtype == jnp.float32 and res.rms.dtype == jnp.float32 and res.stddev_T.dtype == jnp.float32
+    assert bool(res.converged)
+    np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=0, atol=0.02)
+    np.testing.assert_allclose(np.asarray(res.T), np.asarray(from_scratch.T), rtol=0, atol=1e-6)
+    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-5
