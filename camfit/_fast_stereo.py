@@ -132,10 +132,11 @@ def _cross(a, b):
     return [a[..., 1] * b[2] - a[..., 2] * b[1], a[..., 2] * b[0] - a[..., 0] * b[2], a[..., 0] * b[1] - a[..., 1] * b[0]]
 
 
-def _evaluate(params, X, uvL, uvR, intrinsics: bool = True):
+def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None):
     """Cost Σr², and the normal equations' blocks: left (V, 15, 15) over [intrL 9 | pose 6], right
     (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21). With
-    ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero."""
+    ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero. ``w`` (V, N):
+    1 where the corner is seen in both images, 0 where it is not (its rows are zeroed)."""
     intrL, intrR, Rs, Ts, Rv, tv = params
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     pl = q + tv[:, None, :]
@@ -155,6 +156,9 @@ def _evaluate(params, X, uvL, uvR, intrinsics: bool = True):
     AR = jnp.concatenate(colsR, -1)
     r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
     r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
+    if w is not None:
+        w2 = jnp.concatenate([w, w], -1)
+        AL, AR, r_L, r_R = AL * w2[:, None, :], AR * w2[:, None, :], r_L * w2, r_R * w2
     ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
     MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
     gL = jnp.einsum("vcr,vr->vc", AL, r_L)
@@ -221,9 +225,9 @@ def _apply(params, dg, dv):
     return (intrL + dg[:9], intrR + dg[9:18], Rs, Ts + dg[21:24], Rv, tv + dv[:, 3:])
 
 
-def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
+def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None):
     intrinsics = bool(np.any(np.asarray(free)[:18]))
-    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics)
+    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics, w)
     dtype = cost.dtype
     # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
     floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
@@ -236,7 +240,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float):
         dg, dv, pred = _damped_step(M, g, lam, jnp.asarray(free))
         cand = _apply(params, dg, dv)
         small = pred <= xtol * xtol * cost + floor
-        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics)
+        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics, w)
         rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
         # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
         small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
@@ -266,8 +270,8 @@ def _board_frame(X):
     return x2, c, B
 
 
-def _homographies(x2, uv):
-    return jax.vmap(dlt_homography)(x2, uv, jnp.ones(uv.shape[:2], uv.dtype))
+def _homographies(x2, uv, w=None):
+    return jax.vmap(dlt_homography)(x2, uv, jnp.ones(uv.shape[:2], uv.dtype) if w is None else w)
 
 
 def _poses(Hs, K, c, B):
@@ -282,7 +286,7 @@ def _k_matrix(i):
     return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
 
 
-def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H):
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None):
     """One camera's intrinsics 9-vector and per-view poses from the closed form."""
     if have_intrinsics:
         # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
@@ -290,10 +294,10 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H):
         xd = jnp.stack([(uv[..., 0] - intr0[2]) / intr0[0], (uv[..., 1] - intr0[3]) / intr0[1]], -1)
         xn = undistort_normalized(xd, jnp.broadcast_to(_d8(intr0), xd.shape[:-1] + (8,)), method="fixed_point",
                                   iterations=5).points
-        R, t = _poses(_homographies(x2, xn), jnp.eye(3, dtype=uv.dtype), c, B)
+        R, t = _poses(_homographies(x2, xn, w), jnp.eye(3, dtype=uv.dtype), c, B)
         return intr0, R, t
     # Zhang's constraints with the principal point at the image centre and no distortion.
-    Hs = _homographies(x2, uv)
+    Hs = _homographies(x2, uv, w)
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
     fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
@@ -303,10 +307,10 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H):
     return intr, R, t
 
 
-def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H):
+def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None):
     x2, c, B = _board_frame(X)
-    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:9], have_intrinsics, W, H)
-    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[9:], have_intrinsics, W, H)
+    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:9], have_intrinsics, W, H, w)
+    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[9:], have_intrinsics, W, H, w)
     Rrel = RR @ jnp.swapaxes(RL, -1, -2)
     trel = tR - jnp.einsum("vij,vj->vi", Rrel, tL)
     Rs = rotvec_to_matrix(jnp.median(matrix_to_rotvec(Rrel), axis=0))
@@ -314,22 +318,30 @@ def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H):
     return (intrL, intrR, Rs, Ts, RL, tL)
 
 
-def _core(X, uvL, uvR, intr0, *, free, have_intrinsics, W, H, max_iterations, xtol):
-    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H)
-    params, it, ok = _refine(params, X, uvL, uvR, free, max_iterations, xtol)
+def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations, xtol):
+    # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
+    # image centre (double-where: nothing NaN enters the arithmetic).
+    seen = jnp.all(jnp.isfinite(uvL), -1) & jnp.all(jnp.isfinite(uvR), -1) & (w > 0)
+    centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
+    uvL = jnp.where(seen[..., None], uvL, centre)
+    uvR = jnp.where(seen[..., None], uvR, centre)
+    w = seen.astype(uvL.dtype)
+    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, w)
+    params, it, ok = _refine(params, X, uvL, uvR, free, max_iterations, xtol, w)
     intrL, intrR, Rs, Ts, Rv, tv = params
     rL, rR = _residuals(params, X, uvL, uvR)
-    eL, eR = jnp.sum(rL * rL, -1), jnp.sum(rR * rR, -1)                 # (V, N)
-    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (eL.size + eR.size))
-    per_view = jnp.sqrt(jnp.stack([jnp.mean(eL, -1), jnp.mean(eR, -1)], -1))
-    sd = _global_stddev(params, X, uvL, uvR, free)
+    eL, eR = jnp.sum(rL * rL, -1) * w, jnp.sum(rR * rR, -1) * w           # (V, N)
+    n_view = jnp.maximum(jnp.sum(w, -1), 1.0)
+    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (2 * jnp.sum(w)))
+    per_view = jnp.sqrt(jnp.stack([jnp.sum(eL, -1) / n_view, jnp.sum(eR, -1) / n_view], -1))
+    sd = _global_stddev(params, X, uvL, uvR, free, w)
     return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
                              tv, rms, per_view, it, ok, sd[:9], sd[9:18], sd[18:21], sd[21:24])
 
 
-def _global_stddev(params, X, uvL, uvR, free):
+def _global_stddev(params, X, uvL, uvR, free, w):
     """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses."""
-    cost, M, g = _evaluate(params, X, uvL, uvR, bool(np.any(np.asarray(free)[:18])))
+    cost, M, g = _evaluate(params, X, uvL, uvR, bool(np.any(np.asarray(free)[:18])), w)
     U, Wb, Vb, _, _ = _blocks(M, g)
     m = jnp.asarray(free, U.dtype)
     U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
@@ -339,9 +351,8 @@ def _global_stddev(params, X, uvL, uvR, free):
     # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
     d = jnp.sqrt(jnp.diagonal(S))
     Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(N_GLOBAL, dtype=S.dtype)) / jnp.outer(d, d)
-    n_res = 4 * uvL.shape[0] * uvL.shape[1]
-    dof = n_res - (int(np.sum(free)) + 6 * uvL.shape[0])
-    sigma2 = cost / max(dof, 1)
+    dof = 4 * jnp.sum(w) - (int(np.sum(free)) + 6 * uvL.shape[0])
+    sigma2 = cost / jnp.maximum(dof, 1.0)
     return jnp.sqrt(jnp.clip(jnp.diagonal(Sinv) * sigma2, 0.0, None)) * m
 
 
@@ -427,13 +438,16 @@ def default_xtol(dtype) -> float:
 def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: Float[Array, "*B V N 2"],
                           pixels_right: Float[Array, "*B V N 2"], image_size, *, K_left=None, dist_left=None,
                           K_right=None, dist_right=None, fix_intrinsics: bool = False, fix: Sequence[str] = (),
-                          max_iterations: int = 100, xtol: float | None = None, dtype=None) -> StereoCalibration:
+                          max_iterations: int = 100, xtol: float | None = None, dtype=None,
+                          mask=None) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
 
     ``object_points``: the board's N corners, (N, 3) (the same board in every
     view) or (V, N, 3), planar. ``pixels_left``/``pixels_right``: (V, N, 2) the
-    corners in OpenCV pixels (origin at the centre of the top-left pixel), every
-    corner seen in both images of a view. ``image_size``: (W, H). Without
+    corners in OpenCV pixels (origin at the centre of the top-left pixel). A
+    corner not seen in one image of a view (a partly hidden board) is NaN
+    there, or False in ``mask`` (V, N); it is then left out of that view in both
+    images (every view needs 4 corners seen in both). ``image_size``: (W, H). Without
     ``K_left``/``K_right`` the intrinsics start from the closed form (distortion
     zero); with them (and optional ``dist_left``/``dist_right``, 4 or 5
     coefficients) the fit starts there, and ``fix_intrinsics=True`` holds them.
@@ -482,9 +496,23 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
         if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
-        if not (np.all(np.isfinite(uvL)) and np.all(np.isfinite(uvR)) and np.all(np.isfinite(X))):
-            raise ValueError("arguments `pixels_left`/`pixels_right`/`object_points` must be finite (every corner "
-                             "seen in both images).")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("argument `object_points` must be finite.")
+    if mask is None:
+        wts = xp.ones(batch + (V, N), dtype)
+    else:
+        wts = xp.asarray(mask)
+        if tuple(wts.shape) not in ((V, N), batch + (V, N)):
+            raise ValueError(f"argument `mask` must have shape ({V}, {N}) or {batch + (V, N)}, got {tuple(wts.shape)}.")
+        wts = xp.broadcast_to(wts.astype(bool).astype(dtype), batch + (V, N))
+    if xp is np:
+        seen = (wts > 0) & np.all(np.isfinite(uvL), -1) & np.all(np.isfinite(uvR), -1)
+        n_seen = seen.reshape(-1, V, N).sum(-1)
+        if np.any(n_seen < 4):
+            b, v = np.argwhere(n_seen < 4)[0]
+            where = f"view {v}" + (f" of rig {b}" if batch else "")
+            raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
+                             "both images (finite, not masked); a view needs at least 4.")
     X = xp.broadcast_to(X, batch + (V, N, 3))
     W, H = check_image_size(image_size)
     have = K_left is not None or K_right is not None
@@ -504,7 +532,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
                   batched=bool(batch),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
-    args = (X, uvL, uvR, intr0)
+    args = (X, uvL, uvR, intr0, wts)
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         return (jax.vmap(core) if batch else core)(*args)

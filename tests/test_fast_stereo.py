@@ -210,9 +210,11 @@ def test_bad_arrays_name_the_argument(corners):
     with pytest.raises(ValueError, match="planar"):
         calibrate_stereo_fast(bent, L, R, size)
     Ln = L.copy()
-    Ln[0, 0, 0] = np.nan
-    with pytest.raises(ValueError, match="finite"):
+    Ln[2, 3:, 0] = np.nan                  # view 2 keeps 3 corners
+    with pytest.raises(ValueError, match="view 2 has 3 corners"):
         calibrate_stereo_fast(obj, Ln, R, size)
+    with pytest.raises(ValueError, match="mask"):
+        calibrate_stereo_fast(obj, L, R, size, mask=np.ones((3, 3), bool))
     with pytest.raises(ValueError, match="K_left"):
         calibrate_stereo_fast(obj, L, R, size, K_left=np.diag([-1.0, 1, 1]), K_right=np.eye(3))
 
@@ -279,3 +281,30 @@ def test_float32_stays_float32_and_near_the_float64_optimum(corners, from_scratc
     np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=0, atol=0.02)
     np.testing.assert_allclose(np.asarray(res.T), np.asarray(from_scratch.T), rtol=0, atol=1e-6)
     assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-5
+
+
+def test_missing_corners_match_stereocalibrate_on_the_seen_subsets(corners):
+    """Corners hidden in one image (NaN) or masked out are left out of that view in both images:
+    the same fit as cv2.stereoCalibrate given only the corners seen in both, view by view."""
+    obj, size, L, R = corners
+    L, R = L.copy(), R.copy()
+    L[0, :12] = np.nan                       # hidden in the left image
+    R[3, 40:] = np.nan                       # hidden in the right image
+    mask = np.ones(L.shape[:2], bool)
+    mask[7, ::3] = False                     # masked out
+    fast = calibrate_stereo_fast(obj, L, R, size, mask=mask)
+    seen = np.all(np.isfinite(L), -1) & np.all(np.isfinite(R), -1) & mask
+    O = [obj[s].astype(np.float32).reshape(-1, 1, 3) for s in seen]
+    Lc = [L[v][s].astype(np.float32).reshape(-1, 1, 2) for v, s in enumerate(seen)]
+    Rc = [R[v][s].astype(np.float32).reshape(-1, 1, 2) for v, s in enumerate(seen)]
+    rms, K1, D1, K2, D2, Rcv, Tcv = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0,
+                                                        criteria=CRIT)[:7]
+    assert bool(fast.converged)
+    assert float(fast.rms) <= rms + 1e-12 and abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7
+    assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
+    # Per-view RMS over the seen corners only.
+    e = np.linalg.norm(cv2.projectPoints(obj[seen[0]], np.asarray(fast.rvecs[0]), np.asarray(fast.tvecs[0]),
+                                         np.asarray(fast.K_left), np.asarray(fast.dist_left))[0].reshape(-1, 2)
+                       - L[0][seen[0]], axis=1)
+    np.testing.assert_allclose(float(fast.per_view_rms[0, 0]), np.sqrt(np.mean(e ** 2)), rtol=1e-9)
