@@ -256,7 +256,9 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None)
 
     st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype))
     params, cost, M, g, lam, it, done, _ = jax.lax.while_loop(cond, body, st)
-    return params, it, done & (lam <= 1e12)   # stopped on the step criterion, not by a damping run-away
+    # Stopped on the step criterion, not by a damping run-away. (cost, M, g) are those of the last
+    # evaluated point: the final parameters, or a step of predicted decrease ≤ xtol²·cost before them.
+    return params, it, done & (lam <= 1e12), (cost, M, g)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -318,30 +320,33 @@ def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None):
     return (intrL, intrR, Rs, Ts, RL, tL)
 
 
-def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations, xtol):
+def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations, xtol, masked=True):
     # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
-    # image centre (double-where: nothing NaN enters the arithmetic).
+    # image centre (double-where: nothing NaN enters the arithmetic). ``masked=False`` (every corner seen,
+    # known on the host) leaves the weights out of the iterations.
     seen = jnp.all(jnp.isfinite(uvL), -1) & jnp.all(jnp.isfinite(uvR), -1) & (w > 0)
     centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
     uvL = jnp.where(seen[..., None], uvL, centre)
     uvR = jnp.where(seen[..., None], uvR, centre)
     w = seen.astype(uvL.dtype)
-    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, w)
-    params, it, ok = _refine(params, X, uvL, uvR, free, max_iterations, xtol, w)
+    wi = w if masked else None
+    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi)
+    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi)
     intrL, intrR, Rs, Ts, Rv, tv = params
     rL, rR = _residuals(params, X, uvL, uvR)
     eL, eR = jnp.sum(rL * rL, -1) * w, jnp.sum(rR * rR, -1) * w           # (V, N)
     n_view = jnp.maximum(jnp.sum(w, -1), 1.0)
     rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (2 * jnp.sum(w)))
     per_view = jnp.sqrt(jnp.stack([jnp.sum(eL, -1) / n_view, jnp.sum(eR, -1) / n_view], -1))
-    sd = _global_stddev(params, X, uvL, uvR, free, w)
+    sd = _global_stddev(normal, free, w)
     return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
                              tv, rms, per_view, it, ok, sd[:9], sd[9:18], sd[18:21], sd[21:24])
 
 
-def _global_stddev(params, X, uvL, uvR, free, w):
-    """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses."""
-    cost, M, g = _evaluate(params, X, uvL, uvR, bool(np.any(np.asarray(free)[:18])), w)
+def _global_stddev(normal, free, w):
+    """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses
+    (``normal``: the cost and normal equations at the optimum, from ``_refine``)."""
+    cost, M, g = normal
     U, Wb, Vb, _, _ = _blocks(M, g)
     m = jnp.asarray(free, U.dtype)
     U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
@@ -351,7 +356,7 @@ def _global_stddev(params, X, uvL, uvR, free, w):
     # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
     d = jnp.sqrt(jnp.diagonal(S))
     Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(N_GLOBAL, dtype=S.dtype)) / jnp.outer(d, d)
-    dof = 4 * jnp.sum(w) - (int(np.sum(free)) + 6 * uvL.shape[0])
+    dof = 4 * jnp.sum(w) - (int(np.sum(free)) + 6 * w.shape[0])
     sigma2 = cost / jnp.maximum(dof, 1.0)
     return jnp.sqrt(jnp.clip(jnp.diagonal(Sinv) * sigma2, 0.0, None)) * m
 
@@ -505,8 +510,10 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         if tuple(wts.shape) not in ((V, N), batch + (V, N)):
             raise ValueError(f"argument `mask` must have shape ({V}, {N}) or {batch + (V, N)}, got {tuple(wts.shape)}.")
         wts = xp.broadcast_to(wts.astype(bool).astype(dtype), batch + (V, N))
+    masked = True
     if xp is np:
         seen = (wts > 0) & np.all(np.isfinite(uvL), -1) & np.all(np.isfinite(uvR), -1)
+        masked = not bool(np.all(seen))
         n_seen = seen.reshape(-1, V, N).sum(-1)
         if np.any(n_seen < 4):
             b, v = np.argwhere(n_seen < 4)[0]
@@ -530,7 +537,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
-                  batched=bool(batch),
+                  batched=bool(batch), masked=masked,
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
     args = (X, uvL, uvR, intr0, wts)
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
