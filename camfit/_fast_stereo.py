@@ -236,7 +236,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None)
         return (st[5] < max_iterations) & ~st[6]
 
     def body(st):
-        params, cost, M, g, lam, it, done, nu = st
+        params, cost, M, g, lam, it, done, nu, _ = st
         dg, dv, pred = _damped_step(M, g, lam, jnp.asarray(free))
         cand = _apply(params, dg, dv)
         small = pred <= xtol * xtol * cost + floor
@@ -244,21 +244,25 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None)
         rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
         # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
         small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
-        ok = jnp.isfinite(c_new) & (c_new < cost) | small
+        decreased = jnp.isfinite(c_new) & (c_new < cost)
+        ok = decreased | small
         lam_ok = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
         pick = lambda a, b: jax.tree.map(lambda u, w: jnp.where(ok, u, w), a, b)  # noqa: E731
-        params, cost, M, g = pick((cand, jnp.where(small & ~(c_new < cost), cost, c_new), M_new, g_new),
-                                  (params, cost, M, g))
-        lam = jnp.where(ok, jnp.maximum(lam_ok, 1e-12), lam * nu)
-        nu = jnp.where(ok, 2.0, nu * 2.0)
+        params, cost, M, g = pick((cand, jnp.where(decreased, c_new, cost), M_new, g_new), (params, cost, M, g))
+        # The damping moves on the gain ratio only after a real decrease (a final tiny step taken on
+        # the criterion alone has a meaningless ratio).
+        lam = jnp.where(decreased, jnp.maximum(lam_ok, 1e-12), jnp.where(small, lam, lam * nu))
+        nu = jnp.where(decreased, 2.0, nu * 2.0)
         stalled = lam > 1e12
-        return params, cost, M, g, lam, it + 1, small | stalled, nu
+        return params, cost, M, g, lam, it + 1, small | stalled, nu, small
 
-    st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype))
-    params, cost, M, g, lam, it, done, _ = jax.lax.while_loop(cond, body, st)
-    # Stopped on the step criterion, not by a damping run-away. (cost, M, g) are those of the last
-    # evaluated point: the final parameters, or a step of predicted decrease ≤ xtol²·cost before them.
-    return params, it, done & (lam <= 1e12), (cost, M, g)
+    st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype),
+          jnp.asarray(False))
+    params, cost, M, g, lam, it, done, _, converged = jax.lax.while_loop(cond, body, st)
+    # Converged: stopped on the step criterion, not by a damping run-away or the iteration limit.
+    # (cost, M, g) are those of the last evaluated point: the final parameters, or a step of
+    # predicted decrease ≤ xtol²·cost before them.
+    return params, it, converged, (cost, M, g)
 
 
 # ---------------------------------------------------------------------------------------------
