@@ -224,25 +224,10 @@ def _run_fast(args, obj, size, views, fix) -> int:
           f"{'converged' if res.converged else 'NOT converged'} in {int(res.iterations)} iterations")
     print(f"time: {t1 - t0:.2f} s with compilation, {1000 * (t2 - t1):.1f} ms once compiled")
     if not args.no_figures:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         pv = np.asarray(res.per_view_rms)
-        fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(pairs) + 2), 3.6), constrained_layout=True)
-        for j, eye in enumerate(("left", "right")):
-            ax.bar(np.arange(len(pairs)) + 0.4 * j, pv[:, j], 0.4, label=eye)
-        ax.set_xticks(np.arange(len(pairs)) + 0.2)
-        ax.set_xticklabels(pairs, rotation=45)
-        ax.axhline(float(res.rms), color="k", lw=0.8, ls="--", label=f"overall {float(res.rms):.3f} px")
-        ax.set_ylabel("RMS reprojection error [px]")
-        ax.set_xlabel("view")
-        ax.set_title("camfit calibrate --fast: joint stereo fit")
-        ax.legend()
-        fig.savefig(os.path.join(args.out, "per_view_rms.png"), dpi=90)
-        plt.close(fig)
-        print(f"figure: {os.path.join(args.out, 'per_view_rms.png')}")
+        f = per_view_rms_figure(pairs, {"left": pv[:, 0].tolist(), "right": pv[:, 1].tolist()}, float(res.rms),
+                                os.path.join(args.out, "per_view_rms.png"), "camfit calibrate --fast: joint stereo fit")
+        print(f"figure: {f}")
     print(f"wrote {os.path.join(args.out, 'calibration.json')} and {os.path.join(args.out, 'calibration.yml')}")
     return 0 if bool(res.converged) else 1
 
@@ -290,6 +275,30 @@ def summary(cal) -> str:
     return "\n".join(lines)
 
 
+def per_view_rms_figure(views: list, per_view: dict, overall: float, path: str, title: str | None = None) -> str:
+    """Bars of the RMS error per view, one colour per eye ({eye: [rms per view]}), with the overall RMS."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(views) + 2), 3.6), constrained_layout=True)
+    width = 0.8 / len(per_view)
+    for j, (eye, rms) in enumerate(per_view.items()):
+        ax.bar(np.arange(len(rms)) + j * width, rms, width, label=eye)
+    ax.set_xticks(np.arange(len(views)) + width * (len(per_view) - 1) / 2)
+    ax.set_xticklabels(views, rotation=45)
+    ax.axhline(overall, color="k", lw=0.8, ls="--", label=f"overall {overall:.3f} px")
+    ax.set_ylabel("RMS reprojection error [px]")
+    ax.set_xlabel("view")
+    if title:
+        ax.set_title(title)
+    ax.legend()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def figures(cal, out, paths=None) -> list[str]:
     import matplotlib
 
@@ -326,22 +335,12 @@ def figures(cal, out, paths=None) -> list[str]:
     fig.savefig(files[-1], dpi=90)
     plt.close(fig)
     # 2. Per-view RMS bars.
-    fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(cal.views) + 2), 3.6), constrained_layout=True)
-    width = 0.8 / len(eyes)
-    for j, eye in enumerate(eyes):
+    per_view = {}
+    for eye in eyes:
         code = {"left": 0, "right": 1, "mono": 2}[eye]
-        idx = np.nonzero(img_eye == code)[0]
-        rms = [float(np.sqrt(np.mean(np.sum(r[i * n:(i + 1) * n] ** 2, 1)))) for i in idx]
-        ax.bar(np.arange(len(idx)) + j * width, rms, width, label=eye)
-    ax.set_xticks(np.arange(len(cal.views)) + width * (len(eyes) - 1) / 2)
-    ax.set_xticklabels(cal.views, rotation=45)
-    ax.axhline(res.rms_px, color="k", lw=0.8, ls="--", label=f"overall {res.rms_px:.3f} px")
-    ax.set_ylabel("RMS reprojection error [px]")
-    ax.set_xlabel("view")
-    ax.legend()
-    files.append(os.path.join(out, "per_view_rms.png"))
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+        per_view[eye] = [float(np.sqrt(np.mean(np.sum(r[i * n:(i + 1) * n] ** 2, 1))))
+                         for i in np.nonzero(img_eye == code)[0]]
+    files.append(per_view_rms_figure(cal.views, per_view, res.rms_px, os.path.join(out, "per_view_rms.png")))
     # 3. Detected vs reprojected corners on one image (the worst view of the first eye).
     eye = eyes[0]
     code = {"left": 0, "right": 1, "mono": 2}[eye]
