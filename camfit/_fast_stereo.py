@@ -19,8 +19,8 @@ reached another way.
   Zhang's constraints with the principal point at the image centre and no
   distortion (as cv2.calibrateCamera starts); the poses from the homographies;
   the stereo relation as the per-component median over views of the relative
-  poses (as cv2.stereoCalibrate starts). With given distortion the corners are
-  undistorted (Newton) before the homographies.
+  poses (as cv2.stereoCalibrate starts). With given intrinsics the corners are
+  undistorted first (OpenCV's 5 fixed-point steps).
 - Refinement: Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's
   damping update) on 24 global parameters (9 intrinsics per eye, 6 for R, T)
   and 6 per view. Rotations are updated in the tangent space, R ← Exp(δ)·R.
@@ -32,9 +32,12 @@ reached another way.
   solved by Cholesky. A step whose predicted decrease of the squared error is
   below ``xtol²``·cost (or, for a step that fails to lower the cost, below
   the cost's rounding) is applied and ends the fit.
+- Corners missing from a view (NaN, or ``mask``) get weight 0 in that view.
+- Uncertainty: σ of the intrinsics and of R, T from σ²·S⁻¹ at the optimum, S the
+  Schur complement (the poses eliminated), as in ``camfit.fit``'s report.
 - Compilation: once per (views, corners, dtype, options); everything — start,
-  iterations, result — is one XLA executable. It is pure JAX, so ``jax.vmap``
-  over many rigs works.
+  iterations, result — is one XLA executable. It is pure JAX: pixels with a
+  leading batch axis calibrate many rigs in one vmapped call.
 """
 
 from __future__ import annotations
@@ -56,7 +59,6 @@ from ._rotvec import matrix_to_rotvec, rotvec_to_matrix
 EYES = ("left", "right")
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 N_GLOBAL = 24  # 9 intrinsics per eye, then R (3, tangent), T (3)
-_ORDER8 = np.array([4, 5, 6, 7, 8, 8, 8, 8])  # intrinsics[4:9] = k1 k2 p1 p2 k3 → OpenCV's 8 (k4..k6 = 0)
 
 
 class StereoCalibration(NamedTuple):
