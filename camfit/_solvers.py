@@ -46,6 +46,17 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         # (measured: 450 ms against ~5 ms for a 1491 × 87 system), and JᵀJ is well conditioned
         # enough in float64 for these problems (the damping keeps it positive definite).
         s = cls(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
+        if jnp.result_type(x0) != jnp.result_type(float):
+            # optimistix starts some scalar state (the trust region's step size, the dogleg's Newton
+            # norm) as jnp.array(0.0 or 1.0): float64 when x64 is on, which then promotes a float32
+            # problem's damped system ("structures do not match"). Start them in the dtype of y.
+            import equinox as eqx
+
+            for part in ("search", "descent"):
+                obj = getattr(s, part, None)
+                if obj is not None:
+                    typed = _typed_init(type(obj))(**{f: getattr(obj, f) for f in obj.__dataclass_fields__})
+                    s = eqx.tree_at(lambda t, part=part: getattr(t, part), s, typed)
         sol = optx.least_squares(fn, s, x0, args=args, max_steps=max_steps, throw=False)
         ok = sol.result == optx.RESULTS.successful
         maxed = sol.result == optx.RESULTS.max_steps_reached
@@ -116,6 +127,26 @@ def _jaxopt_lm():
             return ~_lm_stopped(params, state.delta, self.xtol)
 
     return LevenbergMarquardt
+
+
+@functools.cache
+def _typed_init(base):
+    """``base`` (an optimistix search or descent) whose ``init`` gives its float scalars the dtype of y."""
+
+    class Typed(base):
+        def init(self, y, f_info_struct):
+            st = super().init(y, f_info_struct)
+            dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+
+            def cast(a):
+                if isinstance(a, jax.Array) and a.ndim == 0 and jnp.issubdtype(a.dtype, jnp.floating):
+                    return a.astype(dtype)
+                return a
+
+            return jax.tree_util.tree_map(cast, st)
+
+    Typed.__name__ = Typed.__qualname__ = f"Typed{base.__name__}"
+    return Typed
 
 
 def default_tol(dtype) -> float:
