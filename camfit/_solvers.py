@@ -90,16 +90,13 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         x, state = s.run(x0, args)
         stopped = _lm_stopped(x, state.delta, tol)   # the loop's own test, re-evaluated at the end
     else:
-        # jaxopt stops on the gradient norm ‖Jᵀr‖ alone: make its tolerance relative to the start's
-        # gradient and cost.
-        r0 = fn(x0, args)
-        g0 = jax.grad(lambda x: 0.5 * jnp.sum(fn(x, args) ** 2))(x0)
-        gtol = jax.lax.stop_gradient(
-            tol * 1e3 * (1.0 + jnp.sqrt(jnp.sum(g0 * g0)) + jnp.sum(r0 * r0)))
-        s = jaxopt.GaussNewton(residual_fun=fn, maxiter=max_steps, tol=gtol, implicit_diff=True,
-                               jit=True)
+        # The same stopping rule and implicit solve as the LM branch above (jaxopt's gradient-norm
+        # test sat below its rounding floor, and a tolerance traced from x0 leaked out of the
+        # implicit-differentiation rule: UnexpectedTracerError under jax.grad).
+        s = _jaxopt_gn()(residual_fun=fn, maxiter=max_steps, tol=tol, implicit_diff=True,
+                         implicit_diff_solve=solve_lu, jit=True)
         x, state = s.run(x0, args)
-        stopped = state.iter_num < max_steps
+        stopped = _lm_stopped(x, state.delta, tol)
     steps = state.iter_num
     finite = jnp.all(jnp.isfinite(x))
     ok = stopped & finite
@@ -127,6 +124,20 @@ def _jaxopt_lm():
             return ~_lm_stopped(params, state.delta, self.xtol)
 
     return LevenbergMarquardt
+
+
+@functools.cache
+def _jaxopt_gn():
+    """jaxopt.GaussNewton with its loop test replaced by ``_lm_stopped`` (tol = ``tol``); its state's
+    ``delta`` is the initial point before the first step, so the test waits for one step."""
+    import jaxopt
+
+    class GaussNewton(jaxopt.GaussNewton):
+        def _cond_fun(self, inputs):
+            params, state = inputs[0]
+            return (state.iter_num == 0) | ~_lm_stopped(params, state.delta, self.tol)
+
+    return GaussNewton
 
 
 @functools.cache

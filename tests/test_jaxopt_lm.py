@@ -40,8 +40,10 @@ def test_jaxopt_lm_converges_to_the_optimistix_optimum(make):
     assert abs(res.cost - ref.cost) <= 1e-10 * ref.cost
 
 
-def test_jaxopt_lm_implicit_gradient_matches_optimistix():
-    """d(fitted θ·w)/d(pixels) through jaxopt LM's implicit differentiation against optimistix LM's."""
+@pytest.mark.parametrize("solver", ["jaxopt.levenberg_marquardt", "jaxopt.gauss_newton"])
+def test_jaxopt_implicit_gradient_matches_optimistix(solver):
+    """d(fitted θ·w)/d(pixels) through jaxopt's implicit differentiation against optimistix LM's
+    (jaxopt GN raised UnexpectedTracerError here before session 2)."""
     import jax
     import jax.numpy as jnp
 
@@ -65,7 +67,17 @@ def test_jaxopt_lm_implicit_gradient_matches_optimistix():
 
         return np.asarray(jax.jit(jax.grad(out))(jnp.asarray(prob.pixels)))
 
-    ref = grad_for("optimistix.levenberg_marquardt")
-    got = grad_for("jaxopt.levenberg_marquardt")
+    ref = _optimistix_gradient(grad_for)
+    got = grad_for(solver)
     assert np.max(np.abs(ref)) > 1e-6   # the fit does depend on the pixels
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6 * np.max(np.abs(ref)))
+
+
+_REF = {}
+
+
+def _optimistix_gradient(grad_for):
+    """The reference gradient, computed once for both parametrisations (the problem is fixed)."""
+    if "ref" not in _REF:
+        _REF["ref"] = grad_for("optimistix.levenberg_marquardt")
+    return _REF["ref"]
