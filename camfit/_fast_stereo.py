@@ -479,7 +479,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     """
     # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
     # would cost more than the compiled fit itself.
-    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right)
+    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask)
     xp = np if all(is_concrete(a) for a in given if a is not None) else jnp
     dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
@@ -503,12 +503,12 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
                          f"pixels, got {tuple(X.shape)}.")
     if xp is np:
+        if not np.all(np.isfinite(X)):
+            raise ValueError("argument `object_points` must be finite.")
         x = X.reshape(-1, N, 3)
         sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
         if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
-        if not np.all(np.isfinite(X)):
-            raise ValueError("argument `object_points` must be finite.")
     if mask is None:
         wts = xp.ones(batch + (V, N), dtype)
     else:
