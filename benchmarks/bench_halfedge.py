@@ -28,9 +28,9 @@ def _timed(fn, *args):
 
 
 def main(argv=None) -> int:
-    from camfit._halfedge import build_halfedges, face_adjacency
-    from camfit._mesh_report import mesh_report
-    from camfit._shapes import icosphere, torus
+    from camfit.mesh._halfedge import build_halfedges, face_adjacency
+    from camfit.mesh._report import mesh_report
+    from camfit.mesh._shapes import icosphere, torus
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--shape", choices=("torus", "icosphere"), default="torus")

@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from camfit._cli.bench import _summary_lines, bench_pose
+from camfit.bench import bench_pose, summary_lines as _summary_lines
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

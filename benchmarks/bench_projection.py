@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from camfit._cli.bench import _summary_lines, bench_project
+from camfit.bench import bench_project, summary_lines as _summary_lines
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

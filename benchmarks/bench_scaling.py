@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from camfit._cli.bench import _ints, _summary_lines, bench_scaling
+from camfit.bench import bench_scaling, summary_lines as _summary_lines
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    rec = bench_scaling(_ints(a.batches, "--batches"), _ints(a.points_list, "--points-list"), a.scaling_points,
+    rec = bench_scaling(tuple(int(x) for x in a.batches.split(",")), tuple(int(x) for x in a.points_list.split(",")), a.scaling_points,
                         a.scaling_batch, a.repeats, a.seed, out_dir=str(RESULTS))
     (RESULTS / "scaling.json").write_text(json.dumps(rec, indent=1) + "\n")
     print("\n".join(_summary_lines(rec)))

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from camfit._cli.bench import _summary_lines, bench_stereo
+from camfit.bench import bench_stereo, summary_lines as _summary_lines
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -434,7 +434,7 @@ class Dataset:
 
     def fit_problem(self):
         """(camfit.FitProblem, camfit.FitModel) exactly as ``camfit fit`` reads PROBLEM.json."""
-        from camfit._cli.fit import parse_problem
+        from camfit.fit import problem_from_dict as parse_problem
 
         return parse_problem(self.problem)
 

@@ -118,7 +118,7 @@ def _uv_sphere(n_lat: int = 8, n_lon: int = 12):
 def mesh_shape(shape: str = "icosphere", size: float = 1.0):
     """(vertices (V, 3), triangles (F, 3)) of a closed, outward-oriented mesh of overall radius ``size``.
 
-    Uses camfit's shape module (``camfit._shapes``: icosphere with 2
+    Uses camfit's shape module (``camfit.mesh._shapes``: icosphere with 2
     subdivisions, torus R = 0.75·size, r = 0.25·size, cube of edge
     size·2/√3 so its corners lie on the sphere of radius ``size``). The hook
     ``_uv_sphere`` stands in for the icosphere when that module is absent.
@@ -128,12 +128,12 @@ def mesh_shape(shape: str = "icosphere", size: float = 1.0):
     if not (np.isfinite(size) and size > 0):
         raise ValueError(f"argument `size` must be a positive number, got {size!r}.")
     try:
-        from camfit import _shapes
+        from camfit.mesh import _shapes
     except ImportError:  # the hook: camfit without its mesh module
         _shapes = None
     if _shapes is None:
         if shape != "icosphere":
-            raise ValueError(f"argument `shape` {shape!r} needs camfit's shape module (camfit._shapes).")
+            raise ValueError(f"argument `shape` {shape!r} needs camfit's shape module (camfit.mesh._shapes).")
         v, t = _uv_sphere()
         return v * size, t
     if shape == "icosphere":

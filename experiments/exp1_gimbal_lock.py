@@ -7,8 +7,8 @@ parametrisations:
 
 - yaw/pitch/roll (α, β, γ) of (3.19), R = R_y(α) R_x(β) R_z(γ), written here;
 - camfit's: R = R_ref · Exp(δ) with δ a tangent increment (the fitter's own
-  residuals, solver call and re-centring, `camfit._fit_model.residuals`,
-  `camfit._solvers.solve_least_squares`), R_ref the start;
+  residuals, solver call and re-centring, `camfit.fit._model.residuals`,
+  `camfit.fit._solvers.solve_least_squares`), R_ref the start;
 
 and, as a third column, `camfit.fit_batch` as users call it: no start at all
 (the fitter's linear start). Swept over the true pitch, with the yaw and
@@ -33,9 +33,9 @@ import optimistix as optx
 
 import camfit
 import data_synth
-from camfit._fit import _recentre, given_values
-from camfit._fit_model import build_layout, residuals
-from camfit._solvers import default_tol, solve_least_squares
+from camfit.fit._fit import _recentre, given_values
+from camfit.fit._model import build_layout, residuals
+from camfit.fit._solvers import default_tol, solve_least_squares
 
 W, H = 1280, 960
 N_POINTS = 30

@@ -22,9 +22,9 @@ import numpy as np
 
 import camfit
 import data_synth
-from camfit._fit import given_values
-from camfit._fit_model import build_layout
-from camfit._fit_report import jacobian
+from camfit.fit._fit import given_values
+from camfit.fit._model import build_layout
+from camfit.fit._result import jacobian
 
 SEED = 7
 
@@ -170,7 +170,7 @@ def main(argv=None):
             "all in view of both eyes); the N-point problems use the first N points of one pool. "
             "Model: stereo `ipd`, frustum `shared` — 11 free parameters (position 3, rotation 3, IPD, four frustum "
             f"tangents). {T} noise draws per (N, σ), fitted by `camfit.fit_batch` (optimistix LM, no initial guess). "
-            "CRB: σ²(JᵀJ)⁻¹ with J the fitter's Jacobian (`camfit._fit_report.jacobian`) at the truth; position "
+            "CRB: σ²(JᵀJ)⁻¹ with J the fitter's Jacobian (`camfit.fit._result.jacobian`) at the truth; position "
             "and rotation use the trace over their three components (the RMS length of the error vector). "
             "Efficiency = CRB²/MSE. 'failed': not converged, or an IPD or position error above 20 × the CRB "
             "(excluded from the RMSE). With n draws an efficiency has a sampling error of about ±√(2/n) "

@@ -24,7 +24,7 @@ import numpy as np
 
 import camfit
 import data_synth
-from camfit._fit_report import jacobian
+from camfit.fit._result import jacobian
 
 SEED = 3
 NEAR, FAR = -0.25, -40.0

@@ -1,8 +1,8 @@
-"""Experiment 5 — real data: the stereo calibration of ../shared/data/opencv_stereo_9x6 beside OpenCV's.
+"""Experiment 5 — real data: the stereo calibration of OpenCV's stereo sample (camfit/data/opencv_stereo_9x6) beside OpenCV's.
 
 Two inputs: the stored sub-pixel corners (OpenCV 5.1.0's detector, the folder's
 README), and the JPEG images themselves (corners detected here by this
-machine's OpenCV). For each, camfit's calibration (`camfit._calibrate`) and
+machine's OpenCV). For each, camfit's calibration (`camfit.calib._calibrate`) and
 OpenCV's (cv2.calibrateCamera default flags per camera, then
 cv2.stereoCalibrate with CALIB_FIX_INTRINSIC), both run here, side by side.
 Writes results/exp5_real_data/{results.md, residuals.png, per_view_rms.png, corners_view.png}.
@@ -23,11 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header, out_dir, progress, table, write_markdown  # noqa: E402
 
 import camfit  # noqa: E402,F401
-from camfit._calibrate import (board_object_points, detect_corners, load_stored_corners,  # noqa: E402
-                               run_calibration, view_key)
-from camfit._cli.calibrate import calibration_section, figures  # noqa: E402
+from camfit.calib import (board_object_points, calibration_figures, calibration_section,  # noqa: E402
+                          detect_corners, load_stored_corners, run_calibration, sample_stereo_9x6, view_key)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opencv_stereo_9x6"
+DATA = sample_stereo_9x6()
 
 
 def opencv_calibration(obj, size, views):
@@ -84,7 +83,7 @@ def main(argv):
     cal, rows, note = compare("stored corners", obj, size, views)
     fmt = {"camfit": ".6g", "opencv": ".6g", "difference": ".2e"}
     sections.append(("From the stored corners (OpenCV 5.1.0 detector)", table(rows, fmt=fmt) + "\n" + note + "\n"))
-    figs = figures(cal, str(d), {"left": {v: str(DATA / f"left{v}.jpg") for v in cal.views}})
+    figs = calibration_figures(cal, str(d), {"left": {v: str(DATA / f"left{v}.jpg") for v in cal.views}})
     if not quick:
         progress("detecting corners in the JPEG images …")
         objb = board_object_points(9, 6, 0.025)

@@ -139,7 +139,7 @@ def main(argv):
              "against that.\n"
              "- float32 fits compute the residuals in float32: their RMS differs from the float64 optimum by up "
              "to ~1e-6 px either way (the residuals themselves are rounded).\n"
-             "- Before session 2's fix of the focal start (`camfit._fit_init.focal_from_homographies`, which "
+             "- Before session 2's fix of the focal start (`camfit.fit._init.focal_from_homographies`, which "
              "always fell back to a 60° view), one of five long-lens rigs stopped at RMS 0.685 px against "
              "OpenCV's 0.277.")
     p = write_markdown(d, "Experiment 6 — the fast stereo calibration across lenses",

@@ -33,13 +33,9 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
 @pytest.fixture(scope="session")
 def stereo_9x6_dir() -> Path:
-    """../shared/data/opencv_stereo_9x6 beside the clone (CI lays shared/ there)."""
-    d = SHARED_DATA / "opencv_stereo_9x6"
-    if not d.is_dir():
-        raise FileNotFoundError(f"the shared data folder {d} is missing; CI lays ../shared beside the clone.")
-    return d
+    """OpenCV's stereo sample shipped in the repository (camfit/data/opencv_stereo_9x6)."""
+    from camfit.calib import sample_stereo_9x6
+
+    return sample_stereo_9x6()

@@ -13,7 +13,7 @@ import pytest
 
 import camfit
 import data_synth
-from camfit._cli.fit import parse_problem
+from camfit.fit import problem_from_dict as parse_problem
 
 
 def _json(ds):

@@ -257,7 +257,9 @@ def test_gradients(name):
     assert_jacobians_finite_and_agree(case.f, stack(case.smooth + case.finite_only, 8))
 
 
-FOUNDATION = ("_rotation2d", "_euler", "_quaternion", "_rotvec", "_rigid", "_eye", "_frustum", "_projection", "_stereo", "_opencv")
+FOUNDATION = tuple(f"{pkg}.{m}" for pkg, mods in (("geometry", ("_rotation2d", "_euler", "_quaternion", "_rotvec", "_rigid")),
+                                                  ("camera", ("_eye", "_frustum", "_projection", "_stereo", "_opencv", "_pixels")))
+                   for m in mods)
 
 
 def test_every_public_differentiable_function_has_a_case():

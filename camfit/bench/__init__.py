@@ -1,0 +1,10 @@
+"""Benchmarks against OpenCV, measured side by side in one run (what ``camfit bench`` prints)."""
+
+from ._bench import bench_pose as bench_pose
+from ._bench import bench_project as bench_project
+from ._bench import bench_scaling as bench_scaling
+from ._bench import bench_stereo as bench_stereo
+from ._bench import machine_info as machine_info
+from ._bench import plot_scaling as plot_scaling
+from ._bench import pose_problems as pose_problems
+from ._bench import summary_lines as summary_lines

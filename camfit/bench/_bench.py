@@ -1,0 +1,517 @@
+"""Benchmarks: camfit against OpenCV, measured side by side in one process (library code behind ``camfit bench``).
+
+- ``bench_pose``: B eye-pose problems (N known points each, Gaussian pixel noise, known
+  intrinsics, no initial guess): ``camfit``'s batched fast fit against a loop of
+  ``cv2.solvePnP`` (SOLVEPNP_ITERATIVE and SOLVEPNP_SQPNP) on the same pixels,
+  with the errors of every method against the ground truth.
+- ``bench_project``: points through the whole chain with the in-front / in-frustum
+  flags (``camfit.project`` jitted, and the fused ``project_fast``) against
+  ``cv2.projectPoints``.
+- ``bench_stereo``: whole stereo calibration (both cameras' intrinsics and distortion,
+  the board pose per view, R and T) on OpenCV's own stereo sample corners:
+  ``camfit.calibrate_stereo_fast`` against ``cv2.stereoCalibrate``.
+- ``bench_scaling``: time per problem against the batch size and against the points
+  per problem, plotted (PNG).
+
+Timings: each figure is the best of ``repeats`` runs, in wall-clock time and
+in this process's CPU time (all threads); on a shared, loaded machine the
+CPU-time ratios are the steadier ones. The compile time is reported apart.
+Each function returns a JSON-ready record; ``summary_lines`` makes it readable.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+
+from ..calib._calibrate import load_stored_corners
+from ..calib._sample import sample_stereo_9x6
+from ..calib._stereo_fast import calibrate_stereo_fast
+from ..fit._pose import _compiled_fit, default_xtol, fit_pose_batch, project_fast
+
+FRUSTUM = (-0.062, 0.055, -0.044, 0.041, -0.1, -100.0)
+IMAGE_SIZE = (640, 480)
+
+
+def machine_info() -> dict:
+    import cv2
+    import jax
+
+    model = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    dev = jax.devices()[0]
+    return {"nproc": os.cpu_count(), "cpu_model": model, "load_average": [round(x, 2) for x in os.getloadavg()],
+            "jax": jax.__version__, "opencv": cv2.__version__, "opencv_threads": cv2.getNumThreads(),
+            "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "python": platform.python_version()}
+
+
+def best_of(fn, repeats: int) -> dict:
+    """Run ``fn`` ``repeats`` times; the best wall-clock and CPU (process, all threads) seconds."""
+    walls, cpus = [], []
+    for _ in range(max(1, repeats)):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return {"wall_s": min(walls), "cpu_s": min(cpus)}
+
+
+def _enable_cache(cache_dir) -> None:
+    import jax
+
+    if cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Synthetic pose problems
+
+
+def pose_problems(batch: int, points: int, noise: float, seed: int = 0):
+    """B scenes: N points in a randomly placed and turned cube, seen from 4–8 m, all inside the view.
+
+    Returns ``(points (B, N, 3), pixels (B, N, 2) OpenCV, T_eye_world (B, 4, 4), K (3, 3))``.
+    """
+    import jax.numpy as jnp
+
+    import camfit
+
+    rng = np.random.default_rng(seed)
+    pts = np.empty((batch, points, 3))
+    pix = np.empty((batch, points, 2))
+    T = np.empty((batch, 4, 4))
+    todo = np.arange(batch)
+    while len(todo):
+        m = len(todo)
+        local = rng.uniform(-1, 1, (m, points, 3))
+        R = np.asarray(camfit.rotvec_to_matrix(jnp.asarray(rng.normal(size=(m, 3)))))
+        p = np.einsum("bij,bnj->bni", R, local) + rng.normal(size=(m, 1, 3)) * 3
+        c = p.mean(1)
+        v = rng.normal(size=(m, 3))
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        eye = c + v * rng.uniform(4.0, 8.0, (m, 1))
+        Tm = np.asarray(camfit.look_at(jnp.asarray(eye), jnp.asarray(c + rng.normal(size=(m, 3)) * 0.2),
+                                       jnp.asarray(rng.normal(size=(m, 3)))))
+        pr = camfit.project(jnp.asarray(p), jnp.asarray(Tm)[:, None], jnp.asarray(FRUSTUM), IMAGE_SIZE)
+        ok = np.all(np.asarray(pr.in_frustum), axis=1)
+        idx = todo[ok]
+        pts[idx], T[idx] = p[ok], Tm[ok]
+        pix[idx] = np.asarray(pr.pixels)[ok] + rng.normal(size=(int(ok.sum()), points, 2)) * noise
+        todo = todo[~ok]
+    K = np.asarray(camfit.frustum_to_intrinsics(jnp.asarray(FRUSTUM), IMAGE_SIZE))
+    return pts, pix, T, K
+
+
+def _rotation_error_deg(Ra, Rb):
+    D = np.einsum("bij,bkj->bik", Ra, Rb)
+    vee = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1)
+    s = np.linalg.norm(vee, axis=-1)
+    return np.degrees(np.arctan2(s / 2, (np.trace(D, axis1=1, axis2=2) - 1) / 2))
+
+
+def _errors(R_cv, t_cv, T_true, pts, pix, K):
+    """Rotation error (deg), eye-position error (world units) and pixel RMS of OpenCV-style poses."""
+    import cv2
+
+    F = np.diag([1.0, -1.0, -1.0])
+    R_true = F @ T_true[:, :3, :3]
+    pos_true = -np.einsum("bji,bj->bi", T_true[:, :3, :3], T_true[:, :3, 3])
+    pos = -np.einsum("bji,bj->bi", R_cv, t_cv)
+    rms = np.array([np.sqrt(np.mean(np.sum((cv2.projectPoints(p, cv2.Rodrigues(R)[0], t, K, None)[0][:, 0] - x) ** 2,
+                                                  -1)))
+                    for p, x, R, t in zip(pts, pix, R_cv, t_cv)])
+    return _rotation_error_deg(R_cv, R_true), np.linalg.norm(pos - pos_true, axis=1), rms
+
+
+def _summary(x) -> dict:
+    return {"max": float(np.max(x)), "mean": float(np.mean(x)), "median": float(np.median(x))}
+
+
+# ---------------------------------------------------------------------------------------------
+# The benchmarks
+
+
+def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats: int = 5, seed: int = 0,
+               dtype: str = "float64", cache_dir=None, opencv: bool = True) -> dict:
+    """Target 1 of issue 7: camfit's batched fit against a loop of cv2.solvePnP; see the module docstring."""
+    import cv2
+    import jax
+    import jax.numpy as jnp
+
+
+    jax.config.update("jax_enable_x64", True)
+    _enable_cache(cache_dir)
+    info = machine_info()
+    pts, pix, T_true, K = pose_problems(batch, points, noise, seed)
+    dt = jnp.float64 if dtype == "float64" else jnp.float32
+    P, X, Kj = jnp.asarray(pts, dt), jnp.asarray(pix, dt), jnp.asarray(K, dt)
+    jax.block_until_ready((P, X, Kj))
+
+    c0, t0 = time.process_time(), time.perf_counter()
+    _compiled_fit(P, X, Kj, 20, default_xtol(dt), 1e-2)
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    res = fit_pose_batch(P, X, Kj)
+    jax.block_until_ready(res)
+    t_cf = best_of(lambda: jax.block_until_ready(fit_pose_batch(P, X, Kj)), repeats)
+
+    R_cf = np.diag([1.0, -1.0, -1.0]) @ np.asarray(res.T_eye_world, np.float64)[:, :3, :3]   # OpenCV's R
+    t_fit = np.asarray(res.tvec, np.float64)
+    err = {"camfit": _errors(R_cf, t_fit, T_true, pts, pix, K)}
+    times = {"camfit": t_cf}
+    if opencv:
+        for name, flag in (("iterative", cv2.SOLVEPNP_ITERATIVE), ("sqpnp", cv2.SOLVEPNP_SQPNP)):
+            out = [None] * batch
+
+            def loop(flag=flag, out=out):
+                for i in range(batch):
+                    out[i] = cv2.solvePnP(pts[i], pix[i], K, None, flags=flag)
+
+            times[name] = best_of(loop, max(1, min(repeats, 3)))
+            R = np.stack([cv2.Rodrigues(o[1])[0] for o in out])
+            t = np.stack([o[2].ravel() for o in out])
+            err[name] = _errors(R, t, T_true, pts, pix, K)
+    us = {k: v["wall_s"] / batch * 1e6 for k, v in times.items()}
+    cpu_us = {k: v["cpu_s"] / batch * 1e6 for k, v in times.items()}
+    rec = {
+        "benchmark": "pose", "batch": batch, "points": points, "noise_px": noise, "dtype": dtype,
+        "intrinsics": "known K (frustum %s on %dx%d)" % (list(FRUSTUM), *IMAGE_SIZE), "initial_guess": "none",
+        "us_per_problem": us, "cpu_us_per_problem": cpu_us,
+        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "compile_cache": bool(cache_dir),
+        "max_rotation_error_deg": {k: float(v[0].max()) for k, v in err.items()},
+        "max_translation_error": {k: float(v[1].max()) for k, v in err.items()},
+        "rotation_error_deg": {k: _summary(v[0]) for k, v in err.items()},
+        "translation_error": {k: _summary(v[1]) for k, v in err.items()},
+        "translation_error_units": "eye-position error in world units (the scene is in metres, eyes 4-8 m away)",
+        "rms_px": {k: _summary(v[2]) for k, v in err.items()},
+        "camfit_converged": float(np.mean(np.asarray(res.converged))),
+        "camfit_passes_histogram": np.bincount(np.asarray(res.iterations)).tolist(),
+        "repeats": repeats, "machine": info,
+    }
+    if opencv:
+        for k in ("iterative", "sqpnp"):
+            rec[f"speedup_vs_solvepnp_{k}"] = us[k] / us["camfit"]
+            rec[f"cpu_speedup_vs_solvepnp_{k}"] = cpu_us[k] / cpu_us["camfit"]
+            rec[f"camfit_rms_not_above_{k}"] = float(np.mean(err["camfit"][2] <= err[k][2] * (1 + 1e-9)))
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
+
+
+def stereo_corners_default() -> str:
+    """The corners of OpenCV's stereo sample (13 pairs, 9 × 6 board) shipped in camfit/data."""
+    return str(sample_stereo_9x6() / "corners_9x6_subpix.npz")
+
+
+def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, batch: int = 0, noise: float = 0.2,
+                 seed: int = 0) -> dict:
+    """Target 2 of issue 7: whole stereo calibration, camfit's fast path against cv2.stereoCalibrate.
+
+    Three settings, each timed for both on the same corners (OpenCV's default criteria, 30 iterations /
+    1e-6): from scratch (cv2: flags 0, which runs its own intrinsic start), intrinsics free from a guess
+    (cv2: CALIB_USE_INTRINSIC_GUESS; camfit: K and distortion as starts), intrinsics fixed (cv2:
+    CALIB_FIX_INTRINSIC; camfit: ``fix_intrinsics=True``); the guesses are cv2.calibrateCamera's.
+    With ``batch`` > 0, also ``batch`` rigs from the same corners with Gaussian ``noise`` (px) added
+    (rounded to float32, as OpenCV takes them): one batched camfit call from scratch against a loop of
+    cv2.stereoCalibrate (flags 0).
+    """
+    import cv2
+    import jax
+
+
+    jax.config.update("jax_enable_x64", True)
+    _enable_cache(cache_dir)
+    info = machine_info()
+    path = corners or stereo_corners_default()
+    obj, size, views = load_stored_corners(path)
+    names = sorted(set(views["left"]) & set(views["right"]))
+    if len(names) < 3:
+        raise ValueError(f"corners file {path!r} holds {len(names)} paired views; the benchmark needs 3.")
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(names)
+    Lc = [x.astype(np.float32).reshape(-1, 1, 2) for x in L]
+    Rc = [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
+    cal_l = cv2.calibrateCamera(O, Lc, size, None, None)
+    cal_r = cv2.calibrateCamera(O, Rc, size, None, None)
+    guess = dict(K_left=cal_l[1].copy(), dist_left=cal_l[2].ravel()[:5].copy(), K_right=cal_r[1].copy(),
+                 dist_right=cal_r[2].ravel()[:5].copy())
+    settings = {
+        "from_scratch": ({}, dict(cameraMatrix1=None, distCoeffs1=None, cameraMatrix2=None, distCoeffs2=None,
+                                  flags=0)),
+        "intrinsics_free": (guess, dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
+                                        distCoeffs2=cal_r[2], flags=cv2.CALIB_USE_INTRINSIC_GUESS)),
+        "intrinsics_fixed": ({**guess, "fix_intrinsics": True},
+                             dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
+                                  distCoeffs2=cal_r[2], flags=cv2.CALIB_FIX_INTRINSIC)),
+    }
+    out = {}
+    for name, (kw, cvkw) in settings.items():
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw))
+        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        t_cf = best_of(lambda kw=kw: jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw)), repeats)
+
+        def cv_run(cvkw=cvkw):
+            # stereoCalibrate writes its results into the camera matrices it is given: pass copies.
+            args = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in cvkw.items()}
+            return cv2.stereoCalibrate(O, Lc, Rc, imageSize=size, **args)
+
+        ref = cv_run()
+        t_cv = best_of(cv_run, repeats)
+        rms_cv, K1, D1, K2, D2, Rcv, Tcv = ref[:7]
+        out[name] = {
+            "camfit_ms": t_cf["wall_s"] * 1e3, "camfit_cpu_ms": t_cf["cpu_s"] * 1e3,
+            "opencv_ms": t_cv["wall_s"] * 1e3, "opencv_cpu_ms": t_cv["cpu_s"] * 1e3,
+            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+            "camfit_rms_px": float(res.rms), "opencv_rms_px": float(rms_cv),
+            "camfit_iterations": int(res.iterations), "camfit_converged": bool(res.converged),
+            "max_abs_diff_vs_opencv": {
+                "K": float(max(np.abs(np.asarray(res.K_left) - K1).max(), np.abs(np.asarray(res.K_right) - K2).max())),
+                "dist": float(max(np.abs(np.asarray(res.dist_left) - D1.ravel()[:5]).max(),
+                                  np.abs(np.asarray(res.dist_right) - D2.ravel()[:5]).max())),
+                "R": float(np.abs(np.asarray(res.R) - Rcv).max()),
+                "T": float(np.abs(np.asarray(res.T) - Tcv.ravel()).max()),
+            },
+            "camfit": {"K_left": np.asarray(res.K_left).tolist(), "dist_left": np.asarray(res.dist_left).tolist(),
+                       "K_right": np.asarray(res.K_right).tolist(), "dist_right": np.asarray(res.dist_right).tolist(),
+                       "R": np.asarray(res.R).tolist(), "T": np.asarray(res.T).tolist()},
+        }
+    batch_rec = None
+    if batch > 0:
+        rng = np.random.default_rng(seed)
+        LB = (L + rng.normal(0, noise, (batch,) + L.shape)).astype(np.float32).astype(np.float64)
+        RB = (R + rng.normal(0, noise, (batch,) + R.shape)).astype(np.float32).astype(np.float64)
+        c0, t0 = time.process_time(), time.perf_counter()
+        resb = jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size))
+        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size)), max(1, repeats // 5))
+        rms_cv = np.zeros(batch)
+
+        def cv_loop():
+            for b in range(batch):
+                Ob, Lb, Rb = O, [x.astype(np.float32).reshape(-1, 1, 2) for x in LB[b]], \
+                    [x.astype(np.float32).reshape(-1, 1, 2) for x in RB[b]]
+                rms_cv[b] = cv2.stereoCalibrate(Ob, Lb, Rb, None, None, None, None, size, flags=0)[0]
+
+        t_cv = best_of(cv_loop, 1)
+        rms_cf = np.asarray(resb.rms)
+        batch_rec = {
+            "batch": batch, "noise_px": noise, "camfit_ms_per_rig": t_cf["wall_s"] * 1e3 / batch,
+            "camfit_cpu_ms_per_rig": t_cf["cpu_s"] * 1e3 / batch,
+            "opencv_ms_per_rig": t_cv["wall_s"] * 1e3 / batch, "opencv_cpu_ms_per_rig": t_cv["cpu_s"] * 1e3 / batch,
+            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+            "camfit_converged": float(np.mean(np.asarray(resb.converged))),
+            "camfit_rms_not_above_opencv": float(np.mean(rms_cf <= rms_cv + 1e-12)),
+            "max_rms_excess_over_opencv_px": float(np.max(rms_cf - rms_cv)),
+            "camfit_iterations_histogram": np.bincount(np.asarray(resb.iterations)).tolist(),
+        }
+    rec = {"benchmark": "stereo", "corners": os.path.basename(path), "views": len(names), "corners_per_view": len(obj),
+           "image_size": list(size), "model": "fx fy cx cy k1 k2 p1 p2 k3 per camera, board pose per view, R T",
+           "opencv_criteria": "default (COUNT+EPS, 30, 1e-6)", "settings": out, "repeats": repeats,
+           "speedup_vs_stereocalibrate_intrinsics_free": out["intrinsics_free"]["speedup"],
+           "speedup_vs_stereocalibrate_intrinsics_fixed": out["intrinsics_fixed"]["speedup"],
+           "camfit_from_scratch_vs_stereocalibrate_guess":
+               out["intrinsics_free"]["opencv_ms"] / out["from_scratch"]["camfit_ms"],
+           "machine": info}
+    if batch_rec is not None:
+        rec["batch"] = batch_rec
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
+
+
+def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtype: str = "float64",
+                  cache_dir=None) -> dict:
+    """Target 3 of issue 7: projection throughput through the whole chain with the flags."""
+    import cv2
+    import jax
+    import jax.numpy as jnp
+
+    import camfit
+
+    jax.config.update("jax_enable_x64", True)
+    _enable_cache(cache_dir)
+    info = machine_info()
+    rng = np.random.default_rng(seed)
+    T = camfit.look_at(jnp.array([0.4, 1.6, 2.5]), jnp.array([0.0, 1.2, -4.0]), jnp.array([0.0, 1.0, 0.0]))
+    pts = rng.uniform(-8, 8, (points, 3)) + np.array([0.0, 1.0, -6.0])   # some behind, some outside the view
+    dt = jnp.float64 if dtype == "float64" else jnp.float32
+    P = jnp.asarray(pts, dt)
+    Tj = T.astype(dt)
+    fr = jnp.asarray(FRUSTUM, dt)
+    full = jax.jit(lambda p, T, f: camfit.project(p, T, f, IMAGE_SIZE))
+    fast = jax.jit(lambda p, T, f: project_fast(p, T, f, IMAGE_SIZE))
+    rec = {"benchmark": "project", "points": points, "dtype": dtype, "repeats": repeats}
+    times, comp = {}, {}
+    for name, fn in (("camfit.project", full), ("camfit.project_fast", fast)):
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = jax.block_until_ready(fn(P, Tj, fr))
+        comp[name] = {"first_call_s": time.perf_counter() - t0, "first_call_cpu_s": time.process_time() - c0}
+        times[name] = best_of(lambda fn=fn: jax.block_until_ready(fn(P, Tj, fr)), repeats)
+        rec[f"{name}_in_front"] = int(np.sum(np.asarray(out.in_front)))
+        rec[f"{name}_in_frustum"] = int(np.sum(np.asarray(out.in_frustum)))
+    cam = camfit.eye_to_opencv(T, jnp.asarray(FRUSTUM), IMAGE_SIZE)
+    K, rvec, tvec = (np.asarray(x, np.float64) for x in (cam.K, cam.rvec, cam.tvec))
+    box = {}
+    times["cv2.projectPoints"] = best_of(
+        lambda: box.__setitem__("uv", cv2.projectPoints(pts, rvec, tvec, K, None)[0]), max(1, min(repeats, 3)))
+    seen = np.asarray(fast(P, Tj, fr).in_frustum)      # pixels inside the image (far from the z = 0 blow-up)
+    uv_cv = box["uv"][seen, 0]
+    diff = {k: float(np.max(np.abs(np.asarray(fn(P, Tj, fr).pixels, np.float64)[seen] - uv_cv)))
+            for k, fn in (("camfit.project", full), ("camfit.project_fast", fast))}
+    rate = {k: points / v["wall_s"] for k, v in times.items()}
+    cpu_rate = {k: points / v["cpu_s"] for k, v in times.items()}
+    rec.update({
+        "points_per_s": rate, "cpu_points_per_s": cpu_rate,
+        "speedup_vs_projectpoints": {k: rate[k] / rate["cv2.projectPoints"] for k in rate if k.startswith("camfit")},
+        "cpu_speedup_vs_projectpoints": {k: cpu_rate[k] / cpu_rate["cv2.projectPoints"]
+                                         for k in rate if k.startswith("camfit")},
+        "first_call": comp, "max_pixel_difference_vs_opencv_in_frustum": diff,
+        "note": "cv2.projectPoints returns pixels only (no in-front / in-frustum flags); camfit computes the flags too",
+        "machine": info,
+    })
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
+
+
+def bench_scaling(batches=(1, 10, 100, 1000, 10000), points_list=(10, 100, 1000, 10000), scaling_points: int = 50,
+                  scaling_batch: int = 100, repeats: int = 5, seed: int = 0, out_dir=None, cache_dir=None) -> dict:
+    """Target 4 of issue 7: time per problem against the batch size and against the points per problem."""
+    import cv2
+    import jax
+    import jax.numpy as jnp
+
+
+    jax.config.update("jax_enable_x64", True)
+    _enable_cache(cache_dir)
+    info = machine_info()
+
+    def one(batch, points):
+        pts, pix, _, K = pose_problems(batch, points, 0.5, seed)
+        P, X, Kj = jnp.asarray(pts), jnp.asarray(pix), jnp.asarray(K)
+        c0, t0 = time.process_time(), time.perf_counter()
+        jax.block_until_ready(fit_pose_batch(P, X, Kj))
+        first = time.perf_counter() - t0, time.process_time() - c0
+        # Short runs need more repeats to be seen at all.
+        reps = max(repeats, min(200, int(2e5 // max(batch * points, 1))))
+        t = best_of(lambda: jax.block_until_ready(fit_pose_batch(P, X, Kj)), reps)
+        row = {"batch": batch, "points": points, "first_call_s": first[0], "first_call_cpu_s": first[1],
+               "camfit_us": t["wall_s"] / batch * 1e6, "camfit_cpu_us": t["cpu_s"] / batch * 1e6}
+        m = max(1, min(batch, int(2e4 // points), 500))   # OpenCV's cost per problem does not depend on B
+        for name, flag in (("iterative", cv2.SOLVEPNP_ITERATIVE), ("sqpnp", cv2.SOLVEPNP_SQPNP)):
+            def loop(flag=flag):
+                for i in range(m):
+                    cv2.solvePnP(pts[i], pix[i], K, None, flags=flag)
+            tt = best_of(loop, 3)
+            row[f"{name}_us"] = tt["wall_s"] / m * 1e6
+            row[f"{name}_cpu_us"] = tt["cpu_s"] / m * 1e6
+        return row
+
+    by_batch = [one(b, scaling_points) for b in batches]
+    by_points = [one(scaling_batch, n) for n in points_list]
+    rec = {"benchmark": "scaling", "by_batch": by_batch, "by_points": by_points, "repeats": repeats,
+           "scaling_points": scaling_points, "scaling_batch": scaling_batch, "machine": info}
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        # Recorded relative to the working directory, so no machine path lands in a committed record.
+        rec["plot"] = os.path.relpath(plot_scaling(rec, os.path.join(out_dir, "scaling.png")))
+    return rec
+
+
+def plot_scaling(rec: dict, path: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    styles = (("camfit", "camfit fit_pose_batch", "C0", "o"), ("iterative", "cv2 SOLVEPNP_ITERATIVE", "C3", "s"),
+              ("sqpnp", "cv2 SOLVEPNP_SQPNP", "C2", "^"))
+    for ax, key, rows, label in ((axes[0], "batch", rec["by_batch"], f"batch size B ({rec['scaling_points']} points)"),
+                                 (axes[1], "points", rec["by_points"],
+                                  f"points per problem N (batch {rec['scaling_batch']})")):
+        x = np.array([r[key] for r in rows])
+        for name, lab, col, mk in styles:
+            ax.loglog(x, [r[f"{name}_cpu_us"] for r in rows], marker=mk, color=col, label=lab + " (CPU time)")
+            ax.loglog(x, [r[f"{name}_us"] for r in rows], marker=mk, color=col, ls=":", alpha=0.6,
+                      label=lab + " (wall)")
+        if key == "points":
+            y0 = rows[-1]["camfit_cpu_us"]
+            ax.loglog(x, y0 * x / x[-1], color="0.5", ls="--", label="∝ N (linear)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("µs per problem")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_title("time per problem vs batch size")
+    axes[1].set_title("time per problem vs points")
+    axes[1].legend(fontsize=7, loc="upper left")
+    m = rec["machine"]
+    fig.suptitle(f"camfit vs OpenCV pose fits, {m['cpu_model']} ({m['nproc']} cores), load {m['load_average'][0]}",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def summary_lines(rec: dict) -> list[str]:
+    if rec["benchmark"] == "pose":
+        us, cu = rec["us_per_problem"], rec["cpu_us_per_problem"]
+        lines = [f"pose: {rec['batch']} problems x {rec['points']} points, {rec['noise_px']} px noise, {rec['dtype']}",
+                 f"  compile {rec['compile_s']:.2f} s (CPU {rec['compile_cpu_s']:.2f} s)"]
+        for k in us:
+            lines.append(f"  {k:10s} {us[k]:9.2f} us/problem (CPU {cu[k]:8.2f})  max rot err "
+                         f"{rec['max_rotation_error_deg'][k]:.4f} deg  "
+                         f"max pos err {rec['max_translation_error'][k]:.5f}")
+        for k in ("iterative", "sqpnp"):
+            if f"speedup_vs_solvepnp_{k}" in rec:
+                lines.append(f"  speedup vs solvePnP {k}: {rec[f'speedup_vs_solvepnp_{k}']:.1f}x wall, "
+                             f"{rec[f'cpu_speedup_vs_solvepnp_{k}']:.1f}x CPU time")
+        return lines
+    if rec["benchmark"] == "stereo":
+        lines = [f"stereo calibration: {rec['views']} views x {rec['corners_per_view']} corners x 2 cameras "
+                 f"({rec['corners']})"]
+        for k, v in rec["settings"].items():
+            lines.append(f"  {k:17s} camfit {v['camfit_ms']:7.2f} ms (CPU {v['camfit_cpu_ms']:6.2f})  "
+                         f"cv2.stereoCalibrate {v['opencv_ms']:7.2f} ms (CPU {v['opencv_cpu_ms']:6.2f})  "
+                         f"{v['speedup']:.1f}x wall, {v['cpu_speedup']:.1f}x CPU  "
+                         f"RMS {v['camfit_rms_px']:.9f} / {v['opencv_rms_px']:.9f} px  compile {v['compile_s']:.1f} s")
+        if "batch" in rec:
+            b = rec["batch"]
+            lines.append(f"  batch of {b['batch']} rigs ({b['noise_px']} px noise): camfit {b['camfit_ms_per_rig']:.2f} "
+                         f"ms/rig, cv2.stereoCalibrate loop {b['opencv_ms_per_rig']:.2f} ms/rig: {b['speedup']:.1f}x "
+                         f"wall, {b['cpu_speedup']:.1f}x CPU; RMS not above OpenCV's on "
+                         f"{100 * b['camfit_rms_not_above_opencv']:.0f}%")
+        return lines
+    if rec["benchmark"] == "project":
+        lines = [f"project: {rec['points']} points, {rec['dtype']}"]
+        for k, v in rec["points_per_s"].items():
+            lines.append(f"  {k:20s} {v / 1e6:9.1f} M points/s (CPU {rec['cpu_points_per_s'][k] / 1e6:.1f})")
+        for k, v in rec["speedup_vs_projectpoints"].items():
+            lines.append(f"  speedup {k} vs cv2.projectPoints: {v:.1f}x wall, "
+                         f"{rec['cpu_speedup_vs_projectpoints'][k]:.1f}x CPU time")
+        return lines
+    lines = ["scaling (us per problem, CPU time; camfit / iterative / sqpnp)"]
+    for r in rec["by_batch"] + rec["by_points"]:
+        lines.append(f"  B={r['batch']:6d} N={r['points']:6d}: {r['camfit_cpu_us']:10.2f} "
+                     f"{r['iterative_cpu_us']:10.2f} {r['sqpnp_cpu_us']:10.2f}")
+    if "plot" in rec:
+        lines.append(f"  plot: {rec['plot']}")
+    return lines
+

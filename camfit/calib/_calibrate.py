@@ -1,0 +1,212 @@
+"""Chessboard calibration: corners from images (or stored corners), per-eye intrinsics and
+distortion, rig poses, and the stereo relation (the seed's IPD model and free extrinsics side by side).
+
+The fits are camfit's own (``camfit.fit``): a homography start, then
+Levenberg–Marquardt over the same parameters as cv2.calibrateCamera (fx, fy, cx,
+cy as frustum tangents, k1 k2 p1 p2 k3 [k4 k5 k6], one pose per view) and
+cv2.stereoCalibrate (CALIB_FIX_INTRINSIC: the left pose per view and R, T).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..fit._fit import FitResult, fit
+from ..fit._problem import DIST_NAMES, FitModel, make_problem
+
+TANS = ("tan_left", "tan_right", "tan_down", "tan_up")
+
+
+def board_object_points(cols: int, rows: int, square: float) -> np.ndarray:
+    """Inner-corner coordinates of a cols × rows board in its own frame (z = 0), OpenCV's order."""
+    if cols < 2 or rows < 2:
+        raise ValueError(f"argument `board` must have at least 2 × 2 inner corners, got {cols} × {rows}.")
+    if not square > 0:
+        raise ValueError(f"argument `square` must be positive, got {square}.")
+    g = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2) * float(square)
+    return np.column_stack([g, np.zeros(len(g))])
+
+
+def detect_corners(paths, board: tuple[int, int], progress=None) -> dict:
+    """Corners of each image (OpenCV detector + cornerSubPix 11×11), or None where the board is not found.
+
+    Returns {path: (N, 2) array or None}; also the image size of the first readable image as key
+    ``"__image_size__"``.
+    """
+    import cv2
+
+    out, size = {}, None
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+    for i, p in enumerate(paths):
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            out[str(p)] = None
+        else:
+            size = size or (img.shape[1], img.shape[0])
+            if (img.shape[1], img.shape[0]) != size:
+                raise ValueError(f"image {p} is {img.shape[1]}×{img.shape[0]}, the others {size[0]}×{size[1]}.")
+            found, c = cv2.findChessboardCorners(img, board, cv2.CALIB_CB_ADAPTIVE_THRESH |
+                                                 cv2.CALIB_CB_NORMALIZE_IMAGE)
+            if found:
+                c = cv2.cornerSubPix(img, c, (11, 11), (-1, -1), crit)
+                out[str(p)] = c.reshape(-1, 2).astype(np.float64)
+            else:
+                out[str(p)] = None
+        if progress:
+            progress(i + 1, len(paths), str(p))
+    out["__image_size__"] = size
+    return out
+
+
+def view_key(path: str) -> str:
+    """The view's name shared by its left and right image: the file stem without 'left'/'right'."""
+    stem = Path(path).stem
+    return re.sub(r"(?i)(left|right|_l$|_r$)", "", stem)
+
+
+def load_stored_corners(path: str):
+    """(object_points, image_size, {"left": {view: corners}, "right": {...}}) from .npz or .json.
+
+    .npz: keys ``left01`` … / ``right01`` … (N×2, OpenCV pixels), ``object_points_m`` and
+    ``image_size`` (the layout of camfit's sample ``corners_9x6_subpix.npz``). .json:
+    {"image_size": [W, H], "object_points": [[x,y,z], …], "left": {view: [[u,v], …]}, "right": {…}}.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"corners file {path!r} does not exist.")
+    views = {"left": {}, "right": {}}
+    if p.suffix == ".npz":
+        d = np.load(p)
+        if "object_points_m" not in d or "image_size" not in d:
+            raise ValueError(f"corners file {path!r} lacks `object_points_m` or `image_size`.")
+        obj = np.asarray(d["object_points_m"], np.float64)
+        size = tuple(int(v) for v in d["image_size"])
+        for k in d.files:
+            m = re.fullmatch(r"(left|right)(.*)", k)
+            if m:
+                views[m.group(1)][m.group(2)] = np.asarray(d[k], np.float64).reshape(-1, 2)
+    elif p.suffix == ".json":
+        d = json.loads(p.read_text())
+        try:
+            obj = np.asarray(d["object_points"], np.float64)
+            size = tuple(int(v) for v in d["image_size"])
+        except KeyError as err:
+            raise ValueError(f"corners file {path!r} lacks field `{err.args[0]}`.") from err
+        for eye in ("left", "right"):
+            for v, c in (d.get(eye) or {}).items():
+                views[eye][v] = np.asarray(c, np.float64).reshape(-1, 2)
+    else:
+        raise ValueError(f"corners file {path!r} must be .npz or .json.")
+    if obj.ndim != 2 or obj.shape[1] != 3:
+        raise ValueError(f"corners file {path!r}: object points must be (N, 3), got {obj.shape}.")
+    for eye in views:
+        for v, c in views[eye].items():
+            if c.shape != (len(obj), 2) or not np.all(np.isfinite(c)):
+                raise ValueError(f"corners file {path!r}: view {eye}{v} must hold {len(obj)} finite (u, v) corners.")
+    return obj, size, views
+
+
+def _model_for(distortion, fixed=None, stereo="mono", frustum="shared"):
+    return FitModel(stereo=stereo, frustum=frustum, distortion=distortion, fixed=dict(fixed or {}))
+
+
+def calibrate_camera(object_points, views: list, image_size, *, distortion: str = "radtan5", fix: dict | None = None,
+                     solver: str = "optimistix.levenberg_marquardt", max_steps: int = 500) -> FitResult:
+    """One camera from many views of a board (cv2.calibrateCamera's model). ``fix``: e.g. {"k3": 0}."""
+    obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(object_points))), pixels=np.asarray(c).tolist())
+           for k, c in enumerate(views)]
+    prob = make_problem(object_points, obs, image_size)
+    return fit(prob, _model_for(distortion, fix), solver=solver, max_steps=max_steps)
+
+
+def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:
+    """The fitted tangents and distortion of a mono fit, renamed for a stereo fit's group/eye."""
+    out = {f"frustum.{group}.{t}": res.param(f"frustum.mono.{t}") for t in TANS}
+    if res.layout.dist is not None:
+        for c in DIST_NAMES:
+            out[f"distortion.{eye}.{c}"] = res.param(f"distortion.mono.{c}")
+    return out
+
+
+def calibrate_stereo(object_points, left_views: list, right_views: list, image_size, left: FitResult,
+                     right: FitResult, *, stereo: str = "free", distortion: str = "radtan5",
+                     solver: str = "optimistix.levenberg_marquardt", max_steps: int = 500) -> FitResult:
+    """The rig from paired views with both cameras' intrinsics and distortion held at their own
+    calibrations (cv2.stereoCalibrate with CALIB_FIX_INTRINSIC): ``stereo="free"`` fits R, T between
+    the eyes; ``stereo="ipd"`` fits the seed's rig (parallel eyes ∓t/2 apart)."""
+    n = len(object_points)
+    obs = []
+    for k, (cl, cr) in enumerate(zip(left_views, right_views)):
+        obs.append(dict(eye="left", rig_pose=k, point_index=list(range(n)), pixels=np.asarray(cl).tolist()))
+        obs.append(dict(eye="right", rig_pose=k, point_index=list(range(n)), pixels=np.asarray(cr).tolist()))
+    fixed = {**intrinsics_of(left, "left", "left"), **intrinsics_of(right, "right", "right")}
+    prob = make_problem(object_points, obs, image_size)
+    return fit(prob, _model_for(distortion, fixed, stereo=stereo, frustum="per_eye"), solver=solver,
+               max_steps=max_steps)
+
+
+@dataclasses.dataclass
+class Calibration:
+    image_size: tuple
+    object_points: np.ndarray
+    views: list                      # view names used (paired for stereo)
+    left_views: list
+    right_views: list | None
+    left: FitResult
+    right: FitResult | None
+    stereo_free: FitResult | None
+    stereo_ipd: FitResult | None
+    not_found: list
+
+
+def run_calibration(object_points, image_size, corners: dict, *, distortion="radtan5", fix=None,
+                    solver="optimistix.levenberg_marquardt", progress=None) -> Calibration:
+    """The whole calibration from corners {"left": {view: (N,2)}, "right": {...}} (right optional).
+
+    ``progress``: an optional callable taking one line of text per stage (the CLI prints them to stderr).
+    """
+    progress = progress or (lambda _msg: None)
+    left = {v: c for v, c in corners.get("left", {}).items() if c is not None}
+    right = {v: c for v, c in corners.get("right", {}).items() if c is not None}
+    not_found = [f"left{v}" for v, c in corners.get("left", {}).items() if c is None] + \
+                [f"right{v}" for v, c in corners.get("right", {}).items() if c is None]
+    if len(left) < 3:
+        raise ValueError(f"argument `corners` has the board in only {len(left)} left views; calibration needs 3.")
+    names_l = sorted(left)
+    progress(f"fitting the left camera on {len(names_l)} views ({distortion}) …")
+    res_l = calibrate_camera(object_points, [left[v] for v in names_l], image_size, distortion=distortion, fix=fix,
+                             solver=solver)
+    progress(f"  left: RMS {res_l.rms_px:.4f} px, {'converged' if res_l.converged else 'NOT converged'}")
+    if not right:
+        return Calibration(image_size, object_points, names_l, [left[v] for v in names_l], None, res_l, None, None,
+                           None, not_found)
+    names_r = sorted(right)
+    progress(f"fitting the right camera on {len(names_r)} views …")
+    res_r = calibrate_camera(object_points, [right[v] for v in names_r], image_size, distortion=distortion, fix=fix,
+                             solver=solver)
+    progress(f"  right: RMS {res_r.rms_px:.4f} px, {'converged' if res_r.converged else 'NOT converged'}")
+    pairs = sorted(set(left) & set(right))
+    if len(pairs) < 1:
+        raise ValueError("arguments `left`/`right` share no view with the board found in both images.")
+    lv, rv = [left[v] for v in pairs], [right[v] for v in pairs]
+    progress(f"fitting the stereo rig on {len(pairs)} paired views: free R, T and the seed's IPD model …")
+    free = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="free", distortion=distortion,
+                            solver=solver)
+    ipd = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="ipd", distortion=distortion,
+                           solver=solver)
+    progress(f"  free extrinsics: RMS {free.rms_px:.4f} px; seed IPD model: RMS {ipd.rms_px:.4f} px")
+    return Calibration(image_size, object_points, pairs, lv, rv, res_l, res_r, free, ipd, not_found)
+
+
+def find_images(pattern: str) -> list[str]:
+    paths = sorted(glob.glob(os.path.expanduser(pattern)))
+    if not paths:
+        raise ValueError(f"the image glob {pattern!r} matches no file.")
+    return paths

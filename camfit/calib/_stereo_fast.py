@@ -1,0 +1,555 @@
+"""Fast whole stereo calibration from views of a planar board (cv2.stereoCalibrate's model).
+
+``calibrate_stereo_fast`` fits, jointly, both cameras' intrinsics (fx, fy, cx,
+cy) and distortion (OpenCV's k1 k2 p1 p2 k3), the board's pose in the left
+camera for every view, and the stereo relation p_right = R·p_left + T, from the
+board's corners seen by both cameras — the problem cv2.stereoCalibrate solves.
+It needs no initial guess (like stereoCalibrate without
+CALIB_USE_INTRINSIC_GUESS); given intrinsics it starts from them (like
+CALIB_USE_INTRINSIC_GUESS) or holds them (``fix_intrinsics=True``, like
+CALIB_FIX_INTRINSIC). It is the specialised fast path of ``camfit.fit`` for this
+model (free stereo, per-eye frustum, radtan5 distortion): the same optimum,
+reached another way.
+
+- Frames: OpenCV's camera frame (x right, y down, looking down +z) throughout,
+  p_left = R_v·X + t_v for view v; the map to camfit's eyes is
+  ``camfit.opencv_to_eye`` / F = diag(1, −1, −1) (docs/conventions.md).
+- Start (closed form, inside the same compiled call): each image's homography
+  (Hartley-normalised DLT); without intrinsics, each camera's focal lengths by
+  Zhang's constraints with the principal point at the image centre and no
+  distortion (as cv2.calibrateCamera starts); the poses from the homographies;
+  the stereo relation as the per-component median over views of the relative
+  poses (as cv2.stereoCalibrate starts). With given intrinsics the corners are
+  undistorted first (OpenCV's 5 fixed-point steps).
+- Refinement: Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's
+  damping update) on 24 global parameters (9 intrinsics per eye, 6 for R, T)
+  and 6 per view. Rotations are updated in the tangent space, R ← Exp(δ)·R.
+  The Jacobian is analytic: the distortion's ∂/∂(x, y) from
+  ``camfit.camera._distortion`` (the one home of the model), ∂/∂coefficients and the
+  rigid chain written out. One pass over the corners per iteration gives the
+  cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
+  the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
+  solved by Cholesky. A step whose predicted decrease of the squared error is
+  below ``xtol²``·cost (or, for a step that fails to lower the cost, below
+  the cost's rounding) is applied and ends the fit.
+- Corners missing from a view (NaN, or ``mask``) get weight 0 in that view.
+- Uncertainty: σ of the intrinsics and of R, T from σ²·S⁻¹ at the optimum, S the
+  Schur complement (the poses eliminated), as in ``camfit.fit``'s report.
+- Compilation: once per (views, corners, dtype, options); everything — start,
+  iterations, result — is one XLA executable. It is pure JAX: pixels with a
+  leading batch axis calibrate many rigs in one vmapped call.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .._checks import check_trailing, is_concrete
+from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
+from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
+from ..camera._pixels import check_image_size
+from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
+
+EYES = ("left", "right")
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+N_GLOBAL = 24  # 9 intrinsics per eye, then R (3, tangent), T (3)
+
+
+class StereoCalibration(NamedTuple):
+    """What ``calibrate_stereo_fast`` returns (OpenCV's conventions and units of the board).
+
+    - ``K_left``, ``K_right``: (3, 3) camera matrices; ``dist_left``, ``dist_right``: (5,) k1 k2 p1 p2 k3.
+    - ``R``, ``T``: p_right = R·p_left + T (as cv2.stereoCalibrate).
+    - ``rvecs``, ``tvecs``: (V, 3) board → left camera per view (as cv2.calibrateCamera's).
+    - ``rms``: √(mean squared corner error) over both cameras' corners (stereoCalibrate's return value).
+    - ``per_view_rms``: (V, 2) the same per view and camera.
+    - ``iterations``: Levenberg–Marquardt passes; ``converged``: the step criterion was met.
+    - ``stddev_left``, ``stddev_right``: (9,) standard deviations of fx fy cx cy k1 k2 p1 p2 k3;
+      ``stddev_R`` (3,) of R's rotation vector (radians, a left perturbation R ← Exp(δ)R),
+      ``stddev_T`` (3,) of T: σ²·(JᵀJ)⁻¹ with σ² = Σr² / (2·corners − free parameters) (as
+      cv2.calibrateCameraExtended's stdDeviations), the per-view poses eliminated. Held
+      parameters have 0.
+    """
+
+    K_left: Float[Array, "*B 3 3"]
+    dist_left: Float[Array, "*B 5"]
+    K_right: Float[Array, "*B 3 3"]
+    dist_right: Float[Array, "*B 5"]
+    R: Float[Array, "*B 3 3"]
+    T: Float[Array, "*B 3"]
+    rvecs: Float[Array, "*B V 3"]
+    tvecs: Float[Array, "*B V 3"]
+    rms: Float[Array, "*B"]
+    per_view_rms: Float[Array, "*B V 2"]
+    iterations: Int[Array, "*B"]
+    converged: Bool[Array, "*B"]
+    stddev_left: Float[Array, "*B 9"]
+    stddev_right: Float[Array, "*B 9"]
+    stddev_R: Float[Array, "*B 3"]
+    stddev_T: Float[Array, "*B 3"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The model and its Jacobian
+
+
+def _d8(intr):
+    """OpenCV's 8 distortion coefficients of a 9-vector of intrinsics (k4..k6 zero)."""
+    z = jnp.zeros((1,), intr.dtype)
+    return jnp.concatenate([intr[4:9], z, z, z])
+
+
+def _eye_rows(p, intr, uv):
+    """Residuals (V, N, 2), and the Jacobian's rows for u and for v as lists of (V, N) arrays:
+    ∂/∂p (3 each), ∂/∂intrinsics (9 each)."""
+    z = p[..., 2]
+    iz = 1.0 / z
+    xy = p[..., :2] * iz[..., None]
+    x, y = xy[..., 0], xy[..., 1]
+    d8 = jnp.broadcast_to(_d8(intr), xy.shape[:-1] + (8,))
+    xyd = _distort(xy, d8)
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    res = jnp.stack([fx * xyd[..., 0] + cx, fy * xyd[..., 1] + cy], -1) - uv
+    j00, j01, j11 = _jacobian_xy(xy, d8)
+    zero, one = jnp.zeros_like(x), jnp.ones_like(x)
+    su, sv = fx * iz, fy * iz
+    ju = [j00 * su, j01 * su, -(j00 * x + j01 * y) * su]
+    jv = [j01 * sv, j11 * sv, -(j01 * x + j11 * y) * sv]
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    a1 = 2 * x * y
+    iu = [xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x), fx * x * r4 * r2]
+    iv = [zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1, fy * y * r4 * r2]
+    return res, (ju, jv), (iu, iv)
+
+
+def _cross(a, b):
+    """a × b for a (V, N, 3) and b a list of three (V, N) components: the list of the three components."""
+    return [a[..., 1] * b[2] - a[..., 2] * b[1], a[..., 2] * b[0] - a[..., 0] * b[2], a[..., 0] * b[1] - a[..., 1] * b[0]]
+
+
+def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None):
+    """Cost Σr², and the normal equations' blocks: left (V, 15, 15) over [intrL 9 | pose 6], right
+    (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21). With
+    ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero. ``w`` (V, N):
+    1 where the corner is seen in both images, 0 where it is not (its rows are zeroed)."""
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
+    pl = q + tv[:, None, :]
+    s = jnp.einsum("ij,vnj->vni", Rs, pl)                # R p_left
+    pr = s + Ts
+    rL, JpL, JiL = _eye_rows(pl, intrL, uvL)
+    rR, JpR, JiR = _eye_rows(pr, intrR, uvR)
+    # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
+    colsL, colsR = [], []
+    for k in range(2):                                   # u rows, then v rows
+        jl, jr = JpL[k], JpR[k]
+        jr_l = [sum(jr[i] * Rs[i, j] for i in range(3)) for j in range(3)]   # rows of ∂uv_r/∂p_left
+        iL, iR = (JiL[k], JiR[k]) if intrinsics else ([], [])
+        colsL.append(jnp.stack(iL + _cross(q, jl) + jl, 1))                       # (V, 15, N)
+        colsR.append(jnp.stack(iR + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
+    AL = jnp.concatenate(colsL, -1)
+    AR = jnp.concatenate(colsR, -1)
+    r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
+    r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
+    if w is not None:
+        w2 = jnp.concatenate([w, w], -1)
+        AL, AR, r_L, r_R = AL * w2[:, None, :], AR * w2[:, None, :], r_L * w2, r_R * w2
+    ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
+    MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
+    gL = jnp.einsum("vcr,vr->vc", AL, r_L)
+    gR = jnp.einsum("vcr,vr->vc", AR, r_R)
+    if not intrinsics:
+        pad = [(0, 0), (9, 0)]
+        ML, MR = jnp.pad(ML, pad + [(9, 0)]), jnp.pad(MR, pad + [(9, 0)])
+        gL, gR = jnp.pad(gL, pad), jnp.pad(gR, pad)
+    return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
+
+
+def _blocks(M, g):
+    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks."""
+    ML, MR = M
+    gL, gR = g
+    U = jnp.zeros((N_GLOBAL, N_GLOBAL), ML.dtype)
+    U = U.at[:9, :9].set(jnp.sum(ML[:, :9, :9], 0)).at[9:, 9:].set(jnp.sum(MR[:, :15, :15], 0))
+    W = jnp.concatenate([ML[:, :9, 9:], MR[:, :15, 15:]], 1)                 # (V, 24, 6)
+    Vb = ML[:, 9:, 9:] + MR[:, 15:, 15:]
+    gg = jnp.concatenate([jnp.sum(gL[:, :9], 0), jnp.sum(gR[:, :15], 0)])
+    gv = gL[:, 9:] + gR[:, 15:]
+    return U, W, Vb, gg, gv
+
+
+def _residuals(params, X, uvL, uvR):
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    pl = jnp.einsum("vij,vnj->vni", Rv, X) + tv[:, None, :]
+    pr = jnp.einsum("ij,vnj->vni", Rs, pl) + Ts
+    return _eye_rows(pl, intrL, uvL)[0], _eye_rows(pr, intrR, uvR)[0]
+
+
+def _chol_solve(A, b):
+    L = jnp.linalg.cholesky(A)
+    y = jax.scipy.linalg.solve_triangular(L, b, lower=True)
+    return jax.scipy.linalg.solve_triangular(jnp.swapaxes(L, -1, -2), y, lower=False)
+
+
+def _damped_step(M, g, lam, free):
+    """The LM step (Schur complement over the per-view 6×6 blocks) and its predicted decrease of Σr²."""
+    U, W, Vb, gg, gv = _blocks(M, g)
+    m = free.astype(U.dtype)
+    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
+    W = W * m[None, :, None]
+    bg, bv = -gg * m, -gv
+    tiny = jnp.finfo(U.dtype).tiny ** 0.5
+    dU = jnp.diagonal(U) * lam + tiny
+    dV = jnp.diagonal(Vb, axis1=-2, axis2=-1) * lam + tiny
+    Ud = U + jnp.diag(dU)
+    Vd = Vb + jax.vmap(jnp.diag)(dV)
+    Y = jnp.swapaxes(_chol_solve(Vd, jnp.swapaxes(W, -1, -2)), -1, -2)   # W V⁻¹ (V, 24, 6)
+    S = Ud - jnp.einsum("vij,vkj->ik", Y, W)
+    rhs = bg - jnp.einsum("vij,vj->i", Y, bv)
+    dg = _chol_solve(S, rhs[:, None])[:, 0] * m
+    dv = _chol_solve(Vd, (bv - jnp.einsum("vij,i->vj", W, dg))[..., None])[..., 0]
+    # Predicted decrease of Σr² for the damped step: Δᵀb + λΔᵀDΔ (b = −Jᵀr) — minus the model's own.
+    pred = dg @ bg + jnp.sum(dv * bv) + jnp.sum(dg * dg * (dU - tiny)) + jnp.sum(dv * dv * (dV - tiny))
+    return dg, dv, pred
+
+
+def _apply(params, dg, dv):
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    Rs = rotvec_to_matrix(dg[18:21]) @ Rs
+    Rv = rotvec_to_matrix(dv[:, :3]) @ Rv
+    return (intrL + dg[:9], intrR + dg[9:18], Rs, Ts + dg[21:24], Rv, tv + dv[:, 3:])
+
+
+def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None):
+    intrinsics = bool(np.any(np.asarray(free)[:18]))
+    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics, w)
+    dtype = cost.dtype
+    # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
+    floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
+
+    def cond(st):
+        return (st[5] < max_iterations) & ~st[6]
+
+    def body(st):
+        params, cost, M, g, lam, it, done, nu, _ = st
+        dg, dv, pred = _damped_step(M, g, lam, jnp.asarray(free))
+        cand = _apply(params, dg, dv)
+        small = pred <= xtol * xtol * cost + floor
+        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics, w)
+        rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
+        # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
+        small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
+        decreased = jnp.isfinite(c_new) & (c_new < cost)
+        ok = decreased | small
+        lam_ok = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+        pick = lambda a, b: jax.tree.map(lambda u, w: jnp.where(ok, u, w), a, b)  # noqa: E731
+        params, cost, M, g = pick((cand, jnp.where(decreased, c_new, cost), M_new, g_new), (params, cost, M, g))
+        # The damping moves on the gain ratio only after a real decrease (a final tiny step taken on
+        # the criterion alone has a meaningless ratio).
+        lam = jnp.where(decreased, jnp.maximum(lam_ok, 1e-12), jnp.where(small, lam, lam * nu))
+        nu = jnp.where(decreased, 2.0, nu * 2.0)
+        stalled = lam > 1e12
+        return params, cost, M, g, lam, it + 1, small | stalled, nu, small
+
+    st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype),
+          jnp.asarray(False))
+    params, cost, M, g, lam, it, done, _, converged = jax.lax.while_loop(cond, body, st)
+    # Converged: stopped on the step criterion, not by a damping run-away or the iteration limit.
+    # (cost, M, g) are those of the last evaluated point: the final parameters, or a step of
+    # predicted decrease ≤ xtol²·cost before them.
+    return params, it, converged, (cost, M, g)
+
+
+# ---------------------------------------------------------------------------------------------
+# The closed-form start
+
+
+def _board_frame(X):
+    """Plane coordinates (V, N, 2) of each view's board and the map back: X = c + B·[x, y, 0]."""
+    c, B = jax.vmap(plane_frame)(X)
+    x2 = jnp.einsum("vni,vij->vnj", X - c[:, None, :], B)[..., :2]
+    return x2, c, B
+
+
+def _homographies(x2, uv, w=None):
+    return jax.vmap(dlt_homography)(x2, uv, jnp.ones(uv.shape[:2], uv.dtype) if w is None else w)
+
+
+def _poses(Hs, K, c, B):
+    """Board → camera poses (V, 3, 3), (V, 3) from the homographies of the plane coordinates and K."""
+    Rp, tp = jax.vmap(pose_from_homography)(Hs, jnp.broadcast_to(K, Hs.shape))
+    R = Rp @ jnp.swapaxes(B, -1, -2)
+    return R, tp - jnp.einsum("vij,vj->vi", R, c)
+
+
+def _k_matrix(i):
+    z, o = jnp.zeros_like(i[0]), jnp.ones_like(i[0])
+    return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
+
+
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None):
+    """One camera's intrinsics 9-vector and per-view poses from the closed form."""
+    if have_intrinsics:
+        # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
+        # then the homographies of normalised points give the poses with K = I.
+        xd = jnp.stack([(uv[..., 0] - intr0[2]) / intr0[0], (uv[..., 1] - intr0[3]) / intr0[1]], -1)
+        xn = undistort_normalized(xd, jnp.broadcast_to(_d8(intr0), xd.shape[:-1] + (8,)), method="fixed_point",
+                                  iterations=5).points
+        R, t = _poses(_homographies(x2, xn, w), jnp.eye(3, dtype=uv.dtype), c, B)
+        return intr0, R, t
+    # Zhang's constraints with the principal point at the image centre and no distortion.
+    Hs = _homographies(x2, uv, w)
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
+    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
+    intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
+                            jnp.zeros((5,), uv.dtype)])
+    R, t = _poses(Hs, _k_matrix(intr), c, B)
+    return intr, R, t
+
+
+def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None):
+    x2, c, B = _board_frame(X)
+    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:9], have_intrinsics, W, H, w)
+    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[9:], have_intrinsics, W, H, w)
+    Rrel = RR @ jnp.swapaxes(RL, -1, -2)
+    trel = tR - jnp.einsum("vij,vj->vi", Rrel, tL)
+    Rs = rotvec_to_matrix(jnp.median(matrix_to_rotvec(Rrel), axis=0))
+    Ts = jnp.median(trel, axis=0)
+    return (intrL, intrR, Rs, Ts, RL, tL)
+
+
+def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations, xtol, masked=True):
+    # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
+    # image centre (double-where: nothing NaN enters the arithmetic). ``masked=False`` (every corner seen,
+    # known on the host) leaves the weights out of the iterations.
+    seen = jnp.all(jnp.isfinite(uvL), -1) & jnp.all(jnp.isfinite(uvR), -1) & (w > 0)
+    centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
+    uvL = jnp.where(seen[..., None], uvL, centre)
+    uvR = jnp.where(seen[..., None], uvR, centre)
+    w = seen.astype(uvL.dtype)
+    wi = w if masked else None
+    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi)
+    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi)
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    rL, rR = _residuals(params, X, uvL, uvR)
+    eL, eR = jnp.sum(rL * rL, -1) * w, jnp.sum(rR * rR, -1) * w           # (V, N)
+    n_view = jnp.maximum(jnp.sum(w, -1), 1.0)
+    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (2 * jnp.sum(w)))
+    per_view = jnp.sqrt(jnp.stack([jnp.sum(eL, -1) / n_view, jnp.sum(eR, -1) / n_view], -1))
+    sd = _global_stddev(normal, free, w)
+    return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
+                             tv, rms, per_view, it, ok, sd[:9], sd[9:18], sd[18:21], sd[21:24])
+
+
+def _global_stddev(normal, free, w):
+    """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses
+    (``normal``: the cost and normal equations at the optimum, from ``_refine``)."""
+    cost, M, g = normal
+    U, Wb, Vb, _, _ = _blocks(M, g)
+    m = jnp.asarray(free, U.dtype)
+    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
+    Wb = Wb * m[None, :, None]
+    Y = jnp.swapaxes(_chol_solve(Vb, jnp.swapaxes(Wb, -1, -2)), -1, -2)
+    S = U - jnp.einsum("vij,vkj->ik", Y, Wb)
+    # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
+    d = jnp.sqrt(jnp.diagonal(S))
+    Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(N_GLOBAL, dtype=S.dtype)) / jnp.outer(d, d)
+    dof = 4 * jnp.sum(w) - (int(np.sum(free)) + 6 * w.shape[0])
+    sigma2 = cost / jnp.maximum(dof, 1.0)
+    return jnp.sqrt(jnp.clip(jnp.diagonal(Sinv) * sigma2, 0.0, None)) * m
+
+
+_COMPILED: dict = {}
+
+
+def _compiled(args, static: dict):
+    """The executable for these shapes and options (XLA's default options: the per-computation CPU options
+    of ``camfit.fit._pose`` measured slower here)."""
+    platform = jax.default_backend() if isinstance(args[1], np.ndarray) else next(iter(args[1].devices())).platform
+    key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform,) + tuple(sorted(static.items()))
+    fn = _COMPILED.get(key)
+    if fn is None:
+        core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
+        fn = jax.jit(jax.vmap(core) if static["batched"] else core).lower(*args).compile()
+        if len(_COMPILED) >= 32:
+            _COMPILED.clear()
+        _COMPILED[key] = fn
+    return fn
+
+
+def _free_mask(fix_intrinsics: bool, fix: Sequence[str]) -> tuple:
+    free = np.ones(N_GLOBAL, bool)
+    if fix_intrinsics:
+        free[:18] = False
+    for name in fix:
+        eye, _, coef = name.rpartition(".")
+        if coef not in INTRINSIC_NAMES or eye not in ("", *EYES):
+            raise ValueError(f"argument `fix` names {name!r}; use one of {', '.join(INTRINSIC_NAMES)}, "
+                             "optionally prefixed by 'left.' or 'right.'.")
+        j = INTRINSIC_NAMES.index(coef)
+        for e, eye_name in enumerate(EYES):
+            if eye in ("", eye_name):
+                free[9 * e + j] = False
+    return tuple(bool(v) for v in free)
+
+
+def _array(name: str, x, trailing: tuple, xp, dtype):
+    """``x`` as an array of ``dtype`` (numpy on the host where concrete, else jnp) with the trailing shape."""
+    if xp is np:
+        try:
+            a = np.asarray(x)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"argument `{name}` is not an array: {err}") from err
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"argument `{name}` must hold real numbers, got dtype {a.dtype}.")
+    else:
+        a = check_trailing(name, x, trailing)
+    if a.ndim < len(trailing) or tuple(a.shape[a.ndim - len(trailing):]) != tuple(trailing):
+        raise ValueError(f"argument `{name}` must have shape (..., {', '.join(map(str, trailing))}), "
+                         f"got {tuple(a.shape)}.")
+    return a.astype(dtype)
+
+
+def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp):
+    """(*batch, 9) fx fy cx cy k1 k2 p1 p2 k3 from K (3, 3) or (B, 3, 3) and dist (4,)/(5,) or (B, 4|5)."""
+    K = _array(f"K_{name}", K, (3, 3), xp, dtype)
+    d = xp.asarray(dist if dist is not None else np.zeros(5)).astype(dtype)
+    if d.ndim == 0 or d.shape[-1] not in (4, 5):
+        raise ValueError(f"argument `dist_{name}` must hold 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
+                         f"got shape {tuple(d.shape)}.")
+    if d.ndim == 2 and d.shape[0] == 1 and batch != (1,):
+        d = d[0]                                              # OpenCV's (1, 5)
+    if d.shape[-1] == 4:
+        d = xp.concatenate([d, xp.zeros(d.shape[:-1] + (1,), dtype)], -1)
+    for arg, lead in ((f"K_{name}", K.shape[:-2]), (f"dist_{name}", d.shape[:-1])):
+        if tuple(lead) not in ((), batch):
+            raise ValueError(f"argument `{arg}` has batch shape {tuple(lead)}; the pixels' is {batch} "
+                             "(or give one for all).")
+    if xp is np:
+        if (np.any(K[..., 0, 1] != 0) or np.any(K[..., 1, 0] != 0) or np.any(K[..., 2, :] != [0, 0, 1])
+                or np.any(K[..., 0, 0] <= 0) or np.any(K[..., 1, 1] <= 0)):
+            raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
+    k4 = xp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1)
+    return xp.concatenate([xp.broadcast_to(k4, batch + (4,)), xp.broadcast_to(d, batch + (5,))], -1)
+
+
+def default_xtol(dtype) -> float:
+    """√(predicted decrease / cost) below which a fit has converged."""
+    return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+
+
+def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: Float[Array, "*B V N 2"],
+                          pixels_right: Float[Array, "*B V N 2"], image_size, *, K_left=None, dist_left=None,
+                          K_right=None, dist_right=None, fix_intrinsics: bool = False, fix: Sequence[str] = (),
+                          max_iterations: int = 100, xtol: float | None = None, dtype=None,
+                          mask=None) -> StereoCalibration:
+    """Calibrate a stereo rig from V views of a planar board; see the module docstring.
+
+    ``object_points``: the board's N corners, (N, 3) (the same board in every
+    view) or (V, N, 3), planar. ``pixels_left``/``pixels_right``: (V, N, 2) the
+    corners in OpenCV pixels (origin at the centre of the top-left pixel). A
+    corner not seen in one image of a view (a partly hidden board) is NaN
+    there, or False in ``mask`` (V, N); it is then left out of that view in both
+    images (every view needs 4 corners seen in both). ``image_size``: (W, H). Without
+    ``K_left``/``K_right`` the intrinsics start from the closed form (distortion
+    zero); with them (and optional ``dist_left``/``dist_right``, 4 or 5
+    coefficients) the fit starts there, and ``fix_intrinsics=True`` holds them.
+    ``fix``: intrinsic names held at their start, e.g. ``("k3",)`` (both eyes,
+    = CALIB_FIX_K3) or ``("right.p1",)``. ``dtype``: float64 (the default
+    where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
+    are computed on in float64 then) or float32. Compiled once per (shapes,
+    dtype, options). It may be called inside the caller's ``jax.jit``/``jax.vmap``
+    (then traced into it); it is not reverse-mode differentiable (the
+    iterations are a ``lax.while_loop``): for derivatives of a fit with respect
+    to the observations use ``camfit.fit_arrays`` (implicit differentiation).
+
+    Batches: pixels (B, V, N, 2) calibrate B rigs in one call (one compiled
+    ``jax.vmap``; each rig stops on its own criterion, the call when all have);
+    ``object_points`` then (N, 3), (V, N, 3) or (B, V, N, 3), and each of
+    ``K_*``/``dist_*`` one for all or (B, 3, 3)/(B, 5). The result's fields get
+    the leading B.
+    """
+    # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
+    # would cost more than the compiled fit itself.
+    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask)
+    xp = np if all(is_concrete(a) for a in given if a is not None) else jnp
+    dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
+    uvL = _array("pixels_left", pixels_left, (2,), xp, dtype)
+    uvR = _array("pixels_right", pixels_right, (2,), xp, dtype)
+    if uvL.ndim not in (3, 4):
+        raise ValueError(f"argument `pixels_left` must have shape (V, N, 2) or (B, V, N, 2), got {tuple(uvL.shape)}.")
+    if uvR.shape != uvL.shape:
+        raise ValueError(f"argument `pixels_right` must have the shape of `pixels_left` {tuple(uvL.shape)}, "
+                         f"got {tuple(uvR.shape)}.")
+    batch = tuple(uvL.shape[:-3])
+    V, N = uvL.shape[-3:-1]
+    if V < 2:
+        raise ValueError(f"argument `pixels_left` holds {V} view; a calibration needs at least 2 (3 or more "
+                         "for free intrinsics).")
+    if N < 4:
+        raise ValueError(f"argument `pixels_left` holds {N} corners per view; a homography needs at least 4.")
+    X = _array("object_points", object_points, (3,), xp, dtype)
+    if X.shape not in ((N, 3), (V, N, 3), batch + (V, N, 3)):
+        raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
+                         f"pixels, got {tuple(X.shape)}.")
+    if xp is np:
+        if not np.all(np.isfinite(X)):
+            raise ValueError("argument `object_points` must be finite.")
+        x = X.reshape(-1, N, 3)
+        sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
+        if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
+            raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
+    if mask is None:
+        wts = xp.ones(batch + (V, N), dtype)
+    else:
+        wts = xp.asarray(mask)
+        if tuple(wts.shape) not in ((V, N), batch + (V, N)):
+            raise ValueError(f"argument `mask` must have shape ({V}, {N}) or {batch + (V, N)}, got {tuple(wts.shape)}.")
+        wts = xp.broadcast_to(wts.astype(bool).astype(dtype), batch + (V, N))
+    masked = True
+    if xp is np:
+        seen = (wts > 0) & np.all(np.isfinite(uvL), -1) & np.all(np.isfinite(uvR), -1)
+        masked = not bool(np.all(seen))
+        n_seen = seen.reshape(-1, V, N).sum(-1)
+        if np.any(n_seen < 4):
+            b, v = np.argwhere(n_seen < 4)[0]
+            where = f"view {v}" + (f" of rig {b}" if batch else "")
+            raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
+                             "both images (finite, not masked); a view needs at least 4.")
+    X = xp.broadcast_to(X, batch + (V, N, 3))
+    W, H = check_image_size(image_size)
+    have = K_left is not None or K_right is not None
+    if have and (K_left is None or K_right is None):
+        raise ValueError("arguments `K_left` and `K_right` go together: give both or neither.")
+    if not have and (dist_left is not None or dist_right is not None):
+        raise ValueError("arguments `dist_left`/`dist_right` need `K_left`/`K_right`.")
+    if fix_intrinsics and not have:
+        raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
+    if have:
+        intr0 = xp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch, xp),
+                                _intrinsics_vector(K_right, dist_right, "right", dtype, batch, xp)], -1)
+    else:
+        intr0 = xp.zeros(batch + (18,), dtype)
+    if int(max_iterations) < 1:
+        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
+                  batched=bool(batch), masked=masked,
+                  max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
+    args = (X, uvL, uvR, intr0, wts)
+    if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
+        core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
+        return (jax.vmap(core) if batch else core)(*args)
+    return _compiled(args, static)(*args)
+
+
+__all__ = ["StereoCalibration", "calibrate_stereo_fast"]

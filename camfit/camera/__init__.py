@@ -1,0 +1,47 @@
+"""The eye and its image (LaValle §3.4–3.5): pixel conventions and the OpenCV flips, frustum and K, look-at,
+stereo eyes, the projection chain, OpenCV interop, lens distortion.
+"""
+
+from ._eye import eye_transform as eye_transform
+from ._eye import look_at as look_at
+from ._eye import look_at_rotation as look_at_rotation
+from ._frustum import FOV_FIELDS as FOV_FIELDS
+from ._frustum import FRUSTUM_FIELDS as FRUSTUM_FIELDS
+from ._frustum import check_frustum as check_frustum
+from ._frustum import fov_to_frustum as fov_to_frustum
+from ._frustum import frustum_to_fov as frustum_to_fov
+from ._frustum import make_frustum as make_frustum
+from ._opencv import OpenCVCamera as OpenCVCamera
+from ._opencv import eye_to_opencv as eye_to_opencv
+from ._opencv import frustum_to_intrinsics as frustum_to_intrinsics
+from ._opencv import intrinsics_to_frustum as intrinsics_to_frustum
+from ._opencv import opencv_to_eye as opencv_to_eye
+from ._pixels import opencv_to_seed_pixels as opencv_to_seed_pixels
+from ._pixels import seed_to_opencv_pixels as seed_to_opencv_pixels
+from ._projection import Projection as Projection
+from ._projection import box_to_cube_matrix as box_to_cube_matrix
+from ._projection import canonical_view_matrix as canonical_view_matrix
+from ._projection import chain_matrix as chain_matrix
+from ._projection import homogeneous_divide as homogeneous_divide
+from ._projection import orthographic_project as orthographic_project
+from ._projection import perspective_matrix as perspective_matrix
+from ._projection import perspective_project as perspective_project
+from ._projection import project as project
+from ._projection import viewport_matrix as viewport_matrix
+from ._stereo import EYES as EYES
+from ._stereo import stereo_eye_transform as stereo_eye_transform
+from ._stereo import stereo_offset as stereo_offset
+from ._distortion import DIST_FIELDS as DIST_FIELDS
+from ._distortion import DIST_MODELS as DIST_MODELS
+from ._distortion import RadialMonotonicity as RadialMonotonicity
+from ._distortion import Undistortion as Undistortion
+from ._distortion import dist_to_8 as dist_to_8
+from ._distortion import distort_normalized as distort_normalized
+from ._distortion import max_normalized_radius as max_normalized_radius
+from ._distortion import normalized_to_pixels as normalized_to_pixels
+from ._distortion import pixels_to_normalized as pixels_to_normalized
+from ._distortion import project_opencv as project_opencv
+from ._distortion import radial_monotonic_limit as radial_monotonic_limit
+from ._distortion import radial_monotonic_over_image as radial_monotonic_over_image
+from ._distortion import undistort_normalized as undistort_normalized
+from ._distortion import undistort_pixels as undistort_pixels

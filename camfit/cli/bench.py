@@ -1,0 +1,129 @@
+"""``camfit bench pose|project|stereo|scaling``: parses, calls ``camfit.bench`` and prints.
+
+What each kind measures:
+
+- ``pose``: B eye-pose problems (N known points each, Gaussian pixel noise, known
+  intrinsics, no initial guess): ``camfit``'s batched fast fit against a loop of
+  ``cv2.solvePnP`` (SOLVEPNP_ITERATIVE and SOLVEPNP_SQPNP) on the same pixels,
+  with the errors of every method against the ground truth.
+- ``project``: points through the whole chain with the in-front / in-frustum
+  flags (``camfit.project`` jitted, and the fused ``project_fast``) against
+  ``cv2.projectPoints``.
+- ``stereo``: whole stereo calibration (both cameras' intrinsics and distortion,
+  the board pose per view, R and T) on OpenCV's own stereo sample corners:
+  ``camfit.calibrate_stereo_fast`` against ``cv2.stereoCalibrate``.
+- ``scaling``: time per problem against the batch size and against the points
+  per problem, plotted (PNG).
+
+Timings: each figure is the best of ``--repeats`` runs, in wall-clock time and
+in this process's CPU time (all threads); on a shared, loaded machine the
+CPU-time ratios are the steadier ones. The compile time is reported apart.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from ..bench import bench_pose, bench_project, bench_scaling, bench_stereo, summary_lines
+from .main import InputError
+
+
+def register(sub) -> None:
+    import argparse
+
+    p = sub.add_parser("bench", help="benchmarks against OpenCV, measured in one run (prints JSON)",
+                       description=__doc__.split("\n\n", 1)[0],
+                       epilog="examples:\n  camfit bench pose --batch 1000 --points 50 --json\n"
+                              "  camfit bench project --points 1000000 --json\n"
+                              "  camfit bench stereo --json\n"
+                              "  camfit bench scaling --out-dir benchmarks/results",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--repeats", type=int, default=5, help="timed runs per method; the best is kept (5)")
+    common.add_argument("--seed", type=int, default=0)
+    common.add_argument("--json", action="store_true", help="print the JSON record (default: a summary)")
+    common.add_argument("--cache-dir", default=None,
+                        help="opt-in: JAX's persistent compilation cache in this folder (later runs skip compiling)")
+    pose = kinds.add_parser("pose", parents=[common], help="batched eye-pose fits against cv2.solvePnP")
+    pose.add_argument("--batch", type=int, default=1000)
+    pose.add_argument("--points", type=int, default=50)
+    pose.add_argument("--noise", type=float, default=0.5, help="pixel noise sigma (0.5)")
+    pose.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    proj = kinds.add_parser("project", parents=[common], help="projection throughput against cv2.projectPoints")
+    proj.add_argument("--points", type=int, default=1_000_000)
+    proj.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    st = kinds.add_parser("stereo", parents=[common], help="whole stereo calibration against cv2.stereoCalibrate")
+    st.add_argument("--corners", default=None,
+                    help="stored corners (.npz/.json as `camfit calibrate --corners`); default: OpenCV's 9x6 "
+                         "stereo sample shipped with camfit")
+    st.add_argument("--batch", type=int, default=0,
+                    help="also B noisy copies of the rig in one camfit call against a loop of cv2.stereoCalibrate")
+    st.add_argument("--noise", type=float, default=0.2, help="pixel noise sigma added for --batch (0.2)")
+    sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
+    sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
+    sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")
+    sc.add_argument("--scaling-points", type=int, default=50)
+    sc.add_argument("--scaling-batch", type=int, default=100)
+    sc.add_argument("--out-dir", default=None, help="write scaling.png (and scaling.json) here")
+    p.set_defaults(func=run, bench_parser=p)
+
+
+# ---------------------------------------------------------------------------------------------
+# Machine and timing
+
+
+def _ints(text: str, field: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise InputError(f"argument `{field}` must be comma-separated integers, got {text!r}.") from err
+    if not vals or min(vals) < 1:
+        raise InputError(f"argument `{field}` must list positive integers, got {text!r}.")
+    return vals
+
+
+def run(args) -> int:
+    kind = getattr(args, "bench_kind", None)
+    if kind is None:
+        args.bench_parser.print_help()
+        return 2
+    if getattr(args, "repeats", 1) < 1:
+        raise InputError("argument `--repeats` must be at least 1.")
+    if kind == "pose":
+        if args.batch < 1:
+            raise InputError("argument `--batch` must be at least 1.")
+        if args.points < 6:
+            raise InputError("argument `--points` must be at least 6 (non-planar targets).")
+        if not args.noise >= 0:
+            raise InputError("argument `--noise` must be non-negative.")
+        rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir)
+    elif kind == "stereo":
+        try:
+            if args.batch < 0 or not args.noise >= 0:
+                raise InputError("arguments `--batch` and `--noise` must be non-negative.")
+            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed)
+        except ValueError as err:
+            raise InputError(str(err)) from err
+    elif kind == "project":
+        if args.points < 1:
+            raise InputError("argument `--points` must be at least 1.")
+        rec = bench_project(args.points, args.repeats, args.seed, args.dtype, args.cache_dir)
+    else:
+        batches = _ints(args.batches, "--batches")
+        pts = _ints(args.points_list, "--points-list")
+        if min(pts) < 6 or args.scaling_points < 6:
+            raise InputError("argument `--points-list` must hold at least 6 points per problem.")
+        rec = bench_scaling(batches, pts, args.scaling_points, args.scaling_batch, args.repeats, args.seed,
+                            args.out_dir, args.cache_dir)
+        if args.out_dir:
+            with open(os.path.join(args.out_dir, "scaling.json"), "w") as f:
+                json.dump(rec, f, indent=1)
+    if args.json:
+        json.dump(rec, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print("\n".join(summary_lines(rec)))
+    return 0

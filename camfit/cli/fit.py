@@ -1,0 +1,79 @@
+"""``camfit fit PROBLEM.json -o RESULT.json``: fit eye pose, IPD and frustum to observed pixels.
+
+No initial guess is needed. The formats of PROBLEM.json and RESULT.json are in
+docs/formats.md.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from .. import _json_fields as J
+from ..fit import fit, problem_from_dict, result_to_dict
+from .main import InputError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("fit", help="fit eye pose, IPD and frustum to observed 2D projections",
+                       description=__doc__.split("\n\n", 1)[0],
+                       epilog="examples:\n  camfit fit problem.json -o result.json\n"
+                              "  camfit fit problem.json --solver jaxopt.levenberg_marquardt --json",
+                       formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    p.add_argument("problem", help="PROBLEM.json")
+    p.add_argument("-o", "--output", help="write RESULT.json here")
+    p.add_argument("--solver", default="optimistix.levenberg_marquardt",
+                   help="optimistix.levenberg_marquardt (default), optimistix.gauss_newton, optimistix.dogleg, "
+                        "jaxopt.levenberg_marquardt, jaxopt.gauss_newton")
+    p.add_argument("--max-steps", type=int, default=200)
+    p.add_argument("--json", action="store_true", help="print RESULT.json to stdout instead of a summary")
+    p.set_defaults(func=run)
+
+
+def summary(d: dict) -> str:
+    st = d["status"]
+    lines = [f"status: {'converged' if st['converged'] else 'NOT converged'} after {st['iterations']} iterations "
+             f"({st['reason']}, {st['solver']})",
+             f"RMS reprojection error: {d['rms_px']:.6g} px   (rank {d['rank']} of {d['n_free']} free parameters)"]
+    if d.get("ipd") is not None:
+        sd = d["stddev"].get("ipd")
+        lines.append(f"IPD: {d['ipd'] * 1000:.4f} mm" + (f" ± {sd * 1000:.4f} mm" if sd else ""))
+    for name, e in d["eyes"].items():
+        K = e["opencv"]["K"]
+        fov = {k: round(float(np.degrees(v)), 4) for k, v in e["fov"].items()}
+        lines.append(f"{name} eye: fx={K[0][0]:.4f} fy={K[1][1]:.4f} cx={K[0][2]:.4f} cy={K[1][2]:.4f}  fov° {fov}")
+    for k, p in enumerate(d["rig_poses"]):
+        lines.append(f"rig pose {k}: position {np.round(p['position'], 6).tolist()}, "
+                     f"q_wxyz {np.round(p['quaternion_wxyz'], 6).tolist()}")
+    if d["unidentifiable"]:
+        lines.append("not identifiable from these data: " + ", ".join(d["unidentifiable"]))
+    for w in st["warnings"]:
+        lines.append("warning: " + w)
+    if d["outliers"]:
+        lines.append(f"outliers: {len(d['outliers'])} observations (indices in RESULT.json)")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    problem, model = problem_from_dict(J.load_json(args.problem, "PROBLEM"))
+    try:
+        res = fit(problem, model, solver=args.solver, max_steps=args.max_steps)
+    except ValueError as err:
+        raise InputError(str(err)) from err
+    d = result_to_dict(res)
+    if args.output:
+        with open(args.output, "w") as fh:
+            json.dump(d, fh, indent=1)
+    if args.json:
+        json.dump(d, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(summary(d))
+        if args.output:
+            print(f"wrote {args.output}")
+    return 0 if res.converged else 1

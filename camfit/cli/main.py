@@ -1,0 +1,70 @@
+"""Entry point of the ``camfit`` command.
+
+Each subcommand lives in its own module ``camfit/_cli/<name>.py`` that defines
+``register(subparsers)``; the parser it adds sets ``func`` to a callable taking
+the parsed arguments and returning the exit code.
+
+Exit codes (stable, for scripts): 0 success; 1 the job ran but its check
+failed (for example a parity or fit check); 2 bad input or usage (one-line
+message on stderr naming the field); 3 an internal error (one line; the
+traceback with CAMFIT_DEBUG=1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import os
+import sys
+
+SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench")
+
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class InputError(Exception):
+    """Bad input to a subcommand; the message is one sentence naming the field."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="camfit",
+        description="Differentiable camera models and camera fitting (LaValle ch. 3, matched to OpenCV).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        modname = f"camfit.cli.{name}"
+        if importlib.util.find_spec(modname) is None:
+            continue
+        importlib.import_module(modname).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"camfit {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (ValueError, OSError) as err:
+        print(f"camfit {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"camfit {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # noqa: BLE001 - the one place that turns a crash into one line
+        if os.environ.get("CAMFIT_DEBUG"):
+            raise
+        print(f"camfit {args.command}: internal error: {type(err).__name__}: {err} "
+              "(set CAMFIT_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""``camfit report RESULT.json``: a readable summary of a fit, its errors against a truth, and figures.
+
+Prints the status, the RMS, what the data cannot determine, and every fitted
+quantity in working units (IPD and positions in mm, angles in degrees, K in
+pixels) with its standard deviation; with ``--truth TRUTH.json`` (as written by
+``camfit synth``) also the truth, the error and the error in standard
+deviations. Writes REPORT.md and PNG figures (residual vectors over the image
+per eye, RMS per image, a histogram of residual lengths) into the output folder.
+The figures that place residuals on the image need the PROBLEM.json the fit
+read: ``--problem``, or PROBLEM.json beside RESULT.json.
+
+Exit codes: 0 the report was made; 1 the fit had not converged, or an error is
+beyond ``--check-z`` standard deviations; 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .. import _json_fields as J
+from ..fit import build_report, markdown_report, report_figures, text_report
+from .main import InputError
+
+EPILOG = """examples:
+  camfit report run1/RESULT.json                         # summary + figures beside RESULT.json
+  camfit report run1/RESULT.json --truth run1/TRUTH.json -o run1/report
+  camfit report run1/RESULT.json --truth run1/TRUTH.json --json > report.json
+  camfit report run1/RESULT.json --truth run1/TRUTH.json --check-z 5   # exit 1 if an error > 5 sd
+"""
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="summarise a RESULT.json (errors against a TRUTH.json) with figures",
+                       description=__doc__.split("\n\n", 1)[1], epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("result", help="RESULT.json written by camfit fit")
+    p.add_argument("--truth", help="TRUTH.json written by camfit synth")
+    p.add_argument("--problem", help="the PROBLEM.json the fit read (default: PROBLEM.json beside RESULT.json)")
+    p.add_argument("-o", "--output", metavar="DIR", help="folder for REPORT.md and figures (default: beside "
+                                                        "RESULT.json)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
+    p.add_argument("--no-figures", action="store_true", help="write no PNG figures")
+    p.add_argument("--check-z", type=float, metavar="Z",
+                   help="exit 1 when some |error| exceeds Z standard deviations (needs --truth)")
+    p.set_defaults(func=run)
+
+
+# ----------------------------------------------------------------------------- command
+
+def run(args) -> int:
+    result = J.load_json(args.result, "RESULT")
+    truth = J.load_json(args.truth, "TRUTH") if args.truth else None
+    if args.check_z is not None and truth is None:
+        raise InputError("option `--check-z` needs `--truth`.")
+    prob_path = Path(args.problem) if args.problem else Path(args.result).resolve().parent / "PROBLEM.json"
+    problem = None
+    if args.problem or prob_path.is_file():
+        problem = J.load_json(str(prob_path), "PROBLEM")
+        J.require(problem, "observations", "observations")
+        J.image_size(J.require(problem, "image_size", "image_size"))
+    rep = build_report(result, truth, problem)
+    out = Path(args.output) if args.output else Path(args.result).resolve().parent
+    out.mkdir(parents=True, exist_ok=True)
+    rep["figures"] = [] if args.no_figures else report_figures(result, problem, rep, out)
+    (out / "REPORT.md").write_text(markdown_report(rep, args.result))
+    rep["files"] = [str(out / "REPORT.md")] + rep["figures"]
+    bad_z = []
+    if args.check_z is not None:
+        bad_z = [r["quantity"] for r in rep["quantities"] if r["z"] is not None and abs(r["z"]) > args.check_z]
+        bad_z += [p["name"] for p in rep.get("parameters", []) if p["z"] is not None and abs(p["z"]) > args.check_z]
+        rep["check_z"] = {"z": args.check_z, "failed": bad_z}
+    if args.json:
+        json.dump(rep, sys.stdout, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(text_report(rep, args.result))
+        if problem is None:
+            print("(no PROBLEM.json found beside RESULT.json: pass --problem for residuals on the image and per image)")
+        print("wrote " + ", ".join(rep["files"]))
+        if bad_z:
+            print(f"check failed: |error| > {args.check_z:g} sd for " + ", ".join(bad_z))
+    converged = bool(result["status"].get("converged"))
+    return 0 if (converged and not bad_z) else 1

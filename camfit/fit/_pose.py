@@ -1,0 +1,582 @@
+"""Fast batched eye-pose fitting (6 DoF, known intrinsics) and a fused projection.
+
+``fit_pose_batch`` solves many perspective-n-point problems at once: B problems
+of N known world points each, their observed pixels, and known intrinsics
+(OpenCV's K, or a frustum and image size), with no initial guess. It returns
+each eye's pose in camfit's conventions (``T_eye_world``, R_world_eye as a
+quaternion (w, x, y, z), eye position) and OpenCV's (rvec, tvec).
+
+It is the specialised fast path of ``camfit.fit`` for this one model (mono eye,
+frustum fixed, no distortion, squared pixel error): the same optimum, reached
+another way.
+
+- Internally it works in OpenCV's camera frame (x right, y down, looking down
+  +z): p = R_cv·X + t_cv. The map to the eye is exact:
+  T_eye_world = [F·R_cv | F·t_cv] with F = diag(1, −1, −1), and
+  R_world_eye = R_cvᵀ·F, whose quaternion is conj(q_cv)·(0, 1, 0, 0)
+  (F is the half-turn about x).
+- Layout: per-point arrays are (B, N) (points last) and per-problem ones (B,)
+  or (k, k, B) (batch last), so the small per-problem algebra is elementwise
+  over the batch and the sums over points are one variadic reduction over
+  contiguous rows per pass (one read of the data). On XLA CPU this measured
+  1.5× (N = 50) to 5× (N = 10⁴) faster per pass than the batch-last (N, B)
+  layout, whose sums over the leading axis stream badly.
+- Start (closed form, no guess): the DLT with known K, scaled by the depth of
+  the points' centroid (which is positive for points in front), eliminated down
+  to a 3×3 system from 35 moments of the data; its 3×3 part is made a rotation
+  by Newton's polar iteration. For (near-)planar points the same elimination in
+  the plane's frame gives the homography start; where the points are flat
+  enough to matter, both starts are scored by their pixel error and the better
+  one is kept.
+- Refinement: Levenberg–Marquardt on the 6-vector (τ, δ) of the update
+  R ← Exp(δ)·R, d ← d + τ, where d is the centroid in the camera frame (the
+  rotation is about the centroid, which decouples it from the translation).
+  The Jacobian of the chain (rotate, translate, divide, intrinsics) is written
+  out analytically; the 6×6 normal equations are solved by an unrolled
+  LDLᵀ factorisation. One pass over the points per iteration gives the
+  candidate's cost, JᵀJ and Jᵀr together. Each problem has its own damping and
+  convergence flag; a problem whose step falls below ``xtol`` takes that last
+  (tiny) step and is frozen, and the loop (``lax.while_loop``) stops when every
+  problem is done. With 0.5 px noise the closed-form start is within about
+  10⁻³ rad, and three or four passes reach the rounding floor.
+- Compilation: once per (shapes, dtype, options), with per-computation XLA CPU
+  options (no global flags); JAX's persistent compilation cache, where the
+  caller enables it, keeps the executable across processes.
+
+``project_fast`` is the fused projection through the whole chain (3.41) with
+the in-front / in-frustum flags, for throughput (``camfit.project`` returns
+every intermediate as well).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .._checks import check_trailing, is_concrete
+from ..camera._opencv import frustum_to_intrinsics
+from ..camera._pixels import check_image_size
+from ..camera._projection import canonical_view_matrix
+from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
+                          quat_to_matrix)
+from ..geometry._rigid import rigid_transform
+
+_FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
+
+
+class PoseFitResult(NamedTuple):
+    """What ``fit_pose_batch`` returns (B problems).
+
+    - ``T_eye_world`` (B, 4, 4): world → eye (camfit's eye: looks down −z, y up).
+    - ``quaternion`` (B, 4): R_world_eye as (w, x, y, z), w ≥ 0.
+    - ``position`` (B, 3): the eye's centre in the world.
+    - ``rvec``, ``tvec`` (B, 3): OpenCV's world → camera pose (solvePnP's output).
+    - ``rms_px`` (B,): sqrt(Σ‖r_i‖²/N), the root mean square pixel error per point (as ``fit_batch``).
+    - ``converged`` (B,): the step fell below ``xtol``.
+    - ``iterations`` (B,): passes over the points (Jacobian evaluations; the first evaluates the start),
+      one Levenberg–Marquardt step each.
+    """
+
+    T_eye_world: Float[Array, "B 4 4"]
+    quaternion: Float[Array, "B 4"]
+    position: Float[Array, "B 3"]
+    rvec: Float[Array, "B 3"]
+    tvec: Float[Array, "B 3"]
+    rms_px: Float[Array, " B"]
+    converged: Bool[Array, " B"]
+    iterations: Int[Array, " B"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Small dense algebra on (k, k, B) arrays: the batch stays the last axis, and each operation is a
+# handful of whole-array ops (few, well-fused XLA kernels, so compilation stays quick).
+
+
+def _sum0(x):
+    """Sum over a short leading axis as unrolled adds (they fuse; a reduce would be a kernel of its own)."""
+    out = x[0]
+    for i in range(1, x.shape[0]):
+        out = out + x[i]
+    return out
+
+
+def _mm(a, b):
+    """(i, k, B) @ (k, j, B) -> (i, j, B), as k broadcast products added up (one fused loop)."""
+    out = a[:, 0, None, :] * b[None, 0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k, None, :] * b[None, k]
+    return out
+
+
+def _mv(a, v):
+    """(i, k, B) @ (k, B) -> (i, B)."""
+    out = a[:, 0] * v[0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k] * v[k]
+    return out
+
+
+def _t(a):
+    return jnp.swapaxes(a, 0, 1)
+
+
+def _safe_div(x, y):
+    """x / y with y = 0 read as 1 (the caller discards or never produces such entries)."""
+    return x / jnp.where(y == 0, jnp.ones_like(y), y)
+
+
+def _cof3(m):
+    """Cofactor matrix of (3, 3, B): adj(m) = cof(m)ᵀ, det(m) = Σ_j m[0, j]·cof[0, j]."""
+    def c(i, j):
+        i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+        return m[i1, j1] * m[i2, j2] - m[i1, j2] * m[i2, j1]
+    return jnp.stack([jnp.stack([c(i, j) for j in range(3)]) for i in range(3)])
+
+
+def _det3(m):
+    return _sum0(m[0] * _cof3(m)[0])
+
+
+def _inv(m):
+    """Inverse of (2, 2, B) or (3, 3, B) by cofactors."""
+    if m.shape[0] == 2:
+        det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+        adj = jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])])
+        return _safe_div(adj, det)
+    c = _cof3(m)
+    return _safe_div(_t(c), _sum0(m[0] * c[0]))
+
+
+def _cross(u, v):
+    """Cross product of (3, B) vectors."""
+    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
+def _unit(v):
+    n2 = _sum0(v * v)
+    return v * jax.lax.rsqrt(jnp.where(n2 > 0, n2, jnp.ones_like(n2)))
+
+
+_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def _sum_points(terms):
+    """Σ over the point axis (the last) of each (B, N) term, in one variadic reduction: one read of the data,
+    contiguous rows (XLA CPU streams these several times faster than sums over a leading axis)."""
+    dtype = terms[0].dtype
+    init = [jnp.zeros((), dtype)] * len(terms)
+    return jnp.stack(jax.lax.reduce(terms, init, lambda x, y: [a + b for a, b in zip(x, y)], (1,)), 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The closed-form start
+
+
+def _linear_solve(C, Ma, Mb, Qm, va, vb, qv, ma, mb, n):
+    """The DLT with t_z = 1 (known K), its translation rows eliminated: returns A (3, k, B) and g (2, B).
+
+    Unknowns: p ∝ A·Y + (g₁, g₂, 1) for centred points Y (k coordinates), with
+    the algebraic residuals a·(A₃·Y + 1) − (A₁·Y + g₁) and likewise for b. The
+    normal equations give A₁ = C⁻¹(M_a A₃ + v_a), g₁ = (v_a·A₃ + m_a)/N, and a
+    k×k system for A₃ (the Schur complement).
+    """
+    Ci = _inv(C)
+    CiMa, CiMb = _mm(Ci, Ma), _mm(Ci, Mb)
+    S = Qm - _mm(Ma, CiMa) - _mm(Mb, CiMb) - (va[:, None] * va[None] + vb[:, None] * vb[None]) / n
+    rhs = _mv(Ma, _mv(Ci, va)) + _mv(Mb, _mv(Ci, vb)) + (ma * va + mb * vb) / n - qv
+    A3 = _mv(_inv(S), rhs)
+    A1 = _mv(Ci, _mv(Ma, A3) + va)
+    A2 = _mv(Ci, _mv(Mb, A3) + vb)
+    g = jnp.stack([(_sum0(va * A3) + ma) / n, (_sum0(vb * A3) + mb) / n])
+    return jnp.stack([A1, A2, A3]), g
+
+
+def _polar_rotation(A, iterations: int = 8):
+    """The rotation nearest to s·A (s = sign det A) by Newton's polar iteration (determinant-scaled), and the
+    scale tr(RᵀA)/3."""
+    sgn = jnp.where(_det3(A) < 0, -1.0, 1.0).astype(A.dtype)
+
+    def step(_, X):
+        c = _cof3(X)                   # X⁻ᵀ = cof(X) / det(X)
+        det = _sum0(X[0] * c[0])
+        det = jnp.where(det == 0, jnp.ones_like(det), det)
+        gam = jnp.abs(det) ** (-1.0 / 3.0)
+        return 0.5 * (gam * X + c / (gam * det))
+
+    X = jax.lax.fori_loop(0, iterations, step, A * sgn)
+    s = _sum0(_sum0(X * A)) * sgn / 3.0
+    return X, s
+
+
+def _start_from_rows(A, g):
+    """(q_cv (B, 4), d (3, B)) of the camera from the linear rows A ≈ R/d_z and g ≈ (d_x, d_y)/d_z."""
+    X, s = _polar_rotation(A)
+    q = quat_from_matrix(jnp.moveaxis(X, -1, 0))
+    dz = _safe_div(jnp.ones_like(s), s)
+    return q, jnp.stack([g[0] * dz, g[1] * dz, dz])
+
+
+def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
+    """Closed-form pose of each problem: the 3D DLT, and the homography where the points are (near) planar."""
+    n = jnp.asarray(Y.shape[-1], Y.dtype)
+    y0, y1, y2 = Y
+    yy = [y0 * y0, y0 * y1, y0 * y2, y1 * y1, y1 * y2, y2 * y2]
+    w2 = a * a + b * b
+    terms = (yy + [a * t for t in yy] + [b * t for t in yy] + [w2 * t for t in yy]
+             + [a * y for y in Y] + [b * y for y in Y] + [w2 * y for y in Y] + [a, b])
+    mom = _sum_points(terms)
+    C, Ma, Mb, Qm = (mom[6 * i:6 * i + 6][_SYM3] for i in range(4))
+    va, vb, qv = mom[24:27], mom[27:30], mom[30:33]
+    ma, mb = mom[33], mom[34]
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    Cr = C + (1e-12 * tr) * jnp.eye(3, dtype=C.dtype)[:, :, None]
+    A3d, g3d = _linear_solve(Cr, Ma, Mb, Qm, va, vb, qv, ma, mb, n)
+
+    # The plane's normal: the dominant column of adj(C) (∝ n nᵀ for planar points), refined twice by
+    # inverse iteration; ratio = λ_min / tr(C) says how flat the points are.
+    adj = _t(_cof3(Cr))
+    best = jnp.argmax(_sum0(adj * adj), 0)
+    nvec = jnp.take_along_axis(adj, best[None, None, :], axis=1)[:, 0]
+    for _ in range(2):
+        nvec = _mv(adj, _unit(nvec))
+    nrm = _unit(nvec)
+    ratio = _safe_div(_sum0(nrm * _mv(C, nrm)), tr)
+    q3, d3 = _start_from_rows(A3d, g3d)
+    flat = ratio < planar_ratio
+
+    def with_homography():
+        # The homography start in the plane's frame (e1, e2, n), kept where the points are flat and it
+        # gives the smaller pixel error.
+        ref = jnp.abs(nrm[0]) < 0.9
+        axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
+        e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
+        e2 = _cross(nrm, e1)
+        E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
+        C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
+        va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
+        Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
+        c1, c2 = Hm[:, 0], Hm[:, 1]
+        scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
+        cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
+        qp, dp = _start_from_rows(_mm(cols, _t(jnp.stack([e1, e2, nrm], 1))), gp)
+        cost3 = _cost(_bl(quat_to_matrix(q3)), d3, Y, a, b, fx, fy)
+        costp = _cost(_bl(quat_to_matrix(qp)), dp, Y, a, b, fx, fy)
+        use = flat & ((costp < cost3) | ~jnp.isfinite(cost3))
+        return jnp.where(use[:, None], qp, q3), jnp.where(use, dp, d3)
+
+    return jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
+
+
+# ---------------------------------------------------------------------------------------------
+# The chain, its cost and its analytic Jacobian
+
+
+def _camera_points(R, d, Y):
+    """w = R·Y (rotated centred points) and p = w + d as lists of three (B, N) arrays (never stacked:
+    a stack would be materialised); R (3, 3, B), d (3, B), Y (3, B, N)."""
+    w = [R[i, 0, :, None] * Y[0] + R[i, 1, :, None] * Y[1] + R[i, 2, :, None] * Y[2] for i in range(3)]
+    return w, [w[i] + d[i, :, None] for i in range(3)]
+
+
+def _cost(R, d, Y, a, b, fx, fy):
+    """Σ squared pixel error of each problem, (B,)."""
+    _, p = _camera_points(R, d, Y)
+    iz = 1.0 / p[2]
+    ru = fx[:, None] * (p[0] * iz - a)
+    rv = fy[:, None] * (p[1] * iz - b)
+    c = jnp.sum(ru * ru + rv * rv, -1)
+    return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+
+# The Jacobian rows' structural zeros: ∂r_u/∂τ_y = ∂r_v/∂τ_x = 0, so JᵀJ[τ_x, τ_y] = 0 and 20 of its 21
+# upper-triangle entries are summed; _H_INDEX gathers them into (6, 6), the zero from an appended row.
+_JU = (True, False, True, True, True, True)
+_JV = (False, True, True, True, True, True)
+_PAIRS = [(k, l) for k in range(6) for l in range(k, 6) if (_JU[k] and _JU[l]) or (_JV[k] and _JV[l])]
+_H_INDEX = np.full((6, 6), len(_PAIRS))
+for _i, (_k, _l) in enumerate(_PAIRS):
+    _H_INDEX[_k, _l] = _H_INDEX[_l, _k] = _i
+
+
+def _normal_equations(R, d, Y, a, b, fx, fy):
+    """One pass over the points: cost (B,), JᵀJ (6, 6, B) and Jᵀr (6, B).
+
+    Residuals r = (fx·(x/z − a), fy·(y/z − b)) in pixels; parameters (τ, δ) with
+    p = Exp(δ)·w + d + τ, so ∂p/∂τ = I and ∂p/∂δ = −[w]× (w = R·Y):
+    ∂r_u = fx/z·(1, 0, −x', −x'w_y, w_z + x'w_x, −w_y),
+    ∂r_v = fy/z·(0, 1, −y', −w_z − y'w_y, y'w_x, w_x), with x' = x/z, y' = y/z.
+    """
+    w, p = _camera_points(R, d, Y)
+    iz = 1.0 / p[2]
+    xp, yp = p[0] * iz, p[1] * iz
+    fx, fy = fx[:, None], fy[:, None]
+    ru, rv = fx * (xp - a), fy * (yp - b)
+    fi, gi = fx * iz, fy * iz
+    wx, wy, wz = w[0], w[1], w[2]
+    ju = [fi, None, -xp * fi, -xp * wy * fi, (wz + xp * wx) * fi, -wy * fi]
+    jv = [None, gi, -yp * gi, -(wz + yp * wy) * gi, yp * wx * gi, wx * gi]
+
+    def prod(u1, u2, v1, v2):
+        t = None if u1 is None or u2 is None else u1 * u2
+        if v1 is not None and v2 is not None:
+            t = v1 * v2 if t is None else t + v1 * v2
+        return t
+
+    terms = [prod(ju[k], ju[l], jv[k], jv[l]) for k, l in _PAIRS]
+    terms += [prod(ju[k], ru, jv[k], rv) for k in range(6)]
+    terms.append(ru * ru + rv * rv)
+    sums = _sum_points(terms)
+    n_h = len(_PAIRS)
+    H = jnp.concatenate([sums[:n_h], jnp.zeros_like(sums[:1])])[_H_INDEX]
+    cost = sums[-1]
+    return jnp.where(jnp.isfinite(cost), cost, jnp.inf), H, sums[n_h:n_h + 6]
+
+
+def _solve_damped(H, g, lam):
+    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr per problem by an unrolled LDLᵀ factorisation (6×6, no roots).
+
+    The damped normal matrix is symmetric positive definite; a pivot that rounding
+    makes non-positive is clamped to the smallest normal number.
+    """
+    tiny = jnp.finfo(g.dtype).tiny
+    A = [[H[i, j] * (1.0 + lam) if i == j else H[i, j] for j in range(6)] for i in range(6)]
+    L = [[None] * 6 for _ in range(6)]
+    D, Di = [None] * 6, [None] * 6
+    for j in range(6):
+        D[j] = A[j][j] - sum(L[j][k] * L[j][k] * D[k] for k in range(j)) if j else A[j][j]
+        Di[j] = 1.0 / jnp.maximum(D[j], tiny)
+        for i in range(j + 1, 6):
+            s = A[i][j] - sum(L[i][k] * L[j][k] * D[k] for k in range(j)) if j else A[i][j]
+            L[i][j] = s * Di[j]
+    y = [None] * 6
+    for i in range(6):
+        y[i] = -g[i] - sum(L[i][k] * y[k] for k in range(i)) if i else -g[i]
+    x = [None] * 6
+    for i in reversed(range(6)):
+        z = y[i] * Di[i]
+        x[i] = z - sum(L[k][i] * x[k] for k in range(i + 1, 6)) if i < 5 else z
+    return jnp.stack(x)
+
+
+# ---------------------------------------------------------------------------------------------
+# The solver
+
+
+def _bl(R):
+    """(B, 3, 3) -> (3, 3, B)."""
+    return jnp.moveaxis(R, 0, -1)
+
+
+def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_ratio: float):
+    """Arrays in, arrays out: points (B, N, 3), OpenCV pixels (B, N, 2), K (3, 3) or (B, 3, 3)."""
+    dtype = pixels.dtype
+    B = pixels.shape[0]
+    K = jnp.broadcast_to(K.astype(dtype), (B, 3, 3))
+    fx, fy = K[:, 0, 0] / K[:, 2, 2], K[:, 1, 1] / K[:, 2, 2]
+    cx, cy = K[:, 0, 2] / K[:, 2, 2], K[:, 1, 2] / K[:, 2, 2]
+    X = jnp.moveaxis(points.astype(dtype), -1, 0)     # (3, B, N)
+    c = jnp.mean(X, -1)                               # (3, B): the centroid
+    Y = X - c[:, :, None]
+    a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
+    b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
+    q, d = _linear_start(Y, a, b, fx, fy, planar_ratio)
+
+    # Loop state: the accepted pose (q, d) with its cost, JᵀJ and Jᵀr, and the candidate (q_c, d_c) to
+    # evaluate next. The first pass evaluates the start itself against a cost of +inf. A problem is done
+    # when its step is below xtol (that tiny step is applied without another pass) or when it is stuck.
+    def cond(state):
+        return (state[0] < max_iterations) & ~jnp.all(state[9])
+
+    def body(state):
+        it, q, d, cost, H, g, q_c, d_c, lam, done, converged, passes = state
+        cost_c, H_c, g_c = _normal_equations(_bl(quat_to_matrix(q_c)), d_c, Y, a, b, fx, fy)
+        active = ~done
+        accept = active & (cost_c <= cost)
+        q = jnp.where(accept[:, None], q_c, q)
+        d = jnp.where(accept, d_c, d)
+        cost = jnp.where(accept, cost_c, cost)
+        H = jnp.where(accept, H_c, H)
+        g = jnp.where(accept, g_c, g)
+        lam = jnp.where(active & (it > 0), jnp.where(accept, jnp.maximum(lam * 0.1, 1e-9), lam * 10.0), lam)
+        x = _solve_damped(H, g, lam)
+        tau, delta = x[:3], x[3:]
+        q_n = quat_multiply(quat_exp(_t(delta)), q)
+        d_n = d + tau
+        rel = jnp.sqrt(jnp.maximum(_sum0(delta * delta), _safe_div(_sum0(tau * tau), _sum0(d * d))))
+        conv = active & (rel < xtol) & (lam <= 0.1) & jnp.isfinite(cost)
+        stuck = active & ~conv & ((lam > 1e12) | ~jnp.isfinite(cost))
+        q = jnp.where(conv[:, None], q_n, q)
+        d = jnp.where(conv, d_n, d)
+        passes = passes + active.astype(jnp.int32)
+        return it + 1, q, d, cost, H, g, q_n, d_n, lam, done | conv | stuck, converged | conv, passes
+
+    zeros_b = jnp.zeros((B,), bool)
+    state = (jnp.asarray(0), q, d, jnp.full((B,), jnp.inf, dtype),
+             jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B)), jnp.zeros((6, B), dtype),
+             q, d, jnp.full((B,), 1e-3, dtype), zeros_b, zeros_b, jnp.zeros((B,), jnp.int32))
+    _, q, d, cost, *_, converged, passes = jax.lax.while_loop(cond, body, state)
+
+    # Back to OpenCV's (R_cv, t_cv = d − R_cv·c) and camfit's eye.
+    R_cv = quat_to_matrix(q)
+    t_cv = _t(d) - jnp.einsum("bij,bj->bi", R_cv, _t(c))
+    F = jnp.asarray(np.diag([1.0, -1.0, -1.0]), dtype)
+    T_eye_world = rigid_transform(F @ R_cv, jnp.einsum("ij,bj->bi", F, t_cv))
+    q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(_FLIP_QUAT, dtype)))
+    position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
+    rms = jnp.sqrt(cost / pixels.shape[1])
+    return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)
+
+
+# XLA CPU options for this computation only (per compilation, nothing global): the loop emitters, without
+# YNNPACK reductions, run these many-output reductions over the point axis about twice as fast.
+_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
+_COMPILED: dict = {}
+
+
+def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float):
+    platform = next(iter(pixels.devices())).platform
+    key = (points.shape, points.dtype, pixels.shape, pixels.dtype, K.shape, K.dtype, platform,
+           max_iterations, xtol, planar_ratio)
+    fn = _COMPILED.get(key)
+    if fn is None:
+        lowered = jax.jit(functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol,
+                                            planar_ratio=planar_ratio)).lower(points, pixels, K)
+        try:
+            fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
+        except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
+            fn = lowered.compile()
+        if len(_COMPILED) >= 64:
+            _COMPILED.clear()
+        _COMPILED[key] = fn
+    return fn
+
+
+def default_xtol(dtype) -> float:
+    """The relative step (radians, and translation over centroid depth) below which a fit has converged."""
+    return 1e-7 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+
+
+def _check_K(K):
+    K = check_trailing("K", K, (3, 3))
+    if K.ndim > 3:
+        raise ValueError(f"argument `K` must have shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}.")
+    if is_concrete(K):
+        k = np.asarray(K, dtype=np.float64)
+        if np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :2] != 0):
+            raise ValueError("argument `K` must be an upper-triangular camera matrix with zero skew "
+                             "(a frustum cannot represent skew).")
+        if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0) or np.any(k[..., 2, 2] <= 0):
+            raise ValueError("argument `K` must have positive fx, fy and K[2, 2].")
+    return K
+
+
+def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
+                   frustum=None, image_size=None, pixel_convention: str = "opencv",
+                   max_iterations: int = 20, xtol: float | None = None,
+                   planar_ratio: float = 1e-2) -> PoseFitResult:
+    """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
+
+    ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;
+    ``pixels`` (B, N, 2), OpenCV's (origin at the centre of the top-left pixel,
+    v down), or the seed's (3.49) with ``pixel_convention="seed"``. The
+    intrinsics are ``K`` ((3, 3) or (B, 3, 3), zero skew) or ``frustum`` ((6,)
+    or (B, 6)) with ``image_size`` (W, H). N ≥ 6 points for non-planar targets,
+    N ≥ 4 for planar ones, all in front of the eye. ``max_iterations`` bounds the
+    passes over the points (each gives one Levenberg–Marquardt step);
+    ``xtol`` is the relative step of convergence (``default_xtol``);
+    ``planar_ratio``: where λ_min/tr of the points' scatter is below it, the
+    homography start is tried as well. Works in float32 and float64 (the dtype
+    of ``pixels``). Compiled once per (shapes, dtypes, options).
+    """
+    pix = check_trailing("pixels", pixels, (2,))
+    if pix.ndim == 2:
+        pix = pix[None]
+    if pix.ndim != 3:
+        raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
+    B, N = pix.shape[0], pix.shape[1]
+    pts = check_trailing("points_world", points_world, (3,))
+    if pts.shape not in ((N, 3), (B, N, 3)):
+        raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
+                         f"got {tuple(pts.shape)}.")
+    if N < 4:
+        raise ValueError(f"argument `pixels` holds {N} points per problem; a pose needs at least 4.")
+    if pixel_convention not in ("opencv", "seed"):
+        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
+    if int(max_iterations) < 1:
+        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    if (K is None) == (frustum is None):
+        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
+    if frustum is not None:
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with `frustum`.")
+        K = frustum_to_intrinsics(frustum, image_size)
+    K = _check_K(K)
+    if pixel_convention == "seed":
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
+        H_img = check_image_size(image_size)[1]
+        pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+    tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
+    pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
+    K = K.astype(pix.dtype)
+    fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
+    return fn(pts, pix, K)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fused projection
+
+
+class FastProjection(NamedTuple):
+    """What ``project_fast`` returns: OpenCV pixels (NaN behind the eye) and the two flags of ``camfit.project``."""
+
+    pixels: Float[Array, "*batch 2"]
+    in_front: Bool[Array, "*batch"]
+    in_frustum: Bool[Array, "*batch"]
+
+
+def project_fast(points_world: Float[Array, "*batch 3"], T_eye_world: Float[Array, "4 4"], frustum,
+                 image_size) -> FastProjection:
+    """The whole chain T_vp·T_can·T_eye (3.41) as one 4×4 matrix applied to each point, with the flags.
+
+    One eye (``T_eye_world`` (4, 4): for a stereo eye pass its own
+    T_left|right·T_eye) and one frustum (6,), any number of points. Agrees with
+    ``camfit.project(...).pixels``, ``.in_front`` and ``.in_frustum``;
+    ``in_frustum`` is tested before the divide, |v_i| ≤ |w| for the three
+    canonical coordinates with w = z_eye < 0. The pixels are OpenCV's (NaN
+    behind the eye).
+    """
+    W, H = check_image_size(image_size)
+    pts = check_trailing("points_world", points_world, (3,))
+    E = check_trailing("T_eye_world", T_eye_world, (4, 4)).astype(pts.dtype)
+    if E.shape != (4, 4):
+        raise ValueError(f"argument `T_eye_world` must be one 4×4 transform, got shape {tuple(E.shape)}.")
+    C = canonical_view_matrix(frustum).astype(pts.dtype)
+    if C.shape != (4, 4):
+        raise ValueError("argument `frustum` must be one frustum (l, r, b, t, n, f).")
+    M = C @ E                                   # rows 0-2: canonical v, row 3: w = z_eye
+    # Pixel rows: x_pix·w = (W/2)·v₀ + ((W−1)/2)·w; OpenCV's v = (H−1) − y_pix.
+    Pu = (W / 2) * M[0] + ((W - 1) / 2) * M[3]
+    Pv = -(H / 2) * M[1] + ((H - 1) / 2) * M[3]
+    x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+
+    def row(r):
+        return r[0] * x + r[1] * y + r[2] * z + r[3]
+
+    w = row(M[3])
+    in_front = w < 0
+    aw = -w
+    inside = (jnp.abs(row(M[0])) <= aw) & (jnp.abs(row(M[1])) <= aw) & (jnp.abs(row(M[2])) <= aw)
+    w_safe = jnp.where(in_front, w, -jnp.ones_like(w))
+    nan = jnp.asarray(jnp.nan, pts.dtype)
+    u = jnp.where(in_front, row(Pu) / w_safe, nan)
+    v = jnp.where(in_front, row(Pv) / w_safe, nan)
+    return FastProjection(jnp.stack([u, v], -1), in_front, in_front & inside)
+
+
+__all__ = ["PoseFitResult", "FastProjection", "fit_pose_batch", "project_fast", "default_xtol"]

@@ -1,0 +1,310 @@
+"""The fast stereo calibration (issue 7, target 2) against forward-mode derivatives, the general
+optimistix fitter, cv2.stereoCalibrate (computed here, in the same run) and a noise-free synthetic rig."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from camfit.calib import _stereo_fast as fs
+from camfit.calib._calibrate import load_stored_corners
+from camfit.calib._stereo_fast import calibrate_stereo_fast
+
+CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
+
+
+@pytest.fixture(scope="module")
+def corners(stereo_9x6_dir):
+    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
+    names = sorted(set(views["left"]) & set(views["right"]))
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return obj, size, L, R
+
+
+def _cv(obj, L, R):
+    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(L)
+    return O, [x.astype(np.float32).reshape(-1, 1, 2) for x in L], [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
+
+
+@pytest.fixture(scope="module")
+def from_scratch(corners):
+    obj, size, L, R = corners
+    return calibrate_stereo_fast(obj, L, R, size)
+
+
+def test_jacobian_normal_equations_match_forward_mode(corners):
+    """JᵀJ and Jᵀr from the analytic blocks equal those of jax.jacfwd through the tangent update."""
+    obj, size, L, R = corners
+    X = jnp.broadcast_to(jnp.asarray(obj), L.shape[:2] + (3,))
+    L, R = jnp.asarray(L), jnp.asarray(R)
+    params = fs._start(X, L, R, jnp.zeros(18), False, *size)
+    # Move off the start so that distortion and all terms are non-zero.
+    params = (params[0].at[4:9].set(jnp.array([-0.2, 0.1, 1e-3, -2e-3, 0.05])),
+              params[1].at[4:9].set(jnp.array([-0.25, 0.05, -1e-3, 1e-3, -0.02])), *params[2:])
+    V = X.shape[0]
+
+    def flat(delta):
+        p = fs._apply(params, delta[:24], delta[24:].reshape(V, 6))
+        rL, rR = fs._residuals(p, X, L, R)
+        return jnp.concatenate([rL.reshape(-1), rR.reshape(-1)])
+
+    d0 = jnp.zeros(24 + 6 * V)
+    J = jax.jit(jax.jacfwd(flat))(d0)
+    r = flat(d0)
+    H_ref, g_ref = J.T @ J, J.T @ r
+    cost, M, g = fs._evaluate(params, X, L, R)
+    U, W, Vb, gg, gv = fs._blocks(M, g)
+    H = jnp.zeros_like(H_ref).at[:24, :24].set(U)
+    for v in range(V):
+        s = slice(24 + 6 * v, 30 + 6 * v)
+        H = H.at[:24, s].set(W[v]).at[s, :24].set(W[v].T).at[s, s].set(Vb[v])
+    scale = jnp.sqrt(jnp.outer(jnp.diag(H_ref), jnp.diag(H_ref)))
+    assert float(jnp.max(jnp.abs(H - H_ref) / scale)) < 1e-10
+    g_all = jnp.concatenate([gg, gv.reshape(-1)])
+    assert float(jnp.max(jnp.abs(g_all - g_ref) / jnp.sqrt(jnp.diag(H_ref) * cost))) < 1e-10
+    assert abs(float(cost) - float(r @ r)) < 1e-10 * float(cost)
+
+
+def test_agrees_with_the_general_optimistix_fitter(corners, from_scratch):
+    """Issue 7: the fast path and camfit.fit (optimistix LM, free stereo, per-eye frustum, radtan5)
+    reach the same optimum to 1e-8 on the same corners."""
+    from camfit.fit._fit import fit
+    from camfit.fit._problem import FitModel, make_problem
+    from camfit.fit._result import result_to_dict
+
+    obj, size, L, R = corners
+    n = len(obj)
+    obs = []
+    for k, (cl, cr) in enumerate(zip(L, R)):
+        obs.append(dict(eye="left", rig_pose=k, point_index=list(range(n)), pixels=cl.tolist()))
+        obs.append(dict(eye="right", rig_pose=k, point_index=list(range(n)), pixels=cr.tolist()))
+    res = fit(make_problem(obj, obs, size), FitModel(stereo="free", frustum="per_eye", distortion="radtan5"),
+              max_steps=500)
+    assert res.converged and from_scratch.converged
+    d = result_to_dict(res)
+    fast = from_scratch
+    for eye, K, D in (("left", fast.K_left, fast.dist_left), ("right", fast.K_right, fast.dist_right)):
+        e = d["eyes"][eye]["opencv"]
+        np.testing.assert_allclose(np.asarray(K), np.array(e["K"]), rtol=1e-8, atol=1e-8 * 500)
+        np.testing.assert_allclose(np.asarray(D), np.array(e["dist"])[:5], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.R), np.array(d["stereo_opencv"]["R"]), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.T), np.array(d["stereo_opencv"]["T"]).ravel(), rtol=0,
+                               atol=1e-8 * 0.0836)
+    assert abs(float(fast.rms) - res.rms_px) < 1e-10
+    # The reported uncertainties: the same σ²·(JᵀJ)⁻¹ as the general fitter's report, where both use the
+    # same parameters (distortion coefficients; T, whose OpenCV axes differ from the eye's by signs only).
+    for e, sd in (("left", fast.stddev_left), ("right", fast.stddev_right)):
+        for j, c in enumerate(("k1", "k2", "p1", "p2", "k3")):
+            np.testing.assert_allclose(float(sd[4 + j]), res.stddev[f"distortion.{e}.{c}"], rtol=1e-6)
+    for j, c in enumerate("xyz"):
+        np.testing.assert_allclose(float(fast.stddev_T[j]), res.stddev[f"stereo.translation.{c}"], rtol=1e-6)
+
+
+def test_from_scratch_matches_stereocalibrate(corners, from_scratch):
+    """cv2.stereoCalibrate with flags=0 (its own start, everything free), run to its tightest criteria."""
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    rms, K1, D1, K2, D2, Rcv, Tcv = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0,
+                                                        criteria=CRIT)[:7]
+    fast = from_scratch
+    # The same optimum: equal RMS (camfit's not above OpenCV's) and the same rig.
+    assert float(fast.rms) <= rms + 1e-12
+    assert abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7          # metres (baseline 8.4 cm)
+    assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-6
+    # OpenCV stops short along the intrinsics' weakest direction; within 0.01 px there.
+    assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
+    assert np.max(np.abs(np.asarray(fast.K_right) - K2)) < 1e-2
+    assert fast.per_view_rms.shape == (len(L), 2)
+    np.testing.assert_allclose(float(jnp.sqrt(jnp.mean(fast.per_view_rms ** 2))), float(fast.rms), rtol=1e-12)
+
+
+def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    cl = cv2.calibrateCamera(O, Lc, size, None, None)
+    cr = cv2.calibrateCamera(O, Rc, size, None, None)
+    out = cv2.stereoCalibrateExtended(O, Lc, Rc, cl[1].copy(), cl[2].copy(), cr[1].copy(), cr[2].copy(), size,
+                                      None, None, flags=cv2.CALIB_FIX_INTRINSIC, criteria=CRIT)
+    rms, Rcv, Tcv, rvecs, tvecs, per_view = out[0], out[5], out[6], out[9], out[10], out[11]
+    fast = calibrate_stereo_fast(obj, L, R, size, K_left=cl[1], dist_left=cl[2].ravel(), K_right=cr[1],
+                                 dist_right=cr[2].ravel(), fix_intrinsics=True)
+    assert bool(fast.converged)
+    np.testing.assert_array_equal(np.asarray(fast.K_left), cl[1])
+    np.testing.assert_array_equal(np.asarray(fast.dist_right), cr[2].ravel())
+    assert float(np.max(np.abs(fast.stddev_left))) == 0.0 and float(np.min(fast.stddev_T)) > 0
+    assert abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-8
+    assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-8
+    # The board pose in the left camera per view, and the per-view RMS of each camera.
+    assert np.max(np.abs(np.asarray(fast.rvecs) - np.stack([r.ravel() for r in rvecs]))) < 1e-7
+    assert np.max(np.abs(np.asarray(fast.tvecs) - np.stack([t.ravel() for t in tvecs]))) < 1e-8
+    np.testing.assert_allclose(np.asarray(fast.per_view_rms), per_view, rtol=0, atol=1e-6)   # OpenCV: float32 sums
+
+
+def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
+    """Pixels from cv2.projectPoints of a known rig (k3 = 0); calibrate from scratch with fix=('k3',)."""
+    rng = np.random.default_rng(3)
+    cols, rows, sq = 7, 5, 0.03
+    g = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2) * sq
+    obj = np.column_stack([g, np.zeros(len(g))])
+    K1 = np.array([[610.0, 0, 318.0], [0, 605.0, 243.0], [0, 0, 1]])
+    K2 = np.array([[590.0, 0, 325.0], [0, 596.0, 236.0], [0, 0, 1]])
+    D1 = np.array([-0.21, 0.09, 8e-4, -5e-4, 0.0])
+    D2 = np.array([-0.18, 0.05, -6e-4, 3e-4, 0.0])
+    rs, Ts = np.array([0.01, -0.03, 0.005]), np.array([-0.065, 0.001, 0.002])
+    Rs = cv2.Rodrigues(rs)[0]
+    L, R, rv_true, tv_true = [], [], [], []
+    for _ in range(8):
+        rv = rng.normal(0, 0.3, 3) + np.array([np.pi, 0, 0])
+        Rv = cv2.Rodrigues(rv)[0]
+        tv = -Rv @ obj.mean(0) + np.array([0.0, 0.0, 0.45]) + rng.normal(0, 0.02, 3)   # board centre ahead
+        L.append(cv2.projectPoints(obj, rv, tv, K1, D1)[0].reshape(-1, 2))
+        rr = cv2.Rodrigues(Rs @ Rv)[0]
+        R.append(cv2.projectPoints(obj, rr, Rs @ tv + Ts, K2, D2)[0].reshape(-1, 2))
+        rv_true.append(cv2.Rodrigues(Rv)[0].ravel())
+        tv_true.append(tv)
+    L, R = np.stack(L), np.stack(R)
+    assert np.all((L > 0) & (L < [640, 480])) and np.all((R > 0) & (R < [640, 480]))
+    fast = calibrate_stereo_fast(obj, L, R, (640, 480), fix=("k3",))
+    assert bool(fast.converged)
+    assert float(fast.rms) < 1e-9
+    np.testing.assert_allclose(np.asarray(fast.K_left), K1, rtol=1e-8, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(fast.K_right), K2, rtol=1e-8, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(fast.dist_left), D1, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.dist_right), D2, rtol=0, atol=1e-8)
+    assert float(fast.dist_left[4]) == 0.0 and float(fast.dist_right[4]) == 0.0
+    np.testing.assert_allclose(np.asarray(fast.R), Rs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(fast.T), Ts, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(fast.tvecs), np.stack(tv_true), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(fast.rvecs), np.stack(rv_true), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(K_left=np.eye(3)), "K_left` and `K_right"),
+    (dict(dist_left=np.zeros(5)), "dist_left"),
+    (dict(fix_intrinsics=True), "fix_intrinsics"),
+    (dict(fix=("k7",)), "fix"),
+    (dict(fix=("middle.k1",)), "fix"),
+    (dict(max_iterations=0), "max_iterations"),
+    (dict(dtype="int32"), "dtype"),
+])
+def test_bad_options_name_the_argument(corners, kwargs, match):
+    obj, size, L, R = corners
+    with pytest.raises(ValueError, match=match):
+        calibrate_stereo_fast(obj, L, R, size, **kwargs)
+
+
+def test_bad_arrays_name_the_argument(corners):
+    obj, size, L, R = corners
+    with pytest.raises(ValueError, match="pixels_right"):
+        calibrate_stereo_fast(obj, L, R[:, :10], size)
+    with pytest.raises(ValueError, match="object_points"):
+        calibrate_stereo_fast(obj[:10], L, R, size)
+    bent = obj.copy()
+    bent[5, 2] = 0.05
+    with pytest.raises(ValueError, match="planar"):
+        calibrate_stereo_fast(bent, L, R, size)
+    Ln = L.copy()
+    Ln[2, 3:, 0] = np.nan                  # view 2 keeps 3 corners
+    with pytest.raises(ValueError, match="view 2 has 3 corners"):
+        calibrate_stereo_fast(obj, Ln, R, size)
+    with pytest.raises(ValueError, match="mask"):
+        calibrate_stereo_fast(obj, L, R, size, mask=np.ones((3, 3), bool))
+    with pytest.raises(ValueError, match="K_left"):
+        calibrate_stereo_fast(obj, L, R, size, K_left=np.diag([-1.0, 1, 1]), K_right=np.eye(3))
+
+
+def test_a_batch_of_rigs_equals_one_call_per_rig(corners, from_scratch):
+    """Pixels (B, V, N, 2): B rigs in one vmapped call give each rig's own optimum."""
+    obj, size, L, R = corners
+    rng = np.random.default_rng(7)
+    # Perturbed corners rounded to float32, so that OpenCV (which takes float32) sees the same data.
+    LB = np.stack([L, L + rng.normal(0, 0.3, L.shape)]).astype(np.float32).astype(np.float64)
+    RB = np.stack([R, R + rng.normal(0, 0.3, R.shape)]).astype(np.float32).astype(np.float64)
+    batch = calibrate_stereo_fast(obj, LB, RB, size)
+    assert batch.K_left.shape == (2, 3, 3) and batch.rvecs.shape == (2, len(L), 3)
+    assert bool(np.all(np.asarray(batch.converged)))
+    # Rig 0 is the unperturbed data: the same optimum as the single call (and so as OpenCV's, above).
+    np.testing.assert_allclose(np.asarray(batch.K_left[0]), np.asarray(from_scratch.K_left), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(batch.T[0]), np.asarray(from_scratch.T), rtol=0, atol=1e-10)
+    # Rig 1 against cv2.stereoCalibrate on the perturbed corners.
+    O, Lc, Rc = _cv(obj, LB[1], RB[1])
+    rms, *_ = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)
+    assert float(batch.rms[1]) <= rms + 1e-12 and abs(float(batch.rms[1]) - rms) < 1e-9
+    with pytest.raises(ValueError, match="K_left"):
+        calibrate_stereo_fast(obj, LB, RB, size, K_left=np.stack([np.eye(3)] * 3), K_right=np.eye(3))
+
+
+def test_inside_the_callers_jit_gives_the_same_fit(corners, from_scratch):
+    obj, size, L, R = corners
+    f = jax.jit(lambda a, b: calibrate_stereo_fast(obj, a, b, size))
+    res = f(jnp.asarray(L), jnp.asarray(R))
+    np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=1e-9)
+    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-12
+
+
+def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_scratch, tmp_path, capsys):
+    """`camfit calibrate --corners … --fast`: calibration.yml/json hold the fast path's optimum, whose RMS is
+    cv2.stereoCalibrate's (flags 0) computed here; bad options exit 2 naming the option."""
+    from camfit.cli.main import main
+
+    path = str(stereo_9x6_dir / "corners_9x6_subpix.npz")
+    assert main(["calibrate", "--corners", path, "--fast", "--no-figures", "-o", str(tmp_path)]) == 0
+    fsr = cv2.FileStorage(str(tmp_path / "calibration.yml"), cv2.FILE_STORAGE_READ)
+    np.testing.assert_allclose(fsr.getNode("camera_matrix_left").mat(), np.asarray(from_scratch.K_left), rtol=1e-9)
+    np.testing.assert_allclose(fsr.getNode("T").mat().ravel(), np.asarray(from_scratch.T), rtol=0, atol=1e-10)
+    rms_yml = fsr.getNode("rms_stereo").real()
+    fsr.release()
+    obj, size, L, R = corners
+    O, Lc, Rc = _cv(obj, L, R)
+    rms = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)[0]
+    assert abs(rms_yml - rms) < 1e-9
+    import json
+
+    d = json.loads((tmp_path / "calibration.json").read_text())
+    assert d["converged"] and len(d["views"]) == len(L)
+    assert d["left"]["stddev"]["k1"] == pytest.approx(float(from_scratch.stddev_left[4]), rel=1e-9)
+    assert main(["calibrate", "--corners", path, "--fast", "--fix", "k3=0.1", "-o", str(tmp_path)]) == 2
+    assert "--fix k3=0.1" in capsys.readouterr().err
+
+
+def test_float32_stays_float32_and_near_the_float64_optimum(corners, from_scratch):
+    obj, size, L, R = corners
+    res = calibrate_stereo_fast(obj, L, R, size, dtype="float32")
+    assert res.K_left.dtype == jnp.float32 and res.rms.dtype == jnp.float32 and res.stddev_T.dtype == jnp.float32
+    assert bool(res.converged)
+    np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=0, atol=0.02)
+    np.testing.assert_allclose(np.asarray(res.T), np.asarray(from_scratch.T), rtol=0, atol=1e-6)
+    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-5
+
+
+def test_missing_corners_match_stereocalibrate_on_the_seen_subsets(corners):
+    """Corners hidden in one image (NaN) or masked out are left out of that view in both images:
+    the same fit as cv2.stereoCalibrate given only the corners seen in both, view by view."""
+    obj, size, L, R = corners
+    L, R = L.copy(), R.copy()
+    L[0, :12] = np.nan                       # hidden in the left image
+    R[3, 40:] = np.nan                       # hidden in the right image
+    mask = np.ones(L.shape[:2], bool)
+    mask[7, ::3] = False                     # masked out
+    fast = calibrate_stereo_fast(obj, L, R, size, mask=mask)
+    seen = np.all(np.isfinite(L), -1) & np.all(np.isfinite(R), -1) & mask
+    O = [obj[s].astype(np.float32).reshape(-1, 1, 3) for s in seen]
+    Lc = [L[v][s].astype(np.float32).reshape(-1, 1, 2) for v, s in enumerate(seen)]
+    Rc = [R[v][s].astype(np.float32).reshape(-1, 1, 2) for v, s in enumerate(seen)]
+    rms, K1, D1, K2, D2, Rcv, Tcv = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0,
+                                                        criteria=CRIT)[:7]
+    assert bool(fast.converged)
+    assert float(fast.rms) <= rms + 1e-12 and abs(float(fast.rms) - rms) < 1e-10
+    assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7
+    assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
+    # Per-view RMS over the seen corners only.
+    e = np.linalg.norm(cv2.projectPoints(obj[seen[0]], np.asarray(fast.rvecs[0]), np.asarray(fast.tvecs[0]),
+                                         np.asarray(fast.K_left), np.asarray(fast.dist_left))[0].reshape(-1, 2)
+                       - L[0][seen[0]], axis=1)
+    np.testing.assert_allclose(float(fast.per_view_rms[0, 0]), np.sqrt(np.mean(e ** 2)), rtol=1e-9)

@@ -1,0 +1,49 @@
+"""`camfit bench pose|stereo --json`: the records issue 7 asks for (fields, and accuracy against OpenCV
+measured in the same run). No timing is asserted: speed belongs to the benchmarks themselves."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+
+from camfit.cli.main import main
+
+
+def _record(capsys, argv):
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_bench_pose_json_has_the_issue_fields(capsys):
+    rec = _record(capsys, ["bench", "pose", "--batch", "20", "--points", "50", "--repeats", "1", "--json"])
+    for k in ("speedup_vs_solvepnp_iterative", "speedup_vs_solvepnp_sqpnp", "compile_s"):
+        assert rec[k] > 0
+    for k in ("us_per_problem", "max_rotation_error_deg", "max_translation_error"):
+        assert set(rec[k]) == {"camfit", "iterative", "sqpnp"}
+    # The same optimum as SOLVEPNP_ITERATIVE on every problem: equal errors against the truth, and a
+    # pixel RMS never above ITERATIVE's.
+    assert abs(rec["max_rotation_error_deg"]["camfit"] - rec["max_rotation_error_deg"]["iterative"]) < 1e-4
+    assert rec["camfit_rms_not_above_iterative"] == 1.0
+    assert rec["camfit_converged"] == 1.0
+
+
+def test_bench_stereo_json_matches_stereocalibrate(capsys, stereo_9x6_dir):
+    rec = _record(capsys, ["bench", "stereo", "--repeats", "1", "--json"])
+    assert rec["views"] == 13 and rec["corners_per_view"] == 54
+    for k in ("speedup_vs_stereocalibrate_intrinsics_free", "speedup_vs_stereocalibrate_intrinsics_fixed"):
+        assert rec[k] > 0
+    # The shipped corners are OpenCV's stored ones: its RMS recomputed here from the stored sample corners agrees.
+    d = np.load(stereo_9x6_dir / "corners_9x6_subpix.npz")
+    names = sorted(k[4:] for k in d.files if k.startswith("left"))
+    obj = [d["object_points_m"].astype(np.float32).reshape(-1, 1, 3)] * len(names)
+    L = [d["left" + v].astype(np.float32).reshape(-1, 1, 2) for v in names]
+    R = [d["right" + v].astype(np.float32).reshape(-1, 1, 2) for v in names]
+    rms = cv2.stereoCalibrate(obj, L, R, None, None, None, None, tuple(int(v) for v in d["image_size"]),
+                              flags=0)[0]
+    s = rec["settings"]["from_scratch"]
+    assert abs(s["opencv_rms_px"] - rms) < 1e-12
+    for name, v in rec["settings"].items():
+        assert v["camfit_converged"], name
+        assert v["camfit_rms_px"] <= v["opencv_rms_px"] + 1e-12, name

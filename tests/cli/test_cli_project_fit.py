@@ -1,0 +1,111 @@
+"""The command-line contracts of `camfit project` and `camfit fit` (issues 2 and 3)."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+import camfit
+from camfit.cli.main import main
+from fit_scenes import FRUSTUM_L, H, W, make_scene
+
+SCENE = {
+    "image_size": [640, 480],
+    "eye": {"position": [0.1, 1.6, 2.0], "look_at": {"target": [0.0, 1.0, 0.0], "up": [0.0, 1.0, 0.0]}},
+    "frustum": {"l": -0.1, "r": 0.12, "b": -0.08, "t": 0.09, "n": -0.1, "f": -100.0},
+    "ipd": 0.064,
+    "which": "right",
+    "points": [[0.0, 1.0, 0.0], [0.2, 1.1, -0.3], [0.0, 1.6, 3.0], [5.0, 1.0, 0.0]],
+}
+
+
+def run_cli(tmp_path, capsys, doc, *extra, name="scene.json", cmd="project"):
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    code = main([cmd, str(p), *extra])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_project_matches_opencv_and_flags_points(tmp_path, capsys):
+    import cv2
+
+    code, out, err = run_cli(tmp_path, capsys, SCENE)
+    assert code == 0, err
+    d = json.loads(out)
+    pts = np.array(SCENE["points"])
+    T = camfit.look_at(np.array(SCENE["eye"]["position"]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    fr = np.array([SCENE["frustum"][k] for k in "lrbtnf"])
+    cam = camfit.eye_to_opencv(T, fr, (640, 480), ipd=0.064, which="right")
+    uv, _ = cv2.projectPoints(pts[[0, 1, 3]], np.asarray(cam.rvec), np.asarray(cam.tvec), np.asarray(cam.K), None)
+    got = np.array([d["pixels"][i] for i in (0, 1, 3)])
+    assert np.max(np.abs(got - uv[:, 0])) < 1e-9
+    # Point 2 is behind the eye: never projected; point 3 is in front but outside the frustum.
+    assert d["in_front"] == [True, True, False, True]
+    assert d["pixels"][2] == [None, None] and d["ndc_z"][2] is None
+    assert d["in_frustum"] == [True, True, False, False]
+    # Seed pixels are OpenCV's flipped: v_seed = (H − 1) − v.
+    assert abs(d["pixels_seed"][0][1] - (479 - d["pixels"][0][1])) < 1e-12
+
+
+def test_project_with_quaternion_equals_look_at(tmp_path, capsys):
+    R = camfit.look_at_rotation(np.array([0.1, 1.6, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    q = np.asarray(camfit.quat_from_matrix(R)).tolist()
+    s2 = copy.deepcopy(SCENE)
+    s2["eye"] = {"position": [0.1, 1.6, 2.0], "quaternion_wxyz": q}
+    _, out1, _ = run_cli(tmp_path, capsys, SCENE)
+    _, out2, _ = run_cli(tmp_path, capsys, s2, name="s2.json")
+    a, b = json.loads(out1)["pixels"][0], json.loads(out2)["pixels"][0]
+    assert np.max(np.abs(np.array(a) - np.array(b))) < 1e-9
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda s: s.pop("points"), "points"),
+    (lambda s: s["eye"].pop("position"), "eye.position"),
+    (lambda s: s["eye"].update(position=[0.0, 1.0]), "eye.position"),
+    (lambda s: s["points"].__setitem__(1, [0.0, float("nan"), 1.0]), "points[1][1]"),
+    (lambda s: s["frustum"].update(n=0.1), "frustum.n"),
+    (lambda s: s["frustum"].update(l=0.2), "frustum.l"),
+    (lambda s: s["frustum"].update(f=-0.01), "frustum.f"),
+    (lambda s: s["eye"]["look_at"].update(target=[0.1, 1.6, 2.0]), "eye.look_at.target"),
+    (lambda s: s.update(which="middle"), "which"),
+    (lambda s: s.pop("ipd"), "ipd"),
+    (lambda s: s.update(image_size=[640, -1]), "image_size"),
+])
+def test_project_bad_input_one_line_naming_the_field(tmp_path, capsys, edit, field):
+    s = copy.deepcopy(SCENE)
+    edit(s)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(s).replace("NaN", "NaN"))
+    code = main(["project", str(p)])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and f"`{field}`" in err
+
+
+def test_fit_cli_writes_result_and_refuses_bad_problems(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=15)
+    doc = {"image_size": [W, H], "points": pts.tolist(), "observations": obs, "model": {"stereo": "ipd"}}
+    out_path = tmp_path / "result.json"
+    code, out, err = run_cli(tmp_path, capsys, doc, "-o", str(out_path), name="problem.json", cmd="fit")
+    assert code == 0, err
+    d = json.loads(out_path.read_text())
+    assert abs(d["ipd"] - truth["ipd"]) < 1e-9
+    assert abs(d["eyes"]["left"]["fov"]["angle_left"] - np.arctan(FRUSTUM_L[0] / -FRUSTUM_L[4])) < 1e-9
+    assert set(d["unidentifiable"]) == {"frustum.shared.near", "frustum.shared.far"}
+    assert len(d["rig_poses"]) == 1 and len(d["eyes"]["left"]["opencv"]["poses"]) == 1
+    # Bad problems: one line naming the field, exit 2, never a traceback.
+    bad = copy.deepcopy(doc)
+    bad["observations"][0]["point_index"][0] = 999
+    code, out, err = run_cli(tmp_path, capsys, bad, name="bad.json", cmd="fit")
+    assert code == 2 and "point_index" in err and len(err.strip().splitlines()) == 1
+    bad = copy.deepcopy(doc)
+    bad["observations"][1]["pixels"] = bad["observations"][1]["pixels"][:3]
+    code, out, err = run_cli(tmp_path, capsys, bad, name="bad2.json", cmd="fit")
+    assert code == 2 and "pixels" in err
+    bad = copy.deepcopy(doc)
+    bad["model"]["stereo"] = "wide"
+    code, out, err = run_cli(tmp_path, capsys, bad, name="bad3.json", cmd="fit")
+    assert code == 2 and "model.stereo" in err

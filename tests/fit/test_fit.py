@@ -1,0 +1,296 @@
+"""The fitter (issue 3): exact recovery, agreement with OpenCV, honest uncertainty,
+identifiability, robust losses, implicit derivatives, and bad input."""
+
+import numpy as np
+import pytest
+
+import camfit
+from fit_scenes import FRUSTUM_L, FRUSTUM_R, H, W, board_sequence, make_scene
+
+TANS = ("tan_left", "tan_right", "tan_down", "tan_up")
+
+
+def tangents(fr):
+    return np.asarray(fr[:4]) / -fr[4]
+
+
+def rel_err(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+CASES = {
+    "mono": dict(scene=dict(stereo=False), model=dict()),
+    "stereo_ipd_shared": dict(scene=dict(stereo=True), model=dict(stereo="ipd")),
+    "stereo_ipd_per_eye_3poses": dict(scene=dict(stereo=True, per_eye=True, n_poses=3),
+                                      model=dict(stereo="ipd", frustum="per_eye")),
+    "stereo_looking_straight_up": dict(scene=dict(stereo=True, pitch=np.pi / 2), model=dict(stereo="ipd")),
+    "stereo_looking_straight_down_2poses": dict(scene=dict(stereo=True, pitch=-np.pi / 2, n_poses=2),
+                                                model=dict(stereo="ipd")),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_noise_free_recovery(name):
+    """Every free parameter recovered to 1e-8 relative with no initial guess (truth from the chain itself)."""
+    case = CASES[name]
+    rng = np.random.default_rng(3)
+    obs, pts, truth = make_scene(rng, **case["scene"])
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(**case["model"]))
+    d = camfit.result_to_dict(res)
+    assert res.converged and res.rms_px < 1e-8
+    for k, (e, R) in enumerate(truth["poses"]):
+        assert rel_err(d["rig_poses"][k]["position"], e) < 1e-8
+        q_true = np.asarray(camfit.quat_canonical(camfit.quat_from_matrix(R)))
+        assert np.max(np.abs(np.array(d["rig_poses"][k]["quaternion_wxyz"]) - q_true)) < 1e-8
+    if case["scene"].get("stereo", True):
+        assert abs(d["ipd"] - truth["ipd"]) / truth["ipd"] < 1e-8
+    g = "mono" if not case["scene"].get("stereo", True) else None
+    groups = {"left": FRUSTUM_L, "right": FRUSTUM_R} if case["model"].get("frustum") == "per_eye" else \
+        {g or "shared": FRUSTUM_L}
+    for gname, fr in groups.items():
+        got = [res.param(f"frustum.{gname}.{t}") for t in TANS]
+        assert rel_err(got, tangents(fr)) < 1e-8
+    # Without depth, n and f cannot be told from 2D projections: the report names them.
+    assert {f"frustum.{gname}.near" for gname in groups} <= set(res.unidentifiable)
+    assert {f"frustum.{gname}.far" for gname in groups} <= set(res.unidentifiable)
+
+
+def test_free_stereo_recovery_and_stereocalibrate_parity():
+    """Free stereo extrinsics: exact without noise; with noise, the same R, T and intrinsics as
+    cv2.stereoCalibrate (distortion fixed to zero) to 1e-6 relative."""
+    import cv2
+
+    R_rel = np.asarray(camfit.ypr_to_matrix(0.02, -0.01, 0.015))
+    T_rel = np.asarray(camfit.rigid_transform(R_rel, np.array([-0.07, 0.002, 0.001])))
+    rng = np.random.default_rng(11)
+    obs, pts, truth = board_sequence(rng, n_views=7, stereo=True, free_rel=T_rel, noise=0.25)
+    model = camfit.FitModel(stereo="free", frustum="per_eye")
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), model)
+    d = camfit.result_to_dict(res)
+    assert res.converged
+    objp = [pts] * 7
+    left = [np.array(o["pixels"]).reshape(-1, 1, 2) for o in obs if o["eye"] == "left"]
+    right = [np.array(o["pixels"]).reshape(-1, 1, 2) for o in obs if o["eye"] == "right"]
+    Kl = np.array(d["eyes"]["left"]["opencv"]["K"])
+    Kr = np.array(d["eyes"]["right"]["opencv"]["K"])
+    zero = np.zeros(5)
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+             | cv2.CALIB_ZERO_TANGENT_DIST)
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-16)
+    # OpenCV starts from slightly perturbed intrinsics, so its answer is its own.
+    Kl0, Kr0 = Kl * [[1.01, 1, 1], [1, 0.99, 1], [1, 1, 1]], Kr * [[0.99, 1, 1], [1, 1.01, 1], [1, 1, 1]]
+    out = cv2.stereoCalibrate(objp, left, right, Kl0, zero, Kr0, zero, (W, H), flags=flags, criteria=crit)
+    rms_cv, K1, _, K2, _, R_cv, T_cv = out[:7]
+    assert rel_err(Kl, K1) < 1e-6 and rel_err(Kr, K2) < 1e-6
+    assert rel_err(d["stereo_opencv"]["R"], R_cv) < 1e-6
+    assert rel_err(d["stereo_opencv"]["T"], T_cv.ravel()) < 1e-6
+    # OpenCV's RMS is over both cameras' points; ours too (same residual set).
+    assert abs(d["rms_px"] - rms_cv) < 1e-6
+    # And the relative transform is the true one within the noise (0.25 px): loose sanity bound.
+    F = np.diag([1.0, -1, -1])
+    assert np.max(np.abs(np.array(d["stereo_opencv"]["T"]) - F @ T_rel[:3, 3])) < 2e-3
+
+
+def test_calibratecamera_parity_multiview_intrinsics():
+    """Multi-view intrinsics on a planar board (homography start): equal to cv2.calibrateCamera with
+    distortion fixed to zero, to 1e-6 relative (OpenCV run here, same data)."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    obs, pts, truth = board_sequence(rng, n_views=8, stereo=False, noise=0.3)
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel())
+    d = camfit.result_to_dict(res)
+    assert res.converged
+    flags = cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
+    rms, K_cv, _, rvecs, tvecs = cv2.calibrateCamera([pts] * 8, [np.array(o["pixels"]).reshape(-1, 1, 2)
+                                                                  for o in obs], (W, H), None, None,
+                                                     flags=flags, criteria=crit)
+    assert rel_err(d["eyes"]["mono"]["opencv"]["K"], K_cv) < 1e-6
+    assert abs(d["rms_px"] - rms) < 1e-8
+    for k in range(8):
+        p = d["eyes"]["mono"]["opencv"]["poses"][k]
+        # Compare rotations, not rotation vectors: near angle π, OpenCV's LM may return |rvec| > π.
+        R_ours, R_cv = cv2.Rodrigues(np.array(p["rvec"]))[0], cv2.Rodrigues(rvecs[k])[0]
+        assert np.max(np.abs(R_ours - R_cv)) < 1e-6
+        assert rel_err(p["tvec"], tvecs[k].ravel()) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def mono_pose_problem():
+    """One eye, known intrinsics, 40 points, 0.5 px noise."""
+    rng = np.random.default_rng(21)
+    obs, pts, truth = make_scene(rng, stereo=False, n_points=40, noise=0.5)
+    fixed = {f"frustum.mono.{t}": float(v) for t, v in zip(TANS, tangents(FRUSTUM_L))}
+    return obs, pts, truth, camfit.FitModel(fixed=fixed)
+
+
+def test_mono_pose_matches_solvepnp_iterative(mono_pose_problem):
+    import cv2
+
+    obs, pts, truth, model = mono_pose_problem
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), model)
+    d = camfit.result_to_dict(res)
+    K = np.asarray(camfit.frustum_to_intrinsics(FRUSTUM_L, (W, H)))
+    ok, rvec, tvec = cv2.solvePnP(pts, np.array(obs[0]["pixels"]), K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    assert ok and res.converged
+    pose = d["eyes"]["mono"]["opencv"]["poses"][0]
+    assert np.max(np.abs(np.array(pose["rvec"]) - rvec.ravel())) < 1e-6
+    assert np.max(np.abs(np.array(pose["tvec"]) - tvec.ravel())) < 1e-6
+    np.testing.assert_allclose(d["eyes"]["mono"]["opencv"]["K"], K, rtol=0, atol=1e-12)  # fixed stays fixed
+
+
+def test_reported_stddev_matches_observed_spread(mono_pose_problem):
+    """σ²(JᵀJ)⁻¹ with the dof-corrected σ² against the spread over 300 noisy trials (within 20%)."""
+    obs, pts, truth, model = mono_pose_problem
+    prob = camfit.make_problem(pts, obs, (W, H))
+    res = camfit.fit(prob, model)
+    rng = np.random.default_rng(99)
+    e, R = truth["poses"][0]
+    clean = np.asarray(camfit.project(pts, camfit.eye_transform(e, R), FRUSTUM_L, (W, H)).pixels)
+    trials = 300
+    pix = clean[None] + rng.normal(size=(trials,) + clean.shape) * 0.5
+    out = camfit.fit_batch(np.broadcast_to(pts, (trials,) + pts.shape), pix, prob.structure, model)
+    assert bool(np.all(out["converged"]))
+    names = list(out["names"])
+    for c in "xyz":
+        i = names.index(f"rig_pose[0].position.{c}")
+        observed = np.std(np.asarray(out["theta"])[:, i], ddof=1)
+        reported = res.stddev[f"rig_pose[0].position.{c}"]
+        assert 0.8 < reported / observed < 1.2, (c, reported, observed)
+
+
+def test_solvers_agree_on_noisy_stereo():
+    """optimistix LM / GN / Dogleg and jaxopt LM / GN reach the same optimum (1e-8)."""
+    rng = np.random.default_rng(8)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=25, noise=0.5)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    thetas = {s: camfit.fit(prob, camfit.FitModel(), solver=s).theta for s in camfit.SOLVERS}
+    ref = thetas["optimistix.levenberg_marquardt"]
+    for s, th in thetas.items():
+        assert np.max(np.abs(th - ref)) < 1e-8, s
+
+
+def test_identifiability_ipd_with_one_eye_and_depth_fits_near_far():
+    rng = np.random.default_rng(4)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=20)
+    left_only = [o for o in obs if o["eye"] == "left"]
+    res = camfit.fit(camfit.make_problem(pts, left_only, (W, H)), camfit.FitModel(stereo="ipd"))
+    assert "ipd" in res.unidentifiable and res.stddev["ipd"] is None
+    assert res.rank < res.n_free + 2
+    # With observed depth (NDC z after T_can), n and f become identifiable and are recovered.
+    e, R = truth["poses"][0]
+    T = camfit.eye_transform(e, R)
+    for o in obs:
+        pr = camfit.project(pts, T, FRUSTUM_L, (W, H), ipd=truth["ipd"], which=o["eye"])
+        o["ndc_z"] = np.asarray(pr.ndc)[:, 2].tolist()
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(stereo="ipd"))
+    assert res.unidentifiable == []
+    assert abs(res.param("frustum.shared.near") - FRUSTUM_L[4]) < 1e-8
+    assert abs(res.param("frustum.shared.far") - FRUSTUM_L[5]) / 100 < 1e-8
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_robust_losses_reject_outliers(loss):
+    rng = np.random.default_rng(12)
+    obs, pts, truth = make_scene(rng, stereo=False, n_points=40, noise=0.3)
+    bad = np.sort(rng.choice(40, 5, replace=False))
+    px = np.array(obs[0]["pixels"])
+    px[bad] += rng.choice([-1, 1], (5, 2)) * 25.0
+    obs[0]["pixels"] = px.tolist()
+    prob = camfit.make_problem(pts, obs, (W, H))
+    fixed = {f"frustum.mono.{t}": float(v) for t, v in zip(TANS, tangents(FRUSTUM_L))}
+    robust = camfit.fit(prob, camfit.FitModel(loss=loss, loss_scale=1.0, fixed=fixed))
+    plain = camfit.fit(prob, camfit.FitModel(fixed=fixed))
+    e = truth["poses"][0][0]
+    err_r = np.linalg.norm(camfit.result_to_dict(robust)["rig_poses"][0]["position"] - e)
+    err_p = np.linalg.norm(camfit.result_to_dict(plain)["rig_poses"][0]["position"] - e)
+    assert robust.converged and err_r < 0.3 * err_p
+    assert set(robust.outliers.tolist()) == set(bad.tolist())
+
+
+def test_implicit_derivatives_match_finite_differences():
+    """d(fitted ipd, position)/d(pixels) by implicit differentiation against central differences."""
+    import jax
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(2)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=12, noise=0.5)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    model = camfit.FitModel()
+    from camfit.fit._fit import given_values
+    from camfit.fit._model import build_layout
+
+    lay = build_layout(prob.structure, model)
+    vals, gmask = given_values(lay, prob.structure, model)
+    i_ipd = lay.index("ipd")
+    i_x = lay.index("rig_pose[0].position.x")
+
+    def out(pix):
+        th, *_ = camfit.fit_arrays(jnp.asarray(pts), pix, None, None, jnp.asarray(vals), structure=prob.structure,
+                                   model=model, given_mask=tuple(gmask.tolist()))
+        return jnp.stack([th[i_ipd], th[i_x]])
+
+    f = jax.jit(out)
+    pix0 = jnp.asarray(prob.pixels)
+    direction = jnp.asarray(rng.normal(size=pix0.shape))
+    _, jvp = jax.jvp(f, (pix0,), (direction,))
+    g = jax.jit(jax.grad(lambda p: out(p)[0]))(pix0)
+    # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
+    # solver's own convergence error (~1e-11) stays far below h·(derivative).
+    h = 1e-2
+    fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
+    np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
+
+
+def test_fixed_parameters_are_held():
+    rng = np.random.default_rng(6)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=20, noise=0.5)
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(fixed={"ipd": 0.07}))
+    assert res.param("ipd") == 0.07 and "ipd" not in res.stddev
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda o, p: o[0].update(point_index=[0, 1, 99] + o[0]["point_index"][3:]), "out of range"),
+    (lambda o, p: o[0]["pixels"][2].__setitem__(0, float("nan")), "pixels"),
+    (lambda o, p: o[0].update(pixels=o[0]["pixels"][:-1]), "pixels"),
+    (lambda o, p: o[0].update(eye="center"), "eye"),
+])
+def test_bad_problems_are_refused_with_the_field_named(mutate, message):
+    rng = np.random.default_rng(3)
+    obs, pts, _ = make_scene(rng, stereo=False, n_points=10)
+    mutate(obs, pts)
+    with pytest.raises(ValueError, match=message):
+        camfit.make_problem(pts, obs, (W, H))
+
+
+def test_degenerate_and_underdetermined_problems():
+    pts = np.column_stack([np.linspace(0, 1, 10), np.zeros(10), -np.ones(10) * 3])
+    obs = [dict(eye="mono", rig_pose=0, point_index=list(range(10)), pixels=[[1.0, 2.0]] * 10)]
+    with pytest.raises(ValueError, match="line"):
+        camfit.make_problem(pts, obs, (W, H))
+    rng = np.random.default_rng(3)
+    obs, pts, _ = make_scene(rng, stereo=False, n_points=5)
+    with pytest.raises(ValueError, match="at least 6"):
+        camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel())
+
+
+def test_gross_outliers_do_not_break_the_linear_start():
+    """A stereo board sequence with 3% outliers (data_synth seed 3), Huber loss: the Cauchy-reweighted
+    homography start keeps the fit on track (with the plain DLT start this case diverged to
+    RMS 4e9 px; checked by setting IRLS_ROUNDS = 0)."""
+    import dataclasses
+
+    import data_synth
+    from camfit.fit import problem_from_dict as parse_problem
+
+    ds = data_synth.generate("calibration-board", 3, outlier_fraction=0.03)
+    prob, model = parse_problem(ds.problem)
+    res = camfit.fit(prob, dataclasses.replace(model, loss="huber", loss_scale=2.0), restarts=False)
+    d = camfit.result_to_dict(res)
+    assert res.converged
+    assert abs(d["ipd"] - ds.truth["ipd"]) < 3 * res.stddev["ipd"]
+    K, K_true = np.array(d["eyes"]["left"]["opencv"]["K"]), np.array(ds.truth["eyes"]["left"]["opencv"]["K"])
+    assert np.max(np.abs(K - K_true)) < 5.0

@@ -1,0 +1,53 @@
+"""The closed-form focal start (Zhang's constraints with a fixed principal point) against an analytic
+answer and against OpenCV's own start, cv2.initCameraMatrix2D."""
+
+from __future__ import annotations
+
+import cv2
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from camfit.fit._init import dlt_homography, focal_from_homographies
+
+
+def _board_views(K, n_views, seed, noise=0.0):
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(9), np.arange(6)), -1).reshape(-1, 2) * 0.025
+    obj = np.column_stack([g, np.zeros(len(g))])
+    views = []
+    while len(views) < n_views:
+        rv = rng.normal(0, 0.4, 3) + np.array([np.pi, 0, 0])
+        Rv = cv2.Rodrigues(rv)[0]
+        dist = K[0, 0] * 0.25 / 500                       # the board fills a similar part of the image
+        tv = -Rv @ obj.mean(0) + np.array([0, 0, dist]) + rng.normal(0, 0.01, 3)
+        uv = cv2.projectPoints(obj, rv, tv, K, None)[0].reshape(-1, 2)
+        if np.all((uv > 0) & (uv < [640, 480])):
+            views.append(uv + rng.normal(0, noise, uv.shape))
+    return obj, np.stack(views)
+
+
+@pytest.mark.parametrize("f", [300.0, 600.0, 2000.0])
+def test_focal_from_exact_homographies(f):
+    """Noise-free views of a camera whose principal point is the image centre: fx, fy exactly."""
+    K = np.array([[f, 0, 319.5], [0, 0.98 * f, 239.5], [0, 0, 1]])
+    obj, uv = _board_views(K, 6, seed=1)
+    Hs = jnp.stack([dlt_homography(jnp.asarray(obj[:, :2]), jnp.asarray(u), jnp.ones(len(u))) for u in uv])
+    f0 = 0.5 * (640 + 480) / 2 / np.tan(np.deg2rad(30.0))
+    fx, fy, ok = focal_from_homographies(Hs, jnp.ones(len(uv)), 319.5, 239.5, f0)
+    assert bool(ok)
+    np.testing.assert_allclose([float(fx), float(fy)], [f, 0.98 * f], rtol=1e-7)
+
+
+def test_focal_agrees_with_opencv_init_camera_matrix():
+    K = np.array([[900.0, 0, 320], [0, 905.0, 240], [0, 0, 1]])
+    obj, uv = _board_views(K, 10, seed=2, noise=0.3)
+    Hs = jnp.stack([dlt_homography(jnp.asarray(obj[:, :2]), jnp.asarray(u), jnp.ones(len(u))) for u in uv])
+    # OpenCV's start puts the principal point at (W/2, H/2) (rounded down to pixels: 320, 240).
+    K_cv = cv2.initCameraMatrix2D([obj.astype(np.float32)] * len(uv), [u.astype(np.float32) for u in uv],
+                                  (640, 480), 0)
+    fx, fy, ok = focal_from_homographies(Hs, jnp.ones(len(uv)), float(K_cv[0, 2]), float(K_cv[1, 2]), 500.0)
+    assert bool(ok)
+    # The same constraints; OpenCV's homographies (findHomography, refined) and row weights differ a little.
+    np.testing.assert_allclose([float(fx), float(fy)], [K_cv[0, 0], K_cv[1, 1]], rtol=5e-3)
+    np.testing.assert_allclose([float(fx), float(fy)], [900.0, 905.0], rtol=0.05)
