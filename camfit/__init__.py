@@ -157,6 +157,10 @@ from .calib import load_stored_corners as load_stored_corners
 from .calib import run_calibration as run_calibration
 from .calib import sample_stereo_9x6 as sample_stereo_9x6
 from .calib import calibrate_stereo_fast as calibrate_stereo_fast
+from .calib import DisplayCalibration as DisplayCalibration
+from .calib import DisplayEye as DisplayEye
+from .calib import DisplayScreen as DisplayScreen
+from .calib import calibrate_display as calibrate_display
 
 try:
     __version__ = _version("camfit")

@@ -14,6 +14,10 @@ from ._dataset import Dataset as Dataset
 from ._dataset import SynthOptions as SynthOptions
 from ._dataset import generate as generate
 from ._dataset import load as load
+from ._display import DisplaySessions as DisplaySessions
+from ._display import alignment_sessions as alignment_sessions
+from ._display import display_screen as display_screen
+from ._display import screen_eye as screen_eye
 from ._noise import add_outliers as add_outliers
 from ._noise import add_pixel_noise as add_pixel_noise
 from ._noise import stray_points as stray_points

@@ -12,6 +12,11 @@ from ._calibrate import intrinsics_of as intrinsics_of
 from ._calibrate import load_stored_corners as load_stored_corners
 from ._calibrate import run_calibration as run_calibration
 from ._calibrate import view_key as view_key
+from ._display import DisplayCalibration as DisplayCalibration
+from ._display import DisplayEye as DisplayEye
+from ._display import DisplayScreen as DisplayScreen
+from ._display import calibrate_display as calibrate_display
+from ._display import screens_from_dict as screens_from_dict
 from ._export import calibration_section as calibration_section
 from ._export import calibration_summary as calibration_summary
 from ._export import camera_section as camera_section
