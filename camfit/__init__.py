@@ -157,6 +157,11 @@ from .calib import load_stored_corners as load_stored_corners
 from .calib import run_calibration as run_calibration
 from .calib import sample_stereo_9x6 as sample_stereo_9x6
 from .calib import calibrate_stereo_fast as calibrate_stereo_fast
+from .calib import calibrate_camera_fast as calibrate_camera_fast
+from .calib import CameraCalibration as CameraCalibration
+from .calib import read_opencv_yaml as read_opencv_yaml
+from .calib import write_opencv_yaml as write_opencv_yaml
+from .calib import stereo_rectify as stereo_rectify
 from .calib import DisplayCalibration as DisplayCalibration
 from .calib import DisplayEye as DisplayEye
 from .calib import DisplayScreen as DisplayScreen

@@ -113,17 +113,23 @@ def load_stored_corners(path: str):
     return obj, size, views
 
 
-def _model_for(distortion, fixed=None, stereo="mono", frustum="shared"):
-    return FitModel(stereo=stereo, frustum=frustum, distortion=distortion, fixed=dict(fixed or {}))
+def _model_for(distortion, fixed=None, stereo="mono", frustum="shared", loss="l2", loss_scale=1.0):
+    return FitModel(stereo=stereo, frustum=frustum, distortion=distortion, fixed=dict(fixed or {}), loss=loss,
+                    loss_scale=float(loss_scale))
 
 
 def calibrate_camera(object_points, views: list, image_size, *, distortion: str = "radtan5", fix: dict | None = None,
-                     solver: str = "optimistix.levenberg_marquardt", max_steps: int = 500) -> FitResult:
-    """One camera from many views of a board (cv2.calibrateCamera's model). ``fix``: e.g. {"k3": 0}."""
+                     solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
+                     loss_scale: float = 1.0) -> FitResult:
+    """One camera from many views of a board (cv2.calibrateCamera's model) with camfit's general fitter.
+    ``fix``: distortion coefficients held at a value, e.g. {"k3": 0} (the fast path
+    ``calibrate_camera_fast`` takes every OpenCV flag). ``loss``: "l2", "huber" or "cauchy" (scale
+    ``loss_scale`` px), a robust loss against bad corners."""
     obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(object_points))), pixels=np.asarray(c).tolist())
            for k, c in enumerate(views)]
     prob = make_problem(object_points, obs, image_size)
-    return fit(prob, _model_for(distortion, fix), solver=solver, max_steps=max_steps)
+    return fit(prob, _model_for(distortion, fix, loss=loss, loss_scale=loss_scale), solver=solver,
+               max_steps=max_steps)
 
 
 def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:
@@ -137,7 +143,8 @@ def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:
 
 def calibrate_stereo(object_points, left_views: list, right_views: list, image_size, left: FitResult,
                      right: FitResult, *, stereo: str = "free", distortion: str = "radtan5",
-                     solver: str = "optimistix.levenberg_marquardt", max_steps: int = 500) -> FitResult:
+                     solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
+                     loss_scale: float = 1.0) -> FitResult:
     """The rig from paired views with both cameras' intrinsics and distortion held at their own
     calibrations (cv2.stereoCalibrate with CALIB_FIX_INTRINSIC): ``stereo="free"`` fits R, T between
     the eyes; ``stereo="ipd"`` fits the seed's rig (parallel eyes ∓t/2 apart)."""
@@ -148,8 +155,8 @@ def calibrate_stereo(object_points, left_views: list, right_views: list, image_s
         obs.append(dict(eye="right", rig_pose=k, point_index=list(range(n)), pixels=np.asarray(cr).tolist()))
     fixed = {**intrinsics_of(left, "left", "left"), **intrinsics_of(right, "right", "right")}
     prob = make_problem(object_points, obs, image_size)
-    return fit(prob, _model_for(distortion, fixed, stereo=stereo, frustum="per_eye"), solver=solver,
-               max_steps=max_steps)
+    return fit(prob, _model_for(distortion, fixed, stereo=stereo, frustum="per_eye", loss=loss,
+                                loss_scale=loss_scale), solver=solver, max_steps=max_steps)
 
 
 @dataclasses.dataclass
@@ -167,11 +174,15 @@ class Calibration:
 
 
 def run_calibration(object_points, image_size, corners: dict, *, distortion="radtan5", fix=None,
-                    solver="optimistix.levenberg_marquardt", progress=None) -> Calibration:
-    """The whole calibration from corners {"left": {view: (N,2)}, "right": {...}} (right optional).
+                    solver="camfit.levenberg_marquardt", progress=None, seed_ipd: bool = True, loss: str = "l2",
+                    loss_scale: float = 1.0) -> Calibration:
+    """The sequential calibration from corners {"left": {view: (N,2)}, "right": {...}} (right optional): each
+    camera alone, then the rig with the intrinsics held (free R, T; and the seed's IPD model when
+    ``seed_ipd``). ``loss``: a robust loss for every fit (see ``calibrate_camera``).
 
     ``progress``: an optional callable taking one line of text per stage (the CLI prints them to stderr).
     """
+    rl = dict(loss=loss, loss_scale=loss_scale)
     progress = progress or (lambda _msg: None)
     left = {v: c for v, c in corners.get("left", {}).items() if c is not None}
     right = {v: c for v, c in corners.get("right", {}).items() if c is not None}
@@ -182,7 +193,7 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
     names_l = sorted(left)
     progress(f"fitting the left camera on {len(names_l)} views ({distortion}) …")
     res_l = calibrate_camera(object_points, [left[v] for v in names_l], image_size, distortion=distortion, fix=fix,
-                             solver=solver)
+                             solver=solver, **rl)
     progress(f"  left: RMS {res_l.rms_px:.4f} px, {'converged' if res_l.converged else 'NOT converged'}")
     if not right:
         return Calibration(image_size, object_points, names_l, [left[v] for v in names_l], None, res_l, None, None,
@@ -190,18 +201,22 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
     names_r = sorted(right)
     progress(f"fitting the right camera on {len(names_r)} views …")
     res_r = calibrate_camera(object_points, [right[v] for v in names_r], image_size, distortion=distortion, fix=fix,
-                             solver=solver)
+                             solver=solver, **rl)
     progress(f"  right: RMS {res_r.rms_px:.4f} px, {'converged' if res_r.converged else 'NOT converged'}")
     pairs = sorted(set(left) & set(right))
     if len(pairs) < 1:
         raise ValueError("arguments `left`/`right` share no view with the board found in both images.")
     lv, rv = [left[v] for v in pairs], [right[v] for v in pairs]
-    progress(f"fitting the stereo rig on {len(pairs)} paired views: free R, T and the seed's IPD model …")
+    progress(f"fitting the stereo rig on {len(pairs)} paired views: free R, T"
+             + (" and the seed's IPD model …" if seed_ipd else " …"))
     free = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="free", distortion=distortion,
-                            solver=solver)
-    ipd = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="ipd", distortion=distortion,
-                           solver=solver)
-    progress(f"  free extrinsics: RMS {free.rms_px:.4f} px; seed IPD model: RMS {ipd.rms_px:.4f} px")
+                            solver=solver, **rl)
+    ipd = None
+    if seed_ipd:
+        ipd = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="ipd", distortion=distortion,
+                               solver=solver, **rl)
+    progress(f"  free extrinsics: RMS {free.rms_px:.4f} px"
+             + (f"; seed IPD model: RMS {ipd.rms_px:.4f} px" if ipd is not None else ""))
     return Calibration(image_size, object_points, pairs, lv, rv, res_l, res_r, free, ipd, not_found)
 
 

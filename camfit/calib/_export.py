@@ -8,6 +8,7 @@ import numpy as np
 
 from ..camera._distortion import radial_monotonic_over_image
 from ..fit._result import result_to_dict
+from ._opencv_yaml import stereo_record
 from ._stereo_fast import INTRINSIC_NAMES
 
 
@@ -31,12 +32,15 @@ def calibration_section(cal) -> dict:
     if cal.right is not None:
         out["right"] = camera_section(cal.right)
         free = result_to_dict(cal.stereo_free)
-        ipd = result_to_dict(cal.stereo_ipd)
         out["stereo"] = dict(
-            free=dict(rms_px=cal.stereo_free.rms_px, R=free["stereo_opencv"]["R"], T=free["stereo_opencv"]["T"],
-                      baseline_m=free["ipd"]),
-            seed_ipd=dict(rms_px=cal.stereo_ipd.rms_px, ipd_m=ipd["ipd"], stddev_m=cal.stereo_ipd.stddev.get("ipd")),
-        )
+            free=dict(label="sequential: each camera alone, then free R, T with the intrinsics held",
+                      rms_px=cal.stereo_free.rms_px, R=free["stereo_opencv"]["R"], T=free["stereo_opencv"]["T"],
+                      baseline_m=free["ipd"]))
+        if cal.stereo_ipd is not None:
+            ipd = result_to_dict(cal.stereo_ipd)
+            out["stereo"]["seed_ipd"] = dict(
+                label="the seed's IPD model: parallel eyes offset on x only (not a calibration of a real rig)",
+                rms_px=cal.stereo_ipd.rms_px, ipd_m=ipd["ipd"], stddev_m=cal.stereo_ipd.stddev.get("ipd"))
     return out
 
 
@@ -56,8 +60,9 @@ def write_calibration_yaml(cal, path) -> str:
         fs.write("R", np.array(sec["stereo"]["free"]["R"]))
         fs.write("T", np.array(sec["stereo"]["free"]["T"]).reshape(3, 1))
         fs.write("rms_stereo", float(sec["stereo"]["free"]["rms_px"]))
-        fs.write("seed_ipd_m", float(sec["stereo"]["seed_ipd"]["ipd_m"]))
-        fs.write("rms_seed_ipd", float(sec["stereo"]["seed_ipd"]["rms_px"]))
+        if "seed_ipd" in sec["stereo"]:
+            fs.write("seed_ipd_m", float(sec["stereo"]["seed_ipd"]["ipd_m"]))
+            fs.write("rms_seed_ipd", float(sec["stereo"]["seed_ipd"]["rms_px"]))
     fs.release()
     return path
 
@@ -76,11 +81,13 @@ def calibration_summary(cal) -> str:
                     f"NOT monotonic: r·radial(r) turns back at normalised radius {c['radial_limit_normalized']:.4f}")
             lines.append(f"      radial model {mono} (image corners reach r = {c['image_max_radius_normalized']:.4f})")
     if "stereo" in sec:
-        f, s = sec["stereo"]["free"], sec["stereo"]["seed_ipd"]
-        lines.append(f"stereo, free R,T:   T = {np.round(f['T'], 6).tolist()} m (baseline {f['baseline_m'] * 1000:.3f} mm),"
-                     f" RMS {f['rms_px']:.4f} px")
-        lines.append(f"stereo, seed IPD:   t = {s['ipd_m'] * 1000:.3f} mm (eyes parallel, offset on x̂ only), "
-                     f"RMS {s['rms_px']:.4f} px")
+        f = sec["stereo"]["free"]
+        lines.append(f"stereo (sequential fit), free R,T:   T = {np.round(f['T'], 6).tolist()} m (baseline "
+                     f"{f['baseline_m'] * 1000:.3f} mm), RMS {f['rms_px']:.4f} px")
+        if "seed_ipd" in sec["stereo"]:
+            s = sec["stereo"]["seed_ipd"]
+            lines.append(f"seed IPD model (on request; eyes parallel, offset on x̂ only): t = {s['ipd_m'] * 1000:.3f} mm,"
+                         f" RMS {s['rms_px']:.4f} px")
     return "\n".join(lines)
 
 
@@ -114,3 +121,32 @@ def write_fast_yaml(out: dict, path) -> str:
     fs.write("rms_stereo", float(out["rms_px"]))
     fs.release()
     return path
+
+
+class _SequentialStereo:
+    """The fields ``stereo_record`` reads, from a sequential ``Calibration`` (σ of the intrinsics: NaN, the
+    general fitter reports them in frustum-tangent units; the joint fit gives them in pixels)."""
+
+    def __init__(self, cal):
+        sec = calibration_section(cal)
+        n = len(cal.object_points)
+        r = np.asarray(cal.stereo_free.residuals_px).reshape(-1, n, 2)
+        e = np.sqrt(np.mean(np.sum(r ** 2, -1), -1)).reshape(-1, 2)   # images alternate left, right per view
+        self.K_left, self.dist_left = np.array(sec["left"]["K"]), np.array(sec["left"]["dist"])
+        self.K_right, self.dist_right = np.array(sec["right"]["K"]), np.array(sec["right"]["dist"])
+        self.R, self.T = np.array(sec["stereo"]["free"]["R"]), np.array(sec["stereo"]["free"]["T"])
+        self.rms, self.per_view_rms = cal.stereo_free.rms_px, e
+        nd = len(self.dist_left)
+        self.stddev_left = self.stddev_right = np.full(4 + nd, np.nan)
+        self.stddev_R = self.stddev_T = np.full(3, np.nan)
+        self.converged, self.iterations = cal.stereo_free.converged, cal.stereo_free.iterations
+
+
+def sequential_record(cal, *, units: str = "m", fixed=(), alpha: float = -1.0) -> dict:
+    """The OpenCV-named record (``stereo_record``) of a sequential stereo ``Calibration``."""
+    extra = {}
+    if cal.stereo_ipd is not None:
+        extra = dict(seed_ipd_model="parallel eyes offset on x only (the seed's model; on request)",
+                     seed_ipd=float(result_to_dict(cal.stereo_ipd)["ipd"]), seed_ipd_rms=float(cal.stereo_ipd.rms_px))
+    return stereo_record(_SequentialStereo(cal), cal.image_size, cal.views, units=units, method="sequential",
+                         fixed=fixed, alpha=alpha, extra=extra)

@@ -98,3 +98,11 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     fig.savefig(files[-1], dpi=90)
     plt.close(fig)
     return files
+
+
+def fast_calibration_figures(res, rec, X, pix, errors, out, paths=None) -> list[str]:
+    """The figures of a joint calibration (``camfit calibrate``'s default) into ``out``; see the module."""
+    views = list(rec["view_names"])
+    pv = {eye: np.sqrt(np.nanmean(e ** 2, axis=1)).tolist() for eye, e in errors.items()}
+    return [per_view_rms_figure(views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"),
+                                "camfit calibrate: per-view RMS")]

@@ -58,7 +58,9 @@ from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 
 EYES = ("left", "right")
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
-N_GLOBAL = 24  # 9 intrinsics per eye, then R (3, tangent), T (3)
+INTRINSIC_NAMES_8 = INTRINSIC_NAMES + ("k4", "k5", "k6")   # distortion="rational8" (CALIB_RATIONAL_MODEL)
+N_GLOBAL = 24  # radtan5: 9 intrinsics per eye, then R (3, tangent), T (3); rational8: 12 per eye (30)
+DISTORTION_MODELS = {"none": 5, "radtan5": 5, "rational8": 8}
 
 
 class StereoCalibration(NamedTuple):
@@ -100,7 +102,9 @@ class StereoCalibration(NamedTuple):
 
 
 def _d8(intr):
-    """OpenCV's 8 distortion coefficients of a 9-vector of intrinsics (k4..k6 zero)."""
+    """OpenCV's 8 distortion coefficients of a 9- or 12-vector of intrinsics (k4..k6 zero for 9)."""
+    if intr.shape[-1] == 12:
+        return intr[4:12]
     z = jnp.zeros((1,), intr.dtype)
     return jnp.concatenate([intr[4:9], z, z, z])
 
@@ -124,6 +128,17 @@ def _eye_rows(p, intr, uv):
     r2 = x * x + y * y
     r4 = r2 * r2
     a1 = 2 * x * y
+    if intr.shape[-1] == 12:
+        # Rational model: x_d = x·num/den + tangential, num = 1 + k1r² + k2r⁴ + k3r⁶, den = 1 + k4r² + k5r⁴ + k6r⁶.
+        r6 = r4 * r2
+        num = 1 + intr[4] * r2 + intr[5] * r4 + intr[8] * r6
+        iden = 1.0 / (1 + intr[9] * r2 + intr[10] * r4 + intr[11] * r6)
+        q = -num * iden * iden
+        iu = [xyd[..., 0], zero, one, zero, fx * x * r2 * iden, fx * x * r4 * iden, fx * a1, fx * (r2 + 2 * x * x),
+              fx * x * r6 * iden, fx * x * r2 * q, fx * x * r4 * q, fx * x * r6 * q]
+        iv = [zero, xyd[..., 1], zero, one, fy * y * r2 * iden, fy * y * r4 * iden, fy * (r2 + 2 * y * y), fy * a1,
+              fy * y * r6 * iden, fy * y * r2 * q, fy * y * r4 * q, fy * y * r6 * q]
+        return res, (ju, jv), (iu, iv)
     iu = [xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x), fx * x * r4 * r2]
     iv = [zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1, fy * y * r4 * r2]
     return res, (ju, jv), (iu, iv)
@@ -134,12 +149,15 @@ def _cross(a, b):
     return [a[..., 1] * b[2] - a[..., 2] * b[1], a[..., 2] * b[0] - a[..., 0] * b[2], a[..., 0] * b[1] - a[..., 1] * b[0]]
 
 
-def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None):
-    """Cost Σr², and the normal equations' blocks: left (V, 15, 15) over [intrL 9 | pose 6], right
-    (V, 21, 21) over [intrR 9 | R 3, T 3 | pose 6], and their Jᵀr (V, 15), (V, 21). With
-    ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero. ``w`` (V, N):
-    1 where the corner is seen in both images, 0 where it is not (its rows are zeroed)."""
+def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None, mono: bool = False):
+    """Cost Σr², and the normal equations' blocks: left (V, n+6, n+6) over [intrL n | pose 6], right
+    (V, n+12, n+12) over [intrR n | R 3, T 3 | pose 6] (n = 9 intrinsics, 12 for rational8), and their Jᵀr.
+    With ``intrinsics=False`` (all held) their columns are not formed and their blocks are zero. ``w`` (V, N):
+    1 where the corner is seen in both images, 0 where it is not (its rows are zeroed). ``mono``: the left
+    camera alone (the right blocks are zero)."""
     intrL, intrR, Rs, Ts, Rv, tv = params
+    if mono:
+        return _evaluate_mono(params, X, uvL, intrinsics, w)
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     pl = q + tv[:, None, :]
     s = jnp.einsum("ij,vnj->vni", Rs, pl)                # R p_left
@@ -166,22 +184,46 @@ def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None):
     gL = jnp.einsum("vcr,vr->vc", AL, r_L)
     gR = jnp.einsum("vcr,vr->vc", AR, r_R)
     if not intrinsics:
-        pad = [(0, 0), (9, 0)]
-        ML, MR = jnp.pad(ML, pad + [(9, 0)]), jnp.pad(MR, pad + [(9, 0)])
+        ni = intrL.shape[-1]
+        pad = [(0, 0), (ni, 0)]
+        ML, MR = jnp.pad(ML, pad + [(ni, 0)]), jnp.pad(MR, pad + [(ni, 0)])
         gL, gR = jnp.pad(gL, pad), jnp.pad(gR, pad)
     return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
+
+
+def _evaluate_mono(params, X, uv, intrinsics: bool, w):
+    """``_evaluate`` for one camera: the left eye's blocks, the right's zero."""
+    intr, _, _, _, Rv, tv = params
+    ni = intr.shape[-1]
+    q = jnp.einsum("vij,vnj->vni", Rv, X)
+    r, Jp, Ji = _eye_rows(q + tv[:, None, :], intr, uv)
+    cols = [jnp.stack((Ji[k] if intrinsics else []) + _cross(q, Jp[k]) + Jp[k], 1) for k in range(2)]
+    A = jnp.concatenate(cols, -1)
+    rr = jnp.concatenate([r[..., 0], r[..., 1]], -1)
+    if w is not None:
+        w2 = jnp.concatenate([w, w], -1)
+        A, rr = A * w2[:, None, :], rr * w2
+    M = jnp.einsum("vcr,vdr->vcd", A, A)
+    g = jnp.einsum("vcr,vr->vc", A, rr)
+    if not intrinsics:
+        M, g = jnp.pad(M, [(0, 0), (ni, 0), (ni, 0)]), jnp.pad(g, [(0, 0), (ni, 0)])
+    V = M.shape[0]
+    return (jnp.sum(rr * rr), (M, jnp.zeros((V, ni + 12, ni + 12), M.dtype)),
+            (g, jnp.zeros((V, ni + 12), M.dtype)))
 
 
 def _blocks(M, g):
     """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks."""
     ML, MR = M
     gL, gR = g
-    U = jnp.zeros((N_GLOBAL, N_GLOBAL), ML.dtype)
-    U = U.at[:9, :9].set(jnp.sum(ML[:, :9, :9], 0)).at[9:, 9:].set(jnp.sum(MR[:, :15, :15], 0))
-    W = jnp.concatenate([ML[:, :9, 9:], MR[:, :15, 15:]], 1)                 # (V, 24, 6)
-    Vb = ML[:, 9:, 9:] + MR[:, 15:, 15:]
-    gg = jnp.concatenate([jnp.sum(gL[:, :9], 0), jnp.sum(gR[:, :15], 0)])
-    gv = gL[:, 9:] + gR[:, 15:]
+    ni = ML.shape[-1] - 6                                                      # intrinsics per eye
+    ng = 2 * ni + 6
+    U = jnp.zeros((ng, ng), ML.dtype)
+    U = U.at[:ni, :ni].set(jnp.sum(ML[:, :ni, :ni], 0)).at[ni:, ni:].set(jnp.sum(MR[:, :ni + 6, :ni + 6], 0))
+    W = jnp.concatenate([ML[:, :ni, ni:], MR[:, :ni + 6, ni + 6:]], 1)         # (V, ng, 6)
+    Vb = ML[:, ni:, ni:] + MR[:, ni + 6:, ni + 6:]
+    gg = jnp.concatenate([jnp.sum(gL[:, :ni], 0), jnp.sum(gR[:, :ni + 6], 0)])
+    gv = gL[:, ni:] + gR[:, ni + 6:]
     return U, W, Vb, gg, gv
 
 
@@ -198,13 +240,20 @@ def _chol_solve(A, b):
     return jax.scipy.linalg.solve_triangular(jnp.swapaxes(L, -1, -2), y, lower=False)
 
 
-def _damped_step(M, g, lam, free):
+def _reduce(U, W, gg, tie):
+    """The global blocks over the free parameters θ of g = P·θ (``tie`` = P, (ng, ng), a held parameter's
+    column zero, a tied one's — e.g. fx = a·fy — spread over its rows): PᵀUP (a zero column's diagonal set to
+    1, so its step is 0), PᵀW, Pᵀg."""
+    P = jnp.asarray(tie, U.dtype)
+    held = (~jnp.any(P != 0, axis=0)).astype(U.dtype)
+    return P.T @ U @ P + jnp.diag(held), jnp.einsum("ji,vjk->vik", P, W), P.T @ gg, P
+
+
+def _damped_step(M, g, lam, tie):
     """The LM step (Schur complement over the per-view 6×6 blocks) and its predicted decrease of Σr²."""
     U, W, Vb, gg, gv = _blocks(M, g)
-    m = free.astype(U.dtype)
-    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
-    W = W * m[None, :, None]
-    bg, bv = -gg * m, -gv
+    U, W, gg, P = _reduce(U, W, gg, tie)
+    bg, bv = -gg, -gv
     tiny = jnp.finfo(U.dtype).tiny ** 0.5
     dU = jnp.diagonal(U) * lam + tiny
     dV = jnp.diagonal(Vb, axis1=-2, axis2=-1) * lam + tiny
@@ -213,23 +262,24 @@ def _damped_step(M, g, lam, free):
     Y = jnp.swapaxes(_chol_solve(Vd, jnp.swapaxes(W, -1, -2)), -1, -2)   # W V⁻¹ (V, 24, 6)
     S = Ud - jnp.einsum("vij,vkj->ik", Y, W)
     rhs = bg - jnp.einsum("vij,vj->i", Y, bv)
-    dg = _chol_solve(S, rhs[:, None])[:, 0] * m
+    dg = _chol_solve(S, rhs[:, None])[:, 0]
     dv = _chol_solve(Vd, (bv - jnp.einsum("vij,i->vj", W, dg))[..., None])[..., 0]
     # Predicted decrease of Σr² for the damped step: Δᵀb + λΔᵀDΔ (b = −Jᵀr) — minus the model's own.
     pred = dg @ bg + jnp.sum(dv * bv) + jnp.sum(dg * dg * (dU - tiny)) + jnp.sum(dv * dv * (dV - tiny))
-    return dg, dv, pred
+    return P @ dg, dv, pred
 
 
 def _apply(params, dg, dv):
     intrL, intrR, Rs, Ts, Rv, tv = params
-    Rs = rotvec_to_matrix(dg[18:21]) @ Rs
+    ni = intrL.shape[-1]
+    Rs = rotvec_to_matrix(dg[2 * ni:2 * ni + 3]) @ Rs
     Rv = rotvec_to_matrix(dv[:, :3]) @ Rv
-    return (intrL + dg[:9], intrR + dg[9:18], Rs, Ts + dg[21:24], Rv, tv + dv[:, 3:])
+    return (intrL + dg[:ni], intrR + dg[ni:2 * ni], Rs, Ts + dg[2 * ni + 3:2 * ni + 6], Rv, tv + dv[:, 3:])
 
 
-def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None):
-    intrinsics = bool(np.any(np.asarray(free)[:18]))
-    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics, w)
+def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None, mono: bool = False,
+            intrinsics: bool = True):
+    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics, w, mono)
     dtype = cost.dtype
     # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
     floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
@@ -239,10 +289,10 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None)
 
     def body(st):
         params, cost, M, g, lam, it, done, nu, _ = st
-        dg, dv, pred = _damped_step(M, g, lam, jnp.asarray(free))
+        dg, dv, pred = _damped_step(M, g, lam, free)
         cand = _apply(params, dg, dv)
         small = pred <= xtol * xtol * cost + floor
-        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics, w)
+        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics, w, mono)
         rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
         # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
         small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
@@ -294,8 +344,9 @@ def _k_matrix(i):
     return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
 
 
-def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None):
-    """One camera's intrinsics 9-vector and per-view poses from the closed form."""
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_from=None):
+    """One camera's intrinsics (9- or 12-vector) and per-view poses from the closed form; ``start_from``
+    (booleans, or None): entries taken from ``intr0`` instead (values given for held parameters)."""
     if have_intrinsics:
         # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
         # then the homographies of normalised points give the poses with K = I.
@@ -310,15 +361,31 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None):
     f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
     fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
     intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
-                            jnp.zeros((5,), uv.dtype)])
+                            jnp.zeros((intr0.shape[-1] - 4,), uv.dtype)])
+    intr = jnp.where(start_from, intr0, intr) if start_from is not None else intr
     R, t = _poses(Hs, _k_matrix(intr), c, B)
     return intr, R, t
 
 
-def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None):
+def _on_ties(intr, tie):
+    """The start moved onto the flags' constraints: each tied parameter set from its free one (fx = a·fy,
+    fx_right = fx_left); held and free parameters unchanged."""
+    n = intr.shape[-1]
+    P = jnp.asarray(tie, intr.dtype)[:n, :n]
+    tied = jnp.any(P != 0, axis=1) & (jnp.diagonal(P) == 0)
+    master = (jnp.diagonal(P) != 0).astype(intr.dtype)
+    return jnp.where(tied, P @ (intr * master), intr)
+
+
+def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None, start_from=None, tie=None):
     x2, c, B = _board_frame(X)
-    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:9], have_intrinsics, W, H, w)
-    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[9:], have_intrinsics, W, H, w)
+    ni = intr0.shape[-1] // 2
+    sl, sr = (None, None) if start_from is None else (start_from[:ni], start_from[ni:])
+    intrL, RL, tL = _start_eye(x2, c, B, uvL, intr0[:ni], have_intrinsics, W, H, w, sl)
+    intrR, RR, tR = _start_eye(x2, c, B, uvR, intr0[ni:], have_intrinsics, W, H, w, sr)
+    if tie is not None:
+        both = _on_ties(jnp.concatenate([intrL, intrR]), tie)
+        intrL, intrR = both[:ni], both[ni:]
     Rrel = RR @ jnp.swapaxes(RL, -1, -2)
     trel = tR - jnp.einsum("vij,vj->vi", Rrel, tL)
     Rs = rotvec_to_matrix(jnp.median(matrix_to_rotvec(Rrel), axis=0))
@@ -326,7 +393,11 @@ def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None):
     return (intrL, intrR, Rs, Ts, RL, tL)
 
 
-def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations, xtol, masked=True):
+def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max_iterations, xtol, masked=True,
+          mono=False, intrinsics=True):
+    # ``free``: P of g = P·θ (the flags: held, tied, free global parameters) and ``start_from``: the entries of
+    # ``intr0`` that replace the closed-form start (values given for held parameters) — arrays, so that one
+    # executable serves every flag.
     # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
     # image centre (double-where: nothing NaN enters the arithmetic). ``masked=False`` (every corner seen,
     # known on the host) leaves the weights out of the iterations.
@@ -336,35 +407,39 @@ def _core(X, uvL, uvR, intr0, w, *, free, have_intrinsics, W, H, max_iterations,
     uvR = jnp.where(seen[..., None], uvR, centre)
     w = seen.astype(uvL.dtype)
     wi = w if masked else None
-    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi)
-    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi)
+    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
+    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics)
     intrL, intrR, Rs, Ts, Rv, tv = params
+    ni = intrL.shape[-1]
     rL, rR = _residuals(params, X, uvL, uvR)
     eL, eR = jnp.sum(rL * rL, -1) * w, jnp.sum(rR * rR, -1) * w           # (V, N)
+    if mono:
+        eR = jnp.zeros_like(eR)
     n_view = jnp.maximum(jnp.sum(w, -1), 1.0)
-    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / (2 * jnp.sum(w)))
+    rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / ((1 if mono else 2) * jnp.sum(w)))
     per_view = jnp.sqrt(jnp.stack([jnp.sum(eL, -1) / n_view, jnp.sum(eR, -1) / n_view], -1))
-    sd = _global_stddev(normal, free, w)
+    sd = _global_stddev(normal, free, w, mono)
     return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
-                             tv, rms, per_view, it, ok, sd[:9], sd[9:18], sd[18:21], sd[21:24])
+                             tv, rms, per_view, it, ok, sd[:ni], sd[ni:2 * ni], sd[2 * ni:2 * ni + 3],
+                             sd[2 * ni + 3:2 * ni + 6])
 
 
-def _global_stddev(normal, free, w):
-    """σ of the 24 global parameters: √diag of σ²·S⁻¹, S the Schur complement of JᵀJ over the poses
-    (``normal``: the cost and normal equations at the optimum, from ``_refine``)."""
+def _global_stddev(normal, free, w, mono=False):
+    """σ of the global parameters: √diag of σ²·P·S_θ⁻¹·Pᵀ, S_θ the Schur complement of JᵀJ over the poses in the
+    free parameters θ of g = P·θ (``free`` = P; ``normal``: the cost and normal equations at the optimum, from
+    ``_refine``). Held parameters get 0, tied ones their share (σ_fx = a·σ_fy)."""
     cost, M, g = normal
-    U, Wb, Vb, _, _ = _blocks(M, g)
-    m = jnp.asarray(free, U.dtype)
-    U = U * jnp.outer(m, m) + jnp.diag(1.0 - m)
-    Wb = Wb * m[None, :, None]
+    U, Wb, Vb, gg, _ = _blocks(M, g)
+    U, Wb, _, P = _reduce(U, Wb, gg, free)
     Y = jnp.swapaxes(_chol_solve(Vb, jnp.swapaxes(Wb, -1, -2)), -1, -2)
     S = U - jnp.einsum("vij,vkj->ik", Y, Wb)
     # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
     d = jnp.sqrt(jnp.diagonal(S))
-    Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(N_GLOBAL, dtype=S.dtype)) / jnp.outer(d, d)
-    dof = 4 * jnp.sum(w) - (int(np.sum(free)) + 6 * w.shape[0])
+    Sinv = _chol_solve(S / jnp.outer(d, d), jnp.eye(S.shape[0], dtype=S.dtype)) / jnp.outer(d, d)
+    n_free = jnp.sum(jnp.any(P != 0, axis=0))
+    dof = (2 if mono else 4) * jnp.sum(w) - (n_free + 6 * w.shape[0])
     sigma2 = cost / jnp.maximum(dof, 1.0)
-    return jnp.sqrt(jnp.clip(jnp.diagonal(Sinv) * sigma2, 0.0, None)) * m
+    return jnp.sqrt(jnp.clip(jnp.diagonal(P @ Sinv @ P.T) * sigma2, 0.0, None))
 
 
 _COMPILED: dict = {}
@@ -385,20 +460,66 @@ def _compiled(args, static: dict):
     return fn
 
 
-def _free_mask(fix_intrinsics: bool, fix: Sequence[str]) -> tuple:
-    free = np.ones(N_GLOBAL, bool)
-    if fix_intrinsics:
-        free[:18] = False
-    for name in fix:
+def _fix_indices(fix, n_dist: int) -> dict:
+    """{index in the 2·(4 + n_dist) intrinsics: value or None (held at its start)} of ``fix`` (names, or a
+    mapping name → value; a name is fx fy cx cy k1 k2 p1 p2 k3 [k4 k5 k6], optionally 'left.'/'right.')."""
+    names = INTRINSIC_NAMES_8 if n_dist == 8 else INTRINSIC_NAMES
+    ni = 4 + n_dist
+    items = fix.items() if isinstance(fix, dict) else ((f, None) for f in fix)
+    out = {}
+    for name, value in items:
+        if not isinstance(name, str):
+            raise TypeError(f"argument `fix` must hold parameter names (strings), got {name!r}.")
         eye, _, coef = name.rpartition(".")
-        if coef not in INTRINSIC_NAMES or eye not in ("", *EYES):
-            raise ValueError(f"argument `fix` names {name!r}; use one of {', '.join(INTRINSIC_NAMES)}, "
-                             "optionally prefixed by 'left.' or 'right.'.")
-        j = INTRINSIC_NAMES.index(coef)
+        if coef not in names or eye not in ("", *EYES):
+            more = "" if n_dist == 8 or coef not in INTRINSIC_NAMES_8 else " (k4 k5 k6 need distortion='rational8')"
+            raise ValueError(f"argument `fix` names {name!r}; use one of {', '.join(names)}, optionally prefixed "
+                             f"by 'left.' or 'right.'{more}.")
+        if value is not None:
+            try:
+                value = float(value)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"argument `fix` gives {name!r} the value {value!r}, not a number.") from err
+            if not np.isfinite(value):
+                raise ValueError(f"argument `fix` gives {name!r} a value that is not finite.")
+        j = names.index(coef)
         for e, eye_name in enumerate(EYES):
             if eye in ("", eye_name):
-                free[9 * e + j] = False
-    return tuple(bool(v) for v in free)
+                out[ni * e + j] = value
+    return out
+
+
+def _tie_matrix(ni: int, held, *, fix_intrinsics: bool = False, aspect=None, same_focal_length: bool = False,
+                mono: bool = False) -> np.ndarray:
+    """P of g = P·θ over the ng = 2·ni + 6 global parameters (an array passed to the executable): held parameters
+    (``held`` indices, ``fix_intrinsics``, the right eye and R, T of ``mono``) have zero columns and rows;
+    ``aspect`` (a_left, a_right) ties fx = a·fy per eye (CALIB_FIX_ASPECT_RATIO); ``same_focal_length`` ties the
+    right eye's fx, fy to the left's (CALIB_SAME_FOCAL_LENGTH)."""
+    ng = 2 * ni + 6
+    link = {i: (i, 1.0) for i in range(ng)}                 # g_i = coef · g_master
+    held = set(held)
+    if fix_intrinsics:
+        held |= set(range(2 * ni))
+    if mono:
+        held |= set(range(ni, ng))
+    if same_focal_length:
+        for j in (0, 1):
+            link[ni + j] = (j, 1.0)
+    if aspect is not None:
+        for e in (0, 1):
+            link[ni * e] = (ni * e + 1, float(aspect[e]))
+    P = np.zeros((ng, ng))
+    for i in range(ng):
+        m, c = i, 1.0
+        for _ in range(4):                                  # follow the chain fx_R → fx_L → a·fy_L
+            m2, c2 = link[m]
+            if m2 == m:
+                break
+            m, c = m2, c * c2
+        if i in held or m in held:
+            continue
+        P[i, m] = c
+    return P
 
 
 def _array(name: str, x, trailing: tuple, xp, dtype):
@@ -418,17 +539,19 @@ def _array(name: str, x, trailing: tuple, xp, dtype):
     return a.astype(dtype)
 
 
-def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp):
-    """(*batch, 9) fx fy cx cy k1 k2 p1 p2 k3 from K (3, 3) or (B, 3, 3) and dist (4,)/(5,) or (B, 4|5)."""
+def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp, n_dist: int = 5):
+    """(*batch, 4 + n_dist) fx fy cx cy k1 k2 p1 p2 k3 [k4 k5 k6] from K (3, 3) or (B, 3, 3) and dist
+    (4,)/(5,)[/(8,) for n_dist = 8] or (B, …), missing coefficients zero."""
     K = _array(f"K_{name}", K, (3, 3), xp, dtype)
     d = xp.asarray(dist if dist is not None else np.zeros(5)).astype(dtype)
-    if d.ndim == 0 or d.shape[-1] not in (4, 5):
-        raise ValueError(f"argument `dist_{name}` must hold 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
-                         f"got shape {tuple(d.shape)}.")
+    ok = (4, 5, 8) if n_dist == 8 else (4, 5)
+    if d.ndim == 0 or d.shape[-1] not in ok:
+        raise ValueError(f"argument `dist_{name}` must hold {', '.join(map(str, ok))} coefficients (k1 k2 p1 p2 "
+                         f"[k3{' [k4 k5 k6]' if n_dist == 8 else ''}]), got shape {tuple(d.shape)}.")
     if d.ndim == 2 and d.shape[0] == 1 and batch != (1,):
         d = d[0]                                              # OpenCV's (1, 5)
-    if d.shape[-1] == 4:
-        d = xp.concatenate([d, xp.zeros(d.shape[:-1] + (1,), dtype)], -1)
+    if d.shape[-1] < n_dist:
+        d = xp.concatenate([d, xp.zeros(d.shape[:-1] + (n_dist - d.shape[-1],), dtype)], -1)
     for arg, lead in ((f"K_{name}", K.shape[:-2]), (f"dist_{name}", d.shape[:-1])):
         if tuple(lead) not in ((), batch):
             raise ValueError(f"argument `{arg}` has batch shape {tuple(lead)}; the pixels' is {batch} "
@@ -438,7 +561,7 @@ def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp):
                 or np.any(K[..., 0, 0] <= 0) or np.any(K[..., 1, 1] <= 0)):
             raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
     k4 = xp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1)
-    return xp.concatenate([xp.broadcast_to(k4, batch + (4,)), xp.broadcast_to(d, batch + (5,))], -1)
+    return xp.concatenate([xp.broadcast_to(k4, batch + (4,)), xp.broadcast_to(d, batch + (n_dist,))], -1)
 
 
 def default_xtol(dtype) -> float:
@@ -448,9 +571,11 @@ def default_xtol(dtype) -> float:
 
 def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: Float[Array, "*B V N 2"],
                           pixels_right: Float[Array, "*B V N 2"], image_size, *, K_left=None, dist_left=None,
-                          K_right=None, dist_right=None, fix_intrinsics: bool = False, fix: Sequence[str] = (),
+                          K_right=None, dist_right=None, fix_intrinsics: bool = False,
+                          fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
+                          same_focal_length: bool = False, zero_tangent: bool = False, distortion: str = "radtan5",
                           max_iterations: int = 100, xtol: float | None = None, dtype=None,
-                          mask=None) -> StereoCalibration:
+                          mask=None, _mono: bool = False) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
 
     ``object_points``: the board's N corners, (N, 3) (the same board in every
@@ -463,7 +588,16 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     zero); with them (and optional ``dist_left``/``dist_right``, 4 or 5
     coefficients) the fit starts there, and ``fix_intrinsics=True`` holds them.
     ``fix``: intrinsic names held at their start, e.g. ``("k3",)`` (both eyes,
-    = CALIB_FIX_K3) or ``("right.p1",)``. ``dtype``: float64 (the default
+    = CALIB_FIX_K3) or ``("right.p1",)``, or a mapping name → value held at that
+    value, e.g. ``{"cx": 303.1, "cy": 241.7}`` (CALIB_FIX_PRINCIPAL_POINT with
+    that guess); ``("fx", "fy")`` is CALIB_FIX_FOCAL_LENGTH. The other flags:
+    ``fix_aspect_ratio`` (CALIB_FIX_ASPECT_RATIO: fx = a·fy with a = fx/fy of the
+    given K, 1 without; or a number a), ``same_focal_length``
+    (CALIB_SAME_FOCAL_LENGTH: the right eye's fx, fy equal the left's),
+    ``zero_tangent`` (CALIB_ZERO_TANGENT_DIST: p1 = p2 = 0), ``distortion``:
+    "radtan5" (k1 k2 p1 p2 k3, OpenCV's default), "rational8" (+ k4 k5 k6,
+    CALIB_RATIONAL_MODEL; dist and the stddevs then have 8 and 12 entries) or
+    "none" (all held at 0). ``dtype``: float64 (the default
     where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
     are computed on in float64 then) or float32. Compiled once per (shapes,
     dtype, options). It may be called inside the caller's ``jax.jit``/``jax.vmap``
@@ -535,21 +669,100 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         raise ValueError("arguments `dist_left`/`dist_right` need `K_left`/`K_right`.")
     if fix_intrinsics and not have:
         raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
+    if distortion not in DISTORTION_MODELS:
+        raise ValueError(f"argument `distortion` must be one of {', '.join(DISTORTION_MODELS)}, got {distortion!r}.")
+    n_dist = DISTORTION_MODELS[distortion]
+    ni = 4 + n_dist
     if have:
-        intr0 = xp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch, xp),
-                                _intrinsics_vector(K_right, dist_right, "right", dtype, batch, xp)], -1)
+        intr0 = xp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch, xp, n_dist),
+                                _intrinsics_vector(K_right, dist_right, "right", dtype, batch, xp, n_dist)], -1)
     else:
-        intr0 = xp.zeros(batch + (18,), dtype)
+        intr0 = xp.zeros(batch + (2 * ni,), dtype)
+    fixed = _fix_indices(fix, n_dist)
+    if zero_tangent:
+        fixed.update({j: 0.0 for e in (0, 1) for j in (ni * e + 6, ni * e + 7)})
+    if distortion == "none":
+        fixed.update({ni * e + j: 0.0 for e in (0, 1) for j in range(4, ni)})
+    start_from = np.zeros(2 * ni, bool)
+    if any(v is not None for v in fixed.values()):
+        idx = sorted(k for k, v in fixed.items() if v is not None)
+        vals = np.array([fixed[k] for k in idx], dtype)
+        if xp is np:
+            intr0 = np.array(intr0, dtype)
+            intr0[..., idx] = vals
+        else:
+            intr0 = intr0.at[..., jnp.asarray(idx)].set(jnp.asarray(vals))
+        start_from[idx] = True
+    aspect = None
+    if fix_aspect_ratio is not False and fix_aspect_ratio is not None:
+        if fix_aspect_ratio is True:
+            if have and xp is not np:
+                raise ValueError("argument `fix_aspect_ratio=True` takes the ratio from `K_left`/`K_right`, which "
+                                 "must then be concrete; give the ratio as a number.")
+            aspect = ((float(np.asarray(K_left)[..., 0, 0].ravel()[0] / np.asarray(K_left)[..., 1, 1].ravel()[0]),
+                       float(np.asarray(K_right)[..., 0, 0].ravel()[0] / np.asarray(K_right)[..., 1, 1].ravel()[0]))
+                      if have else (1.0, 1.0))
+        else:
+            a = float(fix_aspect_ratio)
+            if not (np.isfinite(a) and a > 0):
+                raise ValueError(f"argument `fix_aspect_ratio` must be True or a positive ratio fx/fy, got {a}.")
+            aspect = (a, a)
+        for e in (0, 1):
+            if ni * e in fixed and ni * e + 1 not in fixed:
+                raise ValueError("argument `fix_aspect_ratio` ties fx to fy: hold both or neither.")
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
-    static = dict(free=_free_mask(fix_intrinsics, fix), have_intrinsics=bool(have), W=int(W), H=int(H),
-                  batched=bool(batch), masked=masked,
+    tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
+                      same_focal_length=bool(same_focal_length), mono=bool(_mono))
+    static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
+                  batched=bool(batch), masked=masked, mono=bool(_mono),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
-    args = (X, uvL, uvR, intr0, wts)
+    tie = xp.broadcast_to(xp.asarray(tie.astype(dtype)), batch + tie.shape)
+    start_from = xp.broadcast_to(xp.asarray(start_from), batch + start_from.shape)
+    args = (X, uvL, uvR, intr0, wts, tie, start_from)
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         return (jax.vmap(core) if batch else core)(*args)
     return _compiled(args, static)(*args)
 
 
-__all__ = ["StereoCalibration", "calibrate_stereo_fast"]
+class CameraCalibration(NamedTuple):
+    """What ``calibrate_camera_fast`` returns (cv2.calibrateCamera's outputs and units): ``K`` (3, 3), ``dist``
+    (5,) or (8,), ``rvecs``/``tvecs`` (V, 3) board → camera, ``rms`` (calibrateCamera's return value),
+    ``per_view_rms`` (V,), ``iterations``, ``converged``, ``stddev`` (9,)/(12,) of fx fy cx cy (pixels) and the
+    coefficients (σ²·(JᵀJ)⁻¹, the poses eliminated, as calibrateCameraExtended's; held ones 0)."""
+
+    K: Float[Array, "*B 3 3"]
+    dist: Float[Array, "*B D"]
+    rvecs: Float[Array, "*B V 3"]
+    tvecs: Float[Array, "*B V 3"]
+    rms: Float[Array, "*B"]
+    per_view_rms: Float[Array, "*B V"]
+    iterations: Int[Array, "*B"]
+    converged: Bool[Array, "*B"]
+    stddev: Float[Array, "*B P"]
+
+
+def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
+                          K=None, dist=None, fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
+                          zero_tangent: bool = False, distortion: str = "radtan5", max_iterations: int = 100,
+                          xtol: float | None = None, dtype=None, mask=None) -> CameraCalibration:
+    """One camera from V views of a planar board (cv2.calibrateCamera's model), on the engine of
+    ``calibrate_stereo_fast`` with the second camera left out: the same arguments and flags (``fix`` names or
+    name → value, ``fix_aspect_ratio``, ``zero_tangent``, ``distortion``), without the eye prefixes."""
+    if isinstance(fix, dict):
+        bad = [k for k in fix if "." in str(k)]
+    else:
+        bad = [k for k in fix if "." in str(k)]
+    if bad:
+        raise ValueError(f"argument `fix` names {bad[0]!r}: one camera takes names without 'left.'/'right.'.")
+    px = pixels
+    res = calibrate_stereo_fast(object_points, px, px, image_size, K_left=K, dist_left=dist,
+                                K_right=None if K is None else K, dist_right=None if K is None else dist, fix=fix,
+                                fix_aspect_ratio=fix_aspect_ratio, zero_tangent=zero_tangent, distortion=distortion,
+                                max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, _mono=True)
+    return CameraCalibration(res.K_left, res.dist_left, res.rvecs, res.tvecs, res.rms, res.per_view_rms[..., 0],
+                             res.iterations, res.converged, res.stddev_left)
+
+
+__all__ = ["CameraCalibration", "StereoCalibration", "calibrate_camera_fast", "calibrate_stereo_fast"]

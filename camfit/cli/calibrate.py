@@ -1,9 +1,11 @@
 """``camfit calibrate``: calibrate a camera or stereo rig from chessboard images or stored corners.
 
-Writes RESULT.json (the format of ``camfit fit``, plus a ``calibration`` section
-with each camera's own fit and the stereo models side by side), an OpenCV-style
-calibration.yml, and figures: residual vectors over the image, per-view RMS
-bars, and detected vs reprojected corners on one image.
+Writes calibration.yml (cv2.FileStorage, OpenCV's own names: K1 D1 K2 D2 R T E F
+R1 R2 P1 P2 Q for a rig, camera_matrix / distortion_coefficients for one camera)
+and its JSON twin calibration.json, prints the per-view table with the bad views
+flagged, and draws the figures. The default is the joint fit of everything
+(cv2.stereoCalibrate's / cv2.calibrateCamera's model); ``--method sequential``
+gives camfit's general fitter per camera then the rig (and RESULT.json).
 """
 
 from __future__ import annotations
@@ -15,9 +17,13 @@ import sys
 
 import numpy as np
 
-from ..calib import (board_object_points, calibrate_stereo_fast, calibration_figures, calibration_section,
-                     calibration_summary, detect_corners, fast_calibration_dict, find_images, load_stored_corners,
-                     per_view_rms_figure, run_calibration, view_key, write_calibration_yaml, write_fast_yaml)
+from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stereo_fast, calibration_figures,
+                     calibration_section, calibration_summary, camera_record, find_images, load_stored_corners,
+                     run_calibration, sequential_record, stereo_record, view_key, write_opencv_json,
+                     write_opencv_yaml)
+from ..calib._views import (detect_views, flag_views, format_view_table, natural_sorted, stack_views,
+                            corner_errors)
+from ..calib._figures import fast_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
 from .main import InputError
@@ -26,8 +32,12 @@ EXAMPLES = """examples:
   camfit calibrate --left 'data/left*.jpg' --right 'data/right*.jpg' --board 9x6 --square 0.025 -o calib
   camfit calibrate --corners corners_9x6_subpix.npz -o calib
   camfit calibrate --left 'cam/*.png' --board 9x6 --square 0.025 --fix k3=0 -o calib   (one camera)
-  camfit calibrate --corners corners_9x6_subpix.npz --fast -o calib      (joint stereo fit in seconds)
+  camfit calibrate --corners c.npz --fix cx=303.1 --fix cy=241.7 --fix-aspect-ratio --zero-tangent
+  camfit calibrate --left 'cam/*.png' --drop-bad -o calib     (flagged views dropped, then refitted)
+  camfit calibrate --corners c.npz --method sequential --seed-ipd   (per-camera fits, and the seed's IPD model)
 """
+
+INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 
 
 def register(sub) -> None:
@@ -36,146 +46,266 @@ def register(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--left", help="glob of left (or single-camera) images")
     p.add_argument("--right", help="glob of right images (optional)")
-    p.add_argument("--corners", help="stored corners (.npz or .json) instead of images")
+    p.add_argument("--corners", help="stored corners (.npz or .json, docs/formats.md) instead of images")
     p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
     p.add_argument("--square", type=float, default=0.025, help="square size in metres (default 0.025)")
-    p.add_argument("--distortion", default="radtan5", choices=("none", "radtan5", "rational8"))
-    p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
-                   help="hold a coefficient fixed, e.g. k3=0 (as CALIB_FIX_K3); repeatable")
-    p.add_argument("--solver", default="optimistix.levenberg_marquardt")
+    p.add_argument("--distortion", default="radtan5", choices=("none", "radtan5", "rational8"),
+                   help="radtan5: k1 k2 p1 p2 k3 (OpenCV's default); rational8: + k4 k5 k6 (CALIB_RATIONAL_MODEL)")
+    p.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
+                   help="hold an intrinsic: fx fy cx cy k1..k6 p1 p2 (optionally left./right.), at VALUE or at its "
+                        "start; e.g. --fix k3 (CALIB_FIX_K3), --fix cx=303.1; repeatable")
+    p.add_argument("--fix-principal-point", action="store_true", help="CALIB_FIX_PRINCIPAL_POINT (= --fix cx --fix cy)")
+    p.add_argument("--fix-focal-length", action="store_true", help="CALIB_FIX_FOCAL_LENGTH (= --fix fx --fix fy)")
+    p.add_argument("--fix-aspect-ratio", nargs="?", const=1.0, type=float, default=None, metavar="FX/FY",
+                   help="CALIB_FIX_ASPECT_RATIO: fx = ratio·fy (default ratio 1)")
+    p.add_argument("--same-focal-length", action="store_true",
+                   help="stereo: the right camera's fx, fy equal the left's (the tie of CALIB_SAME_FOCAL_LENGTH)")
+    p.add_argument("--zero-tangent", action="store_true", help="CALIB_ZERO_TANGENT_DIST: p1 = p2 = 0")
+    p.add_argument("--method", choices=("joint", "sequential"), default="joint",
+                   help="joint (default): everything in one fit (camfit.calib.calibrate_stereo_fast / "
+                        "calibrate_camera_fast); sequential: camfit's general fitter per camera, then the rig")
+    p.add_argument("--fast", action="store_true", help="the joint fit (the default now; kept for old scripts)")
+    p.add_argument("--seed-ipd", action="store_true",
+                   help="with --method sequential: also fit the seed's IPD model (parallel eyes), labelled as such")
+    p.add_argument("--loss", default="l2", choices=("l2", "huber", "cauchy"),
+                   help="robust loss (camfit's general fitter: implies --method sequential)")
+    p.add_argument("--loss-scale", type=float, default=1.0, help="scale of the robust loss in pixels (default 1)")
+    p.add_argument("--drop-bad", action="store_true",
+                   help="drop the flagged views (RMS far above the median, or outlying corners) and refit")
+    p.add_argument("--bad-factor", type=float, default=3.0,
+                   help="flag a view whose RMS exceeds this many times the median view RMS (default 3)")
+    p.add_argument("--corner-sigma", type=float, default=8.0,
+                   help="name a corner whose error exceeds this many robust σ (default 8)")
+    p.add_argument("--solver", default="optimistix.levenberg_marquardt", help="solver of --method sequential")
     p.add_argument("-o", "--out", default="camfit-calib", help="output folder (default camfit-calib)")
     p.add_argument("--no-figures", action="store_true")
-    p.add_argument("--fast", action="store_true",
-                   help="stereo only: one joint fit of everything (camfit.calibrate_stereo_fast, "
-                        "cv2.stereoCalibrate's model, radtan5) instead of the per-camera fits, the free and the "
-                        "seed-IPD stereo fits; seconds instead of about a minute of compilation")
     p.set_defaults(func=run)
 
 
-def _parse_fix(items):
+def _err(*a):
+    print(*a, file=sys.stderr)
+
+
+def _parse_fix(args) -> dict:
     out = {}
-    for it in items:
-        if "=" not in it:
-            raise InputError(f"option `--fix {it}` must be NAME=VALUE, e.g. k3=0.")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = float(v)
-        except ValueError as err:
-            raise InputError(f"option `--fix {it}` has a value that is not a number.") from err
+    for it in args.fix:
+        k, eq, v = it.partition("=")
+        k = k.strip()
+        if k.rpartition(".")[2] not in INTRINSICS or k.rpartition(".")[0] not in ("", "left", "right"):
+            raise InputError(f"option `--fix {it}` names no intrinsic; use one of {', '.join(INTRINSICS)} "
+                             "(optionally left./right.), e.g. --fix cx=303.1.")
+        if eq:
+            try:
+                out[k] = float(v)
+            except ValueError as err:
+                raise InputError(f"option `--fix {it}` has a value that is not a number.") from err
+        else:
+            out[k] = None
+    for flag, names in (("fix_principal_point", ("cx", "cy")), ("fix_focal_length", ("fx", "fy"))):
+        if getattr(args, flag):
+            for n in names:
+                out.setdefault(n, None)
     return out
 
 
 def _corners_from_images(args, board):
-
-    views = {}
-    size = None
+    views, paths, size = {}, {}, None
     for eye, pattern in (("left", args.left), ("right", args.right)):
         if not pattern:
             continue
-        paths = find_images(pattern)
-        print(f"detecting {board[0]}×{board[1]} corners in {len(paths)} {eye} images …", file=sys.stderr)
-        found = detect_corners(paths, board, progress=progress_bar)
-        s = found.pop("__image_size__")
-        if s is None:
-            raise InputError(f"option `--{eye}`: no image could be read.")
-        if size is not None and s != size:
-            raise InputError(f"option `--{eye}`: images are {s[0]}×{s[1]}, the left ones {size[0]}×{size[1]}.")
-        size = s
-        views[eye] = {view_key(p): c for p, c in found.items()}
-        views.setdefault("paths", {})[eye] = {view_key(p): p for p in found}
-    return size, views
+        files = find_images(pattern)
+        label = eye if args.right else "camera"
+        _err(f"detecting {board[0]}×{board[1]} corners in {len(files)} {label} images …")
+        det = detect_views(files, board, progress=progress_bar, image_size=size)
+        if det.image_size is None:
+            raise InputError(f"option `--{eye}`: no image could be read ({len(det.problems)} files: "
+                             f"{next(iter(det.problems.values()), 'none')}).")
+        size = det.image_size
+        for p, why in det.problems.items():
+            _err(f"  skipped {p}: {why}")
+        views[eye] = {view_key(p): c for p, c in det.corners.items()}
+        paths[eye] = {view_key(p): p for p in det.corners}
+    return size, views, paths
 
 
 def run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-
-    fix = _parse_fix(args.fix)
+    fix = _parse_fix(args)
     try:
         cols, rows = (int(v) for v in args.board.lower().split("x"))
     except ValueError as err:
         raise InputError(f"option `--board` must be COLSxROWS such as 9x6, got {args.board!r}.") from err
+    if args.seed_ipd and args.method != "sequential":
+        raise InputError("option `--seed-ipd` needs `--method sequential` (the seed's IPD model is fitted on the "
+                         "per-camera calibrations).")
+    method = "sequential" if (args.method == "sequential" or args.loss != "l2") else "joint"
+    if args.fast and method == "sequential":
+        raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential` or `--loss`.")
     paths = {}
     try:
         if args.corners:
             obj, size, views = load_stored_corners(args.corners)
         elif args.left:
             obj = board_object_points(cols, rows, args.square)
-            size, views = _corners_from_images(args, (cols, rows))
-            paths = views.pop("paths", {})
+            size, views, paths = _corners_from_images(args, (cols, rows))
         else:
             raise InputError("give `--left` (and optionally `--right`) image globs, or `--corners`.")
-        if args.fast:
-            return _run_fast(args, obj, size, views, fix)
-        cal = run_calibration(obj, size, views, distortion=args.distortion, fix=fix, solver=args.solver,
-                              progress=lambda m: print(m, file=sys.stderr))
+        os.makedirs(args.out, exist_ok=True)
+        if method == "sequential":
+            return _run_sequential(args, obj, size, views, fix, paths)
+        return _run_joint(args, obj, size, views, fix, paths)
     except ValueError as err:
         raise InputError(str(err)) from err
-    os.makedirs(args.out, exist_ok=True)
+
+
+def _found(views: dict, eye: str) -> dict:
+    return {v: c for v, c in (views.get(eye) or {}).items() if c is not None}
+
+
+def _fit_joint(obj, size, eyes: dict, names, args, fix):
+    """One joint fit over ``names``: (result, X, pixels per eye)."""
+    X, L = stack_views(obj, eyes["left"], names)
+    kw = dict(fix=fix if any(v is not None for v in fix.values()) else tuple(fix), distortion=args.distortion,
+              zero_tangent=args.zero_tangent,
+              fix_aspect_ratio=False if args.fix_aspect_ratio is None else args.fix_aspect_ratio)
+    if "right" in eyes:
+        R = stack_views(obj, eyes["right"], names)[1]
+        return calibrate_stereo_fast(X, L, R, size, same_focal_length=args.same_focal_length, **kw), X, (L, R)
+    if args.same_focal_length:
+        raise InputError("option `--same-focal-length` needs a stereo rig (`--right` or right views).")
+    if any("." in k for k in fix):
+        raise InputError("option `--fix`: one camera takes names without 'left.'/'right.'.")
+    return calibrate_camera_fast(X, L, size, **kw), X, (L,)
+
+
+def _errors(res, X, pix, stereo: bool) -> dict:
+    """Per-corner errors {eye: (V, N)} of a joint result (OpenCV's projection)."""
+    import cv2
+
+    if not stereo:
+        return {"camera": corner_errors(res.K, res.dist, res.rvecs, res.tvecs, X, pix[0])}
+    R, T = np.asarray(res.R), np.asarray(res.T)
+    rv_r, tv_r = [], []
+    for rv, tv in zip(np.asarray(res.rvecs), np.asarray(res.tvecs)):
+        Rl = cv2.Rodrigues(rv)[0]
+        rv_r.append(cv2.Rodrigues(R @ Rl)[0].ravel())
+        tv_r.append(R @ tv + T)
+    return {"left": corner_errors(res.K_left, res.dist_left, res.rvecs, res.tvecs, X, pix[0]),
+            "right": corner_errors(res.K_right, res.dist_right, np.array(rv_r), np.array(tv_r), X, pix[1])}
+
+
+def _run_joint(args, obj, size, views, fix, paths) -> int:
+    import time
+
+    left, right = _found(views, "left"), _found(views, "right")
+    stereo = bool(views.get("right"))
+    missing = [f"{'left' if stereo else ''}{v}" for v, c in (views.get("left") or {}).items() if c is None]
+    missing += [f"right{v}" for v, c in (views.get("right") or {}).items() if c is None]
+    names = natural_sorted(set(left) & set(right)) if stereo else natural_sorted(left)
+    if stereo:
+        only = natural_sorted(set(left) ^ set(right))
+        if only:
+            _err(f"views without the board in both images (left out of the rig): {', '.join(only)}")
+    if len(names) < 3:
+        raise InputError(f"the board was found in {len(names)} {'paired ' if stereo else ''}views; a calibration "
+                         "needs at least 3.")
+    eyes = {"left": left, "right": right} if stereo else {"left": left}
+    kind = "stereo rig (joint fit)" if stereo else "camera"
+    _err(f"fitting the {kind} on {len(names)} views …")
+    t0 = time.perf_counter()
+    res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
+    errs = _errors(res, X, pix, stereo)
+    rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma)
+    dropped = []
+    if args.drop_bad:
+        dropped = natural_sorted({r.view for r in rows if r.bad})
+        if dropped:
+            if len(names) - len(dropped) < 3:
+                raise InputError(f"option `--drop-bad` would leave {len(names) - len(dropped)} views; need 3.")
+            first_rows = rows
+            names = [v for v in names if v not in dropped]
+            _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
+            res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
+            errs = _errors(res, X, pix, stereo)
+            rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma)
+    seconds = time.perf_counter() - t0
+    held = sorted(k if v is None else f"{k}={v:g}" for k, v in fix.items())
+    if args.zero_tangent:
+        held.append("p1=p2=0")
+    if args.fix_aspect_ratio is not None:
+        held.append(f"fx/fy={args.fix_aspect_ratio:g}")
+    if args.same_focal_length:
+        held.append("fx,fy right=left")
+    extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(seconds))
+    if stereo:
+        rec = stereo_record(res, size, names, units="m", fixed=held, distortion=args.distortion, extra=extra)
+    else:
+        rec = camera_record(res, size, names, units="m", fixed=held, distortion=args.distortion, extra=extra)
+    yml = write_opencv_yaml(os.path.join(args.out, "calibration.yml"), rec)
+    js = write_opencv_json(os.path.join(args.out, "calibration.json"), rec)
+    _print_joint(res, rec, stereo)
+    if missing:
+        print(f"board not found in {len(missing)} image(s): {', '.join(natural_sorted(missing))}")
+    if dropped:
+        print("flagged and dropped before the refit:")
+        print(format_view_table(first_rows, only_flagged=True))
+    table = format_view_table(rows)
+    print("per view (after the fit):")
+    print(table)
+    flagged = [r for r in rows if r.bad]
+    if flagged:
+        print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
+              "; rerun with --drop-bad to drop them and refit")
+    if not args.no_figures:
+        for f in fast_calibration_figures(res, rec, X, pix, errs, args.out, paths):
+            print(f"figure: {f}")
+    print(f"wrote {yml} and {js}")
+    return 0 if bool(res.converged) else 1
+
+
+def _print_joint(res, rec, stereo: bool) -> None:
+    cams = (("left", "K1", "D1", "std_dev_K1"), ("right", "K2", "D2", "std_dev_K2")) if stereo else \
+        (("camera", "camera_matrix", "distortion_coefficients", "std_dev_camera_matrix"),)
+    for eye, kK, kD, kS in cams:
+        K, sd = rec[kK], rec[kS].ravel()
+        print(f"{eye}: fx={K[0, 0]:.4f}±{sd[0]:.4f} fy={K[1, 1]:.4f}±{sd[1]:.4f} cx={K[0, 2]:.4f}±{sd[2]:.4f} "
+              f"cy={K[1, 2]:.4f}±{sd[3]:.4f} px, dist={np.round(rec[kD].ravel(), 6).tolist()}")
+    state = f"{'converged' if bool(res.converged) else 'NOT converged'} in {int(res.iterations)} iterations"
+    if stereo:
+        T = rec["T"].ravel()
+        print(f"stereo (joint fit): T = {np.round(T, 6).tolist()} ± {np.round(rec['std_dev_T'].ravel(), 6).tolist()} "
+              f"m (baseline {np.linalg.norm(T) * 1000:.3f} mm), RMS {float(res.rms):.6f} px, {state}")
+    else:
+        print(f"camera: RMS {float(res.rms):.6f} px, {state}")
+
+
+def _run_sequential(args, obj, size, views, fix, paths) -> int:
+    if isinstance(obj, dict):
+        raise InputError("per-view board layouts need the joint fit (drop `--method sequential` / `--loss`).")
+    bad = [k for k, v in fix.items() if v is None or k.rpartition(".")[2] in ("fx", "fy", "cx", "cy") or "." in k]
+    if bad or args.fix_aspect_ratio is not None or args.same_focal_length or args.zero_tangent or args.drop_bad:
+        raise InputError("`--method sequential` holds distortion coefficients at values only (--fix k3=0); "
+                         "the other flags and --drop-bad are on the joint fit (the default).")
+    cal = run_calibration(obj, size, views, distortion=args.distortion, fix=fix, solver=args.solver,
+                          progress=_err, seed_ipd=args.seed_ipd, loss=args.loss, loss_scale=args.loss_scale)
     main = cal.stereo_free or cal.left
     d = result_to_dict(main)
     d["calibration"] = calibration_section(cal)
     with open(os.path.join(args.out, "RESULT.json"), "w") as fh:
         json.dump(d, fh, indent=1)
-    write_calibration_yaml(cal, os.path.join(args.out, "calibration.yml"))
-    print(calibration_summary(cal))
+    written = [os.path.join(args.out, "RESULT.json")]
+    if cal.right is not None:
+        rec = sequential_record(cal, fixed=sorted(fix))
+        written.append(write_opencv_yaml(os.path.join(args.out, "calibration.yml"), rec))
+        written.append(write_opencv_json(os.path.join(args.out, "calibration.json"), rec))
+    print(calibration_summary(cal).replace("left:", "left:" if cal.right is not None else "camera:", 1))
     if cal.not_found:
-        print(f"board not found in {len(cal.not_found)} images: {', '.join(cal.not_found)}")
+        print(f"board not found in {len(cal.not_found)} images: {', '.join(natural_sorted(cal.not_found))}")
     if not args.no_figures:
         for f in calibration_figures(cal, args.out, paths):
             print(f"figure: {f}")
-    print(f"wrote {os.path.join(args.out, 'RESULT.json')} and {os.path.join(args.out, 'calibration.yml')}")
+    print(f"wrote {' and '.join(written)}")
     ok = cal.left.converged and (cal.right is None or (cal.right.converged and cal.stereo_free.converged))
     return 0 if ok else 1
-
-
-def _run_fast(args, obj, size, views, fix) -> int:
-    """``--fast``: the joint stereo calibration of ``camfit.calibrate_stereo_fast``."""
-    import time
-
-    import jax
-
-
-    if args.distortion != "radtan5":
-        raise InputError("option `--fast` fits OpenCV's 5-coefficient model: use it with --distortion radtan5.")
-    bad = [k for k, v in fix.items() if v != 0.0]
-    if bad:
-        raise InputError(f"option `--fast` holds coefficients at 0 only (the start); got --fix {bad[0]}={fix[bad[0]]}.")
-    left = {v: c for v, c in views.get("left", {}).items() if c is not None}
-    right = {v: c for v, c in views.get("right", {}).items() if c is not None}
-    pairs = sorted(set(left) & set(right))
-    if len(pairs) < 3:
-        raise InputError(f"option `--fast` needs a stereo pair of views with the board in both images in at least 3 "
-                         f"views; found {len(pairs)}.")
-    L = np.stack([left[v] for v in pairs]).astype(np.float64)
-    R = np.stack([right[v] for v in pairs]).astype(np.float64)
-    print(f"fitting the stereo rig jointly on {len(pairs)} paired views (fast path) …", file=sys.stderr)
-    t0 = time.perf_counter()
-    res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, fix=tuple(fix)))
-    t1 = time.perf_counter()
-    jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, fix=tuple(fix)))
-    t2 = time.perf_counter()
-    os.makedirs(args.out, exist_ok=True)
-    out = fast_calibration_dict(res, pairs, size, fix, {"first_call_with_compilation": t1 - t0, "second_call": t2 - t1})
-    with open(os.path.join(args.out, "calibration.json"), "w") as fh:
-        json.dump(out, fh, indent=1)
-    write_fast_yaml(out, os.path.join(args.out, "calibration.yml"))
-    for eye in ("left", "right"):
-        K, sd = out[eye]["K"], out[eye]["stddev"]
-        print(f"{eye}: fx={K[0][0]:.4f}±{sd['fx']:.4f} fy={K[1][1]:.4f}±{sd['fy']:.4f} "
-              f"cx={K[0][2]:.4f}±{sd['cx']:.4f} cy={K[1][2]:.4f}±{sd['cy']:.4f} dist={np.round(out[eye]['dist'], 6).tolist()}")
-    T = out["stereo"]["T"]
-    print(f"stereo: T = {np.round(T, 6).tolist()} ± {np.round(out['stereo']['stddev_T'], 6).tolist()} "
-          f"(baseline {out['stereo']['baseline']:.6f} in the board's units), RMS {res.rms:.6f} px, "
-          f"{'converged' if res.converged else 'NOT converged'} in {int(res.iterations)} iterations")
-    print(f"time: {t1 - t0:.2f} s with compilation, {1000 * (t2 - t1):.1f} ms once compiled")
-    if not args.no_figures:
-        pv = np.asarray(res.per_view_rms)
-        f = per_view_rms_figure(pairs, {"left": pv[:, 0].tolist(), "right": pv[:, 1].tolist()}, float(res.rms),
-                                os.path.join(args.out, "per_view_rms.png"), "camfit calibrate --fast: joint stereo fit")
-        print(f"figure: {f}")
-    print(f"wrote {os.path.join(args.out, 'calibration.json')} and {os.path.join(args.out, 'calibration.yml')}")
-    return 0 if bool(res.converged) else 1
-
-
