@@ -19,6 +19,7 @@ from . import mesh as mesh
 
 # geometry
 from .geometry import YawPitchRoll as YawPitchRoll
+from .geometry import gimbal_tolerance as gimbal_tolerance
 from .geometry import matrix_to_ypr as matrix_to_ypr
 from .geometry import rotation_pitch as rotation_pitch
 from .geometry import rotation_roll as rotation_roll

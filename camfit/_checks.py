@@ -26,13 +26,18 @@ def as_float_array(name: str, x) -> jax.Array:
     return arr
 
 
-def check_trailing(name: str, x, trailing: tuple[int, ...]) -> jax.Array:
-    """Convert ``x`` and check that its last axes are ``trailing``; leading axes are batch axes."""
+def check_trailing(name: str, x, trailing: tuple[int, ...], *, finite: bool = False) -> jax.Array:
+    """Convert ``x`` and check that its last axes are ``trailing``; leading axes are batch axes.
+
+    ``finite=True`` also refuses NaN or infinite values (``check_finite``: concrete values only).
+    """
     arr = as_float_array(name, x)
     k = len(trailing)
     if arr.ndim < k or tuple(arr.shape[arr.ndim - k :]) != tuple(trailing):
         want = "(*batch, " + ", ".join(str(t) for t in trailing) + ")" if k else "(*batch,)"
         raise ValueError(f"argument `{name}` must have shape {want}, got shape {tuple(arr.shape)}.")
+    if finite:
+        check_finite(name, arr)
     return arr
 
 
@@ -51,8 +56,16 @@ def is_concrete(x) -> bool:
 
 
 def check_finite(name: str, x) -> None:
-    """Raise if a concrete ``x`` holds NaN or infinity."""
-    if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
+    """Raise if a concrete ``x`` holds NaN or infinity.
+
+    The one finiteness check of the public functions. Under ``jit``/``vmap``/``grad``
+    the values are not known and nothing is checked: NaN in gives NaN out (it is never
+    turned into a plausible number), and the caller tests the result with ``jnp.isfinite``.
+    """
+    if x is None or not is_concrete(x):
+        return
+    a = np.asarray(x)
+    if a.dtype.kind in "fc" and not bool(np.all(np.isfinite(a))):
         raise ValueError(f"argument `{name}` holds NaN or infinite values.")
 
 

@@ -299,3 +299,60 @@ def test_float32_inputs_stay_float32_everywhere():
     for name, out in outs.items():
         for leaf in jax.tree_util.tree_leaves(out):
             assert leaf.dtype == jnp.float32, name
+
+
+# ---- issue 12: NaN / infinite inputs are refused by name outside jit (defect 11); negative IPD (defect 2)
+
+NAN3 = np.array([0.1, np.nan, -2.0])
+INF4 = np.array([1.0, 0.0, np.inf, 0.0])
+NON_FINITE = [
+    ("look_at position", lambda: camfit.look_at(NAN3, P, np.array([0, 1.0, 0])), "position"),
+    ("look_at target", lambda: camfit.look_at(P, NAN3, np.array([0, 1.0, 0])), "target"),
+    ("look_at up", lambda: camfit.look_at(P, -P, np.array([0, np.inf, 0])), "up"),
+    ("eye_transform position", lambda: camfit.eye_transform(NAN3, I3), "position"),
+    ("project points", lambda: camfit.project(NAN3, I4, FR, SIZE), "points_world"),
+    ("project T", lambda: camfit.project(P, np.where(I4 == 1, np.inf, 0), FR, SIZE), "T_eye_world"),
+    ("project T_world_model", lambda: camfit.project(P, I4, FR, SIZE, T_world_model=I4 * np.nan), "T_world_model"),
+    ("project ipd", lambda: camfit.project(P, I4, FR, SIZE, ipd=np.nan, which="left"), "ipd"),
+    ("quat_multiply", lambda: camfit.quat_multiply(Q, INF4), "q2"),
+    ("quat_conjugate", lambda: camfit.quat_conjugate(INF4), "q"),
+    ("quat_inverse", lambda: camfit.quat_inverse(INF4), "q"),
+    ("quat_normalize", lambda: camfit.quat_normalize(INF4), "q"),
+    ("quat_canonical", lambda: camfit.quat_canonical(INF4), "q"),
+    ("quat_rotate q", lambda: camfit.quat_rotate(INF4, P), "q"),
+    ("quat_rotate p", lambda: camfit.quat_rotate(Q, NAN3), "p"),
+    ("quat_to_matrix", lambda: camfit.quat_to_matrix(INF4), "q"),
+    ("quat_from_matrix", lambda: camfit.quat_from_matrix(I3 * np.nan), "R"),
+    ("quat_from_axis_angle axis", lambda: camfit.quat_from_axis_angle(NAN3, 1.0), "axis"),
+    ("quat_from_axis_angle angle", lambda: camfit.quat_from_axis_angle(P, np.inf), "angle"),
+    ("quat_to_axis_angle", lambda: camfit.quat_to_axis_angle(INF4), "q"),
+    ("quat_exp", lambda: camfit.quat_exp(NAN3), "rotvec"),
+    ("quat_log", lambda: camfit.quat_log(INF4), "q"),
+    ("quat_slerp q0", lambda: camfit.quat_slerp(INF4, Q, 0.5), "q0"),
+    ("quat_slerp t", lambda: camfit.quat_slerp(Q, Q, np.nan), "t"),
+    ("matrix_to_ypr", lambda: camfit.matrix_to_ypr(I3 * np.nan), "R"),
+]
+
+
+@pytest.mark.parametrize("what,call,arg", NON_FINITE, ids=[w[0] for w in NON_FINITE])
+def test_non_finite_inputs_raise_naming_the_argument(what, call, arg):
+    with pytest.raises(ValueError, match=f"`{arg}` holds NaN or infinite"):
+        call()
+
+
+def test_non_finite_under_jit_gives_nan_not_a_number():
+    """Under jit nothing can be checked: NaN in gives NaN out (documented), never a plausible value."""
+    out = jax.jit(camfit.quat_to_matrix)(jnp.asarray(INF4))
+    assert not np.any(np.isfinite(np.asarray(out)[1:]))
+    pr = jax.jit(lambda p: camfit.project(p, I4, FR, SIZE))(jnp.asarray(NAN3))
+    assert np.all(np.isnan(np.asarray(pr.pixels))) and not bool(pr.in_frustum)
+    T = jax.jit(camfit.look_at)(jnp.asarray(NAN3), jnp.asarray(P), jnp.array([0, 1.0, 0]))
+    assert np.any(np.isnan(np.asarray(T)))
+
+
+def test_negative_ipd_is_refused_by_project():
+    """Defect 2: the CLI refused `ipd` < 0 but `camfit.project(..., ipd=-0.06)` returned pixels."""
+    with pytest.raises(ValueError, match="`ipd` must not be negative"):
+        camfit.project(P, I4, FR, SIZE, ipd=-0.06, which="left")
+    with pytest.raises(ValueError, match="`ipd` must not be negative"):
+        camfit.chain_matrix(I4, FR, SIZE, ipd=-0.06, which="right")

@@ -20,8 +20,8 @@ Vec3 = Float[Array, "*batch 3"]
 
 def eye_transform(position: Vec3, R_world_eye: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 4 4"]:
     """T_eye (3.36): world → eye, for the eye at ``position`` with orientation ``R_world_eye``."""
-    e = check_trailing("position", position, (3,))
-    R = check_trailing("R_world_eye", R_world_eye, (3, 3))
+    e = check_trailing("position", position, (3,), finite=True)
+    R = check_trailing("R_world_eye", R_world_eye, (3, 3), finite=True)
     Rt = jnp.swapaxes(R, -1, -2)
     return rigid_transform(Rt, -jnp.einsum("...ij,...j->...i", Rt, e))
 
@@ -46,10 +46,12 @@ def look_at_rotation(position: Vec3, target: Vec3, up: Vec3) -> Float[Array, "*b
     - ``target == position``: a concrete input raises ``ValueError``; under
       tracing the eye looks down world −z.
     - a zero ``up``: treated like the parallel case.
+    - NaN or infinite inputs: a concrete input raises ``ValueError`` naming the
+      argument; under tracing NaN in gives NaN out.
     """
-    e = check_trailing("position", position, (3,))
-    p = check_trailing("target", target, (3,))
-    u = check_trailing("up", up, (3,))
+    e = check_trailing("position", position, (3,), finite=True)
+    p = check_trailing("target", target, (3,), finite=True)
+    u = check_trailing("up", up, (3,), finite=True)
     if is_concrete(p) and is_concrete(e):
         d = np.asarray(p, dtype=np.float64) - np.asarray(e, dtype=np.float64)
         if np.any(np.sum(d * d, -1) == 0):

@@ -116,7 +116,9 @@ class Projection(NamedTuple):
     - ``ndc``: canonical coordinates after T_can and the divide, z ∈ [−1, 1]
       inside the frustum (+1 on the near plane); NaN where not in front.
     - ``depth``: −z in the eye frame (positive in front of the eye).
-    - ``in_front``: z_eye < 0 (the eye looks down −z).
+    - ``in_front``: z_eye < 0 (the eye looks down −z); a point within √tiny of the
+      eye's plane (1.5e-154 in float64, 1.1e-19 in float32) counts as not in front,
+      so gradients stay finite.
     - ``in_frustum``: in front and inside [−1, 1]³ after T_can (between the near
       and far planes and inside the window).
     """
@@ -138,12 +140,16 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
     leading axes. Values and gradients are NaN-free for every point in front of
     the eye; points behind it get NaN pixels (with zero gradient) and
     ``in_front = False``.
+
+    NaN or infinite inputs (points, transforms, ``ipd``) raise ``ValueError``
+    naming the argument when concrete; under ``jit`` nothing can be checked, and a
+    NaN input gives NaN pixels with ``in_front``/``in_frustum`` False.
     """
     W, H = check_image_size(image_size)
-    pts = check_trailing("points_world", points_world, (3,))
+    pts = check_trailing("points_world", points_world, (3,), finite=True)
     E = eye_from_world(T_eye_world, ipd, which)
     if T_world_model is not None:
-        E = E @ check_trailing("T_world_model", T_world_model, (4, 4))
+        E = E @ check_trailing("T_world_model", T_world_model, (4, 4), finite=True)
     fr = check_frustum(frustum).astype(pts.dtype)
     # One 4×4, T_can·T_eye(·T_rb): rows 0–2 give the homogeneous canonical
     # coordinates (3.45, 3.47); row 3 is (0, 0, 1, 0)·E, so w is z in the eye frame.
@@ -152,10 +158,14 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
     # vectorised loop over the points (an einsum over the size-3 axis does not).
     x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
     v0, v1, v2, w = (_affine_row(M[..., i, :], x, y, z) for i in range(4))
-    in_front = w < 0
-    inv_w = 1 / jnp.where(in_front, w, -jnp.ones_like(w))      # double-where: never 1/0
+    # In front: z_eye < −√tiny (1.5e-154 in float64, 1.1e-19 in float32). Closer to the eye's plane,
+    # 1/w² overflows and the gradient would be inf/NaN; such a point is treated as not in front.
+    in_front = w < -float(np.sqrt(np.finfo(pts.dtype).tiny))
+    w_safe = jnp.where(in_front, w, -jnp.ones_like(w))      # double-where: never 1/0
     nan = jnp.asarray(jnp.nan, dtype=pts.dtype)
-    ndc = [jnp.where(in_front, vi * inv_w, nan) for vi in (v0, v1, v2)]
+    # v/w, not v·(1/w): 1/w of a point beyond 1e307 is subnormal and XLA flushes it to zero, which
+    # put such points at the image centre.
+    ndc = [jnp.where(in_front, vi / w_safe, nan) for vi in (v0, v1, v2)]
     inside = (jnp.abs(ndc[0]) <= 1.0) & (jnp.abs(ndc[1]) <= 1.0) & (jnp.abs(ndc[2]) <= 1.0)
     # T_vp (3.49) rows x, y on (ndc, 1), then the OpenCV pixel map: both from their own homes.
     with jax.ensure_compile_time_eval():

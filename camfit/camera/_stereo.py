@@ -9,9 +9,10 @@ T_right by (−t/2, 0, 0) (3.52). ``which`` is ``"left"``, ``"right"`` or
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import as_float_array, check_trailing
+from .._checks import as_float_array, check_finite, check_trailing, is_concrete
 from ..geometry._rigid import translation_matrix
 
 EYES = ("left", "right", "cyclopean")
@@ -40,7 +41,11 @@ def stereo_eye_transform(T_cyc_world: Float[Array, "*batch 4 4"], ipd, which: st
 
 def eye_from_world(T_eye_world: Float[Array, "*batch 4 4"], ipd, which: str) -> Float[Array, "*batch 4 4"]:
     """World → eye of the ``which`` eye: T_left|right · T_eye (3.50, 3.52), or T_eye itself for the cyclopean eye."""
-    E = check_trailing("T_eye_world", T_eye_world, (4, 4))
+    E = check_trailing("T_eye_world", T_eye_world, (4, 4), finite=True)
+    if ipd is not None:
+        check_finite("ipd", ipd)
+        if is_concrete(ipd) and bool(np.any(np.asarray(ipd) < 0)):
+            raise ValueError(f"argument `ipd` must not be negative, got {np.min(np.asarray(ipd))}.")
     if which != "cyclopean":
         if ipd is None:
             raise ValueError(f"argument `ipd` is required for which={which!r}.")

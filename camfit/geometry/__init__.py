@@ -3,6 +3,7 @@ quaternions and rotation vectors, 4×4 rigid transforms.
 """
 
 from ._euler import YawPitchRoll as YawPitchRoll
+from ._euler import gimbal_tolerance as gimbal_tolerance
 from ._euler import matrix_to_ypr as matrix_to_ypr
 from ._euler import rotation_pitch as rotation_pitch
 from ._euler import rotation_roll as rotation_roll

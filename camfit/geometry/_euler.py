@@ -69,16 +69,29 @@ def _safe_atan2(y, x):
     return jnp.where(zero, jnp.zeros_like(y), jnp.arctan2(jnp.where(zero, 1.0, y), jnp.where(zero, 1.0, x)))
 
 
-def matrix_to_ypr(R: Mat3, tol: float = 1e-9) -> YawPitchRoll:
+def gimbal_tolerance(dtype) -> float:
+    """The default ``tol`` of ``matrix_to_ypr``: 1e-9 in float64, 1e-4 in float32, 1e-2 in 16-bit floats.
+
+    A matrix built at β = ±π/2 has cos β at the rounding level of its dtype (about
+    4e-8 in float32, from cos(float32(π/2))), so a fixed 1e-9 would miss the lock
+    outside float64; the tolerances sit a few orders above each rounding level.
+    """
+    bits = jnp.finfo(dtype).bits
+    return 1e-9 if bits >= 64 else (1e-4 if bits >= 32 else 1e-2)
+
+
+def matrix_to_ypr(R: Mat3, tol: float | None = None) -> YawPitchRoll:
     """Yaw, pitch, roll of a rotation matrix, with gimbal lock detected and reported.
 
     From (3.19): R[1,2] = −sin β, R[0,2] = sin α cos β, R[2,2] = cos α cos β,
-    R[1,0] = cos β sin γ, R[1,1] = cos β cos γ. When cos β ≤ ``tol`` (gimbal
+    R[1,0] = cos β sin γ, R[1,1] = cos β cos γ. When cos β ≤ ``tol`` (default
+    ``gimbal_tolerance(R.dtype)``: 1e-9 in float64, 1e-4 in float32) (gimbal
     lock, 3.27) the matrix reduces to one angle: at β = π/2 it is
     [[cos(α−γ), sin(α−γ), 0], …] and the code returns γ = 0, α = atan2(R01, R00);
     at β = −π/2, α = atan2(−R01, R00). Values and gradients are finite everywhere.
     """
-    R = check_trailing("R", R, (3, 3))
+    R = check_trailing("R", R, (3, 3), finite=True)
+    tol = gimbal_tolerance(R.dtype) if tol is None else float(tol)
     cb_sq = R[..., 1, 0] ** 2 + R[..., 1, 1] ** 2
     lock = cb_sq <= tol * tol
     cb = jnp.sqrt(jnp.where(lock, jnp.ones_like(cb_sq), cb_sq))

@@ -9,17 +9,20 @@ as a rotation* (``quat_rotate``, ``quat_to_matrix``, ``quat_to_axis_angle``,
 ``quat_log``, ``quat_slerp``) first normalises it, so ``q`` and ``s·q`` (s ≠ 0)
 are the same rotation. The zero quaternion is no rotation: a concrete one raises
 ``ValueError``; a traced one (inside jit) is read as the identity, with finite
-gradients. The algebraic functions (``quat_multiply``, ``quat_conjugate``)
+gradients. NaN or infinite components (and angles, points) raise ``ValueError``
+naming the argument when concrete; under jit nothing can be checked and NaN in
+gives NaN out. The algebraic functions (``quat_multiply``, ``quat_conjugate``)
 work on any quaternion, and ``quat_inverse`` is the true inverse q*/|q|².
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import check_trailing, is_concrete, safe_norm
+from .._checks import check_finite, check_trailing, is_concrete, safe_norm
 
 Quat = Float[Array, "*batch 4"]
 
@@ -35,8 +38,8 @@ def quat_identity(dtype=None) -> Float[Array, "4"]:
 
 def quat_multiply(q1: Quat, q2: Quat) -> Quat:
     """Hamilton product ``q1 * q2`` (3.33): rotating by ``q2`` first, then ``q1``."""
-    q1 = check_trailing("q1", q1, (4,))
-    q2 = check_trailing("q2", q2, (4,))
+    q1 = check_trailing("q1", q1, (4,), finite=True)
+    q2 = check_trailing("q2", q2, (4,), finite=True)
     a1, b1, c1, d1 = _split(q1)
     a2, b2, c2, d2 = _split(q2)
     return jnp.stack(
@@ -52,13 +55,13 @@ def quat_multiply(q1: Quat, q2: Quat) -> Quat:
 
 def quat_conjugate(q: Quat) -> Quat:
     """The conjugate (a, −b, −c, −d); for a unit quaternion it is the inverse rotation."""
-    q = check_trailing("q", q, (4,))
+    q = check_trailing("q", q, (4,), finite=True)
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
 def quat_inverse(q: Quat) -> Quat:
     """The multiplicative inverse q*/|q|² (equal to the conjugate for a unit quaternion)."""
-    q = check_trailing("q", q, (4,))
+    q = check_trailing("q", q, (4,), finite=True)
     _reject_zero(q)
     sq = jnp.sum(q * q, -1, keepdims=True)
     sq = jnp.where(sq == 0, jnp.ones_like(sq), sq)
@@ -66,14 +69,23 @@ def quat_inverse(q: Quat) -> Quat:
 
 
 def _reject_zero(q, name: str = "q") -> None:
-    if is_concrete(q) and bool(np.any(np.sum(np.asarray(q, dtype=np.float64) ** 2, -1) == 0)):
+    # Exactly zero, component by component: a sum of squares would underflow to 0 for a tiny (valid)
+    # quaternion such as 1e-200·q and overflow for a huge one.
+    if is_concrete(q) and bool(np.any(np.all(np.asarray(q) == 0, -1))):
         raise ValueError(f"argument `{name}` holds a zero quaternion, which is no rotation.")
 
 
 def quat_normalize(q: Quat) -> Quat:
-    """Scale ``q`` to unit norm (the zero quaternion: see the module's policy)."""
-    q = check_trailing("q", q, (4,))
+    """Scale ``q`` to unit norm (the zero quaternion: see the module's policy).
+
+    ``q`` is first divided by its largest |component|, so the norm neither overflows
+    (``[1e160, 1e160, 0, 0]``) nor underflows (``1e-170·q``). NaN or infinite
+    components raise ``ValueError`` when concrete; under ``jit`` they give NaN.
+    """
+    q = check_trailing("q", q, (4,), finite=True)
     _reject_zero(q)
+    m = jnp.max(jnp.abs(q), axis=-1, keepdims=True)
+    q = q / jnp.where(m == 0, jnp.ones_like(m), jax.lax.stop_gradient(m))
     n, zero = safe_norm(q, keepdims=True)
     ident = jnp.zeros_like(q).at[..., 0].set(1.0)
     return jnp.where(zero, ident, q / jnp.where(zero, jnp.ones_like(n), n))
@@ -85,7 +97,7 @@ def quat_canonical(q: Quat) -> Quat:
     Where w = 0 exactly, the first non-zero of (x, y, z) is made positive, so the
     choice is unique for every rotation.
     """
-    q = check_trailing("q", q, (4,))
+    q = check_trailing("q", q, (4,), finite=True)
     w, x, y, z = _split(q)
     lead = jnp.where(w != 0, w, jnp.where(x != 0, x, jnp.where(y != 0, y, z)))
     sign = jnp.where(lead < 0, -1.0, 1.0).astype(q.dtype)
@@ -99,7 +111,7 @@ def quat_rotate(q: Quat, p: Float[Array, "*batch 3"]) -> Float[Array, "*batch 3"
     CONVENTIONS.md: not (x, y, z, 1)).
     """
     q = quat_normalize(q)
-    p = check_trailing("p", p, (3,))
+    p = check_trailing("p", p, (3,), finite=True)
     p4 = jnp.concatenate([jnp.zeros_like(p[..., :1]), p], -1)
     return quat_multiply(quat_multiply(q, p4), quat_conjugate(q))[..., 1:]
 
@@ -125,7 +137,7 @@ def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
     finite gradients. ``R`` is assumed to be a rotation; a slightly
     non-orthogonal input gives the quaternion of a nearby rotation.
     """
-    R = check_trailing("R", R, (3, 3))
+    R = check_trailing("R", R, (3, 3), finite=True)
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = r00 + r11 + r22
     pivots = jnp.stack([1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr], -1)
@@ -155,8 +167,9 @@ def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
 
 def quat_from_axis_angle(axis: Float[Array, "*batch 3"], angle: Float[Array, "*batch"]) -> Quat:
     """(3.30): q = (cos θ/2, v sin θ/2). The axis is normalised; a zero axis gives the identity."""
-    axis = check_trailing("axis", axis, (3,))
+    axis = check_trailing("axis", axis, (3,), finite=True)
     angle = jnp.asarray(angle, dtype=axis.dtype)
+    check_finite("angle", angle)
     n, zero = safe_norm(axis, keepdims=True)
     v = jnp.where(zero, jnp.zeros_like(axis), axis / jnp.where(zero, jnp.ones_like(n), n))
     half = 0.5 * angle
@@ -184,7 +197,7 @@ def quat_exp(rotvec: Float[Array, "*batch 3"]) -> Quat:
     Uses the series sin(θ/2)/θ ≈ 1/2 − θ²/48 near θ = 0, so value and gradients
     are exact and finite at the identity.
     """
-    rotvec = check_trailing("rotvec", rotvec, (3,))
+    rotvec = check_trailing("rotvec", rotvec, (3,), finite=True)
     sq = jnp.sum(rotvec * rotvec, -1)
     small = sq < 1e-12
     sq_safe = jnp.where(small, jnp.ones_like(sq), sq)
@@ -220,13 +233,14 @@ def quat_slerp(q0: Quat, q1: Quat, t: Float[Array, "*batch"]) -> Quat:
     Computed as q0 · exp(t · log(q0⁻¹ q1)), which is exact for t ∈ [0, 1], finite
     when q0 = ±q1, and takes the short way (q1 is flipped to the hemisphere of q0).
     """
-    q0 = check_trailing("q0", q0, (4,))
-    q1 = check_trailing("q1", q1, (4,))
+    q0 = check_trailing("q0", q0, (4,), finite=True)
+    q1 = check_trailing("q1", q1, (4,), finite=True)
     _reject_zero(q0, "q0")
     _reject_zero(q1, "q1")
     q0 = quat_normalize(q0)
     q1 = quat_normalize(q1)
     t = jnp.asarray(t, dtype=q0.dtype)
+    check_finite("t", t)
     rel = quat_multiply(quat_conjugate(q0), q1)
     omega = quat_log(rel)
     return quat_multiply(q0, quat_exp(omega * t[..., None]))

@@ -299,3 +299,25 @@ def test_window_edges_land_on_image_edges():
         u = K[0, 0] * x / -n + K[0, 2]
         v = K[1, 1] * -y / -n + K[1, 2]
         assert (u, v) == pytest.approx((u_want, v_want), abs=1e-12)
+
+
+def test_huge_and_tiny_depths():
+    """Issue 12, defect 13. A point at 1e308·(0.2, 0.1, −1) used to land on the image centre with
+    in_frustum True (1/w is subnormal, flushed to zero): it projects where 1·(0.2, 0.1, −1) does (the
+    chain is homogeneous; that pixel from cv2.projectPoints) and lies beyond the far plane. A point in
+    front of the eye closer than √tiny to its plane is not in front, with finite (zero) gradients."""
+    import cv2
+
+    K = np.asarray(camfit.frustum_to_intrinsics(FR, SIZE))
+    d = np.array([0.2, 0.1, -1.0])
+    ref = cv2.projectPoints(d * np.array([1, -1, -1.0]), np.zeros(3), np.zeros(3), K, None)[0][0, 0]
+    pr = camfit.project(1e308 * d, np.eye(4), FR, SIZE)
+    np.testing.assert_allclose(np.asarray(pr.pixels), ref, rtol=1e-12)
+    assert bool(pr.in_front) and not bool(pr.in_frustum)
+    for dtype, z in ((np.float64, -1e-301), (np.float32, np.float32(-1e-21))):
+        pts = jnp.asarray([[0.0, 0.0, z], [0.01, 0.02, -1.0]], dtype)
+        pr = camfit.project(pts, jnp.eye(4, dtype=dtype), FR.astype(dtype), SIZE)
+        assert not bool(pr.in_front[0]) and bool(pr.in_front[1])
+        g = jax.grad(lambda p: jnp.nansum(camfit.project(p, jnp.eye(4, dtype=dtype), FR.astype(dtype),
+                                                          SIZE).pixels))(pts)
+        assert np.all(np.isfinite(np.asarray(g)))

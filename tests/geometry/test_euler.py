@@ -118,3 +118,20 @@ def test_near_lock_is_not_flagged():
     assert not bool(out.gimbal_lock)
     assert float(out.yaw) == pytest.approx(0.3, abs=1e-8)
     assert float(out.roll) == pytest.approx(0.2, abs=1e-8)
+
+
+@pytest.mark.parametrize("pitch", [np.pi / 2, -np.pi / 2])
+def test_gimbal_lock_is_found_in_float32(pitch):
+    """Issue 12, defect 6: in float32 cos β at β = ±π/2 is ~4e-8 (cos(float32(π/2))), above a fixed 1e-9;
+    the default tolerance follows the dtype, and the one combination (3.27) is still recovered."""
+    R = camfit.ypr_to_matrix(np.float32(0.3), np.float32(pitch), np.float32(0.2))
+    assert R.dtype == np.float32
+    out = camfit.matrix_to_ypr(R)
+    assert bool(out.gimbal_lock) and out.yaw.dtype == np.float32
+    combo = 0.3 - 0.2 if pitch > 0 else 0.3 + 0.2
+    assert float(out.yaw) == pytest.approx(combo, abs=1e-5)
+    assert float(out.roll) == 0.0
+    # float32 one step (1e-3) from the lock is not locked; float64 keeps its 1e-9.
+    assert not bool(camfit.matrix_to_ypr(camfit.ypr_to_matrix(np.float32(0.3), np.float32(pitch * (1 - 1e-3)),
+                                                               np.float32(0.2))).gimbal_lock)
+    assert camfit.gimbal_tolerance(np.float64) == 1e-9

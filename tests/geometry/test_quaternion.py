@@ -276,3 +276,18 @@ def test_slerp_constant_angular_speed():
         qt = np.asarray(camfit.quat_slerp(q0, q1, t))
         part = Rotation.from_quat(qt, scalar_first=True) * Rotation.from_quat(q0, scalar_first=True).inv()
         assert part.magnitude() == pytest.approx(t * total.magnitude(), abs=1e-13)
+
+
+@pytest.mark.parametrize("scale", [1e160, 1e300, 1e-170, 1e-300])
+def test_normalise_without_overflow_or_underflow(scale):
+    """Issue 12, defect 5: [1e160, 1e160, 0, 0] used to square to inf and give −I (det −1). Scaled by its
+    largest component first, s·q is the rotation of q for every finite s ≠ 0 (scipy as the reference)."""
+    q = np.array([1.0, 1.0, 0.0, 0.0])
+    ref = Rotation.from_quat(q, scalar_first=True).as_matrix()
+    R = np.asarray(camfit.quat_to_matrix(scale * q))
+    np.testing.assert_allclose(R, ref, atol=1e-15)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)
+    np.testing.assert_allclose(camfit.quat_normalize(scale * q), q / np.sqrt(2), atol=1e-16)
+    q4 = np.array([0.5, -0.1, 0.7, 0.2])
+    np.testing.assert_allclose(camfit.quat_rotate(scale * q4, [1.0, 2.0, 3.0]),
+                               Rotation.from_quat(q4, scalar_first=True).apply([1.0, 2.0, 3.0]), atol=1e-14)
