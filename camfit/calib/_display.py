@@ -403,7 +403,7 @@ def _check_spread(u: _Unit) -> None:
                          "align points at several depths.")
 
 
-def _bucket(n: int, least: int = 8) -> int:
+def _bucket(n: int, least: int = 16) -> int:
     return max(least, 1 << (max(n, 1) - 1).bit_length())
 
 
@@ -549,19 +549,34 @@ def _eye_starts(size, R, a, tans, inv, X, uv, w):
     return np.asarray(e0)[:U], np.asarray(cond)[:U]
 
 
-def _unit_starts(units, size, convention, robust):
-    """Per-unit DLT starts (padded, vmapped): (P (U,3,4), θ₀ (U,11), q_ref (U,4)), after the mirror check."""
+def _unit_starts(units, size, convention, robust, warnings):
+    """Per-unit linear starts (padded, vmapped): (P (U,3,4), θ₀ (U,11), q_ref (U,4)), after the mirror test.
+
+    ``robust``: of SPAAM's plain DLT and the Cauchy-reweighted one, the start that puts the points in front of
+    the eye with the smaller median pixel error; else the plain DLT. A start with the points behind the eye
+    whose upside-down image fits a proper camera means the wrong pixel convention.
+    """
     for u in units:
         _check_spread(u)
     U = len(units)
     Ub = _bucket(U, 1)
     X, uv, w = _pad_units(units, Ub)
-    P, th, q, med = (np.asarray(v) for v in dm.unit_start_fn(size, robust)(X, uv, w))
+    plain, rob, flip_depth = dm.unit_start_fn(size)(X, uv, w)
+    plain, rob = [tuple(np.asarray(v) for v in c) for c in (plain, rob)]
+    flip_depth = np.asarray(flip_depth)
+    use_rob = np.zeros(Ub, bool)
+    if robust:
+        ok_p, ok_r = plain[3] > 0, rob[3] > 0
+        use_rob = ok_r & (~ok_p | (rob[4] < plain[4]))
+    P, th, q, med = (np.where(use_rob.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(plain[:4], rob[:4]))
     for k, u in enumerate(units):
         if not np.all(np.isfinite(th[k])):
             raise ValueError(f"argument `{u.name}`: the alignments do not determine a projection (the DLT is singular).")
         if med[k] < 0:
-            raise _mirror_error(u, convention)
+            if flip_depth[k] > 0:
+                raise _mirror_error(u, convention)
+            warnings.append(f"{u.name}: the linear start puts the points behind the eye (too few or too noisy "
+                            "alignments for a 3×4 matrix).")
     return P, th, q, (X, uv, w), Ub
 
 
@@ -570,7 +585,8 @@ def _fit_units(units, size, convention, model, loss, scale, refine):
         _check_count(u, MIN_ALIGNMENTS[model], model, "11 unknowns of a 3×4 matrix, 2 equations per alignment"
                      if model == "dlt" else "its linear start is SPAAM's DLT: 11 unknowns, 2 equations per alignment")
     skew = model == "dlt"
-    P0, th0, q, (X, uv, w), Ub = _unit_starts(units, size, convention, not (model == "dlt" and not refine))
+    warnings = []
+    P0, th0, q, (X, uv, w), Ub = _unit_starts(units, size, convention, not (model == "dlt" and not refine), warnings)
     p = 11 if skew else 10
     th0 = th0[:, :p]
     if model == "dlt" and not refine:
@@ -579,7 +595,7 @@ def _fit_units(units, size, convention, model, loss, scale, refine):
         th, ok, steps = (np.asarray(v) for v in dm.unit_solve_fn(size, skew)(
             th0, q, X, uv, w, dm.LOSS_CODES[loss], scale))
     P, T, K, r, J = (np.asarray(v) for v in dm.unit_outputs_fn(size, skew)(th, q, X, uv, w))
-    eyes, rank, n_free, unident, combos, warnings, covs = [], 0, 0, [], [], [], []
+    eyes, rank, n_free, unident, combos, covs = [], 0, 0, [], [], []
     names = dm.UNIT_NAMES[:p]
     for k, u in enumerate(units):
         n = len(u.X)
@@ -617,11 +633,11 @@ def _mean_quaternion(qs):
     return m / np.linalg.norm(m)
 
 
-def _screen_starts(units, eye_names, size, convention, loss, scale):
+def _screen_starts(units, eye_names, size, convention, loss, scale, warnings):
     """Each screen's parameter row, q_ref and reference point, and the eye centres of the units with ≥ 6
     alignments, from per-unit frustum fits of those units (all in one vmapped call)."""
     big = [k for k, u in enumerate(units) if len(u.X) >= MIN_ALIGNMENTS["frustum"]]
-    P0, th0, q, (X, uv, w), Ub = _unit_starts([units[k] for k in big], size, convention, True)
+    P0, th0, q, (X, uv, w), Ub = _unit_starts([units[k] for k in big], size, convention, True, warnings)
     th, ok, _ = (np.asarray(v) for v in dm.unit_solve_fn(size, False)(
         th0[:, :10], q, X, uv, w, dm.LOSS_CODES[loss], scale))
     qs_all = np.asarray(quat_multiply(jnp.asarray(q), quat_exp(jnp.asarray(th[:, 3:6]))))
@@ -674,6 +690,7 @@ def _fit_screen(units, size, convention, screens_given, loss, scale):
                 raise ValueError(f"argument `sessions` has {have // 2} alignments for the {e!r} eye; model 'screen' "
                                  f"needs at least {(need + 1) // 2} ({need} unknowns, 2 equations per alignment).")
     S = len(eye_names)
+    warnings = []
     unit_screen = np.array([eye_names.index(u.eye) for u in units])
     rows, qrefs, anchors = np.zeros((S, 8)), np.zeros((S, 4)), np.zeros((S, 3))
     pos0 = {}
@@ -682,7 +699,7 @@ def _fit_screen(units, size, convention, screens_given, loss, scale):
             sc = screens_given[e]
             rows[s], qrefs[s], anchors[s] = sc.params(), sc.quaternion_wxyz, sc.reference_eye
     else:
-        rows, qrefs, anchors, pos0 = _screen_starts(units, eye_names, size, convention, loss, scale)
+        rows, qrefs, anchors, pos0 = _screen_starts(units, eye_names, size, convention, loss, scale, warnings)
     X, uv, w = _pad_units(units)
     R_s = dm.screen_matrix_rotation(rows, qrefs)
     e0, cond = _eye_starts(size, R_s[unit_screen], anchors[unit_screen], rows[unit_screen, 3:7],
@@ -713,7 +730,6 @@ def _fit_screen(units, size, convention, screens_given, loss, scale):
         usd = {f"position.{c}": sd[f"{u.name}.position.{c}"] for c in "xyz"}
         eyes.append(_make_eye(P[k], T[k], K[k], tans[k], 0.0, dist[k], size, convention, rms=rms_all[-1],
                               converged=bool(ok), iterations=int(steps), stddev=usd, residuals=res))
-    warnings = []
     if fixed:
         # A wrong pixel convention cannot be fitted by moving the eye: try the mirror image.
         worst = max(rms_all)

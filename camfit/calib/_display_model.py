@@ -37,7 +37,7 @@ import numpy as np
 
 from ..camera import frustum_to_intrinsics, intrinsics_to_frustum
 from ..camera._eye import eye_transform
-from ..camera._pixels import eye_to_opencv_frame, opencv_to_eye_frame
+from ..camera._pixels import eye_to_opencv_frame, flip_pixels, opencv_to_eye_frame
 from ..fit._init import decompose_projection, dlt_projection, robust_dlt_projection
 from ..fit._model import robust_factor
 from ..fit._solvers import solve_least_squares
@@ -111,12 +111,8 @@ def _unit_residuals(theta, args, image_size, skew, robust=True):
     return _weighted(pixels_of(P, X) - uv, w, loss_code, scale, robust)
 
 
-def _unit_start_one(X, uv, w, image_size, robust: bool):
-    """The DLT's 3×4 (OpenCV pixels), its eye as (θ₀ with skew, q_ref), and the median OpenCV depth of the points.
-
-    ``robust``: a few Cauchy-reweighted rounds (``robust_dlt_projection``), else SPAAM's plain DLT.
-    """
-    P = (robust_dlt_projection if robust else dlt_projection)(X, uv, w)
+def _dlt_eye(P, X, uv, w, image_size):
+    """A DLT's eye: (P scaled to a unit last row, θ₀ with skew, q_ref, median OpenCV depth, median pixel error)."""
     K, R_cv, t_cv = decompose_projection(P)
     depth = X @ R_cv[2] + t_cv[2]
     med = jnp.nanmedian(jnp.where(w > 0, depth, jnp.nan))
@@ -127,12 +123,24 @@ def _unit_start_one(X, uv, w, image_size, robust: bool):
     theta = jnp.concatenate([e, jnp.zeros(3, X.dtype), tans, (K[0, 1] / K[0, 0])[None]])
     # P to the scale where its last row is a unit normal (the DLT's own scale is arbitrary).
     P = P / jnp.linalg.norm(P[2, :3]) * jnp.sign(jnp.linalg.det(P[:, :3]))
-    return P, theta, quat_normalize(quat_from_matrix(R_he)), med
+    h = X @ P[:, :3].T + P[:, 3]
+    err = jnp.linalg.norm(h[:, :2] / jnp.where(h[:, 2:3] == 0, 1e-300, h[:, 2:3]) - uv, axis=-1)
+    return P, theta, quat_normalize(quat_from_matrix(R_he)), med, jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
+
+
+def _unit_start_one(X, uv, w, image_size):
+    """Two linear starts of one unit, SPAAM's plain DLT and a Cauchy-reweighted one (``robust_dlt_projection``),
+    each as ``_dlt_eye``, and the median depth of the plain DLT of the pixels flipped upside down (the mirror test)."""
+    plain = _dlt_eye(dlt_projection(X, uv, w), X, uv, w, image_size)
+    robust = _dlt_eye(robust_dlt_projection(X, uv, w), X, uv, w, image_size)
+    uv_f = flip_pixels(uv, image_size[1])
+    flipped = _dlt_eye(dlt_projection(X, uv_f, w), X, uv_f, w, image_size)
+    return plain, robust, flipped[3]
 
 
 @functools.lru_cache(maxsize=64)
-def unit_start_fn(image_size, robust):
-    return jax.jit(jax.vmap(lambda X, uv, w: _unit_start_one(X, uv, w, image_size, robust)))
+def unit_start_fn(image_size):
+    return jax.jit(jax.vmap(lambda X, uv, w: _unit_start_one(X, uv, w, image_size)))
 
 
 @functools.lru_cache(maxsize=64)

@@ -18,7 +18,7 @@ import importlib.util
 import os
 import sys
 
-SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench")
+SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench", "display")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
