@@ -29,14 +29,19 @@ def natural_sorted(names) -> list:
 class Detection(NamedTuple):
     """What ``detect_views`` found: ``corners`` {path: (N, 2) or None}, ``image_size`` (W, H) of the first
     readable image (None if none), ``problems`` {path: reason} for every path without corners (unreadable
-    file, not an image, a folder, another size, board not found)."""
+    file, not an image, a folder, another size, board not found), ``sharpness`` {path: variance of the
+    Laplacian over the board's bounding box} where the board was found, ``blurred`` {path: reason} for
+    boards far less sharp than the median (below ``blur_factor`` × it)."""
 
     corners: dict
     image_size: tuple | None
     problems: dict
+    sharpness: dict
+    blurred: dict
 
 
-def detect_views(paths, board: tuple[int, int], progress=None, image_size=None) -> Detection:
+def detect_views(paths, board: tuple[int, int], progress=None, image_size=None,
+                 blur_factor: float = 0.25) -> Detection:
     """Chessboard corners of each image (OpenCV's detector, then cornerSubPix 11×11), with each failure named.
 
     A path that is a folder, cannot be opened, is not an image, or has another size than the first image
@@ -45,7 +50,7 @@ def detect_views(paths, board: tuple[int, int], progress=None, image_size=None) 
     """
     import cv2
 
-    corners, problems = {}, {}
+    corners, problems, sharp = {}, {}, {}
     size = tuple(image_size) if image_size is not None else None
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
     paths = list(paths)
@@ -71,11 +76,20 @@ def detect_views(paths, board: tuple[int, int], progress=None, image_size=None) 
                 if found:
                     c = cv2.cornerSubPix(img, c, (11, 11), (-1, -1), crit)
                     corners[p] = c.reshape(-1, 2).astype(np.float64)
+                    x0, y0 = np.floor(corners[p].min(0)).astype(int)
+                    x1, y1 = np.ceil(corners[p].max(0)).astype(int) + 1
+                    roi = img[max(y0, 0):y1, max(x0, 0):x1]
+                    sharp[p] = float(cv2.Laplacian(roi, cv2.CV_64F).var())
                 else:
                     problems[p] = f"board ({board[0]}×{board[1]} inner corners) not found"
         if progress:
             progress(i + 1, len(paths), p)
-    return Detection(corners, size, problems)
+    blurred = {}
+    if len(sharp) >= 3:
+        med = float(np.median(list(sharp.values())))
+        blurred = {p: f"blurred: sharpness {v:.0f}, {v / med:.2f} × the median {med:.0f}"
+                   for p, v in sharp.items() if v < blur_factor * med}
+    return Detection(corners, size, problems, sharp, blurred)
 
 
 def stack_views(object_points, corners: dict, names) -> tuple[np.ndarray, np.ndarray]:
@@ -131,14 +145,16 @@ def corner_errors(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
 
 
 def flag_views(names, errors: dict, *, view_factor: float = 3.0, corner_sigma: float = 8.0,
-               min_rms: float = 0.0) -> list[ViewReport]:
+               min_rms: float = 0.0, other: dict | None = None) -> list[ViewReport]:
     """The bad-view analysis of per-corner errors ``errors`` {eye: (V, N) px}.
 
     A view is flagged when its RMS is above ``view_factor`` × the median view RMS (and above ``min_rms``), and
     a corner when its error is above ``corner_sigma`` × the robust per-axis σ of the corners (the median error
     norm over all views / 1.1774, the median of a 2-D Gaussian's norm being 1.1774σ); the reasons name the
-    numbers. Rows come in the order of ``names``, one per view and eye.
+    numbers. ``other`` {(eye, view) or view: reason} flags views for reasons found elsewhere (e.g. a blurred
+    image, ``Detection.blurred``). Rows come in the order of ``names``, one per view and eye.
     """
+    other = other or {}
     rows = []
     all_err = np.concatenate([np.ravel(e) for e in errors.values()])
     all_err = all_err[np.isfinite(all_err)]
@@ -152,6 +168,10 @@ def flag_views(names, errors: dict, *, view_factor: float = 3.0, corner_sigma: f
             bad = bool(rms[i] > view_factor * med and rms[i] > min_rms)
             if bad:
                 flags.append(f"RMS {rms[i]:.3f} px > {view_factor:g} × median {med:.3f} px")
+            why = other.get((eye, v), other.get(v))
+            if why:
+                flags.append(why)
+                bad = True
             ev = np.where(np.isfinite(e[i]), e[i], -1.0)
             j = int(np.argmax(ev))
             n_bad = int(np.sum(ev > corner_sigma * scale)) if scale > 0 else 0

@@ -109,7 +109,7 @@ def _parse_fix(args) -> dict:
 
 
 def _corners_from_images(args, board):
-    views, paths, size = {}, {}, None
+    views, paths, size, blurred = {}, {}, None, {}
     for eye, pattern in (("left", args.left), ("right", args.right)):
         if not pattern:
             continue
@@ -123,8 +123,12 @@ def _corners_from_images(args, board):
         size = det.image_size
         for p, why in det.problems.items():
             _err(f"  skipped {p}: {why}")
+        for p, why in det.blurred.items():
+            _err(f"  {p}: {why}")
+            blurred[(label, view_key(p))] = why
         views[eye] = {view_key(p): c for p, c in det.corners.items()}
         paths[eye] = {view_key(p): p for p in det.corners}
+    paths["blurred"] = blurred
     return size, views, paths
 
 
@@ -217,7 +221,8 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     t0 = time.perf_counter()
     res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
     errs = _errors(res, X, pix, stereo)
-    rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma)
+    rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
+                      other=paths.get("blurred"))
     dropped = []
     if args.drop_bad:
         dropped = natural_sorted({r.view for r in rows if r.bad})
@@ -229,7 +234,8 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
             _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
             res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
             errs = _errors(res, X, pix, stereo)
-            rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma)
+            rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
+                      other=paths.get("blurred"))
     seconds = time.perf_counter() - t0
     held = sorted(k if v is None else f"{k}={v:g}" for k, v in fix.items())
     if args.zero_tangent:

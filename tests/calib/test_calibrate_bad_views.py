@@ -1,0 +1,128 @@
+"""Bad views found and named: rendered chessboard images (a known K), three views with shifted corners and one
+blurred image (σ = 4 px); camfit names those four, and after dropping them its K is within 0.1 px of the clean
+set's. Files that are not images, a folder and an image of another size are reported as such and skipped."""
+
+import os
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from camfit.calib import board_object_points, calibrate_camera_fast, detect_views, flag_views, format_view_table  # noqa
+from camfit.calib._views import corner_errors, natural_sorted  # noqa: E402
+
+K_TRUE = np.array([[600.0, 0, 322.0], [0, 600.0, 236.0], [0, 0, 1]])
+SIZE = (640, 480)
+BOARD = (9, 6)
+SQUARE = 0.025
+N_VIEWS = 24
+
+
+def _render(rvec, tvec, rng):
+    """A 9 × 6 chessboard seen by K_TRUE (no distortion), 4× supersampled, with mild noise."""
+    s, m = 40, 40                                               # texture: 40 px squares, 40 px margin
+    tex = np.full(((BOARD[1] + 1) * s + 2 * m, (BOARD[0] + 1) * s + 2 * m), 255, np.uint8)
+    for r in range(BOARD[1] + 1):
+        for c in range(BOARD[0] + 1):
+            if (r + c) % 2 == 0:
+                tex[m + r * s:m + (r + 1) * s, m + c * s:m + (c + 1) * s] = 0
+    # board metres → texture pixels: inner corner (0, 0) sits at (m + s, m + s)
+    k = s / SQUARE
+    A = np.array([[k, 0, m + s - 0.5], [0, k, m + s - 0.5], [0, 0, 1]])
+    R = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    H = K_TRUE @ np.column_stack([R[:, 0], R[:, 1], tvec]) @ np.linalg.inv(A)
+    # 4× supersampled: the small pixel u's centre is at 4u + 1.5 in the big image (INTER_AREA averages 4 × 4).
+    big = cv2.warpPerspective(tex, np.array([[4, 0, 1.5], [0, 4, 1.5], [0, 0, 1]]) @ H, (SIZE[0] * 4, SIZE[1] * 4),
+                              flags=cv2.INTER_LINEAR, borderValue=128)
+    img = cv2.resize(big, SIZE, interpolation=cv2.INTER_AREA).astype(float) + rng.normal(0, 1.0, SIZE[::-1])
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def image_set(tmp_path_factory):
+    rng = np.random.default_rng(7)
+    d = tmp_path_factory.mktemp("bad_views")
+    poses = []
+    for i in range(N_VIEWS):
+        # Tilted up to 43° (focal length well determined: σ_fx ≈ 0.07 px), the board's centre near the axis.
+        rv = np.array([rng.uniform(-0.75, 0.75), rng.uniform(-0.75, 0.75), rng.uniform(-0.2, 0.2)])
+        R = cv2.Rodrigues(rv)[0]
+        tv = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.3, 0.4)]) - R @ [0.1, 0.0625, 0]
+        poses.append((rv, tv))
+        cv2.imwrite(str(d / f"cam{i + 1}.png"), _render(rv, tv, rng))
+    blurred = d / "cam7.png"
+    img = cv2.imread(str(blurred), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(d / "clean_cam7.png"), img)
+    cv2.imwrite(str(blurred), cv2.GaussianBlur(img, (0, 0), 4.0))
+    return d
+
+
+@pytest.fixture(scope="module")
+def detected(image_set):
+    paths = natural_sorted(str(p) for p in image_set.glob("cam*.png"))
+    return paths, detect_views(paths, BOARD)
+
+
+def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected):
+    paths, det = detected
+    obj = board_object_points(*BOARD, SQUARE)
+    assert all("not found" in why for why in det.problems.values()) and len(det.problems) <= 2
+    assert set(det.blurred) == {str(image_set / "cam7.png")}
+    paths = [p for p in paths if det.corners[p] is not None]
+    names = [os.path.basename(p)[:-4] for p in paths]
+    pix = np.stack([det.corners[p] for p in paths])
+    i7 = names.index("cam7")
+    # The clean set: the same views, the unblurred cam7, unshifted corners.
+    clean = pix.copy()
+    clean[i7] = detect_views([str(image_set / "clean_cam7.png")], BOARD).corners[str(image_set / "clean_cam7.png")]
+    K_clean = np.asarray(calibrate_camera_fast(obj, clean, SIZE).K)
+    assert np.max(np.abs(K_clean - K_TRUE)) < 1.0                   # the renderer is right
+    # Corners 5–12.6 px off in three views (a detector's mismatches), as in the issue's real set.
+    rng = np.random.default_rng(1)
+    bad = pix.copy()
+    shifted = [names.index(n) for n in ("cam3", "cam6", "cam11")]
+    for v in shifted:
+        j = rng.choice(len(obj), 12, replace=False)
+        ang = rng.uniform(0, 2 * np.pi, 12)
+        bad[v, j] += rng.uniform(5, 12.6, 12)[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+    res = calibrate_camera_fast(obj, bad, SIZE)
+    err = corner_errors(res.K, res.dist, res.rvecs, res.tvecs, np.broadcast_to(obj, bad.shape[:2] + (3,)), bad)
+    other = {os.path.basename(p)[:-4]: why for p, why in det.blurred.items()}
+    rows = flag_views(names, {"camera": err}, other=other)
+    flagged = {r.view for r in rows if r.bad}
+    assert flagged == {"cam3", "cam6", "cam11", "cam7"}
+    table = format_view_table(rows, only_flagged=True)
+    assert "blurred" in table and "RMS" in table and "cam11" in table
+    # Dropped and refitted: K within 0.1 px of the clean set's.
+    keep = [i for i, n in enumerate(names) if n not in flagged]
+    K_kept = np.asarray(calibrate_camera_fast(obj, bad[keep], SIZE).K)
+    assert np.max(np.abs(K_kept - K_clean)) < 0.1, (K_kept, K_clean)
+    # Without dropping, the shifted corners pull K away.
+    assert np.max(np.abs(np.asarray(res.K) - K_clean)) > 0.1
+
+
+def test_cli_names_unreadable_files_and_goes_on(image_set, tmp_path, capsys):
+    from camfit.cli.main import main
+
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for i in range(1, 6):
+        os.symlink(image_set / f"cam{i}.png", d / f"img{i}.png")
+    (d / "img_readme.png").write_text("not an image\n")
+    (d / "img_folder.png").mkdir()
+    small = cv2.resize(cv2.imread(str(image_set / "cam8.png")), (320, 240))
+    cv2.imwrite(str(d / "img_small.png"), small)
+    rc = main(["calibrate", "--left", str(d / "img*.png"), "--board", "9x6", "--square", "0.025", "--no-figures",
+               "-o", str(tmp_path / "out")])
+    cap = capsys.readouterr()
+    assert rc == 0
+    assert "img_readme.png: not an image" in cap.err
+    assert "img_folder.png: a folder" in cap.err
+    assert "img_small.png: 320×240 pixels" in cap.err
+    assert "camera:" in cap.out and "left" not in cap.out.split("per view")[0]
+    fs = cv2.FileStorage(str(tmp_path / "out" / "calibration.yml"), cv2.FILE_STORAGE_READ)
+    K = fs.getNode("camera_matrix").mat()
+    n = fs.getNode("nr_of_frames").real()
+    fs.release()
+    assert n == 5 and np.max(np.abs(K - K_TRUE)) < 3.0
