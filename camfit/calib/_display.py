@@ -49,6 +49,9 @@ EYE_NAMES = ("left", "right", "mono")
 MIN_ALIGNMENTS = {"dlt": 6, "frustum": 6}     # the linear start (SPAAM's DLT) needs 6 for both
 MIN_SCREEN_EYE = 2                             # 3 unknowns per eye centre, 2 equations per alignment
 OUTLIER_FACTOR = 3.0                           # robust losses: a point off by more than this × loss_scale
+MIN_EYE_SPREAD = 0.001                         # m, added in quadrature to the wearings' eye spread (the prior)
+DEFAULT_EYE_SPREAD = 0.01                      # m, the prior's spread when the screen saw one wearing only
+MIN_PIXEL_SIGMA = 0.1                          # px, floor of the screen fit's noise estimate
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -124,6 +127,9 @@ class DisplayScreen:
     tangents: np.ndarray
     inverse_distance: float
     stddev: dict = dataclasses.field(default_factory=dict)
+    eye_mean: np.ndarray | None = None
+    eye_spread: np.ndarray | None = None
+    pixel_sigma: float | None = None
 
     @property
     def R_head_screen(self) -> np.ndarray:
@@ -202,6 +208,9 @@ class DisplayScreen:
             tangents=dict(zip(("tan_left", "tan_right", "tan_down", "tan_up"), self.tangents.tolist())),
             inverse_distance=float(self.inverse_distance),
             stddev=self.stddev,
+            eye_mean=None if self.eye_mean is None else np.asarray(self.eye_mean).tolist(),
+            eye_spread=None if self.eye_spread is None else np.asarray(self.eye_spread).tolist(),
+            pixel_sigma=self.pixel_sigma,
             derived=dict(distance_m=_finite_or_none(self.distance),
                          centre=_list_or_none(self.centre), pixel_pitch_m=_list_or_none(self.pixel_pitch),
                          size_m=_list_or_none(self.size_m),
@@ -230,8 +239,15 @@ class DisplayScreen:
         if not (tans[0] < tans[1] and tans[2] < tans[3]):
             raise ValueError(f"field `{field}.tangents` must have tan_left < tan_right and tan_down < tan_up.")
         inv = number(require(d, "inverse_distance", f"{field}.inverse_distance"), f"{field}.inverse_distance")
+        mean = spread = sigma = None
+        if d.get("eye_mean") is not None and d.get("eye_spread") is not None and d.get("pixel_sigma") is not None:
+            mean = np.array(vector(d["eye_mean"], 3, f"{field}.eye_mean"))
+            spread = np.array(vector(d["eye_spread"], 3, f"{field}.eye_spread"))
+            sigma = number(d["pixel_sigma"], f"{field}.pixel_sigma")
+            if np.any(spread <= 0) or sigma <= 0:
+                raise ValueError(f"fields `{field}.eye_spread` and `{field}.pixel_sigma` must be positive.")
         return cls(eye, size, a, np.asarray(quat_normalize(jnp.asarray(q))), tans, inv,
-                   dict(d.get("stddev") or {}))
+                   dict(d.get("stddev") or {}), mean, spread, sigma)
 
 
 @dataclasses.dataclass
@@ -432,13 +448,15 @@ def _mirror_error(u: _Unit, convention: str) -> ValueError:
 # statistics
 
 
-def _stats(J, r, names, keep_rows, fixed_cols=()):
-    """(rank, unidentifiable, combos, cov, sd dict) of J at the optimum, as fit/_result.py: σ²(JᵀJ)⁻¹, column-scaled."""
+def _stats(J, r, names, keep_rows, sigma2=None):
+    """(rank, unidentifiable, combos, cov, sd dict) of J at the optimum, as fit/_result.py: σ²(JᵀJ)⁻¹, column-scaled,
+    σ² = SSR/(m − rank) unless given."""
     Jk, rk = J[keep_rows], r[keep_rows]
     rank, unident, combos = identifiability(Jk, list(names))
     p = J.shape[1]
     dof = len(rk) - rank
-    sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
+    if sigma2 is None:
+        sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
     cs = np.linalg.norm(Jk, axis=0)
     cs = np.where(cs > 0, cs, 1.0)
     Js = Jk / cs
@@ -478,7 +496,8 @@ def _make_eye(P_cv, T, K, tans, skew, dist, size, convention, *, rms, converged,
 
 
 def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str = "opencv", screen=None,
-                      loss: str = "linear", loss_scale: float = 5.0, refine: bool = True) -> DisplayCalibration:
+                      loss: str = "linear", loss_scale: float = 5.0, refine: bool = True,
+                      eye_prior: bool = True) -> DisplayCalibration:
     """Calibrate a head-mounted display's eyes from alignments; no initial guess (see the module docstring).
 
     ``image_size`` is the display's (W, H) in pixels; ``pixel_convention`` is
@@ -487,7 +506,10 @@ def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str
     ``screens`` of a previous result (a dict of ``DisplayScreen`` or of their
     JSON objects), held fixed. ``loss``: "linear", "huber" or "cauchy" with
     scale ``loss_scale`` px. ``refine`` (model "dlt"): False keeps SPAAM's
-    algebraic DLT without the geometric refinement.
+    algebraic DLT without the geometric refinement. ``eye_prior`` (with
+    ``screen``): each new eye centre gets the Gaussian prior of the wearings the
+    screen was fitted on (``DisplayScreen.eye_mean``/``eye_spread``, weighed by
+    its ``pixel_sigma``); False fits the alignments alone.
     """
     W, H = check_image_size(image_size)
     size = (W, H)
@@ -512,7 +534,7 @@ def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str
                 if tuple(s.image_size) != size:
                     raise ValueError(f"argument `screen['{eye}']` is for a {s.image_size[0]}×{s.image_size[1]} "
                                      f"display, but `image_size` is {W}×{H}.")
-        out = _fit_screen(units, size, pixel_convention, screens, loss, float(loss_scale))
+        out = _fit_screen(units, size, pixel_convention, screens, loss, float(loss_scale), eye_prior)
     else:
         out = _fit_units(units, size, pixel_convention, model, loss, float(loss_scale), refine)
     eyes, rank, n_free, unident, combos, warnings, pos_cov, screens_out = out
@@ -666,7 +688,7 @@ def _screen_starts(units, eye_names, size, convention, loss, scale, warnings):
     return rows, qrefs, anchors, {k: th[j, 0:3] for j, k in enumerate(big)}
 
 
-def _fit_screen(units, size, convention, screens_given, loss, scale):
+def _fit_screen(units, size, convention, screens_given, loss, scale, eye_prior=True):
     eye_names = sorted({u.eye for u in units}, key=EYE_NAMES.index)
     fixed = screens_given is not None
     if fixed:
@@ -709,17 +731,33 @@ def _fit_screen(units, size, convention, screens_given, loss, scale):
             raise ValueError(f"argument `{u.name}`: all alignments lie on one ray from the eye, which cannot fix "
                              "the eye's position; align points in other directions.")
     positions = np.stack([pos0.get(k, e0[k]) for k in range(len(units))])
+    U = len(units)
+    prior, centre, sigma_px = np.zeros((U, 3)), np.zeros((U, 3)), None
+    if fixed and eye_prior:
+        for k, u in enumerate(units):
+            sc = screens_given[u.eye]
+            if sc.eye_spread is not None:
+                prior[k], centre[k] = sc.pixel_sigma / np.asarray(sc.eye_spread), sc.eye_mean
+        if np.all(prior > 0):
+            sigma_px = max(screens_given[u.eye].pixel_sigma for u in units)
+            positions = centre.copy()     # the prior's centre is the better start for a few alignments
     args = (jnp.asarray(rows), jnp.asarray(qrefs), jnp.asarray(anchors), jnp.asarray(unit_screen),
-            jnp.asarray(X), jnp.asarray(uv), jnp.asarray(w), jnp.asarray(dm.LOSS_CODES[loss]), jnp.asarray(scale))
+            jnp.asarray(X), jnp.asarray(uv), jnp.asarray(w), jnp.asarray(dm.LOSS_CODES[loss]), jnp.asarray(scale),
+            jnp.asarray(prior), jnp.asarray(centre))
     theta0 = positions.reshape(-1) if fixed else np.concatenate([rows.reshape(-1), positions.reshape(-1)])
     th, ok, steps = (np.asarray(v) for v in dm.screen_solve_fn(size, S, fixed)(
         jnp.asarray(theta0), args))
     P, T, K, tans, dist, r, J = (np.asarray(v) for v in dm.screen_outputs_fn(size, S, fixed)(jnp.asarray(th), args))
-    U = len(units)
     names = [] if fixed else [f"screen.{e}.{n}" for e in eye_names for n in dm.SCREEN_NAMES]
     names += [f"{u.name}.position.{c}" for u in units for c in "xyz"]
     keep = _keep_rows(r, w, loss, scale)
-    rank, unident, combos, cov, sd = _stats(J, r.reshape(-1), names, keep)
+    if sigma_px is None:
+        rank, unident, combos, cov, sd = _stats(J[: len(keep)], r.reshape(-1), names, keep)
+    else:   # with the prior rows, and the noise the screen fit measured (a few alignments cannot tell it)
+        q_rows = (np.einsum("uji,uj->ui", R_s[unit_screen], th.reshape(-1, 3) - centre) * prior).reshape(-1)
+        keep_all = np.concatenate([keep, np.ones(3 * U, bool)])
+        rank, unident, combos, cov, sd = _stats(J, np.concatenate([r.reshape(-1), q_rows]), names, keep_all,
+                                                sigma2=sigma_px ** 2)
     off = 0 if fixed else 8 * S
     rms_all = []
     eyes = []
@@ -754,7 +792,15 @@ def _fit_screen(units, size, convention, screens_given, loss, scale):
             ssd = {n: sd[f"screen.{e}.{n}"] for n in dm.SCREEN_NAMES}
             iv = row[7]
             ssd["distance"] = None if ssd["inverse_distance"] is None or iv <= 0 else ssd["inverse_distance"] / iv ** 2
-            screens_out[e] = DisplayScreen(e, size, anchors[s].copy(), qs, row[3:7].copy(), float(iv), ssd)
+            sel = [k for k, u in enumerate(units) if u.eye == e]
+            pos = th[8 * S:].reshape(-1, 3)[sel]
+            R_e = np.asarray(quat_to_matrix(jnp.asarray(qs)))
+            spread = np.sqrt(np.var((pos - pos.mean(0)) @ R_e, axis=0, ddof=1) + MIN_EYE_SPREAD ** 2) \
+                if len(sel) > 1 else np.full(3, DEFAULT_EYE_SPREAD)
+            comp = np.concatenate([r[k, :len(units[k].X)].reshape(-1) for k in sel])
+            sigma = max(float(1.4826 * np.median(np.abs(comp))), MIN_PIXEL_SIGMA)
+            screens_out[e] = DisplayScreen(e, size, anchors[s].copy(), qs, row[3:7].copy(), float(iv), ssd,
+                                           pos.mean(0), spread, sigma)
             if iv <= 0:
                 warnings.append(f"screen {e!r}: the fitted screen lies at or beyond infinity (inverse distance "
                                 f"{iv:.3g} 1/m); the eye positions do not differ enough to place it.")

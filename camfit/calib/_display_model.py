@@ -192,11 +192,14 @@ def _split_screen(theta, n_screens, fixed, screens_fixed):
 
 
 def _screen_residuals(theta, args, image_size, n_screens, fixed, robust=True):
-    screens_fixed, qrefs, anchors, unit_screen, X, uv, w, loss_code, scale = args
+    """Pixel residuals of every unit, then its 3 prior rows ``prior·Rᵀ(e − c)`` (zero where ``prior`` is 0)."""
+    screens_fixed, qrefs, anchors, unit_screen, X, uv, w, loss_code, scale, prior, centre = args
     screens, positions = _split_screen(theta, n_screens, fixed, screens_fixed)
     P, _, _, _, _ = screen_cameras(screens, qrefs, anchors, positions, unit_screen, image_size)
     pix = jax.vmap(pixels_of)(P, X)
-    return _weighted(pix - uv, w, loss_code, scale, robust)
+    R = _rotation(qrefs, screens[:, 0:3])[unit_screen]
+    q = jnp.einsum("uji,uj->ui", R, positions - centre)
+    return jnp.concatenate([_weighted(pix - uv, w, loss_code, scale, robust), (prior * q).reshape(-1)])
 
 
 @functools.lru_cache(maxsize=64)
@@ -213,7 +216,7 @@ def screen_solve_fn(image_size, n_screens, fixed):
 @functools.lru_cache(maxsize=64)
 def screen_outputs_fn(image_size, n_screens, fixed):
     def out(theta, args):
-        screens_fixed, qrefs, anchors, unit_screen, X, uv, w, _, _ = args
+        screens_fixed, qrefs, anchors, unit_screen, X, uv, w = args[:7]
         screens, positions = _split_screen(theta, n_screens, fixed, screens_fixed)
         P, T, K, tans, dist = screen_cameras(screens, qrefs, anchors, positions, unit_screen, image_size)
         r = jax.vmap(pixels_of)(P, X) - uv

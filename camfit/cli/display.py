@@ -40,6 +40,9 @@ def register(sub) -> None:
                    help="default: the file's `model`, else 'screen'")
     p.add_argument("--screen", metavar="PREVIOUS_RESULT.json",
                    help="hold the screens of a previous 'screen' result (re-calibration)")
+    p.add_argument("--no-eye-prior", action="store_true",
+                   help="with --screen: fit the alignments alone, without the prior on the eye centre from the "
+                        "wearings the screen was fitted on")
     p.add_argument("--loss", choices=("linear", "huber", "cauchy"), default=None,
                    help="default: the file's `loss`, else 'linear'")
     p.add_argument("--loss-scale", type=float, default=None, help="robust loss scale in px (default 5)")
@@ -116,7 +119,7 @@ def run(args) -> int:
             raise InputError(f"option `--screen` needs model 'screen', got {model!r}.")
         screens = screens_from_dict(J.load_json(args.screen, "previous RESULT.json"), "screens")
     res = calibrate_display(sessions, size, model=model, pixel_convention=conv, screen=screens, loss=loss,
-                            loss_scale=scale)
+                            loss_scale=scale, eye_prior=not args.no_eye_prior)
     d = res.to_dict()
     text = json.dumps(d, indent=1)
     if args.output:

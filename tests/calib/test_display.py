@@ -111,13 +111,21 @@ def test_recalibration_from_two_alignments_with_the_screen_fixed(clean, screen_f
                for e, v in new.sessions[i].items()}
         sess = [{e: {"points": v["points"][:2], "pixels": pix[e][:2]} for e, v in new.sessions[i].items()}]
         screens = screen_fit.screens if conv == "opencv" else screens_from_dict(screen_fit.to_dict())
-        r = calibrate_display(sess, SIZE, model="screen", screen=screens, pixel_convention=conv)
+        r = calibrate_display(sess, SIZE, model="screen", screen=screens, pixel_convention=conv, eye_prior=False)
         assert r.converged and r.screens_fixed and r.n_free == 6
         for eye in ("left", "right"):
             e = r.sessions[0][eye]
             np.testing.assert_allclose(e.eye_position, new.eye_positions[i][eye], atol=1e-9)
             np.testing.assert_allclose(e.project(new.sessions[i][eye]["points"][2:]), pix[eye][2:], atol=1e-6)
         assert abs(r.ipd[0] - np.linalg.norm(new.eye_positions[i]["left"] - new.eye_positions[i]["right"])) < 1e-9
+    # The prior of the wearings the screens saw (centre, spread, noise floor 0.1 px) moves a noise-free fit from
+    # 2 alignments by a fraction of a millimetre (along the eye axis, which 2 alignments pin down least).
+    scr = screen_fit.screens["left"]
+    spread = np.std([clean.eye_positions[j]["left"] @ scr.R_head_screen for j in range(3)], axis=0, ddof=1)
+    np.testing.assert_allclose(scr.eye_spread, np.sqrt(spread ** 2 + 1e-6), rtol=1e-6)
+    r = calibrate_display(sess, SIZE, model="screen", screen=screens, pixel_convention=conv)
+    for eye in ("left", "right"):
+        np.testing.assert_allclose(r.sessions[0][eye].eye_position, new.eye_positions[i][eye], atol=5e-4)
 
 
 def test_noisy_ipd_within_its_standard_deviation_and_screen_distance_unidentifiable_without_eye_motion():

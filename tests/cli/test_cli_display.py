@@ -39,7 +39,8 @@ def test_display_screen_then_recalibration(tmp_path, capsys):
             np.testing.assert_allclose(cv.reshape(-1, 2), h[:, :2] / h[:, 2:], atol=1e-7)
             np.testing.assert_allclose(cv.reshape(-1, 2), ds.pixels_true[i][eye], atol=1e-6)
             assert set(e["openxr"]["fov"]) == {"angleLeft", "angleRight", "angleUp", "angleDown"}
-    code, out, err = _run(capsys, tmp_path / "b.json", "--screen", tmp_path / "r.json", "-o", tmp_path / "r2.json")
+    code, out, err = _run(capsys, tmp_path / "b.json", "--screen", tmp_path / "r.json", "--no-eye-prior",
+                          "-o", tmp_path / "r2.json")
     assert code == 0, err
     d2 = json.loads((tmp_path / "r2.json").read_text())
     assert d2["screens_fixed"] and d2["n_free"] == 6
