@@ -39,6 +39,7 @@ import jax
 import numpy as np
 
 import camfit
+from camfit.camera import flip_pixels
 
 from . import _noise, _rigs, _scenes
 
@@ -304,7 +305,7 @@ def _documents(kind, seed, o, rig, poses, pts, scene, images, dropped):
     for im in images:
         px = im["pixels"]
         if o.pixel_convention == "seed":
-            px = np.stack([px[:, 0], (H - 1) - px[:, 1]], 1)
+            px = flip_pixels(px, H)
         ob = {"eye": im["eye"], "rig_pose": im["rig_pose"], "point_index": im["point_index"], "pixels": px}
         if o.depth:
             ob["ndc_z"] = im["ndc_z"]
@@ -400,7 +401,7 @@ class Dataset:
 
         pix = cat("pixels", obs).reshape(-1, 2)
         if seed_px:
-            pix = np.stack([pix[:, 0], (H - 1) - pix[:, 1]], 1)
+            pix = flip_pixels(pix, H)
         n_per = [len(im["point_index"]) for im in obs]
         ds = cls(problem=problem, truth=truth, points=np.asarray(problem["points"], np.float64),
                  image_size=(W, H), obs_image=np.repeat(np.arange(len(obs)), n_per),

@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The CLI keeps compiled programs in a persistent cache by default; the suite runs the CLI in-process
+# and must neither read a user's cache nor write one (tests/cli/test_compile_cache.py tests the cache).
+os.environ.setdefault("CAMFIT_NO_CACHE", "1")
 # The suite's time is XLA compilation, not running: skip LLVM's backend optimisation (measured:
 # test_fit.py's recovery and solver tests 82 s -> 67 s on 2 cores). Results are unaffected at the
 # suite's tolerances; nothing here is timed.

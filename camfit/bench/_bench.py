@@ -27,9 +27,12 @@ import time
 
 import numpy as np
 
+from .._compile_cache import enable_persistent_cache
 from ..calib._calibrate import load_stored_corners
+from ..camera._pixels import eye_to_opencv_frame
 from ..calib._sample import sample_stereo_9x6
 from ..calib._stereo_fast import calibrate_stereo_fast
+from ..geometry._rotvec import rotation_angle
 from ..fit._pose import _compiled_fit, default_xtol, fit_pose_batch, project_fast
 
 FRUSTUM = (-0.062, 0.055, -0.044, 0.041, -0.1, -100.0)
@@ -67,12 +70,8 @@ def best_of(fn, repeats: int) -> dict:
 
 
 def _enable_cache(cache_dir) -> None:
-    import jax
-
     if cache_dir:
-        jax.config.update("jax_compilation_cache_dir", str(cache_dir))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        enable_persistent_cache(cache_dir)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -115,18 +114,14 @@ def pose_problems(batch: int, points: int, noise: float, seed: int = 0):
 
 
 def _rotation_error_deg(Ra, Rb):
-    D = np.einsum("bij,bkj->bik", Ra, Rb)
-    vee = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1)
-    s = np.linalg.norm(vee, axis=-1)
-    return np.degrees(np.arctan2(s / 2, (np.trace(D, axis1=1, axis2=2) - 1) / 2))
+    return np.degrees(rotation_angle(np.asarray(Ra, np.float64), np.asarray(Rb, np.float64)))
 
 
 def _errors(R_cv, t_cv, T_true, pts, pix, K):
     """Rotation error (deg), eye-position error (world units) and pixel RMS of OpenCV-style poses."""
     import cv2
 
-    F = np.diag([1.0, -1.0, -1.0])
-    R_true = F @ T_true[:, :3, :3]
+    R_true, _ = eye_to_opencv_frame(np.asarray(T_true, np.float64))
     pos_true = -np.einsum("bji,bj->bi", T_true[:, :3, :3], T_true[:, :3, 3])
     pos = -np.einsum("bji,bj->bi", R_cv, t_cv)
     rms = np.array([np.sqrt(np.mean(np.sum((cv2.projectPoints(p, cv2.Rodrigues(R)[0], t, K, None)[0][:, 0] - x) ** 2,
@@ -166,7 +161,7 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
     jax.block_until_ready(res)
     t_cf = best_of(lambda: jax.block_until_ready(fit_pose_batch(P, X, Kj)), repeats)
 
-    R_cf = np.diag([1.0, -1.0, -1.0]) @ np.asarray(res.T_eye_world, np.float64)[:, :3, :3]   # OpenCV's R
+    R_cf, _ = eye_to_opencv_frame(np.asarray(res.T_eye_world, np.float64))   # OpenCV's R
     t_fit = np.asarray(res.tvec, np.float64)
     err = {"camfit": _errors(R_cf, t_fit, T_true, pts, pix, K)}
     times = {"camfit": t_cf}

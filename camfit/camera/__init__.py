@@ -13,9 +13,17 @@ from ._frustum import frustum_to_fov as frustum_to_fov
 from ._frustum import make_frustum as make_frustum
 from ._opencv import OpenCVCamera as OpenCVCamera
 from ._opencv import eye_to_opencv as eye_to_opencv
-from ._opencv import frustum_to_intrinsics as frustum_to_intrinsics
-from ._opencv import intrinsics_to_frustum as intrinsics_to_frustum
+from ._intrinsics import frustum_to_intrinsics as frustum_to_intrinsics
+from ._intrinsics import intrinsics_to_frustum as intrinsics_to_frustum
 from ._opencv import opencv_to_eye as opencv_to_eye
+from ._intrinsics import check_K as check_K
+from ._intrinsics import intrinsics_to_tangents as intrinsics_to_tangents
+from ._intrinsics import tangents_to_intrinsics as tangents_to_intrinsics
+from ._pixels import OPENCV_FLIP as OPENCV_FLIP
+from ._pixels import check_image_size as check_image_size
+from ._pixels import eye_to_opencv_frame as eye_to_opencv_frame
+from ._pixels import flip_pixels as flip_pixels
+from ._pixels import opencv_to_eye_frame as opencv_to_eye_frame
 from ._pixels import opencv_to_seed_pixels as opencv_to_seed_pixels
 from ._pixels import seed_to_opencv_pixels as seed_to_opencv_pixels
 from ._projection import Projection as Projection
@@ -30,6 +38,7 @@ from ._projection import project as project
 from ._projection import viewport_matrix as viewport_matrix
 from ._stereo import EYES as EYES
 from ._stereo import stereo_eye_transform as stereo_eye_transform
+from ._stereo import eye_from_world as eye_from_world
 from ._stereo import stereo_offset as stereo_offset
 from ._distortion import DIST_FIELDS as DIST_FIELDS
 from ._distortion import DIST_MODELS as DIST_MODELS

@@ -34,6 +34,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._checks import as_float_array, check_trailing, is_concrete
+from ._intrinsics import check_K
 from ._pixels import check_image_size
 from ..geometry._rotvec import rotvec_to_matrix
 
@@ -384,23 +385,10 @@ def _undistortion(x, xd, d8, tol, scale=None):
 # Intrinsics and whole-camera helpers
 
 
-def _check_K(K) -> jax.Array:
-    K = check_trailing("K", K, (3, 3))
-    if is_concrete(K):
-        k = np.asarray(K, dtype=np.float64)
-        if not np.all(k[..., 2, :] == np.array([0.0, 0.0, 1.0])):
-            raise ValueError("argument `K` must have last row (0, 0, 1).")
-        if np.any(k[..., 1, 0] != 0):
-            raise ValueError("argument `K` must be upper triangular (K[1,0] = 0).")
-        if np.any(k[..., 0, 0] == 0) or np.any(k[..., 1, 1] == 0):
-            raise ValueError("argument `K` must have non-zero focal lengths fx, fy.")
-    return K
-
-
 def normalized_to_pixels(xy: Float[Array, "*batch 2"], K: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 2"]:
     """Pixels u = fx x + s y + cx, v = fy y + cy of normalised (distorted) coordinates."""
     xy = check_trailing("xy", xy, (2,))
-    K = _check_K(K)
+    K = check_K(K, allow_skew=True)
     return _apply_K(xy, K)
 
 
@@ -414,7 +402,7 @@ def _apply_K(xy, K):
 def pixels_to_normalized(pixels: Float[Array, "*batch 2"], K: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 2"]:
     """The inverse of ``normalized_to_pixels``: y = (v − cy)/fy, x = (u − cx − s y)/fx."""
     p = check_trailing("pixels", pixels, (2,))
-    K = _check_K(K)
+    K = check_K(K, allow_skew=True)
     return _remove_K(p, K)
 
 
@@ -441,7 +429,7 @@ def project_opencv(
     Z = 0 is read as 1/Z = 1, so values and gradients stay finite.
     """
     X = check_trailing("points", points, (3,))
-    K = _check_K(K)
+    K = check_K(K, allow_skew=True)
     if (rvec is None) != (tvec is None):
         raise ValueError("arguments `rvec` and `tvec` must be given together (or neither).")
     if rvec is not None:
@@ -483,7 +471,7 @@ def undistort_pixels(
     (default 100·eps·max(1, |x_d|) scaled by max(|fx|, |fy|)).
     """
     p = check_trailing("pixels", pixels, (2,))
-    K = _check_K(K).astype(jnp.result_type(p.dtype, K.dtype))
+    K = check_K(K, allow_skew=True).astype(jnp.result_type(p.dtype, K.dtype))
     p = p.astype(K.dtype)
     xd = _remove_K(p, K)
     d8 = _dist8_or_zeros(dist, xd.dtype)
@@ -624,7 +612,7 @@ def max_normalized_radius(K: Float[Array, "*batch 3 3"], image_size) -> Float[Ar
     coordinates: the radius a pixel has before undistortion.
     """
     W, H = check_image_size(image_size)
-    K = _check_K(K)
+    K = check_K(K, allow_skew=True)
     corners = jnp.asarray([[-0.5, -0.5], [W - 0.5, -0.5], [-0.5, H - 0.5], [W - 0.5, H - 0.5]], K.dtype)
     corners = jnp.broadcast_to(corners, K.shape[:-2] + (4, 2))
     xy = _remove_K(corners, K[..., None, :, :])

@@ -24,9 +24,9 @@ def register(sub) -> None:
                        formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("problem", help="PROBLEM.json")
     p.add_argument("-o", "--output", help="write RESULT.json here")
-    p.add_argument("--solver", default="optimistix.levenberg_marquardt",
-                   help="optimistix.levenberg_marquardt (default), optimistix.gauss_newton, optimistix.dogleg, "
-                        "jaxopt.levenberg_marquardt, jaxopt.gauss_newton")
+    p.add_argument("--solver", default="camfit.levenberg_marquardt",
+                   help="camfit.levenberg_marquardt (default: camfit's engine), optimistix.levenberg_marquardt, "
+                        "optimistix.gauss_newton, optimistix.dogleg, jaxopt.levenberg_marquardt, jaxopt.gauss_newton")
     p.add_argument("--max-steps", type=int, default=200)
     p.add_argument("--json", action="store_true", help="print RESULT.json to stdout instead of a summary")
     p.set_defaults(func=run)

@@ -1,6 +1,6 @@
 """Entry point of the ``camfit`` command.
 
-Each subcommand lives in its own module ``camfit/_cli/<name>.py`` that defines
+Each subcommand lives in its own module ``camfit/cli/<name>.py`` that defines
 ``register(subparsers)``; the parser it adds sets ``func`` to a callable taking
 the parsed arguments and returning the exit code.
 
@@ -8,6 +8,10 @@ Exit codes (stable, for scripts): 0 success; 1 the job ran but its check
 failed (for example a parity or fit check); 2 bad input or usage (one-line
 message on stderr naming the field); 3 an internal error (one line; the
 traceback with CAMFIT_DEBUG=1).
+
+Compiled programs are kept in JAX's persistent cache (``camfit/_compile_cache.py``), so a second
+run of a command compiles nothing; ``--no-cache`` / ``CAMFIT_NO_CACHE=1`` turn it off and
+``--cache-dir`` / ``CAMFIT_CACHE_DIR`` move it.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import importlib
 import importlib.util
 import os
 import sys
+
+from .._compile_cache import enable_persistent_cache
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench", "display")
 
@@ -32,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="camfit",
         description="Differentiable camera models and camera fitting (LaValle ch. 3, matched to OpenCV).",
     )
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not keep compiled programs between runs (also: CAMFIT_NO_CACHE=1)")
+    parser.add_argument("--cache-dir", metavar="DIR",
+                        help="where to keep compiled programs (default: $CAMFIT_CACHE_DIR or ~/.cache/camfit/jax)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         modname = f"camfit.cli.{name}"
@@ -47,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    if not (args.no_cache or os.environ.get("CAMFIT_NO_CACHE", "") not in ("", "0")):
+        enable_persistent_cache(args.cache_dir)
     try:
         return int(args.func(args) or 0)
     except InputError as err:

@@ -12,6 +12,7 @@ from ._fit import fit_batch as fit_batch
 from ._figures import report_figures as report_figures
 from ._formats import problem_from_dict as problem_from_dict
 from ._formats import read_problem as read_problem
+from ._params import fit_params as fit_params
 from ._problem import FitModel as FitModel
 from ._problem import FitProblem as FitProblem
 from ._problem import FitStructure as FitStructure

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera._pixels import flip_pixels
+
 
 def report_figures(result: dict, problem: dict | None, rep: dict, out: Path) -> list[str]:
     """Write the report's PNG figures into ``out``; return their paths."""
@@ -36,7 +38,7 @@ def report_figures(result: dict, problem: dict | None, rep: dict, out: Path) -> 
     obs = problem["observations"]
     px = np.concatenate([np.asarray(o["pixels"], float).reshape(-1, 2) for o in obs])
     if seed_px:
-        px = np.stack([px[:, 0], (H - 1) - px[:, 1]], 1)
+        px = flip_pixels(px, H)
     eye_of = np.concatenate([[o["eye"]] * len(o["point_index"]) for o in obs])
     inl = norms[~outl]
     typical = float(np.median(inl)) if len(inl) else 1.0

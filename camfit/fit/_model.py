@@ -21,14 +21,18 @@ The parameter vector θ is flat and every entry has a name:
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..camera._distortion import distort_normalized
 from ..camera._eye import eye_transform
+from ..camera._pixels import flip_rows
 from ._problem import DIST_NAMES, EYE_NAMES, FitModel, FitStructure
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_to_matrix
-from ..geometry._rigid import rigid_transform, transform_points
+from ..geometry._rigid import rigid_transform
 from ..camera._stereo import stereo_offset
 
 ALIASES_SCALAR = ("near", "far", "ipd") + DIST_NAMES
@@ -154,6 +158,116 @@ def expand_values(names, spec: dict, field: str) -> dict[int, float]:
     return out
 
 
+def pose_columns(layout: Layout) -> np.ndarray:
+    """(P, 6) θ indices of each rig pose block: position x, y, z, then the rotation increment δ."""
+    return np.concatenate([np.array(layout.pose_pos, int).reshape(-1, 3),
+                           np.array(layout.pose_rot, int).reshape(-1, 3)], 1)
+
+
+def global_columns(layout: Layout) -> np.ndarray:
+    """θ indices of the shared block (IPD or stereo relation, frustum groups, distortion), in θ's order."""
+    in_pose = set(pose_columns(layout).reshape(-1).tolist())
+    return np.array([i for i in range(layout.size) if i not in in_pose], int)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsLayout:
+    """Where each shared quantity sits in the shared block ``glob = θ[global_columns]`` (static)."""
+
+    stereo: str
+    ipd: int | None
+    rel_pos: tuple | None
+    rel_rot: tuple | None
+    frustum: tuple          # (G_f, 6)
+    dist: tuple | None      # (E, 8)
+    eye_group: tuple
+    eye_dist: tuple
+    image_size: tuple
+    has_depth: bool
+    loss: str
+    loss_scale: float
+    depth_sigma: float
+
+
+@functools.lru_cache(maxsize=64)
+def obs_layout(layout: Layout, structure: FitStructure, model: FitModel) -> ObsLayout:
+    pos = {int(c): j for j, c in enumerate(global_columns(layout))}
+    loc = lambda idx: None if idx is None else tuple(pos[int(i)] for i in idx)  # noqa: E731
+    return ObsLayout(layout.stereo, None if layout.ipd is None else pos[layout.ipd], loc(layout.rel_pos),
+                     loc(layout.rel_rot), tuple(loc(r) for r in layout.frustum),
+                     None if layout.dist is None else tuple(loc(r) for r in layout.dist), layout.eye_group,
+                     layout.eye_dist, tuple(structure.image_size), bool(structure.has_depth), model.loss,
+                     float(model.loss_scale), float(model.depth_sigma))
+
+
+def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
+    """(3, 4, 4): the rig eye → left, right, mono eye transforms (stereo_offset for "ipd", T_right_left for
+    the right eye in "free" mode, identity otherwise); ``ipd``/``rel_*`` index ``x``."""
+    eye4 = jnp.eye(4, dtype=x.dtype)
+    if stereo == "ipd":
+        t = x[ipd]
+        return jnp.stack([stereo_offset(t, "left"), stereo_offset(t, "right"), eye4])
+    if stereo == "free":
+        qr = quat_multiply(q_rel, quat_exp(x[np.array(rel_rot)]))
+        T_rel = rigid_transform(quat_to_matrix(qr), x[np.array(rel_pos)])
+        return jnp.stack([eye4, T_rel, eye4])
+    return jnp.stack([eye4, eye4, eye4])
+
+
+def obs_predict(pose6, glob, q_pose, q_rel, point, eye, ol: ObsLayout):
+    """One observation: OpenCV pixel (2,), NDC z and eye depth −z of ``point`` seen by ``eye`` (0 left,
+    1 right, 2 mono) from the rig pose (position, rotation increment δ about ``q_pose``).
+
+    The one projection model of the fitter (the chain of §3.4–3.5 in frustum tangents, with OpenCV's
+    distortion): every residual, Jacobian and report of ``camfit.fit`` comes from it.
+    """
+    W, H = ol.image_size
+    q = quat_multiply(q_pose, quat_exp(pose6[3:]))
+    T_rig = eye_transform(pose6[:3], quat_to_matrix(q))
+    E = _eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot)[eye] @ T_rig
+    p = E[:3, :3] @ point + E[:3, 3]
+    z = p[2]
+    tiny = jnp.asarray(1e-12, glob.dtype)
+    zs = jnp.where(z < -tiny, z, -tiny)
+    a, b = p[0] / -zs, p[1] / -zs
+    if ol.dist is not None:
+        a, b = _distort(a, b, glob[np.array(ol.dist)][jnp.asarray(ol.eye_dist)[eye]])
+    tl, tr, td, tu, n, f = glob[np.array(ol.frustum)][jnp.asarray(ol.eye_group)[eye]]
+    x_ndc = (2 * a - (tr + tl)) / (tr - tl)
+    y_ndc = (2 * b - (tu + td)) / (tu - td)
+    u = (W / 2) * x_ndc + (W - 1) / 2
+    v = flip_rows((H / 2) * y_ndc + (H - 1) / 2, H)   # T_vp's y row (3.49), then the pixel flip
+    ndc_z = (2 / (n - f)) * (n + f - f * n / zs) - (n + f) / (n - f)
+    return jnp.stack([u, v]), ndc_z, -z
+
+
+def obs_residual(pose6, glob, qref, d, ol: ObsLayout, robust: bool = True):
+    """One observation's residual: (u, v) predicted − observed (robust-scaled), then the depth row if any.
+
+    ``qref`` (P + 1, 4): the reference rotations of the rig poses and (last) of the stereo relation;
+    ``d``: a dict of this observation's ``pose``, ``point``, ``pixel``, ``eye`` (and ``depth``, ``depth_mask``).
+    """
+    uv, ndc_z, _ = obs_predict(pose6, glob, qref[d["pose"]], qref[-1], d["point"], d["eye"], ol)
+    r = uv - d["pixel"]
+    if robust and ol.loss != "l2":
+        r = r * robust_factor(jnp.sum(r * r), ol.loss, ol.loss_scale)
+    if ol.has_depth:
+        r = jnp.concatenate([r, jnp.where(d["depth_mask"], (ndc_z - d["depth"]) / ol.depth_sigma, 0.0)[None]])
+    return r
+
+
+def obs_data(points, pixels, depth, depth_mask, structure: FitStructure) -> dict:
+    """The per-observation arrays of ``obs_residual`` (leading axis: the M observations)."""
+    obs_img = np.array(structure.obs_image)
+    d = dict(pose=jnp.asarray(np.array(structure.image_pose)[obs_img]),
+             point=points[np.array(structure.obs_point)], pixel=pixels,
+             eye=jnp.asarray(np.array(structure.image_eye)[obs_img]))
+    if structure.has_depth:
+        d["depth"] = depth
+        d["depth_mask"] = depth_mask
+    return d
+
+
 def rig_transforms(theta, qref, layout: Layout):
     """T_eye_world of each rig pose (P, 4, 4) and the eye → image transforms.
 
@@ -165,55 +279,26 @@ def rig_transforms(theta, qref, layout: Layout):
     rot = theta[np.array(layout.pose_rot)]
     q = quat_multiply(qref[:-1], quat_exp(rot))
     T_rig = eye_transform(pos, quat_to_matrix(q))
-    eye4 = jnp.eye(4, dtype=theta.dtype)
-    if layout.stereo == "ipd":
-        t = theta[layout.ipd]
-        E = jnp.stack([stereo_offset(t, "left"), stereo_offset(t, "right"), eye4])
-    elif layout.stereo == "free":
-        qr = quat_multiply(qref[-1], quat_exp(theta[np.array(layout.rel_rot)]))
-        T_rel = rigid_transform(quat_to_matrix(qr), theta[np.array(layout.rel_pos)])
-        E = jnp.stack([eye4, T_rel, eye4])
-    else:
-        E = jnp.stack([eye4, eye4, eye4])
-    return T_rig, E
-
-
-def image_transforms(theta, qref, layout: Layout, structure: FitStructure):
-    """World → eye transform of every image, (I, 4, 4)."""
-    T_rig, E = rig_transforms(theta, qref, layout)
-    return E[np.array(structure.image_eye)] @ T_rig[np.array(structure.image_pose)]
+    return T_rig, _eye_offsets(theta, qref[-1], layout.stereo, layout.ipd, layout.rel_pos, layout.rel_rot)
 
 
 def _distort(a, b, coeffs):
     """OpenCV's distortion on normalised OpenCV coordinates (x, y) = (a, −b) in seed axes."""
-    from ..camera._distortion import distort_normalized
-
     xy = distort_normalized(jnp.stack([a, -b], -1), coeffs)
     return xy[..., 0], -xy[..., 1]
 
 
-def predict(theta, qref, points, layout: Layout, structure: FitStructure):
-    """Predicted OpenCV pixels (M, 2), NDC z (M,) and eye depth −z (M,) of every observation."""
-    W, H = structure.image_size
-    E_img = image_transforms(theta, qref, layout, structure)
-    obs_img = np.array(structure.obs_image)
-    p = transform_points(E_img[obs_img], points[np.array(structure.obs_point)])
-    z = p[:, 2]
-    tiny = jnp.asarray(1e-12, theta.dtype)
-    zs = jnp.where(z < -tiny, z, -tiny)
-    a, b = p[:, 0] / -zs, p[:, 1] / -zs
-    eyes = np.array(structure.image_eye)[obs_img]
-    if layout.dist is not None:
-        D = theta[np.array(layout.dist)][np.array(layout.eye_dist)[eyes]]
-        a, b = _distort(a, b, D)
-    F = theta[np.array(layout.frustum)][np.array(layout.eye_group)[eyes]]
-    tl, tr, td, tu, n, f = (F[:, i] for i in range(6))
-    x_ndc = (2 * a - (tr + tl)) / (tr - tl)
-    y_ndc = (2 * b - (tu + td)) / (tu - td)
-    u = (W / 2) * x_ndc + (W - 1) / 2
-    v = (H - 1) - ((H / 2) * y_ndc + (H - 1) / 2)
-    ndc_z = (2 / (n - f)) * (n + f - f * n / zs) - (n + f) / (n - f)
-    return jnp.stack([u, v], -1), ndc_z, -z
+def predict(theta, qref, points, layout: Layout, structure: FitStructure, model: FitModel | None = None):
+    """Predicted OpenCV pixels (M, 2), NDC z (M,) and eye depth −z (M,) of every observation (``obs_predict``
+    vmapped over the observations)."""
+    model = model or FitModel()
+    ol = obs_layout(layout, structure, model)
+    d = obs_data(points, jnp.zeros((structure.n_obs, 2), theta.dtype), None, None,
+                 dataclasses.replace(structure, has_depth=False))
+    pose = theta[pose_columns(layout)][d["pose"]]
+    glob = theta[global_columns(layout)]
+    return jax.vmap(lambda p, dd: obs_predict(p, glob, qref[dd["pose"]], qref[-1], dd["point"], dd["eye"], ol))(
+        pose, d)
 
 
 def robust_factor(sq, loss: str, c: float):
@@ -232,12 +317,14 @@ def robust_factor(sq, loss: str, c: float):
 
 def residuals(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
               model: FitModel, robust: bool = True):
-    """Flat residual vector: (u, v) pixel errors per observation, then depth errors (NDC z / depth_sigma)."""
-    uv, ndc_z, _ = predict(theta, qref, points, layout, structure)
-    r = uv - pixels
-    if robust and model.loss != "l2":
-        r = r * robust_factor(jnp.sum(r * r, -1), model.loss, model.loss_scale)[:, None]
-    out = [r.reshape(-1)]
+    """Flat residual vector: (u, v) pixel errors per observation, then depth errors (NDC z / depth_sigma)
+    (``obs_residual`` vmapped; the depth rows come after all the pixel rows)."""
+    ol = obs_layout(layout, structure, model)
+    d = obs_data(points, pixels, depth, depth_mask, structure)
+    pose = theta[pose_columns(layout)][d["pose"]]
+    glob = theta[global_columns(layout)]
+    r = jax.vmap(lambda p, dd: obs_residual(p, glob, qref, dd, ol, robust))(pose, d)
+    out = [r[:, :2].reshape(-1)]
     if structure.has_depth:
-        out.append(jnp.where(depth_mask, (ndc_z - depth) / model.depth_sigma, 0.0))
+        out.append(r[:, 2])
     return jnp.concatenate(out)

@@ -9,9 +9,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from .. import _json_fields as J
+from ..geometry._quaternion import quat_to_matrix
+from ..geometry._rotvec import rotation_angle
 
 _TAN = {"angle_left": "tan_left", "angle_right": "tan_right", "angle_up": "tan_up", "angle_down": "tan_down"}
 
@@ -24,10 +27,9 @@ def _row(name, unit, estimate, stddev=None, truth=None, note=""):
 
 
 def _angle_between(q1, q2) -> float:
-    """Rotation angle (radians) between unit quaternions q1 and q2 (q ≡ −q)."""
-    d = abs(float(np.dot(np.asarray(q1, float), np.asarray(q2, float))))
-    d /= np.linalg.norm(q1) * np.linalg.norm(q2)
-    return 2.0 * math.acos(min(1.0, d))
+    """Rotation angle (radians) between quaternions q1 and q2 (q ≡ −q)."""
+    R1, R2 = (np.asarray(quat_to_matrix(jnp.asarray(q, jnp.float64)), np.float64) for q in (q1, q2))
+    return float(rotation_angle(R1, R2))
 
 
 def _group(result: dict, eye: str) -> str:
@@ -101,9 +103,8 @@ def quantities(result: dict, truth: dict | None) -> list[dict]:
         Tt = np.asarray(truth["stereo_opencv"]["T"], float)
         R = np.asarray(result["stereo_opencv"]["R"], float)
         Rt = np.asarray(truth["stereo_opencv"]["R"], float)
-        c = np.clip((np.trace(R @ Rt.T) - 1) / 2, -1.0, 1.0)
         r = _row("stereo R error (right from left)", "deg", None, None, None, "angle of R·R_trueᵀ")
-        r["error"] = math.degrees(math.acos(c))
+        r["error"] = math.degrees(float(rotation_angle(R, Rt)))
         rows.append(r)
         rows.append(_row("stereo T error ‖T − T_true‖", "mm", None, None, None))
         rows[-1]["error"] = 1e3 * float(np.linalg.norm(T - Tt))

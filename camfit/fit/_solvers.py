@@ -1,4 +1,5 @@
-"""Nonlinear least-squares solvers by name: optimistix and jaxopt behind one call.
+"""Nonlinear least-squares solvers by name: camfit's engine (the default, ``_engine.py``), and optimistix and
+jaxopt on the dense residual vector behind one call.
 
 ``solve_least_squares(fn, x0, args, solver, max_steps, tol)`` minimises
 ½‖fn(x, args)‖² and returns ``(x, converged, steps, reason)``. Derivatives of
@@ -13,16 +14,20 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ._engine import REASONS, step_small
+
 SOLVERS = (
+    "camfit.levenberg_marquardt",
     "optimistix.levenberg_marquardt",
     "optimistix.gauss_newton",
     "optimistix.dogleg",
     "jaxopt.levenberg_marquardt",
     "jaxopt.gauss_newton",
 )
-ALIASES = {"lm": SOLVERS[0], "levenberg_marquardt": SOLVERS[0], "gauss_newton": SOLVERS[1], "gn": SOLVERS[1],
-           "dogleg": SOLVERS[2], "jaxopt.lm": SOLVERS[3], "jaxopt.gn": SOLVERS[4]}
-REASONS = ("converged", "max_steps reached", "diverged or singular")
+DEFAULT_SOLVER = SOLVERS[0]   # camfit's own engine (_engine.py); the others run on the dense residual vector
+ALIASES = {"lm": DEFAULT_SOLVER, "camfit": DEFAULT_SOLVER, "levenberg_marquardt": DEFAULT_SOLVER,
+           "optimistix.lm": SOLVERS[1], "gauss_newton": SOLVERS[2], "gn": SOLVERS[2], "dogleg": SOLVERS[3],
+           "jaxopt.lm": SOLVERS[4], "jaxopt.gn": SOLVERS[5]}
 
 
 def canonical_solver(name: str) -> str:
@@ -35,6 +40,9 @@ def canonical_solver(name: str) -> str:
 def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     """Returns ``(x, converged, steps, reason_code)``; reason_code indexes ``REASONS``."""
     solver = canonical_solver(solver)
+    if solver == DEFAULT_SOLVER:
+        raise ValueError("camfit's own engine works on observation blocks, not on a dense residual function: "
+                         "call camfit.fit (or fit_arrays) with solver='camfit.levenberg_marquardt'.")
     if solver.startswith("optimistix."):
         import optimistix as optx
 
@@ -75,7 +83,7 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         # the damping pinned at jaxopt's 2^32 cap: "not converged", though at the optimum. Its
         # "madsen-nielsen" rule tests ‖δ‖ ≤ xtol·(‖x‖ − xtol), relative only: it never holds when
         # the optimum is x = 0 (measured: a noise-free pose at the world origin ran to maxiter).
-        # So the loop stops on the optimistix branch's step test (see _lm_stopped).
+        # So the loop stops on the optimistix branch's step test (``step_small``, the one stopping rule, in _engine.py).
         # Steps come from the materialised JᵀJ + µI by Cholesky (as the optimistix branch), not
         # from jaxopt's default matrix-free CG (inexact; measured: a first, compiling free-stereo
         # board fit took 34 s with it against 17 s).
@@ -88,7 +96,7 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
                          materialize_jac=True, implicit_diff=True, implicit_diff_solve=solve_lu,
                          jit=True)
         x, state = s.run(x0, args)
-        stopped = _lm_stopped(x, state.delta, tol)   # the loop's own test, re-evaluated at the end
+        stopped = step_small(state.delta, x, tol)   # the loop's own test, re-evaluated at the end
     else:
         # The same stopping rule and implicit solve as the LM branch above (jaxopt's gradient-norm
         # test sat below its rounding floor, and a tolerance traced from x0 leaked out of the
@@ -96,7 +104,7 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         s = _jaxopt_gn()(residual_fun=fn, maxiter=max_steps, tol=tol, implicit_diff=True,
                          implicit_diff_solve=solve_lu, jit=True)
         x, state = s.run(x0, args)
-        stopped = _lm_stopped(x, state.delta, tol)
+        stopped = step_small(state.delta, x, tol)
     steps = state.iter_num
     finite = jnp.all(jnp.isfinite(x))
     ok = stopped & finite
@@ -104,38 +112,29 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     return x, ok, steps, code
 
 
-def _lm_stopped(x, delta, tol):
-    """The step half of the optimistix branch's test (atol = rtol = tol): all |δᵢ| ≤ tol·(1 + |xᵢ|).
-
-    ``delta`` is the last proposed step, taken or not: near the optimum the steps that rounding
-    makes fail raise the damping until the proposed step is that small.
-    """
-    return jnp.all(jnp.abs(delta) <= tol * (1.0 + jnp.abs(x)))
-
-
 @functools.cache
 def _jaxopt_lm():
-    """jaxopt.LevenbergMarquardt with its loop test replaced by ``_lm_stopped`` (tol = ``xtol``)."""
+    """jaxopt.LevenbergMarquardt with its loop test replaced by ``step_small`` (tol = ``xtol``)."""
     import jaxopt
 
     class LevenbergMarquardt(jaxopt.LevenbergMarquardt):
         def _cond_fun(self, inputs):
             params, state = inputs[0]
-            return ~_lm_stopped(params, state.delta, self.xtol)
+            return ~step_small(state.delta, params, self.xtol)
 
     return LevenbergMarquardt
 
 
 @functools.cache
 def _jaxopt_gn():
-    """jaxopt.GaussNewton with its loop test replaced by ``_lm_stopped`` (tol = ``tol``); its state's
+    """jaxopt.GaussNewton with its loop test replaced by ``step_small`` (tol = ``tol``); its state's
     ``delta`` is the initial point before the first step, so the test waits for one step."""
     import jaxopt
 
     class GaussNewton(jaxopt.GaussNewton):
         def _cond_fun(self, inputs):
             params, state = inputs[0]
-            return (state.iter_num == 0) | ~_lm_stopped(params, state.delta, self.tol)
+            return (state.iter_num == 0) | ~step_small(state.delta, params, self.tol)
 
     return GaussNewton
 

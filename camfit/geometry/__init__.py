@@ -34,4 +34,5 @@ from ._rotation2d import LinearMapKind as LinearMapKind
 from ._rotation2d import classify_linear_map as classify_linear_map
 from ._rotation2d import rotation_2d as rotation_2d
 from ._rotvec import matrix_to_rotvec as matrix_to_rotvec
+from ._rotvec import rotation_angle as rotation_angle
 from ._rotvec import rotvec_to_matrix as rotvec_to_matrix

@@ -161,15 +161,22 @@ def test_reported_stddev_matches_observed_spread(mono_pose_problem):
         assert 0.8 < reported / observed < 1.2, (c, reported, observed)
 
 
-def test_solvers_agree_on_noisy_stereo():
-    """optimistix LM / GN / Dogleg and jaxopt LM / GN reach the same optimum (1e-8)."""
+@pytest.fixture(scope="module")
+def noisy_stereo():
     rng = np.random.default_rng(8)
     obs, pts, truth = make_scene(rng, stereo=True, n_points=25, noise=0.5)
     prob = camfit.make_problem(pts, obs, (W, H))
-    thetas = {s: camfit.fit(prob, camfit.FitModel(), solver=s).theta for s in camfit.SOLVERS}
-    ref = thetas["optimistix.levenberg_marquardt"]
-    for s, th in thetas.items():
-        assert np.max(np.abs(th - ref)) < 1e-8, s
+    return prob, camfit.fit(prob, camfit.FitModel())      # camfit's own engine, the default
+
+
+@pytest.mark.parametrize("solver", [s for s in camfit.SOLVERS if s != "camfit.levenberg_marquardt"])
+def test_every_solver_reaches_the_engines_optimum(noisy_stereo, solver):
+    """optimistix LM / GN / Dogleg and jaxopt LM / GN reach the engine's optimum (1e-8), all converged."""
+    prob, ref = noisy_stereo
+    res = camfit.fit(prob, camfit.FitModel(), solver=solver)
+    assert ref.converged and res.converged, solver
+    assert np.max(np.abs(res.theta - ref.theta)) < 1e-8, solver
+    assert abs(res.rms_px - ref.rms_px) < 1e-9 * ref.rms_px
 
 
 def test_identifiability_ipd_with_one_eye_and_depth_fits_near_far():
@@ -211,7 +218,8 @@ def test_robust_losses_reject_outliers(loss):
 
 
 def test_implicit_derivatives_match_finite_differences():
-    """d(fitted ipd, position)/d(pixels) by implicit differentiation against central differences."""
+    """d(fitted ipd, position)/d(pixels) by implicit differentiation (``camfit.fit_params``, forward and
+    reverse mode, under jit and vmap) against central differences."""
     import jax
     import jax.numpy as jnp
 
@@ -219,30 +227,33 @@ def test_implicit_derivatives_match_finite_differences():
     obs, pts, truth = make_scene(rng, stereo=True, n_points=12, noise=0.5)
     prob = camfit.make_problem(pts, obs, (W, H))
     model = camfit.FitModel()
-    from camfit.fit._fit import given_values
-    from camfit.fit._model import build_layout
-
-    lay = build_layout(prob.structure, model)
-    vals, gmask = given_values(lay, prob.structure, model)
-    i_ipd = lay.index("ipd")
-    i_x = lay.index("rig_pose[0].position.x")
 
     def out(pix):
-        th, *_ = camfit.fit_arrays(jnp.asarray(pts), pix, None, None, jnp.asarray(vals), structure=prob.structure,
-                                   model=model, given_mask=tuple(gmask.tolist()))
-        return jnp.stack([th[i_ipd], th[i_x]])
+        p = camfit.fit_params(prob, model, pixels=pix)
+        return jnp.stack([p["ipd"], p["rig_poses"]["position"][0, 0]])
 
     f = jax.jit(out)
     pix0 = jnp.asarray(prob.pixels)
     direction = jnp.asarray(rng.normal(size=pix0.shape))
     _, jvp = jax.jvp(f, (pix0,), (direction,))
-    g = jax.jit(jax.grad(lambda p: out(p)[0]))(pix0)
+    g = jax.jit(jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"]))(pix0)
     # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
     # solver's own convergence error (~1e-11) stays far below h·(derivative).
     h = 1e-2
     fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
+    # The same function vmapped over pixel sets gives each set's own fit (to the solver's convergence: the
+    # batched and single programs round differently, seen 1e-9 relative).
+    both = jax.vmap(f)(jnp.stack([pix0 + h * direction, pix0 - h * direction]))
+    np.testing.assert_allclose(np.asarray(both), np.stack([f(pix0 + h * direction), f(pix0 - h * direction)]),
+                               rtol=1e-7, atol=1e-10)
+    # The named parameters are the fit's own.
+    res = camfit.fit(prob, model)
+    p0 = camfit.fit_params(prob, model)
+    assert abs(float(p0["ipd"]) - res.param("ipd")) < 1e-12
+    with pytest.raises(ValueError, match="fixed"):
+        camfit.fit_params(prob, model, fixed={"ipd": 0.06})
 
 
 def test_fixed_parameters_are_held():

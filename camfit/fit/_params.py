@@ -1,0 +1,75 @@
+"""``fit_params``: the fit as a pure function from arrays to named parameters (jit, vmap, grad).
+
+``jax.grad(lambda px: camfit.fit_params(problem, model, pixels=px)["ipd"])(pixels)`` is d(IPD)/d(pixels)
+by implicit differentiation of the optimum (``fit_arrays``), with no private import and no θ indexing.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._fit import check_counts, fit_arrays, given_values
+from ._model import build_layout, expand_values
+from ._problem import FitModel, FitProblem
+from ._solvers import DEFAULT_SOLVER, canonical_solver
+
+TANGENTS = ("tan_left", "tan_right", "tan_down", "tan_up")
+
+
+def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=None, points=None, depth=None,
+               fixed: dict | None = None, solver: str = DEFAULT_SOLVER, max_steps: int = 200,
+               tol: float | None = None) -> dict:
+    """Fit ``model`` to ``problem`` and return the fitted parameters by name, as JAX arrays.
+
+    ``pixels`` (M, 2, OpenCV convention), ``points`` (N, 3), ``depth`` (M,) and the values in ``fixed``
+    replace the problem's or the model's, and may be traced: the result is differentiable in them
+    (implicitly, through the optimum), and the function can be jitted or vmapped over them. The
+    problem's structure (which point each observation sees, in which image) and which parameters the
+    model fits or holds are static. ``fixed`` may only name parameters the model already holds fixed.
+
+    Returns a dict with
+    ``rig_poses``: {``position`` (P, 3) in the world, ``quaternion_wxyz`` (P, 4) R_world_eye};
+    ``ipd`` (stereo "ipd"); ``stereo``: {``translation`` (3,), ``quaternion_wxyz`` (4,)} (stereo "free",
+    the right eye from the left, seed eye axes); ``frustum``: {group: {tan_left, tan_right, tan_down,
+    tan_up, near, far}}; ``distortion``: {eye: (8,) k1 k2 p1 p2 k3 k4 k5 k6}; ``converged``, ``steps``.
+    """
+    model = model or FitModel()
+    solver = canonical_solver(solver)
+    st = problem.structure
+    layout = build_layout(st, model)
+    check_counts(layout, st)
+    vals, gmask = given_values(layout, st, model)
+    dtype = jnp.result_type(float) if pixels is None else jnp.result_type(pixels)
+    theta_given = jnp.asarray(vals, dtype)
+    if fixed:
+        held = {i for i, f in enumerate(layout.free) if not f}
+        for name, v in fixed.items():
+            idx = list(expand_values(layout.names, {name: np.zeros(1)}, "fixed"))
+            if not set(idx) <= held:
+                raise ValueError(f"argument `fixed` names {name!r}, which the model fits: hold it in "
+                                 "`model.fixed` first (which parameters are fitted is static).")
+            theta_given = theta_given.at[np.array(idx)].set(jnp.broadcast_to(jnp.asarray(v, dtype), (len(idx),)))
+    px = jnp.asarray(problem.pixels if pixels is None else pixels, dtype)
+    if px.shape != (st.n_obs, 2):
+        raise ValueError(f"argument `pixels` must have shape ({st.n_obs}, 2), got {tuple(px.shape)}.")
+    pts = jnp.asarray(problem.points if points is None else points, dtype)
+    if pts.shape != np.shape(problem.points):
+        raise ValueError(f"argument `points` must have shape {np.shape(problem.points)}, got {tuple(pts.shape)}.")
+    dep = problem.depth if depth is None else depth
+    dep = None if dep is None else jnp.asarray(dep, dtype)
+    dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=st, model=model,
+                                           solver=solver, max_steps=int(max_steps), tol=tol,
+                                           given_mask=tuple(bool(b) for b in gmask))
+    out = {"rig_poses": {"position": theta[np.array(layout.pose_pos)], "quaternion_wxyz": qref[:-1]},
+           "frustum": {g: {n: theta[i] for n, i in zip(TANGENTS + ("near", "far"), row)}
+                       for g, row in zip(layout.group_names, layout.frustum)},
+           "converged": ok, "steps": steps}
+    if layout.ipd is not None:
+        out["ipd"] = theta[layout.ipd]
+    if layout.rel_pos is not None:
+        out["stereo"] = {"translation": theta[np.array(layout.rel_pos)], "quaternion_wxyz": qref[-1]}
+    if layout.dist is not None:
+        out["distortion"] = {e: theta[np.array(row)] for e, row in zip(layout.dist_eyes, layout.dist)}
+    return out

@@ -1,0 +1,45 @@
+"""The command line's persistent compilation cache: the first run fills it, the second compiles nothing new."""
+
+import json
+import os
+import subprocess
+import sys
+
+SCENE = {
+    "image_size": [640, 480],
+    "eye": {"position": [0.1, 1.6, 2.0], "look_at": {"target": [0.0, 1.0, 0.0], "up": [0.0, 1.0, 0.0]}},
+    "frustum": {"l": -0.1, "r": 0.12, "b": -0.08, "t": 0.09, "n": -0.1, "f": -100.0},
+    "ipd": 0.064, "which": "left",
+    "points": [[0.0, 1.0, 0.0], [0.2, 1.1, -0.3], [-0.3, 0.8, 0.4]],
+}
+
+
+def _run(args, env):
+    return subprocess.run([sys.executable, "-m", "camfit.cli.main", *args], capture_output=True, text=True,
+                          env=env, timeout=300)
+
+
+def _files(d):
+    return {os.path.join(r, f) for r, _, fs in os.walk(d) for f in fs}
+
+
+def test_second_run_compiles_nothing_and_no_cache_writes_nothing(tmp_path):
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(SCENE))
+    env = {k: v for k, v in os.environ.items() if k not in ("CAMFIT_NO_CACHE", "CAMFIT_CACHE_DIR")}
+    cache = tmp_path / "cache"
+    first = _run(["--cache-dir", str(cache), "project", str(scene)], env)
+    assert first.returncode == 0, first.stderr
+    after_first = _files(cache)
+    assert after_first, "the first run wrote no compiled program into --cache-dir"
+    second = _run(["--cache-dir", str(cache), "project", str(scene)], env)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout == first.stdout
+    # Every program of the second run came from the cache: no new entry was written.
+    assert _files(cache) == after_first
+    # --no-cache leaves a fresh folder untouched (JAX_COMPILATION_CACHE_DIR unset in the child as well).
+    other = tmp_path / "other"
+    env2 = dict(env, CAMFIT_CACHE_DIR=str(other))
+    off = _run(["--no-cache", "project", str(scene)], env2)
+    assert off.returncode == 0, off.stderr
+    assert not other.exists() or not _files(other)
