@@ -167,6 +167,8 @@ from .calib import DisplayCalibration as DisplayCalibration
 from .calib import DisplayEye as DisplayEye
 from .calib import DisplayScreen as DisplayScreen
 from .calib import calibrate_display as calibrate_display
+# devices (docs/scaling.md)
+from ._sharding import shard_batch as shard_batch
 
 try:
     __version__ = _version("camfit")

@@ -55,6 +55,7 @@ from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
+from .._sharding import batch_layout, finish, per_device, place_batch
 
 EYES = ("left", "right")
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -445,15 +446,20 @@ def _global_stddev(normal, free, w, mono=False):
 _COMPILED: dict = {}
 
 
-def _compiled(args, static: dict):
-    """The executable for these shapes and options (XLA's default options: the per-computation CPU options
-    of ``camfit.fit._pose`` measured slower here)."""
+def _compiled(args, static: dict, sharding=None):
+    """The executable for these shapes, options and batch layout (XLA's default options: the per-computation
+    CPU options of ``camfit.fit._pose`` measured slower here). ``sharding``: the batch layout
+    (``camfit._sharding``) of every argument, and of the results."""
     platform = jax.default_backend() if isinstance(args[1], np.ndarray) else next(iter(args[1].devices())).platform
-    key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform,) + tuple(sorted(static.items()))
+    key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform, sharding) + tuple(sorted(static.items()))
     fn = _COMPILED.get(key)
     if fn is None:
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
-        fn = jax.jit(jax.vmap(core) if static["batched"] else core).lower(*args).compile()
+        core = jax.vmap(core) if static["batched"] else core
+        kw = {}
+        if sharding is not None:
+            core, kw = per_device(core, sharding), dict(in_shardings=sharding, out_shardings=sharding)
+        fn = jax.jit(core, **kw).lower(*args).compile()
         if len(_COMPILED) >= 32:
             _COMPILED.clear()
         _COMPILED[key] = fn
@@ -575,7 +581,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
                           fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
                           same_focal_length: bool = False, zero_tangent: bool = False, distortion: str = "radtan5",
                           max_iterations: int = 100, xtol: float | None = None, dtype=None,
-                          mask=None, _mono: bool = False) -> StereoCalibration:
+                          mask=None, devices=None, _mono: bool = False) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
 
     ``object_points``: the board's N corners, (N, 3) (the same board in every
@@ -609,7 +615,10 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     ``jax.vmap``; each rig stops on its own criterion, the call when all have);
     ``object_points`` then (N, 3), (V, N, 3) or (B, V, N, 3), and each of
     ``K_*``/``dist_*`` one for all or (B, 3, 3)/(B, 5). The result's fields get
-    the leading B.
+    the leading B. Devices (docs/scaling.md): pixels laid out over several
+    devices along B (``camfit.shard_batch``) are calibrated where they lie, the
+    results laid out the same way; ``devices`` lays B rigs of any number out
+    over them (padded with copies of the last rig, cut back to B).
     """
     # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
     # would cost more than the compiled fit itself.
@@ -720,10 +729,19 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     tie = xp.broadcast_to(xp.asarray(tie.astype(dtype)), batch + tie.shape)
     start_from = xp.broadcast_to(xp.asarray(start_from), batch + start_from.shape)
     args = (X, uvL, uvR, intr0, wts, tie, start_from)
+    if devices is not None and (not batch or xp is jnp):
+        raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
+                         "jit/vmap of the caller's.")
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         return (jax.vmap(core) if batch else core)(*args)
-    return _compiled(args, static)(*args)
+    # Rigs laid out over devices (the inputs' layout, or ``devices``): padded to a multiple of them with
+    # copies of the last rig, each device calibrates its part, the results keep the layout (cut back to B).
+    layout = batch_layout(batch[0], devices, pixels_left, pixels_right) if batch else None
+    if layout is None:
+        return _compiled(args, static)(*args)
+    args = place_batch(layout, args)
+    return finish(layout, _compiled(args, static, layout.sharding)(*args))
 
 
 class CameraCalibration(NamedTuple):

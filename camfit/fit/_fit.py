@@ -24,6 +24,7 @@ from ._problem import FitModel, FitProblem, FitStructure
 from ._result import FitResult, make_result
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import canonical_solver, default_tol, solve_least_squares
+from .._sharding import batch_layout, finish, per_device, place_batch
 
 
 def given_values(layout: Layout, structure: FitStructure, model: FitModel):
@@ -163,37 +164,58 @@ def check_counts(layout: Layout, st: FitStructure) -> None:
                          f"{need} ({'planar' if st.planar else 'non-planar'} points).")
 
 
+@functools.lru_cache(maxsize=32)
+def _batched_core(structure, model, solver, max_steps, tol, given_mask, with_depth: bool, sharding):
+    """The jitted, vmapped fit and pixel RMS of ``fit_batch`` (one per structure, options and batch layout;
+    laid out over devices, inputs and results share ``sharding``)."""
+    layout = build_layout(structure, model)
+    core = functools.partial(fit_arrays, structure=structure, model=model, solver=solver, max_steps=max_steps,
+                             tol=tol, given_mask=given_mask)
+    mono = dataclasses.replace(structure, has_depth=False)
+
+    def rms(th, q, p, x):
+        r = residuals(th, q, p, x, None, None, layout, mono, model, robust=False)
+        return jnp.sqrt(jnp.mean(r ** 2) * 2)
+
+    def run(points, pixels, tg, *depth):
+        out = jax.vmap(core)(points, pixels, *depth, tg) if with_depth else \
+            jax.vmap(lambda p, x, t: core(p, x, None, None, t))(points, pixels, tg)
+        return out + (jax.vmap(rms)(out[0], out[1], points, pixels),)
+
+    if sharding is None:
+        return jax.jit(run)
+    return jax.jit(per_device(run, sharding), in_shardings=sharding, out_shardings=sharding)
+
+
 def fit_batch(points, pixels, structure: FitStructure, model: FitModel | None = None, *,
               solver: str = "optimistix.levenberg_marquardt", max_steps: int = 200, tol: float | None = None,
-              depth=None, depth_mask=None):
+              depth=None, depth_mask=None, devices=None):
     """Many independent problems of one structure in one vmapped, jitted call.
 
     ``points`` (B, N, 3), ``pixels`` (B, M, 2). Returns a dict of arrays:
     ``theta`` (B, P), ``qref`` (B, P_rot, 4), ``converged``, ``steps``,
     ``reason``, ``rms_px`` and ``names`` (the θ names).
+
+    Devices (docs/scaling.md): inputs laid out over several devices along the
+    batch axis (``camfit.shard_batch``) are fitted where they lie, the results
+    laid out the same way; ``devices`` lays a batch of any size out over them
+    (padded with copies of the last problem, cut back to B).
     """
     model = model or FitModel()
     solver = canonical_solver(solver)
+    check_options(max_steps, tol)
     layout = build_layout(structure, model)
     check_counts(layout, structure)
     vals, gmask = given_values(layout, structure, model)
     points = jnp.asarray(points)
     pixels = jnp.asarray(pixels)
     B = pixels.shape[0]
-    core = functools.partial(fit_arrays, structure=structure, model=model, solver=solver, max_steps=max_steps,
-                             tol=tol, given_mask=tuple(bool(b) for b in gmask))
     tg = jnp.broadcast_to(jnp.asarray(vals, pixels.dtype), (B, layout.size))
-    if depth is None:
-        fn = jax.jit(jax.vmap(lambda p, x, t: core(p, x, None, None, t)))
-        theta, qref, ok, steps, code = fn(points, pixels, tg)
-    else:
-        fn = jax.jit(jax.vmap(core))
-        theta, qref, ok, steps, code = fn(points, pixels, jnp.asarray(depth), jnp.asarray(depth_mask), tg)
-
-    def rms(th, q, p, x):
-        r = residuals(th, q, p, x, None, None, layout, dataclasses.replace(structure, has_depth=False), model,
-                      robust=False)
-        return jnp.sqrt(jnp.mean(r ** 2) * 2)
-
-    r = jax.jit(jax.vmap(rms))(theta, qref, points, pixels)
+    args = (points, pixels, tg) + (() if depth is None else (jnp.asarray(depth), jnp.asarray(depth_mask)))
+    devs = batch_layout(B, devices, pixels, points, *args[3:])
+    if devs is not None:
+        args = place_batch(devs, args)
+    fn = _batched_core(structure, model, solver, max_steps, tol, tuple(bool(b) for b in gmask), depth is not None,
+                       None if devs is None else devs.sharding)
+    theta, qref, ok, steps, code, r = finish(devs, fn(*args))
     return dict(theta=theta, qref=qref, converged=ok, steps=steps, reason=code, rms_px=r, names=layout.names)

@@ -65,6 +65,7 @@ from ..camera._projection import canonical_view_matrix
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
                           quat_to_matrix)
 from ..geometry._rigid import rigid_transform
+from .._sharding import batch_layout, broadcast_batch, finish, per_device, place_batch, place_shared, replicated
 
 _FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
 
@@ -438,14 +439,22 @@ _CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_
 _COMPILED: dict = {}
 
 
-def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float):
+def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float, sharding=None):
+    """The executable for these shapes, dtypes, options and input layout. ``sharding``: the batch layout
+    (``camfit._sharding``) the arguments are laid out with; the results are laid out the same way."""
     platform = next(iter(pixels.devices())).platform
     key = (points.shape, points.dtype, pixels.shape, pixels.dtype, K.shape, K.dtype, platform,
-           max_iterations, xtol, planar_ratio)
+           max_iterations, xtol, planar_ratio, sharding,
+           tuple(getattr(a, "sharding", None) for a in (points, pixels, K)))
     fn = _COMPILED.get(key)
     if fn is None:
-        lowered = jax.jit(functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol,
-                                            planar_ratio=planar_ratio)).lower(points, pixels, K)
+        core = functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol, planar_ratio=planar_ratio)
+        layout = {}
+        if sharding is not None:
+            k_layout = sharding if K.ndim == 3 else replicated(sharding)
+            core = per_device(core, sharding, (False, False, K.ndim != 3))
+            layout = dict(in_shardings=(sharding, sharding, k_layout), out_shardings=sharding)
+        lowered = jax.jit(core, **layout).lower(points, pixels, K)
         try:
             fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
         except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
@@ -478,7 +487,7 @@ def _check_K(K):
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
                    frustum=None, image_size=None, pixel_convention: str = "opencv",
                    max_iterations: int = 20, xtol: float | None = None,
-                   planar_ratio: float = 1e-2) -> PoseFitResult:
+                   planar_ratio: float = 1e-2, devices=None) -> PoseFitResult:
     """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
 
     ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;
@@ -491,7 +500,13 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     ``xtol`` is the relative step of convergence (``default_xtol``);
     ``planar_ratio``: where λ_min/tr of the points' scatter is below it, the
     homography start is tried as well. Works in float32 and float64 (the dtype
-    of ``pixels``). Compiled once per (shapes, dtypes, options).
+    of ``pixels``). Compiled once per (shapes, dtypes, options, input layout).
+
+    Devices (docs/scaling.md): inputs laid out over several devices along the
+    batch axis (``camfit.shard_batch``) are fitted where they lie and the
+    results come back laid out the same way. ``devices`` (a sequence of jax
+    devices) lays a batch of any size out over them: padded to a multiple of
+    their number with copies of the last problem, and cut back to B.
     """
     pix = check_trailing("pixels", pixels, (2,))
     if pix.ndim == 2:
@@ -522,10 +537,19 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         H_img = check_image_size(image_size)[1]
         pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
-    pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
     K = K.astype(pix.dtype)
-    fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
-    return fn(pts, pix, K)
+    layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
+    if layout is None:
+        pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
+        fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
+        return fn(pts, pix, K)
+    # Laid out over devices: pad to a multiple of them, each device fits its part, cut back.
+    pix = place_batch(layout, pix)
+    pts = (place_batch(layout, pts.astype(pix.dtype)) if pts.ndim == 3
+           else broadcast_batch(layout, pts.astype(pix.dtype), (layout.padded, N, 3)))
+    K = place_batch(layout, K) if K.ndim == 3 else place_shared(layout, K)
+    fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio), layout.sharding)
+    return finish(layout, fn(pts, pix, K))
 
 
 # ---------------------------------------------------------------------------------------------
