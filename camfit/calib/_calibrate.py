@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _json_fields as J
 from ..fit._fit import FitResult, fit
 from ..fit._problem import DIST_NAMES, FitModel, make_problem
 
@@ -71,17 +72,34 @@ def view_key(path: str) -> str:
     return re.sub(r"(?i)(left|right|_l$|_r$)", "", stem)
 
 
+def _number_array(x, field: str, width: int) -> np.ndarray:
+    """A JSON list of [..] rows of ``width`` numbers as an (N, width) array; ValueError naming the field."""
+    try:
+        a = np.asarray(x, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"field `{field}` must be a list of [{', '.join('xyz'[:width] if width == 3 else 'uv')}] "
+                         "rows of numbers.") from None
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"field `{field}` must be a list of rows of {width} numbers, got shape {a.shape}.")
+    return a
+
+
 def load_stored_corners(path: str):
-    """(object_points, image_size, {"left": {view: corners}, "right": {...}}) from .npz or .json.
+    """(object_points, image_size, {"left": {view: corners}, "right": {...}}) from .npz or .json
+    (docs/formats.md, "Stored corners").
 
     .npz: keys ``left01`` … / ``right01`` … (N×2, OpenCV pixels), ``object_points_m`` and
-    ``image_size`` (the layout of camfit's sample ``corners_9x6_subpix.npz``). .json:
-    {"image_size": [W, H], "object_points": [[x,y,z], …], "left": {view: [[u,v], …]}, "right": {…}}.
+    ``image_size`` (the layout of camfit's sample ``corners_9x6_subpix.npz``); a view with its own board
+    layout has ``object_points_m_<view>``. .json: {"image_size": [W, H], "object_points": [[x,y,z], …] or
+    {view: [[x,y,z], …]} (a layout per view, e.g. a view whose board axes are swapped), "left": {view:
+    [[u,v], …]}, "right": {…}} ("camera" for one camera is read as "left"). ``object_points`` is returned
+    as one (N, 3) array, or as {view: (N_v, 3)} when the views have their own layouts.
     """
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"corners file {path!r} does not exist.")
     views = {"left": {}, "right": {}}
+    per_view = {}
     if p.suffix == ".npz":
         d = np.load(p)
         if "object_points_m" not in d or "image_size" not in d:
@@ -89,27 +107,55 @@ def load_stored_corners(path: str):
         obj = np.asarray(d["object_points_m"], np.float64)
         size = tuple(int(v) for v in d["image_size"])
         for k in d.files:
-            m = re.fullmatch(r"(left|right)(.*)", k)
+            m = re.fullmatch(r"(left|right|camera)(.*)", k)
             if m:
-                views[m.group(1)][m.group(2)] = np.asarray(d[k], np.float64).reshape(-1, 2)
+                c = np.asarray(d[k], np.float64)
+                if c.size % 2:
+                    raise ValueError(f"corners file {path!r}: array `{k}` holds {c.size} numbers, not (u, v) pairs.")
+                views["right" if m.group(1) == "right" else "left"][m.group(2)] = c.reshape(-1, 2)
+            m = re.fullmatch(r"object_points_m_(.+)", k)
+            if m:
+                per_view[m.group(1)] = np.asarray(d[k], np.float64)
     elif p.suffix == ".json":
-        d = json.loads(p.read_text())
         try:
-            obj = np.asarray(d["object_points"], np.float64)
-            size = tuple(int(v) for v in d["image_size"])
-        except KeyError as err:
-            raise ValueError(f"corners file {path!r} lacks field `{err.args[0]}`.") from err
-        for eye in ("left", "right"):
-            for v, c in (d.get(eye) or {}).items():
-                views[eye][v] = np.asarray(c, np.float64).reshape(-1, 2)
+            d = J.load_json(path, "corners")
+            o = J.require(d, "object_points", "object_points")
+            size = J.image_size(J.require(d, "image_size", "image_size"))
+            if isinstance(o, dict):
+                per_view = {str(v): _number_array(x, f"object_points.{v}", 3) for v, x in o.items()}
+                obj = None
+            else:
+                obj = _number_array(o, "object_points", 3)
+            for key in ("left", "right", "camera"):
+                if d.get(key) is not None and not isinstance(d[key], dict):
+                    raise ValueError(f"field `{key}` must be an object of view name → corners.")
+            if d.get("camera") and (d.get("left") or d.get("right")):
+                raise ValueError("give `camera` (one camera) or `left`/`right`, not both.")
+            for eye, key in (("left", "left"), ("right", "right"), ("left", "camera")):
+                for v, c in (d.get(key) or {}).items():
+                    views[eye][str(v)] = _number_array(c, f"{key}.{v}", 2)
+        except ValueError as err:
+            msg = str(err)
+            raise ValueError(msg if msg.startswith("corners file") else f"corners file {path!r}: {msg}") from None
     else:
         raise ValueError(f"corners file {path!r} must be .npz or .json.")
-    if obj.ndim != 2 or obj.shape[1] != 3:
-        raise ValueError(f"corners file {path!r}: object points must be (N, 3), got {obj.shape}.")
+    layouts = dict(per_view)
+    if obj is not None:
+        if obj.ndim != 2 or obj.shape[1] != 3:
+            raise ValueError(f"corners file {path!r}: object points must be (N, 3), got {obj.shape}.")
+    for v, o in per_view.items():
+        if o.ndim != 2 or o.shape[1] != 3 or not np.all(np.isfinite(o)):
+            raise ValueError(f"corners file {path!r}: object points of view {v!r} must be (N, 3) and finite.")
     for eye in views:
         for v, c in views[eye].items():
-            if c.shape != (len(obj), 2) or not np.all(np.isfinite(c)):
-                raise ValueError(f"corners file {path!r}: view {eye}{v} must hold {len(obj)} finite (u, v) corners.")
+            o = layouts.get(v, obj)
+            if o is None:
+                raise ValueError(f"corners file {path!r}: view {v!r} has no object points.")
+            if c.shape != (len(o), 2) or not np.all(np.isfinite(c)):
+                raise ValueError(f"corners file {path!r}: view {eye}{v} must hold {len(o)} finite (u, v) corners.")
+    if per_view:
+        all_views = set(views["left"]) | set(views["right"])
+        obj = {v: layouts.get(v, obj) for v in all_views}
     return obj, size, views
 
 

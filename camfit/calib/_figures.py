@@ -1,4 +1,8 @@
-"""Calibration figures (PNG): residual vectors over the image, per-view RMS, detected vs reprojected corners."""
+"""Calibration figures (PNG): residual vectors over the image, per-view RMS, detected vs reprojected corners
+(the sequential path, ``calibration_figures``); and those of the joint fit (``fast_calibration_figures``):
+residuals per view with a scale key, the residual histogram against the fitted noise, the coverage of the image
+by the corners, the distortion map, the projection-uncertainty map from the covariance of the intrinsics (as
+mrcal draws it), per-view RMS in natural order, and the rectification/epipolar check of a rig."""
 
 from __future__ import annotations
 
@@ -100,9 +104,375 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     return files
 
 
-def fast_calibration_figures(res, rec, X, pix, errors, out, paths=None) -> list[str]:
-    """The figures of a joint calibration (``camfit calibrate``'s default) into ``out``; see the module."""
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _cameras(res, rec, pix):
+    """[(name, K, dist, rvecs, tvecs, pixels)] of a joint result and its OpenCV-named record."""
+    from ._views import right_poses
+
+    if "K1" in rec:
+        rv, tv = right_poses(res.R, res.T, res.rvecs, res.tvecs)
+        return [("left", rec["K1"], rec["D1"].ravel(), np.asarray(res.rvecs), np.asarray(res.tvecs), pix[0]),
+                ("right", rec["K2"], rec["D2"].ravel(), rv, tv, pix[1])]
+    return [("camera", rec["camera_matrix"], rec["distortion_coefficients"].ravel(), np.asarray(res.rvecs),
+             np.asarray(res.tvecs), pix[0])]
+
+
+def _view_colours(n):
+    plt = _plt()
+    cmap = plt.get_cmap("tab20" if n <= 20 else "turbo")
+    return [cmap(i if n <= 20 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _image_axes(ax, W, H, title):
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    ax.set_title(title, fontsize=10)
+    ax.add_patch(_plt().Rectangle((-0.5, -0.5), W, H, fill=False, lw=1, color="k"))
+
+
+def residuals_figure(cams, residuals, views, W, H, path) -> str:
+    """Residual vectors at the corners, coloured by their length, with a scale key in pixels."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
+    allr = allr[np.isfinite(allr)]
+    p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
+    scale = 0.04 * W / max(p95, 1e-12)            # the 95th-percentile residual is drawn 4 % of the width long
+    key = float(np.round(p95, 1 if p95 < 1 else 0)) or p95
+    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
+        r = residuals[name]
+        ok = np.all(np.isfinite(px), -1) & np.all(np.isfinite(r), -1)
+        mag = np.linalg.norm(r, axis=-1)
+        top = max(float(np.percentile(allr, 99)), 1e-12)
+        q = ax.quiver(px[ok][:, 0], px[ok][:, 1], r[ok][:, 0], r[ok][:, 1], np.minimum(mag[ok], top), angles="xy",
+                      scale_units="xy", scale=1 / scale, width=0.003, cmap="viridis", clim=(0, top))
+        ax.quiverkey(q, 0.06, 0.04, key, f"{key:g} px", labelpos="E", coordinates="axes", color="r")
+        fig.colorbar(q, ax=ax, shrink=0.8, label="residual length [px] (colour capped at the 99th percentile)")
+        rms = float(np.sqrt(np.nanmean(np.sum(r ** 2, -1))))
+        _image_axes(ax, W, H, f"{name}: residuals drawn × {scale:.0f} (red key: {key:g} px), RMS {rms:.3f} px, "
+                              f"{len(views)} views")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
+    """One small panel per view and camera: that view's residual vectors, all panels at one scale (key in the
+    first), the view's RMS in its title; views in natural order."""
+    from ._views import natural_key
+
+    plt = _plt()
+    order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
+    ncam = len(cams)
+    ncol = min(len(views), 7 if ncam == 1 else 4) * ncam
+    per_row = ncol // ncam
+    nrow = int(np.ceil(len(views) / per_row))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.3 * ncol, 1.9 * nrow + 0.6), constrained_layout=True,
+                             squeeze=False)
+    allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
+    allr = allr[np.isfinite(allr)]
+    p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
+    scale = 0.06 * W / max(p95, 1e-12)
+    key = float(np.round(p95, 1 if p95 < 1 else 0)) or p95
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for k, i in enumerate(order):
+        for c, (name, K, D, rv, tv, px) in enumerate(cams):
+            ax = axes[k // per_row, (k % per_row) * ncam + c]
+            ax.set_axis_on()
+            r, p = residuals[name][i], px[i]
+            ok = np.all(np.isfinite(p), -1) & np.all(np.isfinite(r), -1)
+            rms = float(np.sqrt(np.mean(np.sum(r[ok] ** 2, -1))))
+            q = ax.quiver(p[ok, 0], p[ok, 1], r[ok, 0], r[ok, 1], angles="xy", scale_units="xy", scale=1 / scale,
+                          width=0.008, color="C0" if rms <= 3 * np.median(allr) else "C3")
+            if k == 0 and c == 0:
+                ax.quiverkey(q, 0.1, 0.06, key, f"{key:g} px", labelpos="E", coordinates="axes", color="k",
+                             fontproperties={"size": 7})
+            ax.set_xlim(-0.5, W - 0.5)
+            ax.set_ylim(H - 0.5, -0.5)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{views[i]} {name}: {rms:.3f} px", fontsize=8)
+    fig.suptitle(f"residuals per view, all drawn × {scale:.0f} (red: RMS above 3 × the median corner error)",
+                 fontsize=10)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def histogram_figure(residuals, n_free, path) -> str:
+    """Histogram of the residual components against the Gaussian of the fitted noise σ = √(Σr² / dof)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(residuals), figsize=(5.5 * len(residuals), 3.8), constrained_layout=True,
+                             squeeze=False)
+    comps = {k: v[np.all(np.isfinite(v), -1)] for k, v in residuals.items()}
+    m = sum(2 * len(c) for c in comps.values())
+    ssr = sum(float(np.sum(c ** 2)) for c in comps.values())
+    sigma = np.sqrt(ssr / max(m - n_free, 1))
+    for ax, (name, c) in zip(axes[0], comps.items()):
+        x = c.ravel()
+        lim = max(5 * sigma, float(np.percentile(np.abs(x), 99.5)))
+        bins = np.linspace(-lim, lim, 61)
+        ax.hist(c[:, 0], bins, density=True, alpha=0.55, label="u residuals")
+        ax.hist(c[:, 1], bins, density=True, alpha=0.55, label="v residuals")
+        g = np.linspace(-lim, lim, 400)
+        ax.plot(g, np.exp(-0.5 * (g / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi)), "k", lw=1.5,
+                label=f"fitted noise N(0, σ = {sigma:.3f} px)")
+        ax.set_yscale("log")
+        ax.set_ylim(1e-3 / sigma, None)
+        ax.set_xlabel("residual [px]")
+        ax.set_ylabel("density")
+        out = float(np.mean(np.abs(x) > 3 * sigma))
+        ax.set_title(f"{name}: {x.size} components, {100 * out:.1f} % beyond 3σ (Gaussian: 0.3 %)", fontsize=10)
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def coverage_figure(cams, views, W, H, path) -> str:
+    """The corners of every view over the image (one colour per view, each board's outline), and the share of
+    a 10 × 8 grid of cells that holds a corner."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    cols = _view_colours(len(views))
+    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
+        cells = np.zeros((8, 10), bool)
+        for i, v in enumerate(views):
+            p = px[i][np.all(np.isfinite(px[i]), -1)]
+            ax.plot(p[:, 0], p[:, 1], ".", ms=3, color=cols[i], label=str(v))
+            if len(p) >= 3:
+                import cv2
+
+                hull = cv2.convexHull(p.astype(np.float32)).reshape(-1, 2)
+                ax.fill(hull[:, 0], hull[:, 1], color=cols[i], alpha=0.08, lw=0.6, ec=cols[i])
+            ci = np.clip((p[:, 0] / W * 10).astype(int), 0, 9)
+            cj = np.clip((p[:, 1] / H * 8).astype(int), 0, 7)
+            cells[cj, ci] = True
+        for k in range(1, 10):
+            ax.axvline(k * W / 10, color="0.85", lw=0.5, zorder=0)
+        for k in range(1, 8):
+            ax.axhline(k * H / 8, color="0.85", lw=0.5, zorder=0)
+        _image_axes(ax, W, H, f"{name}: corner coverage, {100 * cells.mean():.0f} % of the 10 × 8 cells hold a corner")
+        if len(views) <= 30:
+            ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="view", markerscale=3)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _pixel_grid(W, H, n=24):
+    us, vs = np.linspace(0, W - 1, n), np.linspace(0, H - 1, max(int(n * H / W), 2))
+    return np.meshgrid(us, vs)
+
+
+def distortion_figure(cams, W, H, path) -> str:
+    """How far the lens moves each pixel: |distorted − ideal| [px] over the image (contours) and its direction."""
+    import cv2
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
+        uu, vv = _pixel_grid(W, H, 60)
+        q = np.stack([uu.ravel(), vv.ravel()], -1)
+        ideal = cv2.undistortPoints(q.reshape(-1, 1, 2), np.asarray(K), np.asarray(D), P=np.asarray(K),
+                                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(-1, 2)
+        d = q - ideal
+        mag = np.linalg.norm(d, axis=1).reshape(uu.shape)
+        cs = ax.contourf(uu, vv, mag, levels=14, cmap="magma")
+        ax.contour(uu, vv, mag, levels=cs.levels[::2], colors="w", linewidths=0.4)
+        fig.colorbar(cs, ax=ax, shrink=0.8, label="distortion |distorted − ideal| [px]")
+        g = slice(None, None, 6)
+        ax.quiver(uu[g, g], vv[g, g], d.reshape(uu.shape + (2,))[g, g, 0], d.reshape(uu.shape + (2,))[g, g, 1],
+                  color="c", angles="xy", width=0.003)
+        ax.plot(K[0, 2], K[1, 2], "w+", ms=12, mew=2)
+        _image_axes(ax, W, H, f"{name}: distortion map (max {np.nanmax(mag):.1f} px; + principal point)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def intrinsics_covariance(K, D, rvecs, tvecs, X, pixels, held=None) -> tuple[np.ndarray, float]:
+    """Covariance of (fx, fy, cx, cy, dist…) of one camera, σ²·S⁻¹ with S the Schur complement of JᵀJ over the
+    per-view poses (J from cv2.projectPoints' analytic Jacobian), σ² = Σr² / dof; held parameters (``held``
+    booleans) have zero rows and columns. Returns (covariance, σ)."""
+    import cv2
+
+    nd = len(np.ravel(D))
+    ni = 4 + nd
+    free = np.ones(ni, bool) if held is None else ~np.asarray(held, bool)
+    U = np.zeros((ni, ni))
+    S_terms = []
+    ssr, m = 0.0, 0
+    for r, t, x, p in zip(rvecs, tvecs, X, pixels):
+        ok = np.all(np.isfinite(p), -1)
+        q, J = cv2.projectPoints(np.asarray(x, np.float64)[ok], np.asarray(r, float), np.asarray(t, float),
+                                 np.asarray(K, float), np.asarray(D, float).ravel())
+        res = q.reshape(-1, 2) - p[ok]
+        ssr += float(np.sum(res ** 2))
+        m += res.size
+        Jp, Ji = J[:, :6], J[:, 6:6 + ni][:, :ni]
+        Ji = Ji * free
+        U += Ji.T @ Ji
+        S_terms.append((Ji.T @ Jp, Jp.T @ Jp))
+    S = U.copy()
+    for Wv, Vv in S_terms:
+        S -= Wv @ np.linalg.solve(Vv, Wv.T)
+    S = S + np.diag(~free * 1.0)
+    sigma2 = ssr / max(m - int(free.sum()) - 6 * len(S_terms), 1)
+    C = np.linalg.inv(S) * sigma2
+    C[~free, :] = 0.0
+    C[:, ~free] = 0.0
+    return C, float(np.sqrt(sigma2))
+
+
+def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
+    """Projection uncertainty over the image (mrcal's picture): for the ray through each pixel, √λmax of the
+    covariance of its projected pixel under the intrinsics' covariance (poses eliminated)."""
+    import cv2
+    from matplotlib.colors import BoundaryNorm
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
+        K, D = np.asarray(K, float), np.asarray(D, float).ravel()
+        C, sigma = intrinsics_covariance(K, D, rv, tv, X, px, None if held is None else held.get(name))
+        uu, vv = _pixel_grid(W, H, 40)
+        q = np.stack([uu.ravel(), vv.ravel()], -1)
+        xn = cv2.undistortPoints(q.reshape(-1, 1, 2), K, D,
+                                 criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(-1, 2)
+        P = np.column_stack([xn, np.ones(len(xn))])
+        _, J = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, D)
+        Ji = J[:, 6:6 + C.shape[0]].reshape(-1, 2, C.shape[0])
+        Cq = np.einsum("nij,jk,nlk->nil", Ji, C, Ji)
+        worst = np.sqrt(np.linalg.eigvalsh(Cq)[:, -1]).reshape(uu.shape)
+        lev = np.unique(np.round(np.quantile(worst, np.linspace(0, 1, 14)), 4))   # bands of equal area
+        cs = ax.contourf(uu, vv, worst, levels=lev, cmap="viridis", norm=BoundaryNorm(lev, 256))
+        ax.contour(uu, vv, worst, levels=lev, colors="w", linewidths=0.3)
+        cb = fig.colorbar(cs, ax=ax, shrink=0.8, label="projection uncertainty, worst direction [px]")
+        cb.set_ticks(lev[::2])
+        cb.set_ticklabels([f"{v:.3g}" for v in lev[::2]])
+        ok = np.all(np.isfinite(px), -1)
+        ax.plot(px[ok][:, 0], px[ok][:, 1], ".", ms=1, color="w", alpha=0.5)
+        _image_axes(ax, W, H, f"{name}: projection uncertainty, 1σ (intrinsics' covariance, poses held;\n"
+                              f"noise σ = {sigma:.3f} px; white: the corners; colour bands of equal area)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def per_view_figure(views, per_view: dict, overall: float, path, bad_factor=3.0, title=None) -> str:
+    """Per-view RMS bars in natural order (1, 2, …, 10), one colour per camera, the overall RMS and the
+    flagging threshold (``bad_factor`` × the median) drawn; flagged bars hatched."""
+    from ._views import natural_key
+
+    plt = _plt()
+    order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
+    names = [str(views[i]) for i in order]
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(views) + 2.5), 3.8), constrained_layout=True)
+    width = 0.8 / len(per_view)
+    for j, (eye, rms) in enumerate(per_view.items()):
+        vals = np.asarray(rms)[order]
+        thr = bad_factor * float(np.median(vals))
+        bars = ax.bar(np.arange(len(vals)) + j * width, vals, width, label=eye, color=f"C{j}")
+        for b, v in zip(bars, vals):
+            if v > thr:
+                b.set_hatch("//")
+                b.set_edgecolor("r")
+        ax.axhline(thr, color=f"C{j}", lw=0.8, ls=":", label=f"{eye}: flag above {bad_factor:g} × median = {thr:.3f}")
+    ax.set_xticks(np.arange(len(names)) + width * (len(per_view) - 1) / 2)
+    ax.set_xticklabels(names, rotation=45 if len(names) > 12 else 0)
+    ax.axhline(overall, color="k", lw=0.8, ls="--", label=f"overall {overall:.3f} px")
+    ax.set_ylabel("RMS reprojection error [px]")
+    ax.set_xlabel("view")
+    ax.set_title(title or "per-view RMS (hatched: flagged)", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
+    """Rectification check of a rig: each corner's row in the rectified left and right images should agree
+    (vertical disparity 0); with the images at hand, one rectified pair with horizontal lines."""
+    import cv2
+
+    plt = _plt()
+    W, H = int(rec["image_width"]), int(rec["image_height"])
+    K1, D1, K2, D2 = rec["K1"], rec["D1"], rec["K2"], rec["D2"]
+    R1, R2, P1, P2 = rec["R1"], rec["R2"], rec["P1"], rec["P2"]
+    dv, uu = [], []
+    for L, R in zip(pix[0], pix[1]):
+        ok = np.all(np.isfinite(L), -1) & np.all(np.isfinite(R), -1)
+        ul = cv2.undistortPoints(L[ok].reshape(-1, 1, 2), K1, D1, R=R1, P=P1).reshape(-1, 2)
+        ur = cv2.undistortPoints(R[ok].reshape(-1, 1, 2), K2, D2, R=R2, P=P2).reshape(-1, 2)
+        dv.append(ul[:, 1] - ur[:, 1])
+        uu.append(ul[:, 0])
+    lp = (image_paths or {}).get("left", {})
+    rp = (image_paths or {}).get("right", {})
+    pair = next((v for v in views if v in lp and v in rp and os.path.isfile(lp[v]) and os.path.isfile(rp[v])), None)
+    rows = 2 if pair is not None else 1
+    fig = plt.figure(figsize=(11, 4.0 * rows), constrained_layout=True)
+    if pair is not None:
+        ax = fig.add_subplot(rows, 1, 1)
+        m1 = cv2.initUndistortRectifyMap(K1, D1, R1, P1, (W, H), cv2.CV_32FC1)
+        m2 = cv2.initUndistortRectifyMap(K2, D2, R2, P2, (W, H), cv2.CV_32FC1)
+        a = cv2.remap(cv2.imread(lp[pair], cv2.IMREAD_GRAYSCALE), *m1, cv2.INTER_LINEAR)
+        b = cv2.remap(cv2.imread(rp[pair], cv2.IMREAD_GRAYSCALE), *m2, cv2.INTER_LINEAR)
+        ax.imshow(np.hstack([a, b]), cmap="gray")
+        for y in np.linspace(20, H - 20, 16):
+            ax.axhline(y, color="lime", lw=0.5)
+        ax.set_title(f"view {pair} rectified (cv2.initUndistortRectifyMap with the file's K, D, R1/R2, P1/P2): "
+                     "the same point on the same row", fontsize=10)
+        ax.set_axis_off()
+    ax = fig.add_subplot(rows, 1, rows)
+    cols = _view_colours(len(views))
+    for i, v in enumerate(views):
+        ax.plot(uu[i], dv[i], ".", ms=3, color=cols[i], label=str(v))
+    allv = np.concatenate(dv)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xlabel("rectified u (left) [px]")
+    ax.set_ylabel("v_left − v_right [px]")
+    ax.set_title(f"vertical disparity of every corner after rectification: RMS {np.sqrt(np.mean(allv ** 2)):.3f} px, "
+                 f"max |·| {np.max(np.abs(allv)):.3f} px", fontsize=10)
+    ax.legend(fontsize=6, ncol=min(len(views), 13), loc="upper center", title="view")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_factor: float = 3.0) -> list[str]:
+    """The figures of a joint calibration (``camfit calibrate``'s default) into ``out``: residuals.png,
+    residuals_per_view.png, residual_histogram.png, coverage.png, distortion.png, uncertainty.png, per_view_rms.png and, for a rig,
+    epipolar.png. ``residuals``: {camera: (V, N, 2)} predicted − observed; ``paths``: {eye: {view: image}}."""
+    W, H = int(rec["image_width"]), int(rec["image_height"])
     views = list(rec["view_names"])
-    pv = {eye: np.sqrt(np.nanmean(e ** 2, axis=1)).tolist() for eye, e in errors.items()}
-    return [per_view_rms_figure(views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"),
-                                "camfit calibrate: per-view RMS")]
+    cams = _cameras(res, rec, pix)
+    X = np.asarray(X, np.float64)
+    sd = {"left": np.asarray(res.stddev_left), "right": np.asarray(res.stddev_right)} if "K1" in rec else \
+        {"camera": np.asarray(res.stddev)}
+    held = {k: v == 0 for k, v in sd.items()}
+    n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
+    files = [residuals_figure(cams, residuals, views, W, H, os.path.join(out, "residuals.png")),
+             residuals_per_view_figure(cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png")),
+             histogram_figure(residuals, n_free, os.path.join(out, "residual_histogram.png")),
+             coverage_figure(cams, views, W, H, os.path.join(out, "coverage.png")),
+             distortion_figure(cams, W, H, os.path.join(out, "distortion.png")),
+             uncertainty_figure(cams, X, W, H, os.path.join(out, "uncertainty.png"), held)]
+    pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
+    files.append(per_view_figure(views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor))
+    if "K1" in rec:
+        files.append(epipolar_figure(rec, pix, views, os.path.join(out, "epipolar.png"), paths))
+    return files

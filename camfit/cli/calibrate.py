@@ -21,8 +21,8 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
                      calibration_section, calibration_summary, camera_record, find_images, load_stored_corners,
                      run_calibration, sequential_record, stereo_record, view_key, write_opencv_json,
                      write_opencv_yaml)
-from ..calib._views import (detect_views, flag_views, format_view_table, natural_sorted, stack_views,
-                            corner_errors)
+from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
+                            right_poses, stack_views)
 from ..calib._figures import fast_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
@@ -150,7 +150,10 @@ def run(args) -> int:
     paths = {}
     try:
         if args.corners:
-            obj, size, views = load_stored_corners(args.corners)
+            try:
+                obj, size, views = load_stored_corners(args.corners)
+            except ValueError as err:
+                raise InputError(f"option `--corners`: {err}") from None
         elif args.left:
             obj = board_object_points(cols, rows, args.square)
             size, views, paths = _corners_from_images(args, (cols, rows))
@@ -184,20 +187,18 @@ def _fit_joint(obj, size, eyes: dict, names, args, fix):
     return calibrate_camera_fast(X, L, size, **kw), X, (L,)
 
 
-def _errors(res, X, pix, stereo: bool) -> dict:
-    """Per-corner errors {eye: (V, N)} of a joint result (OpenCV's projection)."""
-    import cv2
-
+def _residuals(res, X, pix, stereo: bool) -> dict:
+    """Per-corner residual vectors {camera: (V, N, 2)} of a joint result (OpenCV's projection)."""
     if not stereo:
-        return {"camera": corner_errors(res.K, res.dist, res.rvecs, res.tvecs, X, pix[0])}
-    R, T = np.asarray(res.R), np.asarray(res.T)
-    rv_r, tv_r = [], []
-    for rv, tv in zip(np.asarray(res.rvecs), np.asarray(res.tvecs)):
-        Rl = cv2.Rodrigues(rv)[0]
-        rv_r.append(cv2.Rodrigues(R @ Rl)[0].ravel())
-        tv_r.append(R @ tv + T)
-    return {"left": corner_errors(res.K_left, res.dist_left, res.rvecs, res.tvecs, X, pix[0]),
-            "right": corner_errors(res.K_right, res.dist_right, np.array(rv_r), np.array(tv_r), X, pix[1])}
+        return {"camera": corner_residuals(res.K, res.dist, res.rvecs, res.tvecs, X, pix[0])}
+    rv_r, tv_r = right_poses(res.R, res.T, res.rvecs, res.tvecs)
+    return {"left": corner_residuals(res.K_left, res.dist_left, res.rvecs, res.tvecs, X, pix[0]),
+            "right": corner_residuals(res.K_right, res.dist_right, rv_r, tv_r, X, pix[1])}
+
+
+def _errors(res, X, pix, stereo: bool):
+    r = _residuals(res, X, pix, stereo)
+    return r, {eye: np.linalg.norm(v, axis=-1) for eye, v in r.items()}
 
 
 def _run_joint(args, obj, size, views, fix, paths) -> int:
@@ -220,7 +221,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     _err(f"fitting the {kind} on {len(names)} views …")
     t0 = time.perf_counter()
     res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
-    errs = _errors(res, X, pix, stereo)
+    resid, errs = _errors(res, X, pix, stereo)
     rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
                       other=paths.get("blurred"))
     dropped = []
@@ -233,7 +234,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
             names = [v for v in names if v not in dropped]
             _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
             res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
-            errs = _errors(res, X, pix, stereo)
+            resid, errs = _errors(res, X, pix, stereo)
             rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
                       other=paths.get("blurred"))
     seconds = time.perf_counter() - t0
@@ -265,7 +266,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
         print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
               "; rerun with --drop-bad to drop them and refit")
     if not args.no_figures:
-        for f in fast_calibration_figures(res, rec, X, pix, errs, args.out, paths):
+        for f in fast_calibration_figures(res, rec, X, pix, resid, args.out, paths, bad_factor=args.bad_factor):
             print(f"figure: {f}")
     print(f"wrote {yml} and {js}")
     return 0 if bool(res.converged) else 1

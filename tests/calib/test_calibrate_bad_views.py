@@ -126,3 +126,8 @@ def test_cli_names_unreadable_files_and_goes_on(image_set, tmp_path, capsys):
     n = fs.getNode("nr_of_frames").real()
     fs.release()
     assert n == 5 and np.max(np.abs(K - K_TRUE)) < 3.0
+
+
+def test_views_sort_naturally():
+    assert natural_sorted(["view10", "view2", "view1", "view11"]) == ["view1", "view2", "view10", "view11"]
+    assert natural_sorted(["14", "02", "1"]) == ["1", "02", "14"]

@@ -102,3 +102,28 @@ def test_stereo_rectify_is_opencvs(opencv_stereo):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="`R`"):
         stereo_rectify(K1, D1, K2, D2, size, 2 * R, T)
+
+
+def test_per_view_board_layouts_in_a_json_corners_file(tmp_path):
+    """A view whose board is given in its own layout (axes swapped, corners in another order) is the same
+    observation: `camfit calibrate --corners c.json` (one camera) gives the fit of the shared layout."""
+    import json
+
+    from camfit.calib import calibrate_camera_fast
+    from camfit.cli.main import main
+
+    obj, size, views = load_stored_corners(str(sample_stereo_9x6() / "corners_9x6_subpix.npz"))
+    names = sorted(views["left"])
+    perm = np.random.default_rng(0).permutation(len(obj))
+    layouts = {v: obj.tolist() for v in names}
+    cam = {v: views["left"][v].tolist() for v in names}
+    layouts["03"] = obj[perm][:, [1, 0, 2]].tolist()          # x ↔ y, shuffled
+    cam["03"] = views["left"]["03"][perm].tolist()
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"image_size": list(size), "object_points": layouts, "camera": cam}))
+    assert main(["calibrate", "--corners", str(path), "--no-figures", "-o", str(tmp_path / "out")]) == 0
+    y = read_opencv_yaml(tmp_path / "out" / "calibration.yml")
+    ref = calibrate_camera_fast(obj, np.stack([views["left"][v] for v in names]), size)
+    assert abs(y["avg_reprojection_error"] - float(ref.rms)) < 1e-10
+    np.testing.assert_allclose(y["camera_matrix"], np.asarray(ref.K), atol=1e-6)
+    assert y["view_names"] == names
