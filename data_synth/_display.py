@@ -150,11 +150,13 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
                        fov_deg_range=(30.0, 40.0), shift_range_m=(0.003, 0.010), slip_every: int = 5,
                        slip_deg: float = 1.0, depth_range=(0.15, 2.0), noise_px_range=(2.0, 5.0),
                        tail_dof: float | None = 3.0, pixel_convention: str = "opencv",
-                       margin: float = 0.05) -> DisplaySessions:
+                       margin: float = 0.05, tilt_deg: float = 3.0, shifts=None) -> DisplaySessions:
     """Seeded alignment sessions of one wearer and one headset (see the module docstring).
 
     ``tail_dof=None`` gives Gaussian noise; ``noise_px_range=(0, 0)`` none.
     ``pixel_convention`` "seed" writes the pixels with the bottom-left origin.
+    ``tilt_deg`` bounds the screens' tilt; ``shifts`` (n_sessions, 3), head frame,
+    metres, replaces the random eye shifts of the wearings.
     """
     if pixel_convention not in ("opencv", "seed"):
         raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
@@ -168,8 +170,12 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
     ipd = float(rng.uniform(*ipd_range)) if stereo else None
     nominal = {"left": np.array([-ipd / 2, 0.0, 0.0]), "right": np.array([ipd / 2, 0.0, 0.0])} if stereo \
         else {"mono": np.zeros(3)}
+    if shifts is not None:
+        shifts = np.asarray(shifts, dtype=np.float64)
+        if shifts.shape != (n_sessions, 3):
+            raise ValueError(f"argument `shifts` must have shape ({n_sessions}, 3), got {shifts.shape}.")
     screens = {eye: display_screen(rng, e, image_size=image_size, distance_range=distance_range,
-                                   fov_deg_range=fov_deg_range,
+                                   fov_deg_range=fov_deg_range, tilt_deg=tilt_deg,
                                    side={"left": -1.0, "right": 1.0, "mono": 0.0}[eye])
                for eye, e in nominal.items()}
     pivot = np.array([0.0, 0.08, -0.02])       # on the forehead, where the headset rests
@@ -177,6 +183,8 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
     for i in range(n_sessions):
         d = rng.normal(size=3)
         shift = d / np.linalg.norm(d) * rng.uniform(*shift_range_m)
+        if shifts is not None:
+            shift = shifts[i]
         slip = slip_every > 0 and i % slip_every == slip_every - 1
         R_slip = _rot(rng.normal(size=3), slip_deg) if slip else np.eye(3)
         sigma = float(rng.uniform(*noise_px_range))

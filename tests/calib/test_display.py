@@ -128,7 +128,7 @@ def test_recalibration_from_two_alignments_with_the_screen_fixed(clean, screen_f
         np.testing.assert_allclose(r.sessions[0][eye].eye_position, new.eye_positions[i][eye], atol=5e-4)
 
 
-def test_noisy_ipd_within_its_standard_deviation_and_screen_distance_unidentifiable_without_eye_motion():
+def test_noisy_ipd_within_its_standard_deviation_and_screen_distance_identifiable_from_any_eye_motion():
     noisy = _ds(seed=5, noise_px_range=(2.0, 2.0), tail_dof=None)
     r = calibrate_display(noisy.sessions, SIZE, model="screen")
     assert r.converged
@@ -142,6 +142,13 @@ def test_noisy_ipd_within_its_standard_deviation_and_screen_distance_unidentifia
     assert {"screen.left.inverse_distance", "screen.right.inverse_distance"} <= set(r.unidentifiable)
     assert r.screens["left"].stddev["inverse_distance"] is None
     assert max(e.rms_px for s in r.sessions for e in s.values()) < 1e-6   # it still fits every alignment
+    # Eyes that moved only along the screen (untilted screens, shifts in x and y): two wearings triangulate the
+    # screen, so its distance is identifiable without any difference in depth.
+    lateral = _ds(seed=5, tilt_deg=0.0, slip_every=0, shifts=[[0, 0, 0], [0.004, 0, 0], [0, 0.004, 0]])
+    r = calibrate_display(lateral.sessions, SIZE, model="screen")
+    assert r.unidentifiable == [] and r.rank == r.n_free
+    for eye in ("left", "right"):
+        np.testing.assert_allclose(r.screens[eye].corners[[0, 1, 3]], _corners(lateral.screens[eye]), atol=1e-7)
 
 
 def test_robust_loss_downweights_a_gross_misalignment(clean):
