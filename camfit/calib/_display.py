@@ -15,7 +15,8 @@ initial guess:
   shared by every session (its pose and pixel pitch: 8 dof), and one eye centre
   per eye and session (3 dof). ``screen=`` holds a previous result's screens
   fixed: only the eye centres are fitted (the quick re-calibration after
-  putting the headset on again).
+  putting the headset on again), by default with a Gaussian prior on each
+  centre from the wearings the screens were fitted on (``eye_prior``).
 
 The numbers are in ``_display_model.py``; rotations are updated in the tangent
 space and the least squares go through ``camfit.fit._solvers`` (optimistix
@@ -502,9 +503,9 @@ def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str
 
     ``image_size`` is the display's (W, H) in pixels; ``pixel_convention`` is
     "opencv" (origin at the centre of the top-left pixel, v down) or "seed"
-    (the chapter's: bottom-left, y up). ``screen`` (model "screen" only): the
-    ``screens`` of a previous result (a dict of ``DisplayScreen`` or of their
-    JSON objects), held fixed. ``loss``: "linear", "huber" or "cauchy" with
+    (the chapter's: bottom-left, y up). ``screen`` (model "screen" only): a
+    previous model-"screen" result or its ``screens`` (a dict of
+    ``DisplayScreen`` or of their JSON objects), held fixed. ``loss``: "linear", "huber" or "cauchy" with
     scale ``loss_scale`` px. ``refine`` (model "dlt"): False keeps SPAAM's
     algebraic DLT without the geometric refinement. ``eye_prior`` (with
     ``screen``): each new eye centre gets the Gaussian prior of the wearings the
@@ -527,6 +528,11 @@ def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str
     n_sessions = len(sessions)
     if model == "screen":
         screens = None
+        if isinstance(screen, DisplayCalibration):
+            if screen.screens is None:
+                raise ValueError("argument `screen` is a result of model "
+                                 f"{screen.model!r}, which has no screens (use a model 'screen' result).")
+            screen = screen.screens
         if screen is not None:
             screens = screen if all(isinstance(v, DisplayScreen) for v in getattr(screen, "values", lambda: [])()) \
                 else screens_from_dict(screen, "screen")
