@@ -38,6 +38,7 @@ from ._views import detect_views as detect_views
 from ._views import flag_views as flag_views
 from ._views import format_view_table as format_view_table
 from ._views import natural_sorted as natural_sorted
+from ._views import robust_weights as robust_weights
 from ._views import stack_views as stack_views
 from ._figures import calibration_figures as calibration_figures
 from ._figures import fast_calibration_figures as fast_calibration_figures

@@ -21,6 +21,7 @@ import numpy as np
 from .. import _json_fields as J
 from ..fit._fit import FitResult, fit
 from ..fit._problem import DIST_NAMES, FitModel, make_problem
+from ._views import detect_views, natural_sorted
 
 TANS = ("tan_left", "tan_right", "tan_down", "tan_up")
 
@@ -39,30 +40,12 @@ def detect_corners(paths, board: tuple[int, int], progress=None) -> dict:
     """Corners of each image (OpenCV detector + cornerSubPix 11×11), or None where the board is not found.
 
     Returns {path: (N, 2) array or None}; also the image size of the first readable image as key
-    ``"__image_size__"``.
+    ``"__image_size__"``. Images that cannot be read or have another size than the first get None
+    (``camfit.calib.detect_views`` names each one's reason).
     """
-    import cv2
-
-    out, size = {}, None
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
-    for i, p in enumerate(paths):
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            out[str(p)] = None
-        else:
-            size = size or (img.shape[1], img.shape[0])
-            if (img.shape[1], img.shape[0]) != size:
-                raise ValueError(f"image {p} is {img.shape[1]}×{img.shape[0]}, the others {size[0]}×{size[1]}.")
-            found, c = cv2.findChessboardCorners(img, board, cv2.CALIB_CB_ADAPTIVE_THRESH |
-                                                 cv2.CALIB_CB_NORMALIZE_IMAGE)
-            if found:
-                c = cv2.cornerSubPix(img, c, (11, 11), (-1, -1), crit)
-                out[str(p)] = c.reshape(-1, 2).astype(np.float64)
-            else:
-                out[str(p)] = None
-        if progress:
-            progress(i + 1, len(paths), str(p))
-    out["__image_size__"] = size
+    det = detect_views(paths, board, progress=progress)
+    out = dict(det.corners)
+    out["__image_size__"] = det.image_size
     return out
 
 
@@ -232,24 +215,26 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
     progress = progress or (lambda _msg: None)
     left = {v: c for v, c in corners.get("left", {}).items() if c is not None}
     right = {v: c for v, c in corners.get("right", {}).items() if c is not None}
-    not_found = [f"left{v}" for v, c in corners.get("left", {}).items() if c is None] + \
+    eye = "left" if corners.get("right") else ""                  # one camera: the view's own name
+    not_found = [f"{eye}{v}" for v, c in corners.get("left", {}).items() if c is None] + \
                 [f"right{v}" for v, c in corners.get("right", {}).items() if c is None]
     if len(left) < 3:
         raise ValueError(f"argument `corners` has the board in only {len(left)} left views; calibration needs 3.")
-    names_l = sorted(left)
-    progress(f"fitting the left camera on {len(names_l)} views ({distortion}) …")
+    names_l = natural_sorted(left)
+    cam = "left camera" if right else "camera"
+    progress(f"fitting the {cam} on {len(names_l)} views ({distortion}) …")
     res_l = calibrate_camera(object_points, [left[v] for v in names_l], image_size, distortion=distortion, fix=fix,
                              solver=solver, **rl)
-    progress(f"  left: RMS {res_l.rms_px:.4f} px, {'converged' if res_l.converged else 'NOT converged'}")
+    progress(f"  {cam}: RMS {res_l.rms_px:.4f} px, {'converged' if res_l.converged else 'NOT converged'}")
     if not right:
         return Calibration(image_size, object_points, names_l, [left[v] for v in names_l], None, res_l, None, None,
                            None, not_found)
-    names_r = sorted(right)
+    names_r = natural_sorted(right)
     progress(f"fitting the right camera on {len(names_r)} views …")
     res_r = calibrate_camera(object_points, [right[v] for v in names_r], image_size, distortion=distortion, fix=fix,
                              solver=solver, **rl)
     progress(f"  right: RMS {res_r.rms_px:.4f} px, {'converged' if res_r.converged else 'NOT converged'}")
-    pairs = sorted(set(left) & set(right))
+    pairs = natural_sorted(set(left) & set(right))
     if len(pairs) < 1:
         raise ValueError("arguments `left`/`right` share no view with the board found in both images.")
     lv, rv = [left[v] for v in pairs], [right[v] for v in pairs]

@@ -406,8 +406,9 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
     uvL = jnp.where(seen[..., None], uvL, centre)
     uvR = jnp.where(seen[..., None], uvR, centre)
-    w = seen.astype(uvL.dtype)
-    wi = w if masked else None
+    wfit = jnp.where(seen, w, 0.0).astype(uvL.dtype)   # √weights of the seen corners (1 without ``weights``)
+    w = seen.astype(uvL.dtype)                         # seen (1) or not (0): the statistics count corners
+    wi = wfit if masked else None
     params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
     params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics)
     intrL, intrR, Rs, Ts, Rv, tv = params
@@ -581,7 +582,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
                           fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
                           same_focal_length: bool = False, zero_tangent: bool = False, distortion: str = "radtan5",
                           max_iterations: int = 100, xtol: float | None = None, dtype=None,
-                          mask=None, devices=None, _mono: bool = False) -> StereoCalibration:
+                          mask=None, devices=None, weights=None, _mono: bool = False) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
 
     ``object_points``: the board's N corners, (N, 3) (the same board in every
@@ -589,7 +590,9 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     corners in OpenCV pixels (origin at the centre of the top-left pixel). A
     corner not seen in one image of a view (a partly hidden board) is NaN
     there, or False in ``mask`` (V, N); it is then left out of that view in both
-    images (every view needs 4 corners seen in both). ``image_size``: (W, H). Without
+    images (every view needs 4 corners seen in both). ``weights`` (V, N), ≥ 0:
+    per-corner weights of the squared residuals (for a robust loss by iterative
+    reweighting, ``camfit calibrate --loss``); the RMS values stay unweighted. ``image_size``: (W, H). Without
     ``K_left``/``K_right`` the intrinsics start from the closed form (distortion
     zero); with them (and optional ``dist_left``/``dist_right``, 4 or 5
     coefficients) the fit starts there, and ``fix_intrinsics=True`` holds them.
@@ -622,7 +625,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     """
     # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
     # would cost more than the compiled fit itself.
-    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask)
+    given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask, weights)
     xp = np if all(is_concrete(a) for a in given if a is not None) else jnp
     dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
@@ -669,6 +672,17 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
             where = f"view {v}" + (f" of rig {b}" if batch else "")
             raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
                              "both images (finite, not masked); a view needs at least 4.")
+    if weights is not None:
+        # Per-corner weights of the squared residuals (IRLS for a robust loss): their square roots
+        # multiply the rows, on top of the mask.
+        wv = xp.asarray(weights).astype(dtype)
+        if tuple(wv.shape) not in ((V, N), batch + (V, N)):
+            raise ValueError(f"argument `weights` must have shape ({V}, {N}) or {batch + (V, N)}, got "
+                             f"{tuple(wv.shape)}.")
+        if xp is np and not (np.all(np.isfinite(wv)) and np.all(wv >= 0)):
+            raise ValueError("argument `weights` must be finite and non-negative.")
+        wts = wts * xp.sqrt(xp.broadcast_to(wv, batch + (V, N)))
+        masked = True
     X = xp.broadcast_to(X, batch + (V, N, 3))
     W, H = check_image_size(image_size)
     have = K_left is not None or K_right is not None
@@ -764,7 +778,7 @@ class CameraCalibration(NamedTuple):
 def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
                           K=None, dist=None, fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
                           zero_tangent: bool = False, distortion: str = "radtan5", max_iterations: int = 100,
-                          xtol: float | None = None, dtype=None, mask=None) -> CameraCalibration:
+                          xtol: float | None = None, dtype=None, mask=None, weights=None) -> CameraCalibration:
     """One camera from V views of a planar board (cv2.calibrateCamera's model), on the engine of
     ``calibrate_stereo_fast`` with the second camera left out: the same arguments and flags (``fix`` names or
     name → value, ``fix_aspect_ratio``, ``zero_tangent``, ``distortion``), without the eye prefixes."""
@@ -778,7 +792,8 @@ def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[
     res = calibrate_stereo_fast(object_points, px, px, image_size, K_left=K, dist_left=dist,
                                 K_right=None if K is None else K, dist_right=None if K is None else dist, fix=fix,
                                 fix_aspect_ratio=fix_aspect_ratio, zero_tangent=zero_tangent, distortion=distortion,
-                                max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, _mono=True)
+                                max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, weights=weights,
+                                _mono=True)
     return CameraCalibration(res.K_left, res.dist_left, res.rvecs, res.tvecs, res.rms, res.per_view_rms[..., 0],
                              res.iterations, res.converged, res.stddev_left)
 

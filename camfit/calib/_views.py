@@ -129,19 +129,36 @@ class ViewReport(NamedTuple):
     bad: bool
 
 
-def corner_errors(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
-    """(V, N) reprojection error norms [px] of each corner under OpenCV's projection (cv2.projectPoints); NaN
-    where the corner is missing."""
+def corner_residuals(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
+    """(V, N, 2) reprojection residuals, predicted − observed [px], of each corner under OpenCV's projection
+    (cv2.projectPoints); NaN where the corner is missing."""
     import cv2
 
     K = np.asarray(K, np.float64)
     d = np.asarray(dist, np.float64).ravel()
-    out = np.full(np.asarray(pixels).shape[:2], np.nan)
+    out = np.full(np.asarray(pixels).shape[:2] + (2,), np.nan)
     for v in range(len(out)):
         p = cv2.projectPoints(np.asarray(X[v], np.float64), np.asarray(rvecs[v], np.float64),
                               np.asarray(tvecs[v], np.float64), K, d)[0].reshape(-1, 2)
-        out[v] = np.linalg.norm(p - np.asarray(pixels[v]), axis=1)
+        out[v] = p - np.asarray(pixels[v])
     return out
+
+
+def corner_errors(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
+    """(V, N) reprojection error norms [px] of each corner (``corner_residuals``); NaN where missing."""
+    return np.linalg.norm(corner_residuals(K, dist, rvecs, tvecs, X, pixels), axis=-1)
+
+
+def right_poses(R, T, rvecs, tvecs) -> tuple[np.ndarray, np.ndarray]:
+    """Board → right camera poses (rvecs, tvecs) of a rig p_right = R·p_left + T from the left camera's."""
+    import cv2
+
+    R, T = np.asarray(R, np.float64), np.asarray(T, np.float64).ravel()
+    rv, tv = [], []
+    for r, t in zip(np.asarray(rvecs, np.float64), np.asarray(tvecs, np.float64)):
+        rv.append(cv2.Rodrigues(R @ cv2.Rodrigues(r)[0])[0].ravel())
+        tv.append(R @ t + T)
+    return np.array(rv), np.array(tv)
 
 
 def flag_views(names, errors: dict, *, view_factor: float = 3.0, corner_sigma: float = 8.0,
@@ -192,3 +209,20 @@ def format_view_table(rows: list[ViewReport], only_flagged: bool = False) -> str
         worst = f"#{r.worst_corner}: {r.worst_error:.3f} px"
         lines.append(f"{r.view:<{w}}  {r.eye:<6}  {r.rms:8.4f}  {worst:>18}  {'; '.join(r.flags) or '-'}")
     return "\n".join(lines)
+
+
+def robust_weights(errors, loss: str, scale: float = 1.0) -> np.ndarray:
+    """Weights of the squared residuals that make least squares minimise a robust loss of the corner errors
+    (iteratively reweighted least squares): "huber" min(1, s/e), "cauchy" 1/(1 + (e/s)²), "l2" 1; NaN → 0."""
+    e = np.asarray(errors, np.float64)
+    if loss not in ("l2", "huber", "cauchy"):
+        raise ValueError(f"argument `loss` must be 'l2', 'huber' or 'cauchy', got {loss!r}.")
+    if not scale > 0:
+        raise ValueError(f"argument `scale` must be positive, got {scale}.")
+    if loss == "huber":
+        w = np.where(e <= scale, 1.0, scale / np.maximum(e, 1e-300))
+    elif loss == "cauchy":
+        w = 1.0 / (1.0 + (e / scale) ** 2)
+    else:
+        w = np.ones_like(e)
+    return np.where(np.isfinite(e), w, 0.0)

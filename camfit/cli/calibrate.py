@@ -22,7 +22,7 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
                      run_calibration, sequential_record, stereo_record, view_key, write_opencv_json,
                      write_opencv_yaml)
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
-                            right_poses, stack_views)
+                            right_poses, robust_weights, stack_views)
 from ..calib._figures import fast_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
@@ -68,7 +68,8 @@ def register(sub) -> None:
     p.add_argument("--seed-ipd", action="store_true",
                    help="with --method sequential: also fit the seed's IPD model (parallel eyes), labelled as such")
     p.add_argument("--loss", default="l2", choices=("l2", "huber", "cauchy"),
-                   help="robust loss (camfit's general fitter: implies --method sequential)")
+                   help="robust loss of the corner errors (joint fit: iteratively reweighted; sequential: camfit's "
+                        "general fitter's loss)")
     p.add_argument("--loss-scale", type=float, default=1.0, help="scale of the robust loss in pixels (default 1)")
     p.add_argument("--drop-bad", action="store_true",
                    help="drop the flagged views (RMS far above the median, or outlying corners) and refit")
@@ -144,9 +145,11 @@ def run(args) -> int:
     if args.seed_ipd and args.method != "sequential":
         raise InputError("option `--seed-ipd` needs `--method sequential` (the seed's IPD model is fitted on the "
                          "per-camera calibrations).")
-    method = "sequential" if (args.method == "sequential" or args.loss != "l2") else "joint"
+    method = args.method
     if args.fast and method == "sequential":
-        raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential` or `--loss`.")
+        raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential`.")
+    if not args.loss_scale > 0:
+        raise InputError(f"option `--loss-scale` must be positive, got {args.loss_scale}.")
     paths = {}
     try:
         if args.corners:
@@ -172,19 +175,39 @@ def _found(views: dict, eye: str) -> dict:
 
 
 def _fit_joint(obj, size, eyes: dict, names, args, fix):
-    """One joint fit over ``names``: (result, X, pixels per eye)."""
+    """The joint fit over ``names``: (result, X, pixels per eye); with ``--loss`` reweighted until the weights
+    settle (each corner's weight from its error, both images' errors combined for a rig)."""
+    res, X, pix = _fit_joint_once(obj, size, eyes, names, args, fix, None)
+    if args.loss == "l2":
+        return res, X, pix
+    w_old = None
+    for it in range(30):
+        e = np.sqrt(np.mean([np.linalg.norm(r, axis=-1) ** 2 for r in _residuals(res, X, pix, len(pix) == 2).values()],
+                            axis=0))
+        w = robust_weights(e, args.loss, args.loss_scale)
+        if w_old is not None and np.max(np.abs(w - w_old)) < 1e-6:
+            break
+        res, X, pix = _fit_joint_once(obj, size, eyes, names, args, fix, w)
+        w_old = w
+    _err(f"  {args.loss} loss (scale {args.loss_scale:g} px): {it + 1} reweighted fits, "
+         f"{int(np.sum(w < 0.999))} corners down-weighted")
+    return res, X, pix
+
+
+def _fit_joint_once(obj, size, eyes: dict, names, args, fix, weights):
     X, L = stack_views(obj, eyes["left"], names)
     kw = dict(fix=fix if any(v is not None for v in fix.values()) else tuple(fix), distortion=args.distortion,
               zero_tangent=args.zero_tangent,
               fix_aspect_ratio=False if args.fix_aspect_ratio is None else args.fix_aspect_ratio)
     if "right" in eyes:
         R = stack_views(obj, eyes["right"], names)[1]
-        return calibrate_stereo_fast(X, L, R, size, same_focal_length=args.same_focal_length, **kw), X, (L, R)
+        return calibrate_stereo_fast(X, L, R, size, same_focal_length=args.same_focal_length, weights=weights,
+                                     **kw), X, (L, R)
     if args.same_focal_length:
         raise InputError("option `--same-focal-length` needs a stereo rig (`--right` or right views).")
     if any("." in k for k in fix):
         raise InputError("option `--fix`: one camera takes names without 'left.'/'right.'.")
-    return calibrate_camera_fast(X, L, size, **kw), X, (L,)
+    return calibrate_camera_fast(X, L, size, weights=weights, **kw), X, (L,)
 
 
 def _residuals(res, X, pix, stereo: bool) -> dict:
@@ -245,7 +268,8 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
         held.append(f"fx/fy={args.fix_aspect_ratio:g}")
     if args.same_focal_length:
         held.append("fx,fy right=left")
-    extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(seconds))
+    extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(seconds),
+                 loss=args.loss if args.loss == "l2" else f"{args.loss}, scale {args.loss_scale:g} px (reweighted)")
     if stereo:
         rec = stereo_record(res, size, names, units="m", fixed=held, distortion=args.distortion, extra=extra)
     else:

@@ -64,28 +64,39 @@ def detected(image_set):
     return paths, detect_views(paths, BOARD)
 
 
-def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected):
-    paths, det = detected
-    obj = board_object_points(*BOARD, SQUARE)
-    assert all("not found" in why for why in det.problems.values()) and len(det.problems) <= 2
-    assert set(det.blurred) == {str(image_set / "cam7.png")}
-    paths = [p for p in paths if det.corners[p] is not None]
-    names = [os.path.basename(p)[:-4] for p in paths]
-    pix = np.stack([det.corners[p] for p in paths])
-    i7 = names.index("cam7")
-    # The clean set: the same views, the unblurred cam7, unshifted corners.
-    clean = pix.copy()
-    clean[i7] = detect_views([str(image_set / "clean_cam7.png")], BOARD).corners[str(image_set / "clean_cam7.png")]
-    K_clean = np.asarray(calibrate_camera_fast(obj, clean, SIZE).K)
-    assert np.max(np.abs(K_clean - K_TRUE)) < 1.0                   # the renderer is right
-    # Corners 5–12.6 px off in three views (a detector's mismatches), as in the issue's real set.
+def _shift(pix, names, obj):
+    """Corners 5–12.6 px off in views cam3, cam6, cam11 (a detector's mismatches, as in the issue's real set)."""
     rng = np.random.default_rng(1)
     bad = pix.copy()
-    shifted = [names.index(n) for n in ("cam3", "cam6", "cam11")]
-    for v in shifted:
+    for v in [names.index(n) for n in ("cam3", "cam6", "cam11")]:
         j = rng.choice(len(obj), 12, replace=False)
         ang = rng.uniform(0, 2 * np.pi, 12)
         bad[v, j] += rng.uniform(5, 12.6, 12)[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+    return bad
+
+
+@pytest.fixture(scope="module")
+def sets(image_set, detected):
+    """(obj, names, detected corners, the clean set, K of the clean set): the clean set is the same views with
+    the unblurred cam7 and no shifted corners."""
+    paths, det = detected
+    obj = board_object_points(*BOARD, SQUARE)
+    paths = [p for p in paths if det.corners[p] is not None]
+    names = [os.path.basename(p)[:-4] for p in paths]
+    pix = np.stack([det.corners[p] for p in paths])
+    clean = pix.copy()
+    clean[names.index("cam7")] = detect_views([str(image_set / "clean_cam7.png")], BOARD).corners[
+        str(image_set / "clean_cam7.png")]
+    return obj, names, pix, clean, np.asarray(calibrate_camera_fast(obj, clean, SIZE).K)
+
+
+def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected, sets):
+    paths, det = detected
+    obj, names, pix, clean, K_clean = sets
+    assert all("not found" in why for why in det.problems.values()) and len(det.problems) <= 2
+    assert set(det.blurred) == {str(image_set / "cam7.png")}
+    assert np.max(np.abs(K_clean - K_TRUE)) < 1.0                   # the renderer is right
+    bad = _shift(pix, names, obj)
     res = calibrate_camera_fast(obj, bad, SIZE)
     err = corner_errors(res.K, res.dist, res.rvecs, res.tvecs, np.broadcast_to(obj, bad.shape[:2] + (3,)), bad)
     other = {os.path.basename(p)[:-4]: why for p, why in det.blurred.items()}
@@ -131,3 +142,26 @@ def test_cli_names_unreadable_files_and_goes_on(image_set, tmp_path, capsys):
 def test_views_sort_naturally():
     assert natural_sorted(["view10", "view2", "view1", "view11"]) == ["view1", "view2", "view10", "view11"]
     assert natural_sorted(["14", "02", "1"]) == ["1", "02", "14"]
+
+
+def test_robust_loss_on_the_joint_fit_resists_shifted_corners(sets, tmp_path, capsys):
+    """`camfit calibrate --corners … --loss cauchy`: the shifted corners of three views are down-weighted
+    (iteratively reweighted joint fit) and K lands near the clean set's, without dropping any view."""
+    import json
+
+    from camfit.calib import read_opencv_yaml
+    from camfit.cli.main import main
+
+    obj, names, _, clean, K_clean = sets
+    bad = _shift(clean, names, obj)
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps({"image_size": list(SIZE), "object_points": obj.tolist(),
+                             "camera": {n: bad[i].tolist() for i, n in enumerate(names)}}))
+    K_l2 = np.asarray(calibrate_camera_fast(obj, bad, SIZE).K)
+    assert main(["calibrate", "--corners", str(f), "--loss", "cauchy", "--loss-scale", "0.5", "--no-figures",
+                 "-o", str(tmp_path / "o")]) == 0
+    assert "corners down-weighted" in capsys.readouterr().err
+    y = read_opencv_yaml(tmp_path / "o" / "calibration.yml")
+    err_robust = np.max(np.abs(y["camera_matrix"] - K_clean))
+    assert err_robust < 0.1 < np.max(np.abs(K_l2 - K_clean)), (err_robust, np.max(np.abs(K_l2 - K_clean)))
+    assert y["loss"].startswith("cauchy")
