@@ -52,6 +52,7 @@ MIN_SCREEN_EYE = 2                             # 3 unknowns per eye centre, 2 eq
 OUTLIER_FACTOR = 3.0                           # robust losses: a point off by more than this × loss_scale
 MIN_EYE_SPREAD = 0.001                         # m, added in quadrature to the wearings' eye spread (the prior)
 DEFAULT_EYE_SPREAD = 0.01                      # m, the prior's spread when the screen saw one wearing only
+MIRROR_MIN_ALIGNMENTS = 8                      # the mirror test needs 2N − 11 ≥ 5 spare equations
 MIN_PIXEL_SIGMA = 0.1                          # px, floor of the screen fit's noise estimate
 
 
@@ -582,7 +583,7 @@ def _unit_starts(units, size, convention, robust, warnings):
 
     ``robust``: of SPAAM's plain DLT and the Cauchy-reweighted one, the start that puts the points in front of
     the eye with the smaller median pixel error; else the plain DLT. A start with the points behind the eye
-    whose upside-down image fits a proper camera means the wrong pixel convention.
+    whose upside-down image fits a proper camera means the wrong pixel convention (tested from 8 alignments).
     """
     for u in units:
         _check_spread(u)
@@ -601,7 +602,8 @@ def _unit_starts(units, size, convention, robust, warnings):
         if not np.all(np.isfinite(th[k])):
             raise ValueError(f"argument `{u.name}`: the alignments do not determine a projection (the DLT is singular).")
         if med[k] < 0:
-            if flip_depth[k] > 0:
+            # With fewer alignments a 3×4 fits noise in either orientation, and the test means nothing.
+            if flip_depth[k] > 0 and len(u.X) >= MIRROR_MIN_ALIGNMENTS:
                 raise _mirror_error(u, convention)
             warnings.append(f"{u.name}: the linear start puts the points behind the eye (too few or too noisy "
                             "alignments for a 3×4 matrix).")
