@@ -334,6 +334,16 @@ def _run_sequential(args, obj, size, views, fix, paths) -> int:
     print(calibration_summary(cal).replace("left:", "left:" if cal.right is not None else "camera:", 1))
     if cal.not_found:
         print(f"board not found in {len(cal.not_found)} images: {', '.join(natural_sorted(cal.not_found))}")
+    n = len(cal.object_points)
+    if cal.right is None:
+        errs = {"camera": np.linalg.norm(np.asarray(cal.left.residuals_px).reshape(-1, n, 2), axis=-1)}
+    else:   # the rig's images alternate left, right per view
+        r = np.asarray(cal.stereo_free.residuals_px).reshape(-1, 2, n, 2)
+        errs = {"left": np.linalg.norm(r[:, 0], axis=-1), "right": np.linalg.norm(r[:, 1], axis=-1)}
+    rows = flag_views(cal.views, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
+                      other=paths.get("blurred"))
+    print("per view (after the fit):")
+    print(format_view_table(rows))
     if not args.no_figures:
         for f in calibration_figures(cal, args.out, paths):
             print(f"figure: {f}")
