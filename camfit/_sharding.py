@@ -181,4 +181,26 @@ def finish(layout: BatchLayout | None, out):
     return out if layout is None or layout.padded == layout.size else unpad_batch(out, layout.size)
 
 
+def request_devices(n: int) -> list:
+    """The first ``n`` of ``jax.devices()``. Before JAX has started, on a CPU with fewer devices, asks XLA for
+    ``n`` CPU devices (``jax_num_cpu_devices``) and more CPU threads than devices (``PJRT_NPROC``; see
+    docs/scaling.md, "CPU threads"); an accelerator's devices are as they are."""
+    import os
+
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"argument `devices` must be at least 1, got {n}.")
+    if n > 1:
+        os.environ.setdefault("PJRT_NPROC", str(max(os.cpu_count() or 1, n) + 2))
+        try:
+            jax.config.update("jax_num_cpu_devices", n)
+        except RuntimeError:   # JAX has started: its devices are what they are
+            pass
+    devs = jax.devices()
+    if len(devs) < n:
+        raise ValueError(f"argument `devices` asks for {n} devices; JAX sees {len(devs)} ({devs[0].platform}); on a "
+                         f"CPU start with XLA_FLAGS=--xla_force_host_platform_device_count={n}.")
+    return devs[:n]
+
+
 __all__ = ["shard_batch", "batch_sharding", "BATCH_AXIS"]

@@ -34,6 +34,7 @@ from ..calib._sample import sample_stereo_9x6
 from ..calib._stereo_fast import calibrate_stereo_fast
 from ..geometry._rotvec import rotation_angle
 from ..fit._pose import _compiled_fit, default_xtol, fit_pose_batch, project_fast
+from .._sharding import request_devices, shard_batch
 
 FRUSTUM = (-0.062, 0.055, -0.044, 0.041, -0.1, -100.0)
 IMAGE_SIZE = (640, 480)
@@ -139,8 +140,10 @@ def _summary(x) -> dict:
 
 
 def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats: int = 5, seed: int = 0,
-               dtype: str = "float64", cache_dir=None, opencv: bool = True) -> dict:
-    """Target 1 of issue 7: camfit's batched fit against a loop of cv2.solvePnP; see the module docstring."""
+               dtype: str = "float64", cache_dir=None, opencv: bool = True, devices: int | None = None) -> dict:
+    """Target 1 of issue 7: camfit's batched fit against a loop of cv2.solvePnP; see the module docstring.
+
+    ``devices`` (N): also the same batch split over N devices (``_devices_record``)."""
     import cv2
     import jax
     import jax.numpy as jnp
@@ -148,6 +151,7 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
 
     jax.config.update("jax_enable_x64", True)
     _enable_cache(cache_dir)
+    devs = request_devices(devices) if devices else None
     info = machine_info()
     pts, pix, T_true, K = pose_problems(batch, points, noise, seed)
     dt = jnp.float64 if dtype == "float64" else jnp.float32
@@ -199,8 +203,41 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
             rec[f"speedup_vs_solvepnp_{k}"] = us[k] / us["camfit"]
             rec[f"cpu_speedup_vs_solvepnp_{k}"] = cpu_us[k] / cpu_us["camfit"]
             rec[f"camfit_rms_not_above_{k}"] = float(np.mean(err["camfit"][2] <= err[k][2] * (1 + 1e-9)))
+    if devs is not None:
+        rec["devices"] = _devices_record(lambda *a, **k: fit_pose_batch(*a, **k), (P, X), (Kj,), devs, repeats,
+                                         t_cf, res)
+        rec["speedup_over_one_device"] = rec["devices"]["speedup_over_one_device"]
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return rec
+
+
+def _devices_record(fn, batched: tuple, shared: tuple, devs: list, repeats: int, one: dict, one_res) -> dict:
+    """``fn(*batched, *shared)`` with the batch split over ``devs`` (``camfit.shard_batch``, or ``devices=``
+    where the batch does not split evenly): compile time, time per problem, and the speed-up over the
+    one-device time ``one`` (``best_of``'s record) of the same call; the largest difference from the
+    one-device result ``one_res``."""
+    import jax
+
+    B = int(np.shape(batched[0])[0])
+    n = len(devs)
+    if B % n == 0:
+        args, kw = tuple(shard_batch(tuple(batched), devs)) + tuple(shared), {}
+    else:
+        args, kw = tuple(batched) + tuple(shared), {"devices": devs}
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = jax.block_until_ready(fn(*args, **kw))
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    t = best_of(lambda: jax.block_until_ready(fn(*args, **kw)), repeats)
+    diff = max(float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)), initial=0.0))
+               for a, b in zip(jax.tree.leaves(res), jax.tree.leaves(one_res)))
+    leaf = jax.tree.leaves(res)[0]
+    return {"count": n, "device": f"{devs[0].platform}:{getattr(devs[0], 'device_kind', '')}",
+            "layout": "shard_batch" if not kw else "devices= (padded to a multiple of the devices)",
+            "result_layout": str(getattr(leaf.sharding, "spec", leaf.sharding)),
+            "us_per_problem": t["wall_s"] / B * 1e6, "cpu_us_per_problem": t["cpu_s"] / B * 1e6,
+            "one_device_us_per_problem": one["wall_s"] / B * 1e6, "one_device_cpu_us_per_problem": one["cpu_s"] / B * 1e6,
+            "speedup_over_one_device": one["wall_s"] / t["wall_s"],
+            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "max_abs_diff_vs_one_device": diff}
 
 
 def stereo_corners_default() -> str:
@@ -209,7 +246,7 @@ def stereo_corners_default() -> str:
 
 
 def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, batch: int = 0, noise: float = 0.2,
-                 seed: int = 0) -> dict:
+                 seed: int = 0, devices: int | None = None) -> dict:
     """Target 2 of issue 7: whole stereo calibration, camfit's fast path against cv2.stereoCalibrate.
 
     Three settings, each timed for both on the same corners (OpenCV's default criteria, 30 iterations /
@@ -218,14 +255,18 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
     CALIB_FIX_INTRINSIC; camfit: ``fix_intrinsics=True``); the guesses are cv2.calibrateCamera's.
     With ``batch`` > 0, also ``batch`` rigs from the same corners with Gaussian ``noise`` (px) added
     (rounded to float32, as OpenCV takes them): one batched camfit call from scratch against a loop of
-    cv2.stereoCalibrate (flags 0).
+    cv2.stereoCalibrate (flags 0). ``devices`` (N, with ``batch``): also that batch split over N devices
+    (time per rig and speed-up over one device).
     """
     import cv2
     import jax
 
 
+    if devices and batch < 1:
+        raise ValueError("argument `devices` splits the batch of rigs over devices: give `batch` as well.")
     jax.config.update("jax_enable_x64", True)
     _enable_cache(cache_dir)
+    devs = request_devices(devices) if devices else None
     info = machine_info()
     path = corners or stereo_corners_default()
     obj, size, views = load_stored_corners(path)
@@ -313,6 +354,11 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
             "max_rms_excess_over_opencv_px": float(np.max(rms_cf - rms_cv)),
             "camfit_iterations_histogram": np.bincount(np.asarray(resb.iterations)).tolist(),
         }
+        if devs is not None:
+            d = _devices_record(lambda L_, R_, **k: calibrate_stereo_fast(obj, L_, R_, size, **k), (LB, RB), (), devs,
+                                max(1, repeats // 5), t_cf, resb)
+            d["ms_per_rig"], d["one_device_ms_per_rig"] = d["us_per_problem"] / 1e3, d["one_device_us_per_problem"] / 1e3
+            batch_rec["devices"] = d
     rec = {"benchmark": "stereo", "corners": os.path.basename(path), "views": len(names), "corners_per_view": len(obj),
            "image_size": list(size), "model": "fx fy cx cy k1 k2 p1 p2 k3 per camera, board pose per view, R T",
            "opencv_criteria": "default (COUNT+EPS, 30, 1e-6)", "settings": out, "repeats": repeats,
@@ -323,6 +369,8 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
            "machine": info}
     if batch_rec is not None:
         rec["batch"] = batch_rec
+        if "devices" in batch_rec:
+            rec["speedup_over_one_device"] = batch_rec["devices"]["speedup_over_one_device"]
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return rec
 
@@ -465,6 +513,14 @@ def plot_scaling(rec: dict, path: str) -> str:
 # Command line
 
 
+def _devices_lines(d, what: str) -> list[str]:
+    if not d:
+        return []
+    return [f"  on {d['count']} devices ({d['device']}, {d['layout']}): {d['us_per_problem']:.2f} us/{what} "
+            f"(one device {d['one_device_us_per_problem']:.2f}): {d['speedup_over_one_device']:.2f}x; compile "
+            f"{d['compile_s']:.1f} s; max |difference| from one device {d['max_abs_diff_vs_one_device']:.1e}"]
+
+
 def summary_lines(rec: dict) -> list[str]:
     if rec["benchmark"] == "pose":
         us, cu = rec["us_per_problem"], rec["cpu_us_per_problem"]
@@ -478,6 +534,7 @@ def summary_lines(rec: dict) -> list[str]:
             if f"speedup_vs_solvepnp_{k}" in rec:
                 lines.append(f"  speedup vs solvePnP {k}: {rec[f'speedup_vs_solvepnp_{k}']:.1f}x wall, "
                              f"{rec[f'cpu_speedup_vs_solvepnp_{k}']:.1f}x CPU time")
+        lines += _devices_lines(rec.get("devices"), "problem")
         return lines
     if rec["benchmark"] == "stereo":
         lines = [f"stereo calibration: {rec['views']} views x {rec['corners_per_view']} corners x 2 cameras "
@@ -493,6 +550,7 @@ def summary_lines(rec: dict) -> list[str]:
                          f"ms/rig, cv2.stereoCalibrate loop {b['opencv_ms_per_rig']:.2f} ms/rig: {b['speedup']:.1f}x "
                          f"wall, {b['cpu_speedup']:.1f}x CPU; RMS not above OpenCV's on "
                          f"{100 * b['camfit_rms_not_above_opencv']:.0f}%")
+            lines += _devices_lines(b.get("devices"), "rig")
         return lines
     if rec["benchmark"] == "project":
         lines = [f"project: {rec['points']} points, {rec['dtype']}"]

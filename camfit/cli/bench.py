@@ -38,6 +38,7 @@ def register(sub) -> None:
                        epilog="examples:\n  camfit bench pose --batch 1000 --points 50 --json\n"
                               "  camfit bench project --points 1000000 --json\n"
                               "  camfit bench stereo --json\n"
+                              "  camfit bench pose --batch 10000 --devices 2 --json\n"
                               "  camfit bench scaling --out-dir benchmarks/results",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
@@ -52,6 +53,9 @@ def register(sub) -> None:
     pose.add_argument("--points", type=int, default=50)
     pose.add_argument("--noise", type=float, default=0.5, help="pixel noise sigma (0.5)")
     pose.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    pose.add_argument("--devices", type=int, default=None, metavar="N",
+                      help="also the batch split over N devices (on a CPU: N forced host devices), with the "
+                           "speed-up over one device (docs/scaling.md)")
     proj = kinds.add_parser("project", parents=[common], help="projection throughput against cv2.projectPoints")
     proj.add_argument("--points", type=int, default=1_000_000)
     proj.add_argument("--dtype", choices=("float64", "float32"), default="float64")
@@ -62,6 +66,8 @@ def register(sub) -> None:
     st.add_argument("--batch", type=int, default=0,
                     help="also B noisy copies of the rig in one camfit call against a loop of cv2.stereoCalibrate")
     st.add_argument("--noise", type=float, default=0.2, help="pixel noise sigma added for --batch (0.2)")
+    st.add_argument("--devices", type=int, default=None, metavar="N",
+                    help="with --batch: the rigs also split over N devices, with the speed-up over one device")
     sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
     sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
     sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")
@@ -99,12 +105,21 @@ def run(args) -> int:
             raise InputError("argument `--points` must be at least 6 (non-planar targets).")
         if not args.noise >= 0:
             raise InputError("argument `--noise` must be non-negative.")
-        rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir)
+        if args.devices is not None and args.devices < 1:
+            raise InputError("argument `--devices` must be at least 1.")
+        try:
+            rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir,
+                             devices=args.devices)
+        except ValueError as err:
+            raise InputError(str(err)) from err
     elif kind == "stereo":
         try:
             if args.batch < 0 or not args.noise >= 0:
                 raise InputError("arguments `--batch` and `--noise` must be non-negative.")
-            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed)
+            if args.devices is not None and (args.devices < 1 or args.batch < 1):
+                raise InputError("argument `--devices` must be at least 1 and needs `--batch`.")
+            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed,
+                               devices=args.devices)
         except ValueError as err:
             raise InputError(str(err)) from err
     elif kind == "project":
