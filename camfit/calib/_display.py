@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import is_concrete
+from .._json_fields import image_size as read_size
+from .._json_fields import number, require, vector
 from ..camera import frustum_to_fov
 from ..camera._pixels import check_image_size, flip_pixels
 from ..fit._result import identifiability
@@ -222,9 +224,6 @@ class DisplayScreen:
 
     @classmethod
     def from_dict(cls, d, field: str = "screen") -> "DisplayScreen":
-        from .._json_fields import number, require, vector
-        from .._json_fields import image_size as read_size
-
         if not isinstance(d, Mapping):
             raise ValueError(f"field `{field}` must be an object (a screen of a display RESULT.json).")
         eye = require(d, "eye", f"{field}.eye")
