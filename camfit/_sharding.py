@@ -181,6 +181,24 @@ def finish(layout: BatchLayout | None, out):
     return out if layout is None or layout.padded == layout.size else unpad_batch(out, layout.size)
 
 
+ACCELERATORS = ("gpu", "cuda", "rocm", "tpu")
+
+
+def compute_dtype(given, requested=None, devices=None, *inputs):
+    """The dtype a fast path computes in: ``requested`` when given; else float32 where the batch runs on an
+    accelerator (``devices``, else the inputs' devices, else JAX's default backend), whose float64 runs
+    at a small fraction of its float32 speed (the error of float32 against float64 is measured in
+    BENCHMARKS.md); else ``given`` (the inputs' own float dtype)."""
+    if requested is not None:
+        return jnp.dtype(requested)
+    if devices is not None:
+        platform = _device_list(devices)[0].platform
+    else:
+        arrs = [a for a in inputs if isinstance(a, jax.Array) and not isinstance(a, jax.core.Tracer)]
+        platform = next(iter(arrs[0].devices())).platform if arrs else jax.default_backend()
+    return jnp.dtype(jnp.float32) if platform in ACCELERATORS else jnp.dtype(given)
+
+
 def request_devices(n: int) -> list:
     """The first ``n`` of ``jax.devices()``. Before JAX has started, on a CPU with fewer devices, asks XLA for
     ``n`` CPU devices (``jax_num_cpu_devices``) and more CPU threads than devices (``PJRT_NPROC``; see

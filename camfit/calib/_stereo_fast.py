@@ -55,7 +55,7 @@ from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
-from .._sharding import batch_layout, finish, per_device, place_batch
+from .._sharding import batch_layout, compute_dtype, finish, per_device, place_batch
 
 EYES = ("left", "right")
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -607,8 +607,9 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     "radtan5" (k1 k2 p1 p2 k3, OpenCV's default), "rational8" (+ k4 k5 k6,
     CALIB_RATIONAL_MODEL; dist and the stddevs then have 8 and 12 entries) or
     "none" (all held at 0). ``dtype``: float64 (the default
-    where JAX has x64 enabled; corners from cv2.cornerSubPix are float32 but
-    are computed on in float64 then) or float32. Compiled once per (shapes,
+    where JAX has x64 enabled, on a CPU; corners from cv2.cornerSubPix are float32 but
+    are computed on in float64 then) or float32 (the default on a GPU or TPU,
+    where float64 is slow; BENCHMARKS.md gives its error). Compiled once per (shapes,
     dtype, options). It may be called inside the caller's ``jax.jit``/``jax.vmap``
     (then traced into it); it is not reverse-mode differentiable (the
     iterations are a ``lax.while_loop``): for derivatives of a fit with respect
@@ -627,7 +628,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     # would cost more than the compiled fit itself.
     given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask, weights)
     xp = np if all(is_concrete(a) for a in given if a is not None) else jnp
-    dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
+    dtype = np.dtype(compute_dtype(jnp.result_type(float), dtype, devices, pixels_left))   # float32 on GPU/TPU
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
     uvL = _array("pixels_left", pixels_left, (2,), xp, dtype)

@@ -65,7 +65,8 @@ from ..camera._projection import canonical_view_matrix
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
                           quat_to_matrix)
 from ..geometry._rigid import rigid_transform
-from .._sharding import batch_layout, broadcast_batch, finish, per_device, place_batch, place_shared, replicated
+from .._sharding import (batch_layout, broadcast_batch, compute_dtype, finish, per_device, place_batch, place_shared,
+                         replicated)
 
 _FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
 
@@ -487,7 +488,7 @@ def _check_K(K):
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
                    frustum=None, image_size=None, pixel_convention: str = "opencv",
                    max_iterations: int = 20, xtol: float | None = None,
-                   planar_ratio: float = 1e-2, devices=None) -> PoseFitResult:
+                   planar_ratio: float = 1e-2, devices=None, dtype=None) -> PoseFitResult:
     """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
 
     ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;
@@ -507,6 +508,9 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     results come back laid out the same way. ``devices`` (a sequence of jax
     devices) lays a batch of any size out over them: padded to a multiple of
     their number with copies of the last problem, and cut back to B.
+    ``dtype``: what it computes in; by default the pixels' dtype on a CPU and
+    float32 on a GPU or TPU (float64 is slow there; BENCHMARKS.md gives the
+    float32 error).
     """
     pix = check_trailing("pixels", pixels, (2,))
     if pix.ndim == 2:
@@ -536,6 +540,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
         H_img = check_image_size(image_size)[1]
         pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+    pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = K.astype(pix.dtype)
     layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
