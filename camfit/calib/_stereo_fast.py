@@ -53,11 +53,13 @@ from jaxtyping import Array, Bool, Float, Int
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
+from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
+from ..camera._stereo import EYES as STEREO_EYES
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from .._sharding import batch_layout, compute_dtype, finish, per_device, place_batch
 
-EYES = ("left", "right")
+EYES = STEREO_EYES[:2]   # ("left", "right")
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 INTRINSIC_NAMES_8 = INTRINSIC_NAMES + ("k4", "k5", "k6")   # distortion="rational8" (CALIB_RATIONAL_MODEL)
 N_GLOBAL = 24  # radtan5: 9 intrinsics per eye, then R (3, tangent), T (3); rational8: 12 per eye (30)
@@ -564,9 +566,7 @@ def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp, n_dist: int 
             raise ValueError(f"argument `{arg}` has batch shape {tuple(lead)}; the pixels' is {batch} "
                              "(or give one for all).")
     if xp is np:
-        if (np.any(K[..., 0, 1] != 0) or np.any(K[..., 1, 0] != 0) or np.any(K[..., 2, :] != [0, 0, 1])
-                or np.any(K[..., 0, 0] <= 0) or np.any(K[..., 1, 1] <= 0)):
-            raise ValueError(f"argument `K_{name}` must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0.")
+        check_K(K, f"K_{name}")
     k4 = xp.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], -1)
     return xp.concatenate([xp.broadcast_to(k4, batch + (4,)), xp.broadcast_to(d, batch + (n_dist,))], -1)
 
@@ -654,6 +654,10 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
             raise ValueError("argument `object_points` must be finite.")
         x = X.reshape(-1, N, 3)
         sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
+        if np.any(sv[:, 1] <= 1e-9 * np.maximum(sv[:, 0], np.finfo(np.float64).tiny)):
+            # A board whose corners coincide or lie on one line has no homography: the fit returned NaN.
+            raise ValueError("argument `object_points` is degenerate: the board's corners lie on one line "
+                             "(or coincide).")
         if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
     if mask is None:
@@ -673,6 +677,19 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
             where = f"view {v}" + (f" of rig {b}" if batch else "")
             raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
                              "both images (finite, not masked); a view needs at least 4.")
+        for name, uv in (("pixels_left", uvL), ("pixels_right", uvR)):
+            # The seen corners of a view on one line (or one point): no homography, the fit returned NaN.
+            w = seen.reshape(-1, V, N).astype(np.float64)
+            u = np.where(seen[..., None], uv, 0.0).reshape(-1, V, N, 2).astype(np.float64)
+            c = (u * w[..., None]).sum(2, keepdims=True) / w.sum(-1)[..., None, None]
+            y = (u - c) * w[..., None]
+            ev = np.linalg.eigvalsh(np.einsum("bvni,bvnj->bvij", y, y))
+            flat = ev[..., 0] <= 1e-14 * np.maximum(ev[..., 1], np.finfo(np.float64).tiny)
+            if np.any(flat):
+                b, v = np.argwhere(flat)[0]
+                where = f"view {v}" + (f" of rig {b}" if batch else "")
+                raise ValueError(f"argument `{name}`: the corners of {where} lie on one line (or coincide); "
+                                 "a view of a board needs corners spread over the image.")
     if weights is not None:
         # Per-corner weights of the squared residuals (IRLS for a robust loss): their square roots
         # multiply the rows, on top of the mask.

@@ -58,9 +58,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._checks import check_trailing, is_concrete
-from ..camera._opencv import frustum_to_intrinsics
-from ..camera._pixels import check_image_size
+from .._checks import check_finite, check_trailing, is_concrete
+from ..camera._intrinsics import check_K, frustum_to_intrinsics
+from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
                           quat_to_matrix)
@@ -68,7 +68,6 @@ from ..geometry._rigid import rigid_transform
 from .._sharding import (batch_layout, broadcast_batch, compute_dtype, finish, per_device, place_batch, place_shared,
                          replicated)
 
-_FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)   # F = diag(1, −1, −1): the half-turn about x
 
 
 class PoseFitResult(NamedTuple):
@@ -271,7 +270,26 @@ def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
         use = flat & ((costp < cost3) | ~jnp.isfinite(cost3))
         return jnp.where(use[:, None], qp, q3), jnp.where(use, dp, d3)
 
-    return jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
+    q, d = jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
+    return q, d, nrm, flat
+
+
+def _mirror_pose(q, d, nrm):
+    """The second pose of planar PnP's two-fold ambiguity: R' = S_v·R·S_n, d unchanged.
+
+    S_n = I − 2nnᵀ (n the plane's normal, world frame) leaves the plane's points where they are, and
+    S_v = I − 2vvᵀ (v the unit line of sight to the centroid) reflects them through the plane across
+    the line of sight, which an affine camera cannot tell from the original: R' is a proper rotation
+    whose image of the plane agrees with R's to first order in the plane's depth extent. For a view
+    near the affine limit (a narrow field of view) this is the other local minimum.
+    """
+    R = _bl(quat_to_matrix(q))                          # (3, 3, B)
+    v = _unit(d)
+    eye3 = jnp.eye(3, dtype=d.dtype)[:, :, None]
+    Sv = eye3 - 2.0 * v[:, None] * v[None]
+    Sn = eye3 - 2.0 * nrm[:, None] * nrm[None]
+    Rm = _mm(Sv, _mm(R, Sn))
+    return quat_from_matrix(jnp.moveaxis(Rm, -1, 0)), d
 
 
 # ---------------------------------------------------------------------------------------------
@@ -369,6 +387,11 @@ def _solve_damped(H, g, lam):
 # The solver
 
 
+AMBIGUOUS_CHI2 = 4.0       # two distinct minima closer in cost than this many noise variances: ambiguous
+OUTLIER_RMS_FACTOR = 4.0   # an RMS above this multiple of the batch's median converged RMS …
+OUTLIER_RMS_FLOOR = 0.05   # … plus this many pixels (so rounding-level RMS of noise-free data never counts): not converged
+
+
 def _bl(R):
     """(B, 3, 3) -> (3, 3, B)."""
     return jnp.moveaxis(R, 0, -1)
@@ -386,7 +409,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     Y = X - c[:, :, None]
     a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
-    q, d = _linear_start(Y, a, b, fx, fy, planar_ratio)
+    q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio)
 
     # Loop state: the accepted pose (q, d) with its cost, JᵀJ and Jᵀr, and the candidate (q_c, d_c) to
     # evaluate next. The first pass evaluates the start itself against a cost of +inf. A problem is done
@@ -418,17 +441,46 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
         return it + 1, q, d, cost, H, g, q_n, d_n, lam, done | conv | stuck, converged | conv, passes
 
     zeros_b = jnp.zeros((B,), bool)
-    state = (jnp.asarray(0), q, d, jnp.full((B,), jnp.inf, dtype),
-             jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B)), jnp.zeros((6, B), dtype),
-             q, d, jnp.full((B,), 1e-3, dtype), zeros_b, zeros_b, jnp.zeros((B,), jnp.int32))
-    _, q, d, cost, *_, converged, passes = jax.lax.while_loop(cond, body, state)
+
+    def refine(q0, d0, skip):
+        state = (jnp.asarray(0), q0, d0, jnp.full((B,), jnp.inf, dtype),
+                 jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B)), jnp.zeros((6, B), dtype),
+                 q0, d0, jnp.full((B,), 1e-3, dtype), skip, zeros_b, jnp.zeros((B,), jnp.int32))
+        _, q1, d1, cost1, *_, conv1, passes1 = jax.lax.while_loop(cond, body, state)
+        return q1, d1, cost1, conv1, passes1
+
+    q, d, cost, converged, passes = refine(q, d, zeros_b)
+
+    # (Near-)planar points: the other pose of planar PnP's two-fold ambiguity, from the refined one; the
+    # better of the two is kept. Where both converged to distinct poses that the data cannot tell apart
+    # (their costs differ by less than AMBIGUOUS_CHI2 noise variances), the pose is ambiguous and is not
+    # reported as converged.
+    def second_start():
+        qm, dm = _mirror_pose(q, d, nrm)
+        q2, d2, cost2, conv2, passes2 = refine(qm, dm, ~flat)
+        better = flat & (cost2 < cost) & (conv2 | ~converged)
+        dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
+        sigma2 = jnp.minimum(cost, cost2) / dof
+        rot = quat_multiply(q2, quat_conjugate(q))
+        apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, dtype) / 2)
+        ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
+        return (jnp.where(better[:, None], q2, q), jnp.where(better, d2, d), jnp.where(better, cost2, cost),
+                jnp.where(better, conv2, converged) & ~ambiguous, passes + passes2)
+
+    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), second_start,
+                                                 lambda: (q, d, cost, converged, passes))
+    # A problem whose error is far above the noise the batch's other converged problems show has stopped
+    # in a local minimum (or its data are not those of one pose): not converged.
+    rms_all = jnp.sqrt(cost / pixels.shape[1])
+    typical = jnp.nanmedian(jnp.where(converged, rms_all, jnp.nan))
+    limit = OUTLIER_RMS_FACTOR * typical + OUTLIER_RMS_FLOOR
+    converged = converged & ~(rms_all > jnp.where(jnp.isfinite(typical), limit, jnp.inf))
 
     # Back to OpenCV's (R_cv, t_cv = d − R_cv·c) and camfit's eye.
     R_cv = quat_to_matrix(q)
     t_cv = _t(d) - jnp.einsum("bij,bj->bi", R_cv, _t(c))
-    F = jnp.asarray(np.diag([1.0, -1.0, -1.0]), dtype)
-    T_eye_world = rigid_transform(F @ R_cv, jnp.einsum("ij,bj->bi", F, t_cv))
-    q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(_FLIP_QUAT, dtype)))
+    T_eye_world = rigid_transform(*opencv_to_eye_frame(R_cv, t_cv))
+    q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(OPENCV_FLIP_QUAT, dtype)))
     position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
     rms = jnp.sqrt(cost / pixels.shape[1])
     return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)
@@ -472,17 +524,33 @@ def default_xtol(dtype) -> float:
 
 
 def _check_K(K):
-    K = check_trailing("K", K, (3, 3))
+    K = jnp.asarray(check_K(K))
     if K.ndim > 3:
         raise ValueError(f"argument `K` must have shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}.")
-    if is_concrete(K):
-        k = np.asarray(K, dtype=np.float64)
-        if np.any(k[..., 0, 1] != 0) or np.any(k[..., 1, 0] != 0) or np.any(k[..., 2, :2] != 0):
-            raise ValueError("argument `K` must be an upper-triangular camera matrix with zero skew "
-                             "(a frustum cannot represent skew).")
-        if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0) or np.any(k[..., 2, 2] <= 0):
-            raise ValueError("argument `K` must have positive fx, fy and K[2, 2].")
     return K
+
+
+def _check_pose_data(pts, pix) -> None:
+    """Refuse, by name and problem, what has no pose (concrete inputs only): NaN or infinite values,
+    points that coincide or lie on one line (any rotation about that line fits them: the fit returned
+    RMS 0, converged), and pixels that coincide or lie on one line."""
+    check_finite("points_world", pts)
+    check_finite("pixels", pix)
+    for name, arr in (("points_world", pts), ("pixels", pix)):
+        if not is_concrete(arr):
+            continue
+        x = np.asarray(arr, np.float64)
+        x = x.reshape((-1,) + x.shape[-2:])
+        y = x - x.mean(1, keepdims=True)
+        ev = np.linalg.eigvalsh(np.einsum("bni,bnj->bij", y, y))       # ascending, per problem
+        top = np.maximum(ev[:, -1], np.finfo(np.float64).tiny)
+        bad = ev[:, -2] <= 1e-14 * top          # second singular value ≤ 1e-7 · first (the Gram's rounding floor)
+        if np.any(bad):
+            b = int(np.argmax(bad))
+            mag = float(np.max(np.abs(x[b]))) * np.sqrt(x.shape[1])
+            what = "coincide" if np.sqrt(max(ev[b, -1], 0.0)) <= 1e-9 * max(mag, 1e-300) else "lie on one line"
+            where = f" in problem {b}" if x.shape[0] > 1 else ""
+            raise ValueError(f"argument `{name}` is degenerate{where}: its points {what}, which fixes no pose.")
 
 
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
@@ -540,6 +608,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
         H_img = check_image_size(image_size)[1]
         pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+    _check_pose_data(pts, pix)
     pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = K.astype(pix.dtype)

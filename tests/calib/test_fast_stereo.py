@@ -308,3 +308,18 @@ def test_missing_corners_match_stereocalibrate_on_the_seen_subsets(corners):
                                          np.asarray(fast.K_left), np.asarray(fast.dist_left))[0].reshape(-1, 2)
                        - L[0][seen[0]], axis=1)
     np.testing.assert_allclose(float(fast.per_view_rms[0, 0]), np.sqrt(np.mean(e ** 2)), rtol=1e-9)
+
+
+def test_degenerate_boards_and_views_are_refused(corners):
+    """Issue 12, defect 7: a collinear board gave 24 NaN values (and NaN tokens in calibration.json)."""
+    obj, size, L, R = corners
+    line = obj.copy()
+    line[:, 1] = 0.0                        # every corner on the board's x axis
+    with pytest.raises(ValueError, match="`object_points` is degenerate: .* one line"):
+        calibrate_stereo_fast(line, L, R, size)
+    with pytest.raises(ValueError, match="`object_points` is degenerate"):
+        calibrate_stereo_fast(np.zeros_like(obj), L, R, size)
+    Rl = R.copy()
+    Rl[1, :, 1] = 200.0                     # view 1 of the right camera squashed onto a row
+    with pytest.raises(ValueError, match="`pixels_right`: the corners of view 1 lie on one line"):
+        calibrate_stereo_fast(obj, L, Rl, size)

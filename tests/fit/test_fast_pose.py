@@ -216,3 +216,47 @@ def test_shape_errors():
         fit_pose_batch(np.zeros((2, 7, 3)), np.zeros((2, 8, 2)), np.eye(3))
     with pytest.raises(ValueError, match="at least 4"):
         fit_pose_batch(np.zeros((2, 3, 3)), np.zeros((2, 3, 2)), np.eye(3))
+
+
+def test_degenerate_points_are_refused_by_name():
+    """Issue 12, defect 7: identical or collinear points came back converged with RMS 0."""
+    rng = np.random.default_rng(4)
+    pix = rng.uniform(0, 400, (2, N, 2))
+    pts = rng.normal(size=(2, N, 3))
+    line = pts.copy()
+    line[1] = np.outer(np.linspace(-1, 1, N), [0.3, -0.2, 1.0]) + [0, 0, 5.0]
+    with pytest.raises(ValueError, match="`points_world` is degenerate in problem 1: its points lie on one line"):
+        fit_pose_batch(line, pix, _K())
+    with pytest.raises(ValueError, match="`points_world` is degenerate: its points coincide"):
+        fit_pose_batch(np.ones((N, 3)), pix, _K())
+    same = pix.copy()
+    same[0] = same[0, :1]
+    with pytest.raises(ValueError, match="`pixels` is degenerate in problem 0: its points coincide"):
+        fit_pose_batch(pts, same, _K())
+    bad = pix.copy()
+    bad[1, 3, 0] = np.inf
+    with pytest.raises(ValueError, match="`pixels` holds NaN or infinite"):
+        fit_pose_batch(pts, bad, _K())
+
+
+def test_planar_narrow_view_leaves_the_mirror_minimum():
+    """Issue 12, defect 3: fov 5°, 6 planar points. Problem 3 of this batch stopped in the mirror minimum of
+    planar PnP (RMS 1.438 px, reported converged; OpenCV's IPPE/SQPNP + LM find 1.0646 px). The second
+    planar pose is tried: every problem reported converged is at OpenCV's optimum, problem 3 among them."""
+    import json
+    from pathlib import Path
+
+    d = json.loads((Path(__file__).parent / "data" / "planar_fov5_batch.json").read_text())
+    X, uv, Ks = (np.asarray(d[k]) for k in ("points", "pixels", "K"))
+    r = fit_pose_batch(X, uv, Ks)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 200, 1e-12)
+    for i in range(len(X)):
+        best = np.inf
+        for flag in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+            _, rv, tv = cv2.solvePnP(X[i], uv[i], Ks[i], None, flags=flag)
+            rv, tv = cv2.solvePnPRefineLM(X[i], uv[i], Ks[i], None, rv, tv, criteria=crit)
+            p = cv2.projectPoints(X[i], rv, tv, Ks[i], None)[0][:, 0]
+            best = min(best, float(np.sqrt(np.mean(np.sum((p - uv[i]) ** 2, -1)))))
+        if bool(r.converged[i]):
+            assert float(r.rms_px[i]) <= best * (1 + 1e-6), i
+    assert bool(r.converged[3]) and float(r.rms_px[3]) == pytest.approx(1.0645753, rel=1e-6)
