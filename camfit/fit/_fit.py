@@ -18,12 +18,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._init import initial_theta
-from ._model import Layout, build_layout, expand_values, residuals
+from ._init import initial_theta, mirrored_images
+from ._engine import least_squares
+from ._model import (Layout, _match, build_layout, expand_values, global_columns, obs_data, obs_layout, obs_residual,
+                     pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure
-from ._result import FitResult, make_result
+from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
-from ._solvers import canonical_solver, default_tol, solve_least_squares
+from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch
 
 
@@ -57,14 +59,15 @@ def _recentre(theta, qref, layout: Layout):
 
 
 def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: FitStructure, model: FitModel,
-               solver: str = "optimistix.levenberg_marquardt", max_steps: int = 200, tol: float | None = None,
+               solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None,
                given_mask: tuple | None = None):
     """The pure core of ``fit``: arrays in, arrays out.
 
     Returns ``(theta, qref, converged, steps, reason_code)``. ``theta_given``
     holds the fixed and initial values (θ-sized); which entries are fixed is
     static (the model). Differentiable in ``points``, ``pixels``, ``depth`` and
-    ``theta_given`` by implicit differentiation.
+    ``theta_given`` by implicit differentiation (the optimum's first-order
+    condition, never by unrolling the iterations).
     """
     layout = build_layout(structure, model)
     free = layout.free_index
@@ -84,6 +87,15 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
         th = base.at[free].set(x)
         return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model)
 
+    if solver == DEFAULT_SOLVER:
+        th, q, ok, steps, code = _engine_fit(jax.lax.stop_gradient(theta_base), qref,
+                                             *jax.lax.stop_gradient((points, pixels, depth)), depth_mask,
+                                             layout, structure, model, max_steps, tol)
+        # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
+        x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth))
+        theta, qref = _recentre(theta_base.at[free].set(x), q, layout)
+        return theta, qref, ok, steps, code
+
     def outer(carry, _):
         # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
         th, q, _, steps, _ = carry
@@ -96,57 +108,189 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
     return theta, qref, ok, steps, code
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _at_optimum(fn, x, args):
+    """``x``, the minimiser of ½‖fn(x, args)‖², as a function of ``args`` by implicit differentiation.
+
+    The primal is the identity (``x`` comes from the engine); the tangent solves H·ẋ = −∂g/∂args·ȧrgs with
+    g = ∇ₓ½‖fn‖² and H its exact Hessian, so derivatives are traced and compiled only when asked for.
+    """
+    return x
+
+
+@_at_optimum.defjvp
+def _at_optimum_jvp(fn, primals, tangents):
+    x, args = primals
+    _, dargs = tangents
+
+    def grad(y, a):
+        return jax.grad(lambda z: 0.5 * jnp.sum(fn(z, a) ** 2))(y)
+
+    H = jax.jacfwd(grad, argnums=0)(x, args)
+    _, gdot = jax.jvp(lambda a: grad(x, a), (args,), (dargs,))
+    return x, -jnp.linalg.solve(H, gdot)
+
+
+def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
+                model: FitModel, max_steps: int, tol: float):
+    """The fit on camfit's engine (``_engine.least_squares``): pose blocks = rig poses, shared block = the rest."""
+    ol = obs_layout(layout, structure, model)
+    pc, gc = pose_columns(layout), global_columns(layout)
+    free = np.array(layout.free)
+    d = obs_data(points, pixels, depth, depth_mask, structure)
+    rel_rot = None if ol.rel_rot is None else np.array(ol.rel_rot)
+
+    def recentre(p, g, ref):
+        q = quat_normalize(quat_multiply(ref[:-1], quat_exp(p[:, 3:])))
+        ref = ref.at[:-1].set(q)
+        p = p.at[:, 3:].set(0.0)
+        if rel_rot is not None:
+            ref = ref.at[-1].set(quat_normalize(quat_multiply(ref[-1], quat_exp(g[rel_rot]))))
+            g = g.at[rel_rot].set(0.0)
+        return p, g, ref
+
+    res = least_squares(lambda p, g, ref, dd: obs_residual(p, g, ref, dd, ol), theta[pc], theta[gc], qref, d,
+                        d["pose"], n_poses=structure.n_poses, recentre=recentre, free_pose=free[pc],
+                        free_glob=free[gc], max_steps=max_steps, tol=tol)
+    theta = theta.at[pc].set(res.pose).at[gc].set(res.glob)
+    return theta, res.ref, res.converged, res.steps, res.reason
+
+
 @functools.lru_cache(maxsize=64)
-def _jitted_core(structure, model, solver, max_steps, tol, given_mask):
-    return jax.jit(functools.partial(fit_arrays, structure=structure, model=model, solver=solver,
-                                     max_steps=max_steps, tol=tol, given_mask=given_mask))
+def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_structure=None):
+    """The fit and, with ``report_structure`` (the problem's own), the report's blocks at the solution
+    (``report_blocks``) in one compiled program."""
+    core = functools.partial(fit_arrays, structure=structure, model=model, solver=solver, max_steps=max_steps,
+                             tol=tol, given_mask=given_mask)
+    if report_structure is None:
+        return jax.jit(core)
+    layout = build_layout(report_structure, model)
+
+    def with_report(points, pixels, depth, depth_mask, theta_given):
+        out = core(points, pixels, depth, depth_mask, theta_given)
+        dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
+        dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
+        return out, report_blocks(out[0], out[1], points, pixels, dep, dm, layout, report_structure, model)
+
+    return jax.jit(with_report)
 
 
-def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = "optimistix.levenberg_marquardt",
+def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEFAULT_SOLVER,
         max_steps: int = 200, tol: float | None = None, dtype=None, restarts: bool = True) -> FitResult:
     """Fit the model to a problem with no initial guess; see the module docstring.
 
-    Starts: the linear start (DLT or homography). If that run does not converge
-    or leaves observed points behind their eye, a second start is tried with a
-    symmetric 90° × 74° frustum as the intrinsics guess (the poses then come from
-    the linear start with those intrinsics), and the better converged result is
-    kept; the result's ``warnings`` say so.
+    Starts: the linear start (DLT or homography). Where its result is doubtful
+    (``doubtful_start``: not converged, points behind an eye, an invalid camera,
+    or a hard scene — few points per image, near-planar points, a fitted field
+    of view below 15° or above 100°), more starts are tried: the homography start
+    for near-planar points, and a coarse grid over the field of view
+    (``FOV_GRID_DEG``, symmetric frustum, square pixels; the poses then come from
+    the linear start with those intrinsics). A start is kept only if it converged
+    and lowers the cost; ``FitResult.start`` says which won and the warnings say
+    what was tried. ``restarts=False``: the linear start only.
     """
     model = model or FitModel()
     solver = canonical_solver(solver)
+    check_options(max_steps, tol)
+    mirrored = mirrored_images(problem.points, problem.pixels, problem.structure)
+    if mirrored and 2 * len(mirrored) > problem.structure.n_images:
+        raise ValueError(f"field `observations[{mirrored[0]}]`: the data fit a mirror image (the linear start's "
+                         "camera has det < 0): is `pixel_convention` right?")
     res = _fit_once(problem, model, solver, max_steps, tol, dtype)
-    if restarts and (not res.converged or any("behind" in w for w in res.warnings)):
-        layout = res.layout
-        guess = dict(zip(("tan_left", "tan_right", "tan_down", "tan_up"), (-1.0, 1.0, -0.75, 0.75)))
-        initial = dict(model.initial_dict)
-        fixed = set(model.fixed_dict)
-        for g in layout.group_names:
-            for t, v in guess.items():
-                name = f"frustum.{g}.{t}"
-                if name not in fixed and name not in initial:
-                    initial[name] = v
-        alt = _fit_once(problem, dataclasses.replace(model, initial=tuple(sorted(initial.items()))), solver,
-                        max_steps, tol, dtype)
-        better = alt.converged and (not res.converged or alt.cost < res.cost)
-        note = (f"the linear start {'did not converge' if not res.converged else 'left points behind the eye'}; "
-                f"a second start (default frustum) was {'kept' if better else 'tried and not better'}.")
-        res = alt if better else res
-        res.warnings.append(note)
-    return res
+    why = doubtful_start(res, problem) if restarts else None
+    if not why:
+        return res
+    best = res
+    tried = []
+    for name, structure, tangents in _more_starts(res, problem, model):
+        alt = _fit_once(problem, model, solver, max_steps, tol, dtype, tangents=tangents, structure=structure)
+        alt.start = name
+        tried.append(name)
+        if alt.converged and (not best.converged or alt.cost < best.cost):
+            best = alt
+    best.warnings.append(f"the linear start was doubtful ({why}); {len(tried)} more starts were tried "
+                         f"({', '.join(tried)}); kept: {best.start}.")
+    return best
 
 
-def _fit_once(problem, model, solver, max_steps, tol, dtype) -> FitResult:
+FOV_GRID_DEG = (8.0, 25.0, 60.0, 90.0, 120.0)   # horizontal fields of view of the grid starts
+FEW_POINTS = 10           # fewer points than this in some image: a hard scene
+NEAR_PLANAR = 0.05        # smallest / largest singular value of the centred points below this: near-planar
+
+
+def _flatness(points) -> float:
+    s = np.linalg.svd(np.asarray(points) - np.mean(points, 0), compute_uv=False)
+    return float(s[2] / max(s[0], 1e-300))
+
+
+def doubtful_start(res: FitResult, problem: FitProblem) -> str:
+    """Why the linear start's fit may not be the optimum (empty when it looks sound)."""
+    st = problem.structure
+    if not res.converged:
+        return "it did not converge" if not res.reason.startswith("invalid") else res.reason
+    if any("behind" in w for w in res.warnings):
+        return "it left points behind an eye"
+    counts = np.bincount(np.array(st.obs_image), minlength=st.n_images)
+    if counts.min() < FEW_POINTS:
+        return f"an image has {int(counts.min())} points"
+    if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
+        return "the points are near-planar"
+    for row in res.layout.frustum:
+        tl, tr = res.theta[row[0]], res.theta[row[1]]
+        hfov = np.degrees(np.arctan(tr) - np.arctan(tl))
+        if not 15.0 <= hfov <= 100.0:
+            return f"the fitted field of view is {hfov:.3g}°"
+    return ""
+
+
+def _more_starts(res: FitResult, problem: FitProblem, model: FitModel):
+    """(name, structure or None, tangents θ-index → value or None) of each further start."""
+    st = problem.structure
+    W, H = st.image_size
+    fixed = set()
+    for key in model.fixed_dict:
+        fixed.update(_match(res.layout.names, key))
+    if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
+        yield "homography start (near-planar points)", dataclasses.replace(st, planar=True), None
+    for fov in FOV_GRID_DEG:
+        tx = float(np.tan(np.radians(fov) / 2))
+        ty = tx * H / W
+        tangents = {}
+        for row in res.layout.frustum:
+            for i, v in zip(row[:4], (-tx, tx, -ty, ty)):
+                if i not in fixed:
+                    tangents[i] = v
+        if tangents:
+            yield f"fov {fov:g}° start", None, tangents
+
+
+def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict | None = None,
+              structure: FitStructure | None = None) -> FitResult:
+    """One fit from the linear start; ``tangents`` (θ index → value) are initial frustum tangents (one
+    compilation for every value), ``structure`` replaces the problem's for the start only (planar: the
+    homography start on the plane fitted to the points)."""
     st = problem.structure
     layout = build_layout(st, model)
     check_counts(layout, st)
     vals, gmask = given_values(layout, st, model)
+    for i, v in (tangents or {}).items():
+        vals[i], gmask[i] = v, True
     dtype = dtype or jnp.result_type(float)
-    core = _jitted_core(st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
+    core = _jitted_core(structure or st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask), st)
     depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
     dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    theta, qref, ok, steps, code = core(jnp.asarray(problem.points, dtype), jnp.asarray(problem.pixels, dtype),
-                                        depth, dmask, jnp.asarray(vals, dtype))
-    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code)
+    (theta, qref, ok, steps, code), blocks = core(jnp.asarray(problem.points, dtype),
+                                                  jnp.asarray(problem.pixels, dtype), depth, dmask,
+                                                  jnp.asarray(vals, dtype))
+    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks)
+
+
+def check_options(max_steps, tol) -> None:
+    """Refuse ``max_steps`` < 1 and a negative or non-finite ``tol``, by name."""
+    if isinstance(max_steps, bool) or int(max_steps) != max_steps or int(max_steps) < 1:
+        raise ValueError(f"argument `max_steps` must be an integer of at least 1, got {max_steps!r}.")
+    if tol is not None and not (np.isfinite(float(tol)) and float(tol) >= 0):
+        raise ValueError(f"argument `tol` must be a finite number ≥ 0, got {tol!r}.")
 
 
 def check_counts(layout: Layout, st: FitStructure) -> None:
@@ -188,7 +332,7 @@ def _batched_core(structure, model, solver, max_steps, tol, given_mask, with_dep
 
 
 def fit_batch(points, pixels, structure: FitStructure, model: FitModel | None = None, *,
-              solver: str = "optimistix.levenberg_marquardt", max_steps: int = 200, tol: float | None = None,
+              solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None,
               depth=None, depth_mask=None, devices=None):
     """Many independent problems of one structure in one vmapped, jitted call.
 

@@ -16,11 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..camera._intrinsics import intrinsics_to_tangents, tangents_to_intrinsics
+from ..camera._pixels import opencv_to_eye_frame
 from ._model import Layout
+from ._pose import _fit_core as _pose_core
+from ._pose import default_xtol as default_pose_xtol
 from ._problem import FitStructure
-from ..geometry._quaternion import quat_from_matrix, quat_normalize, quat_to_matrix
+from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_normalize, quat_to_matrix
 
-_F = np.diag([1.0, -1.0, -1.0])
 
 
 def _normaliser(x, w):
@@ -39,6 +42,15 @@ def _hom(x):
     return jnp.concatenate([x, jnp.ones_like(x[:, :1])], -1)
 
 
+def _null_vector(r1, r2, w):
+    """The unit v minimising ‖A·v‖ for the DLT rows A = [r1; r2]·w: the eigenvector of AᵀA (12 × 12 or 9 × 9)
+    with the smallest eigenvalue, as OpenCV's homography and DLT kernels take it (the data are normalised
+    first, so AᵀA is well conditioned; an SVD of the tall A costs ~M/12 times more)."""
+    A1, A2 = r1 * w[:, None], r2 * w[:, None]
+    _, V = jnp.linalg.eigh(A1.T @ A1 + A2.T @ A2)
+    return V[:, 0]
+
+
 def dlt_projection(X, uv, w):
     """3×4 P with uv ~ P·[X; 1] from the observations where w = 1 (w is 0/1 per row)."""
     Tx, Tu = _normaliser(X, w), _normaliser(uv, w)
@@ -47,9 +59,7 @@ def dlt_projection(X, uv, w):
     z = jnp.zeros_like(Xn)
     r1 = jnp.concatenate([Xn, z, -un[:, :1] * Xn], -1)
     r2 = jnp.concatenate([z, Xn, -un[:, 1:2] * Xn], -1)
-    A = jnp.concatenate([r1 * w[:, None], r2 * w[:, None]], 0)
-    _, _, Vt = jnp.linalg.svd(A, full_matrices=False)
-    Pn = Vt[-1].reshape(3, 4)
+    Pn = _null_vector(r1, r2, w).reshape(3, 4)
     return jnp.linalg.inv(Tu) @ Pn @ Tx
 
 
@@ -61,9 +71,7 @@ def dlt_homography(x2, uv, w):
     z = jnp.zeros_like(xn)
     r1 = jnp.concatenate([xn, z, -un[:, :1] * xn], -1)
     r2 = jnp.concatenate([z, xn, -un[:, 1:2] * xn], -1)
-    A = jnp.concatenate([r1 * w[:, None], r2 * w[:, None]], 0)
-    _, _, Vt = jnp.linalg.svd(A, full_matrices=False)
-    Hn = Vt[-1].reshape(3, 3)
+    Hn = _null_vector(r1, r2, w).reshape(3, 3)
     return jnp.linalg.inv(Tu) @ Hn @ Tx
 
 
@@ -77,24 +85,24 @@ def _cauchy_weights(err, w):
     return w / (1.0 + (err / c) ** 2)
 
 
+def _irls(dlt, x, uv, w):
+    """``dlt`` then IRLS_ROUNDS Cauchy-reweighted rounds (a ``fori_loop``: one round is compiled once)."""
+    def round_(_, M):
+        xp = _hom(x) @ M.T
+        err = jnp.linalg.norm(xp[:, :2] / jnp.where(xp[:, 2:3] == 0, 1e-300, xp[:, 2:3]) - uv, axis=-1)
+        return dlt(x, uv, _cauchy_weights(err, w))
+
+    return jax.lax.fori_loop(0, IRLS_ROUNDS, round_, dlt(x, uv, w))
+
+
 def robust_dlt_projection(X, uv, w):
     """``dlt_projection`` made robust to gross outliers by a few Cauchy-reweighted rounds."""
-    P = dlt_projection(X, uv, w)
-    for _ in range(IRLS_ROUNDS):
-        x = _hom(X) @ P.T
-        err = jnp.linalg.norm(x[:, :2] / jnp.where(x[:, 2:3] == 0, 1e-300, x[:, 2:3]) - uv, axis=-1)
-        P = dlt_projection(X, uv, _cauchy_weights(err, w))
-    return P
+    return _irls(dlt_projection, X, uv, w)
 
 
 def robust_dlt_homography(x2, uv, w):
     """``dlt_homography`` made robust to gross outliers by a few Cauchy-reweighted rounds."""
-    Hm = dlt_homography(x2, uv, w)
-    for _ in range(IRLS_ROUNDS):
-        x = _hom(x2) @ Hm.T
-        err = jnp.linalg.norm(x[:, :2] / jnp.where(x[:, 2:3] == 0, 1e-300, x[:, 2:3]) - uv, axis=-1)
-        Hm = dlt_homography(x2, uv, _cauchy_weights(err, w))
-    return Hm
+    return _irls(dlt_homography, x2, uv, w)
 
 
 def decompose_projection(P):
@@ -162,20 +170,12 @@ def plane_frame(points):
 
 
 def _k_to_tangents(K, W, H):
-    fx, fy, cx, cy = K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]
-    width, rpl = W / fx, ((W - 1) / 2 - cx) * 2 / fx
-    height, tpb = H / fy, (cy - (H - 1) / 2) * 2 / fy
-    return jnp.stack([(rpl - width) / 2, (rpl + width) / 2, (tpb - height) / 2, (tpb + height) / 2], -1)
+    return intrinsics_to_tangents(K, (W, H))
 
 
 def tangents_to_k(tan4, W, H):
     """OpenCV K of frustum tangents (tan_left, tan_right, tan_down, tan_up) on W × H pixels."""
-    tl, tr, td, tu = (tan4[..., i] for i in range(4))
-    fx, fy = W / (tr - tl), H / (tu - td)
-    cx = (W - 1) / 2 - W * (tr + tl) / (2 * (tr - tl))
-    cy = (H - 1) / 2 + H * (tu + td) / (2 * (tu - td))
-    z, o = jnp.zeros_like(fx), jnp.ones_like(fx)
-    return jnp.stack([jnp.stack([fx, z, cx], -1), jnp.stack([z, fy, cy], -1), jnp.stack([z, z, o], -1)], -2)
+    return tangents_to_intrinsics(tan4, (W, H))
 
 
 def image_cameras(points, pixels, structure: FitStructure, K_known=None):
@@ -206,8 +206,57 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
         Rp, tp = jax.vmap(pose_from_homography)(Hs, K_img)
         Rs = Rp @ B.T
         return K_img, Rs, tp - jnp.einsum("nij,j->ni", Rs, c)
+    if K_known is not None:
+        # Known intrinsics (given, or a start from a guessed field of view): each image's pose by the fast
+        # PnP of fit_pose_batch (its closed-form start and Levenberg–Marquardt), which stays sound with few
+        # points where the DLT's 11 parameters fit the noise.
+        R, t = pnp_poses(points, pixels, structure, K_known)
+        return K_known, R, t
     Ps = jax.vmap(robust_dlt_projection, in_axes=(None, None, 0))(X, pixels, masks)
     return jax.vmap(decompose_projection)(Ps)
+
+
+def pnp_poses(points, pixels, structure: FitStructure, K_img):
+    """(R_cv, t_cv) of every image for known intrinsics ``K_img`` (I, 3, 3), by ``fit_pose_batch``'s core.
+
+    Images with fewer observations than the largest are padded by repeating their own observations
+    (the core wants one point count; a repeated point only weighs more in this start)."""
+    obs_img = np.array(structure.obs_image)
+    obs_pt = np.array(structure.obs_point)
+    rows = [np.nonzero(obs_img == i)[0] for i in range(structure.n_images)]
+    n = max(len(r) for r in rows)
+    idx = np.stack([np.resize(r, n) for r in rows])
+    dtype = pixels.dtype
+    res = _pose_core(points[obs_pt[idx]], pixels[idx], K_img.astype(dtype), max_iterations=30,
+                     xtol=default_pose_xtol(dtype), planar_ratio=1e-2)
+    return quat_to_matrix(quat_exp(res.rvec)), res.tvec
+
+
+def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
+    """Images (non-planar points, at least MIRROR_MIN_POINTS) whose DLT camera is a mirror image: with its
+    3×3 part made det > 0, 90 % or more of the points lie behind it. Pixels in the wrong convention (rows flipped) give exactly this; a proper
+    camera's DLT has det(M) > 0 and the points in front. Empty for planar points (a flipped board is a
+    board seen from behind, which is a camera too)."""
+    if structure.planar:
+        return []
+    obs_img = np.array(structure.obs_image)
+    X = jnp.asarray(np.asarray(points, np.float64)[np.array(structure.obs_point)])
+    uv = jnp.asarray(np.asarray(pixels, np.float64))
+    masks = jnp.asarray((obs_img[None, :] == np.arange(structure.n_images)[:, None]).astype(np.float64))
+    Ps = np.asarray(jax.vmap(dlt_projection, in_axes=(None, None, 0))(X, uv, masks))
+    Xh = np.concatenate([np.asarray(X), np.ones((len(obs_img), 1))], 1)
+    out = []
+    for i, P in enumerate(Ps):
+        if np.sum(obs_img == i) < MIRROR_MIN_POINTS:
+            continue      # with few points the DLT's 11 parameters fit the noise: no evidence either way
+        s = np.sign(np.linalg.det(P[:, :3]))
+        w = (s * P[2]) @ Xh[obs_img == i].T
+        if np.all(np.isfinite(w)) and np.mean(w < 0) >= 0.9:
+            out.append(i)
+    return out
+
+
+MIRROR_MIN_POINTS = 10   # images with fewer points are not judged by mirrored_images
 
 
 def _mean_quat(qs, w):
@@ -237,9 +286,7 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     if np.all(tan_given[groups]):
         K_known = tangents_to_k(jnp.asarray(theta_given)[fr_idx[:, :4]][groups], W, H)
     K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known)
-    F = jnp.asarray(_F, dtype)
-    R_img = F @ R_cv                                     # seed eye axes: world → eye rotation
-    t_img = jnp.einsum("ij,nj->ni", F, t_cv)
+    R_img, t_img = opencv_to_eye_frame(R_cv, t_cv)      # seed eye axes: world → eye rotation
     centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
     q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
     theta = jnp.zeros(layout.size, dtype)

@@ -14,11 +14,14 @@ from typing import Literal
 
 import numpy as np
 
+from ..camera._distortion import DIST_FIELDS
+from ..camera._pixels import check_image_size, flip_pixels
+
 EYE_CODES = {"left": 0, "right": 1, "mono": 2}
 EYE_NAMES = ("left", "right", "mono")
 LOSSES = ("l2", "huber", "cauchy")
 DISTORTIONS = ("none", "radtan5", "rational8")
-DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+DIST_NAMES = DIST_FIELDS   # OpenCV's order of the distortion coefficients (one home: camera/_distortion.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +69,8 @@ class FitModel:
             object.__setattr__(self, "initial", tuple(sorted(self.initial.items())))
         if not (self.far < self.near < 0):
             raise ValueError(f"arguments `near` and `far` must satisfy far < near < 0, got {self.near}, {self.far}.")
+        check_given_values(self.fixed_dict, "fixed")
+        check_given_values(self.initial_dict, "initial")
 
     @property
     def fixed_dict(self) -> dict:
@@ -74,6 +79,43 @@ class FitModel:
     @property
     def initial_dict(self) -> dict:
         return dict(self.initial)
+
+
+_TANGENTS = ("tan_left", "tan_right", "tan_down", "tan_up")
+
+
+def _given_numbers(key: str, val, field: str) -> np.ndarray:
+    try:
+        arr = np.atleast_1d(np.asarray(val, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ValueError(f"field `{field}.{key}` must be a number or a list of numbers, got {val!r}.") from None
+    if arr.ndim != 1 or not np.all(np.isfinite(arr)):
+        raise ValueError(f"field `{field}.{key}` must hold finite numbers, got {val!r}.")
+    return arr
+
+
+def check_given_values(spec: dict, field: str) -> None:
+    """Refuse ``fixed``/``initial`` values that no valid model has, naming the field: non-numbers, a negative
+    IPD, and a frustum whose given tangents are out of order (tan_left ≥ tan_right or tan_down ≥ tan_up:
+    a non-positive focal length), as ``make_frustum`` refuses l ≥ r and b ≥ t."""
+    vals = {k: _given_numbers(k, v, field) for k, v in spec.items()}
+    if "ipd" in vals and np.any(vals["ipd"] < 0):
+        raise ValueError(f"field `{field}.ipd` must not be negative, got {spec['ipd']}.")
+    tans: dict[str, dict[str, float]] = {}
+    for key, arr in vals.items():
+        parts = key.split(".")
+        if parts[0] != "frustum" or len(parts) not in (2, 3):
+            continue
+        group = tans.setdefault(parts[1], {})
+        if len(parts) == 3 and parts[2] in _TANGENTS and arr.size == 1:
+            group[parts[2]] = float(arr[0])
+        elif len(parts) == 2 and arr.size >= 4:
+            group.update(zip(_TANGENTS, arr[:4].tolist()))
+    for g, t in tans.items():
+        for lo, hi in (("tan_left", "tan_right"), ("tan_down", "tan_up")):
+            if lo in t and hi in t and not t[lo] < t[hi]:
+                raise ValueError(f"fields `{field}.frustum.{g}.{lo}` and `.{hi}` must satisfy {lo} < {hi} "
+                                 f"(a positive focal length), got {t[lo]} and {t[hi]}.")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,8 +166,11 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     ``pixel_convention="seed"`` ((3.49)'s, origin bottom-left). Raises
     ``ValueError`` naming the field on bad input.
     """
-    W, H = (int(v) for v in image_size)
-    pts = np.asarray(points, dtype=np.float64)
+    W, H = check_image_size(image_size)
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("argument `points` must be an (N, 3) array of numbers.") from None
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"argument `points` must have shape (N, 3) with N ≥ 1, got {pts.shape}.")
     if not np.all(np.isfinite(pts)):
@@ -135,8 +180,18 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     if not isinstance(observations, (list, tuple)) or len(observations) == 0:
         raise ValueError("argument `observations` must be a non-empty list of images.")
     image_eye, image_pose, obs_point, obs_image, pix, depth, dmask = [], [], [], [], [], [], []
+    centred = pts - pts.mean(0)
+    s = np.linalg.svd(centred, compute_uv=False) if len(pts) >= 3 else np.array([1.0, 0.0, 0.0])
+    scale = max(s[0], 1e-300)
+    if len(pts) < 3 or s[1] / scale < 1e-9:
+        raise ValueError("argument `points` is degenerate: all points lie on one line (or coincide).")
+    planar = bool(s[2] / scale < 1e-9)
+    seen_images: dict = {}
     for i, ob in enumerate(observations):
         f = f"observations[{i}]"
+        if not isinstance(ob, dict):
+            raise ValueError(f"field `{f}` must be an object (a dict with eye, point_index, pixels), "
+                             f"got {type(ob).__name__}.")
         eye = ob.get("eye")
         if eye not in EYE_CODES:
             raise ValueError(f"field `{f}.eye` must be 'left', 'right' or 'mono', got {eye!r}.")
@@ -144,7 +199,10 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
         if isinstance(pose, bool) or not isinstance(pose, (int, np.integer)) or pose < 0:
             raise ValueError(f"field `{f}.rig_pose` must be a non-negative integer, got {pose!r}.")
         idx = np.asarray(ob.get("point_index", []))
-        uv = np.asarray(ob.get("pixels", []), dtype=np.float64)
+        try:
+            uv = np.asarray(ob.get("pixels", []), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"field `{f}.pixels` must be a list of pairs [u, v] of numbers.") from None
         if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(f"field `{f}.point_index` must be a non-empty list of integers.")
         if uv.shape != (len(idx), 2):
@@ -157,8 +215,17 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
             raise ValueError(f"field `{f}.point_index` lists a point twice.")
         if not np.all(np.isfinite(uv)):
             raise ValueError(f"field `{f}.pixels` holds NaN or infinite values.")
+        spread = np.linalg.svd(uv - uv.mean(0), compute_uv=False) if len(uv) >= 2 else np.zeros(2)
+        if spread[-1] <= 1e-9 * max(spread[0], 1.0):
+            raise ValueError(f"field `{f}.pixels` is degenerate: " + ("all pixels are the same point."
+                             if spread[0] <= 1e-9 else "all pixels lie on one line."))
+        key = (eye, int(pose), idx.tobytes(), uv.tobytes())
+        if key in seen_images:
+            raise ValueError(f"field `{f}` repeats `observations[{seen_images[key]}]` (same eye, rig pose and "
+                             "pixels): one image listed twice would count its evidence twice.")
+        seen_images[key] = i
         if pixel_convention == "seed":
-            uv = np.stack([uv[:, 0], (H - 1) - uv[:, 1]], 1)
+            uv = flip_pixels(uv, H)
         if "ndc_z" in ob and ob["ndc_z"] is not None:
             dz = np.asarray(ob["ndc_z"], dtype=np.float64)
             if dz.shape != (len(idx),) or not np.all(np.isfinite(dz)):
@@ -181,12 +248,6 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     if missing:
         raise ValueError(f"field `observations[*].rig_pose` skips pose {missing[0]}: every pose 0…{n_poses - 1} "
                          "needs at least one image.")
-    centred = pts - pts.mean(0)
-    s = np.linalg.svd(centred, compute_uv=False) if len(pts) >= 3 else np.array([1.0, 0.0, 0.0])
-    scale = max(s[0], 1e-300)
-    if len(pts) < 3 or s[1] / scale < 1e-9:
-        raise ValueError("argument `points` is degenerate: all points lie on one line (or coincide).")
-    planar = bool(s[2] / scale < 1e-9)
     dm = np.concatenate(dmask)
     st = FitStructure((W, H), len(pts), n_poses, tuple(image_eye), tuple(image_pose), tuple(obs_point),
                       tuple(obs_image), bool(dm.any()), planar)

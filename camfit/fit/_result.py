@@ -9,9 +9,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
+from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
 from ._init import tangents_to_k
-from ._model import Layout, _match, residuals, rig_transforms
+from ._model import Layout, _match, dense_jacobian, observation_jacobian, rig_transforms
 from ._problem import FitModel, FitStructure
 from ._problem import EYE_NAMES
 from ..geometry._rotvec import matrix_to_rotvec
@@ -49,10 +51,33 @@ class FitResult:
     warnings: list
     T_rig: np.ndarray              # (P, 4, 4) world → rig eye of each pose
     E_offsets: np.ndarray          # (3, 4, 4) rig eye → left, right, mono eye
+    start: str = "linear start"    # which start the kept result came from (``fit`` tries more when doubtful)
+    opencv_poses: tuple | None = None   # (rvec, tvec, centre, quaternion) of every eye × pose, then each rig pose
 
     def param(self, name: str) -> float:
         return float(self.theta[self.layout.index(name)])
 
+
+
+def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, structure, model):
+    """What the report needs from the model at the solution, as JAX arrays: the plain residuals and their
+    Jacobian blocks per observation (``observation_jacobian``), the rig transforms T_rig (P, 4, 4) and the eye
+    offsets E (3, 4, 4). ``fit`` computes them in the same compiled program as the fit."""
+    rb, Jb = observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout, structure, model)
+    T_rig, E = rig_transforms(theta, qref, layout)
+    return rb, Jb, T_rig, E, _poses_of(T_rig, E)
+
+
+def _poses_of(T_rig, E):
+    """OpenCV poses of every eye (left, right, mono) at every rig pose, then of each rig pose: (4P, …)."""
+    stack = jnp.concatenate([jnp.einsum("eij,pjk->epik", E, T_rig).reshape(-1, 4, 4), T_rig])
+    return _opencv_poses_raw(stack)
+
+
+def _from_blocks(blocks, layout, structure, which):
+    rb, Jb, T_rig, E = (np.asarray(o) for o in blocks[:4])
+    r, J = dense_jacobian(rb, Jb, layout, structure)
+    return J[:, np.asarray(which, int)], r, T_rig, E
 
 
 def jacobian(theta, qref, problem, layout, model, which):
@@ -62,32 +87,28 @@ def jacobian(theta, qref, problem, layout, model, which):
     dt = theta.dtype
     pts = jnp.asarray(problem.points, dt)
     pix = jnp.asarray(problem.pixels, dt)
-    dep = None if problem.depth is None else jnp.asarray(problem.depth, dt)
-    dm = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    out = _jac_fn(layout, st, model, tuple(int(i) for i in which))(theta, qref, pts, pix, dep, dm)
-    return tuple(np.asarray(o) for o in out)
+    dep = jnp.zeros(st.n_obs, dt) if problem.depth is None else jnp.asarray(problem.depth, dt)
+    dm = jnp.zeros(st.n_obs, bool) if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    return _from_blocks(_blocks_fn(layout, st, model)(theta, qref, pts, pix, dep, dm), layout, st, which)
+
+
+def _blocks_of(theta, qref, problem, layout, model):
+    st = problem.structure
+    dt = jnp.asarray(theta).dtype
+    dep = jnp.zeros(st.n_obs, dt) if problem.depth is None else jnp.asarray(problem.depth, dt)
+    dm = jnp.zeros(st.n_obs, bool) if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    return _blocks_fn(layout, st, model)(jnp.asarray(theta), jnp.asarray(qref), jnp.asarray(problem.points, dt),
+                                         jnp.asarray(problem.pixels, dt), dep, dm)
 
 
 @functools.lru_cache(maxsize=32)
-def _jac_fn(layout, st, model, which):
-    which = np.array(which, dtype=int)
-
-    def both(theta, qref, pts, pix, dep, dm):
-        def f(x):
-            return residuals(theta.at[which].set(x), qref, pts, pix, dep, dm, layout, st, model, robust=False)
-
-        T_rig, E = rig_transforms(theta, qref, layout)
-        return jax.jacfwd(f)(theta[which]), f(theta[which]), T_rig, E
-
-    return jax.jit(both)
+def _blocks_fn(layout, st, model):
+    return jax.jit(lambda *a: report_blocks(*a, layout, st, model))
 
 
-@jax.jit
-def _opencv_poses(E_eye_world):
+def _opencv_poses_raw(E_eye_world):
     """rvec, tvec (OpenCV axes) and R_world_eye quaternion (w ≥ 0) of a stack of world → eye transforms."""
-    F = jnp.diag(jnp.array([1.0, -1.0, -1.0], E_eye_world.dtype))
-    R_cv = F @ E_eye_world[..., :3, :3]
-    t_cv = jnp.einsum("ij,...j->...i", F, E_eye_world[..., :3, 3])
+    R_cv, t_cv = eye_to_opencv_frame(E_eye_world)
     Rwe = jnp.swapaxes(E_eye_world[..., :3, :3], -1, -2)
     centre = -jnp.einsum("...ij,...j->...i", Rwe, E_eye_world[..., :3, 3])
     return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
@@ -99,7 +120,21 @@ def identifiability(J, names):
     zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
     Jn = J / np.where(zero, 1.0, norms)
     Jn[:, zero] = 0.0
-    # Only V is needed: the full U of a tall J (m × m) costs seconds for a board calibration.
+    # The common case first: when the eigenvalues of JnᵀJn (p × p, cheap) are all above 1e-10 of the
+    # largest (their rounding error is ~1e-16 of it), every singular value is above 1e-5 of the largest,
+    # far above RANK_RTOL: full rank, nothing to report, no SVD of the tall J needed.
+    # Columns the data do not see at all (near/far without depth) are their own null combinations.
+    live = ~zero
+    if Jn.shape[0] >= int(live.sum()) > 0:
+        Jl = Jn[:, live]
+        lam = np.linalg.eigvalsh(Jl.T @ Jl)
+        if lam[0] > 1e-10 * lam[-1]:
+            dead = [names[i] for i in np.nonzero(zero)[0]]
+            return int(live.sum()), dead, [{n: 1.0} for n in dead]
+    # Only V is needed. For a tall J, the SVD of R from J = QR has the same singular values and right
+    # vectors and costs a fraction of the SVD of J itself (measured: 27 ms → ~1 ms for 720 × 30).
+    if Jn.shape[0] > Jn.shape[1]:
+        Jn = np.linalg.qr(Jn, mode="r")
     _, s, Vt = np.linalg.svd(Jn, full_matrices=Jn.shape[0] < Jn.shape[1])
     s_full = np.zeros(J.shape[1])
     s_full[: len(s)] = s
@@ -114,7 +149,36 @@ def identifiability(J, names):
     return rank, unident, combos
 
 
-def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
+def invalid_parameters(layout: Layout, theta: np.ndarray) -> list[str]:
+    """What makes fitted parameters no camera, one phrase each (empty when valid): non-finite values, a
+    frustum with tan_left ≥ tan_right or tan_down ≥ tan_up (fx or fy ≤ 0, l ≥ r, b ≥ t), a negative IPD."""
+    out = []
+    bad = [n for n, v in zip(layout.names, theta) if not np.isfinite(v)]
+    if bad:
+        out.append(f"non-finite {', '.join(bad[:3])}" + (" …" if len(bad) > 3 else ""))
+    for g, row in zip(layout.group_names, layout.frustum):
+        tl, tr, td, tu = (float(theta[i]) for i in row[:4])
+        if not tl < tr:
+            out.append(f"frustum.{g}: tan_left {tl:.6g} ≥ tan_right {tr:.6g} (l ≥ r, fx ≤ 0)")
+        if not td < tu:
+            out.append(f"frustum.{g}: tan_down {td:.6g} ≥ tan_up {tu:.6g} (b ≥ t, fy ≤ 0)")
+    if layout.ipd is not None and float(theta[layout.ipd]) < 0:
+        out.append(f"ipd {float(theta[layout.ipd]):.6g} < 0 (the eyes swapped)")
+    return out
+
+
+def make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=None):
+    """The ``FitResult`` of a solution; ``blocks``: ``report_blocks`` at it, when the fit computed them."""
+    # The report's matrices are small (p ≲ a few hundred): multithreaded BLAS only adds synchronisation
+    # (measured on 2 loaded cores: a 2160 × 134 QR 2.4 s with OpenBLAS's threads, 23 ms with one).
+    with _BLAS.limit(limits=1, user_api="blas"):
+        return _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks)
+
+
+_BLAS = ThreadpoolController()
+
+
+def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
     st = problem.structure
     theta = jnp.asarray(theta)
     free = layout.free_index
@@ -125,7 +189,12 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
         user_fixed.update(_match(layout.names, key))
     cand = sorted(set(free.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
                                          if row[i] not in user_fixed})
-    Jc, r, T_rig, E_off = jacobian(theta, qref, problem, layout, model, np.array(cand))
+    if blocks is None:
+        blocks = _blocks_of(theta, qref, problem, layout, model)
+    Jc, r, T_rig, E_off = _from_blocks(blocks, layout, st, cand)
+    poses = tuple(np.asarray(a) for a in blocks[4])
+    # A diverged fit (non-finite values; reported not converged below) must not crash the SVDs.
+    Jc = np.where(np.isfinite(Jc), Jc, 0.0)
     cand_names = [layout.names[i] for i in cand]
     rank, unident, combos = identifiability(Jc, cand_names)
     col = [cand.index(i) for i in free]
@@ -161,8 +230,19 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     for j, i in enumerate(free):
         stddev[layout.names[i]] = None if layout.names[i] in unident else float(sd[j])
     warnings = []
+    reason = REASONS[int(code)]
     if not bool(ok):
-        warnings.append(f"the solver stopped without converging ({REASONS[int(code)]}).")
+        warnings.append(f"the solver stopped without converging ({reason}).")
+    invalid = invalid_parameters(layout, np.asarray(theta))
+    if invalid:
+        # A frustum with l ≥ r or b ≥ t (a non-positive focal length), a negative IPD or a non-finite value
+        # is no camera: never reported as converged, whatever the solver's step test said.
+        ok = False
+        reason = "invalid result: " + "; ".join(invalid)
+        warnings.append(f"the fit is not valid ({'; '.join(invalid)}); it is reported as not converged.")
+    if not bool(ok):
+        stddev = {k: None for k in stddev}
+        warnings.append("standard deviations are not given: they mean nothing where the fit did not converge.")
     E_img = E_off[np.array(st.image_eye)] @ T_rig[np.array(st.image_pose)]
     X = np.asarray(problem.points)[np.array(st.obs_point)]
     Eo = E_img[np.array(st.obs_image)]
@@ -171,8 +251,8 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code):
     if behind:
         warnings.append(f"{behind} observed points lie behind their eye in the fitted model.")
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
-                     REASONS[int(code)], res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
-                     outliers, warnings, T_rig, E_off)
+                     reason, res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
+                     outliers, warnings, T_rig, E_off, opencv_poses=poses)
 
 
 def _frustum_of(res, g):
@@ -182,6 +262,12 @@ def _frustum_of(res, g):
     return dict(l=tl * an, r=tr * an, b=td * an, t=tu * an, n=n, f=f)
 
 
+def _right_from_left_opencv(T_right_left):
+    """OpenCV's (R, T) of stereoCalibrate (right camera from left) of the seed-axes T_right_left: F·R·F, F·t."""
+    R_cv, t_cv = eye_to_opencv_frame(T_right_left)
+    return R_cv @ OPENCV_FLIP, t_cv
+
+
 def result_to_dict(res) -> dict:
     """RESULT.json (documented in docs/formats.md)."""
     lay, st = res.layout, res.structure
@@ -189,9 +275,10 @@ def result_to_dict(res) -> dict:
     T_rig, E = res.T_rig, res.E_offsets
     eyes_present = st.eyes_present
     P = st.n_poses
-    stack = np.stack([E[e] @ T_rig[k] for e in eyes_present for k in range(P)] +
-                     [T_rig[k] for k in range(P)] + [E[1] @ T_rig[k] for k in range(P)])
-    rv, tv, centres, quats = (np.asarray(a) for a in _opencv_poses(jnp.asarray(stack)))
+    poses = res.opencv_poses
+    if poses is None:   # a FitResult assembled by hand
+        poses = _poses_of(jnp.asarray(T_rig), jnp.asarray(E))
+    rv, tv, centres, quats = (np.asarray(a) for a in poses)   # eye e at pose k: e·P + k; rig pose k: 3P + k
     eyes_out = {}
     for j, e in enumerate(eyes_present):
         name = EYE_NAMES[e]
@@ -201,8 +288,8 @@ def result_to_dict(res) -> dict:
         K = np.asarray(tangents_to_k(tans, W, H))
         fov = dict(angle_left=float(np.arctan(tans[0])), angle_right=float(np.arctan(tans[1])),
                    angle_up=float(np.arctan(tans[3])), angle_down=float(np.arctan(tans[2])))
-        per_pose = [dict(rvec=rv[j * P + k].tolist(), tvec=tv[j * P + k].tolist(),
-                         position=centres[j * P + k].tolist(), quaternion_wxyz=quats[j * P + k].tolist())
+        per_pose = [dict(rvec=rv[e * P + k].tolist(), tvec=tv[e * P + k].tolist(),
+                         position=centres[e * P + k].tolist(), quaternion_wxyz=quats[e * P + k].tolist())
                     for k in range(P)]
         if lay.dist is None:
             dist = [0.0] * 5
@@ -212,16 +299,15 @@ def result_to_dict(res) -> dict:
         eyes_out[name] = dict(fov=fov, frustum={k: float(v) for k, v in fr.items()},
                               opencv=dict(K=K.tolist(), dist=dist, poses=per_pose))
     # Rig poses: the cyclopean eye (for "free": midpoint of the eye centres, left eye's orientation).
-    n_e = len(eyes_present)
     rig = []
     for k in range(P):
-        c = centres[n_e * P + k]
+        c = centres[3 * P + k]
         if lay.stereo == "free":
-            c = (c + centres[(n_e + 1) * P + k]) / 2
-        rig.append(dict(position=c.tolist(), quaternion_wxyz=quats[n_e * P + k].tolist()))
+            c = (c + centres[1 * P + k]) / 2
+        rig.append(dict(position=c.tolist(), quaternion_wxyz=quats[3 * P + k].tolist()))
     out = dict(
         status=dict(converged=res.converged, iterations=res.iterations, reason=res.reason, solver=res.solver,
-                    warnings=res.warnings),
+                    start=res.start, warnings=res.warnings),
         rms_px=res.rms_px,
         model=dict(stereo=lay.stereo, frustum=res.model.frustum, distortion=res.model.distortion,
                    loss=res.model.loss),
@@ -235,15 +321,12 @@ def result_to_dict(res) -> dict:
     if lay.stereo == "ipd":
         out["ipd"] = res.param("ipd")
     elif lay.stereo == "free":
-        Rrl = E[1][:3, :3]
-        Rcv = np.diag([1.0, -1, -1]) @ Rrl @ np.diag([1.0, -1, -1])
-        Tcv = np.diag([1.0, -1, -1]) @ E[1][:3, 3]
+        Rcv, Tcv = _right_from_left_opencv(np.asarray(E[1], np.float64))
         out["ipd"] = float(np.linalg.norm(E[1][:3, 3]))
         out["stereo_opencv"] = dict(R=Rcv.tolist(), T=Tcv.tolist())
     if lay.stereo in ("ipd",) and set(eyes_present) == {0, 1}:
-        Rrl = E[1] @ np.linalg.inv(E[0])
-        F = np.diag([1.0, -1, -1])
-        out["stereo_opencv"] = dict(R=(F @ Rrl[:3, :3] @ F).tolist(), T=(F @ Rrl[:3, 3]).tolist())
+        Rcv, Tcv = _right_from_left_opencv(np.asarray(E[1] @ np.linalg.inv(E[0]), np.float64))
+        out["stereo_opencv"] = dict(R=Rcv.tolist(), T=Tcv.tolist())
     return out
 
 
