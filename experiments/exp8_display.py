@@ -26,6 +26,7 @@ Writes results/exp8_display/{results.md, prediction.png, eye_ipd.png, loo.png}.
 
     python experiments/exp8_display.py            # 4 headsets × 10 sessions
     python experiments/exp8_display.py --quick    # 1 headset × 5 sessions
+    python experiments/exp8_display.py --replot   # the figures again, from results/exp8_display/rows.json.gz
 """
 
 from __future__ import annotations
@@ -134,6 +135,16 @@ def medians(rows, key):
 
 
 def main(argv):
+    if "--replot" in argv:     # redraw the figures from the last run's rows.json.gz
+        import gzip
+        import json
+
+        d = out_dir("exp8_display")
+        with gzip.open(d / "rows.json.gz", "rt") as f:
+            raw = json.load(f)
+        n_units = len({(r["headset"], r["session"], r["eye"]) for r in raw["part_a"]})
+        figures(d, raw["part_a"], raw["loo"], n_units)
+        return
     quick = "--quick" in argv
     n_headsets, n_sessions = (1, 5) if quick else (4, 10)
     if "--smoke" in argv:     # a check that the script runs (1 headset × 3 sessions)
@@ -237,16 +248,40 @@ def main(argv):
     write_markdown(d, "Experiment 8 — head-mounted display calibration from alignments",
                    header(__file__, argv), sections)
 
+    save_rows(d, rows, screen_rows, loo_rows)
+    figures(d, rows, loo_rows, n_units)
+    progress(f"wrote {d}/results.md ({elapsed:.0f} s)")
+
+
+def save_rows(d, rows, screen_rows, loo_rows):
+    """Every measured row, gzipped JSON (the figures can be redrawn from it: ``--replot``)."""
+    import gzip
     import json
 
+    with gzip.open(d / "rows.json.gz", "wt") as f:
+        json.dump(dict(part_a=rows, screens=screen_rows, loo=loo_rows), f, default=float)
+
+
+def figures(d, rows, loo_rows, n_units):
+    """prediction.png, eye_ipd.png and loo.png from the measured rows."""
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator, ScalarFormatter
 
-    (d / "rows.json").write_text(json.dumps(dict(part_a=rows, screens=screen_rows, loo=loo_rows), default=float))
+    med_obs, med_true, med_eye = medians(rows, "held_obs"), medians(rows, "held_true"), medians(rows, "eye_mm")
+    med_ipd = medians([r for r in rows if r["eye"] == "left"], "ipd_mm")
+    by = {}
+    for r in loo_rows:
+        by.setdefault((r["headset"], r["session"], r["eye"]), {})[r["method"]] = r["loo_rms"]
 
-    def plain(ax):
-        for axis in (ax.xaxis, ax.yaxis):
+    def plain(ax, ks_x=False):
+        """Plain numbers at 1-2-3-5 steps on both log axes (x: the numbers of alignments when ``ks_x``)."""
+        for axis, lim in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
+            ticks = [m * 10.0 ** e for e in range(-2, 5) for m in (1, 2, 3, 5) if lim[0] <= m * 10.0 ** e <= lim[1]]
+            if axis is ax.xaxis and ks_x:
+                ticks = list(KS)
+            axis.set_major_locator(FixedLocator(ticks))
             axis.set_major_formatter(ScalarFormatter())
+            axis.set_minor_locator(NullLocator())
             axis.set_minor_formatter(NullFormatter())
 
     styles = {"DLT (SPAAM)": ("C3", "s-"), "DLT refined": ("C1", "d--"), "frustum": ("C2", "^-"),
@@ -260,14 +295,11 @@ def main(argv):
             ax.plot(ks, [med[(m, k)] for k in ks], styles[m][1], color=styles[m][0], label=m)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xticks(KS)
-        ax.set_xticklabels([str(k) for k in KS])
         ax.set_xlabel("alignments used per eye")
         ax.set_ylabel("held-out RMS error (px, median over eyes)")
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-        plain(ax)
-        ax.set_xticks(KS)
+        plain(ax, True)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Prediction of 20 held-out alignments ({n_units} eyes)", fontsize=11)
     fig.savefig(d / "prediction.png", dpi=90)
@@ -280,13 +312,10 @@ def main(argv):
             ax.plot(ks, [med[(m, k)] for k in ks], styles[m][1], color=styles[m][0], label=m)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xticks(KS)
-        ax.set_xticklabels([str(k) for k in KS])
         ax.set_xlabel("alignments used per eye")
         ax.set_ylabel(lab)
         ax.grid(True, which="both", alpha=0.3)
-        plain(ax)
-        ax.set_xticks(KS)
+        plain(ax, True)
     axes[0].legend(fontsize=8)
     fig.suptitle("Eye centre and IPD against the truth", fontsize=11)
     fig.savefig(d / "eye_ipd.png", dpi=90)
@@ -313,9 +342,10 @@ def main(argv):
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     plain(ax)
+    ax.set_xlim(lim)
+    ax.set_ylim(lim)
     fig.savefig(d / "loo.png", dpi=90)
     plt.close(fig)
-    progress(f"wrote {d}/results.md ({elapsed:.0f} s)")
 
 
 if __name__ == "__main__":
