@@ -10,7 +10,11 @@ initial guess:
   and session (11 dof) by the normalised DLT, then refined geometrically (the
   reprojection error; ``refine=False`` keeps the algebraic DLT);
 - ``model="frustum"``: the chapter's eye per eye and session: its pose and the
-  tangents l/|n|, r/|n|, b/|n|, t/|n| (10 dof, zero skew);
+  tangents l/|n|, r/|n|, b/|n|, t/|n| (10 dof, zero skew). The frustum with a
+  skew term is the refined "dlt" (exactly that parametrization, 11 dof); on
+  the synthetic sessions of experiment 8 (zero skew) it predicts left-out
+  alignments worse (median leave-one-out 5.15 against 4.96 px), so the skew
+  is not needed there;
 - ``model="screen"``: one screen per eye name, rigid in the head frame and
   shared by every session (its pose and pixel pitch: 8 dof), and one eye centre
   per eye and session (3 dof). ``screen=`` holds a previous result's screens
