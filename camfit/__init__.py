@@ -50,6 +50,7 @@ from .geometry import LinearMapKind as LinearMapKind
 from .geometry import classify_linear_map as classify_linear_map
 from .geometry import rotation_2d as rotation_2d
 from .geometry import matrix_to_rotvec as matrix_to_rotvec
+from .geometry import rotation_angle as rotation_angle
 from .geometry import rotvec_to_matrix as rotvec_to_matrix
 # camera
 from .camera import eye_transform as eye_transform
@@ -137,6 +138,7 @@ from .mesh import torus as torus
 from .fit import FitResult as FitResult
 from .fit import fit_arrays as fit_arrays
 from .fit import fit_batch as fit_batch
+from .fit import fit_params as fit_params
 from .fit import FitModel as FitModel
 from .fit import FitProblem as FitProblem
 from .fit import FitStructure as FitStructure

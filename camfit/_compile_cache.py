@@ -1,9 +1,14 @@
-"""JAX's persistent compilation cache: where camfit keeps compiled programs between processes.
+"""Compilation: JAX's persistent compilation cache, and XLA options for a quick first answer.
 
 The command line turns it on by default, so a second run of any command compiles nothing: in
 ``$CAMFIT_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/camfit/jax`` (``~/.cache/camfit/jax``).
 ``CAMFIT_NO_CACHE=1`` or ``camfit --no-cache …`` turns it off; ``camfit --cache-dir DIR …`` moves it.
 Library users opt in by calling ``enable_persistent_cache()`` themselves.
+
+``fast_compile_xla_flags()``: XLA CPU options that compile camfit's programs 3–4× faster for a run
+that is slower by about 1.5× (measured on the fit of ``camfit synth stereo-rig --poses 3``: compile
+15.2 → 4.2 s, run 162 → 240 ms on a loaded 2-core machine). The one-shot commands of the CLI use them
+(the first answer is the user's time); ``camfit bench`` and library users keep XLA's defaults.
 """
 
 from __future__ import annotations
@@ -38,3 +43,30 @@ def enable_persistent_cache(cache_dir=None) -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def fast_compile_xla_flags() -> str:
+    """XLA flags for quick compilation: no LLVM backend optimisation, and (on the jaxlib line where it
+    was measured; XLA aborts on flags it does not know) the classic CPU emitters instead of fusion emitters."""
+    flags = "--xla_backend_optimization_level=0"
+    try:
+        from importlib.metadata import version
+
+        if version("jaxlib").startswith("0.10."):
+            flags += " --xla_cpu_use_fusion_emitters=false"
+    except Exception:  # noqa: BLE001 - no metadata: keep the portable flag only
+        pass
+    return flags
+
+
+def use_fast_compile() -> bool:
+    """Set ``XLA_FLAGS`` to ``fast_compile_xla_flags()`` unless the user set it or JAX's backend has started
+    (the flags are read when it starts). Returns whether they are in force."""
+    if os.environ.get("XLA_FLAGS"):
+        return False
+    from jax._src import xla_bridge
+
+    if xla_bridge._backends:   # too late: the backend read XLA_FLAGS already
+        return False
+    os.environ["XLA_FLAGS"] = fast_compile_xla_flags()
+    return True

@@ -1,4 +1,4 @@
-"""``camfit bench pose|project|stereo|scaling``: parses, calls ``camfit.bench`` and prints.
+"""``camfit bench pose|project|stereo|fit|scaling``: parses, calls ``camfit.bench`` and prints.
 
 What each kind measures:
 
@@ -26,7 +26,7 @@ import json
 import os
 import sys
 
-from ..bench import bench_pose, bench_project, bench_scaling, bench_stereo, summary_lines
+from ..bench import bench_fit, fit_summary_lines, bench_pose, bench_project, bench_scaling, bench_stereo, summary_lines
 from .main import InputError
 
 
@@ -38,6 +38,7 @@ def register(sub) -> None:
                        epilog="examples:\n  camfit bench pose --batch 1000 --points 50 --json\n"
                               "  camfit bench project --points 1000000 --json\n"
                               "  camfit bench stereo --json\n"
+                              "  camfit bench fit --json\n"
                               "  camfit bench pose --batch 10000 --devices 2 --json\n"
                               "  camfit bench scaling --out-dir benchmarks/results",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -68,6 +69,10 @@ def register(sub) -> None:
     st.add_argument("--noise", type=float, default=0.2, help="pixel noise sigma added for --batch (0.2)")
     st.add_argument("--devices", type=int, default=None, metavar="N",
                     help="with --batch: the rigs also split over N devices, with the speed-up over one device")
+    ft = kinds.add_parser("fit", parents=[common],
+                          help="camfit's general fitter (seed stereo rig, mono board) against stereoCalibrate and "
+                               "calibrateCamera")
+    ft.add_argument("--noise", type=float, default=0.3, help="pixel noise sigma (0.3)")
     sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
     sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
     sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")
@@ -122,6 +127,10 @@ def run(args) -> int:
                                devices=args.devices)
         except ValueError as err:
             raise InputError(str(err)) from err
+    elif kind == "fit":
+        if not args.noise > 0:
+            raise InputError("argument `--noise` must be positive.")
+        rec = bench_fit(args.repeats, args.seed, args.noise, args.cache_dir)
     elif kind == "project":
         if args.points < 1:
             raise InputError("argument `--points` must be at least 1.")
@@ -140,5 +149,5 @@ def run(args) -> int:
         json.dump(rec, sys.stdout, indent=1)
         sys.stdout.write("\n")
     else:
-        print("\n".join(summary_lines(rec)))
+        print("\n".join(fit_summary_lines(rec) if kind == "fit" else summary_lines(rec)))
     return 0

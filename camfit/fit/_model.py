@@ -268,6 +268,44 @@ def obs_data(points, pixels, depth, depth_mask, structure: FitStructure) -> dict
     return d
 
 
+def observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
+                         model: FitModel):
+    """The plain (non-robust) residuals r (M, k) and their Jacobian blocks J (M, k, 6 + G) with respect to each
+    observation's pose block (tangent coordinates) and the shared block, every column (fixed ones too)."""
+    ol = obs_layout(layout, structure, model)
+    d = obs_data(points, pixels, depth, depth_mask, structure)
+    pose = theta[pose_columns(layout)][d["pose"]]
+    glob = theta[global_columns(layout)]
+
+    def one(p, dd):
+        def f(z):
+            r = obs_residual(z[:6], z[6:], qref, dd, ol, robust=False)
+            return r, r
+
+        J, r = jax.jacfwd(f, has_aux=True)(jnp.concatenate([p, glob]))
+        return r, J
+
+    return jax.vmap(one)(pose, d)
+
+
+def dense_jacobian(r_blocks, J_blocks, layout: Layout, structure: FitStructure) -> tuple[np.ndarray, np.ndarray]:
+    """The flat residual vector and its Jacobian with respect to all of θ (numpy) from ``observation_jacobian``'s
+    blocks; rows in ``residuals``' order (the pixel rows of every observation, then the depth rows)."""
+    r_blocks, J_blocks = np.asarray(r_blocks), np.asarray(J_blocks)
+    M = structure.n_obs
+    pc, gc = pose_columns(layout), global_columns(layout)
+    pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
+    cols = np.concatenate([pc[pose], np.broadcast_to(gc, (M, gc.size))], 1)      # (M, 6 + G) θ indices
+    rows = [2 * np.arange(M), 2 * np.arange(M) + 1] + ([2 * M + np.arange(M)] if structure.has_depth else [])
+    n_rows = M * len(rows)
+    J = np.zeros((n_rows, layout.size))
+    r = np.zeros(n_rows)
+    for k, rk in enumerate(rows):
+        J[rk[:, None], cols] = J_blocks[:, k, :]
+        r[rk] = r_blocks[:, k]
+    return r, J
+
+
 def rig_transforms(theta, qref, layout: Layout):
     """T_eye_world of each rig pose (P, 4, 4) and the eye → image transforms.
 
