@@ -92,8 +92,9 @@ def _timed_fit(prob, model, repeats):
     return res, compile_s, t
 
 
-def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=None) -> dict:
-    """The record of ``camfit bench fit --json`` (module docstring)."""
+def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=None, stereo_views=(3, 20),
+              mono_views: int = 13) -> dict:
+    """The record of ``camfit bench fit --json`` (module docstring); ``stereo_views``: the rig-pose counts."""
     import cv2
 
     _enable_cache(cache_dir)
@@ -102,7 +103,7 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
     rng = np.random.default_rng(seed)
     zero = (cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
     tight = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
-    for n_views in (3, 20):
+    for n_views in stereo_views:
         obj, views = _views(rng, n_views, ("left", "right"), noise)
         prob = _problem(obj, views, ("left", "right"))
         seed_model = FitModel(stereo="ipd", frustum="per_eye")
@@ -136,16 +137,16 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
             "speedup_vs_stereocalibrate": t_cv["wall_s"] / t["wall_s"],
             "common_model_rms_px": {"camfit_free": free.rms_px, "stereocalibrate_tight": float(rms_cv_tight),
                                     "relative_difference": abs(free.rms_px - rms_cv_tight) / rms_cv_tight}}
-    obj, views = _views(rng, 13, ("mono",), noise, dist=MONO_DIST)
+    obj, views = _views(rng, mono_views, ("mono",), noise, dist=MONO_DIST)
     prob = _problem(obj, views, ("mono",))
     model = FitModel(stereo="mono", distortion="radtan5")
     res, compile_s, t = _timed_fit(prob, model, repeats)
-    o32 = [obj] * 13
+    o32 = [obj] * mono_views
     M = [v.reshape(-1, 1, 2) for v in views["mono"]]
     t_cv = best_of(lambda: cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None), repeats)
     rms_cv_tight = cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None, criteria=tight)[0]
     rec["settings"]["mono_board"] = {
-        "views": 13, "observations": int(prob.structure.n_obs), "camfit_model": "mono, radtan5",
+        "views": mono_views, "observations": int(prob.structure.n_obs), "camfit_model": "mono, radtan5",
         "ms_per_fit": 1e3 * t["wall_s"], "compile_s": compile_s, "rms_px": res.rms_px,
         "converged": res.converged, "iterations": res.iterations, "opencv_ms": 1e3 * t_cv["wall_s"],
         "speedup_vs_calibratecamera": t_cv["wall_s"] / t["wall_s"],

@@ -47,3 +47,20 @@ def test_bench_stereo_json_matches_stereocalibrate(capsys, stereo_9x6_dir):
     for name, v in rec["settings"].items():
         assert v["camfit_converged"], name
         assert v["camfit_rms_px"] <= v["opencv_rms_px"] + 1e-12, name
+
+
+def test_bench_fit_record_and_opencv_optimum():
+    """`camfit bench fit`: the issue's keys, and on the common model camfit's RMS equals stereoCalibrate's and
+    calibrateCamera's (tight termination, float64 inputs, computed in the same run) to 1e-9 relative."""
+    from camfit.bench import bench_fit
+
+    rec = bench_fit(repeats=1, stereo_views=(3,), mono_views=6)
+    for k in ("speedup_vs_stereocalibrate", "speedup_vs_calibratecamera"):
+        assert rec[k] > 0
+    for k in ("ms_per_fit", "compile_s", "rms_px"):
+        assert set(rec[k]) == {"stereo_ipd_3", "mono_board"}
+    for name, s in rec["settings"].items():
+        assert s["converged"], name
+        assert s["common_model_rms_px"]["relative_difference"] < 1e-9, name
+    # The seed's rig fits the IPD near the one it was drawn with (64 mm; 3 views, 0.3 px noise).
+    assert abs(rec["settings"]["stereo_ipd_3"]["ipd_mm"] - 64.0) < 3.0
