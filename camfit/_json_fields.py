@@ -14,12 +14,18 @@ from pathlib import Path
 
 def load_json(path: str, what: str) -> dict:
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} file {path!r} is a directory, not a JSON file.")
     if not p.is_file():
         raise ValueError(f"{what} file {path!r} does not exist.")
     try:
-        doc = json.loads(p.read_text())
+        doc = json.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} file {path!r} is not UTF-8 text (a binary file?), so not JSON.") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"{what} file {path!r} is not valid JSON ({err.msg} at line {err.lineno}).") from err
+    except OSError as err:
+        raise ValueError(f"{what} file {path!r} cannot be read ({err.strerror}).") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{what} file {path!r} must hold a JSON object at the top level.")
     return doc

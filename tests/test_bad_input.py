@@ -356,3 +356,148 @@ def test_negative_ipd_is_refused_by_project():
         camfit.project(P, I4, FR, SIZE, ipd=-0.06, which="left")
     with pytest.raises(ValueError, match="`ipd` must not be negative"):
         camfit.chain_matrix(I4, FR, SIZE, ipd=-0.06, which="right")
+
+
+# ---- issue 12: the command line refuses bad input by name: exit 2, one line, nothing written, no traceback
+
+def _problem_doc():
+    from fit_scenes import H, W, make_scene
+
+    obs, pts, _ = make_scene(np.random.default_rng(5), stereo=True, n_points=12, noise=0.3)
+    return {"image_size": [W, H], "points": np.asarray(pts).tolist(), "observations": obs}
+
+
+def _result_doc():
+    eye = {"fov": {"angle_left": -0.5, "angle_right": 0.5, "angle_up": 0.4, "angle_down": -0.4},
+           "opencv": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}, "frustum": {"n": -0.1, "f": -100}}
+    return {"status": {"converged": True, "warnings": []}, "rms_px": 0.5, "ipd": 0.064,
+            "rig_poses": [{"position": [0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0]}],
+            "eyes": {"left": eye, "right": eye}, "residuals_px": [[0.1, 0.2]] * 24, "stddev": {}, "outliers": []}
+
+
+def _mutated(doc, path, value):
+    import copy
+
+    d = copy.deepcopy(doc)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return d
+
+
+def _flip_rows(doc):
+    H = doc["image_size"][1]
+    obs = [dict(o, pixels=[[u, (H - 1) - v] for u, v in o["pixels"]]) for o in doc["observations"]]
+    return dict(doc, observations=obs)
+
+
+PROBLEM_CASES = [   # (id, PROBLEM.json → bad PROBLEM.json, words the message must hold)
+    ("fixed ipd text", lambda d: _mutated(d, ["fixed"], {"ipd": "abc"}), ["PROBLEM file", "`fixed.ipd`"]),
+    ("fixed ipd negative", lambda d: _mutated(d, ["fixed"], {"ipd": -0.064}), ["`fixed.ipd`", "negative"]),
+    ("fixed frustum reversed", lambda d: _mutated(d, ["fixed"], {"frustum.shared.tan_left": 0.5,
+                                                                 "frustum.shared.tan_right": -0.5}),
+     ["`fixed.frustum.shared.tan_left`"]),
+    ("image size zero", lambda d: _mutated(d, ["image_size"], [0, 0]), ["`image_size`"]),
+    ("observation not an object", lambda d: _mutated(d, ["observations", 1], "left"), ["`observations[1]`"]),
+    ("identical pixels", lambda d: _mutated(d, ["observations", 0, "pixels"], [[3.0, 4.0]] * 12),
+     ["`observations[0].pixels`", "same point"]),
+    ("image listed twice", lambda d: dict(d, observations=d["observations"] + d["observations"][:1]),
+     ["`observations[2]`", "repeats"]),
+    ("rows flipped", _flip_rows, ["mirror image", "`pixel_convention`"]),
+    ("top level a list", lambda d: [d], ["PROBLEM file", "JSON object"]),
+]
+
+
+@pytest.mark.parametrize("what,mutate,words", PROBLEM_CASES, ids=[c[0] for c in PROBLEM_CASES])
+def test_cli_fit_refuses_bad_problems_by_name(tmp_path, capsys, what, mutate, words):
+    import json
+
+    from camfit.cli.main import main
+
+    (tmp_path / "PROBLEM.json").write_text(json.dumps(mutate(_problem_doc())))
+    out = tmp_path / "out" / "RESULT.json"
+    out.parent.mkdir()
+    assert main(["fit", str(tmp_path / "PROBLEM.json"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and "internal error" not in err
+    for w in words:
+        assert w in err, (w, err)
+    assert not any(out.parent.iterdir())
+
+
+REPORT_CASES = [   # (id, files to write, extra argv, words)
+    ("status not an object", {"RESULT.json": lambda r, p: _mutated(r, ["status"], "ok")}, [], ["`status`"]),
+    ("rms_px a string", {"RESULT.json": lambda r, p: _mutated(r, ["rms_px"], "0.5")}, [], ["`rms_px`"]),
+    ("rig_poses missing", {"RESULT.json": lambda r, p: _mutated(r, ["rig_poses"], KeyError)}, [], ["`rig_poses`"]),
+    ("truth is a PROBLEM.json", {"RESULT.json": lambda r, p: r, "T.json": lambda r, p: p}, ["--truth", "{d}/T.json"],
+     ["TRUTH file", "PROBLEM.json"]),
+    ("malformed PROBLEM beside", {"RESULT.json": lambda r, p: r,
+                                  "PROBLEM.json": lambda r, p: _mutated(p, ["observations", 0], {"eye": "left"})},
+     [], ["PROBLEM file", "`observations[0].point_index`"]),
+    ("check-z negative", {"RESULT.json": lambda r, p: r, "T.json": lambda r, p: r},
+     ["--truth", "{d}/T.json", "--check-z", "-1"], ["`--check-z`"]),
+]
+
+
+@pytest.mark.parametrize("what,files,argv,words", REPORT_CASES, ids=[c[0] for c in REPORT_CASES])
+def test_cli_report_refuses_bad_input_and_writes_nothing(tmp_path, capsys, what, files, argv, words):
+    import json
+
+    from camfit.cli.main import main
+
+    r, p = _result_doc(), _problem_doc()
+    for name, make in files.items():
+        (tmp_path / name).write_text(json.dumps(make(r, p)))
+    before = sorted(x.name for x in tmp_path.iterdir())
+    code = main(["report", str(tmp_path / "RESULT.json")] + [a.format(d=tmp_path) for a in argv])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "internal error" not in err
+    for w in words:
+        assert w in err, (w, err)
+    assert sorted(x.name for x in tmp_path.iterdir()) == before
+
+
+def test_cli_files_that_are_not_json_or_obj(tmp_path, capsys):
+    """Binary files, directories, corners files with wrong fields, random bytes as .obj, a bad option."""
+    import json
+
+    from camfit.cli.main import main
+
+    rng = np.random.default_rng(0)
+    (tmp_path / "bin.json").write_bytes(bytes(rng.integers(128, 256, 300, dtype=np.uint8)))
+    (tmp_path / "rnd.obj").write_bytes(bytes(rng.integers(0, 256, 300, dtype=np.uint8)))
+    (tmp_path / "c_list.json").write_text("[1, 2]")
+    (tmp_path / "c_int.json").write_text(json.dumps({"image_size": ["a", 480], "object_points": [[0, 0, 0]] * 4}))
+    (tmp_path / "c_shape.json").write_text(json.dumps({"image_size": [640, 480], "object_points": [[0, 0, 0]] * 4,
+                                                       "left": {"01": [1, 2, 3]}}))
+    out = tmp_path / "out"
+    cases = [
+        (["fit", str(tmp_path / "bin.json")], ["PROBLEM file", "not UTF-8"]),
+        (["report", str(tmp_path / "bin.json")], ["RESULT file", "not UTF-8"]),
+        (["fit", str(tmp_path)], ["is a directory"]),
+        (["mesh", str(tmp_path / "rnd.obj")], ["rnd.obj", "not an OBJ file"]),
+        (["calibrate", "--corners", str(tmp_path / "c_list.json"), "-o", str(out)], ["`--corners`", "JSON object"]),
+        (["calibrate", "--corners", str(tmp_path / "c_int.json"), "-o", str(out)], ["c_int.json", "`image_size[0]`"]),
+        (["calibrate", "--corners", str(tmp_path / "c_shape.json"), "-o", str(out)], ["c_shape.json", "`left.01`"]),
+        (["synth", "stereo-rig", "--noise", "-1", "-o", str(out)], ["`--noise`"]),
+        (["fit", str(tmp_path / "bin.json"), "--max-steps", "0"], ["`--max-steps`"]),
+        (["project", str(tmp_path)], ["SCENE file", "is a directory"]),
+        (["project", str(tmp_path / "scene.json")], ["`ipd`", "negative"]),
+        (["bench", "pose", "--batch", "0"], ["`--batch`"]),
+    ]
+    (tmp_path / "scene.json").write_text(json.dumps({
+        "image_size": [64, 48], "eye": {"position": [0, 0, 0], "quaternion_wxyz": [1, 0, 0, 0]},
+        "frustum": {"l": -1, "r": 1, "b": -1, "t": 1, "n": -0.1, "f": -10}, "ipd": -0.06, "which": "left",
+        "points": [[0, 0, -1]]}))
+    for argv, words in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "internal error" not in err, err
+        for w in words:
+            assert w in err, (w, err)
+        assert not out.exists()

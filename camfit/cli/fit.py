@@ -38,8 +38,10 @@ def summary(d: dict) -> str:
              f"({st['reason']}, {st['solver']})",
              f"RMS reprojection error: {d['rms_px']:.6g} px   (rank {d['rank']} of {d['n_free']} free parameters)"]
     if d.get("ipd") is not None:
-        sd = d["stddev"].get("ipd")
+        sd = d["stddev"].get("ipd") if st["converged"] else None
         lines.append(f"IPD: {d['ipd'] * 1000:.4f} mm" + (f" ± {sd * 1000:.4f} mm" if sd else ""))
+    if not st["converged"]:
+        lines.append("standard deviations: none (they are not valid for a fit that did not converge)")
     for name, e in d["eyes"].items():
         K = e["opencv"]["K"]
         fov = {k: round(float(np.degrees(v)), 4) for k, v in e["fov"].items()}
@@ -60,11 +62,14 @@ def run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    problem, model = problem_from_dict(J.load_json(args.problem, "PROBLEM"))
+    if args.max_steps < 1:
+        raise InputError(f"option `--max-steps` must be at least 1, got {args.max_steps}.")
+    doc = J.load_json(args.problem, "PROBLEM")
     try:
+        problem, model = problem_from_dict(doc)
         res = fit(problem, model, solver=args.solver, max_steps=args.max_steps)
     except ValueError as err:
-        raise InputError(str(err)) from err
+        raise InputError(f"PROBLEM file {args.problem!r}: {err}") from err
     d = result_to_dict(res)
     if args.output:
         with open(args.output, "w") as fh:

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
-from .. import _json_fields as J
-from ..fit import build_report, markdown_report, report_figures, text_report
+from ..fit import build_report, markdown_report, problem_from_dict, report_figures, text_report
+from ..fit._formats import check_result_dict, check_truth_dict, read_checked
 from .main import InputError
 
 EPILOG = """examples:
@@ -49,18 +50,28 @@ def register(sub) -> None:
 
 # ----------------------------------------------------------------------------- command
 
+def _check_problem(doc: dict) -> dict:
+    problem_from_dict(doc)          # every field checked as `camfit fit` checks it
+    return doc
+
+
 def run(args) -> int:
-    result = J.load_json(args.result, "RESULT")
-    truth = J.load_json(args.truth, "TRUTH") if args.truth else None
+    # Everything is read and checked before anything is written (a bad input writes nothing).
+    if args.check_z is not None and not (math.isfinite(args.check_z) and args.check_z > 0):
+        raise InputError(f"option `--check-z` must be a positive number of standard deviations, got {args.check_z}.")
+    result = read_checked(args.result, "RESULT", check_result_dict)
+    truth = read_checked(args.truth, "TRUTH", check_truth_dict) if args.truth else None
     if args.check_z is not None and truth is None:
         raise InputError("option `--check-z` needs `--truth`.")
     prob_path = Path(args.problem) if args.problem else Path(args.result).resolve().parent / "PROBLEM.json"
     problem = None
     if args.problem or prob_path.is_file():
-        problem = J.load_json(str(prob_path), "PROBLEM")
-        J.require(problem, "observations", "observations")
-        J.image_size(J.require(problem, "image_size", "image_size"))
-    rep = build_report(result, truth, problem)
+        problem = read_checked(str(prob_path), "PROBLEM", _check_problem)
+    try:
+        rep = build_report(result, truth, problem)
+    except (KeyError, TypeError, IndexError) as err:
+        raise InputError(f"RESULT file {args.result!r} and its TRUTH/PROBLEM files do not fit together "
+                         f"(field {err}).") from None
     out = Path(args.output) if args.output else Path(args.result).resolve().parent
     out.mkdir(parents=True, exist_ok=True)
     rep["figures"] = [] if args.no_figures else report_figures(result, problem, rep, out)

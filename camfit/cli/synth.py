@@ -104,8 +104,8 @@ def run(args) -> int:
     except ValueError as err:
         msg = str(err)
         for name, flag in FLAGS.items():
-            msg = msg.replace(f"argument `{name}`", f"option `{flag}`")
-        raise InputError(msg.replace("argument `", "option `")) from err
+            msg = msg.replace(f"argument `{name}`", f"option `{flag}`").replace(f"`{name}`", f"`{flag}`")
+        raise InputError(msg.replace("argument `", "option `").replace("arguments `", "options `")) from err
     prob_path, truth_path = ds.write(args.output)
     t = ds.truth
     n_drop = {}

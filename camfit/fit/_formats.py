@@ -5,6 +5,8 @@ RESULT.json out is ``result_to_dict`` (``_result.py``).
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from .. import _json_fields as J
@@ -58,3 +60,97 @@ def problem_from_dict(doc: dict):
 def read_problem(path):
     """Read PROBLEM.json from ``path`` → (FitProblem, FitModel); ValueError naming the file or field."""
     return problem_from_dict(J.load_json(path, "PROBLEM"))
+
+
+_FOV_KEYS = ("angle_left", "angle_right", "angle_up", "angle_down")
+
+
+def _eye_fields(eyes, field: str) -> None:
+    if not isinstance(eyes, dict) or not eyes:
+        raise ValueError(f"field `{field}` must be an object of eye name → eye.")
+    for name, e in eyes.items():
+        f = f"{field}.{name}"
+        if name not in ("left", "right", "mono"):
+            raise ValueError(f"field `{f}` names no eye; use 'left', 'right' or 'mono'.")
+        fov = J.require(e, "fov", f"{f}.fov")
+        if not isinstance(fov, dict):
+            raise ValueError(f"field `{f}.fov` must be an object with {', '.join(_FOV_KEYS)}.")
+        for k in _FOV_KEYS:
+            J.number(J.require(fov, k, f"{f}.fov.{k}"), f"{f}.fov.{k}")
+        K = J.require(J.require(e, "opencv", f"{f}.opencv"), "K", f"{f}.opencv.K")
+        J.vectors(K, 3, f"{f}.opencv.K", min_count=3)
+        fr = J.require(e, "frustum", f"{f}.frustum")
+        for k in ("n", "f"):
+            J.number(J.require(fr, k, f"{f}.frustum.{k}"), f"{f}.frustum.{k}")
+
+
+def _poses(x, field: str) -> None:
+    if not isinstance(x, list) or not x:
+        raise ValueError(f"field `{field}` must be a non-empty list of poses.")
+    for k, p in enumerate(x):
+        J.vector(J.require(p, "position", f"{field}[{k}].position"), 3, f"{field}[{k}].position")
+        J.vector(J.require(p, "quaternion_wxyz", f"{field}[{k}].quaternion_wxyz"), 4, f"{field}[{k}].quaternion_wxyz")
+
+
+def _optional_numbers(doc: dict, key: str) -> None:
+    d = doc.get(key)
+    if d is None:
+        return
+    if not isinstance(d, dict):
+        raise ValueError(f"field `{key}` must be an object of name → number.")
+    for k, v in d.items():
+        if v is not None:
+            J.number(v, f"{key}.{k}")
+
+
+def check_result_dict(doc: dict) -> dict:
+    """The fields of RESULT.json that ``camfit report`` reads (docs/formats.md); ValueError naming the field."""
+    st = J.require(doc, "status", "status")
+    if not isinstance(st, dict):
+        raise ValueError(f"field `status` must be an object with `converged`, got {json.dumps(st)}.")
+    if not isinstance(J.require(st, "converged", "status.converged"), bool):
+        raise ValueError(f"field `status.converged` must be true or false, got {json.dumps(st['converged'])}.")
+    if not isinstance(st.get("warnings", []), list):
+        raise ValueError("field `status.warnings` must be a list.")
+    J.number(J.require(doc, "rms_px", "rms_px"), "rms_px")
+    if doc.get("ipd") is not None:
+        J.number(doc["ipd"], "ipd")
+    if doc.get("sigma2_px2") is not None:
+        J.number(doc["sigma2_px2"], "sigma2_px2")
+    _poses(J.require(doc, "rig_poses", "rig_poses"), "rig_poses")
+    _eye_fields(J.require(doc, "eyes", "eyes"), "eyes")
+    J.vectors(J.require(doc, "residuals_px", "residuals_px"), 2, "residuals_px")
+    _optional_numbers(doc, "stddev")
+    _optional_numbers(doc, "parameters")
+    out = doc.get("outliers") or []
+    if not isinstance(out, list) or any(isinstance(i, bool) or not isinstance(i, int) for i in out):
+        raise ValueError("field `outliers` must be a list of observation indices.")
+    for key in ("model", "stereo_opencv"):
+        if doc.get(key) is not None and not isinstance(doc[key], dict):
+            raise ValueError(f"field `{key}` must be an object.")
+    return doc
+
+
+def check_truth_dict(doc: dict) -> dict:
+    """The fields of TRUTH.json (``camfit synth``) that ``camfit report`` reads; ValueError naming the field."""
+    if "observations" in doc and "rig_poses" not in doc:
+        raise ValueError("field `rig_poses` is missing: this looks like a PROBLEM.json, not a TRUTH.json.")
+    _poses(J.require(doc, "rig_poses", "rig_poses"), "rig_poses")
+    _eye_fields(J.require(doc, "eyes", "eyes"), "eyes")
+    if doc.get("ipd") is not None:
+        J.number(doc["ipd"], "ipd")
+    _optional_numbers(doc, "parameters")
+    if doc.get("stereo_opencv") is not None and not isinstance(doc["stereo_opencv"], dict):
+        raise ValueError("field `stereo_opencv` must be an object.")
+    if doc.get("observations") is not None and not isinstance(doc["observations"], list):
+        raise ValueError("field `observations` must be a list.")
+    return doc
+
+
+def read_checked(path: str, what: str, check) -> dict:
+    """Load a JSON file and check it; every ValueError names the file and the field."""
+    doc = J.load_json(path, what)
+    try:
+        return check(doc)
+    except ValueError as err:
+        raise ValueError(f"{what} file {path!r}: {err}") from None

@@ -54,9 +54,13 @@ def read_obj(path: str | os.PathLike) -> Mesh:
     """Read a Wavefront OBJ file (vertices and faces; polygons become triangle fans)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_bytes().decode("utf-8")
     except OSError as err:
         raise ValueError(f"file {str(path)!r} cannot be read ({err.strerror or err}).") from err
+    except UnicodeDecodeError:
+        text = "\x00"
+    if "\x00" in text:
+        raise ValueError(f"file {str(path)!r} is not an OBJ file: it is binary, not UTF-8 text.")
     verts: list[list[float]] = []
     tris: list[tuple[int, int, int]] = []
     for lineno, raw in enumerate(text.splitlines(), 1):
@@ -89,7 +93,11 @@ def read_obj(path: str | os.PathLike) -> Mesh:
             if min(poly) < 0:
                 raise ValueError(f"file {str(path)!r} line {lineno}: face index before the first vertex.")
             tris.extend(_fan(poly))
+    if not verts:
+        raise ValueError(f"file {str(path)!r} holds no vertices (no 'v x y z' line): not an OBJ mesh.")
     v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"file {str(path)!r}: vertex {int(np.argmax(~np.all(np.isfinite(v), 1))) + 1} is not finite.")
     t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     if t.size and (t.min() < 0 or t.max() >= v.shape[0]):
         raise ValueError(f"file {str(path)!r}: a face refers to a vertex that the file does not define.")
