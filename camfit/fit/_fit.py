@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._init import initial_theta, mirrored_images
+from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, obs_data, obs_layout, obs_residual,
                      pose_columns, residuals)
@@ -185,9 +186,10 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     of view below 15° or above 100°), more starts are tried: the homography start
     for near-planar points, and a coarse grid over the field of view
     (``FOV_GRID_DEG``, symmetric frustum, square pixels; the poses then come from
-    the linear start with those intrinsics). A start is kept only if it converged
-    and lowers the cost; ``FitResult.start`` says which won and the warnings say
-    what was tried. ``restarts=False``: the linear start only.
+    the linear start with those intrinsics), each with ``MORE_STEPS`` × ``max_steps``.
+    A start is kept only if it converged and lowers the cost; ``FitResult.start``
+    says which won and the warnings say what was tried. ``restarts=False``: the
+    linear start only.
     """
     model = model or FitModel()
     solver = canonical_solver(solver)
@@ -203,7 +205,8 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     best = res
     tried = []
     for name, structure, tangents in _more_starts(res, problem, model):
-        alt = _fit_once(problem, model, solver, max_steps, tol, dtype, tangents=tangents, structure=structure)
+        alt = _fit_once(problem, model, solver, MORE_STEPS * int(max_steps), tol, dtype, tangents=tangents,
+                        structure=structure)
         alt.start = name
         tried.append(name)
         if alt.converged and (not best.converged or alt.cost < best.cost):
@@ -214,6 +217,8 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
 
 
 FOV_GRID_DEG = (8.0, 25.0, 60.0, 90.0, 120.0)   # horizontal fields of view of the grid starts
+MORE_STEPS = 5            # the further starts get this many times `max_steps` (a narrow view's focal length and
+                          # depth trade off along a long valley: 8° near-planar rigs took 200–300 steps)
 FEW_POINTS = 10           # fewer points than this in some image: a hard scene
 NEAR_PLANAR = 0.05        # smallest / largest singular value of the centred points below this: near-planar
 
@@ -279,9 +284,10 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     core = _jitted_core(structure or st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask), st)
     depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
     dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    (theta, qref, ok, steps, code), blocks = core(jnp.asarray(problem.points, dtype),
-                                                  jnp.asarray(problem.pixels, dtype), depth, dmask,
-                                                  jnp.asarray(vals, dtype))
+    key = repr(("camfit.fit", structure or st, st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask)))
+    (theta, qref, ok, steps, code), blocks = call_traced_once(core, key, jnp.asarray(problem.points, dtype),
+                                                              jnp.asarray(problem.pixels, dtype), depth, dmask,
+                                                              jnp.asarray(vals, dtype))
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks)
 
 
