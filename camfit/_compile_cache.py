@@ -70,3 +70,71 @@ def use_fast_compile() -> bool:
         return False
     os.environ["XLA_FLAGS"] = fast_compile_xla_flags()
     return True
+
+
+_EXPORTS: dict = {}
+
+
+def persistent_cache_dir() -> Path | None:
+    """The folder of the persistent compilation cache when it is on in this process, else None."""
+    import jax
+
+    d = jax.config.jax_compilation_cache_dir
+    return Path(d) if d else None
+
+
+def call_traced_once(fn, key: str, *args):
+    """``fn(*args)`` for a jitted ``fn``, skipping JAX's tracing when the persistent cache is on.
+
+    The first run traces ``fn`` as usual and stores the traced program (``jax.export``, StableHLO) beside
+    the compiled ones, under ``key`` (which must name everything static about ``fn``) and the arguments'
+    shapes and dtypes; later processes load it and call it, so that with a warm cache neither tracing nor
+    compilation is repeated. Without the persistent cache this is ``fn(*args)``.
+    """
+    import hashlib
+
+    import jax
+    from jax import export
+
+    cache = persistent_cache_dir()
+    if cache is None:
+        return fn(*args)
+    spec = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(jax.numpy.shape(a), jax.numpy.result_type(a)),
+                                  args)
+    ident = f"{key}|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
+    digest = hashlib.sha256(ident.encode()).hexdigest()[:40]
+    call = _EXPORTS.get(digest)
+    if call is None:
+        path = cache / "camfit-traced" / f"{digest}.bin"
+        exp = None
+        if path.is_file():
+            try:
+                exp = export.deserialize(bytearray(path.read_bytes()))
+            except Exception:  # noqa: BLE001 - a stale or damaged entry: trace again
+                exp = None
+        if exp is None:
+            exp = export.export(fn)(*spec)
+            try:
+                blob = exp.serialize()
+            except ImportError:   # jax's serialization needs `flatbuffers`: without it, trace every run
+                _EXPORTS[digest] = fn
+                return fn(*args)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_bytes(blob)
+                tmp.replace(path)
+            except OSError:
+                pass
+        call = jax.jit(exp.call)
+        _EXPORTS[digest] = call
+    return call(*args)
+
+
+def _camfit_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("camfit")
+    except Exception:  # noqa: BLE001
+        return "unknown"

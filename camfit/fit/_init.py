@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile_cache import call_traced_once
 from ..camera._intrinsics import intrinsics_to_tangents, tangents_to_intrinsics
 from ..camera._pixels import opencv_to_eye_frame
 from ._model import Layout
@@ -232,6 +233,9 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
     return quat_to_matrix(quat_exp(res.rvec)), res.tvec
 
 
+_dlt_per_image = jax.jit(jax.vmap(dlt_projection, in_axes=(None, None, 0)))   # compiled once per shape
+
+
 def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
     """Images (non-planar points, at least MIRROR_MIN_POINTS) whose DLT camera is a mirror image: with its
     3×3 part made det > 0, 90 % or more of the points lie behind it. Pixels in the wrong convention (rows flipped) give exactly this; a proper
@@ -243,7 +247,7 @@ def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
     X = jnp.asarray(np.asarray(points, np.float64)[np.array(structure.obs_point)])
     uv = jnp.asarray(np.asarray(pixels, np.float64))
     masks = jnp.asarray((obs_img[None, :] == np.arange(structure.n_images)[:, None]).astype(np.float64))
-    Ps = np.asarray(jax.vmap(dlt_projection, in_axes=(None, None, 0))(X, uv, masks))
+    Ps = np.asarray(call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", X, uv, masks))
     Xh = np.concatenate([np.asarray(X), np.ones((len(obs_img), 1))], 1)
     out = []
     for i, P in enumerate(Ps):

@@ -43,3 +43,21 @@ def test_second_run_compiles_nothing_and_no_cache_writes_nothing(tmp_path):
     off = _run(["--no-cache", "project", str(scene)], env2)
     assert off.returncode == 0, off.stderr
     assert not other.exists() or not _files(other)
+
+
+def test_fit_second_run_traces_and_compiles_nothing(tmp_path):
+    """`camfit fit` twice on one problem: the second run finds its traced program (camfit-traced/) and its
+    compiled ones in the cache, writes nothing new, and prints the same fit."""
+    env = {k: v for k, v in os.environ.items() if k not in ("CAMFIT_NO_CACHE", "CAMFIT_CACHE_DIR")}
+    cache = tmp_path / "cache"
+    synth = _run(["--no-cache", "synth", "stereo-rig", "--poses", "1", "--seed", "4", "-o", str(tmp_path / "d")], env)
+    assert synth.returncode == 0, synth.stderr
+    args = ["--cache-dir", str(cache), "fit", str(tmp_path / "d" / "PROBLEM.json"), "--json"]
+    first = _run(args, env)
+    assert first.returncode == 0, first.stderr
+    after_first = _files(cache)
+    assert any("camfit-traced" in f for f in after_first)
+    second = _run(args, env)
+    assert second.returncode == 0, second.stderr
+    assert _files(cache) == after_first
+    assert json.loads(second.stdout)["parameters"] == json.loads(first.stdout)["parameters"]
