@@ -10,6 +10,8 @@ import os
 
 import numpy as np
 
+from ._views import natural_key, right_poses
+
 
 def per_view_rms_figure(views: list, per_view: dict, overall: float, path: str, title: str | None = None) -> str:
     """Bars of the RMS error per view, one colour per eye ({eye: [rms per view]}), with the overall RMS."""
@@ -115,7 +117,6 @@ def _plt():
 
 def _cameras(res, rec, pix):
     """[(name, K, dist, rvecs, tvecs, pixels)] of a joint result and its OpenCV-named record."""
-    from ._views import right_poses
 
     if "K1" in rec:
         rv, tv = right_poses(res.R, res.T, res.rvecs, res.tvecs)
@@ -170,7 +171,6 @@ def residuals_figure(cams, residuals, views, W, H, path) -> str:
 def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     """One small panel per view and camera: that view's residual vectors, all panels at one scale (key in the
     first), the view's RMS in its title; views in natural order."""
-    from ._views import natural_key
 
     plt = _plt()
     order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
@@ -376,7 +376,6 @@ def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
 def per_view_figure(views, per_view: dict, overall: float, path, bad_factor=3.0, title=None) -> str:
     """Per-view RMS bars in natural order (1, 2, …, 10), one colour per camera, the overall RMS and the
     flagging threshold (``bad_factor`` × the median) drawn; flagged bars hatched."""
-    from ._views import natural_key
 
     plt = _plt()
     order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))

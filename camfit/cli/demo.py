@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from ._demo_fit import fit_report
+
 PARITY_TOL_PX = 1e-9
 
 
@@ -83,11 +85,6 @@ def run(args) -> int:
     t0 = time.perf_counter()
     ok, scene = parity_report()
     if not args.no_fit:
-        try:
-            from ._demo_fit import fit_report
-        except ImportError:
-            fit_report = None
-        if fit_report is not None:
-            ok = fit_report(scene, args) and ok
+        ok = fit_report(scene, args) and ok
     print(f"done in {time.perf_counter() - t0:.1f} s", file=sys.stdout)
     return 0 if ok else 1
