@@ -265,6 +265,7 @@ FOUNDATION = tuple(f"{pkg}.{m}" for pkg, mods in (("geometry", ("_rotation2d", "
 def test_every_public_differentiable_function_has_a_case():
     not_differentiable = {  # integer/str inputs or concrete-only checks
         "classify_linear_map", "check_frustum", "make_frustum", "viewport_matrix", "quat_identity",
+        "gimbal_tolerance",   # a dtype in, a float out
     }
     public = {
         name for name in dir(camfit)
