@@ -201,6 +201,9 @@ CASES = {
         [(IDQ, PI_Q, 0.5)],  # half a turn apart: two arcs equally short, no derivative
     ),
     "rotvec_to_matrix": Case(camfit.rotvec_to_matrix, [(rand3(),), (np.zeros(3),), (np.pi * PI_AXIS,), (1e-7 * rand3(),)]),
+    # The angle has a kink at the identity (|θ|) and at π: pairs of random rotations lie strictly between.
+    "rotation_angle": Case(camfit.rotation_angle, [(rand_rot(), rand_rot()), (rand_rot(), rand_rot()),
+                                                   (rand_rot(), rand_rot()), (rand_rot(), rand_rot())]),
     "matrix_to_rotvec": Case(camfit.matrix_to_rotvec, [(rand_rot(),), (np.eye(3),), (NEAR_PI_R,), (rand_rot(),)], [(PI_R,)], eps=1e-6),
     "translation_matrix": Case(camfit.translation_matrix, [(rand3(),), (np.zeros(3),), (rand3(),), (rand3(),)]),
     "rigid_transform": Case(camfit.rigid_transform, [(rand_rot(), rand3()), (np.eye(3), np.zeros(3)), (PI_R, rand3()), (rand_rot(), rand3())]),
