@@ -72,7 +72,37 @@ def use_fast_compile() -> bool:
     return True
 
 
+def bucket_size(n: int, least: int = 1) -> int:
+    """The shape bucket of n items: the next power of two, at least ``least`` (pad with masked items to it, so
+    that problems of different sizes share one compiled program)."""
+    return max(int(least), 1 << (max(int(n), 1) - 1).bit_length())
+
+
+_EXECUTABLES: dict = {}
 _EXPORTS: dict = {}
+
+
+def compiled_once(key: tuple, lower, compiler_options: dict | None = None, max_entries: int = 96):
+    """The one in-process cache of compiled executables (the fast paths': fixed shapes and layouts).
+
+    ``key`` names everything the executable depends on (start it with the caller's name); ``lower()``
+    returns a ``jax.stages.Lowered``. ``compiler_options`` (XLA, e.g. CPU-only ones) fall back to XLA's
+    defaults where this XLA does not know them.
+    """
+    fn = _EXECUTABLES.get(key)
+    if fn is None:
+        lowered = lower()
+        if compiler_options:
+            try:
+                fn = lowered.compile(compiler_options=compiler_options)
+            except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
+                fn = lowered.compile()
+        else:
+            fn = lowered.compile()
+        if len(_EXECUTABLES) >= max_entries:
+            _EXECUTABLES.clear()
+        _EXECUTABLES[key] = fn
+    return fn
 
 
 def persistent_cache_dir() -> Path | None:

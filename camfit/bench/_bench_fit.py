@@ -27,7 +27,6 @@ import numpy as np
 
 from ..calib._calibrate import board_object_points
 from ..camera._eye import look_at
-from ..camera._frustum import make_frustum
 from ..camera._intrinsics import frustum_to_intrinsics
 from ..camera._pixels import eye_to_opencv_frame
 from ..camera._projection import project

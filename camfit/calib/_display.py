@@ -37,6 +37,7 @@ from collections.abc import Mapping
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile_cache import bucket_size
 from .._checks import is_concrete
 from .._json_fields import image_size as read_size
 from .._json_fields import number, require, vector
@@ -425,7 +426,7 @@ def _check_spread(u: _Unit) -> None:
 
 
 def _bucket(n: int, least: int = 16) -> int:
-    return max(least, 1 << (max(n, 1) - 1).bit_length())
+    return bucket_size(n, least)
 
 
 def _pad_units(units: list[_Unit], n_units: int | None = None):

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from ..camera import frustum_to_fov, intrinsics_to_frustum
-from ..camera._pixels import flip_axes
+from ..camera._pixels import OPENCV_FLIP, flip_axes
 from ..geometry import quat_from_matrix
 from ._rectify import essential_fundamental, stereo_rectify
 
@@ -47,7 +47,7 @@ def _xr_pose(R_ref_eye_cv, c_ref_cv) -> tuple[np.ndarray, np.ndarray]:
     """OpenXR pose (position, orientation x y z w) of an eye whose OpenCV camera has orientation R (camera →
     reference OpenCV camera) and centre c in the reference camera, both in OpenXR axes (x right, y up, z back):
     the flip F = diag(1, −1, −1) on both sides."""
-    F = np.diag([1.0, -1.0, -1.0])
+    F = OPENCV_FLIP
     R_xr = F @ np.asarray(R_ref_eye_cv, np.float64) @ F
     q = np.asarray(quat_from_matrix(R_xr), np.float64)           # w x y z
     return np.asarray(flip_axes(np.asarray(c_ref_cv, np.float64))), np.array([q[1], q[2], q[3], q[0]])

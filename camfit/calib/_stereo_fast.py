@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .._compile_cache import compiled_once
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
@@ -446,7 +447,6 @@ def _global_stddev(normal, free, w, mono=False):
     return jnp.sqrt(jnp.clip(jnp.diagonal(P @ Sinv @ P.T) * sigma2, 0.0, None))
 
 
-_COMPILED: dict = {}
 
 
 def _compiled(args, static: dict, sharding=None):
@@ -455,18 +455,15 @@ def _compiled(args, static: dict, sharding=None):
     (``camfit._sharding``) of every argument, and of the results."""
     platform = jax.default_backend() if isinstance(args[1], np.ndarray) else next(iter(args[1].devices())).platform
     key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform, sharding) + tuple(sorted(static.items()))
-    fn = _COMPILED.get(key)
-    if fn is None:
+    def lower():
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         core = jax.vmap(core) if static["batched"] else core
         kw = {}
         if sharding is not None:
             core, kw = per_device(core, sharding), dict(in_shardings=sharding, out_shardings=sharding)
-        fn = jax.jit(core, **kw).lower(*args).compile()
-        if len(_COMPILED) >= 32:
-            _COMPILED.clear()
-        _COMPILED[key] = fn
-    return fn
+        return jax.jit(core, **kw).lower(*args)
+
+    return compiled_once(("camfit.calibrate_stereo_fast",) + key, lower)
 
 
 def _fix_indices(fix, n_dist: int) -> dict:

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._compile_cache import bucket_size
 from .._checks import as_float_array, check_trailing, is_concrete
 from ._intrinsics import check_K
 from ._pixels import check_image_size
@@ -268,7 +269,7 @@ def _undistort_core(xd, d8, iterations, method):
     # (at least 64 points), so different batch shapes share few compilations.
     batch = xd.shape[:-1]
     n = int(np.prod(batch, dtype=np.int64))
-    size = max(64, 1 << max(n - 1, 0).bit_length()) if is_concrete(xd) and is_concrete(d8) else n
+    size = bucket_size(n, 64) if is_concrete(xd) and is_concrete(d8) else n
     flat_x = jnp.zeros((size, 2), xd.dtype).at[:n].set(xd.reshape(n, 2))
     flat_d = jnp.zeros((size, 8), d8.dtype).at[:n].set(d8.reshape(n, 8))
     solve = _newton_solve if method == "newton" else _fixed_point_solve

@@ -98,7 +98,7 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
     entry, so a column the data hardly see stays solvable); a fixed column gets 1 on the diagonal.
     """
     dtype = ne.V.dtype
-    dp, G = ne.U.shape[-1], ne.V.shape[-1]
+    G = ne.V.shape[-1]
     fp = free_pose.astype(dtype)
     fg = free_glob.astype(dtype)
     dU = jnp.diagonal(ne.U, axis1=-2, axis2=-1)                   # (P, dp)

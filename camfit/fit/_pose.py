@@ -59,6 +59,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import check_finite, check_trailing, is_concrete
+from .._compile_cache import compiled_once
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix
@@ -489,7 +490,6 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 # XLA CPU options for this computation only (per compilation, nothing global): the loop emitters, without
 # YNNPACK reductions, run these many-output reductions over the point axis about twice as fast.
 _CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
-_COMPILED: dict = {}
 
 
 def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float, sharding=None):
@@ -499,23 +499,16 @@ def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ra
     key = (points.shape, points.dtype, pixels.shape, pixels.dtype, K.shape, K.dtype, platform,
            max_iterations, xtol, planar_ratio, sharding,
            tuple(getattr(a, "sharding", None) for a in (points, pixels, K)))
-    fn = _COMPILED.get(key)
-    if fn is None:
+    def lower():
         core = functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol, planar_ratio=planar_ratio)
         layout = {}
         if sharding is not None:
             k_layout = sharding if K.ndim == 3 else replicated(sharding)
             core = per_device(core, sharding, (False, False, K.ndim != 3))
             layout = dict(in_shardings=(sharding, sharding, k_layout), out_shardings=sharding)
-        lowered = jax.jit(core, **layout).lower(points, pixels, K)
-        try:
-            fn = lowered.compile(compiler_options=_CPU_OPTIONS if platform == "cpu" else None)
-        except Exception:  # noqa: BLE001 - an XLA without these options: compile with its defaults
-            fn = lowered.compile()
-        if len(_COMPILED) >= 64:
-            _COMPILED.clear()
-        _COMPILED[key] = fn
-    return fn
+        return jax.jit(core, **layout).lower(points, pixels, K)
+
+    return compiled_once(("camfit.fit_pose_batch",) + key, lower, _CPU_OPTIONS if platform == "cpu" else None)
 
 
 def default_xtol(dtype) -> float:

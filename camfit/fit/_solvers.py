@@ -14,7 +14,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ._engine import REASONS, step_small
+from ._engine import REASONS, step_small  # noqa: F401 - REASONS: the engine's, re-exported for the reports
 
 SOLVERS = (
     "camfit.levenberg_marquardt",
