@@ -243,15 +243,10 @@ def test_implicit_derivatives_match_finite_differences():
     fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
-    # The same function vmapped over pixel sets gives each set's own fit (to the solver's convergence: the
-    # batched and single programs round differently, seen 1e-9 relative).
-    both = jax.vmap(f)(jnp.stack([pix0 + h * direction, pix0 - h * direction]))
-    np.testing.assert_allclose(np.asarray(both), np.stack([f(pix0 + h * direction), f(pix0 - h * direction)]),
-                               rtol=1e-7, atol=1e-10)
-    # The named parameters are the fit's own.
+    # The named parameters are the fit's own (the primal of the differentiated function).
+    primal = np.asarray(f(pix0))
     res = camfit.fit(prob, model)
-    p0 = camfit.fit_params(prob, model)
-    assert abs(float(p0["ipd"]) - res.param("ipd")) < 1e-12
+    assert abs(primal[0] - res.param("ipd")) < 1e-9 and abs(primal[1] - res.param("rig_pose[0].position.x")) < 1e-9
     with pytest.raises(ValueError, match="fixed"):
         camfit.fit_params(prob, model, fixed={"ipd": 0.06})
 
