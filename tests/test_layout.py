@@ -58,7 +58,8 @@ def test_imports_run_one_way_and_at_the_top(path):
 
 
 def test_nothing_in_the_repository_reads_outside_it():
-    hits = subprocess.run(["git", "grep", "-nIF", "../shared", "--", "."], cwd=ROOT, capture_output=True,
+    outside = "../" + "shared"   # spelled in two parts so that this file does not find itself
+    hits = subprocess.run(["git", "grep", "-nIF", outside, "--", "."], cwd=ROOT, capture_output=True,
                           text=True).stdout
     assert hits == "", hits
 
