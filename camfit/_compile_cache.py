@@ -143,11 +143,11 @@ def call_traced_once(fn, key: str, *args):
             except Exception:  # noqa: BLE001 - a stale or damaged entry: trace again
                 exp = None
         if exp is None:
-            exp = export.export(fn)(*spec)
             try:
+                exp = export.export(fn)(*spec)
                 blob = exp.serialize()
-            except ImportError:   # jax's serialization needs `flatbuffers`: without it, trace every run
-                _EXPORTS[digest] = fn
+            except Exception:  # noqa: BLE001 - not exportable here (no `flatbuffers`, an output type
+                _EXPORTS[digest] = fn   # JAX cannot serialize): trace in every process, as without the cache
                 return fn(*args)
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._compile_cache import compiled_once
+from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
@@ -768,6 +768,14 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     # copies of the last rig, each device calibrates its part, the results keep the layout (cut back to B).
     layout = batch_layout(batch[0], devices, pixels_left, pixels_right) if batch else None
     if layout is None:
+        if persistent_cache_dir() is not None:
+            # The persistent cache is on (the command line): keep the traced program too, so that a later
+            # process neither traces nor compiles it.
+            core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
+            run = jax.vmap(core) if static["batched"] else core
+            jitted = jax.jit(lambda *a: tuple(run(*a)))
+            key = repr(("camfit.calibrate_stereo_fast", tuple(sorted(static.items()))))
+            return StereoCalibration(*call_traced_once(jitted, key, *(np.asarray(a) for a in args)))
         return _compiled(args, static)(*args)
     args = place_batch(layout, args)
     return finish(layout, _compiled(args, static, layout.sharding)(*args))
