@@ -95,7 +95,9 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
               mono_views: int = 13) -> dict:
     """The record of ``camfit bench fit --json`` (module docstring); ``stereo_views``: the rig-pose counts."""
     import cv2
+    import jax
 
+    jax.config.update("jax_enable_x64", True)   # the fitter's float64 (the RMS check is a float64 claim)
     _enable_cache(cache_dir)
     rec = {"kind": "fit", "machine": machine_info(), "repeats": repeats, "noise_px": noise,
            "image_size": list(IMAGE_SIZE), "board": list(BOARD), "settings": {}}
