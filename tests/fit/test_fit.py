@@ -243,10 +243,12 @@ def test_implicit_derivatives_match_finite_differences():
     fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
-    # The named parameters are the fit's own (the primal of the differentiated function).
+    # The named parameters are the fit's own (the primal of the differentiated function), to the solver's
+    # convergence: the two compiled programs round differently (seen 4e-13 on the IPD, 3e-9 m on the
+    # 12-point rig's position, its least well-determined parameter).
     primal = np.asarray(f(pix0))
     res = camfit.fit(prob, model)
-    assert abs(primal[0] - res.param("ipd")) < 1e-9 and abs(primal[1] - res.param("rig_pose[0].position.x")) < 1e-9
+    assert abs(primal[0] - res.param("ipd")) < 1e-9 and abs(primal[1] - res.param("rig_pose[0].position.x")) < 1e-7
     with pytest.raises(ValueError, match="fixed"):
         camfit.fit_params(prob, model, fixed={"ipd": 0.06})
 
