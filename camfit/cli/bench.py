@@ -1,23 +1,7 @@
 """``camfit bench pose|project|stereo|fit|scaling``: parses, calls ``camfit.bench`` and prints.
 
-What each kind measures:
-
-- ``pose``: B eye-pose problems (N known points each, Gaussian pixel noise, known
-  intrinsics, no initial guess): ``camfit``'s batched fast fit against a loop of
-  ``cv2.solvePnP`` (SOLVEPNP_ITERATIVE and SOLVEPNP_SQPNP) on the same pixels,
-  with the errors of every method against the ground truth.
-- ``project``: points through the whole chain with the in-front / in-frustum
-  flags (``camfit.project`` jitted, and the fused ``project_fast``) against
-  ``cv2.projectPoints``.
-- ``stereo``: whole stereo calibration (both cameras' intrinsics and distortion,
-  the board pose per view, R and T) on OpenCV's own stereo sample corners:
-  ``camfit.calibrate_stereo_fast`` against ``cv2.stereoCalibrate``.
-- ``scaling``: time per problem against the batch size and against the points
-  per problem, plotted (PNG).
-
-Timings: each figure is the best of ``--repeats`` runs, in wall-clock time and
-in this process's CPU time (all threads); on a shared, loaded machine the
-CPU-time ratios are the steadier ones. The compile time is reported apart.
+What each kind measures, and how it is timed, is in ``camfit/bench/_bench.py`` and
+``camfit/bench/_bench_fit.py`` (the library these commands call).
 """
 
 from __future__ import annotations

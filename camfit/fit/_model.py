@@ -326,19 +326,6 @@ def _distort(a, b, coeffs):
     return xy[..., 0], -xy[..., 1]
 
 
-def predict(theta, qref, points, layout: Layout, structure: FitStructure, model: FitModel | None = None):
-    """Predicted OpenCV pixels (M, 2), NDC z (M,) and eye depth −z (M,) of every observation (``obs_predict``
-    vmapped over the observations)."""
-    model = model or FitModel()
-    ol = obs_layout(layout, structure, model)
-    d = obs_data(points, jnp.zeros((structure.n_obs, 2), theta.dtype), None, None,
-                 dataclasses.replace(structure, has_depth=False))
-    pose = theta[pose_columns(layout)][d["pose"]]
-    glob = theta[global_columns(layout)]
-    return jax.vmap(lambda p, dd: obs_predict(p, glob, qref[dd["pose"]], qref[-1], dd["point"], dd["eye"], ol))(
-        pose, d)
-
-
 def robust_factor(sq, loss: str, c: float):
     """sqrt(ρ(s)/s) for s = ‖r‖²: scaling a residual by it makes ‖r̃‖² = ρ(‖r‖²) exactly."""
     if loss == "l2":
