@@ -13,6 +13,7 @@ that is slower by about 1.5× (measured on the fit of ``camfit synth stereo-rig 
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -161,10 +162,21 @@ def call_traced_once(fn, key: str, *args):
     return call(*args)
 
 
+@functools.lru_cache(maxsize=1)
 def _camfit_version() -> str:
+    """The package version and a digest of camfit's own source: a traced program is stale as soon as any
+    code it was traced from changes, released or not (a version number alone misses an edited checkout)."""
+    import hashlib
+
     try:
         from importlib.metadata import version
 
-        return version("camfit")
+        v = version("camfit")
     except Exception:  # noqa: BLE001
-        return "unknown"
+        v = "unknown"
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return f"{v}+{h.hexdigest()[:16]}"

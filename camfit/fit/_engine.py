@@ -38,6 +38,20 @@ def step_small(delta, x, tol):
     return jnp.all(jnp.abs(delta) <= tol * (1.0 + jnp.abs(x)))
 
 
+def at_rounding_floor(predicted, cost):
+    """Whether the damped model predicts a decrease of the cost below FLOOR_ULPS of its rounding: there the
+    comparison of two costs is rounding noise, and so are the steps once they stop shrinking."""
+    return 2 * predicted <= FLOOR_ULPS * jnp.finfo(cost.dtype).eps * cost
+
+
+def scaled_step(delta, x):
+    """max |δᵢ| / (1 + |xᵢ|): the step in the units of ``step_small``."""
+    return jnp.max(jnp.abs(delta) / (1.0 + jnp.abs(x)), initial=0.0)
+
+
+FLOOR_ULPS = 64
+
+
 class EngineResult(NamedTuple):
     pose: Float[Array, "P dp"]
     glob: Float[Array, " G"]
@@ -57,38 +71,53 @@ class NormalEquations(NamedTuple):
     cost: Float[Array, ""]
 
 
-def normal_equations(f_obs: Callable, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob,
-                     n_poses: int) -> NormalEquations:
-    """The block normal equations JᵀJ, Jᵀr of ½Σwᵢ‖rᵢ‖² at (pose, glob); fixed columns are zeroed."""
-    dp = pose.shape[-1]
+def per_observation_jacobian(f_obs: Callable) -> Callable:
+    """The default ``jac`` of ``least_squares``: forward mode on each observation's residual, vmapped."""
+    def jac(pose, glob, ref, data, obs_pose):
+        dp = pose.shape[-1]
 
-    def one(p, d):
-        def f(z):
-            r = f_obs(z[:dp], z[dp:], ref, d)
-            return r, r
+        def one(p, d):
+            def f(z):
+                r = f_obs(z[:dp], z[dp:], ref, d)
+                return r, r
 
-        J, r = jax.jacfwd(f, has_aux=True)(jnp.concatenate([p, glob]))
-        return r, J
+            J, r = jax.jacfwd(f, has_aux=True)(jnp.concatenate([p, glob]))
+            return r, J
 
-    r, J = jax.vmap(one)(pose[obs_pose], data)                # (M, k), (M, k, dp + G)
+        r, J = jax.vmap(one)(pose[obs_pose], data)                # (M, k), (M, k, dp + G)
+        return r, J[..., :dp], J[..., dp:]
+
+    return jac
+
+
+def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob,
+                     n_poses: int, block: int = 1) -> NormalEquations:
+    """The block normal equations JᵀJ, Jᵀr of ½Σwᵢ‖rᵢ‖² at (pose, glob); fixed columns are zeroed.
+
+    ``jac(pose, glob, ref, data, obs_pose) -> (r (M, k), ∂r/∂pose (M, k, dp), ∂r/∂glob (M, k, G))``.
+    ``block``: the observations come in runs of ``block`` consecutive rows that share one pose block (an
+    image's points), so each run's products are one matrix product.
+    """
+    r, Jp, Jg = jac(pose, glob, ref, data, obs_pose)
     sw = jnp.sqrt(weights)[:, None]
     r = r * sw
-    cols = jnp.concatenate([free_pose[obs_pose], jnp.broadcast_to(free_glob, (obs_pose.shape[0],) + free_glob.shape)],
-                           -1).astype(J.dtype)                   # (M, dp + G)
-    J = J * sw[..., None] * cols[:, None, :]
-    Jp, Jg = J[..., :dp], J[..., dp:]
-    seg = lambda a: jax.ops.segment_sum(a, obs_pose, num_segments=n_poses)  # noqa: E731
-    U = seg(jnp.einsum("mki,mkj->mij", Jp, Jp))
-    W = seg(jnp.einsum("mki,mkj->mij", Jp, Jg))
-    V = jnp.einsum("mki,mkj->ij", Jg, Jg)
-    bp = seg(jnp.einsum("mki,mk->mi", Jp, r))
-    bg = jnp.einsum("mki,mk->i", Jg, r)
-    return NormalEquations(U, W, V, bp, bg, jnp.sum(r * r))
+    Jp = Jp * sw[..., None] * free_pose[obs_pose][:, None, :].astype(Jp.dtype)
+    Jg = Jg * sw[..., None] * free_glob.astype(Jg.dtype)
+    M, k, dp = Jp.shape
+    A = jnp.concatenate([Jp, Jg, r[..., None]], -1).reshape(M // block, block * k, -1)   # runs × rows × columns
+    O = jnp.einsum("bai,baj->bij", A[..., :dp], A)                                      # (runs, dp, dp + G + 1)
+    O = jax.ops.segment_sum(O, obs_pose[::block], num_segments=n_poses)
+    B = A[..., dp:].reshape(M * k, -1)
+    Vb = B[:, :-1].T @ B
+    return NormalEquations(O[:, :, :dp], O[:, :, dp:-1], Vb[:, :-1], O[:, :, -1], Vb[:, -1], jnp.sum(r * r))
 
 
-def _cost(f_obs, pose, glob, ref, data, obs_pose, weights):
-    r = jax.vmap(lambda p, d: f_obs(p, glob, ref, d))(pose[obs_pose], data)
-    return jnp.sum(weights[:, None] * r * r)
+def per_observation_residuals(f_obs: Callable) -> Callable:
+    """The default ``res`` of ``least_squares``: each observation's residual, vmapped."""
+    def res(pose, glob, ref, data, obs_pose):
+        return jax.vmap(lambda p, d: f_obs(p, glob, ref, d))(pose[obs_pose], data)
+
+    return res
 
 
 def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
@@ -123,7 +152,8 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None, free_glob=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = 1e-3) -> EngineResult:
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float = 1e-3,
+                  jac: Callable | None = None, res: Callable | None = None, block: int = 1) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 
     - ``f_obs(pose_k (dp,), glob (G,), ref, data_i) -> (k,)``: one observation's residual.
@@ -133,6 +163,12 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     - ``data``: a pytree of per-observation arrays (leading axis M); ``obs_pose`` (M,) int.
     - ``weights`` (M,): 1 by default, 0 drops an observation; ``free_pose`` (dp,) or (P, dp) and
       ``free_glob`` (G,) booleans: False holds a parameter at its start.
+    - ``jac``: the residuals and Jacobian blocks of all observations at once (``normal_equations``); by
+      default forward mode on ``f_obs`` per observation. A model that knows its structure passes a cheaper
+      one (``_model.obs_jacobians``: the chain rule through its parts), equal to the default; ``res``
+      likewise for the residuals alone (``res(pose, glob, ref, data, obs_pose) -> (M, k)``).
+    - ``block``: the observations come in runs of ``block`` rows with one pose (``normal_equations``; pad a
+      short run with rows of weight 0).
     """
     dtype = glob0.dtype if glob0.size else pose0.dtype
     M = obs_pose.shape[0]
@@ -142,32 +178,43 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
                                  (n_poses, dp))
     free_glob = jnp.ones((G,), bool) if free_glob is None else jnp.asarray(free_glob)
     recentre = recentre or (lambda p, g, r: (p, g, r))
+    jac = jac or per_observation_jacobian(f_obs)
+    res = res or per_observation_residuals(f_obs)
     tol = jnp.asarray(tol, dtype)
 
     def ne_at(pose, glob, ref):
-        return normal_equations(f_obs, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob, n_poses)
+        return normal_equations(jac, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob, n_poses,
+                                block)
 
     ne0 = ne_at(pose0, glob0, ref0)
     #        it  pose   glob   ref   ne   lam                    nu  done   conv   diverged
     state = (0, pose0, glob0, ref0, ne0, jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype),
-             ~jnp.isfinite(ne0.cost), jnp.asarray(False), ~jnp.isfinite(ne0.cost))
+             ~jnp.isfinite(ne0.cost), jnp.asarray(False), ~jnp.isfinite(ne0.cost), jnp.asarray(jnp.inf, dtype))
 
     def cond(s):
         return (s[0] < max_steps) & ~s[7]
 
     def body(s):
-        it, pose, glob, ref, ne, lam, nu, _, _, _ = s
+        it, pose, glob, ref, ne, lam, nu, _, _, _, s_prev = s
         dpose, dg = solve_damped(ne, lam, free_pose, free_glob)
         pose_c, glob_c = pose + dpose, glob + dg
-        cost_c = _cost(f_obs, pose_c, glob_c, ref, data, obs_pose, weights)
+        r_c = res(pose_c, glob_c, ref, data, obs_pose)
+        cost_c = jnp.sum(weights[:, None] * r_c * r_c)
         # Predicted decrease of the damped model: δᵀ(λ·D·δ − Jᵀr) (positive for a descent step).
         pred = -(jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - 0.5 * (
             jnp.sum(dpose * jnp.einsum("pij,pj->pi", ne.U, dpose)) + 2 * jnp.sum(dpose * jnp.einsum(
                 "pij,j->pi", ne.W, dg)) + jnp.sum(dg * (ne.V @ dg)))
         rho = (ne.cost - cost_c) / jnp.where(pred > 0, 2 * pred, jnp.inf)
-        accept = jnp.isfinite(cost_c) & (cost_c <= ne.cost)
-        small = step_small(jnp.concatenate([dpose.reshape(-1), dg]),
-                           jnp.concatenate([pose.reshape(-1), glob]), tol)
+        # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
+        # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
+        # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
+        # through a tail of rejected steps (11 of the 20 steps of a 20-pose stereo rig).
+        floor = at_rounding_floor(pred, ne.cost)
+        accept = jnp.isfinite(cost_c) & ((cost_c <= ne.cost) | (floor & (cost_c <= ne.cost * (
+            1 + FLOOR_ULPS * jnp.finfo(dtype).eps))))
+        dall, xall = jnp.concatenate([dpose.reshape(-1), dg]), jnp.concatenate([pose.reshape(-1), glob])
+        s_now = scaled_step(dall, xall)
+        small = step_small(dall, xall, tol) | (floor & (s_now >= s_prev))
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
         lam_n = jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu)
         nu_n = jnp.where(accept, 2.0, nu * 2.0)
@@ -180,8 +227,9 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
         stuck = ~accept & (lam_n > 1e16)
         diverged = ~jnp.isfinite(ne_n.cost)
         done = small | stuck | diverged
-        return (it + 1, pose_n, glob_n, ref_n, ne_n, lam_n, nu_n, done, small & ~diverged, diverged)
+        return (it + 1, pose_n, glob_n, ref_n, ne_n, lam_n, nu_n, done, small & ~diverged, diverged,
+                jnp.where(floor, s_now, jnp.inf))
 
-    it, pose, glob, ref, ne, _, _, _, conv, diverged = jax.lax.while_loop(cond, body, state)
+    it, pose, glob, ref, ne, _, _, _, conv, diverged, _ = jax.lax.while_loop(cond, body, state)
     reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
     return EngineResult(pose, glob, ref, ne.cost, conv, jnp.asarray(it), reason)

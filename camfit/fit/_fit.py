@@ -21,8 +21,8 @@ import numpy as np
 from ._init import initial_theta, mirrored_images
 from .._compile_cache import call_traced_once
 from ._engine import least_squares
-from ._model import (Layout, _match, build_layout, expand_values, global_columns, obs_data, obs_layout, obs_residual,
-                     pose_columns, residuals)
+from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
+                     obs_layout, obs_residual, obs_residuals, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure
 from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
@@ -138,7 +138,11 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
     ol = obs_layout(layout, structure, model)
     pc, gc = pose_columns(layout), global_columns(layout)
     free = np.array(layout.free)
-    d = obs_data(points, pixels, depth, depth_mask, structure)
+    # The observations grouped by image, n rows each (short images padded with weight-0 rows), so the
+    # eye-frame points and the normal equations are one matrix product per image.
+    rows, w = image_rows(structure)
+    table = (structure.image_pose, structure.image_eye)
+    d = jax.tree.map(lambda a: a[rows.reshape(-1)], obs_data(points, pixels, depth, depth_mask, structure))
     rel_rot = None if ol.rel_rot is None else np.array(ol.rel_rot)
 
     def recentre(p, g, ref):
@@ -152,7 +156,10 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
 
     res = least_squares(lambda p, g, ref, dd: obs_residual(p, g, ref, dd, ol), theta[pc], theta[gc], qref, d,
                         d["pose"], n_poses=structure.n_poses, recentre=recentre, free_pose=free[pc],
-                        free_glob=free[gc], max_steps=max_steps, tol=tol)
+                        free_glob=free[gc], max_steps=max_steps, tol=tol, weights=jnp.asarray(w.reshape(-1), pixels.dtype),
+                        jac=lambda p, g, ref, dd, _: obs_jacobians(p, g, ref, dd, ol, structure.eyes_present,
+                                                                   table=table),
+                        res=lambda p, g, ref, dd, _: obs_residuals(p, g, ref, dd, ol, table=table), block=rows.shape[1])
     theta = theta.at[pc].set(res.pose).at[gc].set(res.glob)
     return theta, res.ref, res.converged, res.steps, res.reason
 

@@ -19,7 +19,7 @@ import numpy as np
 from .._compile_cache import call_traced_once
 from ..camera._intrinsics import intrinsics_to_tangents, tangents_to_intrinsics
 from ..camera._pixels import opencv_to_eye_frame
-from ._model import Layout
+from ._model import Layout, image_rows
 from ._pose import _fit_core as _pose_core
 from ._pose import default_xtol as default_pose_xtol
 from ._problem import FitStructure
@@ -182,14 +182,14 @@ def tangents_to_k(tan4, W, H):
 def image_cameras(points, pixels, structure: FitStructure, K_known=None):
     """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given."""
     W, H = structure.image_size
-    obs_img = np.array(structure.obs_image)
-    X = points[np.array(structure.obs_point)]
-    I = structure.n_images
-    masks = jnp.asarray((obs_img[None, :] == np.arange(I)[:, None]).astype(np.float64), dtype=points.dtype)
+    idx, w = image_rows(structure)
+    masks = jnp.asarray(w, dtype=points.dtype)
+    X = points[np.array(structure.obs_point)[idx]]                  # (I, n, 3): each image's own rows
+    uv = pixels[idx]
     if structure.planar:
         c, B = plane_frame(points)
-        x2 = ((X - c) @ B)[:, :2]
-        Hs = jax.vmap(robust_dlt_homography, in_axes=(None, None, 0))(x2, pixels, masks)
+        x2 = ((X - c) @ B)[..., :2]
+        Hs = jax.vmap(robust_dlt_homography)(x2, uv, masks)
         cx, cy = (W - 1) / 2, (H - 1) / 2
         f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
         Ks = []
@@ -213,7 +213,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None):
         # points where the DLT's 11 parameters fit the noise.
         R, t = pnp_poses(points, pixels, structure, K_known)
         return K_known, R, t
-    Ps = jax.vmap(robust_dlt_projection, in_axes=(None, None, 0))(X, pixels, masks)
+    Ps = jax.vmap(robust_dlt_projection)(X, uv, masks)
     return jax.vmap(decompose_projection)(Ps)
 
 
@@ -222,18 +222,15 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
 
     Images with fewer observations than the largest are padded by repeating their own observations
     (the core wants one point count; a repeated point only weighs more in this start)."""
-    obs_img = np.array(structure.obs_image)
     obs_pt = np.array(structure.obs_point)
-    rows = [np.nonzero(obs_img == i)[0] for i in range(structure.n_images)]
-    n = max(len(r) for r in rows)
-    idx = np.stack([np.resize(r, n) for r in rows])
+    idx, _ = image_rows(structure)
     dtype = pixels.dtype
     res = _pose_core(points[obs_pt[idx]], pixels[idx], K_img.astype(dtype), max_iterations=30,
                      xtol=default_pose_xtol(dtype), planar_ratio=1e-2)
     return quat_to_matrix(quat_exp(res.rvec)), res.tvec
 
 
-_dlt_per_image = jax.jit(jax.vmap(dlt_projection, in_axes=(None, None, 0)))   # compiled once per shape
+_dlt_per_image = jax.jit(jax.vmap(dlt_projection))   # compiled once per shape
 
 
 def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
@@ -244,11 +241,11 @@ def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
     if structure.planar:
         return []
     obs_img = np.array(structure.obs_image)
-    X = jnp.asarray(np.asarray(points, np.float64)[np.array(structure.obs_point)])
-    uv = jnp.asarray(np.asarray(pixels, np.float64))
-    masks = jnp.asarray((obs_img[None, :] == np.arange(structure.n_images)[:, None]).astype(np.float64))
-    Ps = np.asarray(call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", X, uv, masks))
-    Xh = np.concatenate([np.asarray(X), np.ones((len(obs_img), 1))], 1)
+    idx, w = image_rows(structure)
+    X = np.asarray(points, np.float64)[np.array(structure.obs_point)]
+    Ps = np.asarray(call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", jnp.asarray(X[idx]),
+                                     jnp.asarray(np.asarray(pixels, np.float64)[idx]), jnp.asarray(w)))
+    Xh = np.concatenate([X, np.ones((len(obs_img), 1))], 1)
     out = []
     for i, P in enumerate(Ps):
         if np.sum(obs_img == i) < MIRROR_MIN_POINTS:

@@ -187,6 +187,7 @@ class ObsLayout:
     loss: str
     loss_scale: float
     depth_sigma: float
+    n_dist: int = 0
 
 
 @functools.lru_cache(maxsize=64)
@@ -197,7 +198,7 @@ def obs_layout(layout: Layout, structure: FitStructure, model: FitModel) -> ObsL
                      loc(layout.rel_rot), tuple(loc(r) for r in layout.frustum),
                      None if layout.dist is None else tuple(loc(r) for r in layout.dist), layout.eye_group,
                      layout.eye_dist, tuple(structure.image_size), bool(structure.has_depth), model.loss,
-                     float(model.loss_scale), float(model.depth_sigma))
+                     float(model.loss_scale), float(model.depth_sigma), N_DIST[model.distortion])
 
 
 def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
@@ -214,25 +215,59 @@ def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
     return jnp.stack([eye4, eye4, eye4])
 
 
-def obs_predict(pose6, glob, q_pose, q_rel, point, eye, ol: ObsLayout):
-    """One observation: OpenCV pixel (2,), NDC z and eye depth −z of ``point`` seen by ``eye`` (0 left,
-    1 right, 2 mono) from the rig pose (position, rotation increment δ about ``q_pose``).
-
-    The one projection model of the fitter (the chain of §3.4–3.5 in frustum tangents, with OpenCV's
-    distortion): every residual, Jacobian and report of ``camfit.fit`` comes from it.
-    """
-    W, H = ol.image_size
+def obs_eye_transforms(pose6, glob, q_pose, q_rel, ol: ObsLayout):
+    """(3, 3, 4): world → left, right and mono eye (top three rows) of one rig pose (position, rotation
+    increment δ about ``q_pose``): the chain's T_eye (3.36) and the stereo offsets (3.50–3.52)."""
     q = quat_multiply(q_pose, quat_exp(pose6[3:]))
     T_rig = eye_transform(pose6[:3], quat_to_matrix(q))
-    E = _eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot)[eye] @ T_rig
-    p = E[:3, :3] @ point + E[:3, 3]
+    return (_eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot) @ T_rig)[:, :3, :]
+
+
+def obs_camera(glob, eye, ol: ObsLayout):
+    """(14,): the eye's frustum (tan_left, tan_right, tan_down, tan_up, near, far) and its 8 distortion
+    coefficients (zeros without distortion), taken from the shared block."""
+    fr = glob[np.array(ol.frustum)][jnp.asarray(ol.eye_group)[eye]]
+    if ol.dist is None:
+        return jnp.concatenate([fr, jnp.zeros((8,), glob.dtype)])
+    return jnp.concatenate([fr, glob[np.array(ol.dist)][jnp.asarray(ol.eye_dist)[eye]]])
+
+
+def camera_columns(ol: ObsLayout, eye: int) -> np.ndarray:
+    """(14,) positions in the shared block of ``obs_camera``'s entries for ``eye`` (−1: a zero entry)."""
+    cols = list(ol.frustum[ol.eye_group[eye]])
+    cols += list(ol.dist[ol.eye_dist[eye]]) if ol.dist is not None else [-1] * 8
+    return np.array(cols, int)
+
+
+def camera_active(ol: ObsLayout) -> np.ndarray:
+    """The entries of ``obs_camera`` the residuals depend on: the four tangents, near/far only with observed
+    depth, the distortion model's own coefficients (OpenCV's order: its first N_DIST)."""
+    act = [0, 1, 2, 3] + ([4, 5] if ol.has_depth else [])
+    if ol.dist is not None:
+        act += [6 + j for j in range(ol.n_dist)]
+    return np.array(act, int)
+
+
+def eye_columns(ol: ObsLayout) -> np.ndarray:
+    """Positions in the shared block of the entries the eye transforms depend on (IPD or stereo relation)."""
+    if ol.stereo == "ipd":
+        return np.array([ol.ipd], int)
+    if ol.stereo == "free":
+        return np.array(ol.rel_pos + ol.rel_rot, int)
+    return np.zeros((0,), int)
+
+
+def obs_pixel(p, cam, ol: ObsLayout):
+    """OpenCV pixel (2,), NDC z and eye depth −z of the eye-frame point ``p`` through the camera ``cam``
+    (``obs_camera``): the perspective divide, OpenCV's distortion, then T_can and T_vp in frustum tangents."""
+    W, H = ol.image_size
     z = p[2]
-    tiny = jnp.asarray(1e-12, glob.dtype)
+    tiny = jnp.asarray(1e-12, p.dtype)
     zs = jnp.where(z < -tiny, z, -tiny)
     a, b = p[0] / -zs, p[1] / -zs
     if ol.dist is not None:
-        a, b = _distort(a, b, glob[np.array(ol.dist)][jnp.asarray(ol.eye_dist)[eye]])
-    tl, tr, td, tu, n, f = glob[np.array(ol.frustum)][jnp.asarray(ol.eye_group)[eye]]
+        a, b = _distort(a, b, cam[6:])
+    tl, tr, td, tu, n, f = (cam[j] for j in range(6))
     x_ndc = (2 * a - (tr + tl)) / (tr - tl)
     y_ndc = (2 * b - (tu + td)) / (tu - td)
     u = (W / 2) * x_ndc + (W - 1) / 2
@@ -241,19 +276,127 @@ def obs_predict(pose6, glob, q_pose, q_rel, point, eye, ol: ObsLayout):
     return jnp.stack([u, v]), ndc_z, -z
 
 
-def obs_residual(pose6, glob, qref, d, ol: ObsLayout, robust: bool = True):
-    """One observation's residual: (u, v) predicted − observed (robust-scaled), then the depth row if any.
+def obs_predict(pose6, glob, q_pose, q_rel, point, eye, ol: ObsLayout):
+    """One observation: OpenCV pixel (2,), NDC z and eye depth −z of ``point`` seen by ``eye`` (0 left,
+    1 right, 2 mono) from the rig pose (position, rotation increment δ about ``q_pose``).
 
-    ``qref`` (P + 1, 4): the reference rotations of the rig poses and (last) of the stereo relation;
-    ``d``: a dict of this observation's ``pose``, ``point``, ``pixel``, ``eye`` (and ``depth``, ``depth_mask``).
+    The one projection model of the fitter (the chain of §3.4–3.5 in frustum tangents, with OpenCV's
+    distortion), composed of ``obs_eye_transforms``, ``obs_camera`` and ``obs_pixel``: every residual,
+    Jacobian and report of ``camfit.fit`` comes from these three.
     """
-    uv, ndc_z, _ = obs_predict(pose6, glob, qref[d["pose"]], qref[-1], d["point"], d["eye"], ol)
+    E = obs_eye_transforms(pose6, glob, q_pose, q_rel, ol)[eye]
+    return obs_pixel(E[:, :3] @ point + E[:, 3], obs_camera(glob, eye, ol), ol)
+
+
+def _residual_from_eye(p, cam, d, ol: ObsLayout, robust: bool):
+    uv, ndc_z, _ = obs_pixel(p, cam, ol)
     r = uv - d["pixel"]
     if robust and ol.loss != "l2":
         r = r * robust_factor(jnp.sum(r * r), ol.loss, ol.loss_scale)
     if ol.has_depth:
         r = jnp.concatenate([r, jnp.where(d["depth_mask"], (ndc_z - d["depth"]) / ol.depth_sigma, 0.0)[None]])
     return r
+
+
+def obs_residual(pose6, glob, qref, d, ol: ObsLayout, robust: bool = True):
+    """One observation's residual: (u, v) predicted − observed (robust-scaled), then the depth row if any.
+
+    ``qref`` (P + 1, 4): the reference rotations of the rig poses and (last) of the stereo relation;
+    ``d``: a dict of this observation's ``pose``, ``point``, ``pixel``, ``eye`` (and ``depth``, ``depth_mask``).
+    """
+    E = obs_eye_transforms(pose6, glob, qref[d["pose"]], qref[-1], ol)[d["eye"]]
+    return _residual_from_eye(E[:, :3] @ d["point"] + E[:, 3], obs_camera(glob, d["eye"], ol), d, ol, robust)
+
+
+def _homogeneous(X):
+    return jnp.concatenate([X, jnp.ones_like(X[:, :1])], -1)                        # (M, 4)
+
+
+def _cameras(glob, ol: ObsLayout):
+    return jnp.stack([obs_camera(glob, i, ol) for i in range(3)])                   # (3, 14)
+
+
+def _eye_points(EJ, d, table):
+    """Σⱼ EJ[pose, eye][:, j, …]·X̃ⱼ per observation: the eye-frame points (and their derivatives) of the
+    (P, 3, 3, 4, …) eye transforms. ``table`` (static): None, or (image_pose, image_eye) when the rows come
+    grouped by image, n rows each (``image_rows``): then one matrix product per image."""
+    Xh = _homogeneous(d["point"])
+    if table is None:
+        return jnp.einsum("mcj...,mj->mc...", EJ[d["pose"], d["eye"]], Xh)
+    ip, ie = (np.array(t) for t in table)
+    I = ip.size
+    B = EJ[ip, ie]                                                                  # (I, 3, 4, …)
+    tail = B.shape[3:]
+    B = jnp.moveaxis(B, 2, 1).reshape(I, 4, -1)
+    out = jnp.einsum("inj,ijb->inb", Xh.reshape(I, -1, 4), B)
+    return out.reshape((Xh.shape[0], 3) + tail)
+
+
+def obs_residuals(pose, glob, qref, d, ol: ObsLayout, robust: bool = True, table=None):
+    """Every observation's ``obs_residual`` (M, k), the eye transforms computed once per rig pose."""
+    E = jax.vmap(lambda p, q: obs_eye_transforms(p, glob, q, qref[-1], ol))(pose, qref[:pose.shape[0]])
+    p = _eye_points(E, d, table)
+    return jax.vmap(lambda pp, cam, dd: _residual_from_eye(pp, cam, dd, ol, robust))(p, _cameras(glob, ol)[d["eye"]],
+                                                                                       d)
+
+
+def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool = True, every_column: bool = False,
+                  table=None):
+    """Every observation's residual r (M, k) and its Jacobian blocks ∂r/∂pose (M, k, 6) and ∂r/∂glob (M, k, G).
+
+    The derivatives of ``obs_residual`` by the chain rule through its three parts, each by forward mode on
+    its own small function: the eye transforms once per rig pose (6 + the IPD or stereo-relation columns),
+    the eye-frame point p = E·X̃ (linear in E), and the pixel of p through the eye's camera once per
+    observation (3 + 14 columns). Equal to ``jax.jacfwd`` of ``obs_residual`` (tests/fit/test_engine.py), and
+    far cheaper than it: no small matrix products per observation. ``eyes``: the eye codes present (static).
+    Columns the residuals cannot depend on (near/far without depth, coefficients beyond the distortion
+    model's) are zero unless ``every_column`` (the report's Jacobian, fixed columns included). ``table``:
+    see ``_eye_points``.
+    """
+    G = glob.shape[-1]
+    ec = eye_columns(ol)
+
+    def eyes_of(z, q):
+        E = obs_eye_transforms(z[:6], glob.at[ec].set(z[6:]), q, qref[-1], ol)
+        return E, E
+
+    z = jnp.concatenate([pose, jnp.broadcast_to(glob[ec], (pose.shape[0], ec.size))], -1)
+    JE, E = jax.vmap(jax.jacfwd(eyes_of, has_aux=True))(z, qref[:pose.shape[0]])    # (P, 3, 3, 4, 6 + e)
+    e = d["eye"]
+    pdp = _eye_points(jnp.concatenate([E[..., None], JE], -1), d, table)            # (M, 3, 1 + 6 + e)
+    p, dp = pdp[..., 0], pdp[..., 1:]
+    cams = _cameras(glob, ol)
+    act = camera_active(ol) if not every_column else np.arange(14 if ol.dist is not None else 6)
+
+    def pix(pp, cam, dd):
+        def f(w):
+            r = _residual_from_eye(w[:3], cam.at[act].set(w[3:]), dd, ol, robust)
+            return r, r
+        return jax.jacfwd(f, has_aux=True)(jnp.concatenate([pp, cam[act]]))
+
+    Jw, r = jax.vmap(pix)(p, cams[e], d)                                            # (M, k, 3 + active)
+    Jz = jnp.sum(Jw[..., :3, None] * dp[:, None], -2)                               # (M, k, 6 + e)
+    Jg = jnp.zeros(r.shape + (G,), r.dtype)
+    if ec.size:
+        Jg = Jg.at[..., ec].set(Jz[..., 6:])
+    for i in eyes:
+        cc = camera_columns(ol, i)[act]
+        S = np.zeros((act.size, G))
+        S[np.arange(act.size), cc] = 1.0
+        Jg = Jg + jnp.where((e == i)[:, None, None], Jw[..., 3:] @ jnp.asarray(S, r.dtype), 0.0)
+    return r, Jz[..., :6], Jg
+
+
+def image_rows(structure: FitStructure):
+    """Each image's observations as rows of one padded table: (idx (I, n) into the observations, w (I, n) 1 for
+    a real row, 0 for padding), n the largest count. The linear starts run per image on these rows, so their
+    cost grows with the observations, not with images × observations."""
+    obs_img = np.array(structure.obs_image)
+    rows = [np.nonzero(obs_img == i)[0] for i in range(structure.n_images)]
+    n = max(len(r) for r in rows)
+    idx = np.stack([np.resize(r, n) if len(r) else np.zeros(n, int) for r in rows])
+    w = (np.arange(n)[None, :] < np.array([len(r) for r in rows])[:, None]).astype(np.float64)
+    return idx, w
 
 
 def obs_data(points, pixels, depth, depth_mask, structure: FitStructure) -> dict:
@@ -274,18 +417,9 @@ def observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout:
     observation's pose block (tangent coordinates) and the shared block, every column (fixed ones too)."""
     ol = obs_layout(layout, structure, model)
     d = obs_data(points, pixels, depth, depth_mask, structure)
-    pose = theta[pose_columns(layout)][d["pose"]]
-    glob = theta[global_columns(layout)]
-
-    def one(p, dd):
-        def f(z):
-            r = obs_residual(z[:6], z[6:], qref, dd, ol, robust=False)
-            return r, r
-
-        J, r = jax.jacfwd(f, has_aux=True)(jnp.concatenate([p, glob]))
-        return r, J
-
-    return jax.vmap(one)(pose, d)
+    r, Jp, Jg = obs_jacobians(theta[pose_columns(layout)], theta[global_columns(layout)], qref, d, ol,
+                              structure.eyes_present, robust=False, every_column=True)
+    return r, jnp.concatenate([Jp, Jg], -1)
 
 
 def dense_jacobian(r_blocks, J_blocks, layout: Layout, structure: FitStructure) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,9 @@ from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
 from ._init import tangents_to_k
-from ._model import Layout, _match, dense_jacobian, observation_jacobian, rig_transforms
+from ._engine import normal_equations
+from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
+                     rig_transforms)
 from ._problem import FitModel, FitStructure
 from ._problem import EYE_NAMES
 from ..geometry._rotvec import matrix_to_rotvec
@@ -65,7 +67,38 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, struct
     offsets E (3, 4, 4). ``fit`` computes them in the same compiled program as the fit."""
     rb, Jb = observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout, structure, model)
     T_rig, E = rig_transforms(theta, qref, layout)
-    return rb, Jb, T_rig, E, _poses_of(T_rig, E)
+    # JᵀJ in blocks (pose blocks U, couplings W, shared block V), over every row and over the rows the
+    # covariance keeps (a robust loss's flagged outliers left out, as ``_make_result`` leaves them out).
+    M, k = rb.shape
+    obs_pose = jnp.asarray(np.array(structure.image_pose)[np.array(structure.obs_image)])
+    ones = jnp.ones((M, k), rb.dtype)
+    keep = ones
+    if model.loss != "l2":
+        inlier = (jnp.sqrt(jnp.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale).astype(rb.dtype)
+        keep = keep.at[:, :2].set(inlier[:, None])
+    blocks = []
+    for mask in (ones, keep):
+        Jm = Jb * mask[..., None]
+        ne = normal_equations(lambda *_: (rb * mask, Jm[..., :6], Jm[..., 6:]), None, None, None, None, obs_pose,
+                              jnp.ones((M,), rb.dtype), jnp.ones((structure.n_poses, 6), bool),
+                              jnp.ones((Jb.shape[-1] - 6,), bool), structure.n_poses)
+        blocks.append((ne.U, ne.W, ne.V))
+    return rb, Jb, T_rig, E, _poses_of(T_rig, E), tuple(blocks)
+
+
+OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
+
+
+def normal_matrix(UWV, layout: Layout) -> np.ndarray:
+    """JᵀJ over all of θ (numpy) from ``report_blocks``' (U, W, V)."""
+    U, W, V = (np.asarray(a) for a in UWV)
+    pc, gc = pose_columns(layout), global_columns(layout)
+    N = np.zeros((layout.size, layout.size))
+    N[pc[:, :, None], pc[:, None, :]] = U
+    N[pc[:, :, None], gc[None, None, :]] = W
+    N[gc[None, :, None], pc[:, None, :]] = np.swapaxes(W, -1, -2)
+    N[gc[:, None], gc[None, :]] = V
+    return N
 
 
 def _poses_of(T_rig, E):
@@ -112,6 +145,21 @@ def _opencv_poses_raw(E_eye_world):
     Rwe = jnp.swapaxes(E_eye_world[..., :3, :3], -1, -2)
     centre = -jnp.einsum("...ij,...j->...i", Rwe, E_eye_world[..., :3, 3])
     return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
+
+
+def identifiability_from_normal(N, names, dense):
+    """``identifiability`` of a J given by its normal matrix N = JᵀJ: the full-rank test on N itself (what
+    ``identifiability`` does first), and ``dense()`` (J) only when some combination may be null."""
+    norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
+    zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
+    live = ~zero
+    if int(live.sum()) > 0:
+        nl = norms[live]
+        lam = np.linalg.eigvalsh(N[np.ix_(live, live)] / np.outer(nl, nl))
+        if lam[0] > 1e-10 * lam[-1]:
+            dead = [names[i] for i in np.nonzero(zero)[0]]
+            return int(live.sum()), dead, [{n: 1.0} for n in dead]
+    return identifiability(dense(), names)
 
 
 def identifiability(J, names):
@@ -191,22 +239,30 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
                                          if row[i] not in user_fixed})
     if blocks is None:
         blocks = _blocks_of(theta, qref, problem, layout, model)
-    Jc, r, T_rig, E_off = _from_blocks(blocks, layout, st, cand)
+    rb = np.asarray(blocks[0])
+    r = np.concatenate([rb[:, :2].reshape(-1)] + ([rb[:, 2]] if st.has_depth else []))
+    T_rig, E_off = np.asarray(blocks[2]), np.asarray(blocks[3])
     poses = tuple(np.asarray(a) for a in blocks[4])
-    # A diverged fit (non-finite values; reported not converged below) must not crash the SVDs.
-    Jc = np.where(np.isfinite(Jc), Jc, 0.0)
+    # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
+    N_all, N_keep = (np.nan_to_num(normal_matrix(b, layout), nan=0.0, posinf=0.0, neginf=0.0) for b in blocks[5])
+
+    def dense(cols):
+        def J():
+            Jd = _from_blocks(blocks, layout, st, cols)[0]
+            return np.where(np.isfinite(Jd), Jd, 0.0)
+        return J
+
     cand_names = [layout.names[i] for i in cand]
-    rank, unident, combos = identifiability(Jc, cand_names)
-    col = [cand.index(i) for i in free]
-    J = Jc[:, col]
-    m, p = J.shape
-    rank_free, _, _ = identifiability(J, [layout.names[i] for i in free]) if p else (0, [], [])
+    rank, unident, combos = identifiability_from_normal(N_all[np.ix_(cand, cand)], cand_names, dense(cand))
+    p = len(free)
+    rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
+                                                  dense(free)) if p else (0, [], [])
     n_pix = 2 * st.n_obs
     res_px = r[:n_pix].reshape(-1, 2)
     per_point = np.linalg.norm(res_px, axis=1)
     rms = float(np.sqrt(np.mean(per_point ** 2)))
     if model.loss != "l2":
-        outliers = np.nonzero(per_point > 3.0 * model.loss_scale)[0]
+        outliers = np.nonzero(per_point > OUTLIER_SCALES * model.loss_scale)[0]
     else:
         mad = np.median(per_point) * 1.4826
         outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
@@ -215,16 +271,17 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     keep = np.ones(len(r), bool)
     if model.loss != "l2" and len(outliers):
         keep[np.concatenate([2 * outliers, 2 * outliers + 1])] = False
-    Jk, rk = J[keep], r[keep]
+    rk = r[keep]
     ssr = float(np.sum(r ** 2))
     dof = int(np.sum(keep)) - rank_free
     sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
     # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
     # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
-    cs = np.linalg.norm(Jk, axis=0) if p else np.zeros(0)
+    Nk = N_keep[np.ix_(free, free)]
+    cs = np.sqrt(np.clip(np.diag(Nk), 0.0, None)) if p else np.zeros(0)
     cs = np.where(cs > 0, cs, 1.0)
-    Js = Jk / cs
-    cov = sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p else np.zeros((0, 0))
+    cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p \
+        else np.zeros((0, 0))
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
     stddev = {}
     for j, i in enumerate(free):

@@ -1,0 +1,97 @@
+"""The engine's structured Jacobian (the chain rule through the model's three parts) against forward mode on
+the whole per-observation residual, and the report from JᵀJ blocks against the report from the dense J."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camfit
+from camfit.fit import _engine, _model, _result
+from fit_scenes import H, W, board_sequence, make_scene
+
+MODELS = {
+    "ipd_per_eye": dict(stereo="ipd", frustum="per_eye"),
+    "free_rational8_cauchy": dict(stereo="free", distortion="rational8", loss="cauchy", loss_scale=2.0),
+    "mono_radtan5_huber": dict(distortion="radtan5", loss="huber"),
+}
+
+
+def _problem(name, rng):
+    stereo = name != "mono_radtan5_huber"
+    obs, pts, _ = make_scene(rng, stereo=stereo, n_poses=2, noise=0.5)
+    return camfit.make_problem(pts, obs, (W, H))
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_structured_jacobian_equals_forward_mode_per_observation(name):
+    rng = np.random.default_rng(5)
+    prob = _problem(name, rng)
+    model = camfit.FitModel(**MODELS[name])
+    st = prob.structure
+    layout = _model.build_layout(st, model)
+    ol = _model.obs_layout(layout, st, model)
+    res = camfit.fit(prob, model)
+    # Away from the recentred solution too: rotation increments δ ≠ 0 and every parameter moved.
+    theta = jnp.asarray(res.theta) + 1e-3 * jnp.asarray(rng.normal(size=res.theta.shape))
+    qref = jnp.asarray(res.qref)
+    d = _model.obs_data(jnp.asarray(prob.points), jnp.asarray(prob.pixels), jnp.zeros(st.n_obs),
+                        jnp.zeros(st.n_obs, bool), st)
+    pc, gc = _model.pose_columns(layout), _model.global_columns(layout)
+    f_obs = lambda p, g, ref, dd: _model.obs_residual(p, g, ref, dd, ol)  # noqa: E731
+    want = _engine.per_observation_jacobian(f_obs)(theta[pc], theta[gc], qref, d, d["pose"])
+    got = _model.obs_jacobians(theta[pc], theta[gc], qref, d, ol, st.eyes_present, every_column=True)
+    for a, b in zip(got, want):
+        scale = float(jnp.max(jnp.abs(b)))
+        assert float(jnp.max(jnp.abs(a - b))) <= 1e-11 * scale   # rounding: the two orders of the chain rule
+    # And in the image-table layout the fit uses (rows grouped by image, padded).
+    rows, _ = _model.image_rows(st)
+    dt = jax.tree.map(lambda a: a[rows.reshape(-1)], d)
+    got_t = _model.obs_jacobians(theta[pc], theta[gc], qref, dt, ol, st.eyes_present, every_column=True,
+                                 table=(st.image_pose, st.image_eye))
+    for a, b in zip(got_t, want):
+        assert float(jnp.max(jnp.abs(a - b[rows.reshape(-1)]))) <= 1e-11 * float(jnp.max(jnp.abs(b)))
+    r_t = _model.obs_residuals(theta[pc], theta[gc], qref, dt, ol, table=(st.image_pose, st.image_eye))
+    np.testing.assert_allclose(np.asarray(r_t), np.asarray(want[0])[rows.reshape(-1)], rtol=0, atol=1e-10)
+
+
+REPORT_MODELS = {
+    "ipd_per_eye": MODELS["ipd_per_eye"],
+    "free_cauchy": dict(stereo="free", loss="cauchy", loss_scale=2.0),
+    "mono_radtan5_huber": MODELS["mono_radtan5_huber"],
+}
+
+
+@pytest.mark.parametrize("name", list(REPORT_MODELS))
+def test_report_from_normal_blocks_equals_the_dense_jacobians(name):
+    """Covariance and identifiability from the in-program JᵀJ blocks = the same formulas on the dense J
+    (well-posed models: on a near-singular one, e.g. rational8 from two poses, both are rounding, and
+    differ as such)."""
+    rng = np.random.default_rng(6)
+    prob = _problem(name, rng)
+    model = camfit.FitModel(**REPORT_MODELS[name])
+    res = camfit.fit(prob, model)
+    lay, free = res.layout, res.layout.free_index
+    J, r, *_ = _result.jacobian(jnp.asarray(res.theta), jnp.asarray(res.qref), prob, lay, model, free)
+    keep = np.ones(len(r), bool)
+    if model.loss != "l2" and len(res.outliers):
+        keep[np.concatenate([2 * res.outliers, 2 * res.outliers + 1])] = False
+    Jk = J[keep]
+    cs = np.linalg.norm(Jk, axis=0)
+    Js = Jk / cs
+    cov = res.sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs)
+    np.testing.assert_allclose(res.covariance, cov, rtol=1e-8, atol=1e-14 * np.max(np.abs(cov)))
+    rank, unident, _ = _result.identifiability(J, [lay.names[i] for i in free])
+    assert rank == len(free) and not set(unident) & {lay.names[i] for i in free}
+
+
+def test_rank_deficient_report_falls_back_to_the_dense_jacobian():
+    """One eye and no depth: near/far are unseen, and a problem whose IPD only one eye sees is reported by name
+    (the dense SVD path), exactly as before the block report."""
+    rng = np.random.default_rng(7)
+    obs, pts, _ = make_scene(rng, stereo=True, n_poses=1, noise=0.3)
+    obs = [o for o in obs if o["eye"] == "left"]
+    prob = camfit.make_problem(pts, obs, (W, H))
+    res = camfit.fit(prob, camfit.FitModel(stereo="ipd"))
+    assert "ipd" in res.unidentifiable
+    assert res.stddev["ipd"] is None
