@@ -5,18 +5,25 @@ the shared block ``glob`` (intrinsics or frustum per eye, IPD or the free stereo
 the bundle-adjustment structure. One iteration
 
 1. evaluates each observation's residual rᵢ (k numbers) and its Jacobian blocks ∂rᵢ/∂pose (k × dp) and
-   ∂rᵢ/∂glob (k × G) by forward mode on the small per-observation function (``jax.jacfwd``, vmapped),
-2. accumulates the normal equations per pose block, U_k = Σ JpᵀJp, W_k = Σ JpᵀJg, V = Σ JgᵀJg,
+   ∂rᵢ/∂glob (k × G): by default forward mode on the small per-observation function (``jax.jacfwd``,
+   vmapped); a model that knows its structure passes its own ``jac`` (the fitter's
+   ``_model.obs_jacobians``: the chain rule through the eye transforms per pose, the eye-frame points per
+   image and the pixel per observation, equal to the default and 5–8× cheaper),
+2. accumulates the normal equations per pose block, U_k = Σ JpᵀJp, W_k = Σ JpᵀJg, V = Σ JgᵀJg (one matrix
+   product per run of ``block`` observations that share a pose: an image's points),
 3. damps them (Marquardt: λ·diag) and solves by the Schur complement over the 6 × 6 (dp × dp) pose
    blocks: S = V − Σ W_kᵀU_k⁻¹W_k, then δglob from S, then each δpose_k,
-4. accepts or rejects the step by the gain ratio (Nielsen's damping update), and on acceptance
-   ``recentre``s the parameters (rotations: the tangent increment is folded into the reference
+4. accepts or rejects the step by the cost (Nielsen's damping update from the gain ratio), and on
+   acceptance ``recentre``s the parameters (rotations: the tangent increment is folded into the reference
    rotation, R ← R·Exp(δ), so rotations are always updated in tangent space).
 
 Stopping rule (the one rule of camfit's loops, ``step_small``): every component of the last proposed
-step is below ``tol·(1 + |x|)``. A problem whose cost is not finite stops as diverged. Missing or
-down-weighted observations come as ``weights`` (0 drops one); robust losses are the model's business
-(its residuals are scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
+step is below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below
+FLOOR_ULPS ulps of the cost, ``at_rounding_floor``) the cost comparison is noise: a step is taken unless it
+raises the cost beyond rounding, and the loop also ends once the steps stop shrinking (they are then the
+rounding of the solve). A problem whose cost is not finite stops as diverged. Missing or down-weighted
+observations come as ``weights`` (0 drops one); robust losses are the model's business (its residuals are
+scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
 
 The loop is one ``lax.while_loop`` over one problem: under ``jax.vmap`` every problem keeps its own
 damping and convergence (a converged problem is frozen while the others go on).
@@ -152,7 +159,7 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None, free_glob=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = 1e-3,
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float = 1e-5,
                   jac: Callable | None = None, res: Callable | None = None, block: int = 1) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 

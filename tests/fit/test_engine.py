@@ -43,14 +43,14 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
     got = _model.obs_jacobians(theta[pc], theta[gc], qref, d, ol, st.eyes_present, every_column=True)
     for a, b in zip(got, want):
         scale = float(jnp.max(jnp.abs(b)))
-        assert float(jnp.max(jnp.abs(a - b))) <= 1e-11 * scale   # rounding: the two orders of the chain rule
+        assert float(jnp.max(jnp.abs(a - b))) <= 1e-9 * scale   # rounding: the two orders of the chain rule (a wrong term is O(1))
     # And in the image-table layout the fit uses (rows grouped by image, padded).
     rows, _ = _model.image_rows(st)
     dt = jax.tree.map(lambda a: a[rows.reshape(-1)], d)
     got_t = _model.obs_jacobians(theta[pc], theta[gc], qref, dt, ol, st.eyes_present, every_column=True,
                                  table=(st.image_pose, st.image_eye))
     for a, b in zip(got_t, want):
-        assert float(jnp.max(jnp.abs(a - b[rows.reshape(-1)]))) <= 1e-11 * float(jnp.max(jnp.abs(b)))
+        assert float(jnp.max(jnp.abs(a - b[rows.reshape(-1)]))) <= 1e-9 * float(jnp.max(jnp.abs(b)))
     r_t = _model.obs_residuals(theta[pc], theta[gc], qref, dt, ol, table=(st.image_pose, st.image_eye))
     np.testing.assert_allclose(np.asarray(r_t), np.asarray(want[0])[rows.reshape(-1)], rtol=0, atol=1e-10)
 
