@@ -189,9 +189,12 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     res = res or per_observation_residuals(f_obs)
     tol = jnp.asarray(tol, dtype)
 
+    # One trace of the normal equations for the start and the loop (a nested jit's trace is reused).
+    ne_jit = jax.jit(lambda p, g, r, dd, w, fp, fg, op: normal_equations(jac, p, g, r, dd, op, w, fp, fg, n_poses,
+                                                                          block))
+
     def ne_at(pose, glob, ref):
-        return normal_equations(jac, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob, n_poses,
-                                block)
+        return ne_jit(pose, glob, ref, data, weights, free_pose, free_glob, obs_pose)
 
     ne0 = ne_at(pose0, glob0, ref0)
     #        it  pose   glob   ref   ne   lam                    nu  done   conv   diverged

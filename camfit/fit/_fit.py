@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._init import initial_theta, mirrored_images
+from ._init import image_dlts, initial_theta, mirrored_images
 from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
@@ -178,7 +178,9 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
         out = core(points, pixels, depth, depth_mask, theta_given)
         dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
         dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
-        return out, report_blocks(out[0], out[1], points, pixels, dep, dm, layout, report_structure, model)
+        dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
+                image_dlts(points, pixels, report_structure))   # for ``mirrored_images``: no program of its own
+        return out, report_blocks(out[0], out[1], points, pixels, dep, dm, layout, report_structure, model), dlts
 
     return jax.jit(with_report)
 
@@ -201,19 +203,19 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     model = model or FitModel()
     solver = canonical_solver(solver)
     check_options(max_steps, tol)
-    mirrored = mirrored_images(problem.points, problem.pixels, problem.structure)
+    res, dlts = _fit_once(problem, model, solver, max_steps, tol, dtype)
+    mirrored = mirrored_images(problem.points, problem.pixels, problem.structure, dlts)
     if mirrored and 2 * len(mirrored) > problem.structure.n_images:
         raise ValueError(f"field `observations[{mirrored[0]}]`: the data fit a mirror image (the linear start's "
                          "camera has det < 0): is `pixel_convention` right?")
-    res = _fit_once(problem, model, solver, max_steps, tol, dtype)
     why = doubtful_start(res, problem) if restarts else None
     if not why:
         return res
     best = res
     tried = []
     for name, structure, tangents in _more_starts(res, problem, model):
-        alt = _fit_once(problem, model, solver, MORE_STEPS * int(max_steps), tol, dtype, tangents=tangents,
-                        structure=structure)
+        alt, _ = _fit_once(problem, model, solver, MORE_STEPS * int(max_steps), tol, dtype, tangents=tangents,
+                           structure=structure)
         alt.start = name
         tried.append(name)
         if alt.converged and (not best.converged or alt.cost < best.cost):
@@ -277,8 +279,8 @@ def _more_starts(res: FitResult, problem: FitProblem, model: FitModel):
 
 
 def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict | None = None,
-              structure: FitStructure | None = None) -> FitResult:
-    """One fit from the linear start; ``tangents`` (θ index → value) are initial frustum tangents (one
+              structure: FitStructure | None = None):
+    """(FitResult, the images' plain DLTs) of one fit from the linear start; ``tangents`` (θ index → value) are initial frustum tangents (one
     compilation for every value), ``structure`` replaces the problem's for the start only (planar: the
     homography start on the plane fitted to the points)."""
     st = problem.structure
@@ -292,10 +294,10 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
     dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
     key = repr(("camfit.fit", structure or st, st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask)))
-    (theta, qref, ok, steps, code), blocks = call_traced_once(core, key, jnp.asarray(problem.points, dtype),
-                                                              jnp.asarray(problem.pixels, dtype), depth, dmask,
-                                                              jnp.asarray(vals, dtype))
-    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks)
+    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, jnp.asarray(problem.points, dtype),
+                                                                    jnp.asarray(problem.pixels, dtype), depth,
+                                                                    dmask, jnp.asarray(vals, dtype))
+    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 
 
 def check_options(max_steps, tol) -> None:

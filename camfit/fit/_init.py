@@ -233,18 +233,28 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
 _dlt_per_image = jax.jit(jax.vmap(dlt_projection))   # compiled once per shape
 
 
-def mirrored_images(points, pixels, structure: FitStructure) -> list[int]:
+def image_dlts(points, pixels, structure: FitStructure):
+    """(I, 3, 4): the plain DLT of every image (traceable; ``fit`` computes it inside its own program)."""
+    idx, w = image_rows(structure)
+    X = points[np.array(structure.obs_point)[idx]]
+    return jax.vmap(dlt_projection)(X, pixels[idx], jnp.asarray(w, points.dtype))
+
+
+def mirrored_images(points, pixels, structure: FitStructure, Ps=None) -> list[int]:
     """Images (non-planar points, at least MIRROR_MIN_POINTS) whose DLT camera is a mirror image: with its
-    3×3 part made det > 0, 90 % or more of the points lie behind it. Pixels in the wrong convention (rows flipped) give exactly this; a proper
-    camera's DLT has det(M) > 0 and the points in front. Empty for planar points (a flipped board is a
-    board seen from behind, which is a camera too)."""
+    3×3 part made det > 0, 90 % or more of the points lie behind it. Pixels in the wrong convention (rows
+    flipped) give exactly this; a proper camera's DLT has det(M) > 0 and the points in front. Empty for planar
+    points (a flipped board is a board seen from behind, which is a camera too). ``Ps``: ``image_dlts``, when
+    already computed."""
     if structure.planar:
         return []
     obs_img = np.array(structure.obs_image)
-    idx, w = image_rows(structure)
     X = np.asarray(points, np.float64)[np.array(structure.obs_point)]
-    Ps = np.asarray(call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", jnp.asarray(X[idx]),
-                                     jnp.asarray(np.asarray(pixels, np.float64)[idx]), jnp.asarray(w)))
+    if Ps is None:
+        idx, w = image_rows(structure)
+        Ps = call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", jnp.asarray(X[idx]),
+                              jnp.asarray(np.asarray(pixels, np.float64)[idx]), jnp.asarray(w))
+    Ps = np.asarray(Ps, np.float64)
     Xh = np.concatenate([X, np.ones((len(obs_img), 1))], 1)
     out = []
     for i, P in enumerate(Ps):

@@ -77,13 +77,13 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, struct
         inlier = (jnp.sqrt(jnp.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale).astype(rb.dtype)
         keep = keep.at[:, :2].set(inlier[:, None])
     blocks = []
-    for mask in (ones, keep):
+    for mask in (ones,) if model.loss == "l2" else (ones, keep):
         Jm = Jb * mask[..., None]
         ne = normal_equations(lambda *_: (rb * mask, Jm[..., :6], Jm[..., 6:]), None, None, None, None, obs_pose,
                               jnp.ones((M,), rb.dtype), jnp.ones((structure.n_poses, 6), bool),
                               jnp.ones((Jb.shape[-1] - 6,), bool), structure.n_poses)
         blocks.append((ne.U, ne.W, ne.V))
-    return rb, Jb, T_rig, E, _poses_of(T_rig, E), tuple(blocks)
+    return rb, Jb, T_rig, E, _poses_of(T_rig, E), tuple(blocks * (3 - len(blocks)))[:2]
 
 
 OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
