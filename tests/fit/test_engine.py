@@ -31,7 +31,7 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
     st = prob.structure
     layout = _model.build_layout(st, model)
     ol = _model.obs_layout(layout, st, model)
-    res = camfit.fit(prob, model)
+    res = camfit.fit(prob, model, restarts=False, max_steps=20)   # a point to differentiate at, not an optimum
     # Away from the recentred solution too: rotation increments δ ≠ 0 and every parameter moved.
     theta = jnp.asarray(res.theta) + 1e-3 * jnp.asarray(rng.normal(size=res.theta.shape))
     qref = jnp.asarray(res.qref)
@@ -39,19 +39,25 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
                         jnp.zeros(st.n_obs, bool), st)
     pc, gc = _model.pose_columns(layout), _model.global_columns(layout)
     f_obs = lambda p, g, ref, dd: _model.obs_residual(p, g, ref, dd, ol)  # noqa: E731
-    want = _engine.per_observation_jacobian(f_obs)(theta[pc], theta[gc], qref, d, d["pose"])
-    got = _model.obs_jacobians(theta[pc], theta[gc], qref, d, ol, st.eyes_present, every_column=True)
-    for a, b in zip(got, want):
-        scale = float(jnp.max(jnp.abs(b)))
-        assert float(jnp.max(jnp.abs(a - b))) <= 1e-9 * scale   # rounding: the two orders of the chain rule (a wrong term is O(1))
-    # And in the image-table layout the fit uses (rows grouped by image, padded).
     rows, _ = _model.image_rows(st)
-    dt = jax.tree.map(lambda a: a[rows.reshape(-1)], d)
-    got_t = _model.obs_jacobians(theta[pc], theta[gc], qref, dt, ol, st.eyes_present, every_column=True,
-                                 table=(st.image_pose, st.image_eye))
-    for a, b in zip(got_t, want):
-        assert float(jnp.max(jnp.abs(a - b[rows.reshape(-1)]))) <= 1e-9 * float(jnp.max(jnp.abs(b)))
-    r_t = _model.obs_residuals(theta[pc], theta[gc], qref, dt, ol, table=(st.image_pose, st.image_eye))
+    table = (st.image_pose, st.image_eye)
+
+    @jax.jit
+    def both(theta, d):
+        want = _engine.per_observation_jacobian(f_obs)(theta[pc], theta[gc], qref, d, d["pose"])
+        got = _model.obs_jacobians(theta[pc], theta[gc], qref, d, ol, st.eyes_present, every_column=True)
+        # And in the image-table layout the fit uses (rows grouped by image, padded).
+        dt = jax.tree.map(lambda a: a[rows.reshape(-1)], d)
+        got_t = _model.obs_jacobians(theta[pc], theta[gc], qref, dt, ol, st.eyes_present, every_column=True,
+                                     table=table)
+        return want, got, got_t, _model.obs_residuals(theta[pc], theta[gc], qref, dt, ol, table=table)
+
+    want, got, got_t, r_t = both(theta, d)
+    for a, b, c in zip(got, got_t, want):
+        scale = float(jnp.max(jnp.abs(c)))
+        # rounding: the two orders of the chain rule (a wrong term is O(1))
+        assert float(jnp.max(jnp.abs(a - c))) <= 1e-9 * scale
+        assert float(jnp.max(jnp.abs(b - c[rows.reshape(-1)]))) <= 1e-9 * scale
     np.testing.assert_allclose(np.asarray(r_t), np.asarray(want[0])[rows.reshape(-1)], rtol=0, atol=1e-10)
 
 
