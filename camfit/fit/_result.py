@@ -13,7 +13,6 @@ from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
 from ._init import tangents_to_k
-from ._engine import normal_equations
 from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
                      rig_transforms)
 from ._problem import FitModel, FitStructure
@@ -67,23 +66,31 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, struct
     offsets E (3, 4, 4). ``fit`` computes them in the same compiled program as the fit."""
     rb, Jb = observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout, structure, model)
     T_rig, E = rig_transforms(theta, qref, layout)
-    # JᵀJ in blocks (pose blocks U, couplings W, shared block V), over every row and over the rows the
-    # covariance keeps (a robust loss's flagged outliers left out, as ``_make_result`` leaves them out).
-    M, k = rb.shape
-    obs_pose = jnp.asarray(np.array(structure.image_pose)[np.array(structure.obs_image)])
-    ones = jnp.ones((M, k), rb.dtype)
-    keep = ones
+    return rb, Jb, T_rig, E, _poses_of(T_rig, E)
+
+
+def normal_blocks(rb, Jb, structure, model):
+    """JᵀJ in blocks (numpy; pose blocks U, couplings W, shared block V) over every row and over the rows the
+    covariance keeps (a robust loss's flagged outliers left out, as ``_make_result`` leaves them out)."""
+    obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
+    P = structure.n_poses
+    out = []
+    masks = [None]
     if model.loss != "l2":
-        inlier = (jnp.sqrt(jnp.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale).astype(rb.dtype)
-        keep = keep.at[:, :2].set(inlier[:, None])
-    blocks = []
-    for mask in (ones,) if model.loss == "l2" else (ones, keep):
-        Jm = Jb * mask[..., None]
-        ne = normal_equations(lambda *_: (rb * mask, Jm[..., :6], Jm[..., 6:]), None, None, None, None, obs_pose,
-                              jnp.ones((M,), rb.dtype), jnp.ones((structure.n_poses, 6), bool),
-                              jnp.ones((Jb.shape[-1] - 6,), bool), structure.n_poses)
-        blocks.append((ne.U, ne.W, ne.V))
-    return rb, Jb, T_rig, E, _poses_of(T_rig, E), tuple(blocks * (3 - len(blocks)))[:2]
+        keep = np.ones(rb.shape)
+        keep[:, :2] = (np.sqrt(np.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale)[:, None]
+        masks.append(keep)
+    for mask in masks:
+        J = Jb if mask is None else Jb * mask[..., None]
+        Jp, Jg = J[..., :6], J[..., 6:]
+        UW = np.zeros((P, 6, J.shape[-1]))
+        for k in range(P):                      # one matrix product per pose over its rows
+            rows = J[obs_pose == k].reshape(-1, J.shape[-1])
+            UW[k] = rows[:, :6].T @ rows
+        U, W = UW[:, :, :6], UW[:, :, 6:]
+        Jg2 = Jg.reshape(-1, Jg.shape[-1])
+        out.append((U, W, Jg2.T @ Jg2))
+    return out if len(out) == 2 else out * 2
 
 
 OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
@@ -244,7 +251,9 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     T_rig, E_off = np.asarray(blocks[2]), np.asarray(blocks[3])
     poses = tuple(np.asarray(a) for a in blocks[4])
     # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
-    N_all, N_keep = (np.nan_to_num(normal_matrix(b, layout), nan=0.0, posinf=0.0, neginf=0.0) for b in blocks[5])
+    Jb = np.asarray(blocks[1])
+    Jb = np.where(np.isfinite(Jb), Jb, 0.0)
+    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(np.nan_to_num(rb), Jb, st, model)[:2])
 
     def dense(cols):
         def J():
