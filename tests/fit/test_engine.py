@@ -23,7 +23,7 @@ def _problem(name, rng):
     return camfit.make_problem(pts, obs, (W, H))
 
 
-@pytest.mark.parametrize("name", list(MODELS))
+@pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy"])   # mono: through the report test's fits
 def test_structured_jacobian_equals_forward_mode_per_observation(name):
     rng = np.random.default_rng(5)
     prob = _problem(name, rng)
