@@ -42,7 +42,7 @@ REASONS = ("converged", "max_steps reached", "diverged or singular")
 
 def step_small(delta, x, tol):
     """The stopping rule: all |δᵢ| ≤ tol·(1 + |xᵢ|) (optimistix's step test with atol = rtol = tol)."""
-    return jnp.all(jnp.abs(delta) <= tol * (1.0 + jnp.abs(x)))
+    return scaled_step(delta, x) <= tol
 
 
 def at_rounding_floor(predicted, cost):
@@ -224,7 +224,7 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
             1 + FLOOR_ULPS * jnp.finfo(dtype).eps))))
         dall, xall = jnp.concatenate([dpose.reshape(-1), dg]), jnp.concatenate([pose.reshape(-1), glob])
         s_now = scaled_step(dall, xall)
-        small = step_small(dall, xall, tol) | (floor & (s_now >= s_prev))
+        small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
         lam_n = jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu)
         nu_n = jnp.where(accept, 2.0, nu * 2.0)

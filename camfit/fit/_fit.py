@@ -204,7 +204,7 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     solver = canonical_solver(solver)
     check_options(max_steps, tol)
     res, dlts = _fit_once(problem, model, solver, max_steps, tol, dtype)
-    mirrored = mirrored_images(problem.points, problem.pixels, problem.structure, dlts)
+    mirrored = mirrored_images(problem.points, problem.structure, dlts)
     if mirrored and 2 * len(mirrored) > problem.structure.n_images:
         raise ValueError(f"field `observations[{mirrored[0]}]`: the data fit a mirror image (the linear start's "
                          "camera has det < 0): is `pixel_convention` right?")

@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._compile_cache import call_traced_once
 from ..camera._intrinsics import intrinsics_to_tangents, tangents_to_intrinsics
 from ..camera._pixels import opencv_to_eye_frame
 from ._model import Layout, image_rows
@@ -230,9 +229,6 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
     return quat_to_matrix(quat_exp(res.rvec)), res.tvec
 
 
-_dlt_per_image = jax.jit(jax.vmap(dlt_projection))   # compiled once per shape
-
-
 def image_dlts(points, pixels, structure: FitStructure):
     """(I, 3, 4): the plain DLT of every image (traceable; ``fit`` computes it inside its own program)."""
     idx, w = image_rows(structure)
@@ -240,20 +236,16 @@ def image_dlts(points, pixels, structure: FitStructure):
     return jax.vmap(dlt_projection)(X, pixels[idx], jnp.asarray(w, points.dtype))
 
 
-def mirrored_images(points, pixels, structure: FitStructure, Ps=None) -> list[int]:
+def mirrored_images(points, structure: FitStructure, Ps) -> list[int]:
     """Images (non-planar points, at least MIRROR_MIN_POINTS) whose DLT camera is a mirror image: with its
     3×3 part made det > 0, 90 % or more of the points lie behind it. Pixels in the wrong convention (rows
     flipped) give exactly this; a proper camera's DLT has det(M) > 0 and the points in front. Empty for planar
-    points (a flipped board is a board seen from behind, which is a camera too). ``Ps``: ``image_dlts``, when
-    already computed."""
+    points (a flipped board is a board seen from behind, which is a camera too). ``Ps``: ``image_dlts`` (the
+    fit computes them in its own program)."""
     if structure.planar:
         return []
     obs_img = np.array(structure.obs_image)
     X = np.asarray(points, np.float64)[np.array(structure.obs_point)]
-    if Ps is None:
-        idx, w = image_rows(structure)
-        Ps = call_traced_once(_dlt_per_image, "camfit.fit._init._dlt_per_image", jnp.asarray(X[idx]),
-                              jnp.asarray(np.asarray(pixels, np.float64)[idx]), jnp.asarray(w))
     Ps = np.asarray(Ps, np.float64)
     Xh = np.concatenate([X, np.ones((len(obs_img), 1))], 1)
     out = []

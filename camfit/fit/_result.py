@@ -70,8 +70,8 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, struct
 
 
 def normal_blocks(rb, Jb, structure, model):
-    """JᵀJ in blocks (numpy; pose blocks U, couplings W, shared block V) over every row and over the rows the
-    covariance keeps (a robust loss's flagged outliers left out, as ``_make_result`` leaves them out)."""
+    """JᵀJ in blocks (numpy; pose blocks U, couplings W, shared block V): (over every row, over the rows the
+    covariance keeps: a robust loss's flagged outliers left out, as ``_make_result`` leaves them out)."""
     obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
     P = structure.n_poses
     out = []
@@ -80,7 +80,7 @@ def normal_blocks(rb, Jb, structure, model):
         keep = np.ones(rb.shape)
         keep[:, :2] = (np.sqrt(np.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale)[:, None]
         masks.append(keep)
-    for mask in masks:
+    for mask in masks:   # every row; then, with a robust loss, the kept rows
         J = Jb if mask is None else Jb * mask[..., None]
         Jp, Jg = J[..., :6], J[..., 6:]
         UW = np.zeros((P, 6, J.shape[-1]))
@@ -90,7 +90,7 @@ def normal_blocks(rb, Jb, structure, model):
         U, W = UW[:, :, :6], UW[:, :, 6:]
         Jg2 = Jg.reshape(-1, Jg.shape[-1])
         out.append((U, W, Jg2.T @ Jg2))
-    return out if len(out) == 2 else out * 2
+    return out[0], out[-1]
 
 
 OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
@@ -154,19 +154,28 @@ def _opencv_poses_raw(E_eye_world):
     return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
 
 
-def identifiability_from_normal(N, names, dense):
-    """``identifiability`` of a J given by its normal matrix N = JᵀJ: the full-rank test on N itself (what
-    ``identifiability`` does first), and ``dense()`` (J) only when some combination may be null."""
+def _full_rank(N, names):
+    """``identifiability``'s result from N = JᵀJ when every column the data see is well determined (the
+    eigenvalues of the column-normalised N all above 1e-10 of the largest: every singular value of J above
+    1e-5 of the largest, far above RANK_RTOL, and N's rounding is ~1e-16 of it); None otherwise. Columns the
+    data do not see at all (near/far without depth) are their own null combinations."""
     norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
     zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
     live = ~zero
-    if int(live.sum()) > 0:
-        nl = norms[live]
-        lam = np.linalg.eigvalsh(N[np.ix_(live, live)] / np.outer(nl, nl))
-        if lam[0] > 1e-10 * lam[-1]:
-            dead = [names[i] for i in np.nonzero(zero)[0]]
-            return int(live.sum()), dead, [{n: 1.0} for n in dead]
-    return identifiability(dense(), names)
+    if int(live.sum()) == 0:
+        return None
+    nl = norms[live]
+    lam = np.linalg.eigvalsh(N[np.ix_(live, live)] / np.outer(nl, nl))
+    if lam[0] <= 1e-10 * lam[-1]:
+        return None
+    dead = [names[i] for i in np.nonzero(zero)[0]]
+    return int(live.sum()), dead, [{n: 1.0} for n in dead]
+
+
+def identifiability_from_normal(N, names, dense):
+    """``identifiability`` of a J given by its normal matrix N = JᵀJ: ``dense()`` (J) is built only when some
+    combination may be null."""
+    return _full_rank(N, names) or identifiability(dense(), names)
 
 
 def identifiability(J, names):
@@ -175,17 +184,11 @@ def identifiability(J, names):
     zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
     Jn = J / np.where(zero, 1.0, norms)
     Jn[:, zero] = 0.0
-    # The common case first: when the eigenvalues of JnᵀJn (p × p, cheap) are all above 1e-10 of the
-    # largest (their rounding error is ~1e-16 of it), every singular value is above 1e-5 of the largest,
-    # far above RANK_RTOL: full rank, nothing to report, no SVD of the tall J needed.
-    # Columns the data do not see at all (near/far without depth) are their own null combinations.
-    live = ~zero
-    if Jn.shape[0] >= int(live.sum()) > 0:
-        Jl = Jn[:, live]
-        lam = np.linalg.eigvalsh(Jl.T @ Jl)
-        if lam[0] > 1e-10 * lam[-1]:
-            dead = [names[i] for i in np.nonzero(zero)[0]]
-            return int(live.sum()), dead, [{n: 1.0} for n in dead]
+    # The common case first (p × p, cheap): full rank, nothing to report, no SVD of the tall J needed.
+    if J.shape[0] >= int((~zero).sum()):
+        full = _full_rank(J.T @ J, names)
+        if full is not None:
+            return full
     # Only V is needed. For a tall J, the SVD of R from J = QR has the same singular values and right
     # vectors and costs a fraction of the SVD of J itself (measured: 27 ms → ~1 ms for 720 × 30).
     if Jn.shape[0] > Jn.shape[1]:
@@ -253,7 +256,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
     Jb = np.asarray(blocks[1])
     Jb = np.where(np.isfinite(Jb), Jb, 0.0)
-    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(np.nan_to_num(rb), Jb, st, model)[:2])
+    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(np.nan_to_num(rb), Jb, st, model))
 
     def dense(cols):
         def J():
