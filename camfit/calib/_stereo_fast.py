@@ -29,9 +29,10 @@ reached another way.
   rigid chain written out. One pass over the corners per iteration gives the
   cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
   the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
-  solved by Cholesky. A step whose predicted decrease of the squared error is
-  below ``xtol²``·cost (or, for a step that fails to lower the cost, below
-  the cost's rounding) is applied and ends the fit.
+  solved by Cholesky. The loop is camfit's one Levenberg–Marquardt loop
+  (``camfit.fit._engine.levenberg_marquardt``) with its one stopping rule
+  (``step_small``, tol = ``xtol``; at the rounding floor, once the steps stop
+  shrinking).
 - Corners missing from a view (NaN, or ``mask``) get weight 0 in that view.
 - Uncertainty: σ of the intrinsics and of R, T from σ²·S⁻¹ at the optimum, S the
   Schur complement (the poses eliminated), as in ``camfit.fit``'s report.
@@ -53,6 +54,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
+from ..fit._engine import levenberg_marquardt, scaled_step
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -283,42 +285,29 @@ def _apply(params, dg, dv):
 
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None, mono: bool = False,
             intrinsics: bool = True):
-    cost, M, g = _evaluate(params, X, uvL, uvR, intrinsics, w, mono)
-    dtype = cost.dtype
-    # Rounding floor of Σr² (noise-free corners): 10 ulps of the image size per residual.
-    floor = 4 * uvL.size * (10 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(uvL))) ** 2
+    """Levenberg–Marquardt from ``params`` on camfit's one loop (``fit._engine.levenberg_marquardt``): the
+    analytic one-pass normal equations (``_evaluate``), the Schur-complement step (``_damped_step``) and the
+    tangent update (``_apply``); it stops on ``step_small`` with tol = ``xtol``. Returns the parameters, the
+    iterations, whether it converged, and (cost, M, g) at the solution."""
+    def evaluate(p):
+        cost, M, g = _evaluate(p, X, uvL, uvR, intrinsics, w, mono)
+        return cost, (M, g)
 
-    def cond(st):
-        return (st[5] < max_iterations) & ~st[6]
+    def solve(normal, lam):
+        dg, dv, pred = _damped_step(*normal, lam, free)
+        return (dg, dv), pred
 
-    def body(st):
-        params, cost, M, g, lam, it, done, nu, _ = st
-        dg, dv, pred = _damped_step(M, g, lam, free)
-        cand = _apply(params, dg, dv)
-        small = pred <= xtol * xtol * cost + floor
-        c_new, M_new, g_new = _evaluate(cand, X, uvL, uvR, intrinsics, w, mono)
-        rho = (cost - c_new) / jnp.maximum(pred, jnp.finfo(dtype).tiny)
-        # A rejected step whose predicted decrease is below the cost's own rounding cannot be improved on.
-        small = small | (~(c_new < cost) & (pred <= 100 * jnp.finfo(dtype).eps * cost))
-        decreased = jnp.isfinite(c_new) & (c_new < cost)
-        ok = decreased | small
-        lam_ok = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        pick = lambda a, b: jax.tree.map(lambda u, w: jnp.where(ok, u, w), a, b)  # noqa: E731
-        params, cost, M, g = pick((cand, jnp.where(decreased, c_new, cost), M_new, g_new), (params, cost, M, g))
-        # The damping moves on the gain ratio only after a real decrease (a final tiny step taken on
-        # the criterion alone has a meaningless ratio).
-        lam = jnp.where(decreased, jnp.maximum(lam_ok, 1e-12), jnp.where(small, lam, lam * nu))
-        nu = jnp.where(decreased, 2.0, nu * 2.0)
-        stalled = lam > 1e12
-        return params, cost, M, g, lam, it + 1, small | stalled, nu, small
+    def measure(p, step):
+        # Rotations are tangent steps about the current rotation (their coordinate is 0).
+        intrL, intrR, _, Ts, _, tv = p
+        dg, dv = step
+        x_g = jnp.concatenate([intrL, intrR, jnp.zeros(3, Ts.dtype), Ts])
+        x_v = jnp.concatenate([jnp.zeros_like(tv), tv], -1)
+        return jnp.maximum(scaled_step(dg, x_g), scaled_step(dv, x_v))
 
-    st = (params, cost, M, g, jnp.asarray(1e-3, dtype), jnp.asarray(0), jnp.asarray(False), jnp.asarray(2.0, dtype),
-          jnp.asarray(False))
-    params, cost, M, g, lam, it, done, _, converged = jax.lax.while_loop(cond, body, st)
-    # Converged: stopped on the step criterion, not by a damping run-away or the iteration limit.
-    # (cost, M, g) are those of the last evaluated point: the final parameters, or a step of
-    # predicted decrease ≤ xtol²·cost before them.
-    return params, it, converged, (cost, M, g)
+    out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
+                              max_steps=max_iterations, tol=xtol)
+    return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -569,8 +558,10 @@ def _intrinsics_vector(K, dist, name: str, dtype, batch: tuple, xp, n_dist: int 
 
 
 def default_xtol(dtype) -> float:
-    """√(predicted decrease / cost) below which a fit has converged."""
-    return 1e-9 if jnp.dtype(dtype) == jnp.float64 else 1e-4
+    """The step (``step_small``'s units: |δᵢ| / (1 + |xᵢ|)) below which a fit has converged. That last step is
+    taken, and the Gauss–Newton error after it is of the order of its square: 1e-8 leaves the RMS equal to
+    OpenCV's to the last digits (BENCHMARKS.md)."""
+    return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
 def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: Float[Array, "*B V N 2"],

@@ -25,8 +25,11 @@ rounding of the solve). A problem whose cost is not finite stops as diverged. Mi
 observations come as ``weights`` (0 drops one); robust losses are the model's business (its residuals are
 scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
 
-The loop is one ``lax.while_loop`` over one problem: under ``jax.vmap`` every problem keeps its own
-damping and convergence (a converged problem is frozen while the others go on).
+The loop, ``levenberg_marquardt``, is camfit's one Levenberg–Marquardt loop: ``least_squares`` (the general
+fitter's pose-block structure), the batched pose fit (``fit/_pose.py``) and the joint stereo calibration
+(``calib/_stereo_fast.py``) each give it their own normal equations, damped solve and update. It is one
+``lax.while_loop``: under ``jax.vmap``, or over a batch of problems stepped together elementwise, every
+problem keeps its own damping and convergence (a converged problem is frozen while the others go on).
 """
 
 from __future__ import annotations
@@ -46,9 +49,9 @@ def step_small(delta, x, tol):
 
 
 def at_rounding_floor(predicted, cost):
-    """Whether the damped model predicts a decrease of the cost below FLOOR_ULPS of its rounding: there the
-    comparison of two costs is rounding noise, and so are the steps once they stop shrinking."""
-    return 2 * predicted <= FLOOR_ULPS * jnp.finfo(cost.dtype).eps * cost
+    """Whether the damped model predicts a decrease of the cost (Σ‖r‖²) below FLOOR_ULPS of its rounding:
+    there the comparison of two costs is rounding noise, and so are the steps once they stop shrinking."""
+    return predicted <= FLOOR_ULPS * jnp.finfo(cost.dtype).eps * cost
 
 
 def scaled_step(delta, x):
@@ -57,6 +60,7 @@ def scaled_step(delta, x):
 
 
 FLOOR_ULPS = 64
+LAMBDA0 = 1e-5   # the damping at the start (λ·diag; every camfit start is a closed-form one, close by)
 
 
 class EngineResult(NamedTuple):
@@ -157,15 +161,109 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
     return dpose * fp, dg * fg
 
 
+def _select(mask, a, b):
+    """Per problem, ``a`` where ``mask`` else ``b`` (the mask broadcast over each leaf's trailing axes)."""
+    return jax.tree.map(lambda u, v: jnp.where(jnp.reshape(mask, mask.shape + (1,) * (u.ndim - mask.ndim)), u, v),
+                        a, b)
+
+
+class LoopResult(NamedTuple):
+    x: object                     # the solution (the caller's pytree)
+    cost: Float[Array, "*b"]      # Σ‖rᵢ‖² at it
+    normal: object                # the caller's normal equations at it
+    converged: Bool[Array, "*b"]
+    steps: Int[Array, "*b"]       # iterations while active (one candidate evaluated each)
+    reason: Int[Array, "*b"]      # index into REASONS
+
+
+def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
+                        max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
+                        select: Callable = _select) -> LoopResult:
+    """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
+    fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
+    its own data layout and its own (analytic or forward-mode) normal equations.
+
+    - ``evaluate(x) -> (cost, normal)``: Σ‖r‖² at ``x`` (shape ``b``: () for one problem, (B,) for a batch of
+      problems stepped together elementwise) and the model's normal equations there (any pytree).
+    - ``solve(normal, lam) -> (step, pred)``: the damped step and the decrease of Σ‖r‖² the damped model
+      predicts for it (positive for a descent step).
+    - ``apply(x, step) -> x``: the candidate (rotations: the tangent step folded into the rotation).
+    - ``measure(x, step) -> (b)``: the step in the units of ``step_small`` (``scaled_step``).
+    - ``cost_of(x) -> cost``: where given, a candidate is scored by it alone and ``evaluate`` runs only on an
+      accepted one (``lax.cond``; for a single problem, possibly vmapped).
+    - ``done0`` (b): problems to leave at their start; ``select(mask, a, b)``: the per-problem choice
+      between two states (default: the mask broadcast over the trailing axes of each leaf).
+
+    Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
+    gain ratio) and stops on the one rule, ``step_small`` — or, at the rounding floor (``at_rounding_floor``),
+    once its steps stop shrinking; there a step is also taken unless it raises the cost beyond rounding. The
+    last, small step is taken (its effect on the cost is rounding).
+    A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
+    """
+    cost0, normal0 = evaluate(x0)
+    dtype = cost0.dtype
+    b = cost0.shape
+    tol = jnp.asarray(tol, dtype)
+    bad0 = ~jnp.isfinite(cost0)
+    done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
+    full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
+    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
+    state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
+             full(jnp.inf))
+    rounding = FLOOR_ULPS * jnp.finfo(dtype).eps
+
+    def cond(s):
+        return (s[0] < max_steps) & ~jnp.all(s[6])
+
+    def body(s):
+        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
+        active = ~done
+        step, pred = solve(normal, lam)
+        s_now = measure(x, step)
+        cand = apply(x, step)
+        if cost_of is None:
+            cost_c, normal_c = evaluate(cand)
+        else:
+            cost_c = cost_of(cand)
+        rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
+        # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
+        # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
+        # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
+        # through a tail of rejected steps.
+        floor = at_rounding_floor(pred, cost)
+        small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
+        # The last (small) step is taken as well: whether it lowers the cost is then rounding, and a decision
+        # on rounding would make results hang on how the program was compiled (a batch split over devices).
+        accept = active & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
+            1 + rounding))))
+        lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
+        lam_n = jnp.where(active, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
+        nu_n = jnp.where(active, jnp.where(accept, 2.0, nu * 2.0), nu)
+        if cost_of is None:
+            x_n, cost_n, normal_n = select(accept, (cand, cost_c, normal_c), (x, cost, normal))
+        else:
+            x_n, cost_n, normal_n = jax.lax.cond(accept, lambda _: (cand,) + tuple(evaluate(cand)),
+                                                 lambda _: (x, cost, normal), None)
+        stuck = ~accept & (lam_n > 1e16)
+        div = active & ~jnp.isfinite(cost_n)
+        stop = active & (small | stuck | div)
+        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
+                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
+
+    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
+    reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
+    return LoopResult(x, cost, normal, conv, steps, reason)
+
+
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None, free_glob=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = 1e-5,
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0,
                   jac: Callable | None = None, res: Callable | None = None, block: int = 1) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 
     - ``f_obs(pose_k (dp,), glob (G,), ref, data_i) -> (k,)``: one observation's residual.
     - ``pose0`` (P, dp), ``glob0`` (G,): the start; ``ref0``: any pytree the model needs (reference
-      rotations), changed only by ``recentre(pose, glob, ref) -> (pose, glob, ref)`` after each accepted
+      rotations), changed only by ``recentre(pose, glob, ref) -> (pose, glob, ref)`` after each
       step (fold the rotation increments into ``ref``; identity by default).
     - ``data``: a pytree of per-observation arrays (leading axis M); ``obs_pose`` (M,) int.
     - ``weights`` (M,): 1 by default, 0 drops an observation; ``free_pose`` (dp,) or (P, dp) and
@@ -187,59 +285,36 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     recentre = recentre or (lambda p, g, r: (p, g, r))
     jac = jac or per_observation_jacobian(f_obs)
     res = res or per_observation_residuals(f_obs)
-    tol = jnp.asarray(tol, dtype)
 
     # One trace of the normal equations for the start and the loop (a nested jit's trace is reused).
     ne_jit = jax.jit(lambda p, g, r, dd, w, fp, fg, op: normal_equations(jac, p, g, r, dd, op, w, fp, fg, n_poses,
                                                                           block))
 
-    def ne_at(pose, glob, ref):
-        return ne_jit(pose, glob, ref, data, weights, free_pose, free_glob, obs_pose)
+    def evaluate(x):
+        ne = ne_jit(*x, data, weights, free_pose, free_glob, obs_pose)
+        return ne.cost, ne
 
-    ne0 = ne_at(pose0, glob0, ref0)
-    #        it  pose   glob   ref   ne   lam                    nu  done   conv   diverged
-    state = (0, pose0, glob0, ref0, ne0, jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype),
-             ~jnp.isfinite(ne0.cost), jnp.asarray(False), ~jnp.isfinite(ne0.cost), jnp.asarray(jnp.inf, dtype))
+    def cost_of(x):
+        r = res(*x, data, obs_pose)
+        return jnp.sum(weights[:, None] * r * r)
 
-    def cond(s):
-        return (s[0] < max_steps) & ~s[7]
-
-    def body(s):
-        it, pose, glob, ref, ne, lam, nu, _, _, _, s_prev = s
+    def solve(ne, lam):
         dpose, dg = solve_damped(ne, lam, free_pose, free_glob)
-        pose_c, glob_c = pose + dpose, glob + dg
-        r_c = res(pose_c, glob_c, ref, data, obs_pose)
-        cost_c = jnp.sum(weights[:, None] * r_c * r_c)
-        # Predicted decrease of the damped model: δᵀ(λ·D·δ − Jᵀr) (positive for a descent step).
-        pred = -(jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - 0.5 * (
+        # Predicted decrease of Σ‖r‖² by the damped model: −2δᵀJᵀr − δᵀJᵀJδ (positive for a descent step).
+        pred = -2 * (jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - (
             jnp.sum(dpose * jnp.einsum("pij,pj->pi", ne.U, dpose)) + 2 * jnp.sum(dpose * jnp.einsum(
                 "pij,j->pi", ne.W, dg)) + jnp.sum(dg * (ne.V @ dg)))
-        rho = (ne.cost - cost_c) / jnp.where(pred > 0, 2 * pred, jnp.inf)
-        # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
-        # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
-        # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
-        # through a tail of rejected steps (11 of the 20 steps of a 20-pose stereo rig).
-        floor = at_rounding_floor(pred, ne.cost)
-        accept = jnp.isfinite(cost_c) & ((cost_c <= ne.cost) | (floor & (cost_c <= ne.cost * (
-            1 + FLOOR_ULPS * jnp.finfo(dtype).eps))))
-        dall, xall = jnp.concatenate([dpose.reshape(-1), dg]), jnp.concatenate([pose.reshape(-1), glob])
-        s_now = scaled_step(dall, xall)
-        small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
-        lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
-        lam_n = jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu)
-        nu_n = jnp.where(accept, 2.0, nu * 2.0)
+        return (dpose, dg), pred
 
-        def take(_):
-            p, g, r = recentre(pose_c, glob_c, ref)
-            return p, g, r, ne_at(p, g, r)
+    def apply(x, step):
+        pose, glob, ref = x
+        return recentre(pose + step[0], glob + step[1], ref)
 
-        pose_n, glob_n, ref_n, ne_n = jax.lax.cond(accept, take, lambda _: (pose, glob, ref, ne), None)
-        stuck = ~accept & (lam_n > 1e16)
-        diverged = ~jnp.isfinite(ne_n.cost)
-        done = small | stuck | diverged
-        return (it + 1, pose_n, glob_n, ref_n, ne_n, lam_n, nu_n, done, small & ~diverged, diverged,
-                jnp.where(floor, s_now, jnp.inf))
+    def measure(x, step):
+        return scaled_step(jnp.concatenate([step[0].reshape(-1), step[1]]),
+                           jnp.concatenate([x[0].reshape(-1), x[1]]))
 
-    it, pose, glob, ref, ne, _, _, _, conv, diverged, _ = jax.lax.while_loop(cond, body, state)
-    reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
-    return EngineResult(pose, glob, ref, ne.cost, conv, jnp.asarray(it), reason)
+    out = levenberg_marquardt(evaluate, solve, apply, measure, (pose0, glob0, ref0), max_steps=max_steps, tol=tol,
+                              lam0=lam0, cost_of=cost_of)
+    pose, glob, ref = out.x
+    return EngineResult(pose, glob, ref, out.cost, out.converged, out.steps, out.reason)

@@ -34,10 +34,11 @@ another way.
   The Jacobian of the chain (rotate, translate, divide, intrinsics) is written
   out analytically; the 6×6 normal equations are solved by an unrolled
   LDLᵀ factorisation. One pass over the points per iteration gives the
-  candidate's cost, JᵀJ and Jᵀr together. Each problem has its own damping and
-  convergence flag; a problem whose step falls below ``xtol`` takes that last
-  (tiny) step and is frozen, and the loop (``lax.while_loop``) stops when every
-  problem is done. With 0.5 px noise the closed-form start is within about
+  candidate's cost, JᵀJ and Jᵀr together. The loop is camfit's one
+  Levenberg–Marquardt loop (``_engine.levenberg_marquardt``), stepping the B
+  problems together elementwise: each has its own damping and stops on the one
+  rule (``step_small``, tol = ``xtol``) and is then frozen; the loop stops when
+  every problem is done. With 0.5 px noise the closed-form start is within about
   10⁻³ rad, and three or four passes reach the rounding floor.
 - Compilation: once per (shapes, dtype, options), with per-computation XLA CPU
   options (no global flags); JAX's persistent compilation cache, where the
@@ -60,6 +61,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
+from ._engine import levenberg_marquardt
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix
@@ -412,43 +414,38 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
     q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio)
 
-    # Loop state: the accepted pose (q, d) with its cost, JᵀJ and Jᵀr, and the candidate (q_c, d_c) to
-    # evaluate next. The first pass evaluates the start itself against a cost of +inf. A problem is done
-    # when its step is below xtol (that tiny step is applied without another pass) or when it is stuck.
-    def cond(state):
-        return (state[0] < max_iterations) & ~jnp.all(state[9])
+    # Levenberg–Marquardt on camfit's one loop, every leaf of its state batch-last (q as (4, B)), so that a
+    # problem's choice between two states is a plain ``where`` on its (B,) mask. One pass over the points per
+    # iteration gives the candidate's cost, JᵀJ and Jᵀr together.
+    def evaluate(x):
+        qT, dd = x
+        cost_x, H, g = _normal_equations(_bl(quat_to_matrix(_t(qT))), dd, Y, a, b, fx, fy)
+        return cost_x, (H, g)
 
-    def body(state):
-        it, q, d, cost, H, g, q_c, d_c, lam, done, converged, passes = state
-        cost_c, H_c, g_c = _normal_equations(_bl(quat_to_matrix(q_c)), d_c, Y, a, b, fx, fy)
-        active = ~done
-        accept = active & (cost_c <= cost)
-        q = jnp.where(accept[:, None], q_c, q)
-        d = jnp.where(accept, d_c, d)
-        cost = jnp.where(accept, cost_c, cost)
-        H = jnp.where(accept, H_c, H)
-        g = jnp.where(accept, g_c, g)
-        lam = jnp.where(active & (it > 0), jnp.where(accept, jnp.maximum(lam * 0.1, 1e-9), lam * 10.0), lam)
-        x = _solve_damped(H, g, lam)
-        tau, delta = x[:3], x[3:]
-        q_n = quat_multiply(quat_exp(_t(delta)), q)
-        d_n = d + tau
-        rel = jnp.sqrt(jnp.maximum(_sum0(delta * delta), _safe_div(_sum0(tau * tau), _sum0(d * d))))
-        conv = active & (rel < xtol) & (lam <= 0.1) & jnp.isfinite(cost)
-        stuck = active & ~conv & ((lam > 1e12) | ~jnp.isfinite(cost))
-        q = jnp.where(conv[:, None], q_n, q)
-        d = jnp.where(conv, d_n, d)
-        passes = passes + active.astype(jnp.int32)
-        return it + 1, q, d, cost, H, g, q_n, d_n, lam, done | conv | stuck, converged | conv, passes
+    def solve(normal, lam):
+        H, g = normal
+        step = _solve_damped(H, g, lam)
+        # Predicted decrease of Σr²: −2δᵀJᵀr − δᵀJᵀJδ, per problem.
+        return step, -2 * _sum0(step * g) - _sum0(step * _mv(H, step))
 
-    zeros_b = jnp.zeros((B,), bool)
+    def apply(x, step):
+        qT, dd = x
+        return _t(quat_multiply(quat_exp(_t(step[3:])), _t(qT))), dd + step[:3]
+
+    def measure(x, step):
+        # The rotation is a tangent step about the current one (coordinate 0); the translation's is d.
+        return jnp.max(jnp.abs(step) / (1.0 + jnp.abs(jnp.concatenate([x[1], jnp.zeros_like(x[1])]))), 0)
+
+    def select(mask, u, v):
+        return jax.tree.map(lambda s1, s2: jnp.where(mask, s1, s2), u, v)
 
     def refine(q0, d0, skip):
-        state = (jnp.asarray(0), q0, d0, jnp.full((B,), jnp.inf, dtype),
-                 jnp.broadcast_to(jnp.eye(6, dtype=dtype)[:, :, None], (6, 6, B)), jnp.zeros((6, B), dtype),
-                 q0, d0, jnp.full((B,), 1e-3, dtype), skip, zeros_b, jnp.zeros((B,), jnp.int32))
-        _, q1, d1, cost1, *_, conv1, passes1 = jax.lax.while_loop(cond, body, state)
-        return q1, d1, cost1, conv1, passes1
+        out = levenberg_marquardt(evaluate, solve, apply, measure, (_t(q0), d0), max_steps=max_iterations - 1,
+                                  tol=xtol, done0=skip, select=select)
+        qT, dd = out.x
+        return _t(qT), dd, out.cost, out.converged, out.steps + (~skip).astype(jnp.int32)
+
+    zeros_b = jnp.zeros((B,), bool)
 
     q, d, cost, converged, passes = refine(q, d, zeros_b)
 
@@ -459,11 +456,13 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     def second_start():
         qm, dm = _mirror_pose(q, d, nrm)
         q2, d2, cost2, conv2, passes2 = refine(qm, dm, ~flat)
-        better = flat & (cost2 < cost) & (conv2 | ~converged)
-        dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
-        sigma2 = jnp.minimum(cost, cost2) / dof
         rot = quat_multiply(q2, quat_conjugate(q))
         apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, dtype) / 2)
+        # Two starts that converged to the same minimum keep the first (their costs differ by the convergence
+        # error; a choice on that would hang on how the program was compiled).
+        better = flat & (cost2 < cost) & (conv2 | ~converged) & ~(converged & conv2 & ~apart)
+        dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
+        sigma2 = jnp.minimum(cost, cost2) / dof
         ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
         return (jnp.where(better[:, None], q2, q), jnp.where(better, d2, d), jnp.where(better, cost2, cost),
                 jnp.where(better, conv2, converged) & ~ambiguous, passes + passes2)
@@ -512,7 +511,8 @@ def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ra
 
 
 def default_xtol(dtype) -> float:
-    """The relative step (radians, and translation over centroid depth) below which a fit has converged."""
+    """The step (``step_small``'s units: radians, and translation over 1 + |centroid's coordinate|) below which a
+    fit has converged."""
     return 1e-7 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
