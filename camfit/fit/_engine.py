@@ -178,6 +178,7 @@ class LoopResult(NamedTuple):
 
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
                         max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
+                        evaluate_last: bool = True,
                         select: Callable = _select) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
     fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
@@ -191,6 +192,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     - ``measure(x, step) -> (b)``: the step in the units of ``step_small`` (``scaled_step``).
     - ``cost_of(x) -> cost``: where given, a candidate is scored by it alone and ``evaluate`` runs only on an
       accepted one (``lax.cond``; for a single problem, possibly vmapped).
+    - ``evaluate_last``: False takes the last, small step without evaluating it (one pass fewer; the
+      returned cost and normal equations are then those one small step before the solution).
     - ``done0`` (b): problems to leave at their start; ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
 
@@ -221,30 +224,35 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         step, pred = solve(normal, lam)
         s_now = measure(x, step)
         cand = apply(x, step)
-        if cost_of is None:
-            cost_c, normal_c = evaluate(cand)
-        else:
-            cost_c = cost_of(cand)
-        rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
         # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
         # through a tail of rejected steps.
         floor = at_rounding_floor(pred, cost)
         small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
-        # The last (small) step is taken as well: whether it lowers the cost is then rounding, and a decision
-        # on rounding would make results hang on how the program was compiled (a batch split over devices).
-        accept = active & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
+        # The last (small) step is taken as it is: whether it lowers the cost is rounding (a decision on
+        # rounding would make results hang on how the program was compiled, e.g. a batch split over devices),
+        # so it is not evaluated unless ``evaluate_last`` (the cost and normal equations are then the last
+        # point's, one small step before the solution).
+        blind = active & small & (not evaluate_last)
+        scored = active & ~blind
+
+        def score(_):
+            return evaluate(cand) if cost_of is None else (cost_of(cand), normal)
+
+        cost_c, normal_c = jax.lax.cond(jnp.any(scored), score, lambda _: (cost, normal), None)
+        rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
+        accept = scored & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
             1 + rounding))))
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
-        lam_n = jnp.where(active, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
-        nu_n = jnp.where(active, jnp.where(accept, 2.0, nu * 2.0), nu)
+        lam_n = jnp.where(scored, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
+        nu_n = jnp.where(scored, jnp.where(accept, 2.0, nu * 2.0), nu)
+        x_n = select(accept | blind, cand, x)
         if cost_of is None:
-            x_n, cost_n, normal_n = select(accept, (cand, cost_c, normal_c), (x, cost, normal))
+            cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))
         else:
-            x_n, cost_n, normal_n = jax.lax.cond(accept, lambda _: (cand,) + tuple(evaluate(cand)),
-                                                 lambda _: (x, cost, normal), None)
-        stuck = ~accept & (lam_n > 1e16)
+            cost_n, normal_n = jax.lax.cond(accept, lambda _: tuple(evaluate(cand)), lambda _: (cost, normal), None)
+        stuck = scored & ~accept & (lam_n > 1e16)
         div = active & ~jnp.isfinite(cost_n)
         stop = active & (small | stuck | div)
         return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),

@@ -441,9 +441,10 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 
     def refine(q0, d0, skip):
         out = levenberg_marquardt(evaluate, solve, apply, measure, (_t(q0), d0), max_steps=max_iterations - 1,
-                                  tol=xtol, done0=skip, select=select)
+                                  tol=xtol, done0=skip, select=select, evaluate_last=False)
         qT, dd = out.x
-        return _t(qT), dd, out.cost, out.converged, out.steps + (~skip).astype(jnp.int32)
+        # Passes over the points: the start's, and one per step but the last (taken without one).
+        return _t(qT), dd, out.cost, out.converged, out.steps + (~skip).astype(jnp.int32) - out.converged
 
     zeros_b = jnp.zeros((B,), bool)
 
@@ -486,6 +487,35 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)
 
 
+def _degenerate(points, pixels):
+    """(B,) int8 per problem: 0, or 1 where the points coincide or lie on one line, 2 where the pixels do, 3 where
+    the points hold NaN or infinity, 4 where the pixels do — in the fit's own program (the host checks cost
+    6 µs per problem, more than the fit). The test: the second
+    eigenvalue of the centred Gram is at its rounding floor, λ₂ ≲ 64·eps·λ₁, read from its invariants (the
+    sum of its principal 2×2 minors over its squared trace; the determinant for the 2×2 of the pixels)."""
+    X = jnp.moveaxis(points, -1, 0)
+    Y = X - jnp.mean(X, -1, keepdims=True)
+    u = pixels[..., 0] - jnp.mean(pixels[..., 0], -1, keepdims=True)
+    v = pixels[..., 1] - jnp.mean(pixels[..., 1], -1, keepdims=True)
+    xx, yy, zz, xy, xz, yz, uu, vv, uv = _sum_points([Y[0] * Y[0], Y[1] * Y[1], Y[2] * Y[2], Y[0] * Y[1],
+                                                      Y[0] * Y[2], Y[1] * Y[2], u * u, v * v, u * v])
+    floor = DEGENERATE_ULPS * jnp.finfo(pixels.dtype).eps
+    t3, t2 = xx + yy + zz, uu + vv
+    bad_points = (xx * yy - xy * xy) + (xx * zz - xz * xz) + (yy * zz - yz * yz) <= floor * t3 * t3
+    bad_pixels = uu * vv - uv * uv <= floor * t2 * t2
+    finite_points = jnp.all(jnp.isfinite(points), (-2, -1))
+    finite_pixels = jnp.all(jnp.isfinite(pixels), (-2, -1))
+    return jnp.select([~finite_points, ~finite_pixels, bad_points, bad_pixels], [3, 4, 1, 2], 0).astype(jnp.int8)
+
+
+DEGENERATE_ULPS = 64
+
+
+def _fit_checked(points, pixels, K, **kw):
+    """``_fit_core`` and the problems' ``_degenerate`` flags, one program."""
+    return _fit_core(points, pixels, K, **kw), _degenerate(points, pixels)
+
+
 # XLA CPU options for this computation only (per compilation, nothing global): the loop emitters, without
 # YNNPACK reductions, run these many-output reductions over the point axis about twice as fast.
 _CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_emitters": False}
@@ -499,7 +529,7 @@ def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ra
            max_iterations, xtol, planar_ratio, sharding,
            tuple(getattr(a, "sharding", None) for a in (points, pixels, K)))
     def lower():
-        core = functools.partial(_fit_core, max_iterations=max_iterations, xtol=xtol, planar_ratio=planar_ratio)
+        core = functools.partial(_fit_checked, max_iterations=max_iterations, xtol=xtol, planar_ratio=planar_ratio)
         layout = {}
         if sharding is not None:
             k_layout = sharding if K.ndim == 3 else replicated(sharding)
@@ -523,27 +553,28 @@ def _check_K(K):
     return K
 
 
-def _check_pose_data(pts, pix) -> None:
-    """Refuse, by name and problem, what has no pose (concrete inputs only): NaN or infinite values,
-    points that coincide or lie on one line (any rotation about that line fits them: the fit returned
-    RMS 0, converged), and pixels that coincide or lie on one line."""
-    check_finite("points_world", pts)
-    check_finite("pixels", pix)
-    for name, arr in (("points_world", pts), ("pixels", pix)):
-        if not is_concrete(arr):
-            continue
-        x = np.asarray(arr, np.float64)
-        x = x.reshape((-1,) + x.shape[-2:])
-        y = x - x.mean(1, keepdims=True)
-        ev = np.linalg.eigvalsh(np.einsum("bni,bnj->bij", y, y))       # ascending, per problem
-        top = np.maximum(ev[:, -1], np.finfo(np.float64).tiny)
-        bad = ev[:, -2] <= 1e-14 * top          # second singular value ≤ 1e-7 · first (the Gram's rounding floor)
-        if np.any(bad):
-            b = int(np.argmax(bad))
-            mag = float(np.max(np.abs(x[b]))) * np.sqrt(x.shape[1])
-            what = "coincide" if np.sqrt(max(ev[b, -1], 0.0)) <= 1e-9 * max(mag, 1e-300) else "lie on one line"
-            where = f" in problem {b}" if x.shape[0] > 1 else ""
-            raise ValueError(f"argument `{name}` is degenerate{where}: its points {what}, which fixes no pose.")
+def _refuse_degenerate(flags, pts, pix) -> None:
+    """Refuse, by name and problem, what has no pose (``_degenerate``'s flags, from the fit's program): points
+    that coincide or lie on one line (any rotation about that line fits them: the fit would return RMS 0,
+    converged), and pixels that coincide or lie on one line."""
+    if not is_concrete(flags):
+        return
+    flags = np.asarray(flags)
+    if not np.any(flags):
+        return
+    b = int(np.argmax(flags != 0))
+    name, arr = (("points_world", pts), ("pixels", pix))[(int(flags[b]) - 1) % 2]
+    if flags[b] > 2:
+        check_finite(name, arr)
+    x = np.asarray(arr, np.float64)
+    x = x.reshape((-1,) + x.shape[-2:])
+    where = f" in problem {b}" if x.shape[0] > 1 else ""      # (N, 3) points given once: no problem number
+    x = x[b if x.shape[0] > 1 else 0]
+    y = x - x.mean(0)
+    top = float(np.linalg.eigvalsh(y.T @ y)[-1])
+    mag = float(np.max(np.abs(x))) * np.sqrt(x.shape[0])
+    what = "coincide" if np.sqrt(max(top, 0.0)) <= 1e-9 * max(mag, 1e-300) else "lie on one line"
+    raise ValueError(f"argument `{name}` is degenerate{where}: its points {what}, which fixes no pose.")
 
 
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
@@ -601,22 +632,26 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
         H_img = check_image_size(image_size)[1]
         pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
-    _check_pose_data(pts, pix)
     pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = K.astype(pix.dtype)
+    given = (pts, pix)   # for the messages of ``_refuse_degenerate``
     layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
     if layout is None:
         pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
         fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
-        return fn(pts, pix, K)
+        out, flags = fn(pts, pix, K)
+        _refuse_degenerate(flags, *given)
+        return out
     # Laid out over devices: pad to a multiple of them, each device fits its part, cut back.
     pix = place_batch(layout, pix)
     pts = (place_batch(layout, pts.astype(pix.dtype)) if pts.ndim == 3
            else broadcast_batch(layout, pts.astype(pix.dtype), (layout.padded, N, 3)))
     K = place_batch(layout, K) if K.ndim == 3 else place_shared(layout, K)
     fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio), layout.sharding)
-    return finish(layout, fn(pts, pix, K))
+    out, flags = finish(layout, fn(pts, pix, K))
+    _refuse_degenerate(flags, *given)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
