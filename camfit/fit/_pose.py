@@ -524,7 +524,7 @@ _CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_use_fusion_
 def _compiled_fit(points, pixels, K, max_iterations: int, xtol: float, planar_ratio: float, sharding=None):
     """The executable for these shapes, dtypes, options and input layout. ``sharding``: the batch layout
     (``camfit._sharding``) the arguments are laid out with; the results are laid out the same way."""
-    platform = next(iter(pixels.devices())).platform
+    platform = next(iter(pixels.devices())).platform if isinstance(pixels, jax.Array) else jax.default_backend()
     key = (points.shape, points.dtype, pixels.shape, pixels.dtype, K.shape, K.dtype, platform,
            max_iterations, xtol, planar_ratio, sharding,
            tuple(getattr(a, "sharding", None) for a in (points, pixels, K)))
@@ -546,8 +546,17 @@ def default_xtol(dtype) -> float:
     return 1e-7 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
+def _host_or_checked(name: str, x, trailing: tuple):
+    """A float numpy array stays on the host as it is (the executable takes it directly: a single problem's
+    fit then costs no array dispatches before it); anything else is ``check_trailing``'s."""
+    if isinstance(x, np.ndarray) and x.dtype.kind == "f" and x.shape[x.ndim - len(trailing):] == trailing:
+        return x
+    return check_trailing(name, x, trailing)
+
+
 def _check_K(K):
-    K = jnp.asarray(check_K(K))
+    K = check_K(K)
+    K = K if isinstance(K, np.ndarray) else jnp.asarray(K)
     if K.ndim > 3:
         raise ValueError(f"argument `K` must have shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}.")
     return K
@@ -604,13 +613,13 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     float32 on a GPU or TPU (float64 is slow there; BENCHMARKS.md gives the
     float32 error).
     """
-    pix = check_trailing("pixels", pixels, (2,))
+    pix = _host_or_checked("pixels", pixels, (2,))
     if pix.ndim == 2:
         pix = pix[None]
     if pix.ndim != 3:
         raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
     B, N = pix.shape[0], pix.shape[1]
-    pts = check_trailing("points_world", points_world, (3,))
+    pts = _host_or_checked("points_world", points_world, (3,))
     if pts.shape not in ((N, 3), (B, N, 3)):
         raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
                          f"got {tuple(pts.shape)}.")
@@ -631,14 +640,16 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         if image_size is None:
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
         H_img = check_image_size(image_size)[1]
-        pix = jnp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+        xp = np if isinstance(pix, np.ndarray) else jnp
+        pix = xp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
     pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = K.astype(pix.dtype)
     given = (pts, pix)   # for the messages of ``_refuse_degenerate``
     layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
     if layout is None:
-        pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
+        xp = np if isinstance(pts, np.ndarray) else jnp
+        pts = xp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
         fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
         out, flags = fn(pts, pix, K)
         _refuse_degenerate(flags, *given)
