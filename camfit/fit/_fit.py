@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._init import image_dlts, initial_theta, mirrored_images
+from ._init import image_dlts, mirrored_images
+from ._start import initial_theta
 from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,

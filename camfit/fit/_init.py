@@ -5,6 +5,13 @@
 - Planar points (a board): each image's homography; the focal lengths from
   Zhang's constraints with the principal point at the image centre, then the
   pose from H and K (the rotation made orthonormal by SVD).
+- Known intrinsics, many problems at once (``fit_pose_batch``'s start): the DLT
+  with known K eliminated down to a 3×3 system from moments of the data, or the
+  homography for (near-)planar points, batch-last; and the mirror pose of planar
+  PnP's two-fold ambiguity.
+
+This is the one module of closed-form starts; ``_start.py`` composes them (and
+the pose fit for known intrinsics) into the fitter's θ.
 
 Everything here is written in jax.numpy so that many problems can be started
 in one ``vmap``. The result is turned into the fitter's θ by ``initial_theta``.
@@ -17,12 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..camera._intrinsics import intrinsics_to_tangents, tangents_to_intrinsics
-from ..camera._pixels import opencv_to_eye_frame
-from ._model import Layout, image_rows
-from ._pose import _fit_core as _pose_core
-from ._pose import default_xtol as default_pose_xtol
+from ._model import image_rows
 from ._problem import FitStructure
-from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_normalize, quat_to_matrix
+from ..geometry._quaternion import quat_from_matrix, quat_to_matrix
+from ._batchlast import _bl, _cof3, _cross, _det3, _inv, _mm, _mv, _safe_div, _sum0, _sum_points, _t, _unit
 
 
 
@@ -178,57 +183,6 @@ def tangents_to_k(tan4, W, H):
     return tangents_to_intrinsics(tan4, (W, H))
 
 
-def image_cameras(points, pixels, structure: FitStructure, K_known=None):
-    """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given."""
-    W, H = structure.image_size
-    idx, w = image_rows(structure)
-    masks = jnp.asarray(w, dtype=points.dtype)
-    X = points[np.array(structure.obs_point)[idx]]                  # (I, n, 3): each image's own rows
-    uv = pixels[idx]
-    if structure.planar:
-        c, B = plane_frame(points)
-        x2 = ((X - c) @ B)[..., :2]
-        Hs = jax.vmap(robust_dlt_homography)(x2, uv, masks)
-        cx, cy = (W - 1) / 2, (H - 1) / 2
-        f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
-        Ks = []
-        eyes = np.array(structure.image_eye)
-        for e in sorted(set(eyes.tolist())):
-            sel = jnp.asarray((eyes == e).astype(np.float64), dtype=points.dtype)
-            fx, fy, _ = focal_from_homographies(Hs, sel, cx, cy, f0)
-            Ks.append((e, tangents_to_k(_k_to_tangents(
-                jnp.array([[1.0, 0, cx], [0, 1.0, cy], [0, 0, 1.0]], points.dtype)
-                .at[0, 0].set(fx).at[1, 1].set(fy), W, H), W, H)))
-        Kd = dict(Ks)
-        K_img = jnp.stack([Kd[int(e)] for e in eyes])
-        if K_known is not None:
-            K_img = K_known
-        Rp, tp = jax.vmap(pose_from_homography)(Hs, K_img)
-        Rs = Rp @ B.T
-        return K_img, Rs, tp - jnp.einsum("nij,j->ni", Rs, c)
-    if K_known is not None:
-        # Known intrinsics (given, or a start from a guessed field of view): each image's pose by the fast
-        # PnP of fit_pose_batch (its closed-form start and Levenberg–Marquardt), which stays sound with few
-        # points where the DLT's 11 parameters fit the noise.
-        R, t = pnp_poses(points, pixels, structure, K_known)
-        return K_known, R, t
-    Ps = jax.vmap(robust_dlt_projection)(X, uv, masks)
-    return jax.vmap(decompose_projection)(Ps)
-
-
-def pnp_poses(points, pixels, structure: FitStructure, K_img):
-    """(R_cv, t_cv) of every image for known intrinsics ``K_img`` (I, 3, 3), by ``fit_pose_batch``'s core.
-
-    Images with fewer observations than the largest are padded by repeating their own observations
-    (the core wants one point count; a repeated point only weighs more in this start)."""
-    obs_pt = np.array(structure.obs_point)
-    idx, _ = image_rows(structure)
-    dtype = pixels.dtype
-    res = _pose_core(points[obs_pt[idx]], pixels[idx], K_img.astype(dtype), max_iterations=30,
-                     xtol=default_pose_xtol(dtype), planar_ratio=1e-2)
-    return quat_to_matrix(quat_exp(res.rvec)), res.tvec
-
-
 def image_dlts(points, pixels, structure: FitStructure):
     """(I, 3, 4): the plain DLT of every image (traceable; ``fit`` computes it inside its own program)."""
     idx, w = image_rows(structure)
@@ -262,104 +216,124 @@ def mirrored_images(points, structure: FitStructure, Ps) -> list[int]:
 MIRROR_MIN_POINTS = 10   # images with fewer points are not judged by mirrored_images
 
 
-def _mean_quat(qs, w):
-    """Sign-aligned weighted mean of unit quaternions (q ≡ −q), normalised."""
-    ref = qs[jnp.argmax(w)]
-    s = jnp.where(jnp.sum(qs * ref, -1) < 0, -1.0, 1.0)
-    m = jnp.sum(qs * (s * w)[:, None], 0)
-    return quat_normalize(jnp.where(jnp.sum(w) > 0, m, ref))
+# ---------------------------------------------------------------------------------------------
+# The closed-form pose for known intrinsics, batch-last (the start of ``_pose.fit_pose_batch``)
 
 
-def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask):
-    """θ₀ and the reference quaternions q_ref (P + 1, 4) from the linear start.
+def _linear_solve(C, Ma, Mb, Qm, va, vb, qv, ma, mb, n):
+    """The DLT with t_z = 1 (known K), its translation rows eliminated: returns A (3, k, B) and g (2, B).
 
-    ``theta_given``/``given_mask`` (θ-sized) carry user ``initial``/``fixed``
-    values that override the linear estimate.
+    Unknowns: p ∝ A·Y + (g₁, g₂, 1) for centred points Y (k coordinates), with
+    the algebraic residuals a·(A₃·Y + 1) − (A₁·Y + g₁) and likewise for b. The
+    normal equations give A₁ = C⁻¹(M_a A₃ + v_a), g₁ = (v_a·A₃ + m_a)/N, and a
+    k×k system for A₃ (the Schur complement).
     """
-    W, H = structure.image_size
-    dtype = points.dtype
-    eyes = np.array(structure.image_eye)
-    poses = np.array(structure.image_pose)
-    P = structure.n_poses
-    fr_idx = np.array(layout.frustum)
-    groups = np.array(layout.eye_group)[eyes]
-    # Known intrinsics (all four tangents of the image's frustum group given) replace the DLT's K.
-    tan_given = np.all(np.asarray(given_mask)[fr_idx[:, :4]], axis=1)
-    K_known = None
-    if np.all(tan_given[groups]):
-        K_known = tangents_to_k(jnp.asarray(theta_given)[fr_idx[:, :4]][groups], W, H)
-    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known)
-    R_img, t_img = opencv_to_eye_frame(R_cv, t_cv)      # seed eye axes: world → eye rotation
-    centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
-    q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
-    theta = jnp.zeros(layout.size, dtype)
-    # Frustum tangents: mean over the images of each group.
-    tans = _k_to_tangents(K_img, W, H)
-    for g, row in enumerate(layout.frustum):
-        sel = jnp.asarray(groups == g, dtype)
-        tg = jnp.sum(tans * sel[:, None], 0) / jnp.maximum(jnp.sum(sel), 1.0)
-        theta = theta.at[np.array(row[:4])].set(tg)
-    # ipd: median distance between left and right eye centres at the same pose.
-    ipd0 = jnp.asarray(0.064, dtype)
-    if layout.ipd is not None and {0, 1} <= set(eyes.tolist()):
-        ds = []
-        for k in range(P):
-            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
-            if len(li) and len(ri):
-                ds.append(jnp.linalg.norm(centre[li[0]] - centre[ri[0]]))
-        if ds:
-            ipd0 = jnp.median(jnp.stack(ds))
-    if layout.ipd is not None:
-        ipd0 = jnp.where(given_mask[layout.ipd], theta_given[layout.ipd], ipd0)
-        theta = theta.at[layout.ipd].set(ipd0)
-    q_rel = jnp.array([1.0, 0, 0, 0], dtype)
-    x_axis = jnp.swapaxes(R_img, -1, -2)[:, :, 0]       # eye x̂ in the world
-    if layout.stereo == "free":
-        # T_right_left from the first pose that has both eyes.
-        T_rel_t, found = jnp.zeros(3, dtype), False
-        for k in range(P):
-            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
-            if len(li) and len(ri) and not found:
-                Rl, tl_, Rr, tr_ = R_img[li[0]], t_img[li[0]], R_img[ri[0]], t_img[ri[0]]
-                R_rel = Rr @ Rl.T
-                T_rel_t = tr_ - R_rel @ tl_
-                q_rel = quat_from_matrix(R_rel)
-                found = True
-        if not found:
-            T_rel_t = jnp.array([-0.064, 0.0, 0.0], dtype)
-        theta = theta.at[np.array(layout.rel_pos)].set(T_rel_t)
-    q_pose = []
-    for k in range(P):
-        sel = poses == k
-        if layout.stereo == "ipd":
-            offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), dtype)
-            cyc = centre + (offs * ipd0)[:, None] * x_axis
-        elif layout.stereo == "free":
-            # The rig pose is the left eye; a right-only image is mapped back through T_rel⁻¹:
-            # E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)].
-            R_rel = quat_to_matrix(q_rel)
-            t_rel = theta[np.array(layout.rel_pos)]
-            Rl = jnp.einsum("ij,njk->nik", R_rel.T, R_img)
-            tl_ = jnp.einsum("ij,nj->ni", R_rel.T, t_img - t_rel)
-            cl = -jnp.einsum("nji,nj->ni", Rl, tl_)
-            right = jnp.asarray(eyes == 1)[:, None]
-            cyc = jnp.where(right, cl, centre)
-            q_img_k = jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
-        else:
-            cyc = centre
-        w = jnp.asarray(sel, dtype)
-        if layout.stereo == "free":
-            prefer = jnp.asarray(sel & (eyes == 0), dtype)
-            w = jnp.where(jnp.sum(prefer) > 0, prefer, w)
-            qk = _mean_quat(q_img_k, w)
-        else:
-            qk = _mean_quat(q_img, w)
-        ck = jnp.sum(cyc * w[:, None], 0) / jnp.sum(w)
-        theta = theta.at[np.array(layout.pose_pos[k])].set(ck)
-        q_pose.append(qk)
-    # near / far
-    for row in layout.frustum:
-        theta = theta.at[row[4]].set(-0.1).at[row[5]].set(-100.0)
-    theta = jnp.where(given_mask, theta_given, theta)
-    qref = jnp.concatenate([jnp.stack(q_pose), q_rel[None]], 0)
-    return theta, qref
+    Ci = _inv(C)
+    CiMa, CiMb = _mm(Ci, Ma), _mm(Ci, Mb)
+    S = Qm - _mm(Ma, CiMa) - _mm(Mb, CiMb) - (va[:, None] * va[None] + vb[:, None] * vb[None]) / n
+    rhs = _mv(Ma, _mv(Ci, va)) + _mv(Mb, _mv(Ci, vb)) + (ma * va + mb * vb) / n - qv
+    A3 = _mv(_inv(S), rhs)
+    A1 = _mv(Ci, _mv(Ma, A3) + va)
+    A2 = _mv(Ci, _mv(Mb, A3) + vb)
+    g = jnp.stack([(_sum0(va * A3) + ma) / n, (_sum0(vb * A3) + mb) / n])
+    return jnp.stack([A1, A2, A3]), g
+
+
+def _polar_rotation(A, iterations: int = 8):
+    """The rotation nearest to s·A (s = sign det A) by Newton's polar iteration (determinant-scaled), and the
+    scale tr(RᵀA)/3."""
+    sgn = jnp.where(_det3(A) < 0, -1.0, 1.0).astype(A.dtype)
+
+    def step(_, X):
+        c = _cof3(X)                   # X⁻ᵀ = cof(X) / det(X)
+        det = _sum0(X[0] * c[0])
+        det = jnp.where(det == 0, jnp.ones_like(det), det)
+        gam = jnp.abs(det) ** (-1.0 / 3.0)
+        return 0.5 * (gam * X + c / (gam * det))
+
+    X = jax.lax.fori_loop(0, iterations, step, A * sgn)
+    s = _sum0(_sum0(X * A)) * sgn / 3.0
+    return X, s
+
+
+def _start_from_rows(A, g):
+    """(q_cv (B, 4), d (3, B)) of the camera from the linear rows A ≈ R/d_z and g ≈ (d_x, d_y)/d_z."""
+    X, s = _polar_rotation(A)
+    q = quat_from_matrix(jnp.moveaxis(X, -1, 0))
+    dz = _safe_div(jnp.ones_like(s), s)
+    return q, jnp.stack([g[0] * dz, g[1] * dz, dz])
+
+
+_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])   # the 6 moments of a symmetric 3×3, as its 9 entries
+
+
+def _linear_start(Y, a, b, fx, fy, planar_ratio: float, cost):
+    """Closed-form pose of each problem: the 3D DLT, and the homography where the points are (near) planar.
+    ``cost(R, d, Y, a, b, fx, fy) -> (B,)``: the model's squared pixel error, which picks the better of the
+    two where both are tried."""
+    n = jnp.asarray(Y.shape[-1], Y.dtype)
+    y0, y1, y2 = Y
+    yy = [y0 * y0, y0 * y1, y0 * y2, y1 * y1, y1 * y2, y2 * y2]
+    w2 = a * a + b * b
+    terms = (yy + [a * t for t in yy] + [b * t for t in yy] + [w2 * t for t in yy]
+             + [a * y for y in Y] + [b * y for y in Y] + [w2 * y for y in Y] + [a, b])
+    mom = _sum_points(terms)
+    C, Ma, Mb, Qm = (mom[6 * i:6 * i + 6][_SYM3] for i in range(4))
+    va, vb, qv = mom[24:27], mom[27:30], mom[30:33]
+    ma, mb = mom[33], mom[34]
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    Cr = C + (1e-12 * tr) * jnp.eye(3, dtype=C.dtype)[:, :, None]
+    A3d, g3d = _linear_solve(Cr, Ma, Mb, Qm, va, vb, qv, ma, mb, n)
+
+    # The plane's normal: the dominant column of adj(C) (∝ n nᵀ for planar points), refined twice by
+    # inverse iteration; ratio = λ_min / tr(C) says how flat the points are.
+    adj = _t(_cof3(Cr))
+    best = jnp.argmax(_sum0(adj * adj), 0)
+    nvec = jnp.take_along_axis(adj, best[None, None, :], axis=1)[:, 0]
+    for _ in range(2):
+        nvec = _mv(adj, _unit(nvec))
+    nrm = _unit(nvec)
+    ratio = _safe_div(_sum0(nrm * _mv(C, nrm)), tr)
+    q3, d3 = _start_from_rows(A3d, g3d)
+    flat = ratio < planar_ratio
+
+    def with_homography():
+        # The homography start in the plane's frame (e1, e2, n), kept where the points are flat and it
+        # gives the smaller pixel error.
+        ref = jnp.abs(nrm[0]) < 0.9
+        axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
+        e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
+        e2 = _cross(nrm, e1)
+        E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
+        C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
+        va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
+        Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
+        c1, c2 = Hm[:, 0], Hm[:, 1]
+        scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
+        cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
+        qp, dp = _start_from_rows(_mm(cols, _t(jnp.stack([e1, e2, nrm], 1))), gp)
+        cost3 = cost(_bl(quat_to_matrix(q3)), d3, Y, a, b, fx, fy)
+        costp = cost(_bl(quat_to_matrix(qp)), dp, Y, a, b, fx, fy)
+        use = flat & ((costp < cost3) | ~jnp.isfinite(cost3))
+        return jnp.where(use[:, None], qp, q3), jnp.where(use, dp, d3)
+
+    q, d = jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
+    return q, d, nrm, flat
+
+
+def _mirror_pose(q, d, nrm):
+    """The second pose of planar PnP's two-fold ambiguity: R' = S_v·R·S_n, d unchanged.
+
+    S_n = I − 2nnᵀ (n the plane's normal, world frame) leaves the plane's points where they are, and
+    S_v = I − 2vvᵀ (v the unit line of sight to the centroid) reflects them through the plane across
+    the line of sight, which an affine camera cannot tell from the original: R' is a proper rotation
+    whose image of the plane agrees with R's to first order in the plane's depth extent. For a view
+    near the affine limit (a narrow field of view) this is the other local minimum.
+    """
+    R = _bl(quat_to_matrix(q))                          # (3, 3, B)
+    v = _unit(d)
+    eye3 = jnp.eye(3, dtype=d.dtype)[:, :, None]
+    Sv = eye3 - 2.0 * v[:, None] * v[None]
+    Sn = eye3 - 2.0 * nrm[:, None] * nrm[None]
+    Rm = _mm(Sv, _mm(R, Sn))
+    return quat_from_matrix(jnp.moveaxis(Rm, -1, 0)), d

@@ -21,7 +21,7 @@ another way.
   contiguous rows per pass (one read of the data). On XLA CPU this measured
   1.5× (N = 50) to 5× (N = 10⁴) faster per pass than the batch-last (N, B)
   layout, whose sums over the leading axis stream badly.
-- Start (closed form, no guess): the DLT with known K, scaled by the depth of
+- Start (closed form, no guess; ``_init._linear_start``): the DLT with known K, scaled by the depth of
   the points' centroid (which is positive for points in front), eliminated down
   to a 3×3 system from 35 moments of the data; its 3×3 part is made a rotation
   by Newton's polar iteration. For (near-)planar points the same elimination in
@@ -61,11 +61,13 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
+from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
 from ._engine import levenberg_marquardt
+from ._init import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix
-from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log, quat_multiply,
+from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_log, quat_multiply,
                           quat_to_matrix)
 from ..geometry._rigid import rigid_transform
 from .._sharding import (batch_layout, broadcast_batch, compute_dtype, finish, per_device, place_batch, place_shared,
@@ -94,205 +96,6 @@ class PoseFitResult(NamedTuple):
     rms_px: Float[Array, " B"]
     converged: Bool[Array, " B"]
     iterations: Int[Array, " B"]
-
-
-# ---------------------------------------------------------------------------------------------
-# Small dense algebra on (k, k, B) arrays: the batch stays the last axis, and each operation is a
-# handful of whole-array ops (few, well-fused XLA kernels, so compilation stays quick).
-
-
-def _sum0(x):
-    """Sum over a short leading axis as unrolled adds (they fuse; a reduce would be a kernel of its own)."""
-    out = x[0]
-    for i in range(1, x.shape[0]):
-        out = out + x[i]
-    return out
-
-
-def _mm(a, b):
-    """(i, k, B) @ (k, j, B) -> (i, j, B), as k broadcast products added up (one fused loop)."""
-    out = a[:, 0, None, :] * b[None, 0]
-    for k in range(1, a.shape[1]):
-        out = out + a[:, k, None, :] * b[None, k]
-    return out
-
-
-def _mv(a, v):
-    """(i, k, B) @ (k, B) -> (i, B)."""
-    out = a[:, 0] * v[0]
-    for k in range(1, a.shape[1]):
-        out = out + a[:, k] * v[k]
-    return out
-
-
-def _t(a):
-    return jnp.swapaxes(a, 0, 1)
-
-
-def _safe_div(x, y):
-    """x / y with y = 0 read as 1 (the caller discards or never produces such entries)."""
-    return x / jnp.where(y == 0, jnp.ones_like(y), y)
-
-
-def _cof3(m):
-    """Cofactor matrix of (3, 3, B): adj(m) = cof(m)ᵀ, det(m) = Σ_j m[0, j]·cof[0, j]."""
-    def c(i, j):
-        i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
-        return m[i1, j1] * m[i2, j2] - m[i1, j2] * m[i2, j1]
-    return jnp.stack([jnp.stack([c(i, j) for j in range(3)]) for i in range(3)])
-
-
-def _det3(m):
-    return _sum0(m[0] * _cof3(m)[0])
-
-
-def _inv(m):
-    """Inverse of (2, 2, B) or (3, 3, B) by cofactors."""
-    if m.shape[0] == 2:
-        det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-        adj = jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])])
-        return _safe_div(adj, det)
-    c = _cof3(m)
-    return _safe_div(_t(c), _sum0(m[0] * c[0]))
-
-
-def _cross(u, v):
-    """Cross product of (3, B) vectors."""
-    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
-
-
-def _unit(v):
-    n2 = _sum0(v * v)
-    return v * jax.lax.rsqrt(jnp.where(n2 > 0, n2, jnp.ones_like(n2)))
-
-
-_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
-
-
-def _sum_points(terms):
-    """Σ over the point axis (the last) of each (B, N) term, in one variadic reduction: one read of the data,
-    contiguous rows (XLA CPU streams these several times faster than sums over a leading axis)."""
-    dtype = terms[0].dtype
-    init = [jnp.zeros((), dtype)] * len(terms)
-    return jnp.stack(jax.lax.reduce(terms, init, lambda x, y: [a + b for a, b in zip(x, y)], (1,)), 0)
-
-
-# ---------------------------------------------------------------------------------------------
-# The closed-form start
-
-
-def _linear_solve(C, Ma, Mb, Qm, va, vb, qv, ma, mb, n):
-    """The DLT with t_z = 1 (known K), its translation rows eliminated: returns A (3, k, B) and g (2, B).
-
-    Unknowns: p ∝ A·Y + (g₁, g₂, 1) for centred points Y (k coordinates), with
-    the algebraic residuals a·(A₃·Y + 1) − (A₁·Y + g₁) and likewise for b. The
-    normal equations give A₁ = C⁻¹(M_a A₃ + v_a), g₁ = (v_a·A₃ + m_a)/N, and a
-    k×k system for A₃ (the Schur complement).
-    """
-    Ci = _inv(C)
-    CiMa, CiMb = _mm(Ci, Ma), _mm(Ci, Mb)
-    S = Qm - _mm(Ma, CiMa) - _mm(Mb, CiMb) - (va[:, None] * va[None] + vb[:, None] * vb[None]) / n
-    rhs = _mv(Ma, _mv(Ci, va)) + _mv(Mb, _mv(Ci, vb)) + (ma * va + mb * vb) / n - qv
-    A3 = _mv(_inv(S), rhs)
-    A1 = _mv(Ci, _mv(Ma, A3) + va)
-    A2 = _mv(Ci, _mv(Mb, A3) + vb)
-    g = jnp.stack([(_sum0(va * A3) + ma) / n, (_sum0(vb * A3) + mb) / n])
-    return jnp.stack([A1, A2, A3]), g
-
-
-def _polar_rotation(A, iterations: int = 8):
-    """The rotation nearest to s·A (s = sign det A) by Newton's polar iteration (determinant-scaled), and the
-    scale tr(RᵀA)/3."""
-    sgn = jnp.where(_det3(A) < 0, -1.0, 1.0).astype(A.dtype)
-
-    def step(_, X):
-        c = _cof3(X)                   # X⁻ᵀ = cof(X) / det(X)
-        det = _sum0(X[0] * c[0])
-        det = jnp.where(det == 0, jnp.ones_like(det), det)
-        gam = jnp.abs(det) ** (-1.0 / 3.0)
-        return 0.5 * (gam * X + c / (gam * det))
-
-    X = jax.lax.fori_loop(0, iterations, step, A * sgn)
-    s = _sum0(_sum0(X * A)) * sgn / 3.0
-    return X, s
-
-
-def _start_from_rows(A, g):
-    """(q_cv (B, 4), d (3, B)) of the camera from the linear rows A ≈ R/d_z and g ≈ (d_x, d_y)/d_z."""
-    X, s = _polar_rotation(A)
-    q = quat_from_matrix(jnp.moveaxis(X, -1, 0))
-    dz = _safe_div(jnp.ones_like(s), s)
-    return q, jnp.stack([g[0] * dz, g[1] * dz, dz])
-
-
-def _linear_start(Y, a, b, fx, fy, planar_ratio: float):
-    """Closed-form pose of each problem: the 3D DLT, and the homography where the points are (near) planar."""
-    n = jnp.asarray(Y.shape[-1], Y.dtype)
-    y0, y1, y2 = Y
-    yy = [y0 * y0, y0 * y1, y0 * y2, y1 * y1, y1 * y2, y2 * y2]
-    w2 = a * a + b * b
-    terms = (yy + [a * t for t in yy] + [b * t for t in yy] + [w2 * t for t in yy]
-             + [a * y for y in Y] + [b * y for y in Y] + [w2 * y for y in Y] + [a, b])
-    mom = _sum_points(terms)
-    C, Ma, Mb, Qm = (mom[6 * i:6 * i + 6][_SYM3] for i in range(4))
-    va, vb, qv = mom[24:27], mom[27:30], mom[30:33]
-    ma, mb = mom[33], mom[34]
-    tr = C[0, 0] + C[1, 1] + C[2, 2]
-    Cr = C + (1e-12 * tr) * jnp.eye(3, dtype=C.dtype)[:, :, None]
-    A3d, g3d = _linear_solve(Cr, Ma, Mb, Qm, va, vb, qv, ma, mb, n)
-
-    # The plane's normal: the dominant column of adj(C) (∝ n nᵀ for planar points), refined twice by
-    # inverse iteration; ratio = λ_min / tr(C) says how flat the points are.
-    adj = _t(_cof3(Cr))
-    best = jnp.argmax(_sum0(adj * adj), 0)
-    nvec = jnp.take_along_axis(adj, best[None, None, :], axis=1)[:, 0]
-    for _ in range(2):
-        nvec = _mv(adj, _unit(nvec))
-    nrm = _unit(nvec)
-    ratio = _safe_div(_sum0(nrm * _mv(C, nrm)), tr)
-    q3, d3 = _start_from_rows(A3d, g3d)
-    flat = ratio < planar_ratio
-
-    def with_homography():
-        # The homography start in the plane's frame (e1, e2, n), kept where the points are flat and it
-        # gives the smaller pixel error.
-        ref = jnp.abs(nrm[0]) < 0.9
-        axis = jnp.stack([jnp.where(ref, 1.0, 0.0), jnp.where(ref, 0.0, 1.0), jnp.zeros_like(nrm[0])])
-        e1 = _unit(_cross(nrm, axis.astype(nrm.dtype)))
-        e2 = _cross(nrm, e1)
-        E = jnp.stack([e1, e2], 1)                      # (3, 2, B): the plane's axes as columns
-        C2, Ma2, Mb2, Q2 = (_mm(_t(E), _mm(m, E)) for m in (C, Ma, Mb, Qm))
-        va2, vb2, qv2 = (_mv(_t(E), v) for v in (va, vb, qv))
-        Hm, gp = _linear_solve(C2, Ma2, Mb2, Q2, va2, vb2, qv2, ma, mb, n)
-        c1, c2 = Hm[:, 0], Hm[:, 1]
-        scale = jax.lax.rsqrt(jnp.maximum(jnp.sqrt(_sum0(c1 * c1) * _sum0(c2 * c2)), jnp.finfo(n.dtype).tiny))
-        cols = jnp.stack([c1, c2, _cross(c1, c2) * scale], 1)     # ≈ R·[e1 e2 n] / d_z
-        qp, dp = _start_from_rows(_mm(cols, _t(jnp.stack([e1, e2, nrm], 1))), gp)
-        cost3 = _cost(_bl(quat_to_matrix(q3)), d3, Y, a, b, fx, fy)
-        costp = _cost(_bl(quat_to_matrix(qp)), dp, Y, a, b, fx, fy)
-        use = flat & ((costp < cost3) | ~jnp.isfinite(cost3))
-        return jnp.where(use[:, None], qp, q3), jnp.where(use, dp, d3)
-
-    q, d = jax.lax.cond(jnp.any(flat), with_homography, lambda: (q3, d3))
-    return q, d, nrm, flat
-
-
-def _mirror_pose(q, d, nrm):
-    """The second pose of planar PnP's two-fold ambiguity: R' = S_v·R·S_n, d unchanged.
-
-    S_n = I − 2nnᵀ (n the plane's normal, world frame) leaves the plane's points where they are, and
-    S_v = I − 2vvᵀ (v the unit line of sight to the centroid) reflects them through the plane across
-    the line of sight, which an affine camera cannot tell from the original: R' is a proper rotation
-    whose image of the plane agrees with R's to first order in the plane's depth extent. For a view
-    near the affine limit (a narrow field of view) this is the other local minimum.
-    """
-    R = _bl(quat_to_matrix(q))                          # (3, 3, B)
-    v = _unit(d)
-    eye3 = jnp.eye(3, dtype=d.dtype)[:, :, None]
-    Sv = eye3 - 2.0 * v[:, None] * v[None]
-    Sn = eye3 - 2.0 * nrm[:, None] * nrm[None]
-    Rm = _mm(Sv, _mm(R, Sn))
-    return quat_from_matrix(jnp.moveaxis(Rm, -1, 0)), d
 
 
 # ---------------------------------------------------------------------------------------------
@@ -395,11 +198,6 @@ OUTLIER_RMS_FACTOR = 4.0   # an RMS above this multiple of the batch's median co
 OUTLIER_RMS_FLOOR = 0.05   # … plus this many pixels (so rounding-level RMS of noise-free data never counts): not converged
 
 
-def _bl(R):
-    """(B, 3, 3) -> (3, 3, B)."""
-    return jnp.moveaxis(R, 0, -1)
-
-
 def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_ratio: float):
     """Arrays in, arrays out: points (B, N, 3), OpenCV pixels (B, N, 2), K (3, 3) or (B, 3, 3)."""
     dtype = pixels.dtype
@@ -412,7 +210,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     Y = X - c[:, :, None]
     a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
-    q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio)
+    q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio, _cost)
 
     # Levenberg–Marquardt on camfit's one loop, every leaf of its state batch-last (q as (4, B)), so that a
     # problem's choice between two states is a plain ``where`` on its (B,) mask. One pass over the points per

@@ -1,0 +1,171 @@
+"""The fitter's start: θ₀ from the closed-form starts of ``_init.py`` (per image: DLT or homography, Zhang's
+focal lengths, or the pose for known intrinsics by ``fit_pose_batch``'s core), averaged per rig pose and eye."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..camera._pixels import opencv_to_eye_frame
+from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_normalize, quat_to_matrix
+from ._init import (_k_to_tangents, decompose_projection, focal_from_homographies, plane_frame, pose_from_homography,
+                    robust_dlt_homography, robust_dlt_projection, tangents_to_k)
+from ._model import Layout, image_rows
+from ._pose import _fit_core as _pose_core
+from ._pose import default_xtol as default_pose_xtol
+from ._problem import FitStructure
+
+
+def image_cameras(points, pixels, structure: FitStructure, K_known=None):
+    """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given."""
+    W, H = structure.image_size
+    idx, w = image_rows(structure)
+    masks = jnp.asarray(w, dtype=points.dtype)
+    X = points[np.array(structure.obs_point)[idx]]                  # (I, n, 3): each image's own rows
+    uv = pixels[idx]
+    if structure.planar:
+        c, B = plane_frame(points)
+        x2 = ((X - c) @ B)[..., :2]
+        Hs = jax.vmap(robust_dlt_homography)(x2, uv, masks)
+        cx, cy = (W - 1) / 2, (H - 1) / 2
+        f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
+        Ks = []
+        eyes = np.array(structure.image_eye)
+        for e in sorted(set(eyes.tolist())):
+            sel = jnp.asarray((eyes == e).astype(np.float64), dtype=points.dtype)
+            fx, fy, _ = focal_from_homographies(Hs, sel, cx, cy, f0)
+            Ks.append((e, tangents_to_k(_k_to_tangents(
+                jnp.array([[1.0, 0, cx], [0, 1.0, cy], [0, 0, 1.0]], points.dtype)
+                .at[0, 0].set(fx).at[1, 1].set(fy), W, H), W, H)))
+        Kd = dict(Ks)
+        K_img = jnp.stack([Kd[int(e)] for e in eyes])
+        if K_known is not None:
+            K_img = K_known
+        Rp, tp = jax.vmap(pose_from_homography)(Hs, K_img)
+        Rs = Rp @ B.T
+        return K_img, Rs, tp - jnp.einsum("nij,j->ni", Rs, c)
+    if K_known is not None:
+        # Known intrinsics (given, or a start from a guessed field of view): each image's pose by the fast
+        # PnP of fit_pose_batch (its closed-form start and Levenberg–Marquardt), which stays sound with few
+        # points where the DLT's 11 parameters fit the noise.
+        R, t = pnp_poses(points, pixels, structure, K_known)
+        return K_known, R, t
+    Ps = jax.vmap(robust_dlt_projection)(X, uv, masks)
+    return jax.vmap(decompose_projection)(Ps)
+
+
+def pnp_poses(points, pixels, structure: FitStructure, K_img):
+    """(R_cv, t_cv) of every image for known intrinsics ``K_img`` (I, 3, 3), by ``fit_pose_batch``'s core.
+
+    Images with fewer observations than the largest are padded by repeating their own observations
+    (the core wants one point count; a repeated point only weighs more in this start)."""
+    obs_pt = np.array(structure.obs_point)
+    idx, _ = image_rows(structure)
+    dtype = pixels.dtype
+    res = _pose_core(points[obs_pt[idx]], pixels[idx], K_img.astype(dtype), max_iterations=30,
+                     xtol=default_pose_xtol(dtype), planar_ratio=1e-2)
+    return quat_to_matrix(quat_exp(res.rvec)), res.tvec
+
+
+def _mean_quat(qs, w):
+    """Sign-aligned weighted mean of unit quaternions (q ≡ −q), normalised."""
+    ref = qs[jnp.argmax(w)]
+    s = jnp.where(jnp.sum(qs * ref, -1) < 0, -1.0, 1.0)
+    m = jnp.sum(qs * (s * w)[:, None], 0)
+    return quat_normalize(jnp.where(jnp.sum(w) > 0, m, ref))
+
+
+def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask):
+    """θ₀ and the reference quaternions q_ref (P + 1, 4) from the linear start.
+
+    ``theta_given``/``given_mask`` (θ-sized) carry user ``initial``/``fixed``
+    values that override the linear estimate.
+    """
+    W, H = structure.image_size
+    dtype = points.dtype
+    eyes = np.array(structure.image_eye)
+    poses = np.array(structure.image_pose)
+    P = structure.n_poses
+    fr_idx = np.array(layout.frustum)
+    groups = np.array(layout.eye_group)[eyes]
+    # Known intrinsics (all four tangents of the image's frustum group given) replace the DLT's K.
+    tan_given = np.all(np.asarray(given_mask)[fr_idx[:, :4]], axis=1)
+    K_known = None
+    if np.all(tan_given[groups]):
+        K_known = tangents_to_k(jnp.asarray(theta_given)[fr_idx[:, :4]][groups], W, H)
+    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known)
+    R_img, t_img = opencv_to_eye_frame(R_cv, t_cv)      # seed eye axes: world → eye rotation
+    centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
+    q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
+    theta = jnp.zeros(layout.size, dtype)
+    # Frustum tangents: mean over the images of each group.
+    tans = _k_to_tangents(K_img, W, H)
+    for g, row in enumerate(layout.frustum):
+        sel = jnp.asarray(groups == g, dtype)
+        tg = jnp.sum(tans * sel[:, None], 0) / jnp.maximum(jnp.sum(sel), 1.0)
+        theta = theta.at[np.array(row[:4])].set(tg)
+    # ipd: median distance between left and right eye centres at the same pose.
+    ipd0 = jnp.asarray(0.064, dtype)
+    if layout.ipd is not None and {0, 1} <= set(eyes.tolist()):
+        ds = []
+        for k in range(P):
+            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
+            if len(li) and len(ri):
+                ds.append(jnp.linalg.norm(centre[li[0]] - centre[ri[0]]))
+        if ds:
+            ipd0 = jnp.median(jnp.stack(ds))
+    if layout.ipd is not None:
+        ipd0 = jnp.where(given_mask[layout.ipd], theta_given[layout.ipd], ipd0)
+        theta = theta.at[layout.ipd].set(ipd0)
+    q_rel = jnp.array([1.0, 0, 0, 0], dtype)
+    x_axis = jnp.swapaxes(R_img, -1, -2)[:, :, 0]       # eye x̂ in the world
+    if layout.stereo == "free":
+        # T_right_left from the first pose that has both eyes.
+        T_rel_t, found = jnp.zeros(3, dtype), False
+        for k in range(P):
+            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
+            if len(li) and len(ri) and not found:
+                Rl, tl_, Rr, tr_ = R_img[li[0]], t_img[li[0]], R_img[ri[0]], t_img[ri[0]]
+                R_rel = Rr @ Rl.T
+                T_rel_t = tr_ - R_rel @ tl_
+                q_rel = quat_from_matrix(R_rel)
+                found = True
+        if not found:
+            T_rel_t = jnp.array([-0.064, 0.0, 0.0], dtype)
+        theta = theta.at[np.array(layout.rel_pos)].set(T_rel_t)
+    q_pose = []
+    for k in range(P):
+        sel = poses == k
+        if layout.stereo == "ipd":
+            offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), dtype)
+            cyc = centre + (offs * ipd0)[:, None] * x_axis
+        elif layout.stereo == "free":
+            # The rig pose is the left eye; a right-only image is mapped back through T_rel⁻¹:
+            # E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)].
+            R_rel = quat_to_matrix(q_rel)
+            t_rel = theta[np.array(layout.rel_pos)]
+            Rl = jnp.einsum("ij,njk->nik", R_rel.T, R_img)
+            tl_ = jnp.einsum("ij,nj->ni", R_rel.T, t_img - t_rel)
+            cl = -jnp.einsum("nji,nj->ni", Rl, tl_)
+            right = jnp.asarray(eyes == 1)[:, None]
+            cyc = jnp.where(right, cl, centre)
+            q_img_k = jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
+        else:
+            cyc = centre
+        w = jnp.asarray(sel, dtype)
+        if layout.stereo == "free":
+            prefer = jnp.asarray(sel & (eyes == 0), dtype)
+            w = jnp.where(jnp.sum(prefer) > 0, prefer, w)
+            qk = _mean_quat(q_img_k, w)
+        else:
+            qk = _mean_quat(q_img, w)
+        ck = jnp.sum(cyc * w[:, None], 0) / jnp.sum(w)
+        theta = theta.at[np.array(layout.pose_pos[k])].set(ck)
+        q_pose.append(qk)
+    # near / far
+    for row in layout.frustum:
+        theta = theta.at[row[4]].set(-0.1).at[row[5]].set(-100.0)
+    theta = jnp.where(given_mask, theta_given, theta)
+    qref = jnp.concatenate([jnp.stack(q_pose), q_rel[None]], 0)
+    return theta, qref
