@@ -397,7 +397,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     or (B, 6)) with ``image_size`` (W, H). N ≥ 6 points for non-planar targets,
     N ≥ 4 for planar ones, all in front of the eye. ``max_iterations`` bounds the
     passes over the points (each gives one Levenberg–Marquardt step);
-    ``xtol`` is the relative step of convergence (``default_xtol``);
+    ``xtol`` is the step of convergence in ``step_small``'s units (``default_xtol``);
     ``planar_ratio``: where λ_min/tr of the points' scatter is below it, the
     homography start is tried as well. Works in float32 and float64 (the dtype
     of ``pixels``). Compiled once per (shapes, dtypes, options, input layout).
