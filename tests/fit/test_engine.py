@@ -101,3 +101,58 @@ def test_rank_deficient_report_falls_back_to_the_dense_jacobian():
     res = camfit.fit(prob, camfit.FitModel(stereo="ipd"))
     assert "ipd" in res.unidentifiable
     assert res.stddev["ipd"] is None
+
+
+def _exp_fit(a_true, b_true, noise, rng):
+    t = np.linspace(0.0, 2.0, 25)
+    return t, a_true * np.exp(b_true * t) + noise * rng.normal(size=t.shape)
+
+
+def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum():
+    """``levenberg_marquardt`` over a batch stepped together elementwise: every problem ends where it ends when
+    run alone (a converged problem is frozen while the others go on: bitwise), at scipy's optimum of the same
+    least squares (y ≈ a·exp(b·t), one close and two far starts, so they take different numbers of steps), and
+    there the Gauss–Newton step is rounding."""
+    from scipy.optimize import least_squares as scipy_least_squares
+
+    rng = np.random.default_rng(11)
+    data = [_exp_fit(2.0, -1.3, 0.02, rng), _exp_fit(0.5, 0.7, 0.05, rng), _exp_fit(3.0, 0.1, 0.01, rng)]
+    T = jnp.asarray(np.stack([d[0] for d in data]))       # (B, 25): batch first (the loop's default select)
+    Yd = jnp.asarray(np.stack([d[1] for d in data]))
+    x0 = jnp.asarray([[1.9, -1.2], [0.1, 2.0], [1.0, -1.0]])   # (B, 2): a, b
+
+    def run(T, Yd, x0):
+        def evaluate(x):
+            e = jnp.exp(x[:, 1:] * T)
+            r = x[:, :1] * e - Yd
+            J = jnp.stack([e, x[:, :1] * T * e], -1)          # (B, 25, 2)
+            return jnp.sum(r * r, -1), (jnp.einsum("bni,bnj->bij", J, J), jnp.einsum("bni,bn->bi", J, r))
+
+        def solve(normal, lam):
+            H, g = normal
+            A = H + jax.vmap(jnp.diag)(lam[:, None] * jnp.diagonal(H, axis1=1, axis2=2))
+            step = -jnp.linalg.solve(A, g[..., None])[..., 0]
+            return step, -2 * jnp.sum(step * g, -1) - jnp.einsum("bi,bij,bj->b", step, H, step)
+
+        def measure(x, step):
+            return jnp.max(jnp.abs(step) / (1 + jnp.abs(x)), -1)
+
+        return _engine.levenberg_marquardt(evaluate, solve, lambda x, st: x + st, measure, x0, max_steps=100,
+                                           tol=1e-12)
+
+    out = jax.jit(run)(T, Yd, x0)
+    assert bool(jnp.all(out.converged))
+    assert len(set(np.asarray(out.steps).tolist())) > 1               # they did stop at different steps
+    for k in range(3):
+        alone = jax.jit(run)(T[k:k + 1], Yd[k:k + 1], x0[k:k + 1])
+        np.testing.assert_array_equal(np.asarray(out.x[k]), np.asarray(alone.x[0]))
+        assert int(out.steps[k]) == int(alone.steps[0])
+        ref = scipy_least_squares(lambda x, k=k: x[0] * np.exp(x[1] * data[k][0]) - data[k][1], np.asarray(x0[k]),
+                                  method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+        np.testing.assert_allclose(np.asarray(out.x[k]), ref, rtol=1e-9)   # MINPACK stops ~1e-10 short
+        # and camfit's is the optimum to rounding: the Gauss–Newton step there (numpy, float64) is nil.
+        t, y = data[k]
+        a, b = np.asarray(out.x[k])
+        J = np.stack([np.exp(b * t), a * t * np.exp(b * t)], 1)
+        gn = np.linalg.solve(J.T @ J, J.T @ (a * np.exp(b * t) - y))
+        assert np.max(np.abs(gn) / (1 + np.abs([a, b]))) < 1e-12
