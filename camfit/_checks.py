@@ -26,12 +26,14 @@ def as_float_array(name: str, x) -> jax.Array:
     return arr
 
 
-def check_trailing(name: str, x, trailing: tuple[int, ...], *, finite: bool = False) -> jax.Array:
+def check_trailing(name: str, x, trailing: tuple[int, ...], *, finite: bool = False, host: bool = False) -> jax.Array:
     """Convert ``x`` and check that its last axes are ``trailing``; leading axes are batch axes.
 
     ``finite=True`` also refuses NaN or infinite values (``check_finite``: concrete values only).
+    ``host=True`` leaves a float numpy array on the host as it is (for a caller that hands it straight to a
+    compiled executable, with no array dispatches before it).
     """
-    arr = as_float_array(name, x)
+    arr = x if host and isinstance(x, np.ndarray) and x.dtype.kind == "f" else as_float_array(name, x)
     k = len(trailing)
     if arr.ndim < k or tuple(arr.shape[arr.ndim - k :]) != tuple(trailing):
         want = "(*batch, " + ", ".join(str(t) for t in trailing) + ")" if k else "(*batch,)"

@@ -54,9 +54,10 @@ def at_rounding_floor(predicted, cost):
     return predicted <= FLOOR_ULPS * jnp.finfo(cost.dtype).eps * cost
 
 
-def scaled_step(delta, x):
-    """max |δᵢ| / (1 + |xᵢ|): the step in the units of ``step_small``."""
-    return jnp.max(jnp.abs(delta) / (1.0 + jnp.abs(x)), initial=0.0)
+def scaled_step(delta, x, axis=None):
+    """max |δᵢ| / (1 + |xᵢ|): the step in the units of ``step_small`` (over ``axis`` only: per problem of a
+    batch laid out along the other axes)."""
+    return jnp.max(jnp.abs(delta) / (1.0 + jnp.abs(x)), axis=axis, initial=0.0)
 
 
 FLOOR_ULPS = 64
@@ -172,7 +173,7 @@ class LoopResult(NamedTuple):
     cost: Float[Array, "*b"]      # Σ‖rᵢ‖² at it
     normal: object                # the caller's normal equations at it
     converged: Bool[Array, "*b"]
-    steps: Int[Array, "*b"]       # iterations while active (one candidate evaluated each)
+    steps: Int[Array, "*b"]       # iterations while active (each evaluates a candidate, but a blind last step)
     reason: Int[Array, "*b"]      # index into REASONS
 
 

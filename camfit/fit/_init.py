@@ -14,7 +14,7 @@ This is the one module of closed-form starts; ``_start.py`` composes them (and
 the pose fit for known intrinsics) into the fitter's θ.
 
 Everything here is written in jax.numpy so that many problems can be started
-in one ``vmap``. The result is turned into the fitter's θ by ``initial_theta``.
+in one ``vmap`` (the known-intrinsics start batch-last, in ``_batchlast``'s algebra).
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
-from ._engine import levenberg_marquardt
+from ._engine import levenberg_marquardt, scaled_step
 from ._init import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
@@ -232,7 +232,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 
     def measure(x, step):
         # The rotation is a tangent step about the current one (coordinate 0); the translation's is d.
-        return jnp.max(jnp.abs(step) / (1.0 + jnp.abs(jnp.concatenate([x[1], jnp.zeros_like(x[1])]))), 0)
+        return scaled_step(step, jnp.concatenate([x[1], jnp.zeros_like(x[1])]), axis=0)
 
     def select(mask, u, v):
         return jax.tree.map(lambda s1, s2: jnp.where(mask, s1, s2), u, v)
@@ -344,14 +344,6 @@ def default_xtol(dtype) -> float:
     return 1e-7 if jnp.dtype(dtype) == jnp.float64 else 1e-4
 
 
-def _host_or_checked(name: str, x, trailing: tuple):
-    """A float numpy array stays on the host as it is (the executable takes it directly: a single problem's
-    fit then costs no array dispatches before it); anything else is ``check_trailing``'s."""
-    if isinstance(x, np.ndarray) and x.dtype.kind == "f" and x.shape[x.ndim - len(trailing):] == trailing:
-        return x
-    return check_trailing(name, x, trailing)
-
-
 def _check_K(K):
     K = check_K(K)
     K = K if isinstance(K, np.ndarray) else jnp.asarray(K)
@@ -411,13 +403,13 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     float32 on a GPU or TPU (float64 is slow there; BENCHMARKS.md gives the
     float32 error).
     """
-    pix = _host_or_checked("pixels", pixels, (2,))
+    pix = check_trailing("pixels", pixels, (2,), host=True)
     if pix.ndim == 2:
         pix = pix[None]
     if pix.ndim != 3:
         raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
     B, N = pix.shape[0], pix.shape[1]
-    pts = _host_or_checked("points_world", points_world, (3,))
+    pts = check_trailing("points_world", points_world, (3,), host=True)
     if pts.shape not in ((N, 3), (B, N, 3)):
         raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
                          f"got {tuple(pts.shape)}.")

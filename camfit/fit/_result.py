@@ -69,20 +69,21 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, struct
     return rb, Jb, T_rig, E, _poses_of(T_rig, E)
 
 
-def normal_blocks(rb, Jb, structure, model):
+def normal_blocks(Jb, structure, outliers=None):
     """JᵀJ in blocks (numpy; pose blocks U, couplings W, shared block V): (over every row, over the rows the
-    covariance keeps: a robust loss's flagged outliers left out, as ``_make_result`` leaves them out)."""
+    covariance keeps: without the pixel rows of ``outliers``, a robust loss's flagged observations, which
+    ``_make_result`` leaves out of the noise estimate too)."""
     obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
     P = structure.n_poses
     out = []
     masks = [None]
-    if model.loss != "l2":
-        keep = np.ones(rb.shape)
-        keep[:, :2] = (np.sqrt(np.sum(rb[:, :2] ** 2, -1)) <= OUTLIER_SCALES * model.loss_scale)[:, None]
+    if outliers is not None and len(outliers):
+        keep = np.ones(Jb.shape[:2])
+        keep[outliers, :2] = 0.0
         masks.append(keep)
-    for mask in masks:   # every row; then, with a robust loss, the kept rows
+    for mask in masks:   # every row; then, with outliers, the kept rows
         J = Jb if mask is None else Jb * mask[..., None]
-        Jp, Jg = J[..., :6], J[..., 6:]
+        Jg = J[..., 6:]
         UW = np.zeros((P, 6, J.shape[-1]))
         for k in range(P):                      # one matrix product per pose over its rows
             rows = J[obs_pose == k].reshape(-1, J.shape[-1])
@@ -256,7 +257,17 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
     Jb = np.asarray(blocks[1])
     Jb = np.where(np.isfinite(Jb), Jb, 0.0)
-    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(np.nan_to_num(rb), Jb, st, model))
+    n_pix = 2 * st.n_obs
+    res_px = r[:n_pix].reshape(-1, 2)
+    per_point = np.linalg.norm(res_px, axis=1)
+    rms = float(np.sqrt(np.mean(per_point ** 2)))
+    if model.loss != "l2":
+        outliers = np.nonzero(per_point > OUTLIER_SCALES * model.loss_scale)[0]
+    else:
+        mad = np.median(per_point) * 1.4826
+        outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
+    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(Jb, st, outliers if model.loss != "l2"
+                                                                      else None))
 
     def dense(cols):
         def J():
@@ -269,15 +280,6 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     p = len(free)
     rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
                                                   dense(free)) if p else (0, [], [])
-    n_pix = 2 * st.n_obs
-    res_px = r[:n_pix].reshape(-1, 2)
-    per_point = np.linalg.norm(res_px, axis=1)
-    rms = float(np.sqrt(np.mean(per_point ** 2)))
-    if model.loss != "l2":
-        outliers = np.nonzero(per_point > OUTLIER_SCALES * model.loss_scale)[0]
-    else:
-        mad = np.median(per_point) * 1.4826
-        outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
     # The noise estimate and JᵀJ: with a robust loss the flagged outliers carry (almost) no weight
     # in the fit, so they are left out here too; with plain least squares every row counts.
     keep = np.ones(len(r), bool)
