@@ -33,7 +33,7 @@ def per_view_rms_figure(views: list, per_view: dict, overall: float, path: str, 
         ax.set_title(title)
     ax.legend()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -72,7 +72,7 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     fig.suptitle(f"camfit calibrate — RMS {res.rms_px:.4f} px")
     files.append(os.path.join(out, "residuals.png"))
     fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    _plt().close(fig)
     # 2. Per-view RMS bars.
     per_view = {}
     for eye in eyes:
@@ -102,7 +102,7 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     ax.legend()
     files.append(os.path.join(out, "corners_view.png"))
     fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    _plt().close(fig)
     return files
 
 
@@ -113,6 +113,18 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _subplots(nrows, ncols, figsize, *, left=0.75, right=0.2, bottom=0.6, top=0.45, wspace=0.3, hspace=0.3,
+              **kw):
+    """``plt.subplots`` with fixed margins in inches (left, right, bottom, top) and gaps as fractions of a
+    panel: constrained layout measured ~45 % of the figures' time (it draws every tick label to size them),
+    and these figures' contents are known in advance. Returns (fig, axes (nrows, ncols))."""
+    fig, axes = _plt().subplots(nrows, ncols, figsize=figsize, squeeze=False, **kw)
+    w, h = figsize
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
+                        hspace=hspace)
+    return fig, axes
 
 
 def _cameras(res, rec, pix):
@@ -145,7 +157,7 @@ def _image_axes(ax, W, H, title):
 def residuals_figure(cams, residuals, views, W, H, path) -> str:
     """Residual vectors at the corners, coloured by their length, with a scale key in pixels."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    fig, axes = _subplots(1, len(cams), (6.6 * len(cams), 5.0), right=0.1, wspace=0.22)
     allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
     allr = allr[np.isfinite(allr)]
     p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
@@ -164,7 +176,7 @@ def residuals_figure(cams, residuals, views, W, H, path) -> str:
         _image_axes(ax, W, H, f"{name}: residuals drawn × {scale:.0f} (red key: {key:g} px), RMS {rms:.3f} px, "
                               f"{len(views)} views")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -178,8 +190,8 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     ncol = min(len(views), 7 if ncam == 1 else 4) * ncam
     per_row = ncol // ncam
     nrow = int(np.ceil(len(views) / per_row))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.3 * ncol, 1.9 * nrow + 0.6), constrained_layout=True,
-                             squeeze=False)
+    fig, axes = _subplots(nrow, ncol, (2.3 * ncol, 1.9 * nrow + 0.6), left=0.1, right=0.1, bottom=0.1, top=0.55,
+                          wspace=0.08, hspace=0.3)
     allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
     allr = allr[np.isfinite(allr)]
     p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
@@ -208,15 +220,14 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     fig.suptitle(f"residuals per view, all drawn × {scale:.0f} (red: RMS above 3 × the median corner error)",
                  fontsize=10)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
 def histogram_figure(residuals, n_free, path) -> str:
     """Histogram of the residual components against the Gaussian of the fitted noise σ = √(Σr² / dof)."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(residuals), figsize=(5.5 * len(residuals), 3.8), constrained_layout=True,
-                             squeeze=False)
+    fig, axes = _subplots(1, len(residuals), (5.5 * len(residuals), 3.8), wspace=0.25)
     comps = {k: v[np.all(np.isfinite(v), -1)] for k, v in residuals.items()}
     m = sum(2 * len(c) for c in comps.values())
     ssr = sum(float(np.sum(c ** 2)) for c in comps.values())
@@ -225,8 +236,8 @@ def histogram_figure(residuals, n_free, path) -> str:
         x = c.ravel()
         lim = max(5 * sigma, float(np.percentile(np.abs(x), 99.5)))
         bins = np.linspace(-lim, lim, 61)
-        ax.hist(c[:, 0], bins, density=True, alpha=0.55, label="u residuals")
-        ax.hist(c[:, 1], bins, density=True, alpha=0.55, label="v residuals")
+        ax.hist(c[:, 0], bins, density=True, alpha=0.55, histtype="stepfilled", label="u residuals")
+        ax.hist(c[:, 1], bins, density=True, alpha=0.55, histtype="stepfilled", label="v residuals")
         g = np.linspace(-lim, lim, 400)
         ax.plot(g, np.exp(-0.5 * (g / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi)), "k", lw=1.5,
                 label=f"fitted noise N(0, σ = {sigma:.3f} px)")
@@ -238,15 +249,14 @@ def histogram_figure(residuals, n_free, path) -> str:
         ax.set_title(f"{name}: {x.size} components, {100 * out:.1f} % beyond 3σ (Gaussian: 0.3 %)", fontsize=10)
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
 def coverage_figure(cams, views, W, H, path) -> str:
     """The corners of every view over the image (one colour per view, each board's outline), and the share of
     a 10 × 8 grid of cells that holds a corner."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    fig, axes = _subplots(1, len(cams), (6.8 * len(cams), 5.0), right=1.05, wspace=0.3)
     cols = _view_colours(len(views))
     for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
         cells = np.zeros((8, 10), bool)
@@ -269,7 +279,7 @@ def coverage_figure(cams, views, W, H, path) -> str:
         if len(views) <= 30:
             ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="view", markerscale=3)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -282,8 +292,7 @@ def distortion_figure(cams, W, H, path) -> str:
     """How far the lens moves each pixel: |distorted − ideal| [px] over the image (contours) and its direction."""
     import cv2
 
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    fig, axes = _subplots(1, len(cams), (6.6 * len(cams), 5.0), right=0.1, wspace=0.22)
     for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
         uu, vv = _pixel_grid(W, H, 60)
         q = np.stack([uu.ravel(), vv.ravel()], -1)
@@ -300,7 +309,7 @@ def distortion_figure(cams, W, H, path) -> str:
         ax.plot(K[0, 2], K[1, 2], "w+", ms=12, mew=2)
         _image_axes(ax, W, H, f"{name}: distortion map (max {np.nanmax(mag):.1f} px; + principal point)")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -344,8 +353,7 @@ def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
     import cv2
     from matplotlib.colors import BoundaryNorm
 
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(cams), figsize=(6.2 * len(cams), 5.0), constrained_layout=True, squeeze=False)
+    fig, axes = _subplots(1, len(cams), (6.6 * len(cams), 5.0), right=0.1, top=0.65, wspace=0.22)
     for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
         K, D = np.asarray(K, float), np.asarray(D, float).ravel()
         C, sigma = intrinsics_covariance(K, D, rv, tv, X, px, None if held is None else held.get(name))
@@ -369,7 +377,7 @@ def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
         _image_axes(ax, W, H, f"{name}: projection uncertainty, 1σ (intrinsics' covariance, poses held;\n"
                               f"noise σ = {sigma:.3f} px; white: the corners; colour bands of equal area)")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -377,10 +385,10 @@ def per_view_figure(views, per_view: dict, overall: float, path, bad_factor=3.0,
     """Per-view RMS bars in natural order (1, 2, …, 10), one colour per camera, the overall RMS and the
     flagging threshold (``bad_factor`` × the median) drawn; flagged bars hatched."""
 
-    plt = _plt()
     order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
     names = [str(views[i]) for i in order]
-    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(views) + 2.5), 3.8), constrained_layout=True)
+    fig, axes = _subplots(1, 1, (max(6, 0.45 * len(views) + 2.5), 3.8), bottom=0.7 if len(names) > 12 else 0.55)
+    ax = axes[0, 0]
     width = 0.8 / len(per_view)
     for j, (eye, rms) in enumerate(per_view.items()):
         vals = np.asarray(rms)[order]
@@ -399,7 +407,7 @@ def per_view_figure(views, per_view: dict, overall: float, path, bad_factor=3.0,
     ax.set_title(title or "per-view RMS (hatched: flagged)", fontsize=10)
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
@@ -423,7 +431,9 @@ def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
     rp = (image_paths or {}).get("right", {})
     pair = next((v for v in views if v in lp and v in rp and os.path.isfile(lp[v]) and os.path.isfile(rp[v])), None)
     rows = 2 if pair is not None else 1
-    fig = plt.figure(figsize=(11, 4.0 * rows), constrained_layout=True)
+    fig = plt.figure(figsize=(11, 4.0 * rows))
+    h = 4.0 * rows
+    fig.subplots_adjust(left=0.8 / 11, right=1 - 0.2 / 11, bottom=0.6 / h, top=1 - 0.4 / h, hspace=0.25)
     if pair is not None:
         ax = fig.add_subplot(rows, 1, 1)
         m1 = cv2.initUndistortRectifyMap(K1, D1, R1, P1, (W, H), cv2.CV_32FC1)
@@ -448,7 +458,7 @@ def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
                  f"max |·| {np.max(np.abs(allv)):.3f} px", fontsize=10)
     ax.legend(fontsize=6, ncol=min(len(views), 13), loc="upper center", title="view")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 

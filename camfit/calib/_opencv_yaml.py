@@ -14,11 +14,13 @@ listed in docs/formats.md.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
 
 import cv2
+import jax
 import numpy as np
 
 from ..camera import frustum_to_fov, intrinsics_to_frustum
@@ -37,10 +39,18 @@ def _units_comment(units: str) -> str:
             "radians; distortion coefficients unitless (OpenCV's order k1 k2 p1 p2 k3 [k4 k5 k6])")
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _fov_of(K, image_size):
+    return frustum_to_fov(intrinsics_to_frustum(K, image_size, -0.1, -100.0))
+
+
 def _fov(K, image_size) -> np.ndarray:
-    """OpenXR angles (angle_left, angle_right, angle_up, angle_down) of K over the image, radians."""
-    fr = intrinsics_to_frustum(np.asarray(K, np.float64), tuple(image_size), -0.1, -100.0)
-    return np.asarray(frustum_to_fov(fr), np.float64)
+    """OpenXR angles (angle_left, angle_right, angle_up, angle_down) of K over the image, radians (one compiled
+    program: eager, its dozens of small operations cost ~0.1 s of dispatch and cache look-ups per process)."""
+    return np.asarray(_fov_of(np.asarray(K, np.float64), tuple(int(v) for v in image_size)), np.float64)
+
+
+_quat_of = jax.jit(quat_from_matrix)
 
 
 def _xr_pose(R_ref_eye_cv, c_ref_cv) -> tuple[np.ndarray, np.ndarray]:
@@ -49,7 +59,7 @@ def _xr_pose(R_ref_eye_cv, c_ref_cv) -> tuple[np.ndarray, np.ndarray]:
     the flip F = diag(1, −1, −1) on both sides."""
     F = OPENCV_FLIP
     R_xr = F @ np.asarray(R_ref_eye_cv, np.float64) @ F
-    q = np.asarray(quat_from_matrix(R_xr), np.float64)           # w x y z
+    q = np.asarray(_quat_of(R_xr), np.float64)           # w x y z
     return np.asarray(flip_axes(np.asarray(c_ref_cv, np.float64))), np.array([q[1], q[2], q[3], q[0]])
 
 

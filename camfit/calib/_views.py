@@ -136,6 +136,7 @@ def corner_residuals(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
 
     K = np.asarray(K, np.float64)
     d = np.asarray(dist, np.float64).ravel()
+    rvecs, tvecs = np.asarray(rvecs, np.float64), np.asarray(tvecs, np.float64)   # one transfer, not one per view
     out = np.full(np.asarray(pixels).shape[:2] + (2,), np.nan)
     for v in range(len(out)):
         p = cv2.projectPoints(np.asarray(X[v], np.float64), np.asarray(rvecs[v], np.float64),
