@@ -31,6 +31,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "scaling.md"
 TOL = 1e-12
+# The standard deviations are √diag((JᵀJ)⁻¹)·σ: their rounding is the parameters' times cond(JᵀJ) (k3's
+# column makes it ~1e4 on the stereo sample), measured 5.8e-12 relative between the split and unsplit
+# quick-compiled programs while the parameters agree to 1e-13.
+TOL_STDDEV = 1e-10
+
+
+def _tol(field: str) -> float:
+    return TOL_STDDEV if field.startswith("stddev") else TOL
 
 
 def doc_example() -> str:
@@ -171,7 +179,12 @@ def run_checks() -> dict:
 
 @pytest.fixture(scope="module")
 def record():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+    # XLA's quick-compile flags (camfit's CLI uses them: camfit/_compile_cache.py): what is checked is the
+    # layout over devices, which they do not touch, and the dozen programs compile in 31 s instead of 67 s.
+    from camfit._compile_cache import fast_compile_xla_flags
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2 " + fast_compile_xla_flags(),
+               JAX_PLATFORMS="cpu",
                JAX_ENABLE_X64="1",
                # More XLA CPU threads than devices: with 2 devices on 2 cores the batched LAPACK kernels can
                # deadlock (docs/scaling.md, "CPU threads").
@@ -203,7 +216,7 @@ def test_sharded_equals_unsharded(record, entry):
         for field, d in fields.items():
             assert d["shape"] == d["ref_shape"], (name, field)
             assert d["same_nan"], (name, field)
-            assert d["max_abs_diff"] <= TOL * d["scale"], (name, field, d)
+            assert d["max_abs_diff"] <= _tol(field) * d["scale"], (name, field, d)
 
 
 @pytest.mark.parametrize("entry", ENTRY_POINTS)
@@ -219,7 +232,7 @@ def test_output_layout_is_the_inputs(record, entry):
 def test_uneven_batch(record, entry):
     for field, d in record[entry]["uneven"].items():
         assert d["shape"] == d["ref_shape"], field
-        assert d["max_abs_diff"] <= TOL * d["scale"], (field, d)
+        assert d["max_abs_diff"] <= _tol(field) * d["scale"], (field, d)
 
 
 def test_fits_converged(record):
