@@ -83,7 +83,9 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         # the damping pinned at jaxopt's 2^32 cap: "not converged", though at the optimum. Its
         # "madsen-nielsen" rule tests ‖δ‖ ≤ xtol·(‖x‖ − xtol), relative only: it never holds when
         # the optimum is x = 0 (measured: a noise-free pose at the world origin ran to maxiter).
-        # So the loop stops on the optimistix branch's step test (``step_small``, the one stopping rule, in _engine.py).
+        # So the loop stops on the optimistix branch's step test (``step_small``, the one stopping rule, in
+        # _engine.py): ``_jaxopt_run`` drives jaxopt's public ``init_state``/``update`` in its own loop (no
+        # private method of jaxopt is overridden) and differentiates it with jaxopt's public ``custom_root``.
         # Steps come from the materialised JᵀJ + µI by Cholesky (as the optimistix branch), not
         # from jaxopt's default matrix-free CG (inexact; measured: a first, compiling free-stereo
         # board fit took 34 s with it against 17 s).
@@ -92,19 +94,15 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         # relative tolerance 1e-5), which gave derivatives 2.5 % off on a 12-point stereo fit.
         # Every setting is a Python number: a traced one, stored on the solver, leaks out of the
         # implicit-differentiation rule (UnexpectedTracerError under jax.grad).
-        s = _jaxopt_lm()(residual_fun=fn, maxiter=max_steps, xtol=tol, solver="cholesky",
-                         materialize_jac=True, implicit_diff=True, implicit_diff_solve=solve_lu,
-                         jit=True)
-        x, state = s.run(x0, args)
-        stopped = step_small(state.delta, x, tol)   # the loop's own test, re-evaluated at the end
+        s = jaxopt.LevenbergMarquardt(residual_fun=fn, maxiter=max_steps, xtol=tol, solver="cholesky",
+                                      materialize_jac=True, jit=True)
     else:
         # The same stopping rule and implicit solve as the LM branch above (jaxopt's gradient-norm
         # test sat below its rounding floor, and a tolerance traced from x0 leaked out of the
         # implicit-differentiation rule: UnexpectedTracerError under jax.grad).
-        s = _jaxopt_gn()(residual_fun=fn, maxiter=max_steps, tol=tol, implicit_diff=True,
-                         implicit_diff_solve=solve_lu, jit=True)
-        x, state = s.run(x0, args)
-        stopped = step_small(state.delta, x, tol)
+        s = jaxopt.GaussNewton(residual_fun=fn, maxiter=max_steps, tol=tol, jit=True)
+    x, state = _jaxopt_run(s, x0, args, max_steps, tol, solve_lu)
+    stopped = step_small(state.delta, x, tol)   # the loop's own test, re-evaluated at the end
     steps = state.iter_num
     finite = jnp.all(jnp.isfinite(x))
     ok = stopped & finite
@@ -112,31 +110,27 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
     return x, ok, steps, code
 
 
-@functools.cache
-def _jaxopt_lm():
-    """jaxopt.LevenbergMarquardt with its loop test replaced by ``step_small`` (tol = ``xtol``)."""
-    import jaxopt
+def _jaxopt_run(s, x0, args, max_steps: int, tol: float, solve):
+    """jaxopt's own iterations (its public ``init_state`` and ``update``) in a loop stopped by ``step_small``,
+    differentiated implicitly by ``jaxopt.implicit_diff.custom_root`` on the solver's ``optimality_fun``
+    (∇½‖r‖²) with the linear solve ``solve``. The first step is taken before the test, as jaxopt's ``run``
+    does (GaussNewton's initial state holds the start point as its ``delta``). Returns (x, state)."""
+    from jaxopt.implicit_diff import custom_root
 
-    class LevenbergMarquardt(jaxopt.LevenbergMarquardt):
-        def _cond_fun(self, inputs):
-            params, state = inputs[0]
-            return ~step_small(state.delta, params, self.xtol)
+    def run(x_init, a):
+        state = s.init_state(x_init, a)
+        x, state = s.update(x_init, state, a)
 
-    return LevenbergMarquardt
+        def cond(carry):
+            x, state = carry
+            return (state.iter_num < max_steps) & ~step_small(state.delta, x, tol)
 
+        def body(carry):
+            return tuple(s.update(*carry, a))
 
-@functools.cache
-def _jaxopt_gn():
-    """jaxopt.GaussNewton with its loop test replaced by ``step_small`` (tol = ``tol``); its state's
-    ``delta`` is the initial point before the first step, so the test waits for one step."""
-    import jaxopt
+        return jax.lax.while_loop(cond, body, (x, state))
 
-    class GaussNewton(jaxopt.GaussNewton):
-        def _cond_fun(self, inputs):
-            params, state = inputs[0]
-            return (state.iter_num == 0) | ~step_small(state.delta, params, self.tol)
-
-    return GaussNewton
+    return custom_root(s.optimality_fun, has_aux=True, solve=solve)(run)(x0, args)
 
 
 @functools.cache
