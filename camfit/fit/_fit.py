@@ -62,14 +62,16 @@ def _recentre(theta, qref, layout: Layout):
 
 def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: FitStructure, model: FitModel,
                solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None,
-               given_mask: tuple | None = None):
+               given_mask: tuple | None = None, weights=None):
     """The pure core of ``fit``: arrays in, arrays out.
 
     Returns ``(theta, qref, converged, steps, reason_code)``. ``theta_given``
     holds the fixed and initial values (θ-sized); which entries are fixed is
-    static (the model). Differentiable in ``points``, ``pixels``, ``depth`` and
-    ``theta_given`` by implicit differentiation (the optimum's first-order
-    condition, never by unrolling the iterations).
+    static (the model). ``weights`` (M,) ≥ 0: the observations' weights on their
+    squared pixel errors (``FitProblem.weights``), or None. Differentiable in
+    ``points``, ``pixels``, ``depth``, ``theta_given`` and ``weights`` by implicit
+    differentiation (the optimum's first-order condition, never by unrolling the
+    iterations).
     """
     layout = build_layout(structure, model)
     free = layout.free_index
@@ -79,29 +81,31 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
         depth = jnp.zeros(structure.n_obs, pixels.dtype)
         depth_mask = jnp.zeros(structure.n_obs, bool)
     theta0, qref = jax.lax.stop_gradient(
-        initial_theta(points, pixels, structure, layout, theta_given, gmask))
+        initial_theta(points, pixels, structure, layout, theta_given, gmask, weights))
     fixed_mask = ~np.array(layout.free)
     # Fixed entries carry their given values (and their derivatives) into the residuals.
     theta_base = jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0)
 
     def fn(x, args):
-        base, q, pts, pix, dep = args
+        base, q, pts, pix, dep, w = args
         th = base.at[free].set(x)
-        return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model)
+        return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model, weights=w)
 
     if solver == DEFAULT_SOLVER:
         th, q, ok, steps, code = _engine_fit(jax.lax.stop_gradient(theta_base), qref,
                                              *jax.lax.stop_gradient((points, pixels, depth)), depth_mask,
-                                             layout, structure, model, max_steps, tol)
+                                             layout, structure, model, max_steps, tol,
+                                             None if weights is None else jax.lax.stop_gradient(weights))
         # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
-        x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth))
+        x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth, weights))
         theta, qref = _recentre(theta_base.at[free].set(x), q, layout)
         return theta, qref, ok, steps, code
 
     def outer(carry, _):
         # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
         th, q, _, steps, _ = carry
-        x, ok, n, code = solve_least_squares(fn, th[free], (th, q, points, pixels, depth), solver, max_steps, tol)
+        x, ok, n, code = solve_least_squares(fn, th[free], (th, q, points, pixels, depth, weights), solver,
+                                             max_steps, tol)
         th, q = _recentre(th.at[free].set(x), q, layout)
         return (th, q, ok, steps + n, code), None
 
@@ -134,7 +138,7 @@ def _at_optimum_jvp(fn, primals, tangents):
 
 
 def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
-                model: FitModel, max_steps: int, tol: float):
+                model: FitModel, max_steps: int, tol: float, weights=None):
     """The fit on camfit's engine (``_engine.least_squares``): pose blocks = rig poses, shared block = the rest."""
     ol = obs_layout(layout, structure, model)
     pc, gc = pose_columns(layout), global_columns(layout)
@@ -143,7 +147,7 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
     # eye-frame points and the normal equations are one matrix product per image.
     rows, w = image_rows(structure)
     table = (structure.image_pose, structure.image_eye)
-    d = jax.tree.map(lambda a: a[rows.reshape(-1)], obs_data(points, pixels, depth, depth_mask, structure))
+    d = jax.tree.map(lambda a: a[rows.reshape(-1)], obs_data(points, pixels, depth, depth_mask, structure, weights))
     rel_rot = None if ol.rel_rot is None else np.array(ol.rel_rot)
 
     def recentre(p, g, ref):
@@ -175,8 +179,8 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
         return jax.jit(core)
     layout = build_layout(report_structure, model)
 
-    def with_report(points, pixels, depth, depth_mask, theta_given):
-        out = core(points, pixels, depth, depth_mask, theta_given)
+    def with_report(points, pixels, depth, depth_mask, theta_given, weights=None):
+        out = core(points, pixels, depth, depth_mask, theta_given, weights=weights)
         dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
         dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
         dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
@@ -245,7 +249,8 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
         return "it did not converge" if not res.reason.startswith("invalid") else res.reason
     if any("behind" in w for w in res.warnings):
         return "it left points behind an eye"
-    counts = np.bincount(np.array(st.obs_image), minlength=st.n_images)
+    used = np.ones(st.n_obs, bool) if problem.weights is None else np.asarray(problem.weights) > 0
+    counts = np.bincount(np.array(st.obs_image)[used], minlength=st.n_images)
     if counts.min() < FEW_POINTS:
         return f"an image has {int(counts.min())} points"
     if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
@@ -286,7 +291,7 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     homography start on the plane fitted to the points)."""
     st = problem.structure
     layout = build_layout(st, model)
-    check_counts(layout, st)
+    check_counts(layout, st, problem.weights)
     vals, gmask = given_values(layout, st, model)
     for i, v in (tangents or {}).items():
         vals[i], gmask[i] = v, True
@@ -294,10 +299,11 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     core = _jitted_core(structure or st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask), st)
     depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
     dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    wts = None if problem.weights is None else jnp.asarray(problem.weights, dtype)
     key = repr(("camfit.fit", structure or st, st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask)))
     (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, jnp.asarray(problem.points, dtype),
                                                                     jnp.asarray(problem.pixels, dtype), depth,
-                                                                    dmask, jnp.asarray(vals, dtype))
+                                                                    dmask, jnp.asarray(vals, dtype), wts)
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 
 
@@ -309,18 +315,21 @@ def check_options(max_steps, tol) -> None:
         raise ValueError(f"argument `tol` must be a finite number ≥ 0, got {tol!r}.")
 
 
-def check_counts(layout: Layout, st: FitStructure) -> None:
-    """Refuse problems with fewer residuals than free parameters, or too few points per image for the start."""
-    n_res = 2 * st.n_obs + (st.n_obs if st.has_depth else 0)
+def check_counts(layout: Layout, st: FitStructure, weights=None) -> None:
+    """Refuse problems with fewer residuals than free parameters, or too few points per image for the start
+    (observations of weight 0 do not count)."""
+    used = np.ones(st.n_obs, bool) if weights is None else np.asarray(weights) > 0
+    n_res = 2 * int(used.sum()) + (st.n_obs if st.has_depth else 0)
     n_free = int(np.sum(layout.free))
     if n_res < n_free:
         raise ValueError(f"argument `observations` gives {n_res} residuals for {n_free} free parameters: "
                          "too few points for the free parameters.")
-    counts = np.bincount(np.array(st.obs_image), minlength=st.n_images)
+    counts = np.bincount(np.array(st.obs_image)[used], minlength=st.n_images)
     need = 4 if st.planar else 6
     if np.any(counts < need):
         i = int(np.argmin(counts))
-        raise ValueError(f"field `observations[{i}]` sees {counts[i]} points; the linear start needs at least "
+        raise ValueError(f"field `observations[{i}]` sees {counts[i]} points" +
+                         ("" if weights is None else " of weight > 0") + "; the linear start needs at least "
                          f"{need} ({'planar' if st.planar else 'non-planar'} points).")
 
 

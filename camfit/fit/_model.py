@@ -293,6 +293,8 @@ def _residual_from_eye(p, cam, d, ol: ObsLayout, robust: bool):
     r = uv - d["pixel"]
     if robust and ol.loss != "l2":
         r = r * robust_factor(jnp.sum(r * r), ol.loss, ol.loss_scale)
+    if "sqrt_weight" in d:   # the observation's weight on its squared pixel error (``FitProblem.weights``)
+        r = r * d["sqrt_weight"]
     if ol.has_depth:
         r = jnp.concatenate([r, jnp.where(d["depth_mask"], (ndc_z - d["depth"]) / ol.depth_sigma, 0.0)[None]])
     return r
@@ -399,8 +401,9 @@ def image_rows(structure: FitStructure):
     return idx, w
 
 
-def obs_data(points, pixels, depth, depth_mask, structure: FitStructure) -> dict:
-    """The per-observation arrays of ``obs_residual`` (leading axis: the M observations)."""
+def obs_data(points, pixels, depth, depth_mask, structure: FitStructure, weights=None) -> dict:
+    """The per-observation arrays of ``obs_residual`` (leading axis: the M observations); ``weights`` (M,)
+    or None (all 1: the residuals are then not scaled at all)."""
     obs_img = np.array(structure.obs_image)
     d = dict(pose=jnp.asarray(np.array(structure.image_pose)[obs_img]),
              point=points[np.array(structure.obs_point)], pixel=pixels,
@@ -408,6 +411,8 @@ def obs_data(points, pixels, depth, depth_mask, structure: FitStructure) -> dict
     if structure.has_depth:
         d["depth"] = depth
         d["depth_mask"] = depth_mask
+    if weights is not None:
+        d["sqrt_weight"] = jnp.sqrt(jnp.asarray(weights, pixels.dtype))
     return d
 
 
@@ -475,11 +480,11 @@ def robust_factor(sq, loss: str, c: float):
 
 
 def residuals(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
-              model: FitModel, robust: bool = True):
-    """Flat residual vector: (u, v) pixel errors per observation, then depth errors (NDC z / depth_sigma)
-    (``obs_residual`` vmapped; the depth rows come after all the pixel rows)."""
+              model: FitModel, robust: bool = True, weights=None):
+    """Flat residual vector: (u, v) pixel errors per observation (× √weight), then depth errors (NDC z /
+    depth_sigma) (``obs_residual`` vmapped; the depth rows come after all the pixel rows)."""
     ol = obs_layout(layout, structure, model)
-    d = obs_data(points, pixels, depth, depth_mask, structure)
+    d = obs_data(points, pixels, depth, depth_mask, structure, weights)
     pose = theta[pose_columns(layout)][d["pose"]]
     glob = theta[global_columns(layout)]
     r = jax.vmap(lambda p, dd: obs_residual(p, glob, qref, dd, ol, robust))(pose, d)

@@ -18,12 +18,12 @@ TANGENTS = ("tan_left", "tan_right", "tan_down", "tan_up")
 
 
 def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=None, points=None, depth=None,
-               fixed: dict | None = None, solver: str = DEFAULT_SOLVER, max_steps: int = 200,
+               weights=None, fixed: dict | None = None, solver: str = DEFAULT_SOLVER, max_steps: int = 200,
                tol: float | None = None) -> dict:
     """Fit ``model`` to ``problem`` and return the fitted parameters by name, as JAX arrays.
 
-    ``pixels`` (M, 2, OpenCV convention), ``points`` (N, 3), ``depth`` (M,) and the values in ``fixed``
-    replace the problem's or the model's, and may be traced: the result is differentiable in them
+    ``pixels`` (M, 2, OpenCV convention), ``points`` (N, 3), ``depth`` (M,), ``weights`` (M,) and the values
+    in ``fixed`` replace the problem's or the model's, and may be traced: the result is differentiable in them
     (implicitly, through the optimum), and the function can be jitted or vmapped over them. The
     problem's structure (which point each observation sees, in which image) and which parameters the
     model fits or holds are static. ``fixed`` may only name parameters the model already holds fixed.
@@ -38,7 +38,7 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     solver = canonical_solver(solver)
     st = problem.structure
     layout = build_layout(st, model)
-    check_counts(layout, st)
+    check_counts(layout, st, problem.weights if weights is None else None)
     vals, gmask = given_values(layout, st, model)
     dtype = jnp.result_type(float) if pixels is None else jnp.result_type(pixels)
     theta_given = jnp.asarray(vals, dtype)
@@ -59,9 +59,13 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     dep = problem.depth if depth is None else depth
     dep = None if dep is None else jnp.asarray(dep, dtype)
     dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    wts = problem.weights if weights is None else weights
+    wts = None if wts is None else jnp.asarray(wts, dtype)
+    if wts is not None and wts.shape != (st.n_obs,):
+        raise ValueError(f"argument `weights` must have shape ({st.n_obs},), got {tuple(wts.shape)}.")
     theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=st, model=model,
                                            solver=solver, max_steps=int(max_steps), tol=tol,
-                                           given_mask=tuple(bool(b) for b in gmask))
+                                           given_mask=tuple(bool(b) for b in gmask), weights=wts)
     out = {"rig_poses": {"position": theta[np.array(layout.pose_pos)], "quaternion_wxyz": qref[:-1]},
            "frustum": {g: {n: theta[i] for n, i in zip(TANGENTS + ("near", "far"), row)}
                        for g, row in zip(layout.group_names, layout.frustum)},

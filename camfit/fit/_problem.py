@@ -147,13 +147,15 @@ class FitStructure:
 
 @dataclasses.dataclass
 class FitProblem:
-    """A whole problem: structure plus the arrays (points (N,3) world, pixels (M,2) OpenCV, depth (M,) NDC z)."""
+    """A whole problem: structure plus the arrays (points (N,3) world, pixels (M,2) OpenCV, depth (M,) NDC z,
+    weights (M,) ≥ 0 of the observations' squared pixel errors, None for all 1)."""
 
     structure: FitStructure
     points: np.ndarray
     pixels: np.ndarray
     depth: np.ndarray | None = None
     depth_mask: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
 
 def make_problem(points, observations, image_size, *, pixel_convention: str = "opencv") -> FitProblem:
@@ -161,7 +163,9 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
 
     ``observations`` is a list of dicts ``{"eye": "left"|"right"|"mono",
     "rig_pose": int, "point_index": [i, …], "pixels": [[u, v], …]}``, with
-    optional ``"ndc_z": [z, …]`` (observed depth after T_can). Pixels are
+    optional ``"ndc_z": [z, …]`` (observed depth after T_can) and ``"weights": [w, …]`` (≥ 0, one per
+    point: the weight of its squared pixel error; 0 leaves the observation out of the fit, 2 counts it as
+    two observations; a weight ∝ 1/σ² for corners of different accuracy). Pixels are
     OpenCV's (origin at the centre of the top-left pixel, v down) unless
     ``pixel_convention="seed"`` ((3.49)'s, origin bottom-left). Raises
     ``ValueError`` naming the field on bad input.
@@ -179,7 +183,7 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
         raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
     if not isinstance(observations, (list, tuple)) or len(observations) == 0:
         raise ValueError("argument `observations` must be a non-empty list of images.")
-    image_eye, image_pose, obs_point, obs_image, pix, depth, dmask = [], [], [], [], [], [], []
+    image_eye, image_pose, obs_point, obs_image, pix, depth, dmask, weights = [], [], [], [], [], [], [], []
     centred = pts - pts.mean(0)
     s = np.linalg.svd(centred, compute_uv=False) if len(pts) >= 3 else np.array([1.0, 0.0, 0.0])
     scale = max(s[0], 1e-300)
@@ -235,6 +239,21 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
         else:
             depth.append(np.zeros(len(idx)))
             dmask.append(np.zeros(len(idx), bool))
+        if ob.get("weights") is not None:
+            try:
+                wt = np.asarray(ob["weights"], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"field `{f}.weights` must be a list of numbers.") from None
+            if wt.shape != (len(idx),):
+                raise ValueError(f"field `{f}.weights` must hold {len(idx)} numbers (one per point_index), "
+                                 f"got shape {wt.shape}.")
+            bad = ~np.isfinite(wt) | (wt < 0)
+            if np.any(bad):
+                j = int(np.argmax(bad))
+                raise ValueError(f"field `{f}.weights` must be finite and ≥ 0, got {wt[j]} at index {j}.")
+            weights.append(wt)
+        else:
+            weights.append(None)
         image_eye.append(EYE_CODES[eye])
         image_pose.append(int(pose))
         obs_point += idx.astype(int).tolist()
@@ -251,5 +270,8 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     dm = np.concatenate(dmask)
     st = FitStructure((W, H), len(pts), n_poses, tuple(image_eye), tuple(image_pose), tuple(obs_point),
                       tuple(obs_image), bool(dm.any()), planar)
+    w = None
+    if any(x is not None for x in weights):
+        w = np.concatenate([np.ones(len(u)) if x is None else x for x, u in zip(weights, pix)])
     return FitProblem(st, pts, np.concatenate(pix), np.concatenate(depth) if dm.any() else None,
-                      dm if dm.any() else None)
+                      dm if dm.any() else None, w)

@@ -251,21 +251,32 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     if blocks is None:
         blocks = _blocks_of(theta, qref, problem, layout, model)
     rb = np.asarray(blocks[0])
-    r = np.concatenate([rb[:, :2].reshape(-1)] + ([rb[:, 2]] if st.has_depth else []))
     T_rig, E_off = np.asarray(blocks[2]), np.asarray(blocks[3])
     poses = tuple(np.asarray(a) for a in blocks[4])
     # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
     Jb = np.asarray(blocks[1])
     Jb = np.where(np.isfinite(Jb), Jb, 0.0)
     n_pix = 2 * st.n_obs
-    res_px = r[:n_pix].reshape(-1, 2)
+    res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
     per_point = np.linalg.norm(res_px, axis=1)
-    rms = float(np.sqrt(np.mean(per_point ** 2)))
+    used = np.ones(st.n_obs, bool)
+    if problem.weights is not None:
+        # Weighted observations: the rows of r and J (the normal equations, the noise estimate, the null
+        # directions) carry √w on their pixel rows; the RMS and the outlier rule are over the observations in use.
+        w = np.asarray(problem.weights, np.float64)
+        used = w > 0
+        sw = np.ones(rb.shape)
+        sw[:, :2] = np.sqrt(w)[:, None]
+        rb, Jb = rb * sw, Jb * sw[..., None]
+        blocks = (rb, Jb) + tuple(blocks[2:])
+    r = np.concatenate([rb[:, :2].reshape(-1)] + ([rb[:, 2]] if st.has_depth else []))
+    rms = float(np.sqrt(np.mean(per_point[used] ** 2)))
     if model.loss != "l2":
-        outliers = np.nonzero(per_point > OUTLIER_SCALES * model.loss_scale)[0]
+        outliers = np.nonzero(used & (per_point > OUTLIER_SCALES * model.loss_scale))[0]
     else:
-        mad = np.median(per_point) * 1.4826
-        outliers = np.nonzero(per_point > max(5.0 * mad, 1e-9) + 0.0)[0] if mad > 0 else np.zeros(0, int)
+        mad = np.median(per_point[used]) * 1.4826
+        outliers = (np.nonzero(used & (per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
+                    else np.zeros(0, int))
     N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(Jb, st, outliers if model.loss != "l2"
                                                                       else None))
 
@@ -283,6 +294,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     # The noise estimate and JᵀJ: with a robust loss the flagged outliers carry (almost) no weight
     # in the fit, so they are left out here too; with plain least squares every row counts.
     keep = np.ones(len(r), bool)
+    keep[:n_pix] = np.repeat(used, 2)       # weight-0 rows are no residuals (the degrees of freedom)
     if model.loss != "l2" and len(outliers):
         keep[np.concatenate([2 * outliers, 2 * outliers + 1])] = False
     rk = r[keep]

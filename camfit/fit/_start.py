@@ -17,11 +17,15 @@ from ._pose import default_xtol as default_pose_xtol
 from ._problem import FitStructure
 
 
-def image_cameras(points, pixels, structure: FitStructure, K_known=None):
-    """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given."""
+def image_cameras(points, pixels, structure: FitStructure, K_known=None, weights=None):
+    """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given;
+    ``weights`` (M,) weigh the DLT's and homography's rows (0 leaves an observation out; the PnP start for
+    known intrinsics does not use them)."""
     W, H = structure.image_size
     idx, w = image_rows(structure)
     masks = jnp.asarray(w, dtype=points.dtype)
+    if weights is not None:
+        masks = masks * jnp.asarray(weights, points.dtype)[idx]
     X = points[np.array(structure.obs_point)[idx]]                  # (I, n, 3): each image's own rows
     uv = pixels[idx]
     if structure.planar:
@@ -76,7 +80,7 @@ def _mean_quat(qs, w):
     return quat_normalize(jnp.where(jnp.sum(w) > 0, m, ref))
 
 
-def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask):
+def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask, weights=None):
     """θ₀ and the reference quaternions q_ref (P + 1, 4) from the linear start.
 
     ``theta_given``/``given_mask`` (θ-sized) carry user ``initial``/``fixed``
@@ -94,7 +98,7 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     K_known = None
     if np.all(tan_given[groups]):
         K_known = tangents_to_k(jnp.asarray(theta_given)[fr_idx[:, :4]][groups], W, H)
-    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known)
+    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known, weights)
     R_img, t_img = opencv_to_eye_frame(R_cv, t_cv)      # seed eye axes: world → eye rotation
     centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
     q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
