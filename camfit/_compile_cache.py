@@ -73,10 +73,16 @@ def use_fast_compile() -> bool:
     return True
 
 
-def bucket_size(n: int, least: int = 1) -> int:
-    """The shape bucket of n items: the next power of two, at least ``least`` (pad with masked items to it, so
-    that problems of different sizes share one compiled program)."""
-    return max(int(least), 1 << (max(int(n), 1) - 1).bit_length())
+def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
+    """The shape bucket of n items, at least ``least`` (pad with masked items to it, so that problems of
+    different sizes share one compiled program): the next power of two, or with ``per_octave`` = k the next of
+    k sizes evenly spaced in each octave (k = 4: …, 32, 40, 48, 56, 64, 80, …; at most 1/k of padding)."""
+    n = max(int(n), 1)
+    b = 1 << (n - 1).bit_length()
+    if per_octave > 1 and b >= 2 * per_octave:
+        step = b // (2 * per_octave)
+        b = b // 2 + step * -(-(n - b // 2) // step)
+    return max(int(least), b)
 
 
 _EXECUTABLES: dict = {}

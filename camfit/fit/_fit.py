@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._buckets import bucketed_problem
 from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import call_traced_once
@@ -184,7 +185,7 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
         dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
         dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
         dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
-                image_dlts(points, pixels, report_structure))   # for ``mirrored_images``: no program of its own
+                image_dlts(points, pixels, report_structure, weights))   # for ``mirrored_images``: in this program
         return out, report_blocks(out[0], out[1], points, pixels, dep, dm, layout, report_structure, model), dlts
 
     return jax.jit(with_report)
@@ -296,14 +297,21 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     for i, v in (tangents or {}).items():
         vals[i], gmask[i] = v, True
     dtype = dtype or jnp.result_type(float)
-    core = _jitted_core(structure or st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask), st)
-    depth = None if problem.depth is None else jnp.asarray(problem.depth, dtype)
-    dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    wts = None if problem.weights is None else jnp.asarray(problem.weights, dtype)
-    key = repr(("camfit.fit", structure or st, st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask)))
-    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, jnp.asarray(problem.points, dtype),
-                                                                    jnp.asarray(problem.pixels, dtype), depth,
-                                                                    dmask, jnp.asarray(vals, dtype), wts)
+    # The fit runs on the problem padded to its shape bucket (``_buckets.py``: problems of other sizes with
+    # the same images share the program); the report's per-observation blocks are cut back to the problem's.
+    pb, where = bucketed_problem(problem)
+    sb = pb.structure
+    start = sb if structure is None else dataclasses.replace(sb, planar=structure.planar)
+    gm = tuple(bool(b) for b in gmask)
+    core = _jitted_core(start, model, solver, int(max_steps), tol, gm, sb)
+    depth = None if pb.depth is None else jnp.asarray(pb.depth, dtype)
+    dmask = None if pb.depth_mask is None else jnp.asarray(pb.depth_mask)
+    key = repr(("camfit.fit", start, sb, model, solver, int(max_steps), tol, gm))
+    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, jnp.asarray(pb.points, dtype),
+                                                                    jnp.asarray(pb.pixels, dtype), depth, dmask,
+                                                                    jnp.asarray(vals, dtype),
+                                                                    jnp.asarray(pb.weights, dtype))
+    blocks = (np.asarray(blocks[0])[where], np.asarray(blocks[1])[where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 
 

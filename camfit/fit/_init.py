@@ -183,11 +183,15 @@ def tangents_to_k(tan4, W, H):
     return tangents_to_intrinsics(tan4, (W, H))
 
 
-def image_dlts(points, pixels, structure: FitStructure):
-    """(I, 3, 4): the plain DLT of every image (traceable; ``fit`` computes it inside its own program)."""
+def image_dlts(points, pixels, structure: FitStructure, weights=None):
+    """(I, 3, 4): the plain DLT of every image (traceable; ``fit`` computes it inside its own program);
+    ``weights`` (M,) weigh its rows (0 leaves an observation out)."""
     idx, w = image_rows(structure)
     X = points[np.array(structure.obs_point)[idx]]
-    return jax.vmap(dlt_projection)(X, pixels[idx], jnp.asarray(w, points.dtype))
+    w = jnp.asarray(w, points.dtype)
+    if weights is not None:
+        w = w * jnp.asarray(weights, points.dtype)[idx]
+    return jax.vmap(dlt_projection)(X, pixels[idx], w)
 
 
 def mirrored_images(points, structure: FitStructure, Ps) -> list[int]:
