@@ -12,6 +12,8 @@ cache) once. Weight-0 rows change no sum, so the fit is that of the problem itse
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .._compile_cache import bucket_size
@@ -25,6 +27,19 @@ def bucketed_problem(problem: FitProblem) -> tuple[FitProblem, np.ndarray]:
 
     The padded problem always carries weights (the problem's, or 1, and 0 on the padding rows)."""
     st = problem.structure
+    sb, src, real, where, pidx = _plan(st)
+    w = np.ones(st.n_obs) if problem.weights is None else np.asarray(problem.weights, np.float64)
+    depth = None if problem.depth is None else np.asarray(problem.depth)[src]
+    dmask = None if problem.depth_mask is None else np.asarray(problem.depth_mask)[src] & real
+    pb = FitProblem(sb, np.asarray(problem.points)[pidx], np.asarray(problem.pixels)[src],
+                    depth, dmask, np.where(real, w[src], 0.0))
+    return pb, where
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(st: FitStructure):
+    """(padded structure, src (I·n,): the observation each padded row copies, real (I·n,): not padding,
+    where (M,), pidx (I·n,): the point of each padded row), computed once per structure."""
     obs_img = np.array(st.obs_image)
     rows = [np.nonzero(obs_img == i)[0] for i in range(st.n_images)]
     n = bucket_size(max(len(r) for r in rows), LEAST_ROWS, per_octave=4)
@@ -34,12 +49,10 @@ def bucketed_problem(problem: FitProblem) -> tuple[FitProblem, np.ndarray]:
     for i, r in enumerate(rows):
         real[i * n:i * n + len(r)] = True
         where[r] = i * n + np.arange(len(r))
-    w = np.ones(st.n_obs) if problem.weights is None else np.asarray(problem.weights, np.float64)
     m = st.n_images * n
     sb = FitStructure(st.image_size, m, st.n_poses, st.image_eye, st.image_pose, tuple(range(m)),
                       tuple(np.repeat(np.arange(st.n_images), n).tolist()), st.has_depth, st.planar)
-    depth = None if problem.depth is None else np.asarray(problem.depth)[src]
-    dmask = None if problem.depth_mask is None else np.asarray(problem.depth_mask)[src] & real
-    pb = FitProblem(sb, np.asarray(problem.points)[np.array(st.obs_point)[src]], np.asarray(problem.pixels)[src],
-                    depth, dmask, np.where(real, w[src], 0.0))
-    return pb, where
+    pidx = np.array(st.obs_point)[src]
+    for a in (src, real, where, pidx):
+        a.setflags(write=False)
+    return sb, src, real, where, pidx
