@@ -218,8 +218,8 @@ def test_robust_losses_reject_outliers(loss):
 
 
 def test_implicit_derivatives_match_finite_differences():
-    """d(fitted ipd, position)/d(pixels) by implicit differentiation (``camfit.fit_params``, forward and
-    reverse mode, under jit and vmap) against central differences."""
+    """d(fitted ipd, position)/d(pixels) and /d(observation weights) by implicit differentiation
+    (``camfit.fit_params``, forward and reverse mode, under jit and vmap) against central differences."""
     import jax
     import jax.numpy as jnp
 
@@ -228,25 +228,33 @@ def test_implicit_derivatives_match_finite_differences():
     prob = camfit.make_problem(pts, obs, (W, H))
     model = camfit.FitModel()
 
-    def out(pix):
-        p = camfit.fit_params(prob, model, pixels=pix)
+    def out(pix, w):
+        p = camfit.fit_params(prob, model, pixels=pix, weights=w)
         return jnp.stack([p["ipd"], p["rig_poses"]["position"][0, 0]])
 
     f = jax.jit(out)
     pix0 = jnp.asarray(prob.pixels)
+    w0 = jnp.ones(prob.structure.n_obs)
     direction = jnp.asarray(rng.normal(size=pix0.shape))
-    _, jvp = jax.jvp(f, (pix0,), (direction,))
+    _, jvp = jax.jvp(f, (pix0, w0), (direction, jnp.zeros_like(w0)))
     g = jax.jit(jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"]))(pix0)
     # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
     # solver's own convergence error (~1e-11) stays far below h·(derivative).
     h = 1e-2
-    fd = (np.asarray(f(pix0 + h * direction)) - np.asarray(f(pix0 - h * direction))) / (2 * h)
+    fd = (np.asarray(f(pix0 + h * direction, w0)) - np.asarray(f(pix0 - h * direction, w0))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
+    # The weights (the same compiled programs): a direction of ±0.5 on each, steps of 1e-4.
+    wdir = jnp.asarray(rng.uniform(-0.5, 0.5, w0.shape))
+    _, jvp_w = jax.jvp(f, (pix0, w0), (jnp.zeros_like(pix0), wdir))
+    hw = 1e-4
+    fd_w = (np.asarray(f(pix0, w0 + hw * wdir)) - np.asarray(f(pix0, w0 - hw * wdir))) / (2 * hw)
+    assert np.all(np.abs(fd_w) > 1e-7)                 # the fit does depend on the weights
+    np.testing.assert_allclose(np.asarray(jvp_w), fd_w, rtol=1e-4, atol=1e-9)
     # The named parameters are the fit's own (the primal of the differentiated function), to the solver's
     # convergence: the two compiled programs round differently (seen 4e-13 on the IPD, 3e-9 m on the
     # 12-point rig's position, its least well-determined parameter).
-    primal = np.asarray(f(pix0))
+    primal = np.asarray(f(pix0, w0))
     res = camfit.fit(prob, model)
     assert abs(primal[0] - res.param("ipd")) < 1e-9 and abs(primal[1] - res.param("rig_pose[0].position.x")) < 1e-7
     with pytest.raises(ValueError, match="fixed"):

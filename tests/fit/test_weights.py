@@ -3,7 +3,8 @@
 Weighted least squares minimises Σ wᵢ‖rᵢ‖². The checks compare problems that different constructions make
 equal by that definition alone: weight 0 is the observation left out, weight 2 is the observation listed
 twice, and a weight the same for every observation changes nothing but the unit-weight variance. The
-derivative with respect to a weight (``fit_params``) is checked against finite differences of ``fit``.
+derivatives with respect to the weights (``fit_params``) are checked against finite differences in
+tests/fit/test_fit.py (test_implicit_derivatives_match_finite_differences).
 """
 
 import copy
@@ -92,30 +93,3 @@ def test_too_few_weighted_points_are_refused():
     obs[1]["weights"] = [1.0] * 5 + [0.0] * (len(obs[1]["point_index"]) - 5)
     with pytest.raises(ValueError, match=r"observations\[1\]` sees 5 points of weight > 0"):
         camfit.fit(camfit.make_problem(pts, obs, (W, H)))
-
-
-def test_derivative_in_a_weight_matches_finite_differences():
-    """d(IPD)/d(wₖ) by implicit differentiation (``fit_params``) against central differences of ``fit``."""
-    import jax
-    import jax.numpy as jnp
-
-    obs, pts = _scene()
-    for o in obs:
-        o["weights"] = [1.0] * len(o["point_index"])
-    prob = camfit.make_problem(pts, obs, (W, H))
-    model = camfit.FitModel()
-    w0 = np.asarray(prob.weights)
-    k = [3, 40]                                     # one point of image 0, one of image 1
-    grad = np.asarray(jax.grad(lambda w: camfit.fit_params(prob, model, weights=w)["ipd"])(jnp.asarray(w0)))
-    h = 1e-4
-    for j in k:
-        vals = []
-        for s in (1, -1):
-            w = w0.copy()
-            w[j] += s * h
-            p = copy.copy(prob)
-            p.weights = w
-            vals.append(camfit.fit(p, model, restarts=False).param("ipd"))
-        fd = (vals[0] - vals[1]) / (2 * h)
-        assert abs(fd) > 1e-7                        # the IPD does depend on this weight
-        assert grad[j] == pytest.approx(fd, rel=1e-4, abs=1e-9), j
