@@ -156,7 +156,6 @@ def _image_axes(ax, W, H, title):
 
 def residuals_figure(cams, residuals, views, W, H, path) -> str:
     """Residual vectors at the corners, coloured by their length, with a scale key in pixels."""
-    plt = _plt()
     fig, axes = _subplots(1, len(cams), (6.6 * len(cams), 5.0), right=0.1, wspace=0.22)
     allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
     allr = allr[np.isfinite(allr)]
@@ -184,7 +183,6 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     """One small panel per view and camera: that view's residual vectors, all panels at one scale (key in the
     first), the view's RMS in its title; views in natural order."""
 
-    plt = _plt()
     order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
     ncam = len(cams)
     ncol = min(len(views), 7 if ncam == 1 else 4) * ncam
@@ -226,7 +224,6 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
 
 def histogram_figure(residuals, n_free, path) -> str:
     """Histogram of the residual components against the Gaussian of the fitted noise σ = √(Σr² / dof)."""
-    plt = _plt()
     fig, axes = _subplots(1, len(residuals), (5.5 * len(residuals), 3.8), wspace=0.25)
     comps = {k: v[np.all(np.isfinite(v), -1)] for k, v in residuals.items()}
     m = sum(2 * len(c) for c in comps.values())

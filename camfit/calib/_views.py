@@ -139,8 +139,7 @@ def corner_residuals(K, dist, rvecs, tvecs, X, pixels) -> np.ndarray:
     rvecs, tvecs = np.asarray(rvecs, np.float64), np.asarray(tvecs, np.float64)   # one transfer, not one per view
     out = np.full(np.asarray(pixels).shape[:2] + (2,), np.nan)
     for v in range(len(out)):
-        p = cv2.projectPoints(np.asarray(X[v], np.float64), np.asarray(rvecs[v], np.float64),
-                              np.asarray(tvecs[v], np.float64), K, d)[0].reshape(-1, 2)
+        p = cv2.projectPoints(np.asarray(X[v], np.float64), rvecs[v], tvecs[v], K, d)[0].reshape(-1, 2)
         out[v] = p - np.asarray(pixels[v])
     return out
 

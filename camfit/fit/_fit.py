@@ -25,7 +25,7 @@ from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
                      obs_layout, obs_residual, obs_residuals, pose_columns, residuals)
-from ._problem import FitModel, FitProblem, FitStructure
+from ._problem import FitModel, FitProblem, FitStructure, observations_in_use
 from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
@@ -250,7 +250,7 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
         return "it did not converge" if not res.reason.startswith("invalid") else res.reason
     if any("behind" in w for w in res.warnings):
         return "it left points behind an eye"
-    used = np.ones(st.n_obs, bool) if problem.weights is None else np.asarray(problem.weights) > 0
+    used = observations_in_use(st, problem.weights)
     counts = np.bincount(np.array(st.obs_image)[used], minlength=st.n_images)
     if counts.min() < FEW_POINTS:
         return f"an image has {int(counts.min())} points"
@@ -326,7 +326,7 @@ def check_options(max_steps, tol) -> None:
 def check_counts(layout: Layout, st: FitStructure, weights=None) -> None:
     """Refuse problems with fewer residuals than free parameters, or too few points per image for the start
     (observations of weight 0 do not count)."""
-    used = np.ones(st.n_obs, bool) if weights is None else np.asarray(weights) > 0
+    used = observations_in_use(st, weights)
     n_res = 2 * int(used.sum()) + (st.n_obs if st.has_depth else 0)
     n_free = int(np.sum(layout.free))
     if n_res < n_free:

@@ -158,6 +158,11 @@ class FitProblem:
     weights: np.ndarray | None = None
 
 
+def observations_in_use(structure: FitStructure, weights=None) -> np.ndarray:
+    """(M,) bool: the observations of weight > 0 (every one when ``weights`` is None)."""
+    return np.ones(structure.n_obs, bool) if weights is None else np.asarray(weights) > 0
+
+
 def make_problem(points, observations, image_size, *, pixel_convention: str = "opencv") -> FitProblem:
     """Build a ``FitProblem`` from world points and a list of images.
 

@@ -15,7 +15,7 @@ from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
 from ._init import tangents_to_k
 from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
                      rig_transforms)
-from ._problem import FitModel, FitStructure
+from ._problem import FitModel, FitStructure, observations_in_use
 from ._problem import EYE_NAMES
 from ..geometry._rotvec import matrix_to_rotvec
 from ..geometry._quaternion import quat_canonical, quat_from_matrix
@@ -259,12 +259,11 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     n_pix = 2 * st.n_obs
     res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
     per_point = np.linalg.norm(res_px, axis=1)
-    used = np.ones(st.n_obs, bool)
+    used = observations_in_use(st, problem.weights)
     if problem.weights is not None:
         # Weighted observations: the rows of r and J (the normal equations, the noise estimate, the null
         # directions) carry √w on their pixel rows; the RMS and the outlier rule are over the observations in use.
         w = np.asarray(problem.weights, np.float64)
-        used = w > 0
         sw = np.ones(rb.shape)
         sw[:, :2] = np.sqrt(w)[:, None]
         rb, Jb = rb * sw, Jb * sw[..., None]
