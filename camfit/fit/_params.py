@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import is_concrete
 from ._fit import check_counts, fit_arrays, given_values
 from ._model import build_layout, expand_values
 from ._problem import FitModel, FitProblem
@@ -63,6 +64,8 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     wts = None if wts is None else jnp.asarray(wts, dtype)
     if wts is not None and wts.shape != (st.n_obs,):
         raise ValueError(f"argument `weights` must have shape ({st.n_obs},), got {tuple(wts.shape)}.")
+    if wts is not None and is_concrete(wts) and not bool(jnp.all(jnp.isfinite(wts) & (wts >= 0))):
+        raise ValueError("argument `weights` must be finite and ≥ 0 (a negative weight has no square root).")
     theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=st, model=model,
                                            solver=solver, max_steps=int(max_steps), tol=tol,
                                            given_mask=tuple(bool(b) for b in gmask), weights=wts)

@@ -88,6 +88,17 @@ def test_bad_weights_are_refused_by_name(bad, what):
     assert what in str(err.value)
 
 
+def test_bad_weights_to_fit_params_are_refused_by_name():
+    obs, pts = _scene()
+    prob = camfit.make_problem(pts, obs, (W, H))
+    w = np.ones(prob.structure.n_obs)
+    w[4] = -0.5
+    with pytest.raises(ValueError, match=r"argument `weights` must be finite and ≥ 0"):
+        camfit.fit_params(prob, camfit.FitModel(), weights=w)
+    with pytest.raises(ValueError, match=r"argument `weights` must have shape"):
+        camfit.fit_params(prob, camfit.FitModel(), weights=w[:-1])
+
+
 def test_too_few_weighted_points_are_refused():
     obs, pts = _scene()
     obs[1]["weights"] = [1.0] * 5 + [0.0] * (len(obs[1]["point_index"]) - 5)
