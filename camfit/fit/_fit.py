@@ -304,13 +304,15 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     start = sb if structure is None else dataclasses.replace(sb, planar=structure.planar)
     gm = tuple(bool(b) for b in gmask)
     core = _jitted_core(start, model, solver, int(max_steps), tol, gm, sb)
-    depth = None if pb.depth is None else jnp.asarray(pb.depth, dtype)
-    dmask = None if pb.depth_mask is None else jnp.asarray(pb.depth_mask)
+    # numpy arrays go to the compiled program as they are (jit's own transfer: ~1 ms less than jnp.asarray).
+    npd = np.dtype(dtype)
+    depth = None if pb.depth is None else np.asarray(pb.depth, npd)
+    dmask = None if pb.depth_mask is None else np.asarray(pb.depth_mask)
     key = repr(("camfit.fit", start, sb, model, solver, int(max_steps), tol, gm))
-    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, jnp.asarray(pb.points, dtype),
-                                                                    jnp.asarray(pb.pixels, dtype), depth, dmask,
-                                                                    jnp.asarray(vals, dtype),
-                                                                    jnp.asarray(pb.weights, dtype))
+    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, np.asarray(pb.points, npd),
+                                                                    np.asarray(pb.pixels, npd), depth, dmask,
+                                                                    np.asarray(vals, npd),
+                                                                    np.asarray(pb.weights, npd))
     blocks = (np.asarray(blocks[0])[where], np.asarray(blocks[1])[where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 

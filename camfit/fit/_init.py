@@ -81,23 +81,38 @@ def dlt_homography(x2, uv, w):
 
 
 IRLS_ROUNDS = 4
+GROSS = 5.0   # an error beyond GROSS × the median error of its image is a gross outlier (Gaussian noise on ~50
+              # points: the largest error is 2–3.5 × the median; P(one beyond 5×) ≈ 3e-8 per point)
 
 
-def _cauchy_weights(err, w):
-    """Cauchy weights 1/(1 + (e/c)²), c = 2.5 × the median error of the rows in use (w > 0)."""
-    med = jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
+def _cauchy_weights(err, med, w):
+    """Cauchy weights 1/(1 + (e/c)²), c = 2.5 × ``med``, the median error of the rows in use (``_errors``)."""
     c = 2.5 * jnp.maximum(med, 1e-12)
     return w / (1.0 + (err / c) ** 2)
 
 
-def _irls(dlt, x, uv, w):
-    """``dlt`` then IRLS_ROUNDS Cauchy-reweighted rounds (a ``fori_loop``: one round is compiled once)."""
-    def round_(_, M):
-        xp = _hom(x) @ M.T
-        err = jnp.linalg.norm(xp[:, :2] / jnp.where(xp[:, 2:3] == 0, 1e-300, xp[:, 2:3]) - uv, axis=-1)
-        return dlt(x, uv, _cauchy_weights(err, w))
+def _errors(M, x, uv, w):
+    """The transfer errors of each row under M, and their median over the rows in use (w > 0)."""
+    xp = _hom(x) @ M.T
+    err = jnp.linalg.norm(xp[:, :2] / jnp.where(xp[:, 2:3] == 0, 1e-300, xp[:, 2:3]) - uv, axis=-1)
+    return err, jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
 
-    return jax.lax.fori_loop(0, IRLS_ROUNDS, round_, dlt(x, uv, w))
+
+def _irls(dlt, x, uv, w):
+    """``dlt``, then up to IRLS_ROUNDS Cauchy-reweighted rounds while some error is a gross outlier
+    (beyond GROSS × the median: clean data take the plain DLT, and no reweighting of mere noise); a
+    ``while_loop``, one round compiled once (under ``vmap``, each image keeps its own result)."""
+    def gross(s):
+        i, _, err, med = s
+        return (i < IRLS_ROUNDS) & (jnp.max(jnp.where(w > 0, err, 0.0)) > GROSS * med)
+
+    def round_(s):
+        i, _, err, med = s
+        M = dlt(x, uv, _cauchy_weights(err, med, w))
+        return (i + 1, M) + _errors(M, x, uv, w)
+
+    M0 = dlt(x, uv, w)
+    return jax.lax.while_loop(gross, round_, (0, M0) + _errors(M0, x, uv, w))[1]
 
 
 def robust_dlt_projection(X, uv, w):

@@ -4,11 +4,12 @@ answer and against OpenCV's own start, cv2.initCameraMatrix2D."""
 from __future__ import annotations
 
 import cv2
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from camfit.fit._init import dlt_homography, focal_from_homographies
+from camfit.fit._init import dlt_homography, focal_from_homographies, robust_dlt_homography
 
 
 def _board_views(K, n_views, seed, noise=0.0):
@@ -51,3 +52,31 @@ def test_focal_agrees_with_opencv_init_camera_matrix():
     # The same constraints; OpenCV's homographies (findHomography, refined) and row weights differ a little.
     np.testing.assert_allclose([float(fx), float(fy)], [K_cv[0, 0], K_cv[1, 1]], rtol=5e-3)
     np.testing.assert_allclose([float(fx), float(fy)], [900.0, 905.0], rtol=0.05)
+
+
+def test_robust_homography_reweighs_only_gross_outliers():
+    """Clean views (0.3 px noise): the robust start is the plain DLT to rounding (no reweighting of noise).
+    One corner moved 80 px: the plain DLT is pulled off, the reweighted one lands within 0.3 px of the
+    homography of the other corners (cv2.findHomography on them alone, least squares) at each of them."""
+    K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    obj, uv = _board_views(K, 3, seed=4, noise=0.3)
+    x2 = jnp.asarray(obj[:, :2])
+    w = jnp.ones(len(obj))
+    robust = jax.jit(jax.vmap(robust_dlt_homography, in_axes=(None, 0, None)))
+    plain = jax.vmap(dlt_homography, in_axes=(None, 0, None))
+    np.testing.assert_allclose(np.asarray(robust(x2, jnp.asarray(uv), w)), np.asarray(plain(x2, jnp.asarray(uv), w)),
+                               rtol=1e-12)   # (one reweighted round moves H by ~1e-3 relative)
+    bad = uv.copy()
+    bad[1, 7] += [80.0, -60.0]
+    Hr = np.asarray(robust(x2, jnp.asarray(bad), w))[1]
+    Hp = np.asarray(plain(x2, jnp.asarray(bad), w))[1]
+    keep = np.arange(len(obj)) != 7
+    Hcv, _ = cv2.findHomography(obj[keep, :2], bad[1][keep], 0)   # least squares on the other corners
+
+    def transfer(H):
+        p = np.column_stack([obj[:, :2], np.ones(len(obj))]) @ H.T
+        return p[:, :2] / p[:, 2:]
+
+    ref = transfer(Hcv)[keep]
+    assert np.max(np.linalg.norm(transfer(Hr)[keep] - ref, axis=1)) < 0.3     # measured 0.13 px
+    assert np.max(np.linalg.norm(transfer(Hp)[keep] - ref, axis=1)) > 3.0     # measured 11.6 px
