@@ -21,7 +21,7 @@ Stopping rule (the one rule of camfit's loops, ``step_small``): every component 
 step is below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below
 FLOOR_ULPS ulps of the cost, ``at_rounding_floor``) the cost comparison is noise: a step is taken unless it
 raises the cost beyond rounding, and the loop also ends once the steps stop shrinking (they are then the
-rounding of the solve). A problem whose cost is not finite stops as diverged. Missing or down-weighted
+rounding of the solve) or a step is rejected (raising the damping would only wait for a lucky rounding). A problem whose cost is not finite stops as diverged. Missing or down-weighted
 observations come as ``weights`` (0 drops one); robust losses are the model's business (its residuals are
 scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
 
@@ -200,7 +200,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 
     Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
     gain ratio) and stops on the one rule, ``step_small`` — or, at the rounding floor (``at_rounding_floor``),
-    once its steps stop shrinking; there a step is also taken unless it raises the cost beyond rounding. The
+    once its steps stop shrinking or one is rejected; there a step is taken unless it raises the cost beyond
+    rounding. The
     last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
@@ -254,9 +255,12 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         else:
             cost_n, normal_n = jax.lax.cond(accept, lambda _: tuple(evaluate(cand)), lambda _: (cost, normal), None)
         stuck = scored & ~accept & (lam_n > 1e16)
+        # At the rounding floor a rejected step ends the loop: the decrease the model still predicts is below
+        # the cost's rounding, and the steps of a raised damping would only wait for a lucky rounding.
+        settled = scored & ~accept & floor & jnp.isfinite(cost_c)
         div = active & ~jnp.isfinite(cost_n)
-        stop = active & (small | stuck | div)
-        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
+        stop = active & (small | settled | stuck | div)
+        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & (small | settled) & ~div),
                 diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
 
     _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)

@@ -155,14 +155,20 @@ def _opencv_poses_raw(E_eye_world):
     return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
 
 
+def _live_columns(N):
+    """The columns the data see: norm above 1e-12 of the largest column norm (N = JᵀJ)."""
+    norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
+    return norms > 1e-12 * max(norms.max(initial=0.0), 1e-300)
+
+
 def _full_rank(N, names):
     """``identifiability``'s result from N = JᵀJ when every column the data see is well determined (the
     eigenvalues of the column-normalised N all above 1e-10 of the largest: every singular value of J above
     1e-5 of the largest, far above RANK_RTOL, and N's rounding is ~1e-16 of it); None otherwise. Columns the
     data do not see at all (near/far without depth) are their own null combinations."""
     norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
-    zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
-    live = ~zero
+    live = _live_columns(N)
+    zero = ~live
     if int(live.sum()) == 0:
         return None
     nl = norms[live]
@@ -276,8 +282,9 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         mad = np.median(per_point[used]) * 1.4826
         outliers = (np.nonzero(used & (per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
                     else np.zeros(0, int))
-    N_all, N_keep = (normal_matrix(b, layout) for b in normal_blocks(Jb, st, outliers if model.loss != "l2"
-                                                                      else None))
+    b_all, b_keep = normal_blocks(Jb, st, outliers if model.loss != "l2" else None)
+    N_all = normal_matrix(b_all, layout)
+    N_keep = N_all if b_keep is b_all else normal_matrix(b_keep, layout)
 
     def dense(cols):
         def J():
@@ -286,10 +293,18 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         return J
 
     cand_names = [layout.names[i] for i in cand]
-    rank, unident, combos = identifiability_from_normal(N_all[np.ix_(cand, cand)], cand_names, dense(cand))
     p = len(free)
-    rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
-                                                  dense(free)) if p else (0, [], [])
+    full = _full_rank(N_all[np.ix_(cand, cand)], cand_names)
+    if full is not None:
+        # Every live candidate column well determined: so is every live free one (the free columns are some
+        # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
+        # free parameters is inverted directly below.
+        rank, unident, combos = full
+        rank_free = int(np.sum(_live_columns(N_all[np.ix_(free, free)]))) if p else 0
+    else:
+        rank, unident, combos = identifiability(dense(cand)(), cand_names)
+        rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
+                                                      dense(free)) if p else (0, [], [])
     # The noise estimate and JᵀJ: with a robust loss the flagged outliers carry (almost) no weight
     # in the fit, so they are left out here too; with plain least squares every row counts.
     keep = np.ones(len(r), bool)
@@ -305,8 +320,15 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     Nk = N_keep[np.ix_(free, free)]
     cs = np.sqrt(np.clip(np.diag(Nk), 0.0, None)) if p else np.zeros(0)
     cs = np.where(cs > 0, cs, 1.0)
-    cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p \
-        else np.zeros((0, 0))
+    if not p:
+        cov = np.zeros((0, 0))
+    elif full is not None and rank_free == p and N_keep is N_all:
+        # Full rank, every eigenvalue of the scaled matrix above 1e-10 of the largest (``_full_rank``): the
+        # pseudo-inverse (rcond 1e-12) would cut nothing, so it is the inverse, computed directly.
+        Ninv = np.linalg.inv(Nk / np.outer(cs, cs))
+        cov = sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
+    else:
+        cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
     stddev = {}
     for j, i in enumerate(free):
