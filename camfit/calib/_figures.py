@@ -10,6 +10,7 @@ import os
 
 import numpy as np
 
+from ._figure_worker import draw_split
 from ._views import natural_key, right_poses
 
 
@@ -471,14 +472,17 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
         {"camera": np.asarray(res.stddev)}
     held = {k: v == 0 for k, v in sd.items()}
     n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
-    files = [residuals_figure(cams, residuals, views, W, H, os.path.join(out, "residuals.png")),
-             residuals_per_view_figure(cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png")),
-             histogram_figure(residuals, n_free, os.path.join(out, "residual_histogram.png")),
-             coverage_figure(cams, views, W, H, os.path.join(out, "coverage.png")),
-             distortion_figure(cams, W, H, os.path.join(out, "distortion.png")),
-             uncertainty_figure(cams, X, W, H, os.path.join(out, "uncertainty.png"), held)]
     pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
-    files.append(per_view_figure(views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor))
+    residuals = {k: np.asarray(v) for k, v in residuals.items()}
+    jobs = [(residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png"))),
+            (residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
+            (histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
+            (coverage_figure, (cams, views, W, H, os.path.join(out, "coverage.png"))),
+            (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),
+            (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
+            (per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor))]
     if "K1" in rec:
-        files.append(epipolar_figure(rec, pix, views, os.path.join(out, "epipolar.png"), paths))
-    return files
+        jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
+    # With ``camfit calibrate``'s worker started (``_figure_worker``): about half the drawing there, in parallel.
+    return draw_split(jobs, {residuals_per_view_figure, histogram_figure, coverage_figure, per_view_figure,
+                             epipolar_figure})

@@ -23,6 +23,7 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
                      write_opencv_yaml)
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, robust_weights, stack_views)
+from ..calib._figure_worker import figure_worker_started, start_figure_worker
 from ..calib._figures import fast_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
@@ -150,6 +151,8 @@ def run(args) -> int:
         raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential`.")
     if not args.loss_scale > 0:
         raise InputError(f"option `--loss-scale` must be positive, got {args.loss_scale}.")
+    if not args.no_figures and method != "sequential":
+        start_figure_worker()   # forked now, before XLA starts: it draws half the figures at the end
     paths = {}
     try:
         if args.corners:
@@ -290,6 +293,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
         print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
               "; rerun with --drop-bad to drop them and refit")
     if not args.no_figures:
+        _err("drawing the figures" + (" (half in a second process)" if figure_worker_started() else "") + " …")
         for f in fast_calibration_figures(res, rec, X, pix, resid, args.out, paths, bad_factor=args.bad_factor):
             print(f"figure: {f}")
     print(f"wrote {yml} and {js}")

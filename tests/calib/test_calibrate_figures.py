@@ -1,0 +1,30 @@
+"""`camfit calibrate`'s figures: drawn half in a second process (``calib/_figure_worker.py``), they are the
+same files, byte for byte, as drawn all in one process (``CAMFIT_FIGURE_WORKER=0``)."""
+
+import os
+import subprocess
+import sys
+
+from camfit.calib import sample_stereo_9x6
+
+FIGURES = ["coverage.png", "distortion.png", "epipolar.png", "per_view_rms.png", "residual_histogram.png",
+           "residuals.png", "residuals_per_view.png", "uncertainty.png"]
+
+
+def test_figures_from_the_worker_equal_those_drawn_in_one_process(tmp_path):
+    corners = str(sample_stereo_9x6() / "corners_9x6_subpix.npz")
+    out = {}
+    for worker in ("1", "0"):
+        # One persistent cache for both runs: the second compiles nothing (the suite's time).
+        env = {k: v for k, v in os.environ.items() if k != "CAMFIT_NO_CACHE"}
+        env.update(CAMFIT_FIGURE_WORKER=worker, CAMFIT_CACHE_DIR=str(tmp_path / "cache"))
+        d = tmp_path / f"worker{worker}"
+        run = subprocess.run([sys.executable, "-m", "camfit.cli.main", "calibrate", "--corners", corners, "-o", str(d)],
+                             capture_output=True, text=True, env=env, timeout=600)
+        assert run.returncode == 0, run.stderr
+        assert ("half in a second process" in run.stderr) == (worker == "1")
+        out[worker] = {f: (d / f).read_bytes() for f in sorted(os.listdir(d)) if f.endswith(".png")}
+    assert sorted(out["1"]) == FIGURES
+    for f in FIGURES:
+        assert len(out["1"][f]) > 10_000, f          # a drawn figure, not an empty canvas
+        assert out["1"][f] == out["0"][f], f
