@@ -131,11 +131,19 @@ def call_traced_once(fn, key: str, *args):
     import hashlib
 
     import jax
+    import numpy as np
     from jax import export
 
     cache = persistent_cache_dir()
     if cache is None:
         return fn(*args)
+    # This process's own look-up first, by the key and the arguments' shapes and dtypes (no digest).
+    fast = (key, str(cache), tuple(None if a is None else (np.shape(a), np.result_type(a).str)
+                                   for a in jax.tree_util.tree_leaves(args, is_leaf=lambda x: x is None)),
+            jax.tree_util.tree_structure(args))
+    call = _EXPORTS.get(fast)
+    if call is not None:
+        return call(*args)
     spec = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(jax.numpy.shape(a), jax.numpy.result_type(a)),
                                   args)
     ident = f"{key}|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
@@ -165,6 +173,7 @@ def call_traced_once(fn, key: str, *args):
                 pass
         call = jax.jit(exp.call)
         _EXPORTS[digest] = call
+    _EXPORTS[fast] = call
     return call(*args)
 
 

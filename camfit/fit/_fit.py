@@ -308,13 +308,19 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     npd = np.dtype(dtype)
     depth = None if pb.depth is None else np.asarray(pb.depth, npd)
     dmask = None if pb.depth_mask is None else np.asarray(pb.depth_mask)
-    key = repr(("camfit.fit", start, sb, model, solver, int(max_steps), tol, gm))
+    key = _fit_key(start, sb, model, solver, int(max_steps), tol, gm)
     (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, np.asarray(pb.points, npd),
                                                                     np.asarray(pb.pixels, npd), depth, dmask,
                                                                     np.asarray(vals, npd),
                                                                     np.asarray(pb.weights, npd))
     blocks = (np.asarray(blocks[0])[where], np.asarray(blocks[1])[where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
+
+
+@functools.lru_cache(maxsize=64)
+def _fit_key(*static) -> str:
+    """``call_traced_once``'s key of a fit's program (its repr, computed once per structure and options)."""
+    return repr(("camfit.fit",) + static)
 
 
 def check_options(max_steps, tol) -> None:

@@ -97,7 +97,9 @@ def test_doubtful_cold_start_tries_more_starts(rig):
     """Defect 4: 6 points per eye, unknown IPD, frustum and pose. The linear start's fit did not converge
     and the one restart (a 90° frustum) converged to a local minimum (RMS 9.8 and 39 px, against 0.98 and
     0.62 px at the true parameters), reported converged. With the grid of field-of-view starts (each
-    image's pose by the PnP with that K) the fit reaches the optimum and says which start won."""
+    image's pose by the PnP with that K) the fit reaches the optimum and says which start won. (Since the
+    linear start stopped reweighting errors that are no gross outliers, its own fit reaches the optimum on
+    rig 10 as well, and is kept there: the test asks that the further starts are tried and the best kept.)"""
     import json
     from pathlib import Path
 
@@ -105,6 +107,6 @@ def test_doubtful_cold_start_tries_more_starts(rig):
     prob = camfit.make_problem(d["points"], d["observations"], d["image_size"])
     res = camfit.fit(prob, camfit.FitModel())
     assert res.converged and res.rms_px <= 1.05 * d["rms_at_truth"]
-    assert res.start != "linear start" and any(f"kept: {res.start}" in w for w in res.warnings)
+    assert any("5 more starts were tried" in w and f"kept: {res.start}" in w for w in res.warnings)
     assert camfit.result_to_dict(res)["status"]["start"] == res.start
     assert abs(res.param("ipd") - d["ipd"]) < 0.02
