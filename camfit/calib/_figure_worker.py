@@ -51,6 +51,14 @@ def start_figure_worker() -> bool:
     return True
 
 
+def stop_figure_worker() -> None:
+    """Shut the worker down (it is idle once the figures are drawn); the command's end calls this."""
+    global _POOL
+    if _POOL is not None:
+        _POOL.shutdown(wait=True)
+        _POOL = None
+
+
 def figure_worker_started() -> bool:
     return _POOL is not None
 

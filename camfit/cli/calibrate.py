@@ -23,7 +23,7 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
                      write_opencv_yaml)
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, robust_weights, stack_views)
-from ..calib._figure_worker import figure_worker_started, start_figure_worker
+from ..calib._figure_worker import figure_worker_started, start_figure_worker, stop_figure_worker
 from ..calib._figures import fast_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
@@ -153,6 +153,13 @@ def run(args) -> int:
         raise InputError(f"option `--loss-scale` must be positive, got {args.loss_scale}.")
     if not args.no_figures and method != "sequential":
         start_figure_worker()   # forked now, before XLA starts: it draws half the figures at the end
+    try:
+        return _run(args, method, cols, rows, fix)
+    finally:
+        stop_figure_worker()
+
+
+def _run(args, method, cols, rows, fix) -> int:
     paths = {}
     try:
         if args.corners:

@@ -313,7 +313,9 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
                                                                     np.asarray(pb.pixels, npd), depth, dmask,
                                                                     np.asarray(vals, npd),
                                                                     np.asarray(pb.weights, npd))
-    blocks = (np.asarray(blocks[0])[where], np.asarray(blocks[1])[where]) + tuple(blocks[2:])
+    # Everything to the host in one transfer (each scalar's own conversion was a transfer of its own).
+    (theta, qref, ok, steps, code), blocks, dlts = jax.device_get(((theta, qref, ok, steps, code), blocks, dlts))
+    blocks = (blocks[0][where], blocks[1][where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 
 

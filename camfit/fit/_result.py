@@ -245,7 +245,7 @@ _BLAS = ThreadpoolController()
 
 def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
     st = problem.structure
-    theta = jnp.asarray(theta)
+    theta = np.asarray(theta)
     free = layout.free_index
     # Candidates for the identifiability report: the free parameters, plus near/far when they are
     # held at defaults only because no depth was observed (so the report can name them).
