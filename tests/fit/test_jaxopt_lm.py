@@ -9,16 +9,7 @@ import numpy as np
 import pytest
 
 import camfit
-from fit_scenes import FRUSTUM_L, H, W, board_sequence, make_scene
-
-TANS = ("tan_left", "tan_right", "tan_down", "tan_up")
-
-
-def pose_problem():
-    """One eye with known intrinsics, 40 points, 0.5 px noise: the pose alone (6 unknowns)."""
-    obs, pts, _ = make_scene(np.random.default_rng(6), stereo=False, n_points=40, noise=0.5)
-    fixed = {f"frustum.mono.{t}": float(v) for t, v in zip(TANS, np.asarray(FRUSTUM_L[:4]) / -FRUSTUM_L[4])}
-    return camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(fixed=fixed)
+from fit_scenes import H, W, board_sequence, make_scene
 
 
 def stereo_problem():
@@ -28,9 +19,10 @@ def stereo_problem():
     return camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(stereo="free", frustum="per_eye")
 
 
-@pytest.mark.parametrize("make", [pose_problem, stereo_problem], ids=["pose", "stereo_free_board"])
-def test_jaxopt_lm_converges_to_the_optimistix_optimum(make):
-    prob, model = make()
+def test_jaxopt_lm_converges_to_the_optimistix_optimum():
+    # (The pose-only problem was a second case here, 17 s of the suite; jaxopt LM's convergence at the
+    # optimum is also checked on the stereo IPD model in test_fit.py::test_every_solver_reaches_the_engines_optimum.)
+    prob, model = stereo_problem()
     ref = camfit.fit(prob, model, solver="optimistix.levenberg_marquardt", restarts=False)
     res = camfit.fit(prob, model, solver="jaxopt.levenberg_marquardt", restarts=False)
     assert ref.converged
