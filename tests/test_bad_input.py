@@ -486,6 +486,8 @@ def test_cli_files_that_are_not_json_or_obj(tmp_path, capsys):
         (["calibrate", "--corners", str(tmp_path / "c_shape.json"), "-o", str(out)], ["c_shape.json", "`left.01`"]),
         (["synth", "stereo-rig", "--noise", "-1", "-o", str(out)], ["`--noise`"]),
         (["fit", str(tmp_path / "bin.json"), "--max-steps", "0"], ["`--max-steps`"]),
+        (["calibrate", "--corners", str(tmp_path / "c_list.json"), "--max-iterations", "0", "-o", str(out)],
+         ["`--max-iterations`", "at least 1"]),
         (["project", str(tmp_path)], ["SCENE file", "is a directory"]),
         (["project", str(tmp_path / "scene.json")], ["`ipd`", "negative"]),
         (["bench", "pose", "--batch", "0"], ["`--batch`"]),

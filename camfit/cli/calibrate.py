@@ -62,6 +62,9 @@ def register(sub) -> None:
     p.add_argument("--same-focal-length", action="store_true",
                    help="stereo: the right camera's fx, fy equal the left's (the tie of CALIB_SAME_FOCAL_LENGTH)")
     p.add_argument("--zero-tangent", action="store_true", help="CALIB_ZERO_TANGENT_DIST: p1 = p2 = 0")
+    p.add_argument("--max-iterations", type=int, default=100, metavar="N",
+                   help="most Levenberg-Marquardt steps of the joint fit (default 100; a well-posed fit stops in "
+                        "10-30; rational8 on OpenCV's 13-pair sample crawls along a valley for ~400)")
     p.add_argument("--method", choices=("joint", "sequential"), default="joint",
                    help="joint (default): everything in one fit (camfit.calib.calibrate_stereo_fast / "
                         "calibrate_camera_fast); sequential: camfit's general fitter per camera, then the rig")
@@ -151,6 +154,8 @@ def run(args) -> int:
         raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential`.")
     if not args.loss_scale > 0:
         raise InputError(f"option `--loss-scale` must be positive, got {args.loss_scale}.")
+    if args.max_iterations < 1:
+        raise InputError(f"option `--max-iterations` must be at least 1, got {args.max_iterations}.")
     if not args.no_figures and method != "sequential":
         start_figure_worker()   # forked now, before XLA starts: it draws half the figures at the end
     try:
@@ -207,7 +212,7 @@ def _fit_joint(obj, size, eyes: dict, names, args, fix):
 def _fit_joint_once(obj, size, eyes: dict, names, args, fix, weights):
     X, L = stack_views(obj, eyes["left"], names)
     kw = dict(fix=fix if any(v is not None for v in fix.values()) else tuple(fix), distortion=args.distortion,
-              zero_tangent=args.zero_tangent,
+              zero_tangent=args.zero_tangent, max_iterations=args.max_iterations,
               fix_aspect_ratio=False if args.fix_aspect_ratio is None else args.fix_aspect_ratio)
     if "right" in eyes:
         R = stack_views(obj, eyes["right"], names)[1]
