@@ -323,3 +323,39 @@ def test_degenerate_boards_and_views_are_refused(corners):
     Rl[1, :, 1] = 200.0                     # view 1 of the right camera squashed onto a row
     with pytest.raises(ValueError, match="`pixels_right`: the corners of view 1 lie on one line"):
         calibrate_stereo_fast(obj, L, Rl, size)
+
+
+def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
+    """Normal equations with two identical columns (the left k1 and k2 seen alike by every corner: the data
+    fix only their sum). Their σ are NaN; every other global σ equals the one of the dense Jacobian with the
+    k2 column left out (numpy, the whole JᵀJ inverted and its global block read), for the same σ²."""
+    from camfit.calib._stereo_fast import _global_stddev
+
+    rng = np.random.default_rng(5)
+    V, n, ni = 4, 30, 9
+    gl, gr = np.arange(ni), ni + np.arange(ni + 6)              # left intrinsics; right intrinsics, R and T
+    cols = 2 * ni + 6 + 6 * V
+    rows_l, rows_r, ML, MR = [], [], [], []
+    for v in range(V):
+        pose = 2 * ni + 6 + 6 * v + np.arange(6)
+        JL = rng.normal(size=(2 * n, ni + 6))
+        JL[:, 5] = JL[:, 4]                                     # left k2's column = left k1's
+        JR = rng.normal(size=(2 * n, ni + 12))
+        ML.append(JL.T @ JL)
+        MR.append(JR.T @ JR)
+        for J, idx, out in ((JL, np.concatenate([gl, pose]), rows_l), (JR, np.concatenate([gr, pose]), rows_r)):
+            full = np.zeros((len(J), cols))
+            full[:, idx] = J
+            out.append(full)
+    cost = 12.5
+    w = jnp.ones((V, n))
+    normal = (jnp.asarray(cost), (jnp.asarray(np.stack(ML)), jnp.asarray(np.stack(MR))),
+              (jnp.zeros((V, ni + 6)), jnp.zeros((V, ni + 12))))
+    sd = np.asarray(_global_stddev(normal, jnp.eye(2 * ni + 6), w))
+    assert np.all(np.isnan(sd[[4, 5]])) and np.all(np.isfinite(np.delete(sd, [4, 5])))
+    J = np.concatenate(rows_l + rows_r)
+    keep = np.delete(np.arange(cols), 5)
+    C = np.linalg.inv(J[:, keep].T @ J[:, keep])
+    dof = 4 * V * n - (2 * ni + 6 + 6 * V)
+    ref = np.sqrt(np.diag(C)[:2 * ni + 5] * cost / dof)         # globals without k2
+    np.testing.assert_allclose(np.delete(sd, [4, 5]), np.delete(ref, 4), rtol=1e-8)
