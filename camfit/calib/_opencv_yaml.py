@@ -184,12 +184,16 @@ def write_opencv_yaml(path, record: dict) -> str:
 
 
 def _to_json(v):
+    """A record's value as JSON: arrays as nested lists, a non-finite number (a σ the data do not determine is
+    NaN) as null — strict JSON has no NaN; ``read_opencv_yaml`` reads it back as NaN."""
     if isinstance(v, np.ndarray):
+        if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
+            return np.where(np.isfinite(v), v, None).tolist()
         return v.tolist()
     if isinstance(v, (np.integer,)):
         return int(v)
-    if isinstance(v, (np.floating,)):
-        return float(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
     if isinstance(v, tuple):
         return list(v)
     return v
@@ -203,7 +207,7 @@ def write_opencv_json(path, record: dict) -> str:
     out = {"_comment": _units_comment(record.get("units", "the board's units"))}
     out.update({k: _to_json(v) for k, v in record.items()})
     with open(path, "w") as fh:
-        json.dump(out, fh, indent=1)
+        json.dump(out, fh, indent=1, allow_nan=False)
     return str(path)
 
 
@@ -212,6 +216,11 @@ def _from_json(v):
         return list(v)
     if isinstance(v, list):
         a = np.asarray(v)
+        if a.dtype == object:              # numbers with nulls (non-finite values, ``_to_json``)
+            try:
+                a = np.asarray(v, np.float64)
+            except (TypeError, ValueError):
+                return v
         if a.dtype.kind in "fiu":
             return a.astype(np.float64) if a.ndim == 2 else a
     if isinstance(v, bool):

@@ -127,3 +127,20 @@ def test_per_view_board_layouts_in_a_json_corners_file(tmp_path):
     assert abs(y["avg_reprojection_error"] - float(ref.rms)) < 1e-10
     np.testing.assert_allclose(y["camera_matrix"], np.asarray(ref.K), atol=1e-6)
     assert y["view_names"] == names
+
+
+def test_json_twin_writes_undetermined_sigmas_as_null_and_reads_them_back(tmp_path):
+    """A σ the data do not determine is NaN in the record: the JSON twin holds null there (strict JSON, which
+    Python's own parser reads with NaN refused), the YAML .nan, and both read back to the same NaN."""
+    import json
+
+    from camfit.calib import write_opencv_json, write_opencv_yaml
+
+    sd = np.array([[0.17, np.nan, 2e-4, np.inf]])
+    rec = {"image_width": 640, "image_height": 480, "std_dev_D1": sd, "rms": 0.44}
+    js, yml = write_opencv_json(tmp_path / "c.json", rec), write_opencv_yaml(tmp_path / "c.yml", rec)
+    raw = json.loads((tmp_path / "c.json").read_text(), parse_constant=lambda c: pytest.fail(f"JSON has {c}"))
+    assert raw["std_dev_D1"] == [[0.17, None, 2e-4, None]]
+    back_js, back_yml = read_opencv_yaml(js), read_opencv_yaml(yml)
+    np.testing.assert_array_equal(back_js["std_dev_D1"], [[0.17, np.nan, 2e-4, np.nan]])
+    assert np.isnan(np.asarray(back_yml["std_dev_D1"], np.float64)[0, 1])
