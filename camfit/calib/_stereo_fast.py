@@ -427,21 +427,17 @@ def _global_stddev(normal, free, w, mono=False):
     U, Wb, _, P = _reduce(U, Wb, gg, free)
     Y = jnp.swapaxes(_chol_solve(Vb, jnp.swapaxes(Wb, -1, -2)), -1, -2)
     S = U - jnp.einsum("vij,vkj->ik", Y, Wb)
-    # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1).
+    # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1), then invert by eigenvalues over the
+    # directions the data determine (those above 1e-12 of the largest; all of them in a well-posed fit, where
+    # this is the inverse). Where S is numerically singular (e.g. rational8 on 13 views at its optimum, whose
+    # numerator and denominator coefficients nearly cancel), a parameter with more than 5 % of its weight in
+    # the other directions is not determined: σ NaN for it alone (T and R, outside them, keep theirs).
     d = jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
-    Sn = S / jnp.outer(d, d)
-    Sinv = _chol_solve(Sn, jnp.eye(S.shape[0], dtype=S.dtype))
-    # Where S is numerically singular (an eigenvalue ≤ 1e-12 of the largest, or its Cholesky factor fails: e.g.
-    # rational8 on 13 views at its optimum, whose numerator and denominator coefficients nearly cancel), the
-    # pseudo-inverse over the directions the data determine; a parameter with more than 5 % of its weight in
-    # the others is not determined: σ NaN for it alone (T and R, outside that direction, keep theirs).
-    lam, V = jnp.linalg.eigh(0.5 * (Sn + Sn.T))
+    lam, V = jnp.linalg.eigh(S / jnp.outer(d, d))
     null = lam <= 1e-12 * jnp.max(lam)
-    pinv = (V * jnp.where(null, 0.0, 1.0 / jnp.where(null, 1.0, lam))) @ V.T
-    chol_ok = jnp.all(jnp.isfinite(Sinv)) & ~jnp.any(null)
+    Sinv = (V * jnp.where(null, 0.0, 1.0 / jnp.where(null, 1.0, lam))) @ V.T / jnp.outer(d, d)
     share_null = jnp.sum(jnp.where(null, V ** 2, 0.0), -1)                  # per free parameter θ
-    undetermined = ~chol_ok & ((jnp.abs(P) > 0).astype(S.dtype) @ (share_null > 0.05).astype(S.dtype) > 0)
-    Sinv = jnp.where(chol_ok, Sinv, pinv) / jnp.outer(d, d)
+    undetermined = (jnp.abs(P) > 0).astype(S.dtype) @ (share_null > 0.05).astype(S.dtype) > 0
     n_free = jnp.sum(jnp.any(P != 0, axis=0))
     dof = (2 if mono else 4) * jnp.sum(w) - (n_free + 6 * w.shape[0])
     sigma2 = cost / jnp.maximum(dof, 1.0)

@@ -21,9 +21,10 @@ Stopping rule (the one rule of camfit's loops, ``step_small``): every component 
 step is below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below
 FLOOR_ULPS ulps of the cost, ``at_rounding_floor``) the cost comparison is noise: a step is taken unless it
 raises the cost beyond rounding, and the loop also ends once the steps stop shrinking (they are then the
-rounding of the solve) or a step is rejected (raising the damping would only wait for a lucky rounding). A problem whose cost is not finite stops as diverged. Missing or down-weighted
-observations come as ``weights`` (0 drops one); robust losses are the model's business (its residuals are
-scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
+rounding of the solve) or a step is rejected (raising the damping would only wait for a lucky rounding). A
+problem whose cost is not finite stops as diverged. Missing or down-weighted observations come as
+``weights`` (0 drops one); robust losses are the model's business (its residuals are scaled by √(ρ(s)/s), so
+‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
 
 The loop, ``levenberg_marquardt``, is camfit's one Levenberg–Marquardt loop: ``least_squares`` (the general
 fitter's pose-block structure), the batched pose fit (``fit/_pose.py``) and the joint stereo calibration
@@ -201,8 +202,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
     gain ratio) and stops on the one rule, ``step_small`` — or, at the rounding floor (``at_rounding_floor``),
     once its steps stop shrinking or one is rejected; there a step is taken unless it raises the cost beyond
-    rounding. The
-    last, small step is taken (its effect on the cost is rounding).
+    rounding. The last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
     cost0, normal0 = evaluate(x0)
