@@ -577,7 +577,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
                           K_right=None, dist_right=None, fix_intrinsics: bool = False,
                           fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
                           same_focal_length: bool = False, zero_tangent: bool = False, distortion: str = "radtan5",
-                          max_iterations: int = 100, xtol: float | None = None, dtype=None,
+                          max_iterations: int = 500, xtol: float | None = None, dtype=None,
                           mask=None, devices=None, weights=None, _mono: bool = False) -> StereoCalibration:
     """Calibrate a stereo rig from V views of a planar board; see the module docstring.
 
@@ -799,7 +799,7 @@ class CameraCalibration(NamedTuple):
 
 def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
                           K=None, dist=None, fix: Sequence[str] | dict = (), fix_aspect_ratio: bool | float = False,
-                          zero_tangent: bool = False, distortion: str = "radtan5", max_iterations: int = 100,
+                          zero_tangent: bool = False, distortion: str = "radtan5", max_iterations: int = 500,
                           xtol: float | None = None, dtype=None, mask=None, weights=None) -> CameraCalibration:
     """One camera from V views of a planar board (cv2.calibrateCamera's model), on the engine of
     ``calibrate_stereo_fast`` with the second camera left out: the same arguments and flags (``fix`` names or

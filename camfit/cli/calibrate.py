@@ -62,9 +62,10 @@ def register(sub) -> None:
     p.add_argument("--same-focal-length", action="store_true",
                    help="stereo: the right camera's fx, fy equal the left's (the tie of CALIB_SAME_FOCAL_LENGTH)")
     p.add_argument("--zero-tangent", action="store_true", help="CALIB_ZERO_TANGENT_DIST: p1 = p2 = 0")
-    p.add_argument("--max-iterations", type=int, default=100, metavar="N",
-                   help="most Levenberg-Marquardt steps of the joint fit (default 100; a well-posed fit stops in "
-                        "10-30; rational8 on OpenCV's 13-pair sample crawls along a valley for ~400)")
+    p.add_argument("--max-iterations", type=int, default=500, metavar="N",
+                   help="most Levenberg-Marquardt steps of the joint fit (default 500, the general fitter's; a "
+                        "well-posed fit stops in 10-30; rational8 on OpenCV's 13-pair sample crawls along a "
+                        "valley for ~300)")
     p.add_argument("--method", choices=("joint", "sequential"), default="joint",
                    help="joint (default): everything in one fit (camfit.calib.calibrate_stereo_fast / "
                         "calibrate_camera_fast); sequential: camfit's general fitter per camera, then the rig")
@@ -326,6 +327,15 @@ def _print_joint(res, rec, stereo: bool) -> None:
               f"m (baseline {np.linalg.norm(T) * 1000:.3f} mm), RMS {float(res.rms):.6f} px, {state}")
     else:
         print(f"camera: RMS {float(res.rms):.6f} px, {state}")
+    # σ NaN: a combination the views leave undetermined (``calibrate_stereo_fast``'s determined directions).
+    sd_dist = ("std_dev_D1", "std_dev_D2") if stereo else ("std_dev_distortion_coefficients",)
+    undetermined = [f"{eye}.{name}" for (eye, _, _, kS), kSD in zip(cams, sd_dist)
+                    for name, s in zip(INTRINSICS, np.concatenate([rec[kS].ravel()[:4], rec[kSD].ravel()]))
+                    if not np.isfinite(s)]
+    if undetermined:
+        print(f"undetermined by these views (σ NaN): {', '.join(undetermined)}" + (
+            "; the fit still drifts along them: fewer coefficients (--distortion radtan5), more or wider views, "
+            "or a larger --max-iterations" if not bool(res.converged) else ""))
 
 
 def _run_sequential(args, obj, size, views, fix, paths) -> int:

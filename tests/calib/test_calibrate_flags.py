@@ -184,3 +184,29 @@ def test_bad_flags_are_named(sample):
         calibrate_camera_fast(obj, L, size, fix_aspect_ratio=-1.0)
     with pytest.raises(ValueError, match="`distortion`"):
         calibrate_camera_fast(obj, L, size, distortion="thin_prism")
+
+
+def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsys):
+    """`camfit calibrate --distortion rational8` on the sample's 13 views: the coefficients whose σ is NaN in
+    calibration.json (null) are named on one line, every k of the left camera among them: the numerator's k1,
+    k2 equal the denominator's k4, k5 within 5 % (they nearly cancel, a valley the data cannot resolve); a fit
+    that ran out of steps says it still drifts along them."""
+    import json
+
+    from camfit.cli.main import main
+
+    path = str(sample_stereo_9x6() / "corners_9x6_subpix.npz")
+    rc = main(["calibrate", "--corners", path, "--distortion", "rational8", "--no-figures", "-o", str(tmp_path)])
+    out = capsys.readouterr().out
+    rec = json.loads((tmp_path / "calibration.json").read_text())
+    names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+    null = {f"{eye}.{n}" for eye, k in (("left", "1"), ("right", "2"))
+            for n, s in zip(names, sum(rec[f"std_dev_K{k}"] + rec[f"std_dev_D{k}"], [])) if s is None}
+    line = [ln for ln in out.splitlines() if ln.startswith("undetermined by these views")]
+    assert len(line) == 1, out
+    printed = set(line[0].split(": ", 1)[1].split(";")[0].split(", "))
+    assert printed == null and {f"left.k{i}" for i in range(1, 7)} <= null
+    assert (rc == 0) == ("; the fit still drifts" not in line[0])
+
+    d = np.asarray(sum(rec["D1"], []))          # k1 k2 p1 p2 k3 k4 k5 k6: numerator ≈ denominator
+    np.testing.assert_allclose(d[[0, 1]], d[[5, 6]], rtol=0.05)

@@ -269,6 +269,7 @@ def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_s
     d = json.loads((tmp_path / "calibration.json").read_text())
     assert d["converged"] and len(d["view_names"]) == len(L)
     assert d["std_dev_D1"][0][0] == pytest.approx(float(from_scratch.stddev_left[4]), rel=1e-9)
+    assert "undetermined" not in capsys.readouterr().out        # radtan5: every σ finite
     assert main(["calibrate", "--corners", path, "--fast", "--fix", "q3=0.1", "-o", str(tmp_path)]) == 2
     assert "--fix q3=0.1" in capsys.readouterr().err
 
