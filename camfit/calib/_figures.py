@@ -31,9 +31,9 @@ def per_view_rms_figure(views: list, per_view: dict, overall: float, path: str, 
     ax.set_ylabel("RMS reprojection error [px]")
     ax.set_xlabel("view")
     if title:
-        ax.set_title(title)
+        ax.set_title(title, y=1.0)
     ax.legend()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     _plt().close(fig)
     return path
 
@@ -67,12 +67,12 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
         ax.set_xlim(0, W)
         ax.set_ylim(H, 0)
         ax.set_aspect("equal")
-        ax.set_title(f"{eye}: residuals × {scale:.0f} (colour = view)")
+        ax.set_title(f"{eye}: residuals × {scale:.0f} (colour = view)", y=1.0)
         ax.set_xlabel("u [px]")
         ax.set_ylabel("v [px]")
     fig.suptitle(f"camfit calibrate — RMS {res.rms_px:.4f} px")
     files.append(os.path.join(out, "residuals.png"))
-    fig.savefig(files[-1], dpi=90)
+    _save(fig, files[-1], 90)
     _plt().close(fig)
     # 2. Per-view RMS bars.
     per_view = {}
@@ -99,12 +99,23 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     ax.plot(pred[:, 0], pred[:, 1], "+", color="red", ms=8, label="reprojected")
     ax.set_xlim(0, W)
     ax.set_ylim(H, 0)
-    ax.set_title(f"view {view} ({eye}): detected vs reprojected corners")
+    ax.set_title(f"view {view} ({eye}): detected vs reprojected corners", y=1.0)
     ax.legend()
     files.append(os.path.join(out, "corners_view.png"))
-    fig.savefig(files[-1], dpi=90)
+    _save(fig, files[-1], 90)
     _plt().close(fig)
     return files
+
+
+# Every title here is placed at y=1.0 (``set_title(..., y=1.0)``) rather than automatically: matplotlib would
+# measure the top axis's tick labels of each panel to place it (up to 40 % of a figure's drawing), and these
+# axes have none at the top, so the place is the same (the PNGs are byte-identical).
+
+
+def _save(fig, path, dpi: int) -> None:
+    """``fig.savefig`` as PNG with zlib level 1: 20-35 % of these figures' time was level 6's compression (files
+    ~1.3× larger)."""
+    fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": 1})
 
 
 def _plt():
@@ -151,7 +162,7 @@ def _image_axes(ax, W, H, title):
     ax.set_aspect("equal")
     ax.set_xlabel("u [px]")
     ax.set_ylabel("v [px]")
-    ax.set_title(title, fontsize=10)
+    ax.set_title(title, fontsize=10, y=1.0)
     ax.add_patch(_plt().Rectangle((-0.5, -0.5), W, H, fill=False, lw=1, color="k"))
 
 
@@ -175,7 +186,7 @@ def residuals_figure(cams, residuals, views, W, H, path) -> str:
         rms = float(np.sqrt(np.nanmean(np.sum(r ** 2, -1))))
         _image_axes(ax, W, H, f"{name}: residuals drawn × {scale:.0f} (red key: {key:g} px), RMS {rms:.3f} px, "
                               f"{len(views)} views")
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -215,10 +226,10 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{views[i]} {name}: {rms:.3f} px", fontsize=8)
+            ax.set_title(f"{views[i]} {name}: {rms:.3f} px", fontsize=8, y=1.0)
     fig.suptitle(f"residuals per view, all drawn × {scale:.0f} (red: RMS above 3 × the median corner error)",
                  fontsize=10)
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     _plt().close(fig)
     return path
 
@@ -244,9 +255,9 @@ def histogram_figure(residuals, n_free, path) -> str:
         ax.set_xlabel("residual [px]")
         ax.set_ylabel("density")
         out = float(np.mean(np.abs(x) > 3 * sigma))
-        ax.set_title(f"{name}: {x.size} components, {100 * out:.1f} % beyond 3σ (Gaussian: 0.3 %)", fontsize=10)
+        ax.set_title(f"{name}: {x.size} components, {100 * out:.1f} % beyond 3σ (Gaussian: 0.3 %)", fontsize=10, y=1.0)
         ax.legend(fontsize=8)
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -276,7 +287,7 @@ def coverage_figure(cams, views, W, H, path) -> str:
         _image_axes(ax, W, H, f"{name}: corner coverage, {100 * cells.mean():.0f} % of the 10 × 8 cells hold a corner")
         if len(views) <= 30:
             ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="view", markerscale=3)
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -306,7 +317,7 @@ def distortion_figure(cams, W, H, path) -> str:
                   color="c", angles="xy", width=0.003)
         ax.plot(K[0, 2], K[1, 2], "w+", ms=12, mew=2)
         _image_axes(ax, W, H, f"{name}: distortion map (max {np.nanmax(mag):.1f} px; + principal point)")
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -374,7 +385,7 @@ def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
         ax.plot(px[ok][:, 0], px[ok][:, 1], ".", ms=1, color="w", alpha=0.5)
         _image_axes(ax, W, H, f"{name}: projection uncertainty, 1σ (intrinsics' covariance, poses held;\n"
                               f"noise σ = {sigma:.3f} px; white: the corners; colour bands of equal area)")
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -402,9 +413,9 @@ def per_view_figure(views, per_view: dict, overall: float, path, bad_factor=3.0,
     ax.axhline(overall, color="k", lw=0.8, ls="--", label=f"overall {overall:.3f} px")
     ax.set_ylabel("RMS reprojection error [px]")
     ax.set_xlabel("view")
-    ax.set_title(title or "per-view RMS (hatched: flagged)", fontsize=10)
+    ax.set_title(title or "per-view RMS (hatched: flagged)", fontsize=10, y=1.0)
     ax.legend(fontsize=7)
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -442,7 +453,7 @@ def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
         for y in np.linspace(20, H - 20, 16):
             ax.axhline(y, color="lime", lw=0.5)
         ax.set_title(f"view {pair} rectified (cv2.initUndistortRectifyMap with the file's K, D, R1/R2, P1/P2): "
-                     "the same point on the same row", fontsize=10)
+                     "the same point on the same row", fontsize=10, y=1.0)
         ax.set_axis_off()
     ax = fig.add_subplot(rows, 1, rows)
     cols = _view_colours(len(views))
@@ -453,9 +464,9 @@ def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
     ax.set_xlabel("rectified u (left) [px]")
     ax.set_ylabel("v_left − v_right [px]")
     ax.set_title(f"vertical disparity of every corner after rectification: RMS {np.sqrt(np.mean(allv ** 2)):.3f} px, "
-                 f"max |·| {np.max(np.abs(allv)):.3f} px", fontsize=10)
+                 f"max |·| {np.max(np.abs(allv)):.3f} px", fontsize=10, y=1.0)
     ax.legend(fontsize=6, ncol=min(len(views), 13), loc="upper center", title="view")
-    fig.savefig(path, dpi=100)
+    _save(fig, path, 100)
     _plt().close(fig)
     return path
 
@@ -484,5 +495,6 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     if "K1" in rec:
         jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
     # With ``camfit calibrate``'s worker started (``_figure_worker``): about half the drawing there, in parallel.
-    return draw_split(jobs, {residuals_per_view_figure, histogram_figure, coverage_figure, per_view_figure,
-                             epipolar_figure})
+    # Measured one by one (ms, 2 cores): residuals 330, per view 550, histogram 440, coverage 500, distortion
+    # 350, uncertainty 400, per-view RMS 270, epipolar 470: the worker takes 4 of them, this process the other 4.
+    return draw_split(jobs, {residuals_per_view_figure, histogram_figure, per_view_figure, epipolar_figure})
