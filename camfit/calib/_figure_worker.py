@@ -1,11 +1,17 @@
-"""A second process that draws some of a calibration's figures while this one draws the others.
+"""Worker processes that draw a calibration's figures while this process fits and writes its results.
 
 ``camfit calibrate`` spends more time on its figures than on its fit (matplotlib draws in Python, one core).
-``start_figure_worker`` forks one worker at the start of the command, before this process starts XLA (a
-fork after XLA's threads exist could hang), and the worker imports matplotlib while the command detects
-corners and fits; ``fast_calibration_figures`` then hands it part of the figures. Without a started worker
+``start_figure_worker`` forks ``WORKERS`` processes at the start of the command, before this process starts
+XLA (a fork after XLA's threads exist could hang); each imports matplotlib and loads its fonts while the
+command detects corners and fits. A figure that needs the corners only (the coverage) is handed over before
+the fit (``submit``) and drawn during it; ``fast_calibration_figures`` hands over the rest once the fit is
+done (``draw_split``), and the pool gives each figure to the first free worker. Without started workers
 (library calls, a platform without fork, XLA already running) every figure is drawn here, as before; a
-worker that dies is replaced by drawing its figures here. ``CAMFIT_FIGURE_WORKER=0`` turns it off.
+figure whose worker died or failed is drawn here. ``CAMFIT_FIGURE_WORKER=0`` turns them off.
+
+Measured (``camfit calibrate`` on the 13 JPEG pairs, warm, 2 cores): this process drawing half the figures
+paid 0.3 s for its own first figure (matplotlib's import and fonts); loading matplotlib here on a thread
+during the fit or the detection slowed those by more than it saved (the GIL), so this process draws none.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import os
 import sys
 
 _POOL: cf.ProcessPoolExecutor | None = None
+WORKERS = 2   # the figures' processes (each ~0.35 s to start warm; the 2-core machine's two cores)
 
 
 def _xla_started() -> bool:
@@ -24,7 +31,8 @@ def _xla_started() -> bool:
 
 
 def _warm() -> None:
-    """In the worker: import pyplot and load the fonts (a first text drawn), so the first figure starts warm."""
+    """In a worker, as it starts: import pyplot and load the fonts (a first text drawn), so that its first
+    figure starts warm."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,7 +45,7 @@ def _warm() -> None:
 
 
 def start_figure_worker() -> bool:
-    """Fork the worker now (True), or do nothing (False) where fork is unavailable, XLA already runs here, or
+    """Fork the workers now (True), or do nothing (False) where fork is unavailable, XLA already runs here, or
     the environment variable ``CAMFIT_FIGURE_WORKER`` is ``0``."""
     global _POOL
     if _POOL is not None:
@@ -45,14 +53,15 @@ def start_figure_worker() -> bool:
     if os.environ.get("CAMFIT_FIGURE_WORKER", "1") == "0" or "fork" not in mp.get_all_start_methods() or \
             _xla_started():
         return False
-    pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
-    pool.submit(_warm)
+    # With the fork method the pool starts all its processes at the first submission (each runs `_warm`).
+    pool = cf.ProcessPoolExecutor(max_workers=WORKERS, mp_context=mp.get_context("fork"), initializer=_warm)
+    pool.submit(int)
     _POOL = pool
     return True
 
 
 def stop_figure_worker() -> None:
-    """Shut the worker down (it is idle once the figures are drawn); the command's end calls this."""
+    """Shut the workers down (they are idle once the figures are drawn); the command's end calls this."""
     global _POOL
     if _POOL is not None:
         _POOL.shutdown(wait=True)
@@ -63,26 +72,39 @@ def figure_worker_started() -> bool:
     return _POOL is not None
 
 
-def draw_split(jobs: list, remote: set) -> list:
-    """Run ``jobs`` [(function, args)] and return their results in order: those whose function is in
-    ``remote`` on the worker when one is started, the rest (and all, without a worker) here."""
-    pool = _POOL
-    futures = {}
-    if pool is not None:
-        for i, (fn, args) in enumerate(jobs):
-            if fn in remote:
-                try:
-                    futures[i] = pool.submit(fn, *args)
-                except RuntimeError:   # the pool was shut down or broke: draw here
-                    break
+def submit(fn, *args) -> cf.Future | None:
+    """``fn(*args)`` on a worker, started now (a future), or None without workers."""
+    if _POOL is None:
+        return None
+    try:
+        return _POOL.submit(fn, *args)
+    except RuntimeError:   # the pool was shut down or broke
+        return None
+
+
+def _result(fut: cf.Future, fn, args):
+    """A future's figure, or ``fn(*args)`` drawn here when its worker broke or raised (a real error then
+    raises here)."""
+    try:
+        return fut.result()
+    except Exception:  # noqa: BLE001 - a broken pool or a failed draw there: draw here
+        return fn(*args)
+
+
+def draw_split(jobs: list, started: dict | None = None) -> list:
+    """Run ``jobs`` [(function, args)] and return their results in order: on the workers when they are
+    started (handed over in the list's order: put the longest first), else here. ``started``
+    {function: future}: jobs already handed over (``submit``), whose results are taken from them."""
+    futures = {i: started[fn] for i, (fn, _) in enumerate(jobs) if started and fn in started}
+    for i, (fn, args) in enumerate(jobs):
+        if i not in futures:
+            fut = submit(fn, *args)
+            if fut is not None:
+                futures[i] = fut
     out = [None] * len(jobs)
     for i, (fn, args) in enumerate(jobs):
         if i not in futures:
             out[i] = fn(*args)
     for i, fut in futures.items():
-        try:
-            out[i] = fut.result()
-        except cf.process.BrokenProcessPool:
-            fn, args = jobs[i]
-            out[i] = fn(*args)
+        out[i] = _result(fut, *jobs[i])
     return out

@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from ._figure_worker import draw_split
+from ._figure_worker import draw_split, submit
 from ._views import natural_key, right_poses
 
 
@@ -471,10 +471,23 @@ def epipolar_figure(rec, pix, views, path, image_paths=None) -> str:
     return path
 
 
-def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_factor: float = 3.0) -> list[str]:
+def start_calibration_figures(pix, views, size, out):
+    """Before the fit of a joint calibration: hand the figure that needs the corners only (coverage.png) to
+    ``camfit calibrate``'s workers, to be drawn while this process fits. Returns the handle for
+    ``fast_calibration_figures(..., started=)`` (None without workers). ``pix``: the corners (V, N, 2) per
+    camera (left, right or the one camera) in the order of ``views``."""
+    names = ("left", "right") if len(pix) == 2 else ("camera",)
+    cams = [(n, None, None, None, None, np.asarray(p, np.float64)) for n, p in zip(names, pix)]
+    fut = submit(coverage_figure, cams, list(views), int(size[0]), int(size[1]), os.path.join(out, "coverage.png"))
+    return None if fut is None else (tuple(views), fut)
+
+
+def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_factor: float = 3.0,
+                             started=None) -> list[str]:
     """The figures of a joint calibration (``camfit calibrate``'s default) into ``out``: residuals.png,
     residuals_per_view.png, residual_histogram.png, coverage.png, distortion.png, uncertainty.png, per_view_rms.png and, for a rig,
-    epipolar.png. ``residuals``: {camera: (V, N, 2)} predicted − observed; ``paths``: {eye: {view: image}}."""
+    epipolar.png. ``residuals``: {camera: (V, N, 2)} predicted − observed; ``paths``: {eye: {view: image}};
+    ``started``: ``start_calibration_figures``' handle (its coverage is kept if drawn from the same views)."""
     W, H = int(rec["image_width"]), int(rec["image_height"])
     views = list(rec["view_names"])
     cams = _cameras(res, rec, pix)
@@ -485,16 +498,25 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
     pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
     residuals = {k: np.asarray(v) for k, v in residuals.items()}
-    jobs = [(residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png"))),
-            (residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
+    # Longest first (the workers take them in this order; measured in ``camfit calibrate`` on the 13 pairs, s):
+    # per view 0.47, histogram 0.29, uncertainty 0.26, residuals 0.25, distortion 0.22, epipolar 0.22,
+    # per-view RMS 0.13; coverage 0.26, drawn during the fit (``start_calibration_figures``).
+    jobs = [(residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
             (histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
-            (coverage_figure, (cams, views, W, H, os.path.join(out, "coverage.png"))),
-            (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),
             (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
-            (per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor))]
+            (residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png"))),
+            (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png")))]
     if "K1" in rec:
         jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
-    # With ``camfit calibrate``'s worker started (``_figure_worker``): about half the drawing there, in parallel.
-    # Measured one by one (ms, 2 cores): residuals 330, per view 550, histogram 440, coverage 500, distortion
-    # 350, uncertainty 400, per-view RMS 270, epipolar 470: the worker takes 4 of them, this process the other 4.
-    return draw_split(jobs, {residuals_per_view_figure, histogram_figure, per_view_figure, epipolar_figure})
+    jobs += [(per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor)),
+             (coverage_figure, (cams, views, W, H, os.path.join(out, "coverage.png")))]
+    early = {}
+    if started is not None:
+        if started[0] == tuple(views):
+            early = {coverage_figure: started[1]}
+        else:   # views were dropped after it started: draw it again, once the old one is written
+            try:
+                started[1].result()
+            except Exception:  # noqa: BLE001 - redrawn below either way
+                pass
+    return draw_split(jobs, early)

@@ -24,7 +24,7 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, robust_weights, stack_views)
 from ..calib._figure_worker import figure_worker_started, start_figure_worker, stop_figure_worker
-from ..calib._figures import fast_calibration_figures
+from ..calib._figures import fast_calibration_figures, start_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
 from .main import InputError
@@ -158,7 +158,7 @@ def run(args) -> int:
     if args.max_iterations < 1:
         raise InputError(f"option `--max-iterations` must be at least 1, got {args.max_iterations}.")
     if not args.no_figures and method != "sequential":
-        start_figure_worker()   # forked now, before XLA starts: it draws half the figures at the end
+        start_figure_worker()   # forked now, before XLA starts: they draw the figures
     try:
         return _run(args, method, cols, rows, fix)
     finally:
@@ -257,6 +257,9 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
                          "needs at least 3.")
     eyes = {"left": left, "right": right} if stereo else {"left": left}
     kind = "stereo rig (joint fit)" if stereo else "camera"
+    started = None
+    if not args.no_figures:
+        started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
     _err(f"fitting the {kind} on {len(names)} views …")
     t0 = time.perf_counter()
     res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
@@ -306,8 +309,9 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
         print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
               "; rerun with --drop-bad to drop them and refit")
     if not args.no_figures:
-        _err("drawing the figures" + (" (half in a second process)" if figure_worker_started() else "") + " …")
-        for f in fast_calibration_figures(res, rec, X, pix, resid, args.out, paths, bad_factor=args.bad_factor):
+        _err("drawing the figures" + (" (in worker processes)" if figure_worker_started() else "") + " …")
+        for f in fast_calibration_figures(res, rec, X, pix, resid, args.out, paths, bad_factor=args.bad_factor,
+                                          started=started):
             print(f"figure: {f}")
     print(f"wrote {yml} and {js}")
     return 0 if bool(res.converged) else 1
