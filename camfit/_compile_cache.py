@@ -73,6 +73,52 @@ def use_fast_compile() -> bool:
     return True
 
 
+LAPACK_MODULES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def preload_lapack() -> bool:
+    """Load the two extension modules that JAX's CPU LAPACK kernels take their function pointers from
+    (``LAPACK_MODULES``) straight from their files, without running ``scipy.linalg``'s package: returns whether
+    they are loaded.
+
+    The first lowering of a program with a factorisation (every camfit fit: Cholesky, SVD) initialises
+    JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``: 0.25–0.45 s
+    of imports in every ``camfit fit``/``calibrate`` (measured with cProfile in a warm ``camfit calibrate``;
+    loaded from their files: 0.02 s). For the command line only: the package ``scipy.linalg``, if imported
+    later, works as usual (``from scipy.linalg import cython_lapack`` too) but lacks these two as attributes.
+    Does nothing where scipy.linalg is already imported, or where the files are not found.
+    """
+    import importlib.machinery
+    import importlib.util
+    import sys
+
+    if "scipy.linalg" in sys.modules or all(m in sys.modules for m in LAPACK_MODULES):
+        return all(m in sys.modules for m in LAPACK_MODULES)
+    added = []
+    try:
+        spec = importlib.util.find_spec("scipy")
+        if spec is None or not spec.submodule_search_locations:
+            return False
+        folder = Path(list(spec.submodule_search_locations)[0]) / "linalg"
+        for name in LAPACK_MODULES:
+            if name in sys.modules:
+                continue
+            leaf = name.rsplit(".", 1)[1]
+            files = [folder / (leaf + s) for s in importlib.machinery.EXTENSION_SUFFIXES if (folder / (leaf + s)).is_file()]
+            if not files:
+                raise ImportError(f"no file for {name}")
+            sub = importlib.util.spec_from_file_location(name, files[0])
+            mod = importlib.util.module_from_spec(sub)
+            sub.loader.exec_module(mod)
+            sys.modules[name] = mod
+            added.append(name)
+        return True
+    except Exception:  # noqa: BLE001 - any surprise: leave it to JAX's own import
+        for name in added:
+            sys.modules.pop(name, None)
+        return False
+
+
 def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
     """The shape bucket of n items, at least ``least`` (pad with masked items to it, so that problems of
     different sizes share one compiled program): the next power of two, or with ``per_octave`` = k the next of
