@@ -14,16 +14,21 @@ MODELS = {
     "ipd_per_eye": dict(stereo="ipd", frustum="per_eye"),
     "free_rational8_cauchy": dict(stereo="free", distortion="rational8", loss="cauchy", loss_scale=2.0),
     "mono_radtan5_huber": dict(distortion="radtan5", loss="huber"),
+    "ipd_depth_huber_weights": dict(stereo="ipd", frustum="per_eye", distortion="radtan5", loss="huber",
+                                    depth_sigma=0.01),
 }
 
 
 def _problem(name, rng):
     stereo = name != "mono_radtan5_huber"
     obs, pts, _ = make_scene(rng, stereo=stereo, n_poses=2, noise=0.5)
+    if "depth" in name:   # observed NDC z in the first image only (a masked depth row elsewhere), weights in the second
+        obs[0]["ndc_z"] = list(rng.uniform(0.9, 0.99, len(obs[0]["pixels"])))
+        obs[1]["weights"] = list(rng.uniform(0.2, 1.0, len(obs[1]["pixels"])))
     return camfit.make_problem(pts, obs, (W, H))
 
 
-@pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy"])   # mono: through the report test's fits
+@pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy", "ipd_depth_huber_weights"])   # mono: through the report test's fits
 def test_structured_jacobian_equals_forward_mode_per_observation(name):
     rng = np.random.default_rng(5)
     prob = _problem(name, rng)
@@ -35,8 +40,10 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
     # Away from the recentred solution too: rotation increments δ ≠ 0 and every parameter moved.
     theta = jnp.asarray(res.theta) + 1e-3 * jnp.asarray(rng.normal(size=res.theta.shape))
     qref = jnp.asarray(res.qref)
-    d = _model.obs_data(jnp.asarray(prob.points), jnp.asarray(prob.pixels), jnp.zeros(st.n_obs),
-                        jnp.zeros(st.n_obs, bool), st)
+    depth = jnp.zeros(st.n_obs) if prob.depth is None else jnp.asarray(prob.depth)
+    dmask = jnp.zeros(st.n_obs, bool) if prob.depth_mask is None else jnp.asarray(prob.depth_mask)
+    d = _model.obs_data(jnp.asarray(prob.points), jnp.asarray(prob.pixels), depth, dmask, st,
+                        None if prob.weights is None else jnp.asarray(prob.weights))
     pc, gc = _model.pose_columns(layout), _model.global_columns(layout)
     f_obs = lambda p, g, ref, dd: _model.obs_residual(p, g, ref, dd, ol)  # noqa: E731
     rows, _ = _model.image_rows(st)
@@ -156,3 +163,4 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum()
         J = np.stack([np.exp(b * t), a * t * np.exp(b * t)], 1)
         gn = np.linalg.solve(J.T @ J, J.T @ (a * np.exp(b * t) - y))
         assert np.max(np.abs(gn) / (1 + np.abs([a, b]))) < 1e-12
+
