@@ -180,7 +180,7 @@ class LoopResult(NamedTuple):
 
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
                         max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
-                        evaluate_last: bool = True,
+                        evaluate_last: bool = True, start_in_loop: bool = True,
                         select: Callable = _select) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
     fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
@@ -203,32 +203,42 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     gain ratio) and stops on the one rule, ``step_small`` — or, at the rounding floor (``at_rounding_floor``),
     once its steps stop shrinking or one is rejected; there a step is taken unless it raises the cost beyond
     rounding. The last, small step is taken (its effect on the cost is rounding).
-    A problem stops as diverged when its cost is not finite, as stuck when λ runs away. The start is
-    evaluated by a first pass of the loop that takes no step (not counted in ``steps``), through the same call
-    of ``evaluate`` as every candidate: the model's normal equations appear once in the compiled program.
+    A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
+
+    ``start_in_loop`` (default): the start is evaluated by a first pass of the loop that takes no step (not
+    counted in ``steps``), through the same call of ``evaluate`` as every candidate, so the model's normal
+    equations appear once in the compiled program (the general fitter's and the joint calibration's
+    executables: 11 % and 24 % smaller). False evaluates it before the loop: the batched pose fit, whose
+    normal equations are small and which measured slower with the first pass (``camfit bench pose``, 5 runs
+    each on a noisy machine: 6.7 → 7.7 µs per problem, means).
     """
-    # The start is evaluated by the loop's first iteration, through the same call site as every candidate
-    # (``fresh``: evaluate x, take no step), so that the model's normal equations are compiled once, not twice
-    # (measured alone: 0.35–0.40 s of a cold compile, and a larger executable to load from the cache).
-    evaluate = jax.jit(evaluate)
-    shape = jax.eval_shape(evaluate, x0)
-    cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shape)
+    # ``start_in_loop``: the start is evaluated by the loop's first iteration (``fresh``: evaluate x, take no
+    # step) through the same call site as every candidate, so the model's normal equations are compiled once,
+    # not twice (measured alone: 0.35–0.40 s of a cold compile, and a larger executable to load from the cache).
+    if start_in_loop:
+        evaluate = jax.jit(evaluate)
+        cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
+        bad0 = jnp.zeros(cost0.shape, bool)
+    else:
+        cost0, normal0 = evaluate(x0)
+        bad0 = ~jnp.isfinite(cost0)
     dtype = cost0.dtype
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
-    done0 = jnp.zeros(b, bool) if done0 is None else jnp.broadcast_to(jnp.asarray(done0), b)
+    done0 = bad0 if done0 is None else (jnp.broadcast_to(jnp.asarray(done0), b) | bad0)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
     #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev  fresh
-    state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), full(False, bool),
-             full(0, jnp.int32), full(jnp.inf), full(True, bool))
+    state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
+             full(jnp.inf), full(start_in_loop, bool))
     rounding = FLOOR_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
-        return (s[0] < max_steps + 1) & ~jnp.all(s[6] & ~s[11])
+        return (s[0] < max_steps + int(start_in_loop)) & ~jnp.all(s[6] & ~s[11])
 
     # The first pass proposes no step (x itself is the candidate): the solve, measure and apply are skipped then.
-    step_shape = jax.eval_shape(solve, normal0, full(lam0))
-    no_step = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), step_shape) + (jnp.zeros(b, dtype),)
+    if start_in_loop:
+        no_step = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(solve, normal0, full(lam0))) + (
+            jnp.zeros(b, dtype),)
 
     def body(s):
         it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev, fresh = s
@@ -238,9 +248,11 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
             step, pred = solve(normal, lam)
             return step, pred, measure(x, step), apply(x, step)
 
-        # Every problem is fresh in the first pass only (``fresh`` is all True or all False).
-        step, pred, s_now, cand = jax.lax.cond(jnp.all(fresh), lambda _: no_step[:2] + (no_step[2], x), propose,
-                                               None)
+        if start_in_loop:   # every problem is fresh in the first pass only (``fresh`` is all True or all False)
+            step, pred, s_now, cand = jax.lax.cond(jnp.all(fresh), lambda _: no_step[:2] + (no_step[2], x),
+                                                   propose, None)
+        else:
+            step, pred, s_now, cand = propose(None)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
         # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
