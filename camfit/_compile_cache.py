@@ -104,7 +104,8 @@ def preload_lapack() -> bool:
             if name in sys.modules:
                 continue
             leaf = name.rsplit(".", 1)[1]
-            files = [folder / (leaf + s) for s in importlib.machinery.EXTENSION_SUFFIXES if (folder / (leaf + s)).is_file()]
+            files = [folder / (leaf + s) for s in importlib.machinery.EXTENSION_SUFFIXES
+                     if (folder / (leaf + s)).is_file()]
             if not files:
                 raise ImportError(f"no file for {name}")
             sub = importlib.util.spec_from_file_location(name, files[0])

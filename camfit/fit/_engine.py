@@ -180,7 +180,7 @@ class LoopResult(NamedTuple):
 
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
                         max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
-                        evaluate_last: bool = True, start_in_loop: bool = True,
+                        evaluate_last: bool = True,
                         select: Callable = _select) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
     fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
@@ -204,96 +204,66 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     once its steps stop shrinking or one is rejected; there a step is taken unless it raises the cost beyond
     rounding. The last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
-
-    ``start_in_loop`` (default): the start is evaluated by a first pass of the loop that takes no step (not
-    counted in ``steps``), through the same call of ``evaluate`` as every candidate, so the model's normal
-    equations appear once in the compiled program (the general fitter's and the joint calibration's
-    executables: 11 % and 24 % smaller). False evaluates it before the loop: the batched pose fit, whose
-    normal equations are small and which measured slower with the first pass (``camfit bench pose``, 5 runs
-    each on a noisy machine: 6.7 → 7.7 µs per problem, means).
     """
-    # ``start_in_loop``: the start is evaluated by the loop's first iteration (``fresh``: evaluate x, take no
-    # step) through the same call site as every candidate, so the model's normal equations are compiled once,
-    # not twice (measured alone: 0.35–0.40 s of a cold compile, and a larger executable to load from the cache).
-    if start_in_loop:
-        evaluate = jax.jit(evaluate)
-        cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
-        bad0 = jnp.zeros(cost0.shape, bool)
-    else:
-        cost0, normal0 = evaluate(x0)
-        bad0 = ~jnp.isfinite(cost0)
+    cost0, normal0 = evaluate(x0)
     dtype = cost0.dtype
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
-    done0 = bad0 if done0 is None else (jnp.broadcast_to(jnp.asarray(done0), b) | bad0)
+    bad0 = ~jnp.isfinite(cost0)
+    done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
-    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev  fresh
+    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
-             full(jnp.inf), full(start_in_loop, bool))
+             full(jnp.inf))
     rounding = FLOOR_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
-        return (s[0] < max_steps + int(start_in_loop)) & ~jnp.all(s[6] & ~s[11])
-
-    # The first pass proposes no step (x itself is the candidate): the solve, measure and apply are skipped then.
-    if start_in_loop:
-        no_step = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(solve, normal0, full(lam0))) + (
-            jnp.zeros(b, dtype),)
+        return (s[0] < max_steps) & ~jnp.all(s[6])
 
     def body(s):
-        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev, fresh = s
-        active = ~done & ~fresh
-
-        def propose(_):
-            step, pred = solve(normal, lam)
-            return step, pred, measure(x, step), apply(x, step)
-
-        if start_in_loop:   # every problem is fresh in the first pass only (``fresh`` is all True or all False)
-            step, pred, s_now, cand = jax.lax.cond(jnp.all(fresh), lambda _: no_step[:2] + (no_step[2], x),
-                                                   propose, None)
-        else:
-            step, pred, s_now, cand = propose(None)
+        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
+        active = ~done
+        step, pred = solve(normal, lam)
+        s_now = measure(x, step)
+        cand = apply(x, step)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
         # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
         # through a tail of rejected steps.
-        floor = active & at_rounding_floor(pred, cost)
-        small = active & ((s_now <= tol) | (floor & (s_now >= s_prev)))   # step_small, or stalled at the floor
+        floor = at_rounding_floor(pred, cost)
+        small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
         # The last (small) step is taken as it is: whether it lowers the cost is rounding (a decision on
         # rounding would make results hang on how the program was compiled, e.g. a batch split over devices),
         # so it is not evaluated unless ``evaluate_last`` (the cost and normal equations are then the last
         # point's, one small step before the solution).
         blind = active & small & (not evaluate_last)
-        scored = (active & ~blind) | fresh
+        scored = active & ~blind
 
         def score(_):
             return evaluate(cand) if cost_of is None else (cost_of(cand), normal)
 
-        # With ``cost_of`` the first pass's evaluation is the accepted candidate's below; without, it is this one.
-        need = jnp.any(scored & ~fresh) if cost_of is not None else jnp.any(scored)
-        cost_c, normal_c = jax.lax.cond(need, score, lambda _: (cost, normal), None)
+        cost_c, normal_c = jax.lax.cond(jnp.any(scored), score, lambda _: (cost, normal), None)
         rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
-        accept = fresh | (scored & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
-            1 + rounding)))))
+        accept = scored & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
+            1 + rounding))))
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
-        lam_n = jnp.where(active & scored, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
-        nu_n = jnp.where(active & scored, jnp.where(accept, 2.0, nu * 2.0), nu)
+        lam_n = jnp.where(scored, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
+        nu_n = jnp.where(scored, jnp.where(accept, 2.0, nu * 2.0), nu)
         x_n = select(accept | blind, cand, x)
         if cost_of is None:
             cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))
         else:
             cost_n, normal_n = jax.lax.cond(accept, lambda _: tuple(evaluate(cand)), lambda _: (cost, normal), None)
-        stuck = active & scored & ~accept & (lam_n > 1e16)
+        stuck = scored & ~accept & (lam_n > 1e16)
         # At the rounding floor a rejected step ends the loop: the decrease the model still predicts is below
         # the cost's rounding, and the steps of a raised damping would only wait for a lucky rounding.
-        settled = active & scored & ~accept & floor & jnp.isfinite(cost_c)
-        div = (active | fresh) & ~jnp.isfinite(cost_n)
-        stop = (active & (small | settled | stuck)) | div
-        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (active & stop & (small | settled) & ~div),
-                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf),
-                jnp.zeros_like(fresh))
+        settled = scored & ~accept & floor & jnp.isfinite(cost_c)
+        div = active & ~jnp.isfinite(cost_n)
+        stop = active & (small | settled | stuck | div)
+        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & (small | settled) & ~div),
+                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
 
-    _, x, cost, normal, _, _, _, conv, diverged, steps, _, _ = jax.lax.while_loop(cond, body, state)
+    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
     reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
     return LoopResult(x, cost, normal, conv, steps, reason)
 

@@ -239,8 +239,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 
     def refine(q0, d0, skip):
         out = levenberg_marquardt(evaluate, solve, apply, measure, (_t(q0), d0), max_steps=max_iterations - 1,
-                                  tol=xtol, done0=skip, select=select, evaluate_last=False,
-                                  start_in_loop=False)
+                                  tol=xtol, done0=skip, select=select, evaluate_last=False)
         qT, dd = out.x
         # Passes over the points: the start's, and one per step but the last (taken without one).
         return _t(qT), dd, out.cost, out.converged, out.steps + (~skip).astype(jnp.int32) - out.converged
