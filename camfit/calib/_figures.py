@@ -139,14 +139,19 @@ def _subplots(nrows, ncols, figsize, *, left=0.75, right=0.2, bottom=0.6, top=0.
     return fig, axes
 
 
+def _camera_names(n_cameras: int) -> tuple:
+    """The panel names of a joint calibration's cameras: ("left", "right") for a rig, ("camera",) alone."""
+    return ("left", "right") if n_cameras == 2 else ("camera",)
+
+
 def _cameras(res, rec, pix):
     """[(name, K, dist, rvecs, tvecs, pixels)] of a joint result and its OpenCV-named record."""
-
+    names = _camera_names(2 if "K1" in rec else 1)
     if "K1" in rec:
         rv, tv = right_poses(res.R, res.T, res.rvecs, res.tvecs)
-        return [("left", rec["K1"], rec["D1"].ravel(), np.asarray(res.rvecs), np.asarray(res.tvecs), pix[0]),
-                ("right", rec["K2"], rec["D2"].ravel(), rv, tv, pix[1])]
-    return [("camera", rec["camera_matrix"], rec["distortion_coefficients"].ravel(), np.asarray(res.rvecs),
+        return [(names[0], rec["K1"], rec["D1"].ravel(), np.asarray(res.rvecs), np.asarray(res.tvecs), pix[0]),
+                (names[1], rec["K2"], rec["D2"].ravel(), rv, tv, pix[1])]
+    return [(names[0], rec["camera_matrix"], rec["distortion_coefficients"].ravel(), np.asarray(res.rvecs),
              np.asarray(res.tvecs), pix[0])]
 
 
@@ -262,12 +267,13 @@ def histogram_figure(residuals, n_free, path) -> str:
     return path
 
 
-def coverage_figure(cams, views, W, H, path) -> str:
+def coverage_figure(corners, views, W, H, path) -> str:
     """The corners of every view over the image (one colour per view, each board's outline), and the share of
-    a 10 × 8 grid of cells that holds a corner."""
-    fig, axes = _subplots(1, len(cams), (6.8 * len(cams), 5.0), right=1.05, wspace=0.3)
+    a 10 × 8 grid of cells that holds a corner. ``corners``: [(camera name, (V, N, 2) pixels)]; it needs no
+    fit (``start_calibration_figures`` draws it during one)."""
+    fig, axes = _subplots(1, len(corners), (6.8 * len(corners), 5.0), right=1.05, wspace=0.3)
     cols = _view_colours(len(views))
-    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
+    for ax, (name, px) in zip(axes[0], corners):
         cells = np.zeros((8, 10), bool)
         for i, v in enumerate(views):
             p = px[i][np.all(np.isfinite(px[i]), -1)]
@@ -476,9 +482,8 @@ def start_calibration_figures(pix, views, size, out):
     ``camfit calibrate``'s workers, to be drawn while this process fits. Returns the handle for
     ``fast_calibration_figures(..., started=)`` (None without workers). ``pix``: the corners (V, N, 2) per
     camera (left, right or the one camera) in the order of ``views``."""
-    names = ("left", "right") if len(pix) == 2 else ("camera",)
-    cams = [(n, None, None, None, None, np.asarray(p, np.float64)) for n, p in zip(names, pix)]
-    fut = submit(coverage_figure, cams, list(views), int(size[0]), int(size[1]), os.path.join(out, "coverage.png"))
+    corners = [(n, np.asarray(p, np.float64)) for n, p in zip(_camera_names(len(pix)), pix)]
+    fut = submit(coverage_figure, corners, list(views), int(size[0]), int(size[1]), os.path.join(out, "coverage.png"))
     return None if fut is None else (tuple(views), fut)
 
 
@@ -509,7 +514,7 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     if "K1" in rec:
         jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
     jobs += [(per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor)),
-             (coverage_figure, (cams, views, W, H, os.path.join(out, "coverage.png")))]
+             (coverage_figure, ([(c[0], c[5]) for c in cams], views, W, H, os.path.join(out, "coverage.png")))]
     early = {}
     if started is not None:
         if started[0] == tuple(views):
