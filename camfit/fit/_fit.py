@@ -149,24 +149,38 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
     rows, w = image_rows(structure)
     table = (structure.image_pose, structure.image_eye)
     d = jax.tree.map(lambda a: a[rows.reshape(-1)], obs_data(points, pixels, depth, depth_mask, structure, weights))
-    rel_rot = None if ol.rel_rot is None else np.array(ol.rel_rot)
+    # The engine moves the shared block's free entries only (``gf``); the fixed ones (near/far without depth,
+    # unused distortion coefficients, the model's ``fixed``) stay in ``full`` as constants, so the normal
+    # equations and the Schur complement are as small as the free parameters.
+    gf = np.nonzero(free[gc])[0]
+    g_all = theta[gc]
+
+    def full(g):
+        return g if gf.size == gc.size else g_all.at[gf].set(g)
+
+    # The free entries of the stereo rotation, as (component, position in the engine's block).
+    at = {int(c): j for j, c in enumerate(gf)}
+    rel_rot = [] if ol.rel_rot is None else [(k, at[int(c)]) for k, c in enumerate(ol.rel_rot) if int(c) in at]
 
     def recentre(p, g, ref):
         q = quat_normalize(quat_multiply(ref[:-1], quat_exp(p[:, 3:])))
         ref = ref.at[:-1].set(q)
         p = p.at[:, 3:].set(0.0)
-        if rel_rot is not None:
-            ref = ref.at[-1].set(quat_normalize(quat_multiply(ref[-1], quat_exp(g[rel_rot]))))
-            g = g.at[rel_rot].set(0.0)
+        if rel_rot:
+            k, j = (np.array(v) for v in zip(*rel_rot))
+            inc = jnp.zeros(3, g.dtype).at[k].set(g[j])
+            ref = ref.at[-1].set(quat_normalize(quat_multiply(ref[-1], quat_exp(inc))))
+            g = g.at[j].set(0.0)
         return p, g, ref
 
-    res = least_squares(lambda p, g, ref, dd: obs_residual(p, g, ref, dd, ol), theta[pc], theta[gc], qref, d,
+    res = least_squares(lambda p, g, ref, dd: obs_residual(p, full(g), ref, dd, ol), theta[pc], g_all[gf], qref, d,
                         d["pose"], n_poses=structure.n_poses, recentre=recentre, free_pose=free[pc],
-                        free_glob=free[gc], max_steps=max_steps, tol=tol, weights=jnp.asarray(w.reshape(-1), pixels.dtype),
-                        jac=lambda p, g, ref, dd, _: obs_jacobians(p, g, ref, dd, ol, structure.eyes_present,
-                                                                   table=table),
-                        res=lambda p, g, ref, dd, _: obs_residuals(p, g, ref, dd, ol, table=table), block=rows.shape[1])
-    theta = theta.at[pc].set(res.pose).at[gc].set(res.glob)
+                        max_steps=max_steps, tol=tol, weights=jnp.asarray(w.reshape(-1), pixels.dtype),
+                        jac=lambda p, g, ref, dd, _: obs_jacobians(p, full(g), ref, dd, ol, structure.eyes_present,
+                                                                   table=table, glob_cols=gf),
+                        res=lambda p, g, ref, dd, _: obs_residuals(p, full(g), ref, dd, ol, table=table),
+                        block=rows.shape[1])
+    theta = theta.at[pc].set(res.pose).at[gc[gf]].set(res.glob)
     return theta, res.ref, res.converged, res.steps, res.reason
 
 

@@ -343,7 +343,7 @@ def obs_residuals(pose, glob, qref, d, ol: ObsLayout, robust: bool = True, table
 
 
 def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool = True, every_column: bool = False,
-                  table=None):
+                  table=None, glob_cols=None):
     """Every observation's residual r (M, k) and its Jacobian blocks ∂r/∂pose (M, k, 6) and ∂r/∂glob (M, k, G).
 
     The derivatives of ``obs_residual`` by the chain rule through its three parts, each by forward mode on
@@ -353,7 +353,8 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
     far cheaper than it: no small matrix products per observation. ``eyes``: the eye codes present (static).
     Columns the residuals cannot depend on (near/far without depth, coefficients beyond the distortion
     model's) are zero unless ``every_column`` (the report's Jacobian, fixed columns included). ``table``:
-    see ``_eye_points``.
+    see ``_eye_points``. ``glob_cols`` (static): the positions in the shared block whose columns ∂r/∂glob
+    holds, in that order (default: all G; the engine asks for the free ones only).
     """
     G = glob.shape[-1]
     ec = eye_columns(ol)
@@ -377,15 +378,21 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
         return jax.jacfwd(f, has_aux=True)(jnp.concatenate([pp, cam[act]]))
 
     Jw, r = jax.vmap(pix)(p, cams[e], d)                                            # (M, k, 3 + active)
-    Jz = jnp.sum(Jw[..., :3, None] * dp[:, None], -2)                               # (M, k, 6 + e)
-    Jg = jnp.zeros(r.shape + (G,), r.dtype)
-    if ec.size:
-        Jg = Jg.at[..., ec].set(Jz[..., 6:])
+    # ∂r/∂z = ∂r/∂p · ∂p/∂z, the 3-term sum written out: as a reduction XLA makes it a batched matrix product of
+    # 2 × 3 by 3 × 7 per observation, a library call 20–40× slower than this elementwise loop.
+    Jz = sum(Jw[..., j, None] * dp[:, None, j] for j in range(3))                    # (M, k, 6 + e)
+    # The shared block's columns, each placed from its source (one concatenation, no products with a 0/1 matrix).
+    zero = jnp.zeros(r.shape, r.dtype)
+    cols = [zero] * G
+    for j, c in enumerate(ec):
+        cols[int(c)] = Jz[..., 6 + j]
     for i in eyes:
-        cc = camera_columns(ol, i)[act]
-        S = np.zeros((act.size, G))
-        S[np.arange(act.size), cc] = 1.0
-        Jg = Jg + jnp.where((e == i)[:, None, None], Jw[..., 3:] @ jnp.asarray(S, r.dtype), 0.0)
+        here = None if len(eyes) == 1 else (e == i)[:, None]
+        for a, c in enumerate(camera_columns(ol, i)[act]):
+            v = Jw[..., 3 + a] if here is None else jnp.where(here, Jw[..., 3 + a], 0.0)
+            cols[int(c)] = v if cols[int(c)] is zero else cols[int(c)] + v
+    keep = range(G) if glob_cols is None else [int(c) for c in glob_cols]
+    Jg = jnp.stack([cols[c] for c in keep], -1) if len(keep) else jnp.zeros(r.shape + (0,), r.dtype)
     return r, Jz[..., :6], Jg
 
 

@@ -244,12 +244,13 @@ def test_implicit_derivatives_match_finite_differences():
     fd = (np.asarray(f(pix0 + h * direction, w0)) - np.asarray(f(pix0 - h * direction, w0))) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
-    # The weights (the same compiled programs): a direction of ±0.5 on each, steps of 1e-3 (the fit's own
-    # convergence error, ~1e-9 m on the 12-point rig's position, must stay far below 2h·derivative: with
-    # 1e-4 it was 3e-4 of it; at 1e-3, 4e-7).
+    # The weights (the same compiled programs): a direction of ±0.5 on each, steps of 1e-2. The fit's own
+    # convergence error, ~1e-9 m on the 12-point rig's position, must stay far below 2h·derivative: under
+    # the suite's XLA options the difference quotient's error was up to 3e-4 (relative) at h = 3e-4, 1.2e-4
+    # at 1e-3 and 4e-5 at 3e-3, whichever rounding the compiled fit had; at 1e-2 it is 5e-6, the O(h²) term.
     wdir = jnp.asarray(rng.uniform(-0.5, 0.5, w0.shape))
     _, jvp_w = jax.jvp(f, (pix0, w0), (jnp.zeros_like(pix0), wdir))
-    hw = 1e-3
+    hw = 1e-2
     fd_w = (np.asarray(f(pix0, w0 + hw * wdir)) - np.asarray(f(pix0, w0 - hw * wdir))) / (2 * hw)
     assert np.all(np.abs(fd_w) > 1e-7)                 # the fit does depend on the weights
     np.testing.assert_allclose(np.asarray(jvp_w), fd_w, rtol=1e-4, atol=1e-9)
