@@ -20,11 +20,14 @@ the bundle-adjustment structure. One iteration
 Stopping rule (the one rule of camfit's loops, ``step_small``): every component of the last proposed
 step is below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below
 FLOOR_ULPS ulps of the cost, ``at_rounding_floor``) the cost comparison is noise: a step is taken unless it
-raises the cost beyond rounding, and the loop also ends once the steps stop shrinking (they are then the
-rounding of the solve) or a step is rejected (raising the damping would only wait for a lucky rounding). A
-problem whose cost is not finite stops as diverged. Missing or down-weighted observations come as
-``weights`` (0 drops one); robust losses are the model's business (its residuals are scaled by √(ρ(s)/s), so
-‖r̃‖² = ρ(‖r‖²) and the optimum is the robust one).
+raises the cost beyond rounding (RISE_ULPS ulps of it: a pixel residual of 0.3 px on coordinates of ~600 px
+carries ~4000 ulps of the cost's rounding), and the loop also ends once the steps stop shrinking (they are then the
+rounding of the solve). A step rejected there raises the damping like any other, so the loop still ends on
+a small step: when a rejection at the floor ended it, short of ``tol``, the step counts and the last digits
+hung on how the program was compiled (a batch split over two devices). A problem whose cost is not finite
+stops as diverged. Missing or down-weighted observations come as ``weights`` (0 drops one); robust losses
+are the model's business (its residuals are scaled by √(ρ(s)/s), so ‖r̃‖² = ρ(‖r‖²) and the optimum is the
+robust one).
 
 The loop, ``levenberg_marquardt``, is camfit's one Levenberg–Marquardt loop: ``least_squares`` (the general
 fitter's pose-block structure), the batched pose fit (``fit/_pose.py``) and the joint stereo calibration
@@ -62,6 +65,7 @@ def scaled_step(delta, x, axis=None):
 
 
 FLOOR_ULPS = 64
+RISE_ULPS = 4096  # a rise of the cost at the floor below this many ulps of it is rounding: the step is taken
 LAMBDA0 = 1e-5   # the damping at the start (λ·diag; every camfit start is a closed-form one, close by)
 
 
@@ -201,8 +205,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 
     Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
     gain ratio) and stops on the one rule, ``step_small`` — or, at the rounding floor (``at_rounding_floor``),
-    once its steps stop shrinking or one is rejected; there a step is taken unless it raises the cost beyond
-    rounding. The last, small step is taken (its effect on the cost is rounding).
+    once its steps stop shrinking; there a step is taken unless it raises the cost beyond rounding. The
+    last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
     cost0, normal0 = evaluate(x0)
@@ -215,7 +219,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
              full(jnp.inf))
-    rounding = FLOOR_ULPS * jnp.finfo(dtype).eps
+    rounding = RISE_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
         return (s[0] < max_steps) & ~jnp.all(s[6])
@@ -228,8 +232,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         cand = apply(x, step)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
-        # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out
-        # through a tail of rejected steps.
+        # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out.
+        # A step rejected there only raises the damping: the loop goes on to a small step (ending it on the
+        # rejection left it short of ``tol``, on a decision that hung on rounding).
         floor = at_rounding_floor(pred, cost)
         small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
         # The last (small) step is taken as it is: whether it lowers the cost is rounding (a decision on
@@ -255,12 +260,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         else:
             cost_n, normal_n = jax.lax.cond(accept, lambda _: tuple(evaluate(cand)), lambda _: (cost, normal), None)
         stuck = scored & ~accept & (lam_n > 1e16)
-        # At the rounding floor a rejected step ends the loop: the decrease the model still predicts is below
-        # the cost's rounding, and the steps of a raised damping would only wait for a lucky rounding.
-        settled = scored & ~accept & floor & jnp.isfinite(cost_c)
         div = active & ~jnp.isfinite(cost_n)
-        stop = active & (small | settled | stuck | div)
-        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & (small | settled) & ~div),
+        stop = active & (small | stuck | div)
+        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
                 diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
 
     _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
