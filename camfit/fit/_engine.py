@@ -121,10 +121,12 @@ def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, fr
     Jg = Jg * sw[..., None] * free_glob.astype(Jg.dtype)
     M, k, dp = Jp.shape
     A = jnp.concatenate([Jp, Jg, r[..., None]], -1).reshape(M // block, block * k, -1)   # runs × rows × columns
-    O = jnp.einsum("bai,baj->bij", A[..., :dp], A)                                      # (runs, dp, dp + G + 1)
-    O = jax.ops.segment_sum(O, obs_pose[::block], num_segments=n_poses)
-    B = A[..., dp:].reshape(M * k, -1)
-    Vb = B[:, :-1].T @ B
+    # Each run's whole Gram matrix in one batched product (one kernel; the pose rows and the shared block
+    # as two products were 5–10 % slower on the 13-view board): the pose rows go to their pose block, the
+    # shared block is the sum over the runs.
+    Gm = jnp.einsum("bai,baj->bij", A, A)                                              # (runs, dp+G+1, dp+G+1)
+    O = jax.ops.segment_sum(Gm[:, :dp], obs_pose[::block], num_segments=n_poses)
+    Vb = jnp.sum(Gm[:, dp:-1, dp:], 0)
     return NormalEquations(O[:, :, :dp], O[:, :, dp:-1], Vb[:, :-1], O[:, :, -1], Vb[:, -1], jnp.sum(r * r))
 
 
