@@ -106,9 +106,9 @@ def per_observation_jacobian(f_obs: Callable) -> Callable:
     return jac
 
 
-def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, free_pose, free_glob,
+def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, free_pose,
                      n_poses: int, block: int = 1) -> NormalEquations:
-    """The block normal equations JᵀJ, Jᵀr of ½Σwᵢ‖rᵢ‖² at (pose, glob); fixed columns are zeroed.
+    """The block normal equations JᵀJ, Jᵀr of ½Σwᵢ‖rᵢ‖² at (pose, glob); fixed pose columns are zeroed.
 
     ``jac(pose, glob, ref, data, obs_pose) -> (r (M, k), ∂r/∂pose (M, k, dp), ∂r/∂glob (M, k, G))``.
     ``block``: the observations come in runs of ``block`` consecutive rows that share one pose block (an
@@ -118,7 +118,7 @@ def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, fr
     sw = jnp.sqrt(weights)[:, None]
     r = r * sw
     Jp = Jp * sw[..., None] * free_pose[obs_pose][:, None, :].astype(Jp.dtype)
-    Jg = Jg * sw[..., None] * free_glob.astype(Jg.dtype)
+    Jg = Jg * sw[..., None]
     M, k, dp = Jp.shape
     A = jnp.concatenate([Jp, Jg, r[..., None]], -1).reshape(M // block, block * k, -1)   # runs × rows × columns
     # Each run's whole Gram matrix in one batched product (one kernel; the pose rows and the shared block
@@ -138,16 +138,15 @@ def per_observation_residuals(f_obs: Callable) -> Callable:
     return res
 
 
-def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
+def solve_damped(ne: NormalEquations, lam, free_pose):
     """(δpose, δglob) = −(JᵀJ + λ·diag)⁻¹Jᵀr by the Schur complement over the pose blocks.
 
     Marquardt's scaling: the damping is λ times the diagonal (plus a floor of 1e-12 of its largest
-    entry, so a column the data hardly see stays solvable); a fixed column gets 1 on the diagonal.
+    entry, so a column the data hardly see stays solvable); a fixed pose column gets 1 on the diagonal.
     """
     dtype = ne.V.dtype
     G = ne.V.shape[-1]
     fp = free_pose.astype(dtype)
-    fg = free_glob.astype(dtype)
     dU = jnp.diagonal(ne.U, axis1=-2, axis2=-1)                   # (P, dp)
     dV = jnp.diagonal(ne.V)
     floor = 1e-12 * jnp.maximum(jnp.maximum(jnp.max(dU, initial=0.0), jnp.max(dV, initial=0.0)), 1e-300)
@@ -157,7 +156,7 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
     UiW = solve_u(Lu, ne.W) if G else ne.W                       # (P, dp, G)
     Uib = solve_u(Lu, ne.bp[..., None])[..., 0]                   # (P, dp)
     if G:
-        S = ne.V + jnp.diag(lam * (dV + floor) * fg + (1 - fg)) - jnp.einsum("pij,pik->jk", ne.W, UiW)
+        S = ne.V + jnp.diag(lam * (dV + floor)) - jnp.einsum("pij,pik->jk", ne.W, UiW)
         rhs = ne.bg - jnp.einsum("pij,pi->j", ne.W, Uib)
         S = 0.5 * (S + S.T)
         dg = -jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(S), True), rhs)
@@ -165,7 +164,7 @@ def solve_damped(ne: NormalEquations, lam, free_pose, free_glob):
     else:
         dg = jnp.zeros((0,), dtype)
         dpose = -Uib
-    return dpose * fp, dg * fg
+    return dpose * fp, dg
 
 
 def _select(mask, a, b):
@@ -272,18 +271,20 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
-                  recentre: Callable | None = None, weights=None, free_pose=None, free_glob=None,
+                  recentre: Callable | None = None, weights=None, free_pose=None,
                   max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0,
                   jac: Callable | None = None, res: Callable | None = None, block: int = 1) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 
     - ``f_obs(pose_k (dp,), glob (G,), ref, data_i) -> (k,)``: one observation's residual.
-    - ``pose0`` (P, dp), ``glob0`` (G,): the start; ``ref0``: any pytree the model needs (reference
+    - ``pose0`` (P, dp), ``glob0`` (G,): the start. The shared block holds free entries only: a fixed one
+      is a constant of the model's ``f_obs`` (``fit/_fit._engine_fit``), so the Schur complement is as
+      small as the free parameters. ``ref0``: any pytree the model needs (reference
       rotations), changed only by ``recentre(pose, glob, ref) -> (pose, glob, ref)`` after each
       step (fold the rotation increments into ``ref``; identity by default).
     - ``data``: a pytree of per-observation arrays (leading axis M); ``obs_pose`` (M,) int.
-    - ``weights`` (M,): 1 by default, 0 drops an observation; ``free_pose`` (dp,) or (P, dp) and
-      ``free_glob`` (G,) booleans: False holds a parameter at its start.
+    - ``weights`` (M,): 1 by default, 0 drops an observation; ``free_pose`` (dp,) or (P, dp) booleans:
+      False holds a pose parameter at its start.
     - ``jac``: the residuals and Jacobian blocks of all observations at once (``normal_equations``); by
       default forward mode on ``f_obs`` per observation. A model that knows its structure passes a cheaper
       one (``_model.obs_jacobians``: the chain rule through its parts), equal to the default; ``res``
@@ -297,17 +298,15 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     weights = jnp.ones((M,), dtype) if weights is None else jnp.asarray(weights, dtype)
     free_pose = jnp.broadcast_to(jnp.ones((dp,), bool) if free_pose is None else jnp.asarray(free_pose),
                                  (n_poses, dp))
-    free_glob = jnp.ones((G,), bool) if free_glob is None else jnp.asarray(free_glob)
     recentre = recentre or (lambda p, g, r: (p, g, r))
     jac = jac or per_observation_jacobian(f_obs)
     res = res or per_observation_residuals(f_obs)
 
     # One trace of the normal equations for the start and the loop (a nested jit's trace is reused).
-    ne_jit = jax.jit(lambda p, g, r, dd, w, fp, fg, op: normal_equations(jac, p, g, r, dd, op, w, fp, fg, n_poses,
-                                                                          block))
+    ne_jit = jax.jit(lambda p, g, r, dd, w, fp, op: normal_equations(jac, p, g, r, dd, op, w, fp, n_poses, block))
 
     def evaluate(x):
-        ne = ne_jit(*x, data, weights, free_pose, free_glob, obs_pose)
+        ne = ne_jit(*x, data, weights, free_pose, obs_pose)
         return ne.cost, ne
 
     def cost_of(x):
@@ -315,7 +314,7 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
         return jnp.sum(weights[:, None] * r * r)
 
     def solve(ne, lam):
-        dpose, dg = solve_damped(ne, lam, free_pose, free_glob)
+        dpose, dg = solve_damped(ne, lam, free_pose)
         # Predicted decrease of Σ‖r‖² by the damped model: −2δᵀJᵀr − δᵀJᵀJδ (positive for a descent step).
         pred = -2 * (jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - (
             jnp.sum(dpose * jnp.einsum("pij,pj->pi", ne.U, dpose)) + 2 * jnp.sum(dpose * jnp.einsum(

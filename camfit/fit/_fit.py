@@ -160,17 +160,17 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
 
     # The free entries of the stereo rotation, as (component, position in the engine's block).
     at = {int(c): j for j, c in enumerate(gf)}
-    rel_rot = [] if ol.rel_rot is None else [(k, at[int(c)]) for k, c in enumerate(ol.rel_rot) if int(c) in at]
+    rel = [] if ol.rel_rot is None else [(k, at[int(c)]) for k, c in enumerate(ol.rel_rot) if int(c) in at]
+    rel_k, rel_j = (np.array([v[i] for v in rel], int) for i in (0, 1))
 
     def recentre(p, g, ref):
         q = quat_normalize(quat_multiply(ref[:-1], quat_exp(p[:, 3:])))
         ref = ref.at[:-1].set(q)
         p = p.at[:, 3:].set(0.0)
-        if rel_rot:
-            k, j = (np.array(v) for v in zip(*rel_rot))
-            inc = jnp.zeros(3, g.dtype).at[k].set(g[j])
+        if rel:
+            inc = jnp.zeros(3, g.dtype).at[rel_k].set(g[rel_j])
             ref = ref.at[-1].set(quat_normalize(quat_multiply(ref[-1], quat_exp(inc))))
-            g = g.at[j].set(0.0)
+            g = g.at[rel_j].set(0.0)
         return p, g, ref
 
     res = least_squares(lambda p, g, ref, dd: obs_residual(p, full(g), ref, dd, ol), theta[pc], g_all[gf], qref, d,

@@ -28,7 +28,8 @@ def _problem(name, rng):
     return camfit.make_problem(pts, obs, (W, H))
 
 
-@pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy", "ipd_depth_huber_weights"])   # mono: through the report test's fits
+# mono: through the report test's fits
+@pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy", "ipd_depth_huber_weights"])
 def test_structured_jacobian_equals_forward_mode_per_observation(name):
     rng = np.random.default_rng(5)
     prob = _problem(name, rng)
@@ -163,4 +164,3 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum()
         J = np.stack([np.exp(b * t), a * t * np.exp(b * t)], 1)
         gn = np.linalg.solve(J.T @ J, J.T @ (a * np.exp(b * t) - y))
         assert np.max(np.abs(gn) / (1 + np.abs([a, b]))) < 1e-12
-
