@@ -176,7 +176,7 @@ def _select(mask, a, b):
 class LoopResult(NamedTuple):
     x: object                     # the solution (the caller's pytree)
     cost: Float[Array, "*b"]      # Σ‖rᵢ‖² at it
-    normal: object                # the caller's normal equations at it
+    normal: object                # the caller's normal equations at it (with cost_of: at the last point evaluated)
     converged: Bool[Array, "*b"]
     steps: Int[Array, "*b"]       # iterations while active (each evaluates a candidate, but a blind last step)
     reason: Int[Array, "*b"]      # index into REASONS
@@ -197,7 +197,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     - ``apply(x, step) -> x``: the candidate (rotations: the tangent step folded into the rotation).
     - ``measure(x, step) -> (b)``: the step in the units of ``step_small`` (``scaled_step``).
     - ``cost_of(x) -> cost``: where given, a candidate is scored by it alone and ``evaluate`` runs only on an
-      accepted one (``lax.cond``; for a single problem, possibly vmapped).
+      accepted one, at the top of the next step (``lax.cond``; for a single problem, possibly vmapped). The
+      returned cost is then ``cost_of``'s at the solution and the normal equations are those of the last
+      point evaluated (one step before it); a non-finite cost stops a problem as diverged before its step.
     - ``evaluate_last``: False takes the last, small step without evaluating it (one pass fewer; the
       returned cost and normal equations are then those one small step before the solution).
     - ``done0`` (b): problems to leave at their start; ``select(mask, a, b)``: the per-problem choice
@@ -209,23 +211,36 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
-    cost0, normal0 = evaluate(x0)
+    # With ``cost_of`` the normal equations are formed at one place only, the top of the loop's body, for a
+    # point not yet evaluated (``stale``: the start, or the candidate just accepted): XLA inlines every call
+    # site, so a second one (the start, outside the loop) doubled the compiled program's largest part.
+    lazy = cost_of is not None
+    if lazy:
+        cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
+    else:
+        cost0, normal0 = evaluate(x0)
     dtype = cost0.dtype
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
-    bad0 = ~jnp.isfinite(cost0)
-    done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
-    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
+    bad0 = full(False, bool) if lazy else ~jnp.isfinite(cost0)
+    done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
+    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev  stale
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
-             full(jnp.inf))
+             full(jnp.inf), full(lazy, bool))
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
         return (s[0] < max_steps) & ~jnp.all(s[6])
 
     def body(s):
-        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
+        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev, stale = s
+        if lazy:
+            need = stale & ~done
+            fresh = jax.lax.cond(jnp.any(need), lambda _: tuple(evaluate(x)), lambda _: (cost, normal), None)
+            cost, normal = select(need, fresh, (cost, normal))
+            bad = need & ~jnp.isfinite(cost)                # diverged: no step from a non-finite cost
+            done, diverged, stale = done | bad, diverged | bad, stale & ~need
         active = ~done
         step, pred = solve(normal, lam)
         s_now = measure(x, step)
@@ -245,7 +260,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         scored = active & ~blind
 
         def score(_):
-            return evaluate(cand) if cost_of is None else (cost_of(cand), normal)
+            return (cost_of(cand), normal) if lazy else evaluate(cand)
 
         cost_c, normal_c = jax.lax.cond(jnp.any(scored), score, lambda _: (cost, normal), None)
         rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
@@ -255,17 +270,15 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         lam_n = jnp.where(scored, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
         nu_n = jnp.where(scored, jnp.where(accept, 2.0, nu * 2.0), nu)
         x_n = select(accept | blind, cand, x)
-        if cost_of is None:
-            cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))
-        else:
-            cost_n, normal_n = jax.lax.cond(accept, lambda _: tuple(evaluate(cand)), lambda _: (cost, normal), None)
+        cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))   # lazy: normal_c is ``normal``
         stuck = scored & ~accept & (lam_n > 1e16)
         div = active & ~jnp.isfinite(cost_n)
         stop = active & (small | stuck | div)
         return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
-                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
+                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf),
+                stale | (accept & lazy))
 
-    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
+    _, x, cost, normal, _, _, _, conv, diverged, steps, _, _ = jax.lax.while_loop(cond, body, state)
     reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
     return LoopResult(x, cost, normal, conv, steps, reason)
 
