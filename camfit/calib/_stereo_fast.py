@@ -306,7 +306,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
         return jnp.maximum(scaled_step(dg, x_g), scaled_step(dv, x_v))
 
     out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
-                              max_steps=max_iterations, tol=xtol)
+                              max_steps=max_iterations, tol=xtol, start_in_loop=True)
     return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
 
 

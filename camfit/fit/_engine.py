@@ -184,7 +184,7 @@ class LoopResult(NamedTuple):
 
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
                         max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
-                        evaluate_last: bool = True,
+                        evaluate_last: bool = True, start_in_loop: bool = False,
                         select: Callable = _select) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
     fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
@@ -202,6 +202,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
       point evaluated (one step before it); a non-finite cost stops a problem as diverged before its step.
     - ``evaluate_last``: False takes the last, small step without evaluating it (one pass fewer; the
       returned cost and normal equations are then those one small step before the solution).
+    - ``start_in_loop`` (without ``cost_of``): the start is evaluated by the loop's first pass (no step, not
+      counted), so ``evaluate`` has one call site; the returned cost of a ``done0`` problem is then 0.
     - ``done0`` (b): problems to leave at their start; ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
 
@@ -215,7 +217,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     # point not yet evaluated (``stale``: the start, or the candidate just accepted): XLA inlines every call
     # site, so a second one (the start, outside the loop) doubled the compiled program's largest part.
     lazy = cost_of is not None
-    if lazy:
+    inloop = start_in_loop and not lazy       # the same for ``evaluate(cand)``'s site: the first pass scores x0
+    if lazy or inloop:
         cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
     else:
         cost0, normal0 = evaluate(x0)
@@ -223,7 +226,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
-    bad0 = full(False, bool) if lazy else ~jnp.isfinite(cost0)
+    bad0 = full(False, bool) if lazy or inloop else ~jnp.isfinite(cost0)
     done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
     #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev  stale
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
@@ -231,7 +234,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
-        return (s[0] < max_steps) & ~jnp.all(s[6])
+        return (s[0] < max_steps + int(inloop)) & ~jnp.all(s[6])
 
     def body(s):
         it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev, stale = s
@@ -242,16 +245,19 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
             bad = need & ~jnp.isfinite(cost)                # diverged: no step from a non-finite cost
             done, diverged, stale = done | bad, diverged | bad, stale & ~need
         active = ~done
+        first = (it == 0) if inloop else jnp.zeros((), bool)
         step, pred = solve(normal, lam)
         s_now = measure(x, step)
         cand = apply(x, step)
+        if inloop:
+            cand = jax.tree.map(lambda a, c: jnp.where(first, a, c), x, cand)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop
         # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out.
         # A step rejected there only raises the damping: the loop goes on to a small step (ending it on the
         # rejection left it short of ``tol``, on a decision that hung on rounding).
-        floor = at_rounding_floor(pred, cost)
-        small = (s_now <= tol) | (floor & (s_now >= s_prev))      # step_small, or stalled at the floor
+        floor = at_rounding_floor(pred, cost) & ~first
+        small = ((s_now <= tol) | (floor & (s_now >= s_prev))) & ~first     # step_small, or stalled at the floor
         # The last (small) step is taken as it is: whether it lowers the cost is rounding (a decision on
         # rounding would make results hang on how the program was compiled, e.g. a batch split over devices),
         # so it is not evaluated unless ``evaluate_last`` (the cost and normal equations are then the last
@@ -264,18 +270,19 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 
         cost_c, normal_c = jax.lax.cond(jnp.any(scored), score, lambda _: (cost, normal), None)
         rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
-        accept = scored & jnp.isfinite(cost_c) & ((cost_c <= cost) | small | (floor & (cost_c <= cost * (
+        accept = scored & jnp.isfinite(cost_c) & (first | (cost_c <= cost) | small | (floor & (cost_c <= cost * (
             1 + rounding))))
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
-        lam_n = jnp.where(scored, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
-        nu_n = jnp.where(scored, jnp.where(accept, 2.0, nu * 2.0), nu)
+        moved = scored & ~first
+        lam_n = jnp.where(moved, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
+        nu_n = jnp.where(moved, jnp.where(accept, 2.0, nu * 2.0), nu)
         x_n = select(accept | blind, cand, x)
         cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))   # lazy: normal_c is ``normal``
-        stuck = scored & ~accept & (lam_n > 1e16)
-        div = active & ~jnp.isfinite(cost_n)
+        stuck = moved & ~accept & (lam_n > 1e16)
+        div = active & (~jnp.isfinite(cost_n) | (first & ~jnp.isfinite(cost_c)))
         stop = active & (small | stuck | div)
         return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
-                diverged | div, steps + active.astype(jnp.int32), jnp.where(floor, s_now, jnp.inf),
+                diverged | div, steps + (active & ~first).astype(jnp.int32), jnp.where(floor, s_now, jnp.inf),
                 stale | (accept & lazy))
 
     _, x, cost, normal, _, _, _, conv, diverged, steps, _, _ = jax.lax.while_loop(cond, body, state)
@@ -315,7 +322,7 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     jac = jac or per_observation_jacobian(f_obs)
     res = res or per_observation_residuals(f_obs)
 
-    # One trace of the normal equations for the start and the loop (a nested jit's trace is reused).
+    # One trace of the normal equations (a nested jit: the loop evaluates them at one call site).
     ne_jit = jax.jit(lambda p, g, r, dd, w, fp, op: normal_equations(jac, p, g, r, dd, op, w, fp, n_poses, block))
 
     def evaluate(x):
