@@ -1,6 +1,8 @@
 """The engine's structured Jacobian (the chain rule through the model's three parts) against forward mode on
 the whole per-observation residual, and the report from JᵀJ blocks against the report from the dense J."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -116,11 +118,14 @@ def _exp_fit(a_true, b_true, noise, rng):
     return t, a_true * np.exp(b_true * t) + noise * rng.normal(size=t.shape)
 
 
-def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum():
+# How the loop evaluates: the start outside the loop (default), in its first pass (``start_in_loop``), or
+# candidates scored by ``cost_of`` with the accepted point's normal equations formed in the next pass.
+@pytest.mark.parametrize("variant", ["default", "start_in_loop", "cost_of"])
+def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(variant):
     """``levenberg_marquardt`` over a batch stepped together elementwise: every problem ends where it ends when
     run alone (a converged problem is frozen while the others go on: bitwise), at scipy's optimum of the same
     least squares (y ≈ a·exp(b·t), one close and two far starts, so they take different numbers of steps), and
-    there the Gauss–Newton step is rounding."""
+    there the Gauss–Newton step is rounding. Each way of evaluating takes the default's steps."""
     from scipy.optimize import least_squares as scipy_least_squares
 
     rng = np.random.default_rng(11)
@@ -129,7 +134,11 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum()
     Yd = jnp.asarray(np.stack([d[1] for d in data]))
     x0 = jnp.asarray([[1.9, -1.2], [0.1, 2.0], [1.0, -1.0]])   # (B, 2): a, b
 
-    def run(T, Yd, x0):
+    def run(T, Yd, x0, variant=variant):
+        def cost_of(x):
+            r = x[:, :1] * jnp.exp(x[:, 1:] * T) - Yd
+            return jnp.sum(r * r, -1)
+
         def evaluate(x):
             e = jnp.exp(x[:, 1:] * T)
             r = x[:, :1] * e - Yd
@@ -145,12 +154,15 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum()
         def measure(x, step):
             return jnp.max(jnp.abs(step) / (1 + jnp.abs(x)), -1)
 
+        kw = {"start_in_loop": {"start_in_loop": True}, "cost_of": {"cost_of": cost_of}}.get(variant, {})
         return _engine.levenberg_marquardt(evaluate, solve, lambda x, st: x + st, measure, x0, max_steps=100,
-                                           tol=1e-12)
+                                           tol=1e-12, **kw)
 
     out = jax.jit(run)(T, Yd, x0)
     assert bool(jnp.all(out.converged))
     assert len(set(np.asarray(out.steps).tolist())) > 1               # they did stop at different steps
+    base = jax.jit(functools.partial(run, variant="default"))(T, Yd, x0)
+    np.testing.assert_array_equal(np.asarray(out.steps), np.asarray(base.steps))
     for k in range(3):
         alone = jax.jit(run)(T[k:k + 1], Yd[k:k + 1], x0[k:k + 1])
         np.testing.assert_array_equal(np.asarray(out.x[k]), np.asarray(alone.x[0]))
