@@ -3,7 +3,6 @@ calibration.json of the joint fast path, and the printed summary."""
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from ..camera._distortion import radial_monotonic_over_image
@@ -46,6 +45,7 @@ def calibration_section(cal) -> dict:
 
 def write_calibration_yaml(cal, path) -> str:
     """calibration.yml (cv2.FileStorage) of a ``Calibration``."""
+    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
     sec = calibration_section(cal)
     fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
     fs.write("image_width", int(cal.image_size[0]))
@@ -110,6 +110,7 @@ def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:
 
 def write_fast_yaml(out: dict, path) -> str:
     """calibration.yml (cv2.FileStorage) of ``fast_calibration_dict``'s record."""
+    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     fs.write("image_width", int(out["image_size"][0]))
     fs.write("image_height", int(out["image_size"][1]))

@@ -19,7 +19,6 @@ import json
 import os
 from pathlib import Path
 
-import cv2
 import jax
 import numpy as np
 
@@ -144,6 +143,7 @@ def write_opencv_yaml(path, record: dict) -> str:
     """Write ``record`` with ``cv2.FileStorage`` (YAML for .yml/.yaml, XML for .xml): arrays as
     ``!!opencv-matrix`` (1-D arrays as flow sequences), numbers, strings, lists of strings as sequences;
     a comment at the top names the units (and the field ``units`` holds them)."""
+    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
     path = str(path)
     if Path(path).suffix.lower() not in (".yml", ".yaml", ".xml"):
         raise ValueError(f"argument `path` must end in .yml, .yaml or .xml, got {path!r}.")
@@ -255,6 +255,7 @@ def read_opencv_yaml(path) -> dict:
     ``write_opencv_json`` (.json) back to its record: matrices as float64 arrays, numeric sequences as arrays,
     lists of strings as lists. Any FileStorage file of top-level fields reads (e.g. OpenCV's own
     intrinsics.yml)."""
+    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
     path = str(path)
     if not os.path.isfile(path):
         raise ValueError(f"argument `path`: calibration file {path!r} does not exist.")

@@ -1,6 +1,7 @@
 """The command line's LAPACK preload (``camfit/_compile_cache.preload_lapack``): JAX's CPU factorisations work
 from the two extension modules loaded by file, without importing the package ``scipy.linalg``, and scipy.linalg
-works as usual when imported afterwards. In a fresh interpreter (the preload acts on ``sys.modules``)."""
+works as usual when imported afterwards. In a fresh interpreter (the preload acts on ``sys.modules``). And the
+command line starts without OpenCV."""
 
 import subprocess
 import sys
@@ -33,5 +34,18 @@ print("ok")
 
 def test_factorisations_work_without_importing_scipy_linalg():
     run = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "ok"
+
+
+def test_the_command_line_and_library_import_without_opencv():
+    """``import camfit.cli.main`` (every command's start) loads no OpenCV: its import is ~65 ms that
+    `camfit fit` never uses; the calibration writers and readers import it when they run."""
+    code = ("import sys, camfit.cli.main; assert 'cv2' not in sys.modules, 'cv2 imported'; "
+            "from camfit.calib._rectify import stereo_rectify; import numpy as np; "
+            "K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]); "
+            "r = stereo_rectify(K, np.zeros(5), K, np.zeros(5), (640, 480), np.eye(3), np.array([-0.1, 0, 0])); "
+            "assert 'cv2' in sys.modules; print('ok')")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "ok"
