@@ -13,6 +13,8 @@ so going back from K needs the near and far planes as extra inputs.
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -35,6 +37,8 @@ def check_K(K, name: str = "K", *, allow_skew: bool = False, batch: bool = True)
         k = np.asarray(K, dtype=np.float64) if is_concrete(K) else None
     if not batch and K.ndim != 2:
         raise ValueError(f"argument `{name}` must have shape (3, 3), got {tuple(K.shape)}.")
+    if k is not None and k.ndim == 2 and _plain_k_ok(k.tolist(), allow_skew):
+        return K      # one valid K, checked on Python floats (the numpy checks below cost ~40 µs)
     if k is not None:
         if not np.all(np.isfinite(k)):
             raise ValueError(f"argument `{name}` holds NaN or infinite values.")
@@ -46,6 +50,14 @@ def check_K(K, name: str = "K", *, allow_skew: bool = False, batch: bool = True)
         if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0):
             raise ValueError(f"argument `{name}` must have positive focal lengths fx, fy.")
     return K
+
+
+def _plain_k_ok(k: list, allow_skew: bool) -> bool:
+    """``check_K``'s conditions on one K as nested lists of floats (the fast path; False: let the numpy checks
+    name what is wrong)."""
+    (fx, s, cx), (a, fy, cy), last = k
+    return (all(math.isfinite(v) for v in (fx, s, cx, a, fy, cy, *last)) and a == 0 and last == [0.0, 0.0, 1.0]
+            and (allow_skew or s == 0) and fx > 0 and fy > 0)
 
 
 def _k_of_window(l, r, b, t, an, W: int, H: int):

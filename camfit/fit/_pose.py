@@ -432,14 +432,18 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         H_img = check_image_size(image_size)[1]
         xp = np if isinstance(pix, np.ndarray) else jnp
         pix = xp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
-    pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix))
+    pix = pix.astype(compute_dtype(pix.dtype, dtype, devices, pix), copy=False)
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
-    K = K.astype(pix.dtype)
+    K = K.astype(pix.dtype, copy=False)
     given = (pts, pix)   # for the messages of ``_refuse_degenerate``
     layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
     if layout is None:
-        xp = np if isinstance(pts, np.ndarray) else jnp
-        pts = xp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))   # one executable for shared or per-problem points
+        # One executable for shared or per-problem points (numpy: a view, no copy).
+        if isinstance(pts, np.ndarray):
+            pts = pts.astype(pix.dtype, copy=False)
+            pts = pts[None] if pts.ndim == 2 and B == 1 else np.broadcast_to(pts, (B, N, 3))
+        else:
+            pts = jnp.broadcast_to(pts.astype(pix.dtype), (B, N, 3))
         fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
         out, flags = fn(pts, pix, K)
         _refuse_degenerate(flags, *given)

@@ -321,3 +321,30 @@ def test_huge_and_tiny_depths():
         g = jax.grad(lambda p: jnp.nansum(camfit.project(p, jnp.eye(4, dtype=dtype), FR.astype(dtype),
                                                           SIZE).pixels))(pts)
         assert np.all(np.isfinite(np.asarray(g)))
+
+
+@pytest.mark.parametrize("K, problem", [
+    ([[500.0, 0, 320], [0, 480, 240], [0, 0, 1]], None),
+    ([[500.0, 0.5, 320], [0, 480, 240], [0, 0, 1]], "skew"),
+    ([[500.0, 0, 320], [1e-12, 480, 240], [0, 0, 1]], "upper triangular"),
+    ([[500.0, 0, 320], [0, 480, 240], [0, 1e-12, 1]], "upper triangular"),
+    ([[500.0, 0, 320], [0, 480, 240], [0, 0, 2]], "upper triangular"),
+    ([[-500.0, 0, 320], [0, 480, 240], [0, 0, 1]], "positive focal"),
+    ([[500.0, 0, 320], [0, 0.0, 240], [0, 0, 1]], "positive focal"),
+    ([[np.nan, 0, 320], [0, 480, 240], [0, 0, 1]], "NaN"),
+    ([[500.0, 0, np.inf], [0, 480, 240], [0, 0, 1]], "NaN"),
+])
+def test_check_K_one_matrix_agrees_with_the_batched_check(K, problem):
+    """``check_K``'s fast path for one 3 × 3 K (Python floats) accepts and refuses exactly what its numpy
+    checks of a batch do, with the same message."""
+    from camfit.camera._intrinsics import check_K
+
+    one, batch = np.array(K), np.array([K, [[400.0, 0, 300], [0, 400, 200], [0, 0, 1]]])
+    if problem is None:
+        assert check_K(one) is one and check_K(batch) is batch
+        return
+    with pytest.raises(ValueError, match=problem) as e1:
+        check_K(one)
+    with pytest.raises(ValueError, match=problem) as e2:
+        check_K(batch)
+    assert str(e1.value) == str(e2.value)
