@@ -203,8 +203,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     - ``evaluate_last``: False takes the last, small step without evaluating it (one pass fewer; the
       returned cost and normal equations are then those one small step before the solution).
     - ``start_in_loop`` (without ``cost_of``): the start is evaluated by the loop's first pass (no step, not
-      counted), so ``evaluate`` has one call site; the returned cost of a ``done0`` problem is then 0.
-    - ``done0`` (b): problems to leave at their start; ``select(mask, a, b)``: the per-problem choice
+      counted), so ``evaluate`` has one call site.
+    - ``done0`` (b): problems to leave at their start (with ``cost_of`` or ``start_in_loop`` never evaluated:
+      their returned cost is 0); ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
 
     Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
@@ -219,6 +220,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     lazy = cost_of is not None
     inloop = start_in_loop and not lazy       # the same for ``evaluate(cand)``'s site: the first pass scores x0
     if lazy or inloop:
+        evaluate = jax.jit(evaluate)   # its shapes here and its one call in the loop: one trace
         cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
     else:
         cost0, normal0 = evaluate(x0)
@@ -322,11 +324,8 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     jac = jac or per_observation_jacobian(f_obs)
     res = res or per_observation_residuals(f_obs)
 
-    # One trace of the normal equations (a nested jit: the loop evaluates them at one call site).
-    ne_jit = jax.jit(lambda p, g, r, dd, w, fp, op: normal_equations(jac, p, g, r, dd, op, w, fp, n_poses, block))
-
     def evaluate(x):
-        ne = ne_jit(*x, data, weights, free_pose, obs_pose)
+        ne = normal_equations(jac, *x, data, obs_pose, weights, free_pose, n_poses, block)
         return ne.cost, ne
 
     def cost_of(x):
