@@ -78,6 +78,7 @@ def effective_stereo(structure: FitStructure, model: FitModel) -> str:
     return model.stereo
 
 
+@functools.lru_cache(maxsize=64)
 def build_layout(structure: FitStructure, model: FitModel) -> Layout:
     stereo = effective_stereo(structure, model)
     names: list[str] = []
@@ -158,16 +159,23 @@ def expand_values(names, spec: dict, field: str) -> dict[int, float]:
     return out
 
 
+@functools.lru_cache(maxsize=64)
 def pose_columns(layout: Layout) -> np.ndarray:
-    """(P, 6) θ indices of each rig pose block: position x, y, z, then the rotation increment δ."""
-    return np.concatenate([np.array(layout.pose_pos, int).reshape(-1, 3),
-                           np.array(layout.pose_rot, int).reshape(-1, 3)], 1)
+    """(P, 6) θ indices of each rig pose block: position x, y, z, then the rotation increment δ (read-only)."""
+    out = np.concatenate([np.array(layout.pose_pos, int).reshape(-1, 3),
+                          np.array(layout.pose_rot, int).reshape(-1, 3)], 1)
+    out.flags.writeable = False
+    return out
 
 
+@functools.lru_cache(maxsize=64)
 def global_columns(layout: Layout) -> np.ndarray:
-    """θ indices of the shared block (IPD or stereo relation, frustum groups, distortion), in θ's order."""
+    """θ indices of the shared block (IPD or stereo relation, frustum groups, distortion), in θ's order
+    (read-only)."""
     in_pose = set(pose_columns(layout).reshape(-1).tolist())
-    return np.array([i for i in range(layout.size) if i not in in_pose], int)
+    out = np.array([i for i in range(layout.size) if i not in in_pose], int)
+    out.flags.writeable = False
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,10 +318,6 @@ def obs_residual(pose6, glob, qref, d, ol: ObsLayout, robust: bool = True):
     return _residual_from_eye(E[:, :3] @ d["point"] + E[:, 3], obs_camera(glob, d["eye"], ol), d, ol, robust)
 
 
-def _homogeneous(X):
-    return jnp.concatenate([X, jnp.ones_like(X[:, :1])], -1)                        # (M, 4)
-
-
 def _cameras(glob, ol: ObsLayout):
     return jnp.stack([obs_camera(glob, i, ol) for i in range(3)])                   # (3, 14)
 
@@ -321,17 +325,21 @@ def _cameras(glob, ol: ObsLayout):
 def _eye_points(EJ, d, table):
     """Σⱼ EJ[pose, eye][:, j, …]·X̃ⱼ per observation: the eye-frame points (and their derivatives) of the
     (P, 3, 3, 4, …) eye transforms. ``table`` (static): None, or (image_pose, image_eye) when the rows come
-    grouped by image, n rows each (``image_rows``): then one matrix product per image."""
-    Xh = _homogeneous(d["point"])
+    grouped by image, n rows each (``image_rows``): then each image's transform is read once.
+
+    The 4-term sum is written out: as a contraction XLA makes it a batched matrix product of tiny matrices
+    (one library call per observation or image, far slower than the elementwise sum it fuses into)."""
+    X = d["point"]
     if table is None:
-        return jnp.einsum("mcj...,mj->mc...", EJ[d["pose"], d["eye"]], Xh)
+        E = EJ[d["pose"], d["eye"]]                                                 # (M, 3, 4, …)
+        x = X.reshape(X.shape + (1,) * (E.ndim - 3))[:, None]                       # (M, 1, 3, 1…)
+        return E[:, :, 3] + E[:, :, 0] * x[:, :, 0] + E[:, :, 1] * x[:, :, 1] + E[:, :, 2] * x[:, :, 2]
     ip, ie = (np.array(t) for t in table)
     I = ip.size
-    B = EJ[ip, ie]                                                                  # (I, 3, 4, …)
-    tail = B.shape[3:]
-    B = jnp.moveaxis(B, 2, 1).reshape(I, 4, -1)
-    out = jnp.einsum("inj,ijb->inb", Xh.reshape(I, -1, 4), B)
-    return out.reshape((Xh.shape[0], 3) + tail)
+    B = EJ[ip, ie][:, None]                                                         # (I, 1, 3, 4, …)
+    x = X.reshape((I, -1, 1, 3) + (1,) * (B.ndim - 4))                             # (I, n, 1, 3, 1…)
+    out = B[:, :, :, 3] + B[:, :, :, 0] * x[:, :, :, 0] + B[:, :, :, 1] * x[:, :, :, 1] + B[:, :, :, 2] * x[:, :, :, 2]
+    return out.reshape((X.shape[0], 3) + B.shape[4:])
 
 
 def obs_residuals(pose, glob, qref, d, ol: ObsLayout, robust: bool = True, table=None):

@@ -73,25 +73,33 @@ def normal_blocks(Jb, structure, outliers=None):
     """JᵀJ in blocks (numpy; pose blocks U, couplings W, shared block V): (over every row, over the rows the
     covariance keeps: without the pixel rows of ``outliers``, a robust loss's flagged observations, which
     ``_make_result`` leaves out of the noise estimate too)."""
-    obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
-    P = structure.n_poses
-    out = []
+    order, bounds = _rows_by_pose(structure)
     masks = [None]
     if outliers is not None and len(outliers):
         keep = np.ones(Jb.shape[:2])
         keep[outliers, :2] = 0.0
         masks.append(keep)
+    out = []
     for mask in masks:   # every row; then, with outliers, the kept rows
         J = Jb if mask is None else Jb * mask[..., None]
-        Jg = J[..., 6:]
-        UW = np.zeros((P, 6, J.shape[-1]))
-        for k in range(P):                      # one matrix product per pose over its rows
-            rows = J[obs_pose == k].reshape(-1, J.shape[-1])
+        Js = J[order].reshape(-1, J.shape[-1])          # the rows sorted by pose, in their order within it
+        at = J.shape[1] * bounds                         # rows per observation: 2 (3 with depth)
+        UW = np.zeros((len(bounds) - 1, 6, J.shape[-1]))
+        for k in range(len(UW)):                         # one matrix product per pose over its rows
+            rows = Js[at[k]:at[k + 1]]
             UW[k] = rows[:, :6].T @ rows
-        U, W = UW[:, :, :6], UW[:, :, 6:]
-        Jg2 = Jg.reshape(-1, Jg.shape[-1])
-        out.append((U, W, Jg2.T @ Jg2))
+        Jg2 = J[..., 6:].reshape(-1, J.shape[-1] - 6)
+        out.append((UW[:, :, :6], UW[:, :, 6:], Jg2.T @ Jg2))
     return out[0], out[-1]
+
+
+@functools.lru_cache(maxsize=64)
+def _rows_by_pose(structure):
+    """(the observations sorted by rig pose, each pose's in their order: (M,); where each pose's run starts in
+    that order, then M: (P + 1,))."""
+    obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
+    order = np.argsort(obs_pose, kind="stable")
+    return order, np.searchsorted(obs_pose[order], np.arange(structure.n_poses + 1))
 
 
 OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
@@ -166,17 +174,35 @@ def _full_rank(N, names):
     eigenvalues of the column-normalised N all above 1e-10 of the largest: every singular value of J above
     1e-5 of the largest, far above RANK_RTOL, and N's rounding is ~1e-16 of it); None otherwise. Columns the
     data do not see at all (near/far without depth) are their own null combinations."""
+    return _full_rank_inverse(N, names)[0]
+
+
+def _full_rank_inverse(N, names):
+    """(``_full_rank``'s result, the live columns, the inverse of the column-normalised N over them or None).
+
+    The test first by the inverse: for a Gram matrix Nₛ (unit diagonal, eigenvalues ≥ −rounding), a finite
+    Nₛ⁻¹ with ‖Nₛ⁻¹‖_F·‖Nₛ‖_∞ < 1e10 bounds λ_max/λ_min below 1e10, so every eigenvalue is positive and above
+    1e-10 of the largest; only where that bound says nothing do the eigenvalues decide (``eigvalsh``, twice
+    the inverse's cost). The inverse is the covariance's when the live columns are the free ones."""
     norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
     live = _live_columns(N)
     zero = ~live
     if int(live.sum()) == 0:
-        return None
+        return None, live, None
     nl = norms[live]
-    lam = np.linalg.eigvalsh(N[np.ix_(live, live)] / np.outer(nl, nl))
-    if lam[0] <= 1e-10 * lam[-1]:
-        return None
+    Ns = N[np.ix_(live, live)] / np.outer(nl, nl)
+    try:
+        inv = np.linalg.inv(Ns)
+    except np.linalg.LinAlgError:
+        inv = None
+    if inv is None or not (np.all(np.isfinite(inv)) and
+                           np.linalg.norm(inv) * np.max(np.sum(np.abs(Ns), 1)) < 1e10):
+        inv = None
+        lam = np.linalg.eigvalsh(Ns)
+        if lam[0] <= 1e-10 * lam[-1]:
+            return None, live, None
     dead = [names[i] for i in np.nonzero(zero)[0]]
-    return int(live.sum()), dead, [{n: 1.0} for n in dead]
+    return (int(live.sum()), dead, [{n: 1.0} for n in dead]), live, inv
 
 
 def identifiability_from_normal(N, names, dense):
@@ -218,7 +244,7 @@ def invalid_parameters(layout: Layout, theta: np.ndarray) -> list[str]:
     """What makes fitted parameters no camera, one phrase each (empty when valid): non-finite values, a
     frustum with tan_left ≥ tan_right or tan_down ≥ tan_up (fx or fy ≤ 0, l ≥ r, b ≥ t), a negative IPD."""
     out = []
-    bad = [n for n, v in zip(layout.names, theta) if not np.isfinite(v)]
+    bad = [] if np.all(np.isfinite(theta)) else [n for n, v in zip(layout.names, theta) if not np.isfinite(v)]
     if bad:
         out.append(f"non-finite {', '.join(bad[:3])}" + (" …" if len(bad) > 3 else ""))
     for g, row in zip(layout.group_names, layout.frustum):
@@ -264,7 +290,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     Jb = np.where(np.isfinite(Jb), Jb, 0.0)
     n_pix = 2 * st.n_obs
     res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
-    per_point = np.linalg.norm(res_px, axis=1)
+    per_point = np.sqrt(np.sum(res_px * res_px, axis=1))   # np.linalg.norm's own sum, without its overhead
     used = observations_in_use(st, problem.weights)
     if problem.weights is not None:
         # Weighted observations: the rows of r and J (the normal equations, the noise estimate, the null
@@ -294,13 +320,14 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
 
     cand_names = [layout.names[i] for i in cand]
     p = len(free)
-    full = _full_rank(N_all[np.ix_(cand, cand)], cand_names)
+    full, live_cand, inv_cand = _full_rank_inverse(N_all[np.ix_(cand, cand)], cand_names)
     if full is not None:
         # Every live candidate column well determined: so is every live free one (the free columns are some
         # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
         # free parameters is inverted directly below.
         rank, unident, combos = full
-        rank_free = int(np.sum(_live_columns(N_all[np.ix_(free, free)]))) if p else 0
+        d_all = np.diag(N_all)
+        rank_free = int(np.sum(_live_columns(np.diag(d_all[free])))) if p else 0
     else:
         rank, unident, combos = identifiability(dense(cand)(), cand_names)
         rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
@@ -325,14 +352,17 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     elif full is not None and rank_free == p and N_keep is N_all:
         # Full rank, every eigenvalue of the scaled matrix above 1e-10 of the largest (``_full_rank``): the
         # pseudo-inverse (rcond 1e-12) would cut nothing, so it is the inverse, computed directly.
-        Ninv = np.linalg.inv(Nk / np.outer(cs, cs))
+        # The candidates' inverse where their live columns are the free ones: the same matrix, the same numbers.
+        same = inv_cand is not None and np.array_equal(np.asarray(cand)[live_cand], free)
+        Ninv = inv_cand if same else np.linalg.inv(Nk / np.outer(cs, cs))
         cov = sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
     else:
         cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
+    not_seen = set(unident)
     stddev = {}
-    for j, i in enumerate(free):
-        stddev[layout.names[i]] = None if layout.names[i] in unident else float(sd[j])
+    for i, v in zip(free.tolist(), sd.tolist()):
+        stddev[layout.names[i]] = None if layout.names[i] in not_seen else v
     warnings = []
     reason = REASONS[int(code)]
     if not bool(ok):
@@ -347,9 +377,10 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     if not bool(ok):
         stddev = {k: None for k in stddev}
         warnings.append("standard deviations are not given: they mean nothing where the fit did not converge.")
-    E_img = E_off[np.array(st.image_eye)] @ T_rig[np.array(st.image_pose)]
-    X = np.asarray(problem.points)[np.array(st.obs_point)]
-    Eo = E_img[np.array(st.obs_image)]
+    image_eye, image_pose, obs_point, obs_image = _index_arrays(st)
+    E_img = E_off[image_eye] @ T_rig[image_pose]
+    X = np.asarray(problem.points)[obs_point]
+    Eo = E_img[obs_image]
     z = np.einsum("nj,nj->n", Eo[:, 2, :3], X) + Eo[:, 2, 3]
     behind = int(np.sum(z >= 0))
     if behind:
@@ -357,6 +388,12 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
                      reason, res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
                      outliers, warnings, T_rig, E_off, opencv_poses=poses)
+
+
+@functools.lru_cache(maxsize=64)
+def _index_arrays(st: FitStructure):
+    """The structure's index tuples as arrays: image_eye, image_pose, obs_point, obs_image."""
+    return tuple(np.array(t, int) for t in (st.image_eye, st.image_pose, st.obs_point, st.obs_image))
 
 
 def _frustum_of(res, g):

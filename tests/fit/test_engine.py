@@ -113,6 +113,39 @@ def test_rank_deficient_report_falls_back_to_the_dense_jacobian():
     assert res.stddev["ipd"] is None
 
 
+# (condition number of J² before the column scaling, whether the inverse's bound decides): 2e10 comes out at
+# 9.9e9 after the scaling, full rank, but above what the bound certifies (1.1e10): the eigenvalues decide.
+@pytest.mark.parametrize("cond, by_inverse", [(1e2, True), (1e7, True), (2e10, False), (3e10, False),
+                                              (1e13, False), (np.inf, False)])
+def test_full_rank_test_by_the_inverse_agrees_with_the_eigenvalues(cond, by_inverse):
+    """The report's full-rank test (inverse first, eigenvalues only where its bound says nothing) decides as
+    the eigenvalues of the column-normalised JᵀJ do (λ_min > 1e-10·λ_max), on either side of 1e10 and where the
+    bound cannot certify a full rank; the inverse it hands to the covariance is numpy's; a column the data do
+    not see is named."""
+    rng = np.random.default_rng(11)
+    n = 12
+    Q = np.linalg.qr(rng.normal(size=(n, n)))[0]
+    s = np.geomspace(1.0, 1.0 / np.sqrt(cond) if np.isfinite(cond) else 1.0, n)
+    if not np.isfinite(cond):
+        s[-1] = 0.0
+    J = (np.linalg.qr(rng.normal(size=(40, n)))[0] * s) @ Q.T                      # singular values s
+    J = np.concatenate([J * rng.uniform(0.5, 2000.0, n), np.zeros((40, 1))], 1)     # scaled columns, one unseen
+    N = J.T @ J
+    names = [f"p{i}" for i in range(n + 1)]
+    live = np.arange(n)
+    d = np.sqrt(np.diag(N)[live])
+    lam = np.linalg.eigvalsh(N[np.ix_(live, live)] / np.outer(d, d))
+    expect = bool(lam[0] > 1e-10 * lam[-1])
+    full, live_mask, inv = _result._full_rank_inverse(N, names)
+    assert (full is not None) == expect
+    assert live_mask.tolist() == [True] * n + [False]
+    if full is not None:
+        assert full[0] == n and full[1] == ["p12"] and full[2] == [{"p12": 1.0}]
+    assert (inv is not None) == by_inverse
+    if inv is not None:
+        np.testing.assert_array_equal(inv, np.linalg.inv(N[np.ix_(live, live)] / np.outer(d, d)))
+
+
 def _exp_fit(a_true, b_true, noise, rng):
     t = np.linspace(0.0, 2.0, 25)
     return t, a_true * np.exp(b_true * t) + noise * rng.normal(size=t.shape)
