@@ -94,27 +94,54 @@ def _safe_den(den):
     return jnp.where(den == 0, jnp.ones_like(den), den)
 
 
+@jax.custom_jvp
 def _distort(xy, d8):
     """The model on broadcast arrays, written as cv2.projectPoints computes it."""
-    x, y = xy[..., 0], xy[..., 1]
-    p1, p2 = d8[..., 2], d8[..., 3]
-    r2 = x * x + y * y
-    num, den, _, _ = _radial_parts(r2, d8)
-    radial = num / _safe_den(den)
-    a1 = 2 * x * y
-    xd = x * radial + p1 * a1 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * a1
-    return jnp.stack([xd, yd], -1)
+    return _distort_parts(xy, d8)[0]
 
 
-def _jacobian_xy(xy, d8):
-    """∂(x', y')/∂(x, y), analytic (it is symmetric: J01 = J10). Returns (J00, J01, J11)."""
+def _distort_parts(xy, d8):
     x, y = xy[..., 0], xy[..., 1]
     p1, p2 = d8[..., 2], d8[..., 3]
     r2 = x * x + y * y
     num, den, dnum, dden = _radial_parts(r2, d8)
     sden = _safe_den(den)
     radial = num / sden
+    a1 = 2 * x * y
+    a2 = r2 + 2 * x * x
+    a3 = r2 + 2 * y * y
+    xd = x * radial + p1 * a1 + p2 * a2
+    yd = y * radial + p1 * a3 + p2 * a1
+    return jnp.stack([xd, yd], -1), (x, y, p1, p2, r2, num, den, dnum, dden, sden, radial, a1, a2, a3)
+
+
+@_distort.defjvp
+def _distort_jvp(primals, tangents):
+    """The derivative written out (``_jacobian_xy``'s for the point, plus the coefficients'): forward mode
+    through the polynomial would trace it op by op, once per tangent column (the fitter's Jacobian has
+    3 + 4 + 8 of them per observation)."""
+    xy, d8 = primals
+    txy, td = tangents
+    out, (x, y, p1, p2, r2, num, den, dnum, dden, sden, radial, a1, a2, a3) = _distort_parts(xy, d8)
+    j00, j01, j11 = _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial)
+    r4 = r2 * r2
+    r6 = r4 * r2
+    tx, ty = txy[..., 0], txy[..., 1]
+    # d radial = (dnum − radial·dden) / den, with dnum = r²·dk1 + r⁴·dk2 + r⁶·dk3 (dden likewise in k4, k5, k6)
+    t_rad = ((r2 * td[..., 0] + r4 * td[..., 1] + r6 * td[..., 4])
+             - radial * (r2 * td[..., 5] + r4 * td[..., 6] + r6 * td[..., 7])) / sden
+    txd = j00 * tx + j01 * ty + x * t_rad + a1 * td[..., 2] + a2 * td[..., 3]
+    tyd = j01 * tx + j11 * ty + y * t_rad + a3 * td[..., 2] + a1 * td[..., 3]
+    return out, jnp.stack([txd, tyd], -1)
+
+
+def _jacobian_xy(xy, d8):
+    """∂(x', y')/∂(x, y), analytic (it is symmetric: J01 = J10). Returns (J00, J01, J11)."""
+    _, (x, y, p1, p2, r2, num, den, dnum, dden, sden, radial, *_) = _distort_parts(xy, d8)
+    return _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial)
+
+
+def _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial):
     dradial = (dnum * den - num * dden) / (sden * sden)  # d radial / d r²
     j00 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
     j01 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
