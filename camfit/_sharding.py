@@ -184,6 +184,16 @@ def finish(layout: BatchLayout | None, out):
 ACCELERATORS = ("gpu", "cuda", "rocm", "tpu")
 
 
+def to_host(tree):
+    """``jax.device_get`` of a program's results: on the CPU, each leaf's ``np.asarray`` (a third of
+    device_get's time for a fit's ~14 small leaves, whose copies it starts and waits on one by one)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    if leaves and all(isinstance(x, jax.Array) for x in leaves) and \
+            all(d.platform == "cpu" for d in leaves[0].devices()):
+        return jax.tree.map(np.asarray, tree)
+    return jax.device_get(tree)
+
+
 def compute_dtype(given, requested=None, devices=None, *inputs):
     """The dtype a fast path computes in: ``requested`` when given; else float32 where the batch runs on an
     accelerator (``devices``, else the inputs' devices, else JAX's default backend), whose float64 runs

@@ -29,7 +29,7 @@ from ._problem import FitModel, FitProblem, FitStructure, observations_in_use
 from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
-from .._sharding import batch_layout, finish, per_device, place_batch
+from .._sharding import batch_layout, finish, per_device, place_batch, to_host
 
 
 def given_values(layout: Layout, structure: FitStructure, model: FitModel):
@@ -327,8 +327,8 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
                                                                     np.asarray(pb.pixels, npd), depth, dmask,
                                                                     np.asarray(vals, npd),
                                                                     np.asarray(pb.weights, npd))
-    # Everything to the host in one transfer (each scalar's own conversion was a transfer of its own).
-    (theta, qref, ok, steps, code), blocks, dlts = jax.device_get(((theta, qref, ok, steps, code), blocks, dlts))
+    # Everything to the host at once (each scalar's own conversion was a transfer of its own).
+    (theta, qref, ok, steps, code), blocks, dlts = to_host(((theta, qref, ok, steps, code), blocks, dlts))
     blocks = (blocks[0][where], blocks[1][where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 

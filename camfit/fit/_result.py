@@ -287,7 +287,8 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     poses = tuple(np.asarray(a) for a in blocks[4])
     # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
     Jb = np.asarray(blocks[1])
-    Jb = np.where(np.isfinite(Jb), Jb, 0.0)
+    if not np.isfinite(Jb).all():
+        Jb = np.where(np.isfinite(Jb), Jb, 0.0)
     n_pix = 2 * st.n_obs
     res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
     per_point = np.sqrt(np.sum(res_px * res_px, axis=1))   # np.linalg.norm's own sum, without its overhead
@@ -344,8 +345,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
     # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
     # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
-    Nk = N_keep[np.ix_(free, free)]
-    cs = np.sqrt(np.clip(np.diag(Nk), 0.0, None)) if p else np.zeros(0)
+    cs = np.sqrt(np.clip(np.diag(N_keep)[free], 0.0, None))
     cs = np.where(cs > 0, cs, 1.0)
     if not p:
         cov = np.zeros((0, 0))
@@ -354,9 +354,10 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         # pseudo-inverse (rcond 1e-12) would cut nothing, so it is the inverse, computed directly.
         # The candidates' inverse where their live columns are the free ones: the same matrix, the same numbers.
         same = inv_cand is not None and np.array_equal(np.asarray(cand)[live_cand], free)
-        Ninv = inv_cand if same else np.linalg.inv(Nk / np.outer(cs, cs))
+        Ninv = inv_cand if same else np.linalg.inv(N_keep[np.ix_(free, free)] / np.outer(cs, cs))
         cov = sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
     else:
+        Nk = N_keep[np.ix_(free, free)]
         cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
     not_seen = set(unident)
