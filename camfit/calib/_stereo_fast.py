@@ -24,8 +24,8 @@ reached another way.
 - Refinement: Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's
   damping update) on 24 global parameters (9 intrinsics per eye, 6 for R, T)
   and 6 per view. Rotations are updated in the tangent space, R ← Exp(δ)·R.
-  The Jacobian is analytic: the distortion's ∂/∂(x, y) from
-  ``camfit.camera._distortion`` (the one home of the model), ∂/∂coefficients and the
+  The Jacobian is analytic: the distortion's ∂/∂(x, y) and ∂/∂coefficients from
+  ``camfit.camera._distortion`` (the one home of the model and of its derivatives), the
   rigid chain written out. One pass over the corners per iteration gives the
   cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
   the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
@@ -53,7 +53,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
-from ..camera._distortion import _distort, _jacobian_xy, undistort_normalized
+from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..fit._engine import levenberg_marquardt, scaled_step
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
@@ -123,30 +123,16 @@ def _eye_rows(p, intr, uv):
     xy = p[..., :2] * iz[..., None]
     x, y = xy[..., 0], xy[..., 1]
     d8 = jnp.broadcast_to(_d8(intr), xy.shape[:-1] + (8,))
-    xyd = _distort(xy, d8)
+    xyd, (j00, j01, j11), (dx, dy) = _distort_with_jacobian(xy, d8)
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     res = jnp.stack([fx * xyd[..., 0] + cx, fy * xyd[..., 1] + cy], -1) - uv
-    j00, j01, j11 = _jacobian_xy(xy, d8)
     zero, one = jnp.zeros_like(x), jnp.ones_like(x)
     su, sv = fx * iz, fy * iz
     ju = [j00 * su, j01 * su, -(j00 * x + j01 * y) * su]
     jv = [j01 * sv, j11 * sv, -(j01 * x + j11 * y) * sv]
-    r2 = x * x + y * y
-    r4 = r2 * r2
-    a1 = 2 * x * y
-    if intr.shape[-1] == 12:
-        # Rational model: x_d = x·num/den + tangential, num = 1 + k1r² + k2r⁴ + k3r⁶, den = 1 + k4r² + k5r⁴ + k6r⁶.
-        r6 = r4 * r2
-        num = 1 + intr[4] * r2 + intr[5] * r4 + intr[8] * r6
-        iden = 1.0 / (1 + intr[9] * r2 + intr[10] * r4 + intr[11] * r6)
-        q = -num * iden * iden
-        iu = [xyd[..., 0], zero, one, zero, fx * x * r2 * iden, fx * x * r4 * iden, fx * a1, fx * (r2 + 2 * x * x),
-              fx * x * r6 * iden, fx * x * r2 * q, fx * x * r4 * q, fx * x * r6 * q]
-        iv = [zero, xyd[..., 1], zero, one, fy * y * r2 * iden, fy * y * r4 * iden, fy * (r2 + 2 * y * y), fy * a1,
-              fy * y * r6 * iden, fy * y * r2 * q, fy * y * r4 * q, fy * y * r6 * q]
-        return res, (ju, jv), (iu, iv)
-    iu = [xyd[..., 0], zero, one, zero, fx * x * r2, fx * x * r4, fx * a1, fx * (r2 + 2 * x * x), fx * x * r4 * r2]
-    iv = [zero, xyd[..., 1], zero, one, fy * y * r2, fy * y * r4, fy * (r2 + 2 * y * y), fy * a1, fy * y * r4 * r2]
+    n = intr.shape[-1] - 4                        # the coefficients fitted: k1, k2, p1, p2, k3 (, k4, k5, k6)
+    iu = [xyd[..., 0], zero, one, zero] + [fx * c for c in dx[:n]]
+    iv = [zero, xyd[..., 1], zero, one] + [fy * c for c in dy[:n]]
     return res, (ju, jv), (iu, iv)
 
 

@@ -117,22 +117,30 @@ def _distort_parts(xy, d8):
 
 @_distort.defjvp
 def _distort_jvp(primals, tangents):
-    """The derivative written out (``_jacobian_xy``'s for the point, plus the coefficients'): forward mode
-    through the polynomial would trace it op by op, once per tangent column (the fitter's Jacobian has
-    3 + 4 + 8 of them per observation)."""
+    """The derivative written out (``_distort_with_jacobian``): forward mode through the polynomial would trace
+    it op by op, once per tangent column (the fitter's Jacobian has 3 + 4 + 8 of them per observation)."""
     xy, d8 = primals
     txy, td = tangents
+    out, (j00, j01, j11), (dx, dy) = _distort_with_jacobian(xy, d8)
+    tx, ty = txy[..., 0], txy[..., 1]
+    txd = j00 * tx + j01 * ty + sum(c * td[..., j] for j, c in enumerate(dx))
+    tyd = j01 * tx + j11 * ty + sum(c * td[..., j] for j, c in enumerate(dy))
+    return out, jnp.stack([txd, tyd], -1)
+
+
+def _distort_with_jacobian(xy, d8):
+    """The model on broadcast arrays and its analytic derivatives: ((x', y') (…, 2), ∂(x', y')/∂(x, y) as
+    ``_jacobian_xy``'s (J00, J01, J11), and ∂x'/∂c, ∂y'/∂c for the 8 coefficients c in OpenCV's order as two
+    lists of 8 arrays). The one home of the coefficients' derivatives (the fitter's forward mode through
+    ``_distort``, the joint stereo calibration's analytic Jacobian)."""
     out, (x, y, p1, p2, r2, num, den, dnum, dden, sden, radial, a1, a2, a3) = _distort_parts(xy, d8)
-    j00, j01, j11 = _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial)
+    jxy = _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial)
     r4 = r2 * r2
     r6 = r4 * r2
-    tx, ty = txy[..., 0], txy[..., 1]
-    # d radial = (dnum − radial·dden) / den, with dnum = r²·dk1 + r⁴·dk2 + r⁶·dk3 (dden likewise in k4, k5, k6)
-    t_rad = ((r2 * td[..., 0] + r4 * td[..., 1] + r6 * td[..., 4])
-             - radial * (r2 * td[..., 5] + r4 * td[..., 6] + r6 * td[..., 7])) / sden
-    txd = j00 * tx + j01 * ty + x * t_rad + a1 * td[..., 2] + a2 * td[..., 3]
-    tyd = j01 * tx + j11 * ty + y * t_rad + a3 * td[..., 2] + a1 * td[..., 3]
-    return out, jnp.stack([txd, tyd], -1)
+    g = [r2 / sden, r4 / sden, r6 / sden]          # ∂radial/∂(k1, k2, k3); ∂radial/∂(k4, k5, k6) = −radial·g
+    dx = [x * g[0], x * g[1], a1, a2, x * g[2]] + [-(x * radial) * gi for gi in g]
+    dy = [y * g[0], y * g[1], a3, a1, y * g[2]] + [-(y * radial) * gi for gi in g]
+    return out, jxy, (dx, dy)
 
 
 def _jacobian_xy(xy, d8):

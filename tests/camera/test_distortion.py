@@ -130,6 +130,34 @@ def test_jacobian_matches_cv2_projectPoints_jacobian():
         assert np.max(np.abs(J - J_cv)) <= 1e-8 * max(1.0, np.max(np.abs(J_cv)))
 
 
+def test_distortion_derivative_in_both_modes_and_second_order():
+    """The written-out derivative of the distortion (its custom JVP) in forward mode, in reverse mode (its
+    transpose) and to second order, against central finite differences of the model, 8 coefficients."""
+    rng = np.random.default_rng(21)
+    dist = jnp.asarray(random_dist(rng, 1, 8)[0])
+    xy = jnp.asarray(points_in_disc(rng, valid_radius(dist[None])[0], 7))
+    f = lambda a, k: distort_normalized(a, k)  # noqa: E731
+    Jf = jax.jacfwd(f, argnums=(0, 1))(xy, dist)
+    Jr = jax.jacrev(f, argnums=(0, 1))(xy, dist)
+    h = 1e-6
+    for arg, (jf, jr) in enumerate(zip(Jf, Jr)):
+        x0 = (xy, dist)[arg]
+        for i in np.ndindex(x0.shape):
+            e = jnp.zeros(x0.shape).at[i].set(h)
+            args_p = [xy, dist]
+            args_m = [xy, dist]
+            args_p[arg], args_m[arg] = x0 + e, x0 - e
+            fd = (f(*args_p) - f(*args_m)) / (2 * h)
+            np.testing.assert_allclose(jf[(...,) + i], fd, atol=1e-8)
+        np.testing.assert_allclose(jr, jf, rtol=1e-13, atol=1e-15)
+    # Second order: the Hessian of a scalar through the JVP against finite differences of its gradient.
+    s = lambda k: jnp.sum(f(xy, k) ** 2)  # noqa: E731
+    H = jax.hessian(s)(dist)
+    g = jax.grad(s)
+    fdH = np.stack([(g(dist.at[j].add(h)) - g(dist.at[j].add(-h))) / (2 * h) for j in range(8)])
+    np.testing.assert_allclose(H, fdH, rtol=1e-5, atol=1e-6 * float(np.max(np.abs(fdH))))
+
+
 def test_skew_is_applied_as_K_times_distorted_point():
     # OpenCV ignores K[0,1]; camfit applies it: u = K·(x', y', 1) with (x', y') from OpenCV.
     rng = np.random.default_rng(3)
