@@ -25,7 +25,7 @@ from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
                      obs_layout, obs_residual, obs_residuals, pose_columns, residuals)
-from ._problem import FitModel, FitProblem, FitStructure, observations_in_use
+from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
@@ -265,7 +265,7 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
     if any("behind" in w for w in res.warnings):
         return "it left points behind an eye"
     used = observations_in_use(st, problem.weights)
-    counts = np.bincount(np.array(st.obs_image)[used], minlength=st.n_images)
+    counts = np.bincount(structure_arrays(st)[3][used], minlength=st.n_images)
     if counts.min() < FEW_POINTS:
         return f"an image has {int(counts.min())} points"
     if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
@@ -310,13 +310,13 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     vals, gmask = given_values(layout, st, model)
     for i, v in (tangents or {}).items():
         vals[i], gmask[i] = v, True
-    dtype = dtype or jnp.result_type(float)
+    dtype = dtype or (np.float64 if jax.config.jax_enable_x64 else np.float32)   # jnp's default float
     # The fit runs on the problem padded to its shape bucket (``_buckets.py``: problems of other sizes with
     # the same images share the program); the report's per-observation blocks are cut back to the problem's.
     pb, where = bucketed_problem(problem)
     sb = pb.structure
     start = sb if structure is None else dataclasses.replace(sb, planar=structure.planar)
-    gm = tuple(bool(b) for b in gmask)
+    gm = tuple(gmask.tolist())
     core = _jitted_core(start, model, solver, int(max_steps), tol, gm, sb)
     # numpy arrays go to the compiled program as they are (jit's own transfer: ~1 ms less than jnp.asarray).
     npd = np.dtype(dtype)
@@ -352,11 +352,11 @@ def check_counts(layout: Layout, st: FitStructure, weights=None) -> None:
     (observations of weight 0 do not count)."""
     used = observations_in_use(st, weights)
     n_res = 2 * int(used.sum()) + (st.n_obs if st.has_depth else 0)
-    n_free = int(np.sum(layout.free))
+    n_free = sum(layout.free)
     if n_res < n_free:
         raise ValueError(f"argument `observations` gives {n_res} residuals for {n_free} free parameters: "
                          "too few points for the free parameters.")
-    counts = np.bincount(np.array(st.obs_image)[used], minlength=st.n_images)
+    counts = np.bincount(structure_arrays(st)[3][used], minlength=st.n_images)
     need = 4 if st.planar else 6
     if np.any(counts < need):
         i = int(np.argmin(counts))

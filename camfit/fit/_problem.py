@@ -10,6 +10,7 @@ values (points, pixels, depths) are arrays that ``jax.vmap`` can batch.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Literal
 
 import numpy as np
@@ -156,6 +157,17 @@ class FitProblem:
     depth: np.ndarray | None = None
     depth_mask: np.ndarray | None = None
     weights: np.ndarray | None = None
+
+
+@functools.lru_cache(maxsize=64)
+def structure_arrays(structure: FitStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The structure's index tuples as read-only int arrays, made once per structure: image_eye, image_pose,
+    obs_point, obs_image."""
+    out = tuple(np.array(t, int) for t in (structure.image_eye, structure.image_pose, structure.obs_point,
+                                            structure.obs_image))
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def observations_in_use(structure: FitStructure, weights=None) -> np.ndarray:

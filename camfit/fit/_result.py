@@ -15,7 +15,7 @@ from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
 from ._init import tangents_to_k
 from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
                      rig_transforms)
-from ._problem import FitModel, FitStructure, observations_in_use
+from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
 from ._problem import EYE_NAMES
 from ..geometry._rotvec import matrix_to_rotvec
 from ..geometry._quaternion import quat_canonical, quat_from_matrix
@@ -378,7 +378,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     if not bool(ok):
         stddev = {k: None for k in stddev}
         warnings.append("standard deviations are not given: they mean nothing where the fit did not converge.")
-    image_eye, image_pose, obs_point, obs_image = _index_arrays(st)
+    image_eye, image_pose, obs_point, obs_image = structure_arrays(st)
     E_img = E_off[image_eye] @ T_rig[image_pose]
     X = np.asarray(problem.points)[obs_point]
     Eo = E_img[obs_image]
@@ -389,12 +389,6 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
                      reason, res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
                      outliers, warnings, T_rig, E_off, opencv_poses=poses)
-
-
-@functools.lru_cache(maxsize=64)
-def _index_arrays(st: FitStructure):
-    """The structure's index tuples as arrays: image_eye, image_pose, obs_point, obs_image."""
-    return tuple(np.array(t, int) for t in (st.image_eye, st.image_pose, st.obs_point, st.obs_image))
 
 
 def _frustum_of(res, g):
