@@ -97,7 +97,8 @@ def normal_blocks(Jb, structure, outliers=None):
 def _rows_by_pose(structure):
     """(the observations sorted by rig pose, each pose's in their order: (M,); where each pose's run starts in
     that order, then M: (P + 1,))."""
-    obs_pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
+    _, image_pose, _, obs_image = structure_arrays(structure)
+    obs_pose = image_pose[obs_image]
     order = np.argsort(obs_pose, kind="stable")
     return order, np.searchsorted(obs_pose[order], np.arange(structure.n_poses + 1))
 
@@ -165,7 +166,12 @@ def _opencv_poses_raw(E_eye_world):
 
 def _live_columns(N):
     """The columns the data see: norm above 1e-12 of the largest column norm (N = JᵀJ)."""
-    norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
+    return _live(np.diag(N))
+
+
+def _live(diag):
+    """``_live_columns`` from the diagonal of JᵀJ (the squared column norms)."""
+    norms = np.sqrt(np.clip(diag, 0.0, None))
     return norms > 1e-12 * max(norms.max(initial=0.0), 1e-300)
 
 
@@ -327,8 +333,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
         # free parameters is inverted directly below.
         rank, unident, combos = full
-        d_all = np.diag(N_all)
-        rank_free = int(np.sum(_live_columns(np.diag(d_all[free])))) if p else 0
+        rank_free = int(np.sum(_live(np.diag(N_all)[free]))) if p else 0
     else:
         rank, unident, combos = identifiability(dense(cand)(), cand_names)
         rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
