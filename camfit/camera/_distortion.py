@@ -101,6 +101,7 @@ def _distort(xy, d8):
 
 
 def _distort_parts(xy, d8):
+    """``_distort``'s value and its intermediate terms (for the derivatives, which share them)."""
     x, y = xy[..., 0], xy[..., 1]
     p1, p2 = d8[..., 2], d8[..., 3]
     r2 = x * x + y * y
@@ -137,7 +138,7 @@ def _distort_with_jacobian(xy, d8):
     jxy = _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial)
     r4 = r2 * r2
     r6 = r4 * r2
-    g = [r2 / sden, r4 / sden, r6 / sden]          # ∂radial/∂(k1, k2, k3); ∂radial/∂(k4, k5, k6) = −radial·g
+    g = [r2 / sden, r4 / sden, r6 / sden]          # ∂radial/∂(k1, k2, k3); ∂/∂(k4, k5, k6) = −radial·g
     dx = [x * g[0], x * g[1], a1, a2, x * g[2]] + [-(x * radial) * gi for gi in g]
     dy = [y * g[0], y * g[1], a3, a1, y * g[2]] + [-(y * radial) * gi for gi in g]
     return out, jxy, (dx, dy)

@@ -338,7 +338,8 @@ def _eye_points(EJ, d, table):
     I = ip.size
     B = EJ[ip, ie][:, None]                                                         # (I, 1, 3, 4, …)
     x = X.reshape((I, -1, 1, 3) + (1,) * (B.ndim - 4))                             # (I, n, 1, 3, 1…)
-    out = B[:, :, :, 3] + B[:, :, :, 0] * x[:, :, :, 0] + B[:, :, :, 1] * x[:, :, :, 1] + B[:, :, :, 2] * x[:, :, :, 2]
+    out = (B[:, :, :, 3] + B[:, :, :, 0] * x[:, :, :, 0] + B[:, :, :, 1] * x[:, :, :, 1]
+           + B[:, :, :, 2] * x[:, :, :, 2])
     return out.reshape((X.shape[0], 3) + B.shape[4:])
 
 
