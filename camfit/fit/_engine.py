@@ -130,14 +130,6 @@ def normal_equations(jac: Callable, pose, glob, ref, data, obs_pose, weights, fr
     return NormalEquations(O[:, :, :dp], O[:, :, dp:-1], Vb[:, :-1], O[:, :, -1], Vb[:, -1], jnp.sum(r * r))
 
 
-def per_observation_residuals(f_obs: Callable) -> Callable:
-    """The default ``res`` of ``least_squares``: each observation's residual, vmapped."""
-    def res(pose, glob, ref, data, obs_pose):
-        return jax.vmap(lambda p, d: f_obs(p, glob, ref, d))(pose[obs_pose], data)
-
-    return res
-
-
 def solve_damped(ne: NormalEquations, lam, free_pose):
     """(δpose, δglob) = −(JᵀJ + λ·diag)⁻¹Jᵀr by the Schur complement over the pose blocks.
 
@@ -176,14 +168,14 @@ def _select(mask, a, b):
 class LoopResult(NamedTuple):
     x: object                     # the solution (the caller's pytree)
     cost: Float[Array, "*b"]      # Σ‖rᵢ‖² at it
-    normal: object                # the caller's normal equations at it (with cost_of: at the last point evaluated)
+    normal: object                # the caller's normal equations at it (but after a blind last step)
     converged: Bool[Array, "*b"]
     steps: Int[Array, "*b"]       # iterations while active (each evaluates a candidate, but a blind last step)
     reason: Int[Array, "*b"]      # index into REASONS
 
 
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
-                        max_steps: int, tol, lam0: float = LAMBDA0, cost_of: Callable | None = None, done0=None,
+                        max_steps: int, tol, lam0: float = LAMBDA0, done0=None,
                         evaluate_last: bool = True, start_in_loop: bool = False,
                         select: Callable = _select) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
@@ -196,16 +188,13 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
       predicts for it (positive for a descent step).
     - ``apply(x, step) -> x``: the candidate (rotations: the tangent step folded into the rotation).
     - ``measure(x, step) -> (b)``: the step in the units of ``step_small`` (``scaled_step``).
-    - ``cost_of(x) -> cost``: where given, a candidate is scored by it alone and ``evaluate`` runs only on an
-      accepted one, at the top of the next step (``lax.cond``; for a single problem, possibly vmapped). The
-      returned cost is then ``cost_of``'s at the solution and the normal equations are those of the last
-      point evaluated (one step before it); a non-finite cost stops a problem as diverged before its step.
     - ``evaluate_last``: False takes the last, small step without evaluating it (one pass fewer; the
       returned cost and normal equations are then those one small step before the solution).
-    - ``start_in_loop`` (without ``cost_of``): the start is evaluated by the loop's first pass (no step, not
-      counted), so ``evaluate`` has one call site.
-    - ``done0`` (b): problems to leave at their start (with ``cost_of`` or ``start_in_loop`` never evaluated:
-      their returned cost is 0); ``select(mask, a, b)``: the per-problem choice
+    - ``start_in_loop``: the start is evaluated by the loop's first pass (no step, not counted), so
+      ``evaluate`` has one call site (XLA inlines every call site: a second one, the start's outside the loop,
+      doubles the compiled program's largest part).
+    - ``done0`` (b): problems to leave at their start (with ``start_in_loop`` never evaluated: their returned
+      cost is 0); ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
 
     Each problem keeps its own damping (Marquardt's λ·diag is the solver's; λ moves by Nielsen's rule on the
@@ -214,12 +203,8 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
-    # With ``cost_of`` the normal equations are formed at one place only, the top of the loop's body, for a
-    # point not yet evaluated (``stale``: the start, or the candidate just accepted): XLA inlines every call
-    # site, so a second one (the start, outside the loop) doubled the compiled program's largest part.
-    lazy = cost_of is not None
-    inloop = start_in_loop and not lazy       # the same for ``evaluate(cand)``'s site: the first pass scores x0
-    if lazy or inloop:
+    inloop = start_in_loop   # then ``evaluate(cand)`` is its one call site: the loop's first pass scores x0
+    if inloop:
         evaluate = jax.jit(evaluate)   # its shapes here and its one call in the loop: one trace
         cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
     else:
@@ -228,24 +213,18 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
-    bad0 = full(False, bool) if lazy or inloop else ~jnp.isfinite(cost0)
+    bad0 = full(False, bool) if inloop else ~jnp.isfinite(cost0)
     done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
-    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev  stale
+    #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
-             full(jnp.inf), full(lazy, bool))
+             full(jnp.inf))
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
         return (s[0] < max_steps + int(inloop)) & ~jnp.all(s[6])
 
     def body(s):
-        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev, stale = s
-        if lazy:
-            need = stale & ~done
-            fresh = jax.lax.cond(jnp.any(need), lambda _: tuple(evaluate(x)), lambda _: (cost, normal), None)
-            cost, normal = select(need, fresh, (cost, normal))
-            bad = need & ~jnp.isfinite(cost)                # diverged: no step from a non-finite cost
-            done, diverged, stale = done | bad, diverged | bad, stale & ~need
+        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
         active = ~done
         first = (it == 0) if inloop else jnp.zeros((), bool)
         step, pred = solve(normal, lam)
@@ -267,10 +246,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         blind = active & small & (not evaluate_last)
         scored = active & ~blind
 
-        def score(_):
-            return (cost_of(cand), normal) if lazy else evaluate(cand)
-
-        cost_c, normal_c = jax.lax.cond(jnp.any(scored), score, lambda _: (cost, normal), None)
+        cost_c, normal_c = jax.lax.cond(jnp.any(scored), lambda _: evaluate(cand), lambda _: (cost, normal), None)
         rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
         accept = scored & jnp.isfinite(cost_c) & (first | (cost_c <= cost) | small | (floor & (cost_c <= cost * (
             1 + rounding))))
@@ -279,15 +255,14 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         lam_n = jnp.where(moved, jnp.where(accept, jnp.maximum(lam_acc, 1e-15), lam * nu), lam)
         nu_n = jnp.where(moved, jnp.where(accept, 2.0, nu * 2.0), nu)
         x_n = select(accept | blind, cand, x)
-        cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))   # lazy: normal_c is ``normal``
+        cost_n, normal_n = select(accept, (cost_c, normal_c), (cost, normal))
         stuck = moved & ~accept & (lam_n > 1e16)
         div = active & (~jnp.isfinite(cost_n) | (first & ~jnp.isfinite(cost_c)))
         stop = active & (small | stuck | div)
         return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
-                diverged | div, steps + (active & ~first).astype(jnp.int32), jnp.where(floor, s_now, jnp.inf),
-                stale | (accept & lazy))
+                diverged | div, steps + (active & ~first).astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
 
-    _, x, cost, normal, _, _, _, conv, diverged, steps, _, _ = jax.lax.while_loop(cond, body, state)
+    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
     reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
     return LoopResult(x, cost, normal, conv, steps, reason)
 
@@ -295,7 +270,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None,
                   max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0,
-                  jac: Callable | None = None, res: Callable | None = None, block: int = 1) -> EngineResult:
+                  jac: Callable | None = None, block: int = 1) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 
     - ``f_obs(pose_k (dp,), glob (G,), ref, data_i) -> (k,)``: one observation's residual.
@@ -309,8 +284,7 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
       False holds a pose parameter at its start.
     - ``jac``: the residuals and Jacobian blocks of all observations at once (``normal_equations``); by
       default forward mode on ``f_obs`` per observation. A model that knows its structure passes a cheaper
-      one (``_model.obs_jacobians``: the chain rule through its parts), equal to the default; ``res``
-      likewise for the residuals alone (``res(pose, glob, ref, data, obs_pose) -> (M, k)``).
+      one (``_model.obs_jacobians``: the chain rule through its parts), equal to the default.
     - ``block``: the observations come in runs of ``block`` rows with one pose (``normal_equations``; pad a
       short run with rows of weight 0).
     """
@@ -322,15 +296,10 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
                                  (n_poses, dp))
     recentre = recentre or (lambda p, g, r: (p, g, r))
     jac = jac or per_observation_jacobian(f_obs)
-    res = res or per_observation_residuals(f_obs)
 
     def evaluate(x):
         ne = normal_equations(jac, *x, data, obs_pose, weights, free_pose, n_poses, block)
         return ne.cost, ne
-
-    def cost_of(x):
-        r = res(*x, data, obs_pose)
-        return jnp.sum(weights[:, None] * r * r)
 
     def solve(ne, lam):
         dpose, dg = solve_damped(ne, lam, free_pose)
@@ -349,6 +318,6 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
                            jnp.concatenate([x[0].reshape(-1), x[1]]))
 
     out = levenberg_marquardt(evaluate, solve, apply, measure, (pose0, glob0, ref0), max_steps=max_steps, tol=tol,
-                              lam0=lam0, cost_of=cost_of)
+                              lam0=lam0, start_in_loop=True)
     pose, glob, ref = out.x
     return EngineResult(pose, glob, ref, out.cost, out.converged, out.steps, out.reason)

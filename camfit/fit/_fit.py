@@ -24,7 +24,7 @@ from ._start import initial_theta
 from .._compile_cache import call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
-                     obs_layout, obs_residual, obs_residuals, pose_columns, residuals)
+                     obs_layout, obs_residual, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_blocks
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
@@ -178,7 +178,6 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
                         max_steps=max_steps, tol=tol, weights=jnp.asarray(w.reshape(-1), pixels.dtype),
                         jac=lambda p, g, ref, dd, _: obs_jacobians(p, full(g), ref, dd, ol, structure.eyes_present,
                                                                    table=table, glob_cols=gf),
-                        res=lambda p, g, ref, dd, _: obs_residuals(p, full(g), ref, dd, ol, table=table),
                         block=rows.shape[1])
     theta = theta.at[pc].set(res.pose).at[gc[gf]].set(res.glob)
     return theta, res.ref, res.converged, res.steps, res.reason

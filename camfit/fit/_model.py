@@ -343,14 +343,6 @@ def _eye_points(EJ, d, table):
     return out.reshape((X.shape[0], 3) + B.shape[4:])
 
 
-def obs_residuals(pose, glob, qref, d, ol: ObsLayout, robust: bool = True, table=None):
-    """Every observation's ``obs_residual`` (M, k), the eye transforms computed once per rig pose."""
-    E = jax.vmap(lambda p, q: obs_eye_transforms(p, glob, q, qref[-1], ol))(pose, qref[:pose.shape[0]])
-    p = _eye_points(E, d, table)
-    return jax.vmap(lambda pp, cam, dd: _residual_from_eye(pp, cam, dd, ol, robust))(p, _cameras(glob, ol)[d["eye"]],
-                                                                                       d)
-
-
 def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool = True, every_column: bool = False,
                   table=None, glob_cols=None):
     """Every observation's residual r (M, k) and its Jacobian blocks ∂r/∂pose (M, k, 6) and ∂r/∂glob (M, k, G).

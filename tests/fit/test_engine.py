@@ -60,15 +60,14 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
         dt = jax.tree.map(lambda a: a[rows.reshape(-1)], d)
         got_t = _model.obs_jacobians(theta[pc], theta[gc], qref, dt, ol, st.eyes_present, every_column=True,
                                      table=table)
-        return want, got, got_t, _model.obs_residuals(theta[pc], theta[gc], qref, dt, ol, table=table)
+        return want, got, got_t
 
-    want, got, got_t, r_t = both(theta, d)
+    want, got, got_t = both(theta, d)
     for a, b, c in zip(got, got_t, want):
         scale = float(jnp.max(jnp.abs(c)))
         # rounding: the two orders of the chain rule (a wrong term is O(1))
         assert float(jnp.max(jnp.abs(a - c))) <= 1e-9 * scale
         assert float(jnp.max(jnp.abs(b - c[rows.reshape(-1)]))) <= 1e-9 * scale
-    np.testing.assert_allclose(np.asarray(r_t), np.asarray(want[0])[rows.reshape(-1)], rtol=0, atol=1e-10)
 
 
 REPORT_MODELS = {
@@ -151,9 +150,9 @@ def _exp_fit(a_true, b_true, noise, rng):
     return t, a_true * np.exp(b_true * t) + noise * rng.normal(size=t.shape)
 
 
-# How the loop evaluates: the start outside the loop (default), in its first pass (``start_in_loop``), or
-# candidates scored by ``cost_of`` with the accepted point's normal equations formed in the next pass.
-@pytest.mark.parametrize("variant", ["default", "start_in_loop", "cost_of"])
+# How the loop evaluates its start: outside the loop (default), or in its first pass (``start_in_loop``: one
+# call site of ``evaluate``, as least_squares and the joint stereo calibration run it).
+@pytest.mark.parametrize("variant", ["default", "start_in_loop"])
 def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(variant):
     """``levenberg_marquardt`` over a batch stepped together elementwise: every problem ends where it ends when
     run alone (a converged problem is frozen while the others go on: bitwise), at scipy's optimum of the same
@@ -168,10 +167,6 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(v
     x0 = jnp.asarray([[1.9, -1.2], [0.1, 2.0], [1.0, -1.0]])   # (B, 2): a, b
 
     def run(T, Yd, x0, variant=variant):
-        def cost_of(x):
-            r = x[:, :1] * jnp.exp(x[:, 1:] * T) - Yd
-            return jnp.sum(r * r, -1)
-
         def evaluate(x):
             e = jnp.exp(x[:, 1:] * T)
             r = x[:, :1] * e - Yd
@@ -187,7 +182,7 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(v
         def measure(x, step):
             return jnp.max(jnp.abs(step) / (1 + jnp.abs(x)), -1)
 
-        kw = {"start_in_loop": {"start_in_loop": True}, "cost_of": {"cost_of": cost_of}}.get(variant, {})
+        kw = {"start_in_loop": {"start_in_loop": True}}.get(variant, {})
         return _engine.levenberg_marquardt(evaluate, solve, lambda x, st: x + st, measure, x0, max_steps=100,
                                            tol=1e-12, **kw)
 
