@@ -203,8 +203,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     last, small step is taken (its effect on the cost is rounding).
     A problem stops as diverged when its cost is not finite, as stuck when λ runs away.
     """
-    inloop = start_in_loop   # then ``evaluate(cand)`` is its one call site: the loop's first pass scores x0
-    if inloop:
+    if start_in_loop:   # ``evaluate(cand)`` is then its one call site: the loop's first pass scores x0
         evaluate = jax.jit(evaluate)   # its shapes here and its one call in the loop: one trace
         cost0, normal0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(evaluate, x0))
     else:
@@ -213,7 +212,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     b = cost0.shape
     tol = jnp.asarray(tol, dtype)
     full = lambda v, t=dtype: jnp.full(b, v, t)  # noqa: E731
-    bad0 = full(False, bool) if inloop else ~jnp.isfinite(cost0)
+    bad0 = full(False, bool) if start_in_loop else ~jnp.isfinite(cost0)
     done0 = bad0 if done0 is None else (jnp.asarray(done0) | bad0)
     #        it  x   cost   normal   lam        nu       done   conv  diverged  steps   s_prev
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
@@ -221,16 +220,16 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
 
     def cond(s):
-        return (s[0] < max_steps + int(inloop)) & ~jnp.all(s[6])
+        return (s[0] < max_steps + int(start_in_loop)) & ~jnp.all(s[6])
 
     def body(s):
         it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
         active = ~done
-        first = (it == 0) if inloop else jnp.zeros((), bool)
+        first = (it == 0) if start_in_loop else jnp.zeros((), bool)
         step, pred = solve(normal, lam)
         s_now = measure(x, step)
         cand = apply(x, step)
-        if inloop:
+        if start_in_loop:
             cand = jax.tree.map(lambda a, c: jnp.where(first, a, c), x, cand)
         # At the rounding floor a step is taken unless it raises the cost beyond rounding (comparing the costs
         # is noise there, while the Gauss–Newton steps still home in), and the loop ends once the steps stop

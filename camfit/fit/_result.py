@@ -165,13 +165,17 @@ def _opencv_poses_raw(E_eye_world):
 
 
 def _live_columns(N):
-    """The columns the data see: norm above 1e-12 of the largest column norm (N = JᵀJ)."""
-    return _live(np.diag(N))
+    """The columns the data see (N = JᵀJ): ``_live`` of its column norms."""
+    return _live(_column_norms(np.diag(N)))
 
 
-def _live(diag):
-    """``_live_columns`` from the diagonal of JᵀJ (the squared column norms)."""
-    norms = np.sqrt(np.clip(diag, 0.0, None))
+def _column_norms(diag):
+    """J's column norms from the diagonal of JᵀJ."""
+    return np.sqrt(np.clip(diag, 0.0, None))
+
+
+def _live(norms):
+    """The columns the data see: norm above 1e-12 of the largest column norm."""
     return norms > 1e-12 * max(norms.max(initial=0.0), 1e-300)
 
 
@@ -190,8 +194,8 @@ def _full_rank_inverse(N, names):
     Nₛ⁻¹ with ‖Nₛ⁻¹‖_F·‖Nₛ‖_∞ < 1e10 bounds λ_max/λ_min below 1e10, so every eigenvalue is positive and above
     1e-10 of the largest; only where that bound says nothing do the eigenvalues decide (``eigvalsh``, twice
     the inverse's cost). The inverse is the covariance's when the live columns are the free ones."""
-    norms = np.sqrt(np.clip(np.diag(N), 0.0, None))
-    live = _live_columns(N)
+    norms = _column_norms(np.diag(N))
+    live = _live(norms)
     zero = ~live
     if int(live.sum()) == 0:
         return None, live, None
@@ -220,7 +224,7 @@ def identifiability_from_normal(N, names, dense):
 def identifiability(J, names):
     """Rank of J and the null combinations of its (column-normalised) columns, by name."""
     norms = np.linalg.norm(J, axis=0)
-    zero = norms <= 1e-12 * max(norms.max(initial=0.0), 1e-300)
+    zero = ~_live(norms)
     Jn = J / np.where(zero, 1.0, norms)
     Jn[:, zero] = 0.0
     # The common case first (p × p, cheap): full rank, nothing to report, no SVD of the tall J needed.
@@ -333,7 +337,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
         # free parameters is inverted directly below.
         rank, unident, combos = full
-        rank_free = int(np.sum(_live(np.diag(N_all)[free]))) if p else 0
+        rank_free = int(np.sum(_live(_column_norms(np.diag(N_all)[free])))) if p else 0
     else:
         rank, unident, combos = identifiability(dense(cand)(), cand_names)
         rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
@@ -350,7 +354,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
     # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
     # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
-    cs = np.sqrt(np.clip(np.diag(N_keep)[free], 0.0, None))
+    cs = _column_norms(np.diag(N_keep)[free])
     cs = np.where(cs > 0, cs, 1.0)
     if not p:
         cov = np.zeros((0, 0))
