@@ -167,19 +167,120 @@ def persistent_cache_dir() -> Path | None:
     return Path(d) if d else None
 
 
+class Stages:
+    """A program in stages: each ``stages[k](args, prior)``, ``prior`` the tuple of the earlier stages' outputs.
+
+    Called, it is one jitted program of the whole chain, returning every stage's output (a tuple). Through
+    ``call_traced_once`` each stage is traced, stored and compiled on its own, and each compilation (XLA, which
+    leaves Python free) runs in a thread while the next stage is traced: with an empty cache the first answer
+    comes sooner by the time the stages' compilations overlap the tracing (on ``camfit fit`` of ``camfit synth
+    stereo-rig --poses 3``: BENCHMARKS.md, session 13).
+    """
+
+    def __init__(self, stages):
+        import jax
+
+        self.stages = tuple(stages)
+        self._jitted = jax.jit(self._chain)
+
+    def _chain(self, *args):
+        outs = ()
+        for stage in self.stages:
+            outs += (stage(args, outs),)
+        return outs
+
+    def __call__(self, *args):
+        return self._jitted(*args)
+
+
+def _spec(tree):
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(jax.numpy.shape(a), jax.numpy.result_type(a)), tree)
+
+
+def _traced(fn, ident: str, cache: Path, spec):
+    """The traced program of the jitted ``fn`` at ``spec``: loaded from ``cache`` by the digest of ``ident``, or
+    traced and stored there. None where JAX cannot export it (no ``flatbuffers``, a type it cannot serialize)."""
+    import hashlib
+
+    from jax import export
+
+    digest = hashlib.sha256(ident.encode()).hexdigest()[:40]
+    path = cache / "camfit-traced" / f"{digest}.bin"
+    if path.is_file():
+        try:
+            return export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001 - a stale or damaged entry: trace again
+            pass
+    try:
+        exp = export.export(fn)(*spec)
+        blob = exp.serialize()
+    except Exception:  # noqa: BLE001 - not exportable here
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(blob)
+        tmp.replace(path)
+    except OSError:
+        pass
+    return exp
+
+
+def _staged_program(fn: Stages, ident: str, cache: Path, args):
+    """A callable running ``fn``'s stages, each loaded or traced (``_traced``) and compiled in a thread of its
+    own while the next is traced; None where a stage cannot be exported."""
+    import threading
+
+    import jax
+
+    spec, prior, runs, threads, errors = _spec(args), (), [], [], []
+    for k, stage in enumerate(fn.stages):
+        exp = _traced(jax.jit(stage), f"{ident}|stage {k}/{len(fn.stages)}", cache, (spec, prior))
+        if exp is None:
+            return None
+        lowered = jax.jit(exp.call).trace(spec, prior).lower()
+        slot = [None]
+
+        def compile_(lowered=lowered, slot=slot):
+            try:
+                slot[0] = lowered.compile()
+            except BaseException as err:  # noqa: BLE001 - raised again in the caller's thread
+                errors.append(err)
+
+        t = threading.Thread(target=compile_, name=f"camfit-compile-{k}", daemon=True)
+        t.start()
+        threads.append(t)
+        runs.append(slot)
+        prior += (jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
+                                                              for a in exp.out_avals]),)
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    compiled = [slot[0] for slot in runs]
+
+    def run(*a):
+        outs = ()
+        for c in compiled:
+            outs += (c(a, outs),)
+        return outs
+
+    return run
+
+
 def call_traced_once(fn, key: str, *args):
-    """``fn(*args)`` for a jitted ``fn``, skipping JAX's tracing when the persistent cache is on.
+    """``fn(*args)`` for a jitted ``fn`` (or ``Stages``), skipping JAX's tracing when the persistent cache is on.
 
     The first run traces ``fn`` as usual and stores the traced program (``jax.export``, StableHLO) beside
     the compiled ones, under ``key`` (which must name everything static about ``fn``) and the arguments'
     shapes and dtypes; later processes load it and call it, so that with a warm cache neither tracing nor
-    compilation is repeated. Without the persistent cache this is ``fn(*args)``.
+    compilation is repeated. ``Stages`` are stored and compiled stage by stage (see there). Without the
+    persistent cache this is ``fn(*args)``.
     """
-    import hashlib
-
     import jax
     import numpy as np
-    from jax import export
 
     cache = persistent_cache_dir()
     if cache is None:
@@ -191,35 +292,13 @@ def call_traced_once(fn, key: str, *args):
     call = _EXPORTS.get(fast)
     if call is not None:
         return call(*args)
-    spec = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(jax.numpy.shape(a), jax.numpy.result_type(a)),
-                                  args)
+    spec = _spec(args)
     ident = f"{key}|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
-    digest = hashlib.sha256(ident.encode()).hexdigest()[:40]
-    call = _EXPORTS.get(digest)
-    if call is None:
-        path = cache / "camfit-traced" / f"{digest}.bin"
-        exp = None
-        if path.is_file():
-            try:
-                exp = export.deserialize(bytearray(path.read_bytes()))
-            except Exception:  # noqa: BLE001 - a stale or damaged entry: trace again
-                exp = None
-        if exp is None:
-            try:
-                exp = export.export(fn)(*spec)
-                blob = exp.serialize()
-            except Exception:  # noqa: BLE001 - not exportable here (no `flatbuffers`, an output type
-                _EXPORTS[digest] = fn   # JAX cannot serialize): trace in every process, as without the cache
-                return fn(*args)
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_bytes(blob)
-                tmp.replace(path)
-            except OSError:
-                pass
-        call = jax.jit(exp.call)
-        _EXPORTS[digest] = call
+    if isinstance(fn, Stages):
+        call = _staged_program(fn, ident, cache, args) or fn
+    else:
+        exp = _traced(fn, ident, cache, spec)
+        call = fn if exp is None else jax.jit(exp.call)   # not exportable: trace in every process
     _EXPORTS[fast] = call
     return call(*args)
 

@@ -21,12 +21,12 @@ import numpy as np
 from ._buckets import bucketed_problem
 from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
-from .._compile_cache import call_traced_once
+from .._compile_cache import Stages, call_traced_once
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
-                     obs_layout, obs_residual, pose_columns, residuals)
+                     obs_layout, obs_residual, observation_jacobian, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
-from ._result import FitResult, make_result, report_blocks
+from ._result import FitResult, make_result, report_poses
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch, to_host
@@ -72,20 +72,38 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
     squared pixel errors (``FitProblem.weights``), or None. Differentiable in
     ``points``, ``pixels``, ``depth``, ``theta_given`` and ``weights`` by implicit
     differentiation (the optimum's first-order condition, never by unrolling the
-    iterations).
+    iterations). The two halves, ``start_arrays`` and ``solve_arrays``, are also
+    ``fit``'s first two compilation stages (``_jitted_core``).
     """
+    theta_base, qref = start_arrays(points, pixels, theta_given, weights, structure=structure, model=model,
+                                    given_mask=given_mask)
+    return solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights, structure=structure,
+                        model=model, solver=solver, max_steps=max_steps, tol=tol)
+
+
+def start_arrays(points, pixels, theta_given, weights=None, *, structure: FitStructure, model: FitModel,
+                 given_mask: tuple | None = None):
+    """``fit_arrays``' start: (θ_base, qref), the linear start's θ (no derivatives) with the fixed entries of
+    ``theta_given`` (and their derivatives) in place, and the reference rotations."""
     layout = build_layout(structure, model)
-    free = layout.free_index
     gmask = np.asarray(given_mask if given_mask is not None else np.zeros(layout.size, bool))
-    tol = default_tol(pixels.dtype) if tol is None else tol
-    if depth is None:
-        depth = jnp.zeros(structure.n_obs, pixels.dtype)
-        depth_mask = jnp.zeros(structure.n_obs, bool)
     theta0, qref = jax.lax.stop_gradient(
         initial_theta(points, pixels, structure, layout, theta_given, gmask, weights))
     fixed_mask = ~np.array(layout.free)
     # Fixed entries carry their given values (and their derivatives) into the residuals.
-    theta_base = jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0)
+    return jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0), qref
+
+
+def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=None, *, structure: FitStructure,
+                 model: FitModel, solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None):
+    """``fit_arrays``' least squares from ``start_arrays``' (θ_base, qref): (theta, qref, converged, steps,
+    reason_code), differentiable by implicit differentiation as ``fit_arrays`` says."""
+    layout = build_layout(structure, model)
+    free = layout.free_index
+    tol = default_tol(pixels.dtype) if tol is None else tol
+    if depth is None:
+        depth = jnp.zeros(structure.n_obs, pixels.dtype)
+        depth_mask = jnp.zeros(structure.n_obs, bool)
 
     def fn(x, args):
         base, q, pts, pix, dep, w = args
@@ -185,23 +203,40 @@ def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, 
 
 @functools.lru_cache(maxsize=64)
 def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_structure=None):
-    """The fit and, with ``report_structure`` (the problem's own), the report's blocks at the solution
-    (``report_blocks``) in one compiled program."""
-    core = functools.partial(fit_arrays, structure=structure, model=model, solver=solver, max_steps=max_steps,
-                             tol=tol, given_mask=given_mask)
+    """The jitted fit; with ``report_structure`` (the problem's own), the ``Stages`` of the fit and of the
+    report's blocks at the solution (``report_blocks``): (the start, the images' DLTs), ``fit_arrays``' output,
+    the report's residuals and Jacobian blocks, its transforms and poses. Called, the stages are one program.
+
+    The order puts the stage that compiles quickest last: with an empty cache, each stage compiles while the
+    next is traced, and only the last one's compilation is waited for."""
     if report_structure is None:
-        return jax.jit(core)
+        return jax.jit(functools.partial(fit_arrays, structure=structure, model=model, solver=solver,
+                                         max_steps=max_steps, tol=tol, given_mask=given_mask))
     layout = build_layout(report_structure, model)
 
-    def with_report(points, pixels, depth, depth_mask, theta_given, weights=None):
-        out = core(points, pixels, depth, depth_mask, theta_given, weights=weights)
+    def start(args, _):
+        points, pixels, _, _, theta_given, weights = args
+        dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
+                image_dlts(points, pixels, report_structure, weights))   # for ``mirrored_images``
+        return start_arrays(points, pixels, theta_given, weights, structure=structure, model=model,
+                            given_mask=given_mask), dlts
+
+    def solve(args, prior):
+        points, pixels, depth, depth_mask, _, weights = args
+        return solve_arrays(*prior[0][0], points, pixels, depth, depth_mask, weights, structure=structure,
+                            model=model, solver=solver, max_steps=max_steps, tol=tol)
+
+    def jacobian(args, prior):
+        points, pixels, depth, depth_mask, _, _ = args
+        theta, qref = prior[1][:2]
         dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
         dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
-        dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
-                image_dlts(points, pixels, report_structure, weights))   # for ``mirrored_images``: in this program
-        return out, report_blocks(out[0], out[1], points, pixels, dep, dm, layout, report_structure, model), dlts
+        return observation_jacobian(theta, qref, points, pixels, dep, dm, layout, report_structure, model)
 
-    return jax.jit(with_report)
+    def poses(_, prior):
+        return report_poses(*prior[1][:2], layout)
+
+    return Stages((start, solve, jacobian, poses))
 
 
 def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEFAULT_SOLVER,
@@ -322,12 +357,11 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     depth = None if pb.depth is None else np.asarray(pb.depth, npd)
     dmask = None if pb.depth_mask is None else np.asarray(pb.depth_mask)
     key = _fit_key(start, sb, model, solver, int(max_steps), tol, gm)
-    (theta, qref, ok, steps, code), blocks, dlts = call_traced_once(core, key, np.asarray(pb.points, npd),
-                                                                    np.asarray(pb.pixels, npd), depth, dmask,
-                                                                    np.asarray(vals, npd),
-                                                                    np.asarray(pb.weights, npd))
+    (_, dlts), out, jac, poses = call_traced_once(core, key, np.asarray(pb.points, npd),
+                                                  np.asarray(pb.pixels, npd), depth, dmask, np.asarray(vals, npd),
+                                                  np.asarray(pb.weights, npd))
     # Everything to the host at once (each scalar's own conversion was a transfer of its own).
-    (theta, qref, ok, steps, code), blocks, dlts = to_host(((theta, qref, ok, steps, code), blocks, dlts))
+    (theta, qref, ok, steps, code), blocks, dlts = to_host((out, jac + poses, dlts))
     blocks = (blocks[0][where], blocks[1][where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
 

@@ -62,11 +62,16 @@ class FitResult:
 
 def report_blocks(theta, qref, points, pixels, depth, depth_mask, layout, structure, model):
     """What the report needs from the model at the solution, as JAX arrays: the plain residuals and their
-    Jacobian blocks per observation (``observation_jacobian``), the rig transforms T_rig (P, 4, 4) and the eye
-    offsets E (3, 4, 4). ``fit`` computes them in the same compiled program as the fit."""
+    Jacobian blocks per observation (``observation_jacobian``), the rig transforms T_rig (P, 4, 4), the eye
+    offsets E (3, 4, 4) and the OpenCV poses (``report_poses``). ``fit`` computes them in its compiled program."""
     rb, Jb = observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout, structure, model)
+    return (rb, Jb) + report_poses(theta, qref, layout)
+
+
+def report_poses(theta, qref, layout):
+    """``report_blocks``' transforms: (T_rig (P, 4, 4), E (3, 4, 4), the OpenCV poses of ``_poses_of``)."""
     T_rig, E = rig_transforms(theta, qref, layout)
-    return rb, Jb, T_rig, E, _poses_of(T_rig, E)
+    return T_rig, E, _poses_of(T_rig, E)
 
 
 def normal_blocks(Jb, structure, outliers=None):
