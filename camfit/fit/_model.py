@@ -359,13 +359,8 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
     """
     G = glob.shape[-1]
     ec = eye_columns(ol)
-
-    def eyes_of(z, q):
-        E = obs_eye_transforms(z[:6], glob.at[ec].set(z[6:]), q, qref[-1], ol)
-        return E, E
-
     z = jnp.concatenate([pose, jnp.broadcast_to(glob[ec], (pose.shape[0], ec.size))], -1)
-    JE, E = jax.vmap(jax.jacfwd(eyes_of, has_aux=True))(z, qref[:pose.shape[0]])    # (P, 3, 3, 4, 6 + e)
+    JE, E = _eye_jacobians(z, qref[:pose.shape[0]], glob, qref[-1], ol)              # (P, 3, 3, 4, 6 + e)
     e = d["eye"]
     pdp = _eye_points(jnp.concatenate([E[..., None], JE], -1), d, table)            # (M, 3, 1 + 6 + e)
     p, dp = pdp[..., 0], pdp[..., 1:]
@@ -395,6 +390,22 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
     keep = range(G) if glob_cols is None else [int(c) for c in glob_cols]
     Jg = jnp.stack([cols[c] for c in keep], -1) if len(keep) else jnp.zeros(r.shape + (0,), r.dtype)
     return r, Jz[..., :6], Jg
+
+
+@functools.partial(jax.jit, static_argnums=4)
+def _eye_jacobians(z, q, glob, q_rel, ol: ObsLayout):
+    """Each rig pose's eye transforms E (P, 3, 3, 4) and their derivatives (P, 3, 3, 4, 6 + e) with respect
+    to z = (the pose block, the shared entries of ``eye_columns``), by forward mode on ``obs_eye_transforms``.
+
+    Jitted on its own so that its trace is made once per process and layout, and then reused: the engine's
+    Jacobian and the report's both call it with the same shapes (tracing it is a tenth of a fit's)."""
+    ec = eye_columns(ol)
+
+    def eyes_of(zz, qq):
+        E = obs_eye_transforms(zz[:6], glob.at[ec].set(zz[6:]), qq, q_rel, ol)
+        return E, E
+
+    return jax.vmap(jax.jacfwd(eyes_of, has_aux=True))(z, q)
 
 
 def image_rows(structure: FitStructure):
