@@ -33,6 +33,7 @@ from ..camera._pixels import flip_rows
 from ._problem import DIST_NAMES, EYE_NAMES, FitModel, FitStructure
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_to_matrix
 from ..geometry._rigid import rigid_transform
+from ..geometry._rotvec import rotvec_right_jacobian
 from ..camera._stereo import stereo_offset
 
 ALIASES_SCALAR = ("near", "far", "ipd") + DIST_NAMES
@@ -226,9 +227,13 @@ def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
 def obs_eye_transforms(pose6, glob, q_pose, q_rel, ol: ObsLayout):
     """(3, 3, 4): world → left, right and mono eye (top three rows) of one rig pose (position, rotation
     increment δ about ``q_pose``): the chain's T_eye (3.36) and the stereo offsets (3.50–3.52)."""
-    q = quat_multiply(q_pose, quat_exp(pose6[3:]))
-    T_rig = eye_transform(pose6[:3], quat_to_matrix(q))
-    return (_eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot) @ T_rig)[:, :3, :]
+    return (_eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot) @ _rig_transform(pose6, q_pose))[:, :3, :]
+
+
+def _rig_transform(pose6, q_pose):
+    """T_eye (3.36) of rig poses (…, 6): the position and the rotation R_world_eye = R(q_pose)·Exp(δ)."""
+    q = quat_multiply(q_pose, quat_exp(pose6[..., 3:]))
+    return eye_transform(pose6[..., :3], quat_to_matrix(q))
 
 
 def obs_camera(glob, eye, ol: ObsLayout):
@@ -359,8 +364,7 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
     """
     G = glob.shape[-1]
     ec = eye_columns(ol)
-    z = jnp.concatenate([pose, jnp.broadcast_to(glob[ec], (pose.shape[0], ec.size))], -1)
-    JE, E = _eye_jacobians(z, qref[:pose.shape[0]], glob, qref[-1], ol)              # (P, 3, 3, 4, 6 + e)
+    JE, E = _eye_jacobians(pose, qref[:pose.shape[0]], glob, qref[-1], ol)           # (P, 3, 3, 4, 6 + e)
     e = d["eye"]
     pdp = _eye_points(jnp.concatenate([E[..., None], JE], -1), d, table)            # (M, 3, 1 + 6 + e)
     p, dp = pdp[..., 0], pdp[..., 1:]
@@ -393,19 +397,39 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
 
 
 @functools.partial(jax.jit, static_argnums=4)
-def _eye_jacobians(z, q, glob, q_rel, ol: ObsLayout):
-    """Each rig pose's eye transforms E (P, 3, 3, 4) and their derivatives (P, 3, 3, 4, 6 + e) with respect
-    to z = (the pose block, the shared entries of ``eye_columns``), by forward mode on ``obs_eye_transforms``.
+def _eye_jacobians(pose, q, glob, q_rel, ol: ObsLayout):
+    """Each rig pose's eye transforms E (P, 3, 3, 4) (``obs_eye_transforms`` of ``pose`` (P, 6) about the
+    rotations ``q`` (P, 4)) and their derivatives (P, 3, 3, 4, 6 + e) with respect to (the pose block, the
+    entries of ``glob`` that ``eye_columns`` names).
 
-    Jitted on its own so that its trace is made once per process and layout, and then reused: the engine's
-    Jacobian and the report's both call it with the same shapes (tracing it is a tenth of a fit's)."""
+    By the chain rule, written out: E = Off·T with T = [A | t] = T_eye(position, R) and R = R(q)·Exp(δ), so
+    ∂T/∂position_k = [0 | −A·e_k] and ∂T/∂δ_k = −[ω_k]ₓ·T with ω_k = J_r(δ)·e_k (``rotvec_right_jacobian``); the
+    offsets Off (3 small transforms, the same for every pose) by forward mode on ``_eye_offsets``. Equal to
+    ``jax.jacfwd`` of ``obs_eye_transforms`` (tests/fit/test_engine.py) at a quarter of its operations. Jitted on
+    its own, so that the engine's Jacobian and the report's (the same shapes) share one trace."""
     ec = eye_columns(ol)
+    T = _rig_transform(pose, q)[:, :3, :]                                            # (P, 3, 4): [A | t]
 
-    def eyes_of(zz, qq):
-        E = obs_eye_transforms(zz[:6], glob.at[ec].set(zz[6:]), qq, q_rel, ol)
-        return E, E
+    def offsets(x):
+        return _eye_offsets(glob.at[ec].set(x), q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot)
 
-    return jax.vmap(jax.jacfwd(eyes_of, has_aux=True))(z, q)
+    Off = offsets(glob[ec])                                                          # (3, 4, 4)
+    # The 3- and 4-term sums written out (as contractions XLA makes them batched products of tiny matrices).
+    # T's bottom row is (0, 0, 0, 1): its term adds to the last column only.
+    E = sum(Off[None, :, :3, j, None] * T[:, None, None, j, :] for j in range(3)).at[..., 3].add(Off[None, :, :3, 3])
+    A = T[:, :, :3]
+    omega = jnp.swapaxes(rotvec_right_jacobian(pose[:, 3:]), -1, -2)                 # (P, k, 3): ω_k
+    cols = jnp.swapaxes(T, -1, -2)                                                   # (P, 4, 3): T's columns
+    dT_rot = -jnp.moveaxis(jnp.cross(omega[:, None, :, :], cols[:, :, None, :]), -1, 1)   # (P, 3, 4, k)
+    dT_pos = jnp.concatenate([jnp.zeros(A.shape + (3,), A.dtype), -A[:, :, None, :]], 2)  # (P, 3, 4, k)
+    dT = jnp.concatenate([dT_pos, dT_rot], -1)                                       # (P, 3, 4, 6)
+    JE = sum(Off[None, :, :3, j, None, None] * dT[:, None, None, j] for j in range(3))   # (P, 3, 3, 4, 6)
+    if ec.size:
+        dOff = jax.jacfwd(offsets)(glob[ec])[:, :3]                                  # (3, 3, 4, e)
+        JEe = sum(dOff[None, :, :, j, None, :] * T[:, None, None, j, :, None] for j in range(3)) \
+            .at[..., 3, :].add(dOff[None, :, :, 3, :])
+        JE = jnp.concatenate([JE, JEe], -1)
+    return JE, E
 
 
 def image_rows(structure: FitStructure):

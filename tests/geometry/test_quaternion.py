@@ -7,6 +7,8 @@ cv2.Rodrigues.
 """
 
 import cv2
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import torch
@@ -291,3 +293,24 @@ def test_normalise_without_overflow_or_underflow(scale):
     q4 = np.array([0.5, -0.1, 0.7, 0.2])
     np.testing.assert_allclose(camfit.quat_rotate(scale * q4, [1.0, 2.0, 3.0]),
                                Rotation.from_quat(q4, scalar_first=True).apply([1.0, 2.0, 3.0]), atol=1e-14)
+
+
+@pytest.mark.parametrize("rv", [[0.0, 0.0, 0.0], [3e-8, -1e-8, 2e-8], [0.3, -0.5, 0.2], [1.2, 2.0, -0.7],
+                                [np.pi - 1e-4, 0.0, 0.0]])
+def test_rotvec_right_jacobian_against_finite_differences_of_scipy(rv):
+    """R(ω)ᵀ·∂R/∂ω_k = [J_r(ω)·e_k]ₓ, with ∂R/∂ω_k by central differences of scipy's Rotation.from_rotvec."""
+    from camfit.geometry._rotvec import rotvec_right_jacobian
+
+    rv = np.asarray(rv, float)
+    J = np.asarray(rotvec_right_jacobian(jnp.asarray(rv)))
+    R = Rotation.from_rotvec(rv).as_matrix()
+    h = 1e-6
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        dR = (Rotation.from_rotvec(rv + e).as_matrix() - Rotation.from_rotvec(rv - e).as_matrix()) / (2 * h)
+        S = R.T @ dR
+        np.testing.assert_allclose(S + S.T, 0.0, atol=1e-8)          # skew-symmetric: a tangent at R
+        np.testing.assert_allclose([S[2, 1], S[0, 2], S[1, 0]], J[:, k], atol=1e-8)
+    g = jax.grad(lambda w: jnp.sum(rotvec_right_jacobian(w) ** 2))(jnp.asarray(rv))
+    assert np.all(np.isfinite(np.asarray(g)))
