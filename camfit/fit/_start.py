@@ -73,11 +73,11 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
 
 
 def _mean_quat(qs, w):
-    """Sign-aligned weighted mean of unit quaternions (q ≡ −q), normalised."""
-    ref = qs[jnp.argmax(w)]
-    s = jnp.where(jnp.sum(qs * ref, -1) < 0, -1.0, 1.0)
-    m = jnp.sum(qs * (s * w)[:, None], 0)
-    return quat_normalize(jnp.where(jnp.sum(w) > 0, m, ref))
+    """Sign-aligned weighted means of unit quaternions (q ≡ −q), normalised: ``qs`` (I, 4), ``w`` (…, I) → (…, 4)."""
+    ref = qs[jnp.argmax(w, -1)]
+    s = jnp.where(jnp.sum(qs * ref[..., None, :], -1) < 0, -1.0, 1.0)
+    m = jnp.sum(qs * (s * w)[..., None], -2)
+    return quat_normalize(jnp.where(jnp.sum(w, -1, keepdims=True) > 0, m, ref))
 
 
 def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask, weights=None):
@@ -112,13 +112,11 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     # ipd: median distance between left and right eye centres at the same pose.
     ipd0 = jnp.asarray(0.064, dtype)
     if layout.ipd is not None and {0, 1} <= set(eyes.tolist()):
-        ds = []
-        for k in range(P):
-            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
-            if len(li) and len(ri):
-                ds.append(jnp.linalg.norm(centre[li[0]] - centre[ri[0]]))
-        if ds:
-            ipd0 = jnp.median(jnp.stack(ds))
+        pairs = [(np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0])
+                 for k in range(P)]
+        pairs = np.array([(li[0], ri[0]) for li, ri in pairs if len(li) and len(ri)], int).reshape(-1, 2)
+        if len(pairs):
+            ipd0 = jnp.median(jnp.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=-1))
     if layout.ipd is not None:
         ipd0 = jnp.where(given_mask[layout.ipd], theta_given[layout.ipd], ipd0)
         theta = theta.at[layout.ipd].set(ipd0)
@@ -138,38 +136,34 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
         if not found:
             T_rel_t = jnp.array([-0.064, 0.0, 0.0], dtype)
         theta = theta.at[np.array(layout.rel_pos)].set(T_rel_t)
-    q_pose = []
-    for k in range(P):
-        sel = poses == k
-        if layout.stereo == "ipd":
-            offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), dtype)
-            cyc = centre + (offs * ipd0)[:, None] * x_axis
-        elif layout.stereo == "free":
-            # The rig pose is the left eye; a right-only image is mapped back through T_rel⁻¹:
-            # E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)].
-            R_rel = quat_to_matrix(q_rel)
-            t_rel = theta[np.array(layout.rel_pos)]
-            Rl = jnp.einsum("ij,njk->nik", R_rel.T, R_img)
-            tl_ = jnp.einsum("ij,nj->ni", R_rel.T, t_img - t_rel)
-            cl = -jnp.einsum("nji,nj->ni", Rl, tl_)
-            right = jnp.asarray(eyes == 1)[:, None]
-            cyc = jnp.where(right, cl, centre)
-            q_img_k = jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
-        else:
-            cyc = centre
-        w = jnp.asarray(sel, dtype)
-        if layout.stereo == "free":
-            prefer = jnp.asarray(sel & (eyes == 0), dtype)
-            w = jnp.where(jnp.sum(prefer) > 0, prefer, w)
-            qk = _mean_quat(q_img_k, w)
-        else:
-            qk = _mean_quat(q_img, w)
-        ck = jnp.sum(cyc * w[:, None], 0) / jnp.sum(w)
-        theta = theta.at[np.array(layout.pose_pos[k])].set(ck)
-        q_pose.append(qk)
+    # Each rig pose: the mean of its images' cyclopean centres and rotations (all poses at once: W (P, I)).
+    q_img_k = q_img
+    if layout.stereo == "ipd":
+        offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), dtype)
+        cyc = centre + (offs * ipd0)[:, None] * x_axis
+    elif layout.stereo == "free":
+        # The rig pose is the left eye; a right-only image is mapped back through T_rel⁻¹:
+        # E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)].
+        R_rel = quat_to_matrix(q_rel)
+        t_rel = theta[np.array(layout.rel_pos)]
+        Rl = jnp.einsum("ij,njk->nik", R_rel.T, R_img)
+        tl_ = jnp.einsum("ij,nj->ni", R_rel.T, t_img - t_rel)
+        cl = -jnp.einsum("nji,nj->ni", Rl, tl_)
+        right = jnp.asarray(eyes == 1)[:, None]
+        cyc = jnp.where(right, cl, centre)
+        q_img_k = jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
+    else:
+        cyc = centre
+    Wp = (poses[None, :] == np.arange(P)[:, None]).astype(np.float64)             # (P, I)
+    if layout.stereo == "free":   # the left images where a pose has them
+        prefer = Wp * (eyes == 0)[None, :]
+        Wp = np.where(prefer.sum(1, keepdims=True) > 0, prefer, Wp)
+    w = jnp.asarray(Wp, dtype)
+    q_pose = _mean_quat(q_img_k, w)                                                 # (P, 4)
+    theta = theta.at[np.array(layout.pose_pos)].set(jnp.sum(cyc[None] * w[..., None], 1) / jnp.sum(w, 1)[:, None])
     # near / far
     for row in layout.frustum:
         theta = theta.at[row[4]].set(-0.1).at[row[5]].set(-100.0)
     theta = jnp.where(given_mask, theta_given, theta)
-    qref = jnp.concatenate([jnp.stack(q_pose), q_rel[None]], 0)
+    qref = jnp.concatenate([q_pose, q_rel[None]], 0)
     return theta, qref
