@@ -61,13 +61,15 @@ def _plain_k_ok(k: list, allow_skew: bool) -> bool:
 
 
 def _k_of_window(l, r, b, t, an, W: int, H: int):
-    """K of the window [l, r] × [b, t] at distance |n| = an: the formula of this module's docstring."""
+    """K of the window [l, r] × [b, t] at distance |n| = an: the formula of this module's docstring. numpy in
+    (every argument a numpy array or float), numpy out, with no array dispatch; jax arrays otherwise."""
+    xp = np if all(isinstance(v, (np.ndarray, np.floating, float, int)) for v in (l, r, b, t, an)) else jnp
     fx = W * an / (r - l)
     fy = H * an / (t - b)
     cx = (W - 1) / 2 - W * (r + l) / (2 * (r - l))
     cy = (H - 1) / 2 + H * (t + b) / (2 * (t - b))
-    z, o = jnp.zeros_like(fx), jnp.ones_like(fx)
-    return jnp.stack([jnp.stack([fx, z, cx], -1), jnp.stack([z, fy, cy], -1), jnp.stack([z, z, o], -1)], -2)
+    z, o = xp.zeros_like(fx), xp.ones_like(fx)
+    return xp.stack([xp.stack([fx, z, cx], -1), xp.stack([z, fy, cy], -1), xp.stack([z, z, o], -1)], -2)
 
 
 def _window_of_k(K, an, W: int, H: int):
@@ -81,7 +83,8 @@ def _window_of_k(K, an, W: int, H: int):
 
 
 def tangents_to_intrinsics(tan4: Float[Array, "*batch 4"], image_size) -> Float[Array, "*batch 3 3"]:
-    """OpenCV's K (zero skew) of the frustum tangents (tan_left, tan_right, tan_down, tan_up) on W × H pixels."""
+    """OpenCV's K (zero skew) of the frustum tangents (tan_left, tan_right, tan_down, tan_up) on W × H pixels
+    (numpy in, numpy out; jax arrays otherwise)."""
     W, H = check_image_size(image_size)
     return _k_of_window(*(tan4[..., i] for i in range(4)), 1.0, W, H)
 
