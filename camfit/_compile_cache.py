@@ -171,8 +171,7 @@ class Stages:
     """A program in stages: each ``stages[k](args, prior)``, ``prior`` the tuple of the earlier stages' outputs.
 
     Called, it is one jitted program of the whole chain, returning every stage's output (a tuple). Through
-    ``call_traced_once`` with ``stage_compilation()`` on (the CLI's one-shot commands), each stage is traced,
-    stored and compiled on its own, and each compilation (XLA, which
+    ``call_traced_once`` each stage is traced, stored and compiled on its own, and each compilation (XLA, which
     leaves Python free) runs in a thread while the next stage is traced: with an empty cache the first answer
     comes sooner by the time the stages' compilations overlap the tracing (on ``camfit fit`` of ``camfit synth
     stereo-rig --poses 3``: BENCHMARKS.md, session 13).
@@ -271,24 +270,13 @@ def _staged_program(fn: Stages, ident: str, cache: Path, args):
     return run
 
 
-_STAGED = [False]
-
-
-def stage_compilation(on: bool = True) -> None:
-    """Whether ``call_traced_once`` compiles ``Stages`` stage by stage (the CLI's one-shot commands turn it on:
-    the first answer is the user's time) or as one program (the default: its warm calls are one dispatch, not
-    one per stage, which is what ``camfit bench`` and a library user's loop want)."""
-    _STAGED[0] = bool(on)
-
-
 def call_traced_once(fn, key: str, *args):
     """``fn(*args)`` for a jitted ``fn`` (or ``Stages``), skipping JAX's tracing when the persistent cache is on.
 
     The first run traces ``fn`` as usual and stores the traced program (``jax.export``, StableHLO) beside
     the compiled ones, under ``key`` (which must name everything static about ``fn``) and the arguments'
     shapes and dtypes; later processes load it and call it, so that with a warm cache neither tracing nor
-    compilation is repeated. ``Stages`` are stored and compiled stage by stage (see there) where
-``stage_compilation()`` is on, else as one program. Without the
+    compilation is repeated. ``Stages`` are stored and compiled stage by stage (see there). Without the
     persistent cache this is ``fn(*args)``.
     """
     import jax
@@ -306,10 +294,10 @@ def call_traced_once(fn, key: str, *args):
         return call(*args)
     spec = _spec(args)
     ident = f"{key}|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
-    if isinstance(fn, Stages) and _STAGED[0]:
+    if isinstance(fn, Stages):
         call = _staged_program(fn, ident, cache, args) or fn
     else:
-        exp = _traced(fn._jitted if isinstance(fn, Stages) else fn, ident, cache, spec)
+        exp = _traced(fn, ident, cache, spec)
         call = fn if exp is None else jax.jit(exp.call)   # not exportable: trace in every process
     _EXPORTS[fast] = call
     return call(*args)

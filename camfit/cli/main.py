@@ -22,7 +22,7 @@ import importlib.util
 import os
 import sys
 
-from .._compile_cache import enable_persistent_cache, preload_lapack, stage_compilation, use_fast_compile
+from .._compile_cache import enable_persistent_cache, preload_lapack, use_fast_compile
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench", "display")
 
@@ -57,9 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    if args.command != "bench":   # one-shot jobs: compile quickly (the benchmarks keep XLA's defaults and
-        use_fast_compile()        # one program per fit)
-        stage_compilation()
+    if args.command != "bench":   # one-shot jobs: compile quickly (the benchmarks keep XLA's defaults)
+        use_fast_compile()
     preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg (0.25–0.45 s)
     if not (args.no_cache or os.environ.get("CAMFIT_NO_CACHE", "") not in ("", "0")):
         enable_persistent_cache(args.cache_dir)
