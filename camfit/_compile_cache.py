@@ -231,35 +231,20 @@ def _traced(fn, ident: str, cache: Path, spec):
 def _staged_program(fn: Stages, ident: str, cache: Path, args):
     """A callable running ``fn``'s stages, each loaded or traced (``_traced``) and compiled in a thread of its
     own while the next is traced; None where a stage cannot be exported."""
-    import threading
+    from concurrent.futures import ThreadPoolExecutor
 
     import jax
 
-    spec, prior, runs, threads, errors = _spec(args), (), [], [], []
-    for k, stage in enumerate(fn.stages):
-        exp = _traced(jax.jit(stage), f"{ident}|stage {k}/{len(fn.stages)}", cache, (spec, prior))
-        if exp is None:
-            return None
-        lowered = jax.jit(exp.call).trace(spec, prior).lower()
-        slot = [None]
-
-        def compile_(lowered=lowered, slot=slot):
-            try:
-                slot[0] = lowered.compile()
-            except BaseException as err:  # noqa: BLE001 - raised again in the caller's thread
-                errors.append(err)
-
-        t = threading.Thread(target=compile_, name=f"camfit-compile-{k}", daemon=True)
-        t.start()
-        threads.append(t)
-        runs.append(slot)
-        prior += (jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
-                                                              for a in exp.out_avals]),)
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
-    compiled = [slot[0] for slot in runs]
+    spec, prior, futures = _spec(args), (), []
+    with ThreadPoolExecutor(max_workers=len(fn.stages), thread_name_prefix="camfit-compile") as pool:
+        for k, stage in enumerate(fn.stages):
+            exp = _traced(jax.jit(stage), f"{ident}|stage {k}/{len(fn.stages)}", cache, (spec, prior))
+            if exp is None:
+                return None
+            futures.append(pool.submit(jax.jit(exp.call).trace(spec, prior).lower().compile))
+            prior += (jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
+                                                                  for a in exp.out_avals]),)
+        compiled = [f.result() for f in futures]   # a compilation's error is raised here
 
     def run(*a):
         outs = ()

@@ -405,7 +405,7 @@ def _eye_jacobians(pose, q, glob, q_rel, ol: ObsLayout):
     By the chain rule, written out: E = Off·T with T = [A | t] = T_eye(position, R) and R = R(q)·Exp(δ), so
     ∂T/∂position_k = [0 | −A·e_k] and ∂T/∂δ_k = −[ω_k]ₓ·T with ω_k = J_r(δ)·e_k (``rotvec_right_jacobian``); the
     offsets Off (3 small transforms, the same for every pose) by forward mode on ``_eye_offsets``. Equal to
-    ``jax.jacfwd`` of ``obs_eye_transforms`` (tests/fit/test_engine.py) at a quarter of its operations. Jitted on
+    ``jax.jacfwd`` of ``obs_eye_transforms`` (tests/fit/test_engine.py) with half its kernel launches. Jitted on
     its own, so that the engine's Jacobian and the report's (the same shapes) share one trace."""
     ec = eye_columns(ol)
     T = _rig_transform(pose, q)[:, :3, :]                                            # (P, 3, 4): [A | t]
