@@ -17,6 +17,7 @@ run of a command compiles nothing; ``--no-cache`` / ``CAMFIT_NO_CACHE=1`` turn i
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import importlib.util
 import os
@@ -51,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``), run the command and return its exit code. ``own_process``: the
+    process ends with the command (``entry``), so a one-shot command may turn off the garbage collector; called as
+    a function (tests, scripts) it leaves the garbage collector as it is."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -59,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     if args.command != "bench":   # one-shot jobs: compile quickly (the benchmarks keep XLA's defaults)
         use_fast_compile()
+        if own_process:
+            # and without Python's cyclic garbage collector: JAX's tracing makes many young objects, and the
+            # collections over them took 0.2–0.4 s of a cold `camfit fit` and 0.1–0.2 s of a warm one (gc's
+            # callbacks; BENCHMARKS.md, session 14). The process ends with the command; the benchmarks keep it.
+            gc.disable()
     preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg (0.25–0.45 s)
     if not (args.no_cache or os.environ.get("CAMFIT_NO_CACHE", "") not in ("", "0")):
         enable_persistent_cache(args.cache_dir)
@@ -85,7 +94,7 @@ def entry() -> None:
     """The ``camfit`` command: ``main``, then the process ends without Python's finalisation, which tore down
     XLA's compiled programs and thread pools for 0.3–0.5 s after every command (measured from the last
     ``atexit`` handler to the process's end). Everything a command writes is closed before ``main`` returns."""
-    rc = main()
+    rc = main(own_process=True)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)

@@ -104,3 +104,11 @@ def test_exit_codes(run_dir, capsys, tmp_path):
                "-o", str(tmp_path / "r")])
     assert rc == 2 and "not of the same problem" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "missing.json")]) == 2
+
+
+def test_main_called_as_a_function_leaves_the_garbage_collector_on(run_dir):
+    # `camfit fit` in its own process runs without the cyclic garbage collector (``entry``); the fixture ran
+    # `main(["fit", …])` in this process, which must leave it on for the rest of the process.
+    import gc
+
+    assert gc.isenabled()
