@@ -70,6 +70,21 @@ def best_of(fn, repeats: int) -> dict:
     return {"wall_s": min(walls), "cpu_s": min(cpus)}
 
 
+def best_of_alternating(fns: dict, repeats: int) -> dict:
+    """``best_of`` for several callables side by side: ``repeats`` rounds, each running every one of ``fns``
+    (name → callable) once in turn, so that a burst of load on the machine falls on all of them alike
+    rather than on whichever ran during it. Returns name → ``best_of``'s record."""
+    walls = {k: [] for k in fns}
+    cpus = {k: [] for k in fns}
+    for _ in range(max(1, repeats)):
+        for k, fn in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            walls[k].append(time.perf_counter() - t0)
+            cpus[k].append(time.process_time() - c0)
+    return {k: {"wall_s": min(walls[k]), "cpu_s": min(cpus[k])} for k in fns}
+
+
 def _enable_cache(cache_dir) -> None:
     if cache_dir:
         enable_persistent_cache(cache_dir)

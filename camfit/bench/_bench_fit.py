@@ -13,9 +13,10 @@ every image, Gaussian pixel noise):
   (``distortion="radtan5"``) against ``cv2.calibrateCamera`` (default flags); RMS equal to 1e-9 relative
   (both with tight termination for that check).
 
-Times are warm (best of ``repeats``), wall clock, with camfit's covariance / identifiability report
-included; ``compile_s`` is camfit's first call on the structure. ``speedup_vs_*`` = OpenCV's time over
-camfit's, measured back to back in this process.
+Times are warm, wall clock, the best of ``repeats`` rounds in each of which camfit and OpenCV run once in
+turn (``best_of_alternating``: a burst of load falls on both), with camfit's covariance / identifiability
+report included; ``compile_s`` is camfit's first call on the structure. ``speedup_vs_*`` = OpenCV's time
+over camfit's.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from ..camera._pixels import eye_to_opencv_frame
 from ..camera._projection import project
 from ..fit._fit import fit
 from ..fit._problem import FitModel, make_problem
-from ._bench import _enable_cache, best_of, machine_info
+from ._bench import _enable_cache, best_of_alternating, machine_info
 
 IMAGE_SIZE = (640, 480)
 BOARD = (9, 6)
@@ -83,15 +84,19 @@ def _problem(obj, views, eyes):
     return make_problem(obj, obs, IMAGE_SIZE)
 
 
-def _timed_fit(prob, model, repeats):
+def _first_fit(prob, model):
     t0 = time.perf_counter()
     res = fit(prob, model)
-    compile_s = time.perf_counter() - t0
-    t = best_of(lambda: fit(prob, model), repeats)
-    return res, compile_s, t
+    return res, time.perf_counter() - t0
 
 
-def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=None, stereo_views=(3, 20),
+def _side_by_side(prob, model, opencv, repeats):
+    """(camfit's, OpenCV's) ``best_of`` records, timed in alternation (``best_of_alternating``)."""
+    t = best_of_alternating({"camfit": lambda: fit(prob, model), "opencv": opencv}, repeats)
+    return t["camfit"], t["opencv"]
+
+
+def bench_fit(repeats: int = 30, seed: int = 0, noise: float = 0.3, cache_dir=None, stereo_views=(3, 20),
               mono_views: int = 13) -> dict:
     """The record of ``camfit bench fit --json`` (module docstring); ``stereo_views``: the rig-pose counts."""
     import cv2
@@ -108,7 +113,7 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
         obj, views = _views(rng, n_views, ("left", "right"), noise)
         prob = _problem(obj, views, ("left", "right"))
         seed_model = FitModel(stereo="ipd", frustum="per_eye")
-        res, compile_s, t = _timed_fit(prob, seed_model, repeats)
+        res, compile_s = _first_fit(prob, seed_model)
         # float64 for OpenCV too: float32 pixels alone move the RMS by ~1e-7 relative.
         o32 = [obj] * n_views
         L = [v.reshape(-1, 1, 2) for v in views["left"]]
@@ -127,7 +132,7 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
             return cv2.stereoCalibrate(o32, L, R, Kl, Dl, Kr, Dr, IMAGE_SIZE,
                                        flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS, **kw)
 
-        t_cv = best_of(stereo_cv, repeats)
+        t, t_cv = _side_by_side(prob, seed_model, stereo_cv, repeats)
         rms_cv_tight = stereo_cv(tight)[0]
         free = fit(prob, FitModel(stereo="free", frustum="per_eye"))
         rec["settings"][f"stereo_ipd_{n_views}"] = {
@@ -141,10 +146,10 @@ def bench_fit(repeats: int = 10, seed: int = 0, noise: float = 0.3, cache_dir=No
     obj, views = _views(rng, mono_views, ("mono",), noise, dist=MONO_DIST)
     prob = _problem(obj, views, ("mono",))
     model = FitModel(stereo="mono", distortion="radtan5")
-    res, compile_s, t = _timed_fit(prob, model, repeats)
+    res, compile_s = _first_fit(prob, model)
     o32 = [obj] * mono_views
     M = [v.reshape(-1, 1, 2) for v in views["mono"]]
-    t_cv = best_of(lambda: cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None), repeats)
+    t, t_cv = _side_by_side(prob, model, lambda: cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None), repeats)
     rms_cv_tight = cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None, criteria=tight)[0]
     rec["settings"]["mono_board"] = {
         "views": mono_views, "observations": int(prob.structure.n_obs), "camfit_model": "mono, radtan5",

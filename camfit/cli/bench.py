@@ -28,7 +28,8 @@ def register(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--repeats", type=int, default=5, help="timed runs per method; the best is kept (5)")
+    common.add_argument("--repeats", type=int, default=5,
+                        help="timed runs per method; the best is kept (5; fit: 30 rounds, camfit and OpenCV in turn)")
     common.add_argument("--seed", type=int, default=0)
     common.add_argument("--json", action="store_true", help="print the JSON record (default: a summary)")
     common.add_argument("--cache-dir", default=None,
@@ -57,6 +58,7 @@ def register(sub) -> None:
                           help="camfit's general fitter (seed stereo rig, mono board) against stereoCalibrate and "
                                "calibrateCamera")
     ft.add_argument("--noise", type=float, default=0.3, help="pixel noise sigma (0.3)")
+    ft.set_defaults(repeats=30)   # a fit takes milliseconds: 5 runs leave the best to the machine's noise
     sc = kinds.add_parser("scaling", parents=[common], help="time against batch size and points (PNG plots)")
     sc.add_argument("--batches", default="1,10,100,1000,10000", help="batch sizes at --scaling-points points")
     sc.add_argument("--points-list", default="10,100,1000,10000", help="points per problem at --scaling-batch")

@@ -64,3 +64,23 @@ def test_bench_fit_record_and_opencv_optimum():
         assert s["common_model_rms_px"]["relative_difference"] < 1e-9, name
     # The seed's rig fits the IPD near the one it was drawn with (64 mm; 3 views, 0.3 px noise).
     assert abs(rec["settings"]["stereo_ipd_3"]["ipd_mm"] - 64.0) < 3.0
+
+
+def test_best_of_alternating_runs_the_methods_in_turn_and_keeps_each_ones_best():
+    import time
+
+    from camfit.bench._bench import best_of_alternating
+
+    calls, sleeps = [], {"a": iter([0.02, 0.001, 0.02]), "b": iter([0.001, 0.02, 0.02])}
+
+    def run(name):
+        def fn():
+            calls.append(name)
+            time.sleep(next(sleeps[name]))
+        return fn
+
+    rec = best_of_alternating({"a": run("a"), "b": run("b")}, 3)
+    assert calls == ["a", "b", "a", "b", "a", "b"]
+    for k in ("a", "b"):   # each one's best round (1 ms asleep), not the rounds' sum or the other's
+        assert 0.001 <= rec[k]["wall_s"] < 0.015
+        assert rec[k]["cpu_s"] < rec[k]["wall_s"] + 0.01
