@@ -23,6 +23,7 @@ from ._pixels import OPENCV_FLIP as OPENCV_FLIP
 from ._pixels import check_image_size as check_image_size
 from ._pixels import eye_to_opencv_frame as eye_to_opencv_frame
 from ._pixels import flip_pixels as flip_pixels
+from ._pixels import opencv_quat_of_eye as opencv_quat_of_eye
 from ._pixels import opencv_to_eye_frame as opencv_to_eye_frame
 from ._pixels import opencv_to_seed_pixels as opencv_to_seed_pixels
 from ._pixels import seed_to_opencv_pixels as seed_to_opencv_pixels

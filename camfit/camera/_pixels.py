@@ -73,6 +73,14 @@ def eye_to_opencv_frame(E_eye_world):
     return F @ E_eye_world[..., :3, :3], flip_axes(E_eye_world[..., :3, 3])
 
 
+def opencv_quat_of_eye(q_world_eye):
+    """The quaternion (w, x, y, z) of OpenCV's R_cv = F·R_eye_world from the eye's R_world_eye quaternion (…, 4).
+
+    F is the half-turn about x, q_F = (0, 1, 0, 0), and R_eye_world is the conjugate's rotation: q_F ⊗ q̄ =
+    (x, w, z, −y) for q = (w, x, y, z), a permutation with one sign, exact (no Shepperd on F·R)."""
+    return jnp.stack([q_world_eye[..., 1], q_world_eye[..., 0], q_world_eye[..., 3], -q_world_eye[..., 2]], -1)
+
+
 def opencv_to_eye_frame(R_cv, t_cv):
     """(R, t) of camfit's eye (world → eye) from OpenCV's camera rotation and translation; F is its own inverse."""
     mod = np if isinstance(R_cv, np.ndarray) else jnp

@@ -11,14 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame
+from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._init import tangents_to_k
 from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
                      rig_transforms)
 from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
 from ._problem import EYE_NAMES
-from ..geometry._rotvec import matrix_to_rotvec
-from ..geometry._quaternion import quat_canonical, quat_from_matrix
+from ..geometry._quaternion import quat_canonical, quat_from_matrix, quat_log
 from ._solvers import REASONS
 
 RANK_RTOL = 1e-8     # singular values below RANK_RTOL·s_max of the column-scaled J count as zero
@@ -162,11 +161,14 @@ def _blocks_fn(layout, st, model):
 
 
 def _opencv_poses_raw(E_eye_world):
-    """rvec, tvec (OpenCV axes) and R_world_eye quaternion (w ≥ 0) of a stack of world → eye transforms."""
-    R_cv, t_cv = eye_to_opencv_frame(E_eye_world)
+    """rvec, tvec (OpenCV axes) and R_world_eye quaternion (w ≥ 0) of a stack of world → eye transforms.
+
+    One matrix → quaternion conversion (of R_world_eye); OpenCV's rotation is its exact flip
+    (``opencv_quat_of_eye``), so the rvec is that quaternion's log."""
     Rwe = jnp.swapaxes(E_eye_world[..., :3, :3], -1, -2)
     centre = -jnp.einsum("...ij,...j->...i", Rwe, E_eye_world[..., :3, 3])
-    return matrix_to_rotvec(R_cv), t_cv, centre, quat_canonical(quat_from_matrix(Rwe))
+    q_we = quat_canonical(quat_from_matrix(Rwe))
+    return quat_log(opencv_quat_of_eye(q_we)), flip_axes(E_eye_world[..., :3, 3]), centre, q_we
 
 
 def _live_columns(N):

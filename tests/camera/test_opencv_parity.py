@@ -131,3 +131,21 @@ def test_symmetric_eye_at_origin_known_answer():
     ref, _ = cv2.projectPoints(pts, np.asarray(cam.rvec), np.asarray(cam.tvec), np.asarray(cam.K), None)
     np.testing.assert_allclose(ref[:, 0], [[50.0, 25.0], [75.25, 12.25]], atol=1e-12)
     np.testing.assert_allclose(camfit.project(pts, np.eye(4), fr, (101, 51)).pixels, ref[:, 0], atol=1e-12)
+
+
+def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
+    # scipy's rotations as the reference: R(q_cv) = F·R_eye_world = F·R_world_eyeᵀ, and cv2.Rodrigues of its log.
+    from scipy.spatial.transform import Rotation
+
+    from camfit.camera import opencv_quat_of_eye
+
+    F = np.diag([1.0, -1.0, -1.0])
+    rot = Rotation.random(50, random_state=3)
+    q_we = np.roll(rot.as_quat(), 1, -1)                              # scipy's (x, y, z, w) → (w, x, y, z)
+    q_we = np.concatenate([q_we, [[1.0, 0, 0, 0], [0.0, 1, 0, 0], [0.0, 0, 0, 1]]])   # identity, half-turns
+    q_cv = np.asarray(opencv_quat_of_eye(q_we))
+    R_want = F @ np.swapaxes(Rotation.from_quat(np.roll(q_we, -1, -1)).as_matrix(), -1, -2)
+    np.testing.assert_allclose(Rotation.from_quat(np.roll(q_cv, -1, -1)).as_matrix(), R_want, atol=1e-15)
+    for j in range(0, len(q_cv), 9):
+        rvec = np.asarray(camfit.quat_log(q_cv[j]))
+        np.testing.assert_allclose(cv2.Rodrigues(rvec)[0], R_want[j], atol=1e-14)
