@@ -82,13 +82,14 @@ def fit_arrays(points, pixels, depth, depth_mask, theta_given, *, structure: Fit
 
 
 def start_arrays(points, pixels, theta_given, weights=None, *, structure: FitStructure, model: FitModel,
-                 given_mask: tuple | None = None):
+                 given_mask: tuple | None = None, dlts=None):
     """``fit_arrays``' start: (θ_base, qref), the linear start's θ (no derivatives) with the fixed entries of
-    ``theta_given`` (and their derivatives) in place, and the reference rotations."""
+    ``theta_given`` (and their derivatives) in place, and the reference rotations. ``dlts``: ``image_dlts``
+    of the same arrays and structure, when the caller has them (``image_cameras``)."""
     layout = build_layout(structure, model)
     gmask = np.asarray(given_mask if given_mask is not None else np.zeros(layout.size, bool))
     theta0, qref = jax.lax.stop_gradient(
-        initial_theta(points, pixels, structure, layout, theta_given, gmask, weights))
+        initial_theta(points, pixels, structure, layout, theta_given, gmask, weights, dlts))
     fixed_mask = ~np.array(layout.free)
     # Fixed entries carry their given values (and their derivatives) into the residuals.
     return jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0), qref
@@ -218,8 +219,10 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
         points, pixels, _, _, theta_given, weights = args
         dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
                 image_dlts(points, pixels, report_structure, weights))   # for ``mirrored_images``
+        # The DLT start's plain DLTs are these same ones when its structure is the report's (not planar).
+        same = not structure.planar and structure == report_structure
         return start_arrays(points, pixels, theta_given, weights, structure=structure, model=model,
-                            given_mask=given_mask), dlts
+                            given_mask=given_mask, dlts=dlts if same else None), dlts
 
     def solve(args, prior):
         points, pixels, depth, depth_mask, _, weights = args

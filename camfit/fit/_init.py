@@ -98,10 +98,11 @@ def _errors(M, x, uv, w):
     return err, jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
 
 
-def _irls(dlt, x, uv, w):
+def _irls(dlt, x, uv, w, M0=None):
     """``dlt``, then up to IRLS_ROUNDS Cauchy-reweighted rounds while some error is a gross outlier
     (beyond GROSS × the median: clean data take the plain DLT, and no reweighting of mere noise); a
-    ``while_loop``, one round compiled once (under ``vmap``, each image keeps its own result)."""
+    ``while_loop``, one round compiled once (under ``vmap``, each image keeps its own result). ``M0``: the
+    plain ``dlt(x, uv, w)`` when the caller has it already."""
     def gross(s):
         i, _, err, med = s
         return (i < IRLS_ROUNDS) & (jnp.max(jnp.where(w > 0, err, 0.0)) > GROSS * med)
@@ -111,13 +112,14 @@ def _irls(dlt, x, uv, w):
         M = dlt(x, uv, _cauchy_weights(err, med, w))
         return (i + 1, M) + _errors(M, x, uv, w)
 
-    M0 = dlt(x, uv, w)
+    M0 = dlt(x, uv, w) if M0 is None else M0
     return jax.lax.while_loop(gross, round_, (0, M0) + _errors(M0, x, uv, w))[1]
 
 
-def robust_dlt_projection(X, uv, w):
-    """``dlt_projection`` made robust to gross outliers by a few Cauchy-reweighted rounds."""
-    return _irls(dlt_projection, X, uv, w)
+def robust_dlt_projection(X, uv, w, P0=None):
+    """``dlt_projection`` made robust to gross outliers by a few Cauchy-reweighted rounds; ``P0``: the plain
+    ``dlt_projection(X, uv, w)`` when the caller has it already."""
+    return _irls(dlt_projection, X, uv, w, P0)
 
 
 def robust_dlt_homography(x2, uv, w):

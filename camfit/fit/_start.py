@@ -17,10 +17,11 @@ from ._pose import default_xtol as default_pose_xtol
 from ._problem import FitStructure
 
 
-def image_cameras(points, pixels, structure: FitStructure, K_known=None, weights=None):
+def image_cameras(points, pixels, structure: FitStructure, K_known=None, weights=None, dlts=None):
     """Per image (K, R_cv, t_cv) from the linear start; ``K_known`` (I, 3, 3) fixes K where given;
     ``weights`` (M,) weigh the DLT's and homography's rows (0 leaves an observation out; the PnP start for
-    known intrinsics does not use them)."""
+    known intrinsics does not use them). ``dlts``: ``image_dlts`` of the same arrays, when the caller has
+    them (the DLT start then starts its reweighting from them)."""
     W, H = structure.image_size
     idx, w = image_rows(structure)
     masks = jnp.asarray(w, dtype=points.dtype)
@@ -55,7 +56,7 @@ def image_cameras(points, pixels, structure: FitStructure, K_known=None, weights
         # points where the DLT's 11 parameters fit the noise.
         R, t = pnp_poses(points, pixels, structure, K_known)
         return K_known, R, t
-    Ps = jax.vmap(robust_dlt_projection)(X, uv, masks)
+    Ps = jax.vmap(robust_dlt_projection)(X, uv, masks, dlts)
     return jax.vmap(decompose_projection)(Ps)
 
 
@@ -80,11 +81,12 @@ def _mean_quat(qs, w):
     return quat_normalize(jnp.where(jnp.sum(w, -1, keepdims=True) > 0, m, ref))
 
 
-def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask, weights=None):
+def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta_given, given_mask, weights=None,
+                  dlts=None):
     """θ₀ and the reference quaternions q_ref (P + 1, 4) from the linear start.
 
     ``theta_given``/``given_mask`` (θ-sized) carry user ``initial``/``fixed``
-    values that override the linear estimate.
+    values that override the linear estimate; ``dlts``: see ``image_cameras``.
     """
     W, H = structure.image_size
     dtype = points.dtype
@@ -98,7 +100,7 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     K_known = None
     if np.all(tan_given[groups]):
         K_known = tangents_to_k(jnp.asarray(theta_given)[fr_idx[:, :4]][groups], W, H)
-    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known, weights)
+    K_img, R_cv, t_cv = image_cameras(points, pixels, structure, K_known, weights, dlts)
     R_img, t_img = opencv_to_eye_frame(R_cv, t_cv)      # seed eye axes: world → eye rotation
     centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
     q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
