@@ -11,11 +11,22 @@ subpackage: ``camfit.geometry``, ``camfit.camera``, ``camfit.mesh``,
 from importlib.metadata import PackageNotFoundError as _PackageNotFoundError
 from importlib.metadata import version as _version
 
-from . import calib as calib
-from . import camera as camera
-from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (see camfit/fit/__init__.py)
-from . import geometry as geometry
-from . import mesh as mesh
+import gc as _gc
+
+# The subpackages' imports (JAX's with them) make about a million objects that live as long as the process:
+# the cyclic garbage collector's passes over them were ~8 % of the import (76 ms of 0.92 s, gc's callbacks).
+# It is off while they load, and back as it was after.
+_GC_WAS_ON = _gc.isenabled()
+_gc.disable()
+try:
+    from . import calib as calib
+    from . import camera as camera
+    from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (camfit/fit/__init__.py)
+    from . import geometry as geometry
+    from . import mesh as mesh
+finally:
+    if _GC_WAS_ON:
+        _gc.enable()
 
 # geometry
 from .geometry import YawPitchRoll as YawPitchRoll

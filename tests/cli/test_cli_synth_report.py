@@ -107,8 +107,9 @@ def test_exit_codes(run_dir, capsys, tmp_path):
 
 
 def test_main_called_as_a_function_leaves_the_garbage_collector_on(run_dir):
-    # `camfit fit` in its own process runs without the cyclic garbage collector (``entry``); the fixture ran
-    # `main(["fit", …])` in this process, which must leave it on for the rest of the process.
+    # `camfit fit` in its own process runs without the cyclic garbage collector (``entry``), and `import camfit`
+    # turns it off while its subpackages load; this module imported camfit and the fixture ran
+    # `main(["fit", …])` in this process, which must both leave it on for the rest of the process.
     import gc
 
     assert gc.isenabled()
