@@ -70,18 +70,22 @@ def best_of(fn, repeats: int) -> dict:
     return {"wall_s": min(walls), "cpu_s": min(cpus)}
 
 
-def best_of_alternating(fns: dict, repeats: int) -> dict:
+def best_of_alternating(fns: dict, repeats: int, block: int = 3) -> dict:
     """``best_of`` for several callables side by side: ``repeats`` rounds, each running every one of ``fns``
-    (name → callable) once in turn, so that a burst of load on the machine falls on all of them alike
-    rather than on whichever ran during it. Returns name → ``best_of``'s record."""
+    (name → callable) ``block`` times in a row in turn, so that a burst of load on the machine falls on all of
+    them alike rather than on whichever ran during it. Within a block the later calls are warm (back to back,
+    as ``best_of``'s): a call right after another library's runs on cold caches and sleeping worker threads
+    (camfit's stereo rig 3 fit: 2.7 ms back to back, 4.1–4.7 ms right after each stereoCalibrate; BENCHMARKS.md,
+    session 14). Returns name → ``best_of``'s record over all its calls."""
     walls = {k: [] for k in fns}
     cpus = {k: [] for k in fns}
     for _ in range(max(1, repeats)):
         for k, fn in fns.items():
-            c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            walls[k].append(time.perf_counter() - t0)
-            cpus[k].append(time.process_time() - c0)
+            for _ in range(max(1, block)):
+                c0, t0 = time.process_time(), time.perf_counter()
+                fn()
+                walls[k].append(time.perf_counter() - t0)
+                cpus[k].append(time.process_time() - c0)
     return {k: {"wall_s": min(walls[k]), "cpu_s": min(cpus[k])} for k in fns}
 
 

@@ -13,10 +13,10 @@ every image, Gaussian pixel noise):
   (``distortion="radtan5"``) against ``cv2.calibrateCamera`` (default flags); RMS equal to 1e-9 relative
   (both with tight termination for that check).
 
-Times are warm, wall clock, the best of ``repeats`` rounds in each of which camfit and OpenCV run once in
-turn (``best_of_alternating``: a burst of load falls on both), with camfit's covariance / identifiability
-report included; ``compile_s`` is camfit's first call on the structure. ``speedup_vs_*`` = OpenCV's time
-over camfit's.
+Times are warm, wall clock, the best call of ``repeats`` rounds in each of which camfit and OpenCV run three
+times each in turn (``best_of_alternating``: a burst of load falls on both, and each side's later calls in a
+block run back to back), with camfit's covariance / identifiability report included; ``compile_s`` is
+camfit's first call on the structure. ``speedup_vs_*`` = OpenCV's time over camfit's.
 """
 
 from __future__ import annotations

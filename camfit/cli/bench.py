@@ -29,7 +29,8 @@ def register(sub) -> None:
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--repeats", type=int, default=5,
-                        help="timed runs per method; the best is kept (5; fit: 30 rounds, camfit and OpenCV in turn)")
+                        help="timed runs per method; the best is kept (5; fit: 30 rounds of 3 calls each, camfit and "
+                             "OpenCV in turn)")
     common.add_argument("--seed", type=int, default=0)
     common.add_argument("--json", action="store_true", help="print the JSON record (default: a summary)")
     common.add_argument("--cache-dir", default=None,

@@ -79,8 +79,16 @@ def test_best_of_alternating_runs_the_methods_in_turn_and_keeps_each_ones_best()
             time.sleep(next(sleeps[name]))
         return fn
 
-    rec = best_of_alternating({"a": run("a"), "b": run("b")}, 3)
+    rec = best_of_alternating({"a": run("a"), "b": run("b")}, 3, block=1)
     assert calls == ["a", "b", "a", "b", "a", "b"]
     for k in ("a", "b"):   # each one's best round (1 ms asleep), not the rounds' sum or the other's
         assert 0.001 <= rec[k]["wall_s"] < 0.015
         assert rec[k]["cpu_s"] < rec[k]["wall_s"] + 0.01
+
+
+def test_best_of_alternating_runs_blocks_in_turn():
+    from camfit.bench._bench import best_of_alternating
+
+    calls = []
+    best_of_alternating({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 2, block=3)
+    assert calls == ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3
