@@ -41,6 +41,7 @@ SQUARE = 0.025
 IPD = 0.064
 FRUSTA = {"left": (-0.058, 0.047, -0.040, 0.038, -0.1, -100.0), "right": (-0.047, 0.058, -0.040, 0.038, -0.1, -100.0)}
 MONO_DIST = np.array([-0.28, 0.09, 0.0012, -0.0004, -0.012])
+BLOCK = 3   # calls of each side per round, back to back (``best_of_alternating``)
 
 
 def _views(rng, n_views: int, eyes, noise: float, dist=None):
@@ -92,7 +93,7 @@ def _first_fit(prob, model):
 
 def _side_by_side(prob, model, opencv, repeats):
     """(camfit's, OpenCV's) ``best_of`` records, timed in alternation (``best_of_alternating``)."""
-    t = best_of_alternating({"camfit": lambda: fit(prob, model), "opencv": opencv}, repeats)
+    t = best_of_alternating({"camfit": lambda: fit(prob, model), "opencv": opencv}, repeats, BLOCK)
     return t["camfit"], t["opencv"]
 
 
@@ -104,7 +105,8 @@ def bench_fit(repeats: int = 30, seed: int = 0, noise: float = 0.3, cache_dir=No
 
     jax.config.update("jax_enable_x64", True)   # the fitter's float64 (the RMS check is a float64 claim)
     _enable_cache(cache_dir)
-    rec = {"kind": "fit", "machine": machine_info(), "repeats": repeats, "noise_px": noise,
+    rec = {"kind": "fit", "machine": machine_info(), "repeats": repeats, "calls_per_round": BLOCK,
+           "timing": "best call; each round runs camfit then OpenCV, calls_per_round calls each", "noise_px": noise,
            "image_size": list(IMAGE_SIZE), "board": list(BOARD), "settings": {}}
     rng = np.random.default_rng(seed)
     zero = (cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
