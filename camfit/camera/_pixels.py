@@ -78,7 +78,8 @@ def opencv_quat_of_eye(q_world_eye):
 
     F is the half-turn about x, q_F = (0, 1, 0, 0), and R_eye_world is the conjugate's rotation: q_F ⊗ q̄ =
     (x, w, z, −y) for q = (w, x, y, z), a permutation with one sign, exact (no Shepperd on F·R)."""
-    return jnp.stack([q_world_eye[..., 1], q_world_eye[..., 0], q_world_eye[..., 3], -q_world_eye[..., 2]], -1)
+    q = check_trailing("q_world_eye", q_world_eye, (4,))
+    return jnp.stack([q[..., 1], q[..., 0], q[..., 3], -q[..., 2]], -1)
 
 
 def opencv_to_eye_frame(R_cv, t_cv):

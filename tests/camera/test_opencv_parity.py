@@ -149,3 +149,10 @@ def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
     for j in range(0, len(q_cv), 9):
         rvec = np.asarray(camfit.quat_log(q_cv[j]))
         np.testing.assert_allclose(cv2.Rodrigues(rvec)[0], R_want[j], atol=1e-14)
+
+
+def test_opencv_quat_of_eye_names_a_bad_shape():
+    from camfit.camera import opencv_quat_of_eye
+
+    with pytest.raises(ValueError, match="q_world_eye"):
+        opencv_quat_of_eye(np.zeros((5, 3)))
