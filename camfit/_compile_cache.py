@@ -184,13 +184,18 @@ class Stages:
         self._jitted = jax.jit(self._chain)
 
     def _chain(self, *args):
-        outs = ()
-        for stage in self.stages:
-            outs += (stage(args, outs),)
-        return outs
+        return _run_chain(self.stages, args)
 
     def __call__(self, *args):
         return self._jitted(*args)
+
+
+def _run_chain(stages, args):
+    """Each of ``stages`` called as ``stage(args, prior)``, ``prior`` the earlier ones' outputs: all outputs."""
+    outs = ()
+    for stage in stages:
+        outs += (stage(args, outs),)
+    return outs
 
 
 def _spec(tree):
@@ -246,13 +251,7 @@ def _staged_program(fn: Stages, ident: str, cache: Path, args):
                                                                   for a in exp.out_avals]),)
         compiled = [f.result() for f in futures]   # a compilation's error is raised here
 
-    def run(*a):
-        outs = ()
-        for c in compiled:
-            outs += (c(a, outs),)
-        return outs
-
-    return run
+    return lambda *a: _run_chain(compiled, a)
 
 
 def call_traced_once(fn, key: str, *args):

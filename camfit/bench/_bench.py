@@ -61,13 +61,7 @@ def machine_info() -> dict:
 
 def best_of(fn, repeats: int) -> dict:
     """Run ``fn`` ``repeats`` times; the best wall-clock and CPU (process, all threads) seconds."""
-    walls, cpus = [], []
-    for _ in range(max(1, repeats)):
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-    return {"wall_s": min(walls), "cpu_s": min(cpus)}
+    return best_of_alternating({"fn": fn}, repeats, block=1)["fn"]
 
 
 def best_of_alternating(fns: dict, repeats: int, block: int = 3) -> dict:

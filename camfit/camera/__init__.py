@@ -21,6 +21,7 @@ from ._intrinsics import intrinsics_to_tangents as intrinsics_to_tangents
 from ._intrinsics import tangents_to_intrinsics as tangents_to_intrinsics
 from ._pixels import OPENCV_FLIP as OPENCV_FLIP
 from ._pixels import check_image_size as check_image_size
+from ._pixels import eye_quat_of_opencv as eye_quat_of_opencv
 from ._pixels import eye_to_opencv_frame as eye_to_opencv_frame
 from ._pixels import flip_pixels as flip_pixels
 from ._pixels import opencv_quat_of_eye as opencv_quat_of_eye

@@ -20,7 +20,6 @@ from jaxtyping import Array, Float
 from .._checks import check_trailing
 
 OPENCV_FLIP = np.diag([1.0, -1.0, -1.0])   # F: camfit eye axes → OpenCV camera axes (and back)
-OPENCV_FLIP_QUAT = (0.0, 1.0, 0.0, 0.0)    # F as a rotation: the half-turn about x, (w, x, y, z)
 
 
 def check_image_size(image_size) -> tuple[int, int]:
@@ -80,6 +79,13 @@ def opencv_quat_of_eye(q_world_eye):
     (x, w, z, −y) for q = (w, x, y, z), a permutation with one sign, exact (no Shepperd on F·R)."""
     q = check_trailing("q_world_eye", q_world_eye, (4,))
     return jnp.stack([q[..., 1], q[..., 0], q[..., 3], -q[..., 2]], -1)
+
+
+def eye_quat_of_opencv(q_cv):
+    """The inverse of ``opencv_quat_of_eye``: the eye's R_world_eye quaternion (w, x, y, z) from the quaternion of
+    OpenCV's camera rotation R_cv (…, 4), R_world_eye = R_cvᵀ·F: q̄_cv ⊗ q_F = (x, w, −z, y), exact."""
+    q = check_trailing("q_cv", q_cv, (4,))
+    return jnp.stack([q[..., 1], q[..., 0], -q[..., 3], q[..., 2]], -1)
 
 
 def opencv_to_eye_frame(R_cv, t_cv):

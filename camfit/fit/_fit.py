@@ -23,8 +23,8 @@ from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import Stages, call_traced_once
 from ._engine import least_squares
-from ._model import (Layout, _match, build_layout, expand_values, global_columns, image_rows, obs_data, obs_jacobians,
-                     obs_layout, obs_residual, observation_jacobian, pose_columns, residuals)
+from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
+                     obs_jacobians, obs_layout, obs_residual, observation_jacobian, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_poses
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
@@ -102,9 +102,7 @@ def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=No
     layout = build_layout(structure, model)
     free = layout.free_index
     tol = default_tol(pixels.dtype) if tol is None else tol
-    if depth is None:
-        depth = jnp.zeros(structure.n_obs, pixels.dtype)
-        depth_mask = jnp.zeros(structure.n_obs, bool)
+    depth, depth_mask = depth_arrays(depth, depth_mask, structure.n_obs, pixels.dtype)
 
     def fn(x, args):
         base, q, pts, pix, dep, w = args
@@ -219,10 +217,9 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
         points, pixels, _, _, theta_given, weights = args
         dlts = (jnp.zeros((0, 3, 4), pixels.dtype) if report_structure.planar else
                 image_dlts(points, pixels, report_structure, weights))   # for ``mirrored_images``
-        # The DLT start's plain DLTs are these same ones when its structure is the report's (not planar).
-        same = not structure.planar and structure == report_structure
+        # The DLT start's plain DLTs are these same ones when its structure is the report's.
         return start_arrays(points, pixels, theta_given, weights, structure=structure, model=model,
-                            given_mask=given_mask, dlts=dlts if same else None), dlts
+                            given_mask=given_mask, dlts=dlts if structure == report_structure else None), dlts
 
     def solve(args, prior):
         points, pixels, depth, depth_mask, _, weights = args
@@ -231,10 +228,8 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
 
     def jacobian(args, prior):
         points, pixels, depth, depth_mask, _, _ = args
-        theta, qref = prior[1][:2]
-        dep = jnp.zeros(report_structure.n_obs, pixels.dtype) if depth is None else depth
-        dm = jnp.zeros(report_structure.n_obs, bool) if depth_mask is None else depth_mask
-        return observation_jacobian(theta, qref, points, pixels, dep, dm, layout, report_structure, model)
+        dep, dm = depth_arrays(depth, depth_mask, report_structure.n_obs, pixels.dtype)
+        return observation_jacobian(*prior[1][:2], points, pixels, dep, dm, layout, report_structure, model)
 
     def poses(_, prior):
         return report_poses(*prior[1][:2], layout)

@@ -227,7 +227,8 @@ def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
 def obs_eye_transforms(pose6, glob, q_pose, q_rel, ol: ObsLayout):
     """(3, 3, 4): world → left, right and mono eye (top three rows) of one rig pose (position, rotation
     increment δ about ``q_pose``): the chain's T_eye (3.36) and the stereo offsets (3.50–3.52)."""
-    return (_eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot) @ _rig_transform(pose6, q_pose))[:, :3, :]
+    offsets = _eye_offsets(glob, q_rel, ol.stereo, ol.ipd, ol.rel_pos, ol.rel_rot)
+    return (offsets @ _rig_transform(pose6, q_pose))[:, :3, :]
 
 
 def _rig_transform(pose6, q_pose):
@@ -442,6 +443,14 @@ def image_rows(structure: FitStructure):
     idx = np.stack([np.resize(r, n) if len(r) else np.zeros(n, int) for r in rows])
     w = (np.arange(n)[None, :] < np.array([len(r) for r in rows])[:, None]).astype(np.float64)
     return idx, w
+
+
+def depth_arrays(depth, depth_mask, n_obs: int, dtype):
+    """(depth, depth_mask) for the model's functions: zeros and no observed depth where ``depth`` is None (and a
+    mask of False where only the mask is None)."""
+    if depth is None:
+        return jnp.zeros(n_obs, dtype), jnp.zeros(n_obs, bool)
+    return depth, jnp.zeros(n_obs, bool) if depth_mask is None else depth_mask
 
 
 def obs_data(points, pixels, depth, depth_mask, structure: FitStructure, weights=None) -> dict:

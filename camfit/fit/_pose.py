@@ -65,7 +65,7 @@ from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
 from ._engine import levenberg_marquardt, scaled_step
 from ._init import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
-from ..camera._pixels import OPENCV_FLIP_QUAT, check_image_size, opencv_to_eye_frame
+from ..camera._pixels import check_image_size, eye_quat_of_opencv, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_log, quat_multiply,
                           quat_to_matrix)
@@ -279,7 +279,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     R_cv = quat_to_matrix(q)
     t_cv = _t(d) - jnp.einsum("bij,bj->bi", R_cv, _t(c))
     T_eye_world = rigid_transform(*opencv_to_eye_frame(R_cv, t_cv))
-    q_we = quat_canonical(quat_multiply(quat_conjugate(q), jnp.asarray(OPENCV_FLIP_QUAT, dtype)))
+    q_we = quat_canonical(eye_quat_of_opencv(q))
     position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
     rms = jnp.sqrt(cost / pixels.shape[1])
     return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)

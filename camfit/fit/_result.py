@@ -13,11 +13,11 @@ from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._init import tangents_to_k
-from ._model import (Layout, _match, dense_jacobian, global_columns, observation_jacobian, pose_columns,
-                     rig_transforms)
+from ._model import (Layout, _match, dense_jacobian, depth_arrays, global_columns, observation_jacobian,
+                     pose_columns, rig_transforms)
 from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
 from ._problem import EYE_NAMES
-from ..geometry._quaternion import quat_canonical, quat_from_matrix, quat_log
+from ..geometry._quaternion import quat_from_matrix, quat_log
 from ._solvers import REASONS
 
 RANK_RTOL = 1e-8     # singular values below RANK_RTOL·s_max of the column-scaled J count as zero
@@ -137,20 +137,14 @@ def _from_blocks(blocks, layout, structure, which):
 def jacobian(theta, qref, problem, layout, model, which):
     """J of the plain (non-robust) residuals with respect to θ[which] (tangent coordinates for rotations),
     the residuals, and the rig transforms (T_rig (P,4,4), eye offsets E (3,4,4)), in one compiled call."""
-    st = problem.structure
-    dt = theta.dtype
-    pts = jnp.asarray(problem.points, dt)
-    pix = jnp.asarray(problem.pixels, dt)
-    dep = jnp.zeros(st.n_obs, dt) if problem.depth is None else jnp.asarray(problem.depth, dt)
-    dm = jnp.zeros(st.n_obs, bool) if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
-    return _from_blocks(_blocks_fn(layout, st, model)(theta, qref, pts, pix, dep, dm), layout, st, which)
+    return _from_blocks(_blocks_of(theta, qref, problem, layout, model), layout, problem.structure, which)
 
 
 def _blocks_of(theta, qref, problem, layout, model):
     st = problem.structure
     dt = jnp.asarray(theta).dtype
-    dep = jnp.zeros(st.n_obs, dt) if problem.depth is None else jnp.asarray(problem.depth, dt)
-    dm = jnp.zeros(st.n_obs, bool) if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    dep, dm = depth_arrays(None if problem.depth is None else jnp.asarray(problem.depth, dt),
+                           None if problem.depth_mask is None else jnp.asarray(problem.depth_mask), st.n_obs, dt)
     return _blocks_fn(layout, st, model)(jnp.asarray(theta), jnp.asarray(qref), jnp.asarray(problem.points, dt),
                                          jnp.asarray(problem.pixels, dt), dep, dm)
 
@@ -167,7 +161,7 @@ def _opencv_poses_raw(E_eye_world):
     (``opencv_quat_of_eye``), so the rvec is that quaternion's log."""
     Rwe = jnp.swapaxes(E_eye_world[..., :3, :3], -1, -2)
     centre = -jnp.einsum("...ij,...j->...i", Rwe, E_eye_world[..., :3, 3])
-    q_we = quat_canonical(quat_from_matrix(Rwe))
+    q_we = quat_from_matrix(Rwe)   # canonical (w ≥ 0)
     return quat_log(opencv_quat_of_eye(q_we)), flip_axes(E_eye_world[..., :3, 3]), centre, q_we
 
 

@@ -149,10 +149,21 @@ def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
     for j in range(0, len(q_cv), 9):
         rvec = np.asarray(camfit.quat_log(q_cv[j]))
         np.testing.assert_allclose(cv2.Rodrigues(rvec)[0], R_want[j], atol=1e-14)
+    # The way back: R_world_eye = R_cvᵀ·F, and the round trip is exact (a permutation with signs).
+    from camfit.camera import eye_quat_of_opencv
+
+    back = np.asarray(eye_quat_of_opencv(q_cv))
+    np.testing.assert_allclose(Rotation.from_quat(np.roll(back, -1, -1)).as_matrix(),
+                               np.swapaxes(R_want, -1, -2) @ F, atol=1e-15)
+    np.testing.assert_array_equal(back, q_we)
 
 
 def test_opencv_quat_of_eye_names_a_bad_shape():
     from camfit.camera import opencv_quat_of_eye
 
+    from camfit.camera import eye_quat_of_opencv
+
     with pytest.raises(ValueError, match="q_world_eye"):
         opencv_quat_of_eye(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="q_cv"):
+        eye_quat_of_opencv(np.zeros(5))
