@@ -41,6 +41,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float, Int
 
 REASONS = ("converged", "max_steps reached", "diverged or singular")
@@ -66,6 +67,8 @@ def scaled_step(delta, x, axis=None):
 FLOOR_ULPS = 64
 RISE_ULPS = 4096  # a rise of the cost at the floor below this many ulps of it is rounding: the step is taken
 LAMBDA0 = 1e-5   # the damping at the start (λ·diag; every camfit start is a closed-form one, close by)
+LAMBDA0_FIT = 1e-7   # ``least_squares``' start damping: its closed-form starts are close enough that less damping
+                     # saves steps (the 13-view board: 14 → 12 with Anderson steps; BENCHMARKS.md, session 15)
 
 
 class EngineResult(NamedTuple):
@@ -165,6 +168,32 @@ def _select(mask, a, b):
                         a, b)
 
 
+ANDERSON_MEMORY = 3     # the accepted steps Anderson acceleration combines (``least_squares``)
+ANDERSON_GAMMA_MAX = 1e3  # larger mixing coefficients mean a degenerate history: the plain step is taken
+
+
+def anderson_step(f, dX, dF, cols, w, use):
+    """Anderson acceleration (type II) of the proposal ``f`` (n,) from the history ΔX, ΔF (m, n; the newest
+    first, ``cols`` of them valid): γ = argmin ‖w·(f − ΔFᵀγ)‖, step f − (ΔX + ΔF)ᵀγ; ``f`` itself where not
+    ``use`` or where γ is degenerate.
+
+    Near a least-squares optimum with real residuals, Gauss–Newton converges linearly at the rate of the
+    largest eigenvalues of (JᵀJ)⁻¹S, S = Σ rᵢ∇²rᵢ (a board's k3 against the poses: ±0.12, BENCHMARKS.md
+    session 15); those few slow directions are what the last steps' differences span, and the combination
+    removes them, as a secant (Broyden-type) update of the missing S would."""
+    m = dF.shape[0]
+    valid = jnp.arange(m) < cols
+    A = dF * w * valid[:, None]
+    # Columns normalised (the history's steps span many orders of magnitude), the rest of G the identity.
+    nA = jnp.sqrt(jnp.sum(A * A, -1))
+    nA = jnp.where(valid & (nA > 0), nA, 1.0)
+    An = A / nA[:, None]
+    G = An @ An.T + jnp.diag(jnp.where(valid, 1e-12, 1.0))
+    gamma = jnp.linalg.solve(G, An @ (w * f)) / nA * valid
+    ok = use & jnp.all(jnp.isfinite(gamma)) & (jnp.max(jnp.abs(gamma)) < ANDERSON_GAMMA_MAX)
+    return jnp.where(ok, f - (dX + dF).T @ gamma, f)
+
+
 class LoopResult(NamedTuple):
     x: object                     # the solution (the caller's pytree)
     cost: Float[Array, "*b"]      # Σ‖rᵢ‖² at it
@@ -177,7 +206,7 @@ class LoopResult(NamedTuple):
 def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, measure: Callable, x0, *,
                         max_steps: int, tol, lam0: float = LAMBDA0, done0=None,
                         evaluate_last: bool = True, start_in_loop: bool = False,
-                        select: Callable = _select) -> LoopResult:
+                        select: Callable = _select, anderson: tuple | None = None) -> LoopResult:
     """camfit's one Levenberg–Marquardt loop: every fit in the tree (``least_squares`` here, the batched pose
     fit of ``fit/_pose.py``, the joint stereo calibration of ``calib/_stereo_fast.py``) runs on it, each with
     its own data layout and its own (analytic or forward-mode) normal equations.
@@ -193,6 +222,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     - ``start_in_loop``: the start is evaluated by the loop's first pass (no step, not counted), so
       ``evaluate`` has one call site (XLA inlines every call site: a second one, the start's outside the loop,
       doubles the compiled program's largest part).
+    - ``anderson``: None, or ``(m, predict, weights)`` for one problem (b = ()): Anderson-accelerated steps
+      (``anderson_step``) from the last ``m`` accepted ones; ``predict(normal, step)`` is the damped model's
+      decrease for any step, ``units(x)`` the step's per-component scale (a pytree like the step).
     - ``done0`` (b): problems to leave at their start (with ``start_in_loop`` never evaluated: their returned
       cost is 0); ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
@@ -218,16 +250,37 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     state = (0, x0, cost0, normal0, full(lam0), full(2.0), done0, full(False, bool), bad0, full(0, jnp.int32),
              full(jnp.inf))
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
+    if anderson is not None:
+        m_aa, predict, units = anderson
+        flat0, unravel = ravel_pytree(jax.eval_shape(lambda: solve(normal0, full(lam0))[0]))
+        n_aa = flat0.shape[0]
+        z = jnp.zeros((m_aa, n_aa), dtype)
+        #              ΔX  ΔF  f_prev            d_prev            columns             pushable
+        state += ((z, z, jnp.zeros(n_aa, dtype), jnp.zeros(n_aa, dtype), jnp.zeros((), jnp.int32), jnp.zeros((), bool)),)
 
     def cond(s):
         return (s[0] < max_steps + int(start_in_loop)) & ~jnp.all(s[6])
 
     def body(s):
-        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s
+        it, x, cost, normal, lam, nu, done, conv, diverged, steps, s_prev = s[:11]
         active = ~done
         first = (it == 0) if start_in_loop else jnp.zeros((), bool)
         step, pred = solve(normal, lam)
         s_now = measure(x, step)
+        floor = at_rounding_floor(pred, cost) & ~first
+        pred_taken = pred
+        if anderson is not None:
+            dX, dF, f_prev, d_prev, cols, pushable = s[11]
+            f = ravel_pytree(step)[0]
+            # The step that led here and the change of the proposal it brought: the newest column.
+            dX = jnp.where(pushable, jnp.roll(dX, 1, 0).at[0].set(d_prev), dX)
+            dF = jnp.where(pushable, jnp.roll(dF, 1, 0).at[0].set(f - f_prev), dF)
+            cols = jnp.where(pushable, jnp.minimum(cols + 1, m_aa), cols)
+            wv = ravel_pytree(units(x))[0]
+            use = (cols > 0) & ~first
+            d = anderson_step(f, dX, dF, cols, wv, use)
+            step = unravel(d)
+            pred_taken = jnp.where(use, predict(normal, step), pred)
         cand = apply(x, step)
         if start_in_loop:
             cand = jax.tree.map(lambda a, c: jnp.where(first, a, c), x, cand)
@@ -236,7 +289,6 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         # shrinking: what remains is the rounding of the solve, which ``step_small`` alone would wait out.
         # A step rejected there only raises the damping: the loop goes on to a small step (ending it on the
         # rejection left it short of ``tol``, on a decision that hung on rounding).
-        floor = at_rounding_floor(pred, cost) & ~first
         small = ((s_now <= tol) | (floor & (s_now >= s_prev))) & ~first     # step_small, or stalled at the floor
         # The last (small) step is taken as it is: whether it lowers the cost is rounding (a decision on
         # rounding would make results hang on how the program was compiled, e.g. a batch split over devices),
@@ -246,7 +298,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         scored = active & ~blind
 
         cost_c, normal_c = jax.lax.cond(jnp.any(scored), lambda _: evaluate(cand), lambda _: (cost, normal), None)
-        rho = (cost - cost_c) / jnp.where(pred > 0, pred, jnp.inf)
+        rho = (cost - cost_c) / jnp.where(pred_taken > 0, pred_taken, jnp.inf)
         accept = scored & jnp.isfinite(cost_c) & (first | (cost_c <= cost) | small | (floor & (cost_c <= cost * (
             1 + rounding))))
         lam_acc = lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * jnp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
@@ -258,18 +310,24 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         stuck = moved & ~accept & (lam_n > 1e16)
         div = active & (~jnp.isfinite(cost_n) | (first & ~jnp.isfinite(cost_c)))
         stop = active & (small | stuck | div)
-        return (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
-                diverged | div, steps + (active & ~first).astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
+        out = (it + 1, x_n, cost_n, normal_n, lam_n, nu_n, done | stop, conv | (stop & small & ~div),
+               diverged | div, steps + (active & ~first).astype(jnp.int32), jnp.where(floor, s_now, jnp.inf))
+        if anderson is not None:
+            # An accepted move is the next column's ΔX (its ΔF comes with the next proposal); a rejection
+            # (or the start) clears the history: the next step is the plain one.
+            took = accept & ~first
+            out += ((dX, dF, f, d, jnp.where(took, cols, 0), took),)
+        return out
 
-    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)
+    _, x, cost, normal, _, _, _, conv, diverged, steps, _ = jax.lax.while_loop(cond, body, state)[:11]
     reason = jnp.where(conv, 0, jnp.where(diverged, 2, 1))
     return LoopResult(x, cost, normal, conv, steps, reason)
 
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0,
-                  jac: Callable | None = None, block: int = 1) -> EngineResult:
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0_FIT,
+                  jac: Callable | None = None, block: int = 1, anderson: bool = True) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 
     - ``f_obs(pose_k (dp,), glob (G,), ref, data_i) -> (k,)``: one observation's residual.
@@ -300,13 +358,16 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
         ne = normal_equations(jac, *x, data, obs_pose, weights, free_pose, n_poses, block)
         return ne.cost, ne
 
-    def solve(ne, lam):
-        dpose, dg = solve_damped(ne, lam, free_pose)
-        # Predicted decrease of Σ‖r‖² by the damped model: −2δᵀJᵀr − δᵀJᵀJδ (positive for a descent step).
-        pred = -2 * (jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - (
+    def predict(ne, step):
+        # Predicted decrease of Σ‖r‖² by the model: −2δᵀJᵀr − δᵀJᵀJδ (positive for a descent step).
+        dpose, dg = step
+        return -2 * (jnp.sum(dpose * ne.bp) + jnp.sum(dg * ne.bg)) - (
             jnp.sum(dpose * jnp.einsum("pij,pj->pi", ne.U, dpose)) + 2 * jnp.sum(dpose * jnp.einsum(
                 "pij,j->pi", ne.W, dg)) + jnp.sum(dg * (ne.V @ dg)))
-        return (dpose, dg), pred
+
+    def solve(ne, lam):
+        step = solve_damped(ne, lam, free_pose)
+        return step, predict(ne, step)
 
     def apply(x, step):
         pose, glob, ref = x
@@ -316,7 +377,11 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
         return scaled_step(jnp.concatenate([step[0].reshape(-1), step[1]]),
                            jnp.concatenate([x[0].reshape(-1), x[1]]))
 
+    def step_units(x):   # the units of ``measure``
+        return 1.0 / (1.0 + jnp.abs(x[0])), 1.0 / (1.0 + jnp.abs(x[1]))
+
     out = levenberg_marquardt(evaluate, solve, apply, measure, (pose0, glob0, ref0), max_steps=max_steps, tol=tol,
-                              lam0=lam0, start_in_loop=True)
+                              lam0=lam0, start_in_loop=True,
+                              anderson=(ANDERSON_MEMORY, predict, step_units) if anderson else None)
     pose, glob, ref = out.x
     return EngineResult(pose, glob, ref, out.cost, out.converged, out.steps, out.reason)

@@ -52,8 +52,59 @@ def _null_vector(r1, r2, w):
     with the smallest eigenvalue, as OpenCV's homography and DLT kernels take it (the data are normalised
     first, so AᵀA is well conditioned; an SVD of the tall A costs ~M/12 times more)."""
     A1, A2 = r1 * w[:, None], r2 * w[:, None]
-    _, V = jnp.linalg.eigh(A1.T @ A1 + A2.T @ A2)
-    return V[:, 0]
+    return smallest_eigenvector(A1.T @ A1 + A2.T @ A2)
+
+
+INVERSE_ROUNDS = 3
+
+
+def smallest_eigenvector(N):
+    """The unit eigenvector (sign arbitrary) of the symmetric positive semidefinite ``N`` (n × n) with the
+    smallest eigenvalue, by inverse iteration: a DLT's AᵀA has one eigenvalue at the noise level and the next
+    far above it, so each round cuts the other directions by their ratio (≲ 1e-4 on a board's homography).
+
+    N/trace N + s·I (s = 2¹⁰·eps, above the rounding of forming N) is factored once by Cholesky; the start is
+    the column of its inverse with the largest diagonal entry (|vⱼ| ≥ 1/√n there: the smallest direction
+    dominates it), then INVERSE_ROUNDS solves. Measured on 13 images' 9 × 9 matrices: 33 µs against
+    ``jnp.linalg.eigh``'s 120 µs (BENCHMARKS.md, session 15); the two agree to rounding (tests/fit/test_init.py)."""
+    n = N.shape[-1]
+    eye = jnp.eye(n, dtype=N.dtype)
+    N = N / jnp.maximum(jnp.trace(N), jnp.finfo(N.dtype).tiny)    # trace 1 (or N = 0: then v is e₀, as eigh's)
+    L = jnp.linalg.cholesky(N + 1024 * jnp.finfo(N.dtype).eps * eye)
+    Ninv = jax.scipy.linalg.cho_solve((L, True), eye)
+    v = Ninv[:, jnp.argmax(jnp.diagonal(Ninv))]
+    for _ in range(INVERSE_ROUNDS):
+        v = v / jnp.linalg.norm(v)
+        v = jax.scipy.linalg.cho_solve((L, True), v)
+    return v / jnp.linalg.norm(v)
+
+
+def nanmedian_small(x):
+    """``jnp.nanmedian`` over the last axis (the same numbers: NaNs left out, the mean of the two middle values
+    for an even count, NaN when all are NaN), by ranks instead of a sort: n² comparisons in one fused kernel,
+    for the ~50 points of an image far cheaper than XLA's sort (measured 13 × 56: BENCHMARKS.md, session 15).
+    For a long last axis (over 256) it is ``jnp.nanmedian`` itself."""
+    n = x.shape[-1]
+    if n > 256:
+        return jnp.nanmedian(x, axis=-1)
+    ok = ~jnp.isnan(x)
+    xi, xj, okj = x[..., :, None], x[..., None, :], ok[..., None, :]
+    below = jnp.sum(okj & (xj < xi), -1)          # valid values below each x_i: x_i fills sorted places
+    upto = jnp.sum(okj & (xj <= xi), -1)          # below … upto − 1 (nothing for a NaN)
+    count = jnp.sum(ok, -1)
+
+    def kth(k):
+        hit = ok & (below <= k[..., None]) & (k[..., None] < upto)
+        return jnp.min(jnp.where(hit, x, jnp.inf), -1)
+
+    dt = x.dtype
+    q = 0.5 * (count.astype(dt) - 1)              # jnp.quantile's linear rule at 0.5, weights as it forms them
+    lo = jnp.floor(q)
+    hw = q - lo
+    lo_k = jnp.clip(lo, 0, jnp.maximum(count - 1, 0)).astype(count.dtype)
+    hi_k = jnp.clip(jnp.ceil(q), 0, jnp.maximum(count - 1, 0)).astype(count.dtype)
+    med = kth(lo_k) * (1 - hw) + kth(hi_k) * hw
+    return jnp.where(count > 0, med, jnp.nan)
 
 
 def dlt_projection(X, uv, w):
@@ -95,7 +146,7 @@ def _errors(M, x, uv, w):
     """The transfer errors of each row under M, and their median over the rows in use (w > 0)."""
     xp = _hom(x) @ M.T
     err = jnp.linalg.norm(xp[:, :2] / jnp.where(xp[:, 2:3] == 0, 1e-300, xp[:, 2:3]) - uv, axis=-1)
-    return err, jnp.nanmedian(jnp.where(w > 0, err, jnp.nan))
+    return err, nanmedian_small(jnp.where(w > 0, err, jnp.nan))
 
 
 def _irls(dlt, x, uv, w, M0=None):
@@ -185,8 +236,11 @@ def focal_from_homographies(Hs, ws, cx, cy, default_f):
 def plane_frame(points):
     """(centroid, B) with B's columns an orthonormal basis: the plane's two axes, then its normal."""
     c = points.mean(0)
-    _, _, Vt = jnp.linalg.svd(points - c, full_matrices=False)
-    B = Vt.T
+    d = points - c
+    # The principal axes from the 3 × 3 scatter matrix (eigh, ascending: reversed to the SVD's order), not the
+    # SVD of the M × 3 points: the same axes to rounding, at a third of the cost for a board seen 13 times.
+    _, V = jnp.linalg.eigh(d.T @ d)
+    B = V[:, ::-1]
     B = B.at[:, 2].multiply(jnp.sign(jnp.linalg.det(B)))
     return c, B
 
