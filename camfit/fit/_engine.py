@@ -67,8 +67,6 @@ def scaled_step(delta, x, axis=None):
 FLOOR_ULPS = 64
 RISE_ULPS = 4096  # a rise of the cost at the floor below this many ulps of it is rounding: the step is taken
 LAMBDA0 = 1e-5   # the damping at the start (λ·diag; every camfit start is a closed-form one, close by)
-LAMBDA0_FIT = 1e-7   # ``least_squares``' start damping: its closed-form starts are close enough that less damping
-                     # saves steps (the 13-view board: 14 → 12 with Anderson steps; BENCHMARKS.md, session 15)
 
 
 class EngineResult(NamedTuple):
@@ -169,6 +167,7 @@ def _select(mask, a, b):
 
 
 ANDERSON_MEMORY = 3     # the accepted steps Anderson acceleration combines (``least_squares``)
+ANDERSON_FROM = 1e-3    # Anderson steps once the plain step is below this (``measure``'s units): the linear phase
 ANDERSON_GAMMA_MAX = 1e3  # larger mixing coefficients mean a degenerate history: the plain step is taken
 
 
@@ -277,6 +276,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
             dF = jnp.where(pushable, jnp.roll(dF, 1, 0).at[0].set(f - f_prev), dF)
             cols = jnp.where(pushable, jnp.minimum(cols + 1, m_aa), cols)
             wv = ravel_pytree(units(x))[0]
+            # Only in the last, linear phase: the far steps' history (damped, nonlinear) is dropped.
+            near = s_now <= ANDERSON_FROM
+            cols = jnp.where(near, cols, 0)
             use = (cols > 0) & ~first
             d = anderson_step(f, dX, dF, cols, wv, use)
             step = unravel(d)
@@ -326,7 +328,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0_FIT,
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float = LAMBDA0,
                   jac: Callable | None = None, block: int = 1, anderson: bool = True) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
 

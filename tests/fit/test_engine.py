@@ -204,3 +204,60 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(v
         J = np.stack([np.exp(b * t), a * t * np.exp(b * t)], 1)
         gn = np.linalg.solve(J.T @ J, J.T @ (a * np.exp(b * t) - y))
         assert np.max(np.abs(gn) / (1 + np.abs([a, b]))) < 1e-12
+
+
+def test_anderson_step_solves_a_linear_contraction_in_a_few_steps():
+    """On x ← x + f(x) for an affine map with two slow directions (eigenvalues 0.5 and −0.45 of the error's
+    iteration, the rest 0), Anderson steps from the last three reach the fixed point to rounding within five
+    steps (a Krylov method on a rank-2 error), where the plain iteration is still at 0.5⁵ of the start."""
+    rng = np.random.default_rng(3)
+    n = 12
+    Q = np.linalg.qr(rng.normal(size=(n, n)))[0]
+    M = Q[:, :2] @ np.diag([0.5, -0.45]) @ Q[:, :2].T           # e ← M·e: the Gauss–Newton map's error
+    xs = rng.normal(size=n)
+    f = lambda x: xs + M @ (x - xs) - x  # noqa: E731 - the proposal of the plain iteration
+    m = 3
+    x, dX, dF, cols, f_prev, d_prev = rng.normal(size=n), np.zeros((m, n)), np.zeros((m, n)), 0, None, None
+    x_plain = x.copy()
+    for k in range(5):
+        fk = f(x)
+        if f_prev is not None:
+            dX, dF = np.roll(dX, 1, 0), np.roll(dF, 1, 0)
+            dX[0], dF[0], cols = d_prev, fk - f_prev, min(cols + 1, m)
+        d = np.asarray(_engine.anderson_step(jnp.asarray(fk), jnp.asarray(dX), jnp.asarray(dF), cols,
+                                             jnp.ones(n), cols > 0))
+        x, f_prev, d_prev = x + d, fk, d
+        x_plain = x_plain + f(x_plain)
+    assert np.max(np.abs(x - xs)) < 1e-12
+    assert np.max(np.abs(x_plain - xs)) > 1e-3
+
+
+def test_anderson_steps_reach_the_plain_loops_optimum_in_fewer_steps():
+    """least_squares with Anderson steps (the default) and without, on a board calibration whose k3 converges
+    slowly under Gauss–Newton (real residuals): the same optimum to 1e-10 (relative to 1 + |θ|), in fewer
+    steps."""
+    from camfit.bench import _bench_fit as B
+    from camfit.fit import _fit
+
+    rng = np.random.default_rng(0)
+    for n in (3, 20):    # ``camfit bench fit``'s mono board: its draws after the two stereo problems'
+        B._views(rng, n, ("left", "right"), 0.3)
+    obj, views = B._views(rng, 13, ("mono",), 0.3, dist=B.MONO_DIST)
+    problem = B._problem(obj, views, ("mono",))
+    model = camfit.FitModel(stereo="mono", distortion="radtan5")
+    out = {}
+    for anderson in (True, False):
+        _fit._jitted_core.cache_clear()
+        kw = _engine.least_squares.__kwdefaults__
+        saved = dict(kw)
+        kw["anderson"] = anderson
+        try:
+            out[anderson] = camfit.fit(problem, model)
+        finally:
+            kw.clear()
+            kw.update(saved)
+            _fit._jitted_core.cache_clear()
+    a, p = out[True], out[False]
+    assert a.converged and p.converged
+    assert a.iterations < p.iterations
+    np.testing.assert_array_less(np.abs(a.theta - p.theta) / (1 + np.abs(p.theta)), 1e-10)

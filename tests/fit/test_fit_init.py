@@ -80,3 +80,58 @@ def test_robust_homography_reweighs_only_gross_outliers():
     ref = transfer(Hcv)[keep]
     assert np.max(np.linalg.norm(transfer(Hr)[keep] - ref, axis=1)) < 0.3     # measured 0.13 px
     assert np.max(np.linalg.norm(transfer(Hp)[keep] - ref, axis=1)) > 3.0     # measured 11.6 px
+
+
+def test_smallest_eigenvector_by_inverse_iteration_is_numpys():
+    """The DLT's null vector (inverse iteration on AᵀA) is numpy's eigenvector of the smallest eigenvalue, to
+    rounding, from exact to noisy homography rows; an all-zero matrix (an image with no rows in use) gives a
+    finite unit vector, not NaN."""
+    from camfit.fit._init import smallest_eigenvector
+
+    rng = np.random.default_rng(5)
+    f = jax.jit(jax.vmap(smallest_eigenvector))
+    for noise in (0.0, 1e-6, 1e-3, 3e-2):
+        A = rng.normal(size=(40, 60, 9))
+        A[..., 8] = -A[..., :8] @ rng.normal(size=8) + noise * rng.normal(size=(40, 60))
+        N = np.einsum("bai,baj->bij", A, A)
+        v = np.asarray(f(jnp.asarray(N)))
+        ref = np.linalg.eigh(N)[1][..., 0]
+        np.testing.assert_allclose(np.abs(np.sum(v * ref, -1)), 1.0, atol=1e-12)
+    z = np.asarray(f(jnp.zeros((1, 12, 12))))
+    assert np.all(np.isfinite(z)) and abs(np.linalg.norm(z) - 1) < 1e-15
+
+
+def test_small_nanmedian_is_numpys_bitwise():
+    """The rank-based median of the IRLS start is numpy's nanmedian to the bit: NaNs left out, ties, even
+    and odd counts, all-NaN rows (NaN)."""
+    from camfit.fit._init import nanmedian_small
+
+    rng = np.random.default_rng(6)
+    for trial in range(60):
+        n = int(rng.integers(1, 80))
+        x = rng.normal(size=(4, n))
+        if trial % 3 == 0:
+            x = np.round(x, 1)
+        x[rng.random(x.shape) < 0.3] = np.nan
+        x[0] = np.nan
+        with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
+            __import__("warnings").simplefilter("ignore", RuntimeWarning)
+            ref = np.nanmedian(x, axis=-1)
+        np.testing.assert_array_equal(np.asarray(nanmedian_small(jnp.asarray(x))), ref)
+
+
+def test_plane_frame_axes_are_the_svds():
+    """The board's frame from its 3 × 3 scatter: an orthonormal right-handed basis whose third axis is the
+    normal numpy's SVD of the centred points gives (to rounding), the points' plane coordinates z ≈ 0."""
+    from camfit.fit._init import plane_frame
+
+    rng = np.random.default_rng(7)
+    R = cv2.Rodrigues(rng.normal(size=3))[0]
+    g = np.stack(np.meshgrid(np.arange(9), np.arange(6)), -1).reshape(-1, 2) * 0.03
+    pts = np.column_stack([g, np.zeros(len(g))]) @ R.T + [0.3, -0.2, 1.5]
+    c, B = (np.asarray(a) for a in jax.jit(plane_frame)(jnp.asarray(np.tile(pts, (13, 1)))))
+    np.testing.assert_allclose(B.T @ B, np.eye(3), atol=1e-14)
+    assert abs(np.linalg.det(B) - 1) < 1e-14
+    n_svd = np.linalg.svd(pts - pts.mean(0))[2][2]
+    assert abs(abs(B[:, 2] @ n_svd) - 1) < 1e-14
+    assert np.max(np.abs((pts - c) @ B[:, 2])) < 1e-14
