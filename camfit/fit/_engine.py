@@ -16,6 +16,10 @@ the bundle-adjustment structure. One iteration
 4. accepts or rejects the step by the cost (Nielsen's damping update from the gain ratio), and on
    acceptance ``recentre``s the parameters (rotations: the tangent increment is folded into the reference
    rotation, R ← R·Exp(δ), so rotations are always updated in tangent space).
+5. once the plain step is small (below ANDERSON_FROM: the linear phase), takes instead the Anderson
+   combination of it with the last accepted steps (``anderson_step``): Gauss–Newton with real residuals
+   converges only linearly there, at the rate of the few largest eigenvalues of (JᵀJ)⁻¹Σrᵢ∇²rᵢ, and the
+   combination removes those directions.
 
 Stopping rule (the one rule of camfit's loops, ``step_small``): every component of the last proposed step is
 below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below FLOOR_ULPS ulps of
