@@ -192,7 +192,9 @@ def anderson_step(f, dX, dF, cols, w, use):
     nA = jnp.where(valid & (nA > 0), nA, 1.0)
     An = A / nA[:, None]
     G = An @ An.T + jnp.diag(jnp.where(valid, 1e-12, 1.0))
-    gamma = jnp.linalg.solve(G, An @ (w * f)) / nA * valid
+    # G is symmetric positive definite: Cholesky (``jnp.linalg.solve``'s LU with pivoting added ~0.4 s to a
+    # cold fit's compilation).
+    gamma = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(G), True), An @ (w * f)) / nA * valid
     ok = use & jnp.all(jnp.isfinite(gamma)) & (jnp.max(jnp.abs(gamma)) < ANDERSON_GAMMA_MAX)
     return jnp.where(ok, f - (dX + dF).T @ gamma, f)
 
