@@ -54,7 +54,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
-from ..fit._engine import levenberg_marquardt, scaled_step
+from ..fit._engine import ANDERSON_MEMORY, levenberg_marquardt, scaled_step
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -270,7 +270,7 @@ def _apply(params, dg, dv):
 
 
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None, mono: bool = False,
-            intrinsics: bool = True):
+            intrinsics: bool = True, anderson: bool = True):
     """Levenberg–Marquardt from ``params`` on camfit's one loop (``fit._engine.levenberg_marquardt``): the
     analytic one-pass normal equations (``_evaluate``), the Schur-complement step (``_damped_step``) and the
     tangent update (``_apply``); it stops on ``step_small`` with tol = ``xtol``. Returns the parameters, the
@@ -283,16 +283,29 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
         dg, dv, pred = _damped_step(*normal, lam, free)
         return (dg, dv), pred
 
-    def measure(p, step):
+    def coordinates(p):
         # Rotations are tangent steps about the current rotation (their coordinate is 0).
         intrL, intrR, _, Ts, _, tv = p
+        return (jnp.concatenate([intrL, intrR, jnp.zeros(3, Ts.dtype), Ts]),
+                jnp.concatenate([jnp.zeros_like(tv), tv], -1))
+
+    def measure(p, step):
+        x_g, x_v = coordinates(p)
+        return jnp.maximum(scaled_step(step[0], x_g), scaled_step(step[1], x_v))
+
+    def predict(normal, step):
+        # The decrease of Σr² the undamped model predicts for any step Δ: 2Δᵀb − ΔᵀJᵀJΔ (b = −Jᵀr).
+        U, W, Vb, gg, gv = _blocks(*normal)
         dg, dv = step
-        x_g = jnp.concatenate([intrL, intrR, jnp.zeros(3, Ts.dtype), Ts])
-        x_v = jnp.concatenate([jnp.zeros_like(tv), tv], -1)
-        return jnp.maximum(scaled_step(dg, x_g), scaled_step(dv, x_v))
+        quad = dg @ U @ dg + 2 * jnp.einsum("i,vij,vj->", dg, W, dv) + jnp.einsum("vi,vij,vj->", dv, Vb, dv)
+        return -2 * (dg @ gg + jnp.sum(dv * gv)) - quad
+
+    def units(p):   # ``measure``'s
+        return jax.tree.map(lambda x: 1.0 / (1.0 + jnp.abs(x)), coordinates(p))
 
     out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
-                              max_steps=max_iterations, tol=xtol, start_in_loop=True)
+                              max_steps=max_iterations, tol=xtol, start_in_loop=True,
+                              anderson=(ANDERSON_MEMORY, predict, units) if anderson else None)
     return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
 
 

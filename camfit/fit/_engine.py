@@ -277,18 +277,21 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         if anderson is not None:
             dX, dF, f_prev, d_prev, cols, pushable = s[11]
             f = ravel_pytree(step)[0]
-            # The step that led here and the change of the proposal it brought: the newest column.
-            dX = jnp.where(pushable, jnp.roll(dX, 1, 0).at[0].set(d_prev), dX)
-            dF = jnp.where(pushable, jnp.roll(dF, 1, 0).at[0].set(f - f_prev), dF)
-            cols = jnp.where(pushable, jnp.minimum(cols + 1, m_aa), cols)
-            wv = ravel_pytree(units(x))[0]
-            # Only in the last, linear phase: the far steps' history (damped, nonlinear) is dropped.
-            near = s_now <= ANDERSON_FROM
-            cols = jnp.where(near, cols, 0)
-            use = (cols > 0) & ~first
-            d = anderson_step(f, dX, dF, cols, wv, use)
+
+            def accelerate(_):
+                # The step that led here and the change of the proposal it brought: the newest column.
+                dX2 = jnp.where(pushable, jnp.roll(dX, 1, 0).at[0].set(d_prev), dX)
+                dF2 = jnp.where(pushable, jnp.roll(dF, 1, 0).at[0].set(f - f_prev), dF)
+                c2 = jnp.where(pushable, jnp.minimum(cols + 1, m_aa), cols)
+                d = anderson_step(f, dX2, dF2, c2, ravel_pytree(units(x))[0], c2 > 0)
+                return d, jnp.where(c2 > 0, predict(normal, unravel(d)), pred), dX2, dF2, c2
+
+            # Only in the last, linear phase: before it the history (damped, nonlinear steps) is dropped and
+            # the work skipped (on 8-step fits it cost 6 % done every step: BENCHMARKS.md, session 15).
+            near = (s_now <= ANDERSON_FROM) & ~first
+            d, pred_taken, dX, dF, cols = jax.lax.cond(
+                near, accelerate, lambda _: (f, pred, dX, dF, jnp.zeros_like(cols)), None)
             step = unravel(d)
-            pred_taken = jnp.where(use, predict(normal, step), pred)
         cand = apply(x, step)
         if start_in_loop:
             cand = jax.tree.map(lambda a, c: jnp.where(first, a, c), x, cand)

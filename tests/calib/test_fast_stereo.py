@@ -360,3 +360,28 @@ def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
     dof = 4 * V * n - (2 * ni + 6 + 6 * V)
     ref = np.sqrt(np.diag(C)[:2 * ni + 5] * cost / dof)         # globals without k2
     np.testing.assert_allclose(np.delete(sd, [4, 5]), np.delete(ref, 4), rtol=1e-8)
+
+
+def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
+    """The joint calibration with Anderson steps (the default) and without, on OpenCV's 13 pairs: radtan5 ends
+    at the same RMS (to 1e-12 relative) and the same intrinsics (to 1e-6 relative: xtol is 1e-8); on rational8,
+    whose k4–k6 trade against k1–k3 along a nearly flat valley, the plain loop needs over 200 steps, and the
+    Anderson steps end in the same valley (RMS within 0.1 %; each run is a local optimum) in fewer."""
+    import functools
+
+    from camfit import _compile_cache
+
+    obj, size, L, R = corners
+    plain = functools.partial(fs._refine, anderson=False)
+    out = {}
+    for anderson in (True, False):
+        monkeypatch.setattr(_compile_cache, "_EXECUTABLES", {})
+        if not anderson:
+            monkeypatch.setattr(fs, "_refine", plain)
+        out[anderson] = [calibrate_stereo_fast(obj, L, R, size, distortion=d) for d in ("radtan5", "rational8")]
+    (a5, a8), (p5, p8) = out[True], out[False]
+    np.testing.assert_allclose(float(a5.rms), float(p5.rms), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(a5.K_left), np.asarray(p5.K_left), rtol=1e-6)
+    assert int(p8.iterations) > 200
+    assert int(a8.iterations) < int(p8.iterations)
+    np.testing.assert_allclose(float(a8.rms), float(p8.rms), rtol=1e-3)
