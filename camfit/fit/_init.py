@@ -52,31 +52,10 @@ def _null_vector(r1, r2, w):
     with the smallest eigenvalue, as OpenCV's homography and DLT kernels take it (the data are normalised
     first, so AᵀA is well conditioned; an SVD of the tall A costs ~M/12 times more)."""
     A1, A2 = r1 * w[:, None], r2 * w[:, None]
-    return smallest_eigenvector(A1.T @ A1 + A2.T @ A2)
-
-
-INVERSE_ROUNDS = 3
-
-
-def smallest_eigenvector(N):
-    """The unit eigenvector (sign arbitrary) of the symmetric positive semidefinite ``N`` (n × n) with the
-    smallest eigenvalue, by inverse iteration: a DLT's AᵀA has one eigenvalue at the noise level and the next
-    far above it, so each round cuts the other directions by their ratio (≲ 1e-4 on a board's homography).
-
-    N/trace N + s·I (s = 2¹⁰·eps, above the rounding of forming N) is factored once by Cholesky; the start is
-    the column of its inverse with the largest diagonal entry (|vⱼ| ≥ 1/√n there: the smallest direction
-    dominates it), then INVERSE_ROUNDS solves. Measured on 13 images' 9 × 9 matrices: 33 µs against
-    ``jnp.linalg.eigh``'s 120 µs (BENCHMARKS.md, session 15); the two agree to rounding (tests/fit/test_init.py)."""
-    n = N.shape[-1]
-    eye = jnp.eye(n, dtype=N.dtype)
-    N = N / jnp.maximum(jnp.trace(N), jnp.finfo(N.dtype).tiny)    # trace 1 (or N = 0: then v is e₀, as eigh's)
-    L = jnp.linalg.cholesky(N + 1024 * jnp.finfo(N.dtype).eps * eye)
-    Ninv = jax.scipy.linalg.cho_solve((L, True), eye)
-    v = Ninv[:, jnp.argmax(jnp.diagonal(Ninv))]
-    for _ in range(INVERSE_ROUNDS):
-        v = v / jnp.linalg.norm(v)
-        v = jax.scipy.linalg.cho_solve((L, True), v)
-    return v / jnp.linalg.norm(v)
+    # (Inverse iteration, Cholesky once and three solves, ran 43 µs against eigh's 131 µs on 13 9 × 9 matrices
+    # but added ~0.15 s to a cold fit's compilation: BENCHMARKS.md, session 15.)
+    _, V = jnp.linalg.eigh(A1.T @ A1 + A2.T @ A2)
+    return V[:, 0]
 
 
 def nanmedian_small(x):

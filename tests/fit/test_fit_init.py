@@ -82,25 +82,6 @@ def test_robust_homography_reweighs_only_gross_outliers():
     assert np.max(np.linalg.norm(transfer(Hp)[keep] - ref, axis=1)) > 3.0     # measured 11.6 px
 
 
-def test_smallest_eigenvector_by_inverse_iteration_is_numpys():
-    """The DLT's null vector (inverse iteration on AᵀA) is numpy's eigenvector of the smallest eigenvalue, to
-    rounding, from exact to noisy homography rows; an all-zero matrix (an image with no rows in use) gives a
-    finite unit vector, not NaN."""
-    from camfit.fit._init import smallest_eigenvector
-
-    rng = np.random.default_rng(5)
-    f = jax.jit(jax.vmap(smallest_eigenvector))
-    for noise in (0.0, 1e-6, 1e-3, 3e-2):
-        A = rng.normal(size=(40, 60, 9))
-        A[..., 8] = -A[..., :8] @ rng.normal(size=8) + noise * rng.normal(size=(40, 60))
-        N = np.einsum("bai,baj->bij", A, A)
-        v = np.asarray(f(jnp.asarray(N)))
-        ref = np.linalg.eigh(N)[1][..., 0]
-        np.testing.assert_allclose(np.abs(np.sum(v * ref, -1)), 1.0, atol=1e-12)
-    z = np.asarray(f(jnp.zeros((1, 12, 12))))
-    assert np.all(np.isfinite(z)) and abs(np.linalg.norm(z) - 1) < 1e-15
-
-
 def test_small_nanmedian_is_numpys_bitwise():
     """The rank-based median of the IRLS start is numpy's nanmedian to the bit: NaNs left out, ties, even
     and odd counts, all-NaN rows (NaN)."""
