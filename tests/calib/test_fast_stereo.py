@@ -365,8 +365,7 @@ def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
 def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
     """The joint calibration with Anderson steps (the default) and without, on OpenCV's 13 pairs: radtan5 ends
     at the same RMS (to 1e-12 relative) and the same intrinsics (to 1e-6 relative: xtol is 1e-8); on rational8,
-    whose k4–k6 trade against k1–k3 along a nearly flat valley, the plain loop needs over 200 steps, and the
-    Anderson steps end in the same valley (RMS within 0.1 %; each run is a local optimum) in fewer."""
+    whose k4–k6 trade against k1–k3 along a nearly flat valley, both end in that valley (RMS within 1 %)."""
     import functools
 
     from camfit import _compile_cache
@@ -382,6 +381,6 @@ def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
     (a5, a8), (p5, p8) = out[True], out[False]
     np.testing.assert_allclose(float(a5.rms), float(p5.rms), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(a5.K_left), np.asarray(p5.K_left), rtol=1e-6)
-    assert int(p8.iterations) > 200
-    assert int(a8.iterations) < int(p8.iterations)
-    np.testing.assert_allclose(float(a8.rms), float(p8.rms), rtol=1e-3)
+    # rational8's path is chaotic (rounding alone moved the plain loop's end from RMS 0.43745 to 0.43850 between
+    # runs of the suite; 237 plain steps against 134 in one process, BENCHMARKS.md session 15): only the valley.
+    np.testing.assert_allclose(float(a8.rms), float(p8.rms), rtol=1e-2)
