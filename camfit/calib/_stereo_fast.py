@@ -270,7 +270,7 @@ def _apply(params, dg, dv):
 
 
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None, mono: bool = False,
-            intrinsics: bool = True, anderson: bool = True):
+            intrinsics: bool = True, anderson: bool = False):
     """Levenberg–Marquardt from ``params`` on camfit's one loop (``fit._engine.levenberg_marquardt``): the
     analytic one-pass normal equations (``_evaluate``), the Schur-complement step (``_damped_step``) and the
     tangent update (``_apply``); it stops on ``step_small`` with tol = ``xtol``. Returns the parameters, the
@@ -401,7 +401,12 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     w = seen.astype(uvL.dtype)                         # seen (1) or not (0): the statistics count corners
     wi = wfit if masked else None
     params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
-    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics)
+    # Anderson steps for the rational model only: its k4–k6 valley is slow (the 13 pairs: 237 → 134 steps, and
+    # the mono fit converged in 303 where 500 did not suffice); radtan5's 8-step fits gain nothing and would pay
+    # ~0.25 s more compilation per program (BENCHMARKS.md, session 15).
+    rational = params[0].shape[-1] > 4 + 5
+    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics,
+                                     anderson=rational)
     intrL, intrR, Rs, Ts, Rv, tv = params
     ni = intrL.shape[-1]
     rL, rR = _residuals(params, X, uvL, uvR)

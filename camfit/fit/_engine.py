@@ -260,8 +260,9 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
         flat0, unravel = ravel_pytree(jax.eval_shape(lambda: solve(normal0, full(lam0))[0]))
         n_aa = flat0.shape[0]
         z = jnp.zeros((m_aa, n_aa), dtype)
-        #              ΔX  ΔF  f_prev            d_prev            columns             pushable
-        state += ((z, z, jnp.zeros(n_aa, dtype), jnp.zeros(n_aa, dtype), jnp.zeros((), jnp.int32), jnp.zeros((), bool)),)
+        zn = jnp.zeros(n_aa, dtype)
+        #           ΔX ΔF f_prev d_prev columns                   pushable
+        state += ((z, z, zn, zn, jnp.zeros((), jnp.int32), jnp.zeros((), bool)),)
 
     def cond(s):
         return (s[0] < max_steps + int(start_in_loop)) & ~jnp.all(s[6])

@@ -363,20 +363,19 @@ def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
 
 
 def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
-    """The joint calibration with Anderson steps (the default) and without, on OpenCV's 13 pairs: radtan5 ends
-    at the same RMS (to 1e-12 relative) and the same intrinsics (to 1e-6 relative: xtol is 1e-8); on rational8,
-    whose k4–k6 trade against k1–k3 along a nearly flat valley, both end in that valley (RMS within 1 %)."""
-    import functools
-
+    """The joint calibration with Anderson steps (by default rational8's only) and without, on OpenCV's 13
+    pairs: radtan5 ends at the same RMS (to 1e-12 relative) and the same intrinsics (to 1e-6 relative: xtol is
+    1e-8); on rational8, whose k4–k6 trade against k1–k3 along a nearly flat valley, both end in that valley
+    (RMS within 1 %)."""
     from camfit import _compile_cache
 
     obj, size, L, R = corners
-    plain = functools.partial(fs._refine, anderson=False)
+    refine = fs._refine
     out = {}
-    for anderson in (True, False):
+    for anderson in (True, False):   # (by default only rational8 takes Anderson steps)
         monkeypatch.setattr(_compile_cache, "_EXECUTABLES", {})
-        if not anderson:
-            monkeypatch.setattr(fs, "_refine", plain)
+        monkeypatch.setattr(fs, "_refine",
+                            lambda *a, anderson_=anderson, **k: refine(*a, **{**k, "anderson": anderson_}))
         out[anderson] = [calibrate_stereo_fast(obj, L, R, size, distortion=d) for d in ("radtan5", "rational8")]
     (a5, a8), (p5, p8) = out[True], out[False]
     np.testing.assert_allclose(float(a5.rms), float(p5.rms), rtol=1e-12)
