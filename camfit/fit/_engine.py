@@ -170,7 +170,7 @@ def _select(mask, a, b):
                         a, b)
 
 
-ANDERSON_MEMORY = 3     # the accepted steps Anderson acceleration combines (``least_squares``)
+ANDERSON_MEMORY = 3     # the accepted steps an Anderson step combines
 ANDERSON_FROM = 1e-3    # Anderson steps once the plain step is below this (``measure``'s units): the linear phase
 ANDERSON_GAMMA_MAX = 1e3  # larger mixing coefficients mean a degenerate history: the plain step is taken
 
@@ -227,9 +227,10 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     - ``start_in_loop``: the start is evaluated by the loop's first pass (no step, not counted), so
       ``evaluate`` has one call site (XLA inlines every call site: a second one, the start's outside the loop,
       doubles the compiled program's largest part).
-    - ``anderson``: None, or ``(m, predict, weights)`` for one problem (b = ()): Anderson-accelerated steps
-      (``anderson_step``) from the last ``m`` accepted ones; ``predict(normal, step)`` is the damped model's
-      decrease for any step, ``units(x)`` the step's per-component scale (a pytree like the step).
+    - ``anderson``: None, or ``(m, predict, units)`` for one problem (b = (); ``vmap`` for many):
+      Anderson-accelerated steps (``anderson_step``) from the last ``m`` accepted ones once the plain step is
+      below ANDERSON_FROM; ``predict(normal, step)`` is the (undamped) model's decrease of Σ‖r‖² for any
+      step, ``units(x)`` the step's per-component scale (a pytree like the step, ``measure``'s units).
     - ``done0`` (b): problems to leave at their start (with ``start_in_loop`` never evaluated: their returned
       cost is 0); ``select(mask, a, b)``: the per-problem choice
       between two states (default: the mask broadcast over the trailing axes of each leaf).
