@@ -404,7 +404,7 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     # Anderson steps for the rational model only: its k4–k6 valley is slow (the 13 pairs: 237 → 134 steps, and
     # the mono fit converged in 303 where 500 did not suffice); radtan5's 8-step fits gain nothing and would pay
     # ~0.25 s more compilation per program (BENCHMARKS.md, session 15).
-    rational = params[0].shape[-1] > 4 + 5
+    rational = params[0].shape[-1] == 12          # 4 + 8 coefficients, as ``_d8`` tells them
     params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics,
                                      anderson=rational)
     intrL, intrR, Rs, Ts, Rv, tv = params

@@ -258,7 +258,7 @@ def levenberg_marquardt(evaluate: Callable, solve: Callable, apply: Callable, me
     rounding = RISE_ULPS * jnp.finfo(dtype).eps
     if anderson is not None:
         m_aa, predict, units = anderson
-        flat0, unravel = ravel_pytree(jax.eval_shape(lambda: solve(normal0, full(lam0))[0]))
+        flat0, unravel = ravel_pytree(units(x0))   # ``units`` has the step's structure: no trace of ``solve``
         n_aa = flat0.shape[0]
         z = jnp.zeros((m_aa, n_aa), dtype)
         zn = jnp.zeros(n_aa, dtype)
@@ -357,6 +357,8 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
       one (``_model.obs_jacobians``: the chain rule through its parts), equal to the default.
     - ``block``: the observations come in runs of ``block`` rows with one pose (``normal_equations``; pad a
       short run with rows of weight 0).
+    - ``anderson``: Anderson steps in the linear phase (``levenberg_marquardt``'s ``anderson``); False takes
+      the plain steps only.
     """
     dtype = glob0.dtype if glob0.size else pose0.dtype
     M = obs_pose.shape[0]
