@@ -109,26 +109,26 @@ def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=No
         th = base.at[free].set(x)
         return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model, weights=w)
 
+    # The solvers see no derivatives (their iterations are never differentiated, nor traced for it); the
+    # derivatives of every solver's optimum come from one rule, ``_at_optimum``.
+    pts, pix, dep = jax.lax.stop_gradient((points, pixels, depth))
+    w0 = None if weights is None else jax.lax.stop_gradient(weights)
     if solver == DEFAULT_SOLVER:
-        th, q, ok, steps, code = _engine_fit(jax.lax.stop_gradient(theta_base), qref,
-                                             *jax.lax.stop_gradient((points, pixels, depth)), depth_mask,
-                                             layout, structure, model, max_steps, tol,
-                                             None if weights is None else jax.lax.stop_gradient(weights))
-        # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
-        x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth, weights))
-        theta, qref = _recentre(theta_base.at[free].set(x), q, layout)
-        return theta, qref, ok, steps, code
+        th, q, ok, steps, code = _engine_fit(jax.lax.stop_gradient(theta_base), qref, pts, pix, dep, depth_mask,
+                                             layout, structure, model, max_steps, tol, w0)
+    else:
+        def outer(carry, _):
+            # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
+            th, q, _, steps, _ = carry
+            x, ok, n, code = solve_least_squares(fn, th[free], (th, q, pts, pix, dep, w0), solver, max_steps, tol)
+            th, q = _recentre(th.at[free].set(x), q, layout)
+            return (th, q, ok, steps + n, code), None
 
-    def outer(carry, _):
-        # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
-        th, q, _, steps, _ = carry
-        x, ok, n, code = solve_least_squares(fn, th[free], (th, q, points, pixels, depth, weights), solver,
-                                             max_steps, tol)
-        th, q = _recentre(th.at[free].set(x), q, layout)
-        return (th, q, ok, steps + n, code), None
-
-    init = (theta_base, qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
-    (theta, qref, ok, steps, code), _ = jax.lax.scan(outer, init, None, length=2)
+        init = (jax.lax.stop_gradient(theta_base), qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
+        (th, q, ok, steps, code), _ = jax.lax.scan(outer, init, None, length=2)
+    # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
+    x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth, weights))
+    theta, qref = _recentre(theta_base.at[free].set(x), q, layout)
     return theta, qref, ok, steps, code
 
 

@@ -32,34 +32,30 @@ def test_jaxopt_lm_converges_to_the_optimistix_optimum():
     assert abs(res.cost - ref.cost) <= 1e-10 * ref.cost
 
 
-@pytest.mark.parametrize("solver", ["jaxopt.levenberg_marquardt", "jaxopt.gauss_newton"])
-def test_jaxopt_implicit_gradient_matches_optimistix(solver):
-    """d(fitted θ·w)/d(pixels) through jaxopt's implicit differentiation against optimistix LM's
-    (jaxopt GN raised UnexpectedTracerError here before session 2)."""
+@pytest.mark.parametrize("solver", ["optimistix.levenberg_marquardt", "jaxopt.levenberg_marquardt",
+                                    "jaxopt.gauss_newton"])
+def test_every_solvers_implicit_gradient_is_the_engines(solver):
+    """d(fitted θ·w)/d(pixels) through a library solver's fit against the engine's (which
+    test_fit.py::test_implicit_derivatives_match_finite_differences checks against central differences):
+    every solver's optimum is differentiated by the one rule at its own optimum."""
     import jax
     import jax.numpy as jnp
 
-    from camfit.fit._fit import given_values
-    from camfit.fit._model import build_layout
-
     # Stereo, 12 points, shared frustum and IPD (11 unknowns): conditioned badly enough that CG on
-    # the normal equations (jaxopt's default implicit solve) is a few % off.
+    # the normal equations (jaxopt's default implicit solve) was a few % off.
     obs, pts, _ = make_scene(np.random.default_rng(2), stereo=True, n_points=12, noise=0.5)
     prob, model = camfit.make_problem(pts, obs, (W, H)), camfit.FitModel()
-    lay = build_layout(prob.structure, model)
-    vals, gmask = given_values(lay, prob.structure, model)
-    w = jnp.asarray(np.random.default_rng(1).normal(size=lay.size))
+    w = {"ipd": 1.0, "x": -0.4, "tan_up": 0.3}
 
     def grad_for(solver):
         def out(pix):
-            th, *_ = camfit.fit_arrays(jnp.asarray(prob.points), pix, None, None, jnp.asarray(vals),
-                                       structure=prob.structure, model=model, solver=solver,
-                                       given_mask=tuple(gmask.tolist()))
-            return jnp.sum(th * w)
+            p = camfit.fit_params(prob, model, pixels=pix, solver=solver)
+            return (w["ipd"] * p["ipd"] + w["x"] * p["rig_poses"]["position"][0, 0]
+                    + w["tan_up"] * p["frustum"]["shared"]["tan_up"])
 
         return np.asarray(jax.jit(jax.grad(out))(jnp.asarray(prob.pixels)))
 
-    ref = _optimistix_gradient(grad_for)
+    ref = _engine_gradient(grad_for)
     got = grad_for(solver)
     assert np.max(np.abs(ref)) > 1e-6   # the fit does depend on the pixels
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6 * np.max(np.abs(ref)))
@@ -68,8 +64,34 @@ def test_jaxopt_implicit_gradient_matches_optimistix(solver):
 _REF = {}
 
 
-def _optimistix_gradient(grad_for):
-    """The reference gradient, computed once for both parametrisations (the problem is fixed)."""
+def _engine_gradient(grad_for):
+    """The reference gradient, computed once for every solver (the problem is fixed)."""
     if "ref" not in _REF:
-        _REF["ref"] = grad_for("optimistix.levenberg_marquardt")
+        _REF["ref"] = grad_for("camfit.levenberg_marquardt")
     return _REF["ref"]
+
+
+@pytest.mark.parametrize("solver", ["optimistix.levenberg_marquardt", "optimistix.gauss_newton",
+                                    "jaxopt.levenberg_marquardt", "jaxopt.gauss_newton"])
+def test_solve_least_squares_implicit_derivative_is_the_analytic_one(solver):
+    """``solve_least_squares`` differentiated through the library's own implicit rule (jaxopt's
+    ``custom_root``, optimistix's ``ImplicitAdjoint``): for r(x) = A·x − b·s the optimum is
+    x* = s·(AᵀA)⁻¹Aᵀb, so dx*/ds = (AᵀA)⁻¹Aᵀb (and jaxopt GN raised UnexpectedTracerError here once)."""
+    import jax
+    import jax.numpy as jnp
+
+    from camfit.fit._solvers import solve_least_squares
+
+    rng = np.random.default_rng(0)
+    A, b = jnp.asarray(rng.normal(size=(9, 3))), jnp.asarray(rng.normal(size=9))
+
+    def opt(s):
+        x, ok, _, _ = solve_least_squares(lambda x, a: A @ x - b * a, jnp.zeros(3), s, solver, 50, 1e-12)
+        return x, ok
+
+    x, ok = jax.jit(opt)(2.0)
+    dx = jax.jit(jax.jacrev(lambda s: opt(s)[0]))(2.0)   # reverse mode: jaxopt's rule is a custom_vjp
+    exact = np.linalg.lstsq(np.asarray(A), np.asarray(b), rcond=None)[0]
+    assert bool(ok)
+    np.testing.assert_allclose(np.asarray(x), 2.0 * exact, rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(dx), exact, rtol=1e-9)
