@@ -71,9 +71,11 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, weights, layou
 
 def report_jacobian(theta, qref, points, pixels, depth, depth_mask, weights, layout, structure, model):
     """(the plain residuals r (M, k) and their Jacobian blocks (M, k, 6 + G) per observation
-    (``observation_jacobian``), ``report_normal``'s JᵀJ over θ with ``weights`` (M,) or None)."""
+    (``observation_jacobian``), (``report_normal``'s JᵀJ over θ with ``weights`` (M,) or None, then
+    ``candidate_inverse`` of the first))."""
     rb, Jb = observation_jacobian(theta, qref, points, pixels, depth, depth_mask, layout, structure, model)
-    return rb, Jb, report_normal(rb, Jb, weights, layout, structure, model)
+    normals = report_normal(rb, Jb, weights, layout, structure, model)
+    return rb, Jb, normals + (candidate_inverse(normals[0], layout, structure, model),)
 
 
 def report_poses(theta, qref, layout):
@@ -119,6 +121,69 @@ def normal_matrix(UWV, layout: Layout):
     N = N.at[pc[:, :, None], gc[None, None, :]].set(W)
     N = N.at[gc[None, :, None], pc[:, None, :]].set(jnp.swapaxes(W, -1, -2))
     return N.at[gc[:, None], gc[None, :]].set(V)
+
+
+@functools.lru_cache(maxsize=256)
+def report_candidates(layout: Layout, model: FitModel) -> np.ndarray:
+    """The θ indices the identifiability report judges, sorted (read-only): the free parameters, plus near/far
+    where they are held at defaults only because no depth was observed (so that the report can name them)."""
+    user_fixed = set()
+    for key in model.fixed_dict:
+        user_fixed.update(_match(layout.names, key))
+    cand = np.array(sorted(set(layout.free_index.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
+                                                               if row[i] not in user_fixed}), int)
+    cand.setflags(write=False)
+    return cand
+
+
+def _candidate_pose_blocks(cand: np.ndarray, structure: FitStructure) -> int:
+    """How many pose blocks lead the candidates' N (the pose blocks come first in θ): all or none."""
+    n_pose = 6 * structure.n_poses
+    return structure.n_poses if len(cand) >= n_pose and cand[n_pose - 1] == n_pose - 1 else 0
+
+
+@functools.lru_cache(maxsize=256)
+def _expected_live(layout: Layout, model: FitModel, has_depth: bool) -> np.ndarray:
+    """Which candidates the data are expected to see (read-only mask over ``report_candidates``): all but the
+    near/far entries without depth observations, whose columns are zero."""
+    cand = report_candidates(layout, model)
+    unseen = set() if has_depth else {row[i] for row in layout.frustum for i in (4, 5)}
+    mask = np.array([int(c) not in unseen for c in cand], bool)
+    mask.setflags(write=False)
+    return mask
+
+
+def candidate_inverse(N, layout: Layout, structure: FitStructure, model: FitModel):
+    """(Nₛ⁻¹, ‖Nₛ⁻¹‖_F·‖Nₛ‖_∞) of Nₛ, N over the candidates the data are expected to see (``_expected_live``)
+    with its columns normalised, which ``_full_rank_inverse`` takes where those are the live ones; by
+    ``arrow_inverse`` where the pose blocks lead. A singular block gives a non-finite inverse, not an error."""
+    cand = report_candidates(layout, model)
+    cols = cand[_expected_live(layout, model, bool(structure.has_depth))]
+    Nc = N[cols[:, None], cols[None, :]]
+    norms = jnp.sqrt(jnp.clip(jnp.diagonal(Nc), 0.0, None))
+    nl = jnp.where(norms > 0, norms, 1.0)
+    Ns = Nc / (nl[:, None] * nl[None, :])
+    blocks = _candidate_pose_blocks(cols, structure)
+    inv = arrow_inverse(Ns, blocks) if blocks else jnp.linalg.inv(Ns)
+    return inv, jnp.sqrt(jnp.sum(inv * inv)) * jnp.max(jnp.sum(jnp.abs(Ns), 1))
+
+
+def arrow_inverse(N, n_blocks: int):
+    """N⁻¹ of a symmetric N whose first 6·n_blocks rows and columns are n_blocks 6 × 6 diagonal blocks U (no
+    coupling between two blocks), the rest the shared block V, coupled to them by W: by the Schur complement
+    S = V − WᵀU⁻¹W, N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W (jax.numpy, in the fit's
+    program: 87 × 87 for 13 views). A singular block gives non-finite entries."""
+    N = jnp.asarray(N)
+    n = 6 * n_blocks
+    U = jnp.moveaxis(jnp.diagonal(N[:n, :n].reshape(n_blocks, 6, n_blocks, 6), axis1=0, axis2=2), -1, 0)
+    W = N[:n, n:]
+    Ui = jnp.linalg.inv(U)                                                   # (n_blocks, 6, 6)
+    Z = (Ui @ W.reshape(n_blocks, 6, -1)).reshape(n, -1)
+    Si = jnp.linalg.inv(N[n:, n:] - W.T @ Z)
+    ZS = Z @ Si
+    eye = jnp.eye(n_blocks, dtype=N.dtype)
+    top = ZS @ Z.T + (Ui[:, :, None, :] * eye[:, None, :, None]).reshape(n, n)
+    return jnp.block([[top, -ZS], [-ZS.T, Si]])
 
 
 def _poses_of(T_rig, E):
@@ -188,25 +253,41 @@ def _full_rank(N, names):
     return _full_rank_inverse(N, names)[0]
 
 
-def _full_rank_inverse(N, names, pose_blocks: int = 0):
+def _full_rank_inverse(N, names, pre=None):
     """(``_full_rank``'s result, the live columns, the inverse of the column-normalised N over them or None).
 
     The test first by the inverse: for a Gram matrix Nₛ (unit diagonal, eigenvalues ≥ −rounding), a finite
     Nₛ⁻¹ with ‖Nₛ⁻¹‖_F·‖Nₛ‖_∞ < 1e10 bounds λ_max/λ_min below 1e10, so every eigenvalue is positive and above
     1e-10 of the largest; only where that bound says nothing do the eigenvalues decide (``eigvalsh``, twice
     the inverse's cost). The inverse is the covariance's when the live columns are the free ones.
-    ``pose_blocks``: N's first 6·pose_blocks columns are that many pose blocks, uncoupled to one another (the
-    bundle structure): where they are all live, the inverse is ``arrow_inverse``'s."""
-    norms = _column_norms(np.diag(N))
+    ``pre``: (Nₛ⁻¹ and its bound over the columns ``pre[3]`` (a mask), computed in the fit's program
+    (``candidate_inverse``), N's diagonal), used where those columns are the live ones; ``N`` may then be a
+    callable that gives N, only built where ``pre`` is not used."""
+    diag = np.diag(N) if pre is None else pre[2]
+    norms = _column_norms(diag)
     live = _live(norms)
-    zero = ~live
     if int(live.sum()) == 0:
         return None, live, None
+    zero = ~live
+    if (pre is not None and np.array_equal(live, pre[3]) and np.isfinite(pre[1]) and pre[1] < 1e10
+            and np.all(np.isfinite(pre[0]))):
+        inv = pre[0]
+    else:
+        N = N() if callable(N) else N
+        inv = _dense_full_rank_inverse(N, live, norms)
+        if inv is False:
+            return None, live, None
+    dead = [names[i] for i in np.nonzero(zero)[0]]
+    return (int(live.sum()), dead, [{n: 1.0} for n in dead]), live, inv
+
+
+def _dense_full_rank_inverse(N, live, norms):
+    """``_full_rank_inverse``'s test on numpy's dense inverse of Nₛ: the inverse (None where only the
+    eigenvalues certify a full rank) or False (not full rank)."""
     nl = norms[live]
     Ns = (N if live.all() else N[np.ix_(live, live)]) / np.outer(nl, nl)
-    arrow = pose_blocks > 0 and bool(live[:6 * pose_blocks].all())
     try:
-        inv = arrow_inverse(Ns, pose_blocks) if arrow else np.linalg.inv(Ns)
+        inv = np.linalg.inv(Ns)
     except np.linalg.LinAlgError:
         inv = None
     if inv is None or not (np.all(np.isfinite(inv)) and
@@ -214,31 +295,8 @@ def _full_rank_inverse(N, names, pose_blocks: int = 0):
         inv = None
         lam = np.linalg.eigvalsh(Ns)
         if lam[0] <= 1e-10 * lam[-1]:
-            return None, live, None
-    dead = [names[i] for i in np.nonzero(zero)[0]]
-    return (int(live.sum()), dead, [{n: 1.0} for n in dead]), live, inv
-
-
-def arrow_inverse(N, n_blocks: int) -> np.ndarray:
-    """N⁻¹ of a symmetric N whose first 6·n_blocks rows and columns are n_blocks 6 × 6 diagonal blocks U (no
-    coupling between two blocks), the rest the shared block V, coupled to them by W: by the Schur complement
-    S = V − WᵀU⁻¹W, N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W (numpy; 87 × 87 for 13 views:
-    ~85 µs against ``np.linalg.inv``'s ~150 µs). Raises ``np.linalg.LinAlgError`` where a block is singular."""
-    n = 6 * n_blocks
-    at = np.arange(n_blocks)
-    U = N[:n, :n].reshape(n_blocks, 6, n_blocks, 6)[at, :, at]                     # (n_blocks, 6, 6)
-    W = N[:n, n:]
-    Ui = np.linalg.inv(U)
-    Z = (Ui @ W.reshape(n_blocks, 6, -1)).reshape(n, -1)
-    Si = np.linalg.inv(N[n:, n:] - W.T @ Z)
-    ZS = Z @ Si
-    out = np.empty_like(N)
-    out[:n, :n] = ZS @ Z.T
-    out[:n, :n].reshape(n_blocks, 6, n_blocks, 6)[at, :, at] += Ui
-    out[:n, n:] = -ZS
-    out[n:, :n] = -ZS.T
-    out[n:, n:] = Si
-    return out
+            return False
+    return inv
 
 
 def identifiability_from_normal(N, names, dense):
@@ -305,67 +363,73 @@ def make_result(problem, model, layout, solver, theta, qref, ok, steps, code, bl
 _BLAS = ThreadpoolController()
 
 
+def _median(x):
+    """``np.median`` of a 1-D array (the same value: the middle one, or the mean of the two middle ones; NaN
+    where one is NaN) by ``np.partition``, without np.median's generic machinery (~40 µs of a warm fit)."""
+    n = len(x)
+    if n == 0 or np.isnan(x).any():
+        return np.float64(np.nan)
+    k = n // 2
+    if n % 2:
+        return np.partition(x, k)[k]
+    part = np.partition(x, (k - 1, k))
+    return (part[k - 1] + part[k]) / 2
+
+
 def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
     st = problem.structure
     theta = np.asarray(theta)
     free = layout.free_index
-    # Candidates for the identifiability report: the free parameters, plus near/far when they are
-    # held at defaults only because no depth was observed (so the report can name them).
-    user_fixed = set()
-    for key in model.fixed_dict:
-        user_fixed.update(_match(layout.names, key))
-    cand = sorted(set(free.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
-                                         if row[i] not in user_fixed})
+    cand = report_candidates(layout, model)
     if blocks is None:
         blocks = _blocks_of(theta, qref, problem, layout, model)
     rb = np.asarray(blocks[0])
     T_rig, E_off = np.asarray(blocks[2]), np.asarray(blocks[3])
     poses = tuple(np.asarray(a) for a in blocks[4])
-    # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
-    Jb = np.asarray(blocks[1])
-    if not np.isfinite(Jb).all():
-        Jb = np.where(np.isfinite(Jb), Jb, 0.0)
     n_pix = 2 * st.n_obs
     res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
     per_point = np.sqrt(np.sum(res_px * res_px, axis=1))   # np.linalg.norm's own sum, without its overhead
     used = observations_in_use(st, problem.weights)
+    sw = None
     if problem.weights is not None:
         # Weighted observations: the rows of r and J (the normal equations, the noise estimate, the null
         # directions) carry √w on their pixel rows; the RMS and the outlier rule are over the observations in use.
         w = np.asarray(problem.weights, np.float64)
         sw = np.ones(rb.shape)
         sw[:, :2] = np.sqrt(w)[:, None]
-        rb, Jb = rb * sw, Jb * sw[..., None]
-        blocks = (rb, Jb) + tuple(blocks[2:])
+        rb = rb * sw
     r = np.concatenate([rb[:, :2].reshape(-1)] + ([rb[:, 2]] if st.has_depth else []))
-    rms = float(np.sqrt(np.mean(per_point[used] ** 2)))
+    in_use = per_point if problem.weights is None else per_point[used]
+    rms = float(np.sqrt(np.mean(in_use ** 2)))
     if model.loss != "l2":
         outliers = np.nonzero(used & (per_point > OUTLIER_SCALES * model.loss_scale))[0]
     else:
-        mad = np.median(per_point[used]) * 1.4826
+        mad = _median(in_use) * 1.4826
         outliers = (np.nonzero(used & (per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
                     else np.zeros(0, int))
-    N_all, N_keep = (None if a is None else np.asarray(a) for a in blocks[5])
+    N_all, N_keep = (None if a is None else np.asarray(a) for a in blocks[5][:2])
     N_keep = N_all if N_keep is None or not len(outliers) else N_keep
+    diag_all = np.diag(N_all)
 
     def dense(cols):
         def J():
-            Jd = _from_blocks(blocks, layout, st, cols)[0]
+            # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
+            Jb = np.asarray(blocks[1])
+            Jb = Jb if sw is None else Jb * sw[..., None]
+            Jd = _from_blocks((rb, Jb) + tuple(blocks[2:]), layout, st, cols)[0]
             return np.where(np.isfinite(Jd), Jd, 0.0)
         return J
 
     cand_names = [layout.names[i] for i in cand]
     p = len(free)
-    n_pose = 6 * st.n_poses   # the pose blocks, first in θ: where every one is a candidate, N has their structure
-    blocks_first = len(cand) >= n_pose and cand[n_pose - 1] == n_pose - 1
-    full, live_cand, inv_cand = _full_rank_inverse(N_all[np.ix_(cand, cand)], cand_names,
-                                                   st.n_poses if blocks_first else 0)
+    pre = tuple(np.asarray(a) for a in blocks[5][2]) + (diag_all[cand], _expected_live(layout, model, st.has_depth))
+    full, live_cand, inv_cand = _full_rank_inverse(lambda: N_all[np.ix_(cand, cand)], cand_names, pre)
     if full is not None:
         # Every live candidate column well determined: so is every live free one (the free columns are some
         # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
         # free parameters is inverted directly below.
         rank, unident, combos = full
-        rank_free = int(np.sum(_live(_column_norms(np.diag(N_all)[free])))) if p else 0
+        rank_free = int(np.sum(_live(_column_norms(diag_all[free])))) if p else 0
     else:
         rank, unident, combos = identifiability(dense(cand)(), cand_names)
         rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],

@@ -148,29 +148,65 @@ def test_full_rank_test_by_the_inverse_agrees_with_the_eigenvalues(cond, by_inve
 
 def test_arrow_inverse_equals_numpys_inverse_and_the_report_uses_it():
     """The block-arrow inverse (13 pose blocks of 6, a shared block of 9, as the 13-view board's JᵀJ) equals
-    numpy's dense inverse to rounding; ``_full_rank_inverse`` hands it on where the pose blocks are live, and
-    refuses a singular pose block as the dense inverse does."""
+    numpy's dense inverse to rounding; ``_full_rank_inverse`` hands on the one the fit's program computed
+    where every column is live, and refuses a singular pose block (a non-finite arrow inverse) as the
+    eigenvalues of the dense matrix do."""
     rng = np.random.default_rng(12)
     P, G, n = 13, 9, 54
     J = np.zeros((P * n, 6 * P + G))
     for k in range(P):
         J[k * n:(k + 1) * n, 6 * k:6 * k + 6] = rng.normal(size=(n, 6)) * rng.uniform(0.1, 100.0, 6)
     J[:, 6 * P:] = rng.normal(size=(P * n, G)) * rng.uniform(0.1, 100.0, G)
-    N = J.T @ J
-    d = np.sqrt(np.diag(N))
-    Ns = N / np.outer(d, d)
+    names = [f"p{i}" for i in range(J.shape[1])]
+
+    def program(J):
+        """N, and what the fit hands ``_full_rank_inverse``: (Nₛ⁻¹ by the arrow, its bound, diag N, its columns)."""
+        N = J.T @ J
+        d = np.sqrt(np.diag(N))
+        Ns = N / np.outer(d, d)
+        inv = np.asarray(_result.arrow_inverse(Ns, P))
+        return N, Ns, (inv, np.linalg.norm(inv) * np.max(np.sum(np.abs(Ns), 1)), np.diag(N), np.ones(len(N), bool))
+
+    N, Ns, pre = program(J)
     want = np.linalg.inv(Ns)
-    got = _result.arrow_inverse(Ns, P)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * np.abs(want).max())
-    names = [f"p{i}" for i in range(N.shape[0])]
-    full, live, inv = _result._full_rank_inverse(N, names, P)
+    np.testing.assert_allclose(pre[0], want, rtol=0, atol=1e-11 * np.abs(want).max())
+    full, live, inv = _result._full_rank_inverse(lambda: N, names, pre)
     assert full is not None and full[0] == N.shape[0] and live.all()
-    np.testing.assert_array_equal(inv, got)
+    assert inv is pre[0]
     # A pose block the data see only along 5 directions: no inverse, and the eigenvalues say "not full rank".
     J[:n, 5] = J[:n, 4]
-    N = J.T @ J
-    assert _result._full_rank_inverse(N, names, P)[0] is None
+    N, Ns, pre = program(J)
+    assert not (np.all(np.isfinite(pre[0])) and pre[1] < 1e10)
+    assert _result._full_rank_inverse(lambda: N, names, pre)[0] is None
     assert _result._full_rank_inverse(N, names)[0] is None
+
+
+def test_the_reports_candidate_inverse_is_numpys():
+    """A 13-view board fit: the candidates' inverse computed in the fit's program (by the arrow) equals
+    numpy's inverse of the column-normalised JᵀJ to rounding, and the covariance is σ² times it, scaled."""
+    obs, pts, _ = board_sequence(np.random.default_rng(3), n_views=13, stereo=False, noise=0.3)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    model = camfit.FitModel(stereo="mono")
+    res = camfit.fit(prob, model)
+    blocks = _result._blocks_of(res.theta, res.qref, prob, res.layout, model)
+    N = np.asarray(blocks[5][0])
+    cand = _result.report_candidates(res.layout, model)
+    seen = cand[_result._expected_live(res.layout, model, False)]     # without near/far (no depth)
+    free = res.layout.free_index
+    assert np.array_equal(seen, free) and _result._candidate_pose_blocks(seen, prob.structure) == 13
+    d = np.sqrt(np.diag(N)[free])
+    Ns = N[np.ix_(free, free)] / np.outer(d, d)
+    want = np.linalg.inv(Ns)
+    # Two inverses of one matrix differ by up to ~eps·cond(Nₛ) of its largest entry (cond ~1e6 here).
+    tol = 100 * np.finfo(float).eps * np.linalg.cond(Ns) * np.abs(want).max()
+    inv, bound = (np.asarray(a) for a in blocks[5][2])
+    np.testing.assert_allclose(inv, want, rtol=0, atol=tol)
+    assert bound < 1e10
+    np.testing.assert_allclose(res.covariance, res.sigma2 * want / np.outer(d, d), rtol=0,
+                               atol=res.sigma2 * tol / d.min() ** 2)
+    assert res.rank == len(free) and res.unidentifiable == [n for n in res.layout.names
+                                                            if n.endswith((".near", ".far"))]
+
 
 def _exp_fit(a_true, b_true, noise, rng):
     t = np.linspace(0.0, 2.0, 25)
