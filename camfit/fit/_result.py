@@ -156,9 +156,12 @@ def _expected_live(layout: Layout, model: FitModel, has_depth: bool) -> np.ndarr
 def candidate_inverse(N, layout: Layout, structure: FitStructure, model: FitModel):
     """(Nₛ⁻¹, ‖Nₛ⁻¹‖_F·‖Nₛ‖_∞) of Nₛ, N over the candidates the data are expected to see (``_expected_live``)
     with its columns normalised, which ``_full_rank_inverse`` takes where those are the live ones; by
-    ``arrow_inverse`` where the pose blocks lead. A singular block gives a non-finite inverse, not an error."""
+    ``arrow_inverse`` where the pose blocks lead. A singular block gives a non-finite inverse or a bound far
+    beyond the test's 1e10 (then the host decides), never an error."""
     cand = report_candidates(layout, model)
     cols = cand[_expected_live(layout, model, bool(structure.has_depth))]
+    if not cols.size:
+        return jnp.zeros((0, 0), N.dtype), jnp.zeros((), N.dtype)
     Nc = N[cols[:, None], cols[None, :]]
     norms = jnp.sqrt(jnp.clip(jnp.diagonal(Nc), 0.0, None))
     nl = jnp.where(norms > 0, norms, 1.0)
@@ -173,7 +176,7 @@ def arrow_inverse(N, n_blocks: int):
     coupling between two blocks), the rest the shared block V, coupled to them by W: by the Schur complement
     S = V − WᵀU⁻¹W, N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W (jax.numpy, in the fit's
     program: 87 × 87 for 13 views; each block inverted by ``_spd_inverse``). A singular or indefinite block
-    gives non-finite entries."""
+    gives non-finite or huge entries."""
     N = jnp.asarray(N)
     n = 6 * n_blocks
     U = jnp.moveaxis(jnp.diagonal(N[:n, :n].reshape(n_blocks, 6, n_blocks, 6), axis1=0, axis2=2), -1, 0)

@@ -271,6 +271,20 @@ def test_fixed_parameters_are_held():
     assert res.param("ipd") == 0.07 and "ipd" not in res.stddev
 
 
+def test_every_parameter_fixed_reports_the_fixed_camera():
+    """A model with nothing left to fit (every parameter of a mono fit fixed at that fit's values): the report
+    is the free fit's residuals at those values, rank 0 and an empty covariance, not an error (an empty
+    candidate set once crashed the report's inverse)."""
+    obs, pts, _ = make_scene(np.random.default_rng(2), stereo=False, n_points=12, noise=0.5)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    free = camfit.fit(prob, camfit.FitModel(stereo="mono"))
+    fixed = {free.layout.names[i]: float(free.theta[i]) for i in free.layout.free_index}
+    res = camfit.fit(prob, camfit.FitModel(stereo="mono", fixed=fixed))
+    assert res.converged and res.n_free == 0 and res.rank == 0 and res.covariance.shape == (0, 0)
+    assert res.unidentifiable == ["frustum.mono.near", "frustum.mono.far"]
+    np.testing.assert_allclose(res.rms_px, free.rms_px, rtol=1e-12)
+
+
 @pytest.mark.parametrize("mutate, message", [
     (lambda o, p: o[0].update(point_index=[0, 1, 99] + o[0]["point_index"][3:]), "out of range"),
     (lambda o, p: o[0]["pixels"][2].__setitem__(0, float("nan")), "pixels"),

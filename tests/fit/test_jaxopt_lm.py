@@ -37,7 +37,9 @@ def test_jaxopt_lm_converges_to_the_optimistix_optimum():
 def test_every_solvers_implicit_gradient_is_the_engines(solver):
     """d(fitted θ·w)/d(pixels) through a library solver's fit against the engine's (which
     test_fit.py::test_implicit_derivatives_match_finite_differences checks against central differences):
-    every solver's optimum is differentiated by the one rule at its own optimum."""
+    every solver's optimum is differentiated by the one rule at its own optimum. jaxopt GN's in forward mode
+    (``jax.jacfwd``; the rule is a ``custom_jvp``, so forward mode works whatever the solver: through jaxopt's
+    own ``custom_vjp`` it raised), the others' in reverse mode."""
     import jax
     import jax.numpy as jnp
 
@@ -48,12 +50,14 @@ def test_every_solvers_implicit_gradient_is_the_engines(solver):
     w = {"ipd": 1.0, "x": -0.4, "tan_up": 0.3}
 
     def grad_for(solver):
+        derivative = jax.jacfwd if solver == "jaxopt.gauss_newton" else jax.grad
+
         def out(pix):
             p = camfit.fit_params(prob, model, pixels=pix, solver=solver)
             return (w["ipd"] * p["ipd"] + w["x"] * p["rig_poses"]["position"][0, 0]
                     + w["tan_up"] * p["frustum"]["shared"]["tan_up"])
 
-        return np.asarray(jax.jit(jax.grad(out))(jnp.asarray(prob.pixels)))
+        return np.asarray(jax.jit(derivative(out))(jnp.asarray(prob.pixels)))
 
     ref = _engine_gradient(grad_for)
     got = grad_for(solver)
