@@ -243,11 +243,6 @@ def _opencv_poses_raw(E_eye_world):
     return quat_log(opencv_quat_of_eye(q_we)), flip_axes(E_eye_world[..., :3, 3]), centre, q_we
 
 
-def _live_columns(N):
-    """The columns the data see (N = JᵀJ): ``_live`` of its column norms."""
-    return _live(_column_norms(np.diag(N)))
-
-
 def _column_norms(diag):
     """J's column norms from the diagonal of JᵀJ."""
     return np.sqrt(np.clip(diag, 0.0, None))
