@@ -111,11 +111,11 @@ def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=No
 
     # The solvers see no derivatives (their iterations are never differentiated, nor traced for it); the
     # derivatives of every solver's optimum come from one rule, ``_at_optimum``.
-    pts, pix, dep = jax.lax.stop_gradient((points, pixels, depth))
+    base0, pts, pix, dep = jax.lax.stop_gradient((theta_base, points, pixels, depth))
     w0 = None if weights is None else jax.lax.stop_gradient(weights)
     if solver == DEFAULT_SOLVER:
-        th, q, ok, steps, code = _engine_fit(jax.lax.stop_gradient(theta_base), qref, pts, pix, dep, depth_mask,
-                                             layout, structure, model, max_steps, tol, w0)
+        th, q, ok, steps, code = _engine_fit(base0, qref, pts, pix, dep, depth_mask, layout, structure, model,
+                                             max_steps, tol, w0)
     else:
         def outer(carry, _):
             # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
@@ -124,7 +124,7 @@ def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=No
             th, q = _recentre(th.at[free].set(x), q, layout)
             return (th, q, ok, steps + n, code), None
 
-        init = (jax.lax.stop_gradient(theta_base), qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
+        init = (base0, qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
         (th, q, ok, steps, code), _ = jax.lax.scan(outer, init, None, length=2)
     # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
     x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth, weights))

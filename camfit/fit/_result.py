@@ -130,10 +130,14 @@ def report_candidates(layout: Layout, model: FitModel) -> np.ndarray:
     user_fixed = set()
     for key in model.fixed_dict:
         user_fixed.update(_match(layout.names, key))
-    cand = np.array(sorted(set(layout.free_index.tolist()) | {row[i] for row in layout.frustum for i in (4, 5)
-                                                               if row[i] not in user_fixed}), int)
+    cand = np.array(sorted(set(layout.free_index.tolist()) | (_near_far(layout) - user_fixed)), int)
     cand.setflags(write=False)
     return cand
+
+
+def _near_far(layout: Layout) -> set:
+    """The θ indices of every frustum's near and far planes."""
+    return {row[i] for row in layout.frustum for i in (4, 5)}
 
 
 def _candidate_pose_blocks(cand: np.ndarray, structure: FitStructure) -> int:
@@ -147,7 +151,7 @@ def _expected_live(layout: Layout, model: FitModel, has_depth: bool) -> np.ndarr
     """Which candidates the data are expected to see (read-only mask over ``report_candidates``): all but the
     near/far entries without depth observations, whose columns are zero."""
     cand = report_candidates(layout, model)
-    unseen = set() if has_depth else {row[i] for row in layout.frustum for i in (4, 5)}
+    unseen = set() if has_depth else _near_far(layout)
     mask = np.array([int(c) not in unseen for c in cand], bool)
     mask.setflags(write=False)
     return mask
@@ -160,15 +164,13 @@ def candidate_inverse(N, layout: Layout, structure: FitStructure, model: FitMode
     beyond the test's 1e10 (then the host decides), never an error."""
     cand = report_candidates(layout, model)
     cols = cand[_expected_live(layout, model, bool(structure.has_depth))]
-    if not cols.size:
-        return jnp.zeros((0, 0), N.dtype), jnp.zeros((), N.dtype)
     Nc = N[cols[:, None], cols[None, :]]
     norms = jnp.sqrt(jnp.clip(jnp.diagonal(Nc), 0.0, None))
     nl = jnp.where(norms > 0, norms, 1.0)
     Ns = Nc / (nl[:, None] * nl[None, :])
     blocks = _candidate_pose_blocks(cols, structure)
     inv = arrow_inverse(Ns, blocks) if blocks else _spd_inverse(Ns)
-    return inv, jnp.sqrt(jnp.sum(inv * inv)) * jnp.max(jnp.sum(jnp.abs(Ns), 1))
+    return inv, jnp.sqrt(jnp.sum(inv * inv)) * jnp.max(jnp.sum(jnp.abs(Ns), 1), initial=0.0)   # 0 × 0: empty
 
 
 def arrow_inverse(N, n_blocks: int):
@@ -281,17 +283,16 @@ def _full_rank_inverse(N, names, pre=None):
             and np.all(np.isfinite(pre[0]))):
         inv = pre[0]
     else:
-        N = N() if callable(N) else N
-        inv = _dense_full_rank_inverse(N, live, norms)
-        if inv is False:
+        full, inv = _dense_full_rank_inverse(N() if callable(N) else N, live, norms)
+        if not full:
             return None, live, None
     dead = [names[i] for i in np.nonzero(zero)[0]]
     return (int(live.sum()), dead, [{n: 1.0} for n in dead]), live, inv
 
 
 def _dense_full_rank_inverse(N, live, norms):
-    """``_full_rank_inverse``'s test on numpy's dense inverse of Nₛ: the inverse (None where only the
-    eigenvalues certify a full rank) or False (not full rank)."""
+    """``_full_rank_inverse``'s test on numpy's dense inverse of Nₛ: (full rank?, the inverse, or None where
+    only the eigenvalues certify the full rank)."""
     nl = norms[live]
     Ns = (N if live.all() else N[np.ix_(live, live)]) / np.outer(nl, nl)
     try:
@@ -303,8 +304,8 @@ def _dense_full_rank_inverse(N, live, norms):
         inv = None
         lam = np.linalg.eigvalsh(Ns)
         if lam[0] <= 1e-10 * lam[-1]:
-            return False
-    return inv
+            return False, None
+    return True, inv
 
 
 def identifiability_from_normal(N, names, dense):
