@@ -87,7 +87,7 @@ def report_poses(theta, qref, layout):
 def report_normal(rb, Jb, weights, layout: Layout, structure: FitStructure, model: FitModel):
     """JᵀJ over all of θ (θ × θ) of ``observation_jacobian``'s blocks, each pixel row × √weight (weight 0: a
     row of no observation): (over every row, over the rows the covariance keeps: without the pixel rows of a
-    robust loss's outliers (``OUTLIER_SCALES``), which ``_make_result`` leaves out of the noise estimate too;
+    robust loss's outliers (``robust_outliers``), which ``_make_result`` leaves out of the noise estimate too;
     None with l2). The products are the engine's (``normal_equations``: one per image where the rows come by
     image). Non-finite entries (a diverged fit) count as 0, so that the eigensolvers still run."""
     M, k = rb.shape
@@ -98,7 +98,7 @@ def report_normal(rb, Jb, weights, layout: Layout, structure: FitStructure, mode
     Jb = jnp.where(jnp.isfinite(Jb), Jb, 0.0)
     per_point = jnp.sqrt(jnp.sum(rb[:, :2] ** 2, 1))
     out = []
-    for keep in [None] + ([] if model.loss == "l2" else [~(per_point > OUTLIER_SCALES * model.loss_scale)]):
+    for keep in [None] + ([] if model.loss == "l2" else [~robust_outliers(per_point, model)]):
         sw = jnp.sqrt(w) if keep is None else jnp.where(keep, jnp.sqrt(w), 0.0)
         scale = jnp.concatenate([jnp.stack([sw, sw], 1)] + ([jnp.ones((M, k - 2), rb.dtype)] if k > 2 else []), 1)
         J = Jb * scale[..., None]
@@ -110,6 +110,13 @@ def report_normal(rb, Jb, weights, layout: Layout, structure: FitStructure, mode
 
 
 OUTLIER_SCALES = 3.0   # with a robust loss, a point whose error exceeds this many loss scales is an outlier
+
+
+def robust_outliers(per_point, model: FitModel):
+    """The robust loss's outlier rule, its one home (numpy or JAX arrays): the points whose pixel error
+    ``per_point`` exceeds OUTLIER_SCALES loss scales. The report (``_make_result``) lists them and leaves them
+    out of the noise estimate; the covariance's normal matrix (``report_normal``) leaves out their rows."""
+    return per_point > OUTLIER_SCALES * model.loss_scale
 
 
 def normal_matrix(UWV, layout: Layout):
@@ -411,7 +418,7 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     in_use = per_point if problem.weights is None else per_point[used]
     rms = float(np.sqrt(np.mean(in_use ** 2)))
     if model.loss != "l2":
-        outliers = np.nonzero(used & (per_point > OUTLIER_SCALES * model.loss_scale))[0]
+        outliers = np.nonzero(used & robust_outliers(per_point, model))[0]
     else:
         mad = _median(in_use) * 1.4826
         outliers = (np.nonzero(used & (per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
