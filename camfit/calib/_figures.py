@@ -198,40 +198,53 @@ def residuals_figure(cams, residuals, views, W, H, path) -> str:
 
 def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     """One small panel per view and camera: that view's residual vectors, all panels at one scale (key in the
-    first), the view's RMS in its title; views in natural order."""
+    first), the view's RMS in its title; views in natural order.
+
+    The panels are drawn in one Matplotlib axes, each image offset in its (u, v) coordinates, with one quiver
+    for all arrows and one collection for the frames: an axes per panel cost most of this figure's time (the
+    13 stereo views of OpenCV's sample, 32 axes: 2.8 s under cProfile, the longest of the calibration's figures)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
 
     order = sorted(range(len(views)), key=lambda i: natural_key(views[i]))
     ncam = len(cams)
     ncol = min(len(views), 7 if ncam == 1 else 4) * ncam
     per_row = ncol // ncam
     nrow = int(np.ceil(len(views) / per_row))
-    fig, axes = _subplots(nrow, ncol, (2.3 * ncol, 1.9 * nrow + 0.6), left=0.1, right=0.1, bottom=0.1, top=0.55,
-                          wspace=0.08, hspace=0.3)
     allr = np.concatenate([np.linalg.norm(r, axis=-1).ravel() for r in residuals.values()])
     allr = allr[np.isfinite(allr)]
     p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
     scale = 0.06 * W / max(p95, 1e-12)
     key = float(np.round(p95, 1 if p95 < 1 else 0)) or p95
-    for ax in axes.ravel():
-        ax.set_axis_off()
+    gx, gy = 0.12 * W, 0.28 * H                   # the gaps between panels (a title sits in gy)
+    cw, ch = W + gx, H + gy                       # one panel's cell in the axes' pixel coordinates
+    fig_w = 2.3 * ncol
+    fig, axes = _subplots(1, 1, (fig_w, (fig_w - 0.2) * nrow * ch / (ncol * cw) + 0.55), left=0.1, right=0.1,
+                          bottom=0.05, top=0.5)
+    ax = axes[0, 0]
+    arrows, colours, frames = [], [], []
     for k, i in enumerate(order):
         for c, (name, K, D, rv, tv, px) in enumerate(cams):
-            ax = axes[k // per_row, (k % per_row) * ncam + c]
-            ax.set_axis_on()
+            u0, v0 = ((k % per_row) * ncam + c) * cw, (k // per_row) * ch + gy    # the panel's image origin
             r, p = residuals[name][i], px[i]
             ok = np.all(np.isfinite(p), -1) & np.all(np.isfinite(r), -1)
             rms = float(np.sqrt(np.mean(np.sum(r[ok] ** 2, -1))))
-            q = ax.quiver(p[ok, 0], p[ok, 1], r[ok, 0], r[ok, 1], angles="xy", scale_units="xy", scale=1 / scale,
-                          width=0.008, color="C0" if rms <= 3 * np.median(allr) else "C3")
-            if k == 0 and c == 0:
-                ax.quiverkey(q, 0.1, 0.06, key, f"{key:g} px", labelpos="E", coordinates="axes", color="k",
-                             fontproperties={"size": 7})
-            ax.set_xlim(-0.5, W - 0.5)
-            ax.set_ylim(H - 0.5, -0.5)
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            ax.set_title(f"{views[i]} {name}: {rms:.3f} px", fontsize=8, y=1.0)
+            arrows.append(np.concatenate([p[ok] + (u0, v0), r[ok]], 1))
+            colours += ["C0" if rms <= 3 * np.median(allr) else "C3"] * int(ok.sum())
+            frames.append(Rectangle((u0 - 0.5, v0 - 0.5), W, H))
+            ax.text(u0 + W / 2, v0 - 0.5 - 0.04 * H, f"{views[i]} {name}: {rms:.3f} px", fontsize=8, ha="center",
+                    va="bottom")
+    a = np.concatenate(arrows) if arrows else np.zeros((0, 4))
+    q = ax.quiver(a[:, 0], a[:, 1], a[:, 2], a[:, 3], angles="xy", scale_units="xy", scale=1 / scale, units="xy",
+                  width=0.008 * W, color=colours or "C0")
+    ax.add_collection(PatchCollection(frames, facecolor="none", edgecolor="k", linewidth=0.8))
+    if arrows:
+        ax.quiverkey(q, 0.06 * W, gy + 0.9 * H, key, f"{key:g} px", labelpos="E", coordinates="data", color="k",
+                     fontproperties={"size": 7})
+    ax.set_xlim(-0.5 - gx / 2, ncol * cw - 0.5 - gx / 2)
+    ax.set_ylim(nrow * ch + 0.02 * H, 0)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
     fig.suptitle(f"residuals per view, all drawn × {scale:.0f} (red: RMS above 3 × the median corner error)",
                  fontsize=10)
     _save(fig, path, 90)
@@ -503,17 +516,18 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
     pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
     residuals = {k: np.asarray(v) for k, v in residuals.items()}
-    # Longest first (the workers take them in this order; measured in ``camfit calibrate`` on the 13 pairs, s):
-    # per view 0.47, histogram 0.29, uncertainty 0.26, residuals 0.25, distortion 0.22, epipolar 0.22,
-    # per-view RMS 0.13; coverage 0.26, drawn during the fit (``start_calibration_figures``).
-    jobs = [(residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
-            (histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
+    # Longest first (the workers take them in this order). Measured warm, one process, on the 13 pairs of
+    # ``camfit calibrate`` (session 19's loaded machine, s): histogram 0.49–0.59, uncertainty 0.49–0.50,
+    # distortion 0.43–0.61, residuals 0.42–0.45, epipolar 0.36–0.60, per view 0.32–0.34, per-view RMS 0.24;
+    # coverage 0.51–0.55, drawn during the fit (``start_calibration_figures``).
+    jobs = [(histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
             (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
-            (residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png"))),
-            (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png")))]
+            (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),
+            (residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png")))]
     if "K1" in rec:
         jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
-    jobs += [(per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor)),
+    jobs += [(residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
+             (per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor)),
              (coverage_figure, ([(c[0], c[5]) for c in cams], views, W, H, os.path.join(out, "coverage.png")))]
     early = {}
     if started is not None:
