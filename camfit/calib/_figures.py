@@ -216,6 +216,7 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
     scale = 0.06 * W / max(p95, 1e-12)
     key = float(np.round(p95, 1 if p95 < 1 else 0)) or p95
+    red = 3 * np.median(allr)                     # a panel whose RMS is above this is drawn red
     gx, gy = 0.12 * W, 0.28 * H                   # the gaps between panels (a title sits in gy)
     cw, ch = W + gx, H + gy                       # one panel's cell in the axes' pixel coordinates
     fig_w = 2.3 * ncol
@@ -230,7 +231,7 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
             ok = np.all(np.isfinite(p), -1) & np.all(np.isfinite(r), -1)
             rms = float(np.sqrt(np.mean(np.sum(r[ok] ** 2, -1))))
             arrows.append(np.concatenate([p[ok] + (u0, v0), r[ok]], 1))
-            colours += ["C0" if rms <= 3 * np.median(allr) else "C3"] * int(ok.sum())
+            colours += ["C0" if rms <= red else "C3"] * int(ok.sum())
             frames.append(Rectangle((u0 - 0.5, v0 - 0.5), W, H))
             ax.text(u0 + W / 2, v0 - 0.5 - 0.04 * H, f"{views[i]} {name}: {rms:.3f} px", fontsize=8, ha="center",
                     va="bottom")
@@ -238,7 +239,7 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     q = ax.quiver(a[:, 0], a[:, 1], a[:, 2], a[:, 3], angles="xy", scale_units="xy", scale=1 / scale, units="xy",
                   width=0.008 * W, color=colours or "C0")
     ax.add_collection(PatchCollection(frames, facecolor="none", edgecolor="k", linewidth=0.8))
-    if arrows:
+    if len(a):
         ax.quiverkey(q, 0.06 * W, gy + 0.9 * H, key, f"{key:g} px", labelpos="E", coordinates="data", color="k",
                      fontproperties={"size": 7})
     ax.set_xlim(-0.5 - gx / 2, ncol * cw - 0.5 - gx / 2)
