@@ -28,7 +28,7 @@ from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, 
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_jacobian, report_poses
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
-from ._solvers import DEFAULT_SOLVER, canonical_solver, default_tol, solve_least_squares
+from ._solvers import DEFAULT_SOLVER, REASONS, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch, to_host
 
 
@@ -248,9 +248,14 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     for near-planar points, and a coarse grid over the field of view
     (``FOV_GRID_DEG``, symmetric frustum, square pixels; the poses then come from
     the linear start with those intrinsics), each with ``MORE_STEPS`` × ``max_steps``.
-    A start is kept only if it converged and lowers the cost; ``FitResult.start``
-    says which won and the warnings say what was tried. ``restarts=False``: the
-    linear start only.
+    Where the linear start's fit ran out of steps, the first further start is that
+    fit again with ``MORE_STEPS`` × ``max_steps`` (a slow valley, not a bad start).
+    A start is kept only if it converged and lowers the cost (of a fit that ran out
+    of steps with a valid camera too: a converged fit in a worse local minimum does
+    not replace a better fit that is still descending), or if it ran out of steps
+    too, lower; ``FitResult.start`` says
+    which won and the warnings say what was tried. ``restarts=False``: the linear
+    start only.
     """
     model = model or FitModel()
     solver = canonical_solver(solver)
@@ -270,7 +275,7 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
                            structure=structure)
         alt.start = name
         tried.append(name)
-        if alt.converged and (not best.converged or alt.cost < best.cost):
+        if _better_start(alt, best):
             best = alt
     best.warnings.append(f"the linear start was doubtful ({why}); {len(tried)} more starts were tried "
                          f"({', '.join(tried)}); kept: {best.start}.")
@@ -310,10 +315,29 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
     return ""
 
 
+def _better_start(alt: FitResult, best: FitResult) -> bool:
+    """``fit``'s rule for a further start's fit ``alt`` against the best so far: kept if it converged and has
+    the lower cost, or converged where ``best`` neither converged nor ran out of steps with a usable camera
+    (``_out_of_steps``: it diverged, or its camera is invalid, or points lie behind an eye), or if both ran out
+    of steps and it has the lower cost."""
+    if alt.converged:
+        return alt.cost < best.cost or not (best.converged or _out_of_steps(best))
+    return _out_of_steps(alt) and _out_of_steps(best) and alt.cost < best.cost
+
+
+def _out_of_steps(res: FitResult) -> bool:
+    """Whether a fit stopped at ``max_steps`` (still descending) with a finite cost, a valid camera (else its
+    reason says "invalid result") and every point in front of the eyes."""
+    return (res.reason == REASONS[1] and bool(np.isfinite(res.cost))
+            and not any("behind" in w for w in res.warnings))
+
+
 def _more_starts(res: FitResult, problem: FitProblem, model: FitModel):
     """(name, structure or None, tangents θ-index → value or None) of each further start."""
     st = problem.structure
     W, H = st.image_size
+    if _out_of_steps(res):
+        yield "linear start with more steps", None, None
     fixed = set()
     for key in model.fixed_dict:
         fixed.update(_match(res.layout.names, key))

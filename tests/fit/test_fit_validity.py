@@ -2,6 +2,7 @@
 observations are refused by name before any fit (defects 1, 2, 8, 12, 13, 14)."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -107,6 +108,52 @@ def test_doubtful_cold_start_tries_more_starts(rig):
     prob = camfit.make_problem(d["points"], d["observations"], d["image_size"])
     res = camfit.fit(prob, camfit.FitModel())
     assert res.converged and res.rms_px <= 1.05 * d["rms_at_truth"]
-    assert any("5 more starts were tried" in w and f"kept: {res.start}" in w for w in res.warnings)
+    # The grid's five starts were tried (and, where the linear start's fit ran out of steps, that fit with more
+    # steps), the warning counts them, and names the one kept.
+    said = [m for w in res.warnings if (m := re.search(r"(\d+) more starts were tried \((.*)\); kept: (.*)\.$", w))]
+    assert len(said) == 1, res.warnings
+    n, names, kept = int(said[0][1]), said[0][2].split(", "), said[0][3]
+    assert n == len(names) and {f"fov {f:g}° start" for f in (8, 25, 60, 90, 120)} <= set(names)
+    assert kept == res.start
     assert camfit.result_to_dict(res)["status"]["start"] == res.start
     assert abs(res.param("ipd") - d["ipd"]) < 0.02
+
+
+def test_a_fit_out_of_steps_is_continued_before_other_starts():
+    """A linear start's fit that ran out of steps (``max_steps=3`` on a scene that needs 7–8) is in a slow
+    valley, not at a bad start: the first further start is that fit with more steps, and the fit kept is the
+    optimum that the linear start's fit reaches with enough steps (its cost to 1e-9 relative), converged."""
+    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_points=20, noise=0.5)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    # The reference: the linear start's fit with the steps the further starts get (5 × 3: one program for both).
+    ref = camfit.fit(prob, camfit.FitModel(), max_steps=15, restarts=False)
+    assert ref.converged and ref.iterations > 3
+    res = camfit.fit(prob, camfit.FitModel(), max_steps=3)
+    said = [m for w in res.warnings if (m := re.search(r"more starts were tried \((.*)\); kept", w))]
+    assert said and said[0][1].split(", ")[0] == "linear start with more steps", res.warnings
+    assert res.converged and abs(res.cost - ref.cost) <= 1e-9 * ref.cost
+
+
+def test_a_converged_worse_minimum_does_not_replace_a_better_fit_out_of_steps():
+    """The rule by which ``fit`` keeps a further start (``_better_start``), on one real fit's result given other
+    costs and reasons: a converged fit replaces one that ran out of steps only with a lower cost (a rational8
+    board, BENCHMARKS.md session 20, kept a converged 1.31 px minimum over a 0.41 px fit still descending),
+    and replaces a diverged one whatever its cost; of two fits out of steps the lower one is kept."""
+    from camfit.fit._fit import _better_start
+
+    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_points=20, noise=0.5)
+    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(), max_steps=15, restarts=False)
+    c = res.cost
+
+    def as_(converged, reason, cost):
+        return dataclasses.replace(res, converged=converged, reason=reason, cost=cost, warnings=[])
+
+    out = as_(False, "max_steps reached", c)
+    assert not _better_start(as_(True, "converged", 3 * c), out)
+    assert _better_start(as_(True, "converged", 0.5 * c), out)
+    assert _better_start(as_(True, "converged", 3 * c), as_(False, "diverged or singular", c))
+    assert _better_start(as_(False, "max_steps reached", 0.5 * c), out)
+    assert not _better_start(as_(False, "max_steps reached", 3 * c), out)
+    assert not _better_start(as_(False, "max_steps reached", 0.5 * c), as_(True, "converged", c))
+    behind = dataclasses.replace(out, warnings=["2 observed points lie behind their eye in the fitted model."])
+    assert _better_start(as_(True, "converged", 3 * c), behind)
