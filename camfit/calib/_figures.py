@@ -216,7 +216,7 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     p95 = float(np.percentile(allr, 95)) if allr.size else 1.0
     scale = 0.06 * W / max(p95, 1e-12)
     key = float(np.round(p95, 1 if p95 < 1 else 0)) or p95
-    red = 3 * np.median(allr)                     # a panel whose RMS is above this is drawn red
+    red = 3 * float(np.median(allr)) if allr.size else np.inf   # a panel whose RMS is above this is drawn red
     gx, gy = 0.12 * W, 0.28 * H                   # the gaps between panels (a title sits in gy)
     cw, ch = W + gx, H + gy                       # one panel's cell in the axes' pixel coordinates
     fig_w = 2.3 * ncol

@@ -250,12 +250,10 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     the linear start with those intrinsics), each with ``MORE_STEPS`` × ``max_steps``.
     Where the linear start's fit ran out of steps, the first further start is that
     fit again with ``MORE_STEPS`` × ``max_steps`` (a slow valley, not a bad start).
-    A start is kept only if it converged and lowers the cost (of a fit that ran out
-    of steps with a valid camera too: a converged fit in a worse local minimum does
-    not replace a better fit that is still descending), or if it ran out of steps
-    too, lower; ``FitResult.start`` says
-    which won and the warnings say what was tried. ``restarts=False``: the linear
-    start only.
+    Which fit is kept is ``_better_start``'s rule: a converged one with a lower
+    cost (a converged fit in a worse local minimum does not replace a better one
+    still descending). ``FitResult.start`` says which won and the warnings say
+    what was tried. ``restarts=False``: the linear start only.
     """
     model = model or FitModel()
     solver = canonical_solver(solver)
@@ -299,7 +297,7 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
     st = problem.structure
     if not res.converged:
         return "it did not converge" if not res.reason.startswith("invalid") else res.reason
-    if any("behind" in w for w in res.warnings):
+    if _points_behind(res):
         return "it left points behind an eye"
     used = observations_in_use(st, problem.weights)
     counts = np.bincount(structure_arrays(st)[3][used], minlength=st.n_images)
@@ -328,8 +326,12 @@ def _better_start(alt: FitResult, best: FitResult) -> bool:
 def _out_of_steps(res: FitResult) -> bool:
     """Whether a fit stopped at ``max_steps`` (still descending) with a finite cost, a valid camera (else its
     reason says "invalid result") and every point in front of the eyes."""
-    return (res.reason == REASONS[1] and bool(np.isfinite(res.cost))
-            and not any("behind" in w for w in res.warnings))
+    return res.reason == REASONS[1] and bool(np.isfinite(res.cost)) and not _points_behind(res)
+
+
+def _points_behind(res: FitResult) -> bool:
+    """Whether the fitted model puts observed points behind their eye (``make_result``'s warning says so)."""
+    return any("behind" in w for w in res.warnings)
 
 
 def _more_starts(res: FitResult, problem: FitProblem, model: FitModel):
