@@ -19,6 +19,11 @@ import gc as _gc
 _GC_WAS_ON = _gc.isenabled()
 _gc.disable()
 try:
+    # JAX's persistent compilation cache, on unless CAMFIT_NO_CACHE=1: a second Python process compiles
+    # nothing camfit compiled before (camfit/_compile_cache.py says where it lives and how to move it).
+    from ._compile_cache import enable_default_cache as _enable_default_cache
+
+    _enable_default_cache()
     from . import calib as calib
     from . import camera as camera
     from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (camfit/fit/__init__.py)

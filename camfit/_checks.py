@@ -59,6 +59,11 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def any_traced(*xs) -> bool:
+    """True when any array among ``xs`` (pytrees; None allowed) is a tracer: the caller is being traced."""
+    return any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(xs))
+
+
 def check_finite(name: str, x) -> None:
     """Raise if a concrete ``x`` holds NaN or infinity.
 

@@ -1,9 +1,10 @@
 """Compilation: JAX's persistent compilation cache, and XLA options for a quick first answer.
 
-The command line turns it on by default, so a second run of any command compiles nothing: in
+It is on by default, for the command line and for Python users alike (``import camfit`` turns it on,
+``enable_default_cache``), so a second process compiles nothing camfit compiled before: in
 ``$CAMFIT_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/camfit/jax`` (``~/.cache/camfit/jax``).
-``CAMFIT_NO_CACHE=1`` or ``camfit --no-cache …`` turns it off; ``camfit --cache-dir DIR …`` moves it.
-Library users opt in by calling ``enable_persistent_cache()`` themselves.
+``CAMFIT_NO_CACHE=1`` (or ``camfit --no-cache …``) turns it off; ``camfit --cache-dir DIR …`` moves it. A
+cache folder the user gave JAX before importing camfit (``jax_compilation_cache_dir``) is kept as it is.
 
 ``fast_compile_xla_flags()``: XLA CPU options that compile camfit's programs 3–4× faster for a run
 that is slower by about 1.5× (measured on the fit of ``camfit synth stereo-rig --poses 3``: compile
@@ -44,6 +45,31 @@ def enable_persistent_cache(cache_dir=None) -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def cache_disabled_by_env() -> bool:
+    """Whether ``CAMFIT_NO_CACHE`` is set to anything but empty or ``0``."""
+    return os.environ.get("CAMFIT_NO_CACHE", "") not in ("", "0")
+
+
+def enable_default_cache() -> Path | None:
+    """``import camfit``'s default: the persistent cache in ``default_cache_dir()``, unless ``CAMFIT_NO_CACHE``
+    says no or the user has given JAX a cache folder already (then that one is used as it is). Returns the
+    folder in force, or None."""
+    import jax
+
+    if cache_disabled_by_env():
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    return enable_persistent_cache()
+
+
+def disable_persistent_cache() -> None:
+    """Turn the persistent cache off again (``camfit --no-cache``), before anything is compiled."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", None)
 
 
 def fast_compile_xla_flags() -> str:

@@ -8,11 +8,12 @@ in world coordinates as its columns. ``T_eye_world = R_world_eyeᵀ · translate
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import check_trailing, is_concrete, safe_norm
+from .._checks import any_traced, check_trailing, is_concrete, safe_norm
 from ..geometry._rigid import rigid_transform
 
 Vec3 = Float[Array, "*batch 3"]
@@ -29,6 +30,14 @@ def eye_transform(position: Vec3, R_world_eye: Float[Array, "*batch 3 3"]) -> Fl
 def _unit(v, fallback):
     n, zero = safe_norm(v, keepdims=True)
     return jnp.where(zero, fallback, v / jnp.where(zero, jnp.ones_like(n), n))
+
+
+def _check_distinct(e, p) -> None:
+    """Refuse a concrete ``target`` equal to ``position`` (no look direction)."""
+    if is_concrete(p) and is_concrete(e):
+        d = np.asarray(p, dtype=np.float64) - np.asarray(e, dtype=np.float64)
+        if np.any(np.sum(d * d, -1) == 0):
+            raise ValueError("arguments `target` and `position` coincide, so the look direction has zero length.")
 
 
 def look_at_rotation(position: Vec3, target: Vec3, up: Vec3) -> Float[Array, "*batch 3 3"]:
@@ -52,10 +61,7 @@ def look_at_rotation(position: Vec3, target: Vec3, up: Vec3) -> Float[Array, "*b
     e = check_trailing("position", position, (3,), finite=True)
     p = check_trailing("target", target, (3,), finite=True)
     u = check_trailing("up", up, (3,), finite=True)
-    if is_concrete(p) and is_concrete(e):
-        d = np.asarray(p, dtype=np.float64) - np.asarray(e, dtype=np.float64)
-        if np.any(np.sum(d * d, -1) == 0):
-            raise ValueError("arguments `target` and `position` coincide, so the look direction has zero length.")
+    _check_distinct(e, p)
     e, p, u = jnp.broadcast_arrays(e, p, u)
     minus_z = jnp.zeros_like(e).at[..., 2].set(-1.0)
     c = _unit(p - e, minus_z)
@@ -76,4 +82,17 @@ def look_at_rotation(position: Vec3, target: Vec3, up: Vec3) -> Float[Array, "*b
 
 def look_at(position: Vec3, target: Vec3, up: Vec3) -> Float[Array, "*batch 4 4"]:
     """T_eye_world of an eye at ``position`` looking at ``target`` (3.36)-(3.38)."""
+    if any_traced(position, target, up):
+        return _look_at(position, target, up)
+    e, p, u = (check_trailing(n, v, (3,), finite=True, host=True)
+               for n, v in (("position", position), ("target", target), ("up", up)))
+    _check_distinct(e, p)
+    # Concrete inputs, checked above: one compiled program per shape, not one per operation.
+    return _look_at_jit(e, p, u)
+
+
+def _look_at(position, target, up):
     return eye_transform(position, look_at_rotation(position, target, up))
+
+
+_look_at_jit = jax.jit(_look_at)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import check_trailing, is_concrete
+from .._checks import any_traced, check_trailing, is_concrete
 
 Frustum = Float[Array, "*batch 6"]
 FovAngles = Float[Array, "*batch 4"]
@@ -26,8 +26,23 @@ FOV_FIELDS = ("angle_left", "angle_right", "angle_up", "angle_down")
 
 def make_frustum(l, r, b, t, n, f) -> Frustum:
     """Stack the six planes into a frustum array (validated when concrete)."""
-    parts = jnp.broadcast_arrays(*[jnp.asarray(v, dtype=jnp.result_type(float)) for v in (l, r, b, t, n, f)])
-    return check_frustum(jnp.stack(parts, -1))
+    planes = (l, r, b, t, n, f)
+    if any_traced(*planes):
+        parts = jnp.broadcast_arrays(*[jnp.asarray(v, dtype=jnp.result_type(float)) for v in planes])
+        return check_frustum(jnp.stack(parts, -1))
+    # Concrete planes: stacked on the host, one transfer (no compiled program per operation).
+    arrays = []
+    for name, v in zip("lrbtnf", planes):
+        try:
+            arrays.append(np.asarray(v, dtype=jnp.result_type(float)))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"argument `{name}` must be a number or an array of numbers, got {v!r}.") from err
+    try:
+        parts = np.broadcast_arrays(*arrays)
+    except ValueError as err:
+        raise ValueError("arguments `l`, `r`, `b`, `t`, `n`, `f` have shapes that do not broadcast together: "
+                         f"{[a.shape for a in arrays]}.") from err
+    return check_frustum(jnp.asarray(np.stack(parts, -1)))
 
 
 def check_frustum(frustum, name: str = "frustum") -> Frustum:

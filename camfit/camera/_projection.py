@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .._checks import as_float_array, broadcast_named, check_trailing
+from .._checks import any_traced, as_float_array, broadcast_named, check_trailing
 from ._frustum import check_frustum
 from ._pixels import check_image_size, seed_to_opencv_pixels
-from ._stereo import eye_from_world
+from ._stereo import check_eye_inputs, eye_from_world
 
 Mat4 = Float[Array, "*batch 4 4"]
 
@@ -146,11 +146,25 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
     NaN input gives NaN pixels with ``in_front``/``in_frustum`` False.
     """
     W, H = check_image_size(image_size)
-    pts = check_trailing("points_world", points_world, (3,), finite=True)
+    pts = check_trailing("points_world", points_world, (3,), finite=True, host=True)
+    T = check_eye_inputs(T_eye_world, ipd, which)
+    Twm = None if T_world_model is None else check_trailing("T_world_model", T_world_model, (4, 4), finite=True,
+                                                              host=True)
+    fr = check_frustum(frustum)
+    if any_traced(pts, T, fr, ipd, Twm):   # inside the caller's jit/vmap/grad: traced with it
+        return _project(pts, T, fr, ipd, Twm, W=W, H=H, which=which)
+    # Concrete inputs, checked above: one compiled program per shape, not one per operation.
+    return _project_jit(pts, T, fr, None if ipd is None else as_float_array("ipd", ipd), Twm, W=W, H=H,
+                        which=which)
+
+
+def _project(pts, T_eye_world, fr, ipd, T_world_model, *, W: int, H: int, which: str) -> Projection:
+    """``project`` on checked inputs."""
+    pts = jnp.asarray(pts)
     E = eye_from_world(T_eye_world, ipd, which)
     if T_world_model is not None:
-        E = E @ check_trailing("T_world_model", T_world_model, (4, 4), finite=True)
-    fr = check_frustum(frustum).astype(pts.dtype)
+        E = E @ jnp.asarray(T_world_model)
+    fr = fr.astype(pts.dtype)
     # One 4×4, T_can·T_eye(·T_rb): rows 0–2 give the homogeneous canonical
     # coordinates (3.45, 3.47); row 3 is (0, 0, 1, 0)·E, so w is z in the eye frame.
     M = canonical_view_matrix(fr) @ E.astype(pts.dtype)
@@ -180,6 +194,9 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
         in_front=in_front,
         in_frustum=in_front & inside,
     )
+
+
+_project_jit = jax.jit(_project, static_argnames=("W", "H", "which"))
 
 
 def _affine_rows(f, k: int) -> np.ndarray:

@@ -39,17 +39,24 @@ def stereo_eye_transform(T_cyc_world: Float[Array, "*batch 4 4"], ipd, which: st
     return stereo_offset(ipd, which) @ T_cyc_world
 
 
-def eye_from_world(T_eye_world: Float[Array, "*batch 4 4"], ipd, which: str) -> Float[Array, "*batch 4 4"]:
-    """World → eye of the ``which`` eye: T_left|right · T_eye (3.50, 3.52), or T_eye itself for the cyclopean eye."""
-    E = check_trailing("T_eye_world", T_eye_world, (4, 4), finite=True)
+def check_eye_inputs(T_eye_world, ipd, which: str):
+    """The checks of ``eye_from_world``: ``T_eye_world`` (*batch, 4, 4) finite, ``ipd`` finite and ≥ 0 (and
+    given for a left or right eye), ``which`` one of ``EYES``. Returns ``T_eye_world`` as an array (a float
+    numpy array stays on the host)."""
+    E = check_trailing("T_eye_world", T_eye_world, (4, 4), finite=True, host=True)
+    eye_sign(which)
     if ipd is not None:
         check_finite("ipd", ipd)
         if is_concrete(ipd) and bool(np.any(np.asarray(ipd) < 0)):
             raise ValueError(f"argument `ipd` must not be negative, got {np.min(np.asarray(ipd))}.")
+    elif which != "cyclopean":
+        raise ValueError(f"argument `ipd` is required for which={which!r}.")
+    return E
+
+
+def eye_from_world(T_eye_world: Float[Array, "*batch 4 4"], ipd, which: str) -> Float[Array, "*batch 4 4"]:
+    """World → eye of the ``which`` eye: T_left|right · T_eye (3.50, 3.52), or T_eye itself for the cyclopean eye."""
+    E = jnp.asarray(check_eye_inputs(T_eye_world, ipd, which))
     if which != "cyclopean":
-        if ipd is None:
-            raise ValueError(f"argument `ipd` is required for which={which!r}.")
         E = stereo_offset(ipd, which).astype(E.dtype) @ E
-    elif ipd is not None:
-        stereo_offset(ipd, which)  # validates `which` only
     return E

@@ -1,4 +1,4 @@
-"""``camfit bench pose|project|stereo|fit|scaling``: parses, calls ``camfit.bench`` and prints.
+"""``camfit bench pose|project|stereo|fit|scaling|compile``: parses, calls ``camfit.bench`` and prints.
 
 What each kind measures, and how it is timed, is in ``camfit/bench/_bench.py`` and
 ``camfit/bench/_bench_fit.py`` (the library these commands call).
@@ -10,7 +10,8 @@ import json
 import os
 import sys
 
-from ..bench import bench_fit, fit_summary_lines, bench_pose, bench_project, bench_scaling, bench_stereo, summary_lines
+from ..bench import (bench_compile, bench_fit, bench_pose, bench_project, bench_scaling, bench_stereo,
+                     compile_summary_lines, fit_summary_lines, summary_lines)
 from .main import InputError
 
 
@@ -24,7 +25,8 @@ def register(sub) -> None:
                               "  camfit bench stereo --json\n"
                               "  camfit bench fit --json\n"
                               "  camfit bench pose --batch 10000 --devices 2 --json\n"
-                              "  camfit bench scaling --out-dir benchmarks/results",
+                              "  camfit bench scaling --out-dir benchmarks/results\n"
+                              "  camfit bench compile --json",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
     common = argparse.ArgumentParser(add_help=False)
@@ -66,6 +68,10 @@ def register(sub) -> None:
     sc.add_argument("--scaling-points", type=int, default=50)
     sc.add_argument("--scaling-batch", type=int, default=100)
     sc.add_argument("--out-dir", default=None, help="write scaling.png (and scaling.json) here")
+    cp = kinds.add_parser("compile", help="the first answer: the README's tour and two commands in fresh processes, "
+                                          "empty cache then warm (per program: trace, lower, compile, HLO size)")
+    cp.add_argument("--json", action="store_true", help="print the JSON record (default: a summary)")
+    cp.add_argument("--no-cli", action="store_true", help="the Python tour only (not `camfit fit`/`calibrate`)")
     p.set_defaults(func=run, bench_parser=p)
 
 
@@ -88,6 +94,15 @@ def run(args) -> int:
     if kind is None:
         args.bench_parser.print_help()
         return 2
+    if kind == "compile":
+        rec = bench_compile(cli=not args.no_cli, progress=lambda msg: print(f"camfit bench compile: {msg}",
+                                                                            file=sys.stderr, flush=True))
+        if args.json:
+            json.dump(rec, sys.stdout, indent=1)
+            sys.stdout.write("\n")
+        else:
+            print("\n".join(compile_summary_lines(rec)))
+        return 0
     if getattr(args, "repeats", 1) < 1:
         raise InputError("argument `--repeats` must be at least 1.")
     if kind == "pose":

@@ -23,7 +23,8 @@ import importlib.util
 import os
 import sys
 
-from .._compile_cache import enable_persistent_cache, preload_lapack, use_fast_compile
+from .._compile_cache import (cache_disabled_by_env, disable_persistent_cache, enable_persistent_cache, preload_lapack,
+                              use_fast_compile)
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench", "display")
 
@@ -69,7 +70,9 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
             # callbacks; BENCHMARKS.md, session 14). The process ends with the command; the benchmarks keep it.
             gc.disable()
     preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg (0.25–0.45 s)
-    if not (args.no_cache or os.environ.get("CAMFIT_NO_CACHE", "") not in ("", "0")):
+    if args.no_cache or cache_disabled_by_env():
+        disable_persistent_cache()   # ``import camfit`` turned it on
+    else:
         enable_persistent_cache(args.cache_dir)
     try:
         return int(args.func(args) or 0)

@@ -6,6 +6,9 @@ by implicit differentiation of the optimum (``fit_arrays``), with no private imp
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -42,33 +45,62 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     check_counts(layout, st, problem.weights if weights is None else None)
     vals, gmask = given_values(layout, st, model)
     dtype = jnp.result_type(float) if pixels is None else jnp.result_type(pixels)
-    theta_given = jnp.asarray(vals, dtype)
+    theta_given = np.asarray(vals, dtype)
     if fixed:
         held = {i for i, f in enumerate(layout.free) if not f}
         for name, v in fixed.items():
-            idx = list(expand_values(layout.names, {name: np.zeros(1)}, "fixed"))
-            if not set(idx) <= held:
+            idx = np.array(list(expand_values(layout.names, {name: np.zeros(1)}, "fixed")))
+            if not set(idx.tolist()) <= held:
                 raise ValueError(f"argument `fixed` names {name!r}, which the model fits: hold it in "
                                  "`model.fixed` first (which parameters are fitted is static).")
-            theta_given = theta_given.at[np.array(idx)].set(jnp.broadcast_to(jnp.asarray(v, dtype), (len(idx),)))
-    px = jnp.asarray(problem.pixels if pixels is None else pixels, dtype)
+            if is_concrete(v) and is_concrete(theta_given):
+                theta_given[idx] = np.broadcast_to(np.asarray(v, dtype), (len(idx),))
+            else:   # a traced value: the result is differentiable in it
+                theta_given = jnp.asarray(theta_given).at[idx].set(
+                    jnp.broadcast_to(jnp.asarray(v, dtype), (len(idx),)))
+    px = _as(problem.pixels if pixels is None else pixels, dtype)
     if px.shape != (st.n_obs, 2):
         raise ValueError(f"argument `pixels` must have shape ({st.n_obs}, 2), got {tuple(px.shape)}.")
-    pts = jnp.asarray(problem.points if points is None else points, dtype)
+    pts = _as(problem.points if points is None else points, dtype)
     if pts.shape != np.shape(problem.points):
         raise ValueError(f"argument `points` must have shape {np.shape(problem.points)}, got {tuple(pts.shape)}.")
     dep = problem.depth if depth is None else depth
-    dep = None if dep is None else jnp.asarray(dep, dtype)
-    dmask = None if problem.depth_mask is None else jnp.asarray(problem.depth_mask)
+    dep = None if dep is None else _as(dep, dtype)
+    dmask = None if problem.depth_mask is None else np.asarray(problem.depth_mask)
     wts = problem.weights if weights is None else weights
-    wts = None if wts is None else jnp.asarray(wts, dtype)
+    wts = None if wts is None else _as(wts, dtype)
     if wts is not None and wts.shape != (st.n_obs,):
         raise ValueError(f"argument `weights` must have shape ({st.n_obs},), got {tuple(wts.shape)}.")
-    if wts is not None and is_concrete(wts) and not bool(jnp.all(jnp.isfinite(wts) & (wts >= 0))):
+    if wts is not None and is_concrete(wts) and not bool(np.all(np.isfinite(wts) & (np.asarray(wts) >= 0))):
         raise ValueError("argument `weights` must be finite and ≥ 0 (a negative weight has no square root).")
-    theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=st, model=model,
-                                           solver=solver, max_steps=int(max_steps), tol=tol,
-                                           given_mask=tuple(bool(b) for b in gmask), weights=wts)
+    program = _params_program(st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
+    return program(pts, px, dep, dmask, theta_given, wts)
+
+
+def _as(x, dtype):
+    """``x`` as an array of ``dtype``: numpy for concrete values (no dispatch before the program), else jax."""
+    if is_concrete(x) and not isinstance(x, jax.Array):
+        return np.asarray(x, dtype)
+    return jnp.asarray(x, dtype)
+
+
+@functools.lru_cache(maxsize=64)
+def _params_program(structure, model, solver, max_steps, tol, given_mask):
+    """The jitted ``fit_params`` of one static structure and set of options, kept so that every call, and
+    every ``jax.grad``/``jax.vmap``/``jax.jit`` of a new function around it, reuses one trace."""
+    layout = build_layout(structure, model)
+
+    def run(pts, px, dep, dmask, theta_given, wts):
+        theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=structure, model=model,
+                                               solver=solver, max_steps=max_steps, tol=tol, given_mask=given_mask,
+                                               weights=wts)
+        return _named(theta, qref, ok, steps, layout)
+
+    return jax.jit(run)
+
+
+def _named(theta, qref, ok, steps, layout) -> dict:
+    """``fit_params``' dict of named parameters from θ and the reference rotations."""
     out = {"rig_poses": {"position": theta[np.array(layout.pose_pos)], "quaternion_wxyz": qref[:-1]},
            "frustum": {g: {n: theta[i] for n, i in zip(TANGENTS + ("near", "far"), row)}
                        for g, row in zip(layout.group_names, layout.frustum)},

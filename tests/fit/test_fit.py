@@ -1,6 +1,9 @@
 """The fitter (issue 3): exact recovery, agreement with OpenCV, honest uncertainty,
 identifiability, robust losses, implicit derivatives, and bad input."""
 
+import contextlib
+import logging
+
 import numpy as np
 import pytest
 
@@ -217,6 +220,34 @@ def test_robust_losses_reject_outliers(loss):
     assert set(robust.outliers.tolist()) == set(bad.tolist())
 
 
+@contextlib.contextmanager
+def _count_programs():
+    """Counts the programs JAX traces and compiles inside the block (``jax_log_compiles``' records)."""
+    import jax
+
+    counts = {"traced": 0, "compiled": 0}
+
+    class Counter(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            counts["traced"] += msg.startswith("Finished tracing")
+            counts["compiled"] += msg.startswith("Finished XLA compilation")
+
+    handler, loggers = Counter(logging.DEBUG), [logging.getLogger(n) for n in ("jax._src.pjit",
+                                                                              "jax._src.interpreters.pxla")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.setLevel(logging.DEBUG)
+    try:
+        with jax.log_compiles(True):
+            yield counts
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.removeHandler(handler)
+            lg.setLevel(lv)
+
+
 def test_implicit_derivatives_match_finite_differences():
     """d(fitted ipd, position)/d(pixels) and /d(observation weights) by implicit differentiation
     (``camfit.fit_params``, forward and reverse mode, under jit and vmap) against central differences."""
@@ -237,7 +268,13 @@ def test_implicit_derivatives_match_finite_differences():
     w0 = jnp.ones(prob.structure.n_obs)
     direction = jnp.asarray(rng.normal(size=pix0.shape))
     _, jvp = jax.jvp(f, (pix0, w0), (direction, jnp.zeros_like(w0)))
-    g = jax.jit(jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"]))(pix0)
+    g = jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"])(pix0)
+    # ``fit_params`` keeps one jitted program per structure: the gradient of a new lambda around it neither
+    # traces nor compiles anything again, and gives the same values.
+    with _count_programs() as counts:
+        g2 = jax.grad(lambda q: camfit.fit_params(prob, model, pixels=q)["ipd"])(pix0)
+    assert counts == {"traced": 0, "compiled": 0}, counts
+    np.testing.assert_array_equal(np.asarray(g2), np.asarray(g))
     # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
     # solver's own convergence error (~1e-11) stays far below h·(derivative).
     h = 1e-2
