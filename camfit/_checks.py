@@ -64,6 +64,22 @@ def any_traced(*xs) -> bool:
     return any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(xs))
 
 
+def concrete_values(xs: tuple):
+    """``xs`` (arrays or None) with each tracer replaced by its value where it has one now (a tracer of
+    ``grad``/``jvp`` over values), or None where some has none (inside ``jit``/``vmap``)."""
+    from jax._src import core   # no public spelling of a tracer's concrete value
+
+    out = []
+    for x in xs:
+        if isinstance(x, jax.core.Tracer):
+            to_value = getattr(core, "to_concrete_value", None)
+            x = None if to_value is None else to_value(x)
+            if x is None:
+                return None
+        out.append(x)
+    return tuple(out)
+
+
 def check_finite(name: str, x) -> None:
     """Raise if a concrete ``x`` holds NaN or infinity.
 

@@ -76,14 +76,35 @@ def fast_compile_xla_flags() -> str:
     """XLA flags for quick compilation: no LLVM backend optimisation, and (on the jaxlib line where it
     was measured; XLA aborts on flags it does not know) the classic CPU emitters instead of fusion emitters."""
     flags = "--xla_backend_optimization_level=0"
+    if _classic_emitters_known():
+        flags += " --xla_cpu_use_fusion_emitters=false"
+    return flags
+
+
+def program_options(runs: str) -> dict:
+    """XLA options for one of camfit's own programs on the CPU (none elsewhere): ``runs="often"`` (a solver's
+    loop: the classic CPU emitters only, which compile faster at the same speed), ``"once"`` (a fit's start and
+    report, run once per call: also no LLVM backend optimisation). BENCHMARKS.md, session 21, has both sides."""
+    import jax
+
+    if jax.default_backend() != "cpu" or not _classic_emitters_known():
+        return {}
+    opts = {"xla_cpu_use_fusion_emitters": False}
+    if runs == "once":
+        opts["xla_backend_optimization_level"] = 0
+    return opts
+
+
+@functools.lru_cache(maxsize=1)
+def _classic_emitters_known() -> bool:
+    """Whether this jaxlib knows ``xla_cpu_use_fusion_emitters`` (the line it was measured on; XLA aborts on
+    options it does not know)."""
     try:
         from importlib.metadata import version
 
-        if version("jaxlib").startswith("0.10."):
-            flags += " --xla_cpu_use_fusion_emitters=false"
-    except Exception:  # noqa: BLE001 - no metadata: keep the portable flag only
-        pass
-    return flags
+        return version("jaxlib").startswith("0.10.")
+    except Exception:  # noqa: BLE001 - no metadata: XLA's defaults
+        return False
 
 
 def use_fast_compile() -> bool:
@@ -203,11 +224,14 @@ class Stages:
     stereo-rig --poses 3``: BENCHMARKS.md, session 13).
     """
 
-    def __init__(self, stages):
+    def __init__(self, stages, runs: tuple[str, ...] | None = None):
         import jax
 
         self.stages = tuple(stages)
-        self._jitted = jax.jit(self._chain)
+        # How often each stage runs per call (``program_options``); the whole chain as one program takes the
+        # options of a program that runs often.
+        self.runs = tuple(runs or ("often",) * len(self.stages))
+        self._jitted = jax.jit(self._chain, compiler_options=program_options("often") or None)
 
     def _chain(self, *args):
         return _run_chain(self.stages, args)
@@ -272,7 +296,8 @@ def _staged_program(fn: Stages, ident: str, cache: Path, args):
             exp = _traced(jax.jit(stage), f"{ident}|stage {k}/{len(fn.stages)}", cache, (spec, prior))
             if exp is None:
                 return None
-            futures.append(pool.submit(jax.jit(exp.call).trace(spec, prior).lower().compile))
+            lowered = jax.jit(exp.call).trace(spec, prior).lower()
+            futures.append(pool.submit(lowered.compile, program_options(fn.runs[k]) or None))
             prior += (jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
                                                                   for a in exp.out_avals]),)
         compiled = [f.result() for f in futures]   # a compilation's error is raised here
@@ -280,14 +305,15 @@ def _staged_program(fn: Stages, ident: str, cache: Path, args):
     return lambda *a: _run_chain(compiled, a)
 
 
-def call_traced_once(fn, key: str, *args):
+def call_traced_once(fn, key: str, *args, options: dict | None = None):
     """``fn(*args)`` for a jitted ``fn`` (or ``Stages``), skipping JAX's tracing when the persistent cache is on.
 
     The first run traces ``fn`` as usual and stores the traced program (``jax.export``, StableHLO) beside
     the compiled ones, under ``key`` (which must name everything static about ``fn``) and the arguments'
     shapes and dtypes; later processes load it and call it, so that with a warm cache neither tracing nor
-    compilation is repeated. ``Stages`` are stored and compiled stage by stage (see there). Without the
-    persistent cache this is ``fn(*args)``.
+    compilation is repeated. ``Stages`` are stored and compiled stage by stage (see there). ``options``: the
+    XLA options ``fn`` was jitted with, for the loaded program. Without the persistent cache this is
+    ``fn(*args)``.
     """
     import jax
     import numpy as np
@@ -308,7 +334,8 @@ def call_traced_once(fn, key: str, *args):
         call = _staged_program(fn, ident, cache, args) or fn
     else:
         exp = _traced(fn, ident, cache, spec)
-        call = fn if exp is None else jax.jit(exp.call)   # not exportable: trace in every process
+        # not exportable: trace in every process
+        call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
     _EXPORTS[fast] = call
     return call(*args)
 

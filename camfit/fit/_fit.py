@@ -21,7 +21,7 @@ import numpy as np
 from ._buckets import bucketed_problem
 from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
-from .._compile_cache import Stages, call_traced_once
+from .._compile_cache import Stages, call_traced_once, program_options
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
@@ -99,37 +99,66 @@ def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=No
                  model: FitModel, solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None):
     """``fit_arrays``' least squares from ``start_arrays``' (θ_base, qref): (theta, qref, converged, steps,
     reason_code), differentiable by implicit differentiation as ``fit_arrays`` says."""
-    layout = build_layout(structure, model)
+    th, q, ok, steps, code = solution_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights,
+                                             structure=structure, model=model, solver=solver, max_steps=max_steps,
+                                             tol=tol)
+    theta, qref = optimum_arrays(th, q, theta_base, points, pixels, depth, depth_mask, weights, structure=structure,
+                                 model=model)
+    return theta, qref, ok, steps, code
+
+
+def _chart_residuals(layout: Layout, structure: FitStructure, model: FitModel, depth_mask):
+    """The residuals as a function of the free entries x of θ, in the chart R = R_ref·Exp(δ): fn(x, (θ_base, q,
+    points, pixels, depth, weights)), the function the dense solvers minimise and ``_at_optimum`` differentiates."""
     free = layout.free_index
-    tol = default_tol(pixels.dtype) if tol is None else tol
-    depth, depth_mask = depth_arrays(depth, depth_mask, structure.n_obs, pixels.dtype)
 
     def fn(x, args):
         base, q, pts, pix, dep, w = args
         th = base.at[free].set(x)
         return residuals(th, q, pts, pix, dep, depth_mask, layout, structure, model, weights=w)
 
+    return fn
+
+
+def solution_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=None, *, structure: FitStructure,
+                    model: FitModel, solver: str = DEFAULT_SOLVER, max_steps: int = 200, tol: float | None = None):
+    """The solver's run from (θ_base, qref), with no derivatives: (θ, qref, converged, steps, reason_code) in
+    the chart of the last solve (``optimum_arrays`` turns it into the differentiable optimum)."""
+    layout = build_layout(structure, model)
+    free = layout.free_index
+    tol = default_tol(pixels.dtype) if tol is None else tol
+    depth, depth_mask = depth_arrays(depth, depth_mask, structure.n_obs, pixels.dtype)
+    fn = _chart_residuals(layout, structure, model, depth_mask)
     # The solvers see no derivatives (their iterations are never differentiated, nor traced for it); the
     # derivatives of every solver's optimum come from one rule, ``_at_optimum``.
     base0, pts, pix, dep = jax.lax.stop_gradient((theta_base, points, pixels, depth))
     w0 = None if weights is None else jax.lax.stop_gradient(weights)
     if solver == DEFAULT_SOLVER:
-        th, q, ok, steps, code = _engine_fit(base0, qref, pts, pix, dep, depth_mask, layout, structure, model,
-                                             max_steps, tol, w0)
-    else:
-        def outer(carry, _):
-            # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
-            th, q, _, steps, _ = carry
-            x, ok, n, code = solve_least_squares(fn, th[free], (th, q, pts, pix, dep, w0), solver, max_steps, tol)
-            th, q = _recentre(th.at[free].set(x), q, layout)
-            return (th, q, ok, steps + n, code), None
+        return _engine_fit(base0, qref, pts, pix, dep, depth_mask, layout, structure, model, max_steps, tol, w0)
 
-        init = (base0, qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
-        (th, q, ok, steps, code), _ = jax.lax.scan(outer, init, None, length=2)
-    # Implicit derivative: the optimum is a root of ∇½‖r‖² in the chart at the solution.
-    x = _at_optimum(fn, th[free], (theta_base, q, points, pixels, depth, weights))
-    theta, qref = _recentre(theta_base.at[free].set(x), q, layout)
-    return theta, qref, ok, steps, code
+    def outer(carry, _):
+        # One solve in the chart R = R_ref·Exp(δ), then re-centre the chart at the solution.
+        th, q, _, steps, _ = carry
+        x, ok, n, code = solve_least_squares(fn, th[free], (th, q, pts, pix, dep, w0), solver, max_steps, tol)
+        th, q = _recentre(th.at[free].set(x), q, layout)
+        return (th, q, ok, steps + n, code), None
+
+    init = (base0, qref, jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
+    return jax.lax.scan(outer, init, None, length=2)[0]
+
+
+def optimum_arrays(theta, qref, theta_base, points, pixels, depth, depth_mask, weights=None, *,
+                   structure: FitStructure, model: FitModel):
+    """(θ, qref) of ``solution_arrays``' optimum as a function of θ_base's fixed entries, the points, pixels,
+    depth and weights, by implicit differentiation: the optimum is a root of ∇½‖r‖² in the chart at the
+    solution (its primal is the solution itself, re-centred)."""
+    layout = build_layout(structure, model)
+    free = layout.free_index
+    depth, depth_mask = depth_arrays(depth, depth_mask, structure.n_obs, pixels.dtype)
+    fn = _chart_residuals(layout, structure, model, depth_mask)
+    x = _at_optimum(fn, jax.lax.stop_gradient(theta)[free],
+                    (theta_base, jax.lax.stop_gradient(qref), points, pixels, depth, weights))
+    return _recentre(theta_base.at[free].set(x), jax.lax.stop_gradient(qref), layout)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -234,7 +263,7 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
     def poses(_, prior):
         return report_poses(*prior[1][:2], layout)
 
-    return Stages((start, solve, jacobian, poses))
+    return Stages((start, solve, jacobian, poses), runs=("once", "often", "once", "once"))
 
 
 def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEFAULT_SOLVER,

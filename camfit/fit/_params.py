@@ -12,8 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import is_concrete
-from ._fit import check_counts, fit_arrays, given_values
+from .._checks import concrete_values, is_concrete
+from .._compile_cache import call_traced_once, program_options
+from ._fit import check_counts, given_values, optimum_arrays, solution_arrays, start_arrays
 from ._model import build_layout, expand_values
 from ._problem import FitModel, FitProblem
 from ._solvers import DEFAULT_SOLVER, canonical_solver
@@ -73,8 +74,18 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
         raise ValueError(f"argument `weights` must have shape ({st.n_obs},), got {tuple(wts.shape)}.")
     if wts is not None and is_concrete(wts) and not bool(np.all(np.isfinite(wts) & (np.asarray(wts) >= 0))):
         raise ValueError("argument `weights` must be finite and ≥ 0 (a negative weight has no square root).")
-    program = _params_program(st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
-    return program(pts, px, dep, dmask, theta_given, wts)
+    static = (st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
+    args = (pts, px, dep, dmask, theta_given, wts)
+    values = concrete_values(args)
+    if values is not None:
+        # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
+        # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
+        # derivative at the optimum.
+        solution = call_traced_once(_solution_program(*static, top=True), _params_key(*static), *values,
+                                    options=program_options("often"))
+    else:   # inside the caller's jit or vmap: traced with the caller's program
+        solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
+    return _optimum_program(*static)(solution, *args)
 
 
 def _as(x, dtype):
@@ -85,15 +96,39 @@ def _as(x, dtype):
 
 
 @functools.lru_cache(maxsize=64)
-def _params_program(structure, model, solver, max_steps, tol, given_mask):
-    """The jitted ``fit_params`` of one static structure and set of options, kept so that every call, and
-    every ``jax.grad``/``jax.vmap``/``jax.jit`` of a new function around it, reuses one trace."""
-    layout = build_layout(structure, model)
+def _params_key(*static) -> str:
+    """``call_traced_once``'s key of a ``fit_params`` solve."""
+    return repr(("camfit.fit_params",) + static)
+
+
+@functools.lru_cache(maxsize=64)
+def _solution_program(structure, model, solver, max_steps, tol, given_mask, top: bool = False):
+    """The jitted solve of ``fit_params`` for one static structure and set of options, with no derivatives:
+    (θ_base, θ, qref, converged, steps). Kept, so that every call and every ``jax.grad``/``jax.vmap``/``jax.jit``
+    of a new function around ``fit_params`` reuses one trace. ``top``: the program called on values, with its
+    own XLA options (JAX allows them only on a program that is not inside another)."""
 
     def run(pts, px, dep, dmask, theta_given, wts):
-        theta, qref, ok, steps, _ = fit_arrays(pts, px, dep, dmask, theta_given, structure=structure, model=model,
-                                               solver=solver, max_steps=max_steps, tol=tol, given_mask=given_mask,
-                                               weights=wts)
+        base, qref = start_arrays(pts, px, theta_given, wts, structure=structure, model=model, given_mask=given_mask)
+        th, q, ok, steps, _ = solution_arrays(base, qref, pts, px, dep, dmask, wts, structure=structure, model=model,
+                                              solver=solver, max_steps=max_steps, tol=tol)
+        return base, th, q, ok, steps
+
+    return jax.jit(run, compiler_options=(program_options("often") or None) if top else None)
+
+
+@functools.lru_cache(maxsize=64)
+def _optimum_program(structure, model, solver, max_steps, tol, given_mask):
+    """The jitted named parameters at ``_solution_program``'s solution, differentiable in the arrays by implicit
+    differentiation (``optimum_arrays``); its primal is the solution itself."""
+    layout = build_layout(structure, model)
+    fixed = ~np.array(layout.free) & np.array(given_mask)
+
+    def run(solution, pts, px, dep, dmask, theta_given, wts):
+        base, th, q, ok, steps = solution
+        # The fixed entries carry the given values (and their derivatives), as ``start_arrays`` put them.
+        base = jnp.where(fixed, theta_given, jax.lax.stop_gradient(base))
+        theta, qref = optimum_arrays(th, q, base, pts, px, dep, dmask, wts, structure=structure, model=model)
         return _named(theta, qref, ok, steps, layout)
 
     return jax.jit(run)
