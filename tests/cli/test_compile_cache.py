@@ -61,3 +61,43 @@ def test_fit_second_run_traces_and_compiles_nothing(tmp_path):
     assert second.returncode == 0, second.stderr
     assert _files(cache) == after_first
     assert json.loads(second.stdout)["parameters"] == json.loads(first.stdout)["parameters"]
+
+
+PYTHON_USER = """
+import sys
+import numpy as np
+import camfit
+T = camfit.look_at(np.array([0.0, 1.6, 2.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]))
+fr = camfit.make_frustum(-0.1, 0.1, -0.08, 0.08, -0.1, -100.0)
+print(np.asarray(camfit.project(np.array([[0.0, 0.1, 0.0]]), T, fr, (640, 480)).pixels).tolist())
+import jax
+print(jax.config.jax_compilation_cache_dir)
+"""
+
+
+def _python(code, env):
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+
+
+def test_python_users_get_the_cache_by_default_and_the_same_switches(tmp_path):
+    """`import camfit` turns JAX's persistent cache on in CAMFIT_CACHE_DIR (a second process writes nothing new
+    and prints the same pixels); CAMFIT_NO_CACHE=1 leaves it off; a folder the user gave JAX first is kept."""
+    env = {k: v for k, v in os.environ.items() if k not in ("CAMFIT_NO_CACHE", "CAMFIT_CACHE_DIR")}
+    cache = tmp_path / "cache"
+    first = _python(PYTHON_USER, dict(env, CAMFIT_CACHE_DIR=str(cache)))
+    assert first.returncode == 0, first.stderr
+    assert first.stdout.splitlines()[1] == str(cache)
+    after_first = _files(cache)
+    assert after_first, "import camfit wrote no compiled program into CAMFIT_CACHE_DIR"
+    second = _python(PYTHON_USER, dict(env, CAMFIT_CACHE_DIR=str(cache)))
+    assert second.returncode == 0, second.stderr
+    assert second.stdout == first.stdout and _files(cache) == after_first
+    off = tmp_path / "off"
+    res = _python(PYTHON_USER, dict(env, CAMFIT_CACHE_DIR=str(off), CAMFIT_NO_CACHE="1"))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[1] == "None" and not off.exists()
+    mine = tmp_path / "mine"
+    code = f"import jax; jax.config.update('jax_compilation_cache_dir', {str(mine)!r})\n" + PYTHON_USER
+    res = _python(code, dict(env, CAMFIT_CACHE_DIR=str(off)))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[1] == str(mine) and not off.exists()
