@@ -1,6 +1,6 @@
 """``bench_compile``: where the first answer's time goes, in fresh processes (``camfit bench compile``).
 
-The README's tour (import, a look-at eye and its projection, the first ``camfit.fit`` of 100 points, the
+The README's tour (``_tour.py``: import, a look-at eye and its projection, the first ``camfit.fit`` of 100 points, the
 first ``camfit.fit_params`` of both eyes, the first ``jax.grad`` through it, a second ``jax.grad`` of a new
 lambda) runs in a child process twice: with an empty persistent cache, then again with the cache the first
 left. Each step reports its wall time and, from ``jax_log_compiles``, every program traced, lowered and
@@ -14,7 +14,6 @@ defaults, as a Python user gets them).
 from __future__ import annotations
 
 import json
-import logging
 import os
 import re
 import subprocess
@@ -23,101 +22,14 @@ import tempfile
 import time
 from pathlib import Path
 
-TOUR_STEPS = ("import", "prepare", "fit", "fit_params", "grad", "grad_again")
+from ..calib._sample import sample_stereo_9x6
+from . import _tour
+from ._bench import machine_info
+from ._tour import TOUR_STEPS
 
 # The targets of the first-answer issue, in seconds: (step or command, cold, warm).
 TARGETS = {"import+fit": (3.0, 1.5), "fit_params": (4.0, 1.5), "grad": (8.0, 1.5), "grad_again": (0.5, 0.5),
            "camfit fit": (3.0, 1.5), "camfit calibrate": (5.0, 3.0)}
-
-_LOG = re.compile(r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation of) (\S+).*? in ([0-9.e+-]+) sec")
-_KIND = {"tracing": "trace_s", "jaxpr to MLIR module conversion": "lower_s", "XLA compilation of": "compile_s"}
-
-
-class _Programs(logging.Handler):
-    """Collects ``jax_log_compiles``' records: per step, each program's trace/lower/compile seconds."""
-
-    def __init__(self):
-        super().__init__(logging.DEBUG)
-        self.step, self.records, self.hits = "import", [], {}
-
-    def emit(self, record):
-        msg = record.getMessage()
-        if msg.startswith("Persistent compilation cache hit"):
-            self.hits[self.step] = self.hits.get(self.step, 0) + 1
-            return
-        m = _LOG.match(msg)
-        if m:
-            self.records.append((self.step, _KIND[m.group(1)], m.group(2), float(m.group(3))))
-
-
-def _tour(handler: _Programs) -> dict:
-    """The README's tour, step by step: {step: wall seconds}."""
-    wall = {}
-    t0 = time.perf_counter()
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import numpy as np
-
-    import camfit
-
-    wall["import"] = time.perf_counter() - t0
-
-    def step(name, fn):
-        handler.step = name
-        t = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        wall[name] = time.perf_counter() - t
-        return out
-
-    def prepare():
-        T = camfit.look_at(np.array([0.0, 1.6, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-        fr = camfit.make_frustum(l=-0.11, r=0.09, b=-0.08, t=0.075, n=-0.1, f=-100.0)
-        pts = np.random.default_rng(0).normal(size=(100, 3)) * 0.3 + [0.0, 1.0, 0.0]
-        return [pts] + [camfit.project(pts, T, fr, (640, 480), ipd=0.064, which=e).pixels for e in ("left", "right")]
-
-    points, left, right = step("prepare", prepare)
-    obs = [dict(eye=e, rig_pose=0, point_index=list(range(100)), pixels=np.asarray(px).tolist())
-           for e, px in (("left", left), ("right", right))]
-    model = camfit.FitModel(stereo="ipd")
-    step("fit", lambda: camfit.fit(camfit.make_problem(points, obs[:1], (640, 480)), model).rms_px)
-    prob = camfit.make_problem(points, obs, (640, 480))
-    step("fit_params", lambda: camfit.fit_params(prob, model))
-    px = jax.numpy.asarray(prob.pixels)
-    step("grad", lambda: jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"])(px))
-    step("grad_again", lambda: jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"])(px))
-    handler.step = "done"
-    return wall
-
-
-def _child(out: str) -> None:
-    """The tour in this fresh process (run as a script, so that nothing of camfit or JAX is imported before the
-    tour's own import; ``JAX_LOG_COMPILES=1`` in its environment); its record as JSON into ``out``."""
-    handler = _Programs()
-    for name in ("jax._src.dispatch", "jax._src.interpreters.pxla", "jax._src.pjit", "jax._src.compiler"):
-        lg = logging.getLogger(name)
-        lg.addHandler(handler)
-        lg.setLevel(logging.DEBUG)
-        lg.propagate = False
-    wall = _tour(handler)
-    steps = {}
-    for name in TOUR_STEPS:
-        rows = [r for r in handler.records if r[0] == name]
-        progs = {}
-        for _, kind, prog, sec in rows:
-            progs.setdefault(prog, {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "count": 0})
-            progs[prog][kind] += sec
-            progs[prog]["count"] += kind == "compile_s"
-        steps[name] = {"wall_s": round(wall[name], 4),
-                       "programs_compiled": sum(k == "compile_s" for _, k, _, _ in rows),
-                       "cache_hits": handler.hits.get(name, 0),
-                       **{k: round(sum(s for _, kk, _, s in rows if kk == k), 4)
-                          for k in ("trace_s", "lower_s", "compile_s")},
-                       "largest": sorted(({"program": p, **{k: round(v, 4) if k != "count" else v
-                                                            for k, v in d.items()}}
-                                          for p, d in progs.items()),
-                                         key=lambda d: -(d["trace_s"] + d["lower_s"] + d["compile_s"]))[:5]}
-    Path(out).write_text(json.dumps(steps))
 
 
 def _hlo_sizes(folder: Path) -> list[dict]:
@@ -145,8 +57,6 @@ def _timed(cmd: list[str], env: dict) -> float:
 
 def bench_compile(cli: bool = True, progress=None) -> dict:
     """The tour in a fresh process, empty cache then warm, and (``cli``) the two commands likewise."""
-    from ._bench import machine_info
-
     say = progress or (lambda msg: None)
     rec = {"kind": "compile", "machine": machine_info()}
     with tempfile.TemporaryDirectory(prefix="camfit-bench-compile-") as tmp:
@@ -157,7 +67,7 @@ def bench_compile(cli: bool = True, progress=None) -> dict:
             extra = {"JAX_LOG_COMPILES": "1", **({"JAX_DUMP_IR_TO": str(dump)} if run == "cold" else {})}
             out = tmp / f"tour-{run}.json"
             t = time.perf_counter()
-            done = subprocess.run([sys.executable, __file__, str(out)], env=_env(cache, **extra),
+            done = subprocess.run([sys.executable, _tour.__file__, str(out)], env=_env(cache, **extra),
                                   capture_output=True, text=True, timeout=900)
             if done.returncode != 0:
                 raise RuntimeError(f"the tour's process exited {done.returncode}: {done.stderr.strip()[-600:]}")
@@ -166,8 +76,6 @@ def bench_compile(cli: bool = True, progress=None) -> dict:
         if cli:
             camfit = [sys.executable, "-m", "camfit.cli.main"]
             _timed(camfit + ["--no-cache", "synth", "stereo-rig", "--poses", "3", "-o", str(tmp / "rig")], _env(cache))
-            from ..calib._sample import sample_stereo_9x6
-
             corners = str(sample_stereo_9x6() / "corners_9x6_subpix.npz")
             cmds = {"camfit fit": ["fit", str(tmp / "rig" / "PROBLEM.json"), "-o", str(tmp / "RESULT.json")],
                     "camfit calibrate": ["calibrate", "--corners", corners, "--no-figures", "-o", str(tmp / "cal")]}
@@ -216,6 +124,3 @@ def compile_summary_lines(rec: dict) -> list[str]:
                  ", ".join(f"{d['program']} {d['hlo_chars']:,}" for d in rec["hlo_largest"][:5]))
     return lines
 
-
-if __name__ == "__main__":
-    _child(sys.argv[1])
