@@ -11,6 +11,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax._src import core as _jax_core   # a tracer's concrete value has no public spelling
+
+_to_concrete_value = getattr(_jax_core, "to_concrete_value", None)
 
 
 def as_float_array(name: str, x) -> jax.Array:
@@ -67,13 +70,10 @@ def any_traced(*xs) -> bool:
 def concrete_values(xs: tuple):
     """``xs`` (arrays or None) with each tracer replaced by its value where it has one now (a tracer of
     ``grad``/``jvp`` over values), or None where some has none (inside ``jit``/``vmap``)."""
-    from jax._src import core   # no public spelling of a tracer's concrete value
-
     out = []
     for x in xs:
         if isinstance(x, jax.core.Tracer):
-            to_value = getattr(core, "to_concrete_value", None)
-            x = None if to_value is None else to_value(x)
+            x = None if _to_concrete_value is None else _to_concrete_value(x)
             if x is None:
                 return None
         out.append(x)

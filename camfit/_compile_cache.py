@@ -84,7 +84,7 @@ def fast_compile_xla_flags() -> str:
 def program_options(runs: str) -> dict:
     """XLA options for one of camfit's own programs on the CPU (none elsewhere): ``runs="often"`` (a solver's
     loop: the classic CPU emitters only, which compile faster at the same speed), ``"once"`` (a fit's start and
-    report, run once per call: also no LLVM backend optimisation). BENCHMARKS.md, session 21, has both sides."""
+    report, run once per call: also no LLVM backend optimisation). BENCHMARKS.md, "First answer", measures both."""
     import jax
 
     if jax.default_backend() != "cpu" or not _classic_emitters_known():
@@ -303,6 +303,13 @@ def _staged_program(fn: Stages, ident: str, cache: Path, args):
         compiled = [f.result() for f in futures]   # a compilation's error is raised here
 
     return lambda *a: _run_chain(compiled, a)
+
+
+@functools.lru_cache(maxsize=128)
+def program_key(name: str, *static) -> str:
+    """``call_traced_once``'s key of the program ``name`` for its static structure and options (their repr,
+    computed once per combination)."""
+    return repr((name,) + static)
 
 
 def call_traced_once(fn, key: str, *args, options: dict | None = None):

@@ -21,7 +21,7 @@ import numpy as np
 from ._buckets import bucketed_problem
 from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
-from .._compile_cache import Stages, call_traced_once, program_options
+from .._compile_cache import Stages, call_traced_once, program_key
 from ._engine import least_squares
 from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
@@ -90,9 +90,14 @@ def start_arrays(points, pixels, theta_given, weights=None, *, structure: FitStr
     gmask = np.asarray(given_mask if given_mask is not None else np.zeros(layout.size, bool))
     theta0, qref = jax.lax.stop_gradient(
         initial_theta(points, pixels, structure, layout, theta_given, gmask, weights, dlts))
-    fixed_mask = ~np.array(layout.free)
-    # Fixed entries carry their given values (and their derivatives) into the residuals.
-    return jnp.where(jnp.asarray(fixed_mask & gmask), theta_given, theta0), qref
+    return with_given(theta0, theta_given, layout, gmask), qref
+
+
+def with_given(theta, theta_given, layout: Layout, given_mask) -> jax.Array:
+    """θ with its fixed, given entries taken from ``theta_given``, so that they carry their values and their
+    derivatives into the residuals; the other entries are ``theta``'s, with no derivatives."""
+    fixed = ~np.array(layout.free) & np.asarray(given_mask, bool)
+    return jnp.where(fixed, theta_given, jax.lax.stop_gradient(theta))
 
 
 def solve_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights=None, *, structure: FitStructure,
@@ -409,7 +414,7 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     npd = np.dtype(dtype)
     depth = None if pb.depth is None else np.asarray(pb.depth, npd)
     dmask = None if pb.depth_mask is None else np.asarray(pb.depth_mask)
-    key = _fit_key(start, sb, model, solver, int(max_steps), tol, gm)
+    key = program_key("camfit.fit", start, sb, model, solver, int(max_steps), tol, gm)
     (_, dlts), out, jac, poses = call_traced_once(core, key, np.asarray(pb.points, npd),
                                                   np.asarray(pb.pixels, npd), depth, dmask, np.asarray(vals, npd),
                                                   np.asarray(pb.weights, npd))
@@ -417,12 +422,6 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     (theta, qref, ok, steps, code), blocks, dlts = to_host((out, jac[:2] + poses + jac[2:], dlts))
     blocks = (blocks[0][where], blocks[1][where]) + tuple(blocks[2:])
     return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
-
-
-@functools.lru_cache(maxsize=64)
-def _fit_key(*static) -> str:
-    """``call_traced_once``'s key of a fit's program (its repr, computed once per structure and options)."""
-    return repr(("camfit.fit",) + static)
 
 
 def check_options(max_steps, tol) -> None:

@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import concrete_values, is_concrete
-from .._compile_cache import call_traced_once, program_options
-from ._fit import check_counts, given_values, optimum_arrays, solution_arrays, start_arrays
+from .._compile_cache import call_traced_once, program_key, program_options
+from ._fit import check_counts, given_values, optimum_arrays, solution_arrays, start_arrays, with_given
 from ._model import build_layout, expand_values
 from ._problem import FitModel, FitProblem
 from ._solvers import DEFAULT_SOLVER, canonical_solver
@@ -81,7 +81,7 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
         # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
         # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
         # derivative at the optimum.
-        solution = call_traced_once(_solution_program(*static, top=True), _params_key(*static), *values,
+        solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static), *values,
                                     options=program_options("often"))
     else:   # inside the caller's jit or vmap: traced with the caller's program
         solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
@@ -93,12 +93,6 @@ def _as(x, dtype):
     if is_concrete(x) and not isinstance(x, jax.Array):
         return np.asarray(x, dtype)
     return jnp.asarray(x, dtype)
-
-
-@functools.lru_cache(maxsize=64)
-def _params_key(*static) -> str:
-    """``call_traced_once``'s key of a ``fit_params`` solve."""
-    return repr(("camfit.fit_params",) + static)
 
 
 @functools.lru_cache(maxsize=64)
@@ -122,12 +116,10 @@ def _optimum_program(structure, model, solver, max_steps, tol, given_mask):
     """The jitted named parameters at ``_solution_program``'s solution, differentiable in the arrays by implicit
     differentiation (``optimum_arrays``); its primal is the solution itself."""
     layout = build_layout(structure, model)
-    fixed = ~np.array(layout.free) & np.array(given_mask)
 
     def run(solution, pts, px, dep, dmask, theta_given, wts):
         base, th, q, ok, steps = solution
-        # The fixed entries carry the given values (and their derivatives), as ``start_arrays`` put them.
-        base = jnp.where(fixed, theta_given, jax.lax.stop_gradient(base))
+        base = with_given(base, theta_given, layout, given_mask)   # as ``start_arrays`` put them
         theta, qref = optimum_arrays(th, q, base, pts, px, dep, dmask, wts, structure=structure, model=model)
         return _named(theta, qref, ok, steps, layout)
 
