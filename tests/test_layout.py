@@ -9,8 +9,9 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PKG = ROOT / "camfit"
-# geometry ← camera ← fit / mesh ← calib ← bench ← cli; the top-level helpers sit below all of them.
-LEVEL = {"_checks": 0, "_json_fields": 0, "_compile_cache": 0, "_sharding": 0, "geometry": 1, "camera": 2,
+# numerics, geometry ← camera ← fit / mesh ← calib ← bench ← cli; the top-level helpers sit below all of them.
+LEVEL = {"_checks": 0, "_json_fields": 0, "_compile_cache": 0, "_sharding": 0, "numerics": 1, "geometry": 1,
+         "camera": 2,
          "fit": 3, "mesh": 3, "calib": 4, "bench": 5, "cli": 6, "data": 0}
 
 

@@ -30,7 +30,7 @@ reached another way.
   cost, the per-view blocks of JᵀJ and Jᵀr; the normal equations are reduced by
   the Schur complement over the per-view poses (6×6 blocks) to a 24×24 system,
   solved by Cholesky. The loop is camfit's one Levenberg–Marquardt loop
-  (``camfit.fit._engine.levenberg_marquardt``) with its one stopping rule
+  (``camfit.numerics.levenberg_marquardt``) with its one stopping rule
   (``step_small``, tol = ``xtol``; at the rounding floor, once the steps stop
   shrinking).
 - Corners missing from a view (NaN, or ``mask``) get weight 0 in that view.
@@ -54,7 +54,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
-from ..fit._engine import ANDERSON_MEMORY, levenberg_marquardt, scaled_step
+from ..numerics._engine import ANDERSON_MEMORY, levenberg_marquardt, scaled_step
 from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -271,7 +271,7 @@ def _apply(params, dg, dv):
 
 def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None, mono: bool = False,
             intrinsics: bool = True, anderson: bool = False):
-    """Levenberg–Marquardt from ``params`` on camfit's one loop (``fit._engine.levenberg_marquardt``): the
+    """Levenberg–Marquardt from ``params`` on camfit's one loop (``numerics.levenberg_marquardt``): the
     analytic one-pass normal equations (``_evaluate``), the Schur-complement step (``_damped_step``) and the
     tangent update (``_apply``); it stops on ``step_small`` with tol = ``xtol``. Returns the parameters, the
     iterations, whether it converged, and (cost, M, g) at the solution."""

@@ -22,7 +22,7 @@ from ._buckets import bucketed_problem
 from ._init import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import Stages, call_traced_once, program_key
-from ._engine import least_squares
+from ..numerics import least_squares
 from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
@@ -191,7 +191,7 @@ def _at_optimum_jvp(fn, primals, tangents):
 
 def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,
                 model: FitModel, max_steps: int, tol: float, weights=None):
-    """The fit on camfit's engine (``_engine.least_squares``): pose blocks = rig poses, shared block = the rest."""
+    """The fit on camfit's engine (``numerics.least_squares``): pose blocks = rig poses, shared block = the rest."""
     ol = obs_layout(layout, structure, model)
     pc, gc = pose_columns(layout), global_columns(layout)
     free = np.array(layout.free)

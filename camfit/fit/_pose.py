@@ -35,7 +35,7 @@ another way.
   out analytically; the 6×6 normal equations are solved by an unrolled
   LDLᵀ factorisation. One pass over the points per iteration gives the
   candidate's cost, JᵀJ and Jᵀr together. The loop is camfit's one
-  Levenberg–Marquardt loop (``_engine.levenberg_marquardt``), stepping the B
+  Levenberg–Marquardt loop (``numerics.levenberg_marquardt``), stepping the B
   problems together elementwise: each has its own damping and stops on the one
   rule (``step_small``, tol = ``xtol``) and is then frozen; the loop stops when
   every problem is done. With 0.5 px noise the closed-form start is within about
@@ -62,7 +62,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
-from ._engine import levenberg_marquardt, scaled_step
+from ..numerics import levenberg_marquardt, scaled_step
 from ._init import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import check_image_size, eye_quat_of_opencv, opencv_to_eye_frame

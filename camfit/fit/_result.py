@@ -13,7 +13,7 @@ from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._init import tangents_to_k
-from ._engine import normal_equations
+from ..numerics import arrow_inverse, normal_equations, spd_inverse
 from ._model import (Layout, _match, dense_jacobian, depth_arrays, global_columns, image_table,
                      observation_jacobian, pose_columns, rig_transforms)
 from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
@@ -176,36 +176,8 @@ def candidate_inverse(N, layout: Layout, structure: FitStructure, model: FitMode
     nl = jnp.where(norms > 0, norms, 1.0)
     Ns = Nc / (nl[:, None] * nl[None, :])
     blocks = _candidate_pose_blocks(cols, structure)
-    inv = arrow_inverse(Ns, blocks) if blocks else _spd_inverse(Ns)
+    inv = arrow_inverse(Ns, blocks) if blocks else spd_inverse(Ns)
     return inv, jnp.sqrt(jnp.sum(inv * inv)) * jnp.max(jnp.sum(jnp.abs(Ns), 1), initial=0.0)   # 0 × 0: empty
-
-
-def arrow_inverse(N, n_blocks: int):
-    """N⁻¹ of a symmetric N whose first 6·n_blocks rows and columns are n_blocks 6 × 6 diagonal blocks U (no
-    coupling between two blocks), the rest the shared block V, coupled to them by W: by the Schur complement
-    S = V − WᵀU⁻¹W, N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W (jax.numpy, in the fit's
-    program: 87 × 87 for 13 views; each block inverted by ``_spd_inverse``). A singular or indefinite block
-    gives non-finite or huge entries."""
-    N = jnp.asarray(N)
-    n = 6 * n_blocks
-    U = jnp.moveaxis(jnp.diagonal(N[:n, :n].reshape(n_blocks, 6, n_blocks, 6), axis1=0, axis2=2), -1, 0)
-    W = N[:n, n:]
-    Ui = _spd_inverse(U)                                                     # (n_blocks, 6, 6)
-    Z = (Ui @ W.reshape(n_blocks, 6, -1)).reshape(n, -1)
-    Si = _spd_inverse(N[n:, n:] - W.T @ Z)
-    ZS = Z @ Si
-    eye = jnp.eye(n_blocks, dtype=N.dtype)
-    top = ZS @ Z.T + (Ui[:, :, None, :] * eye[:, None, :, None]).reshape(n, n)
-    return jnp.block([[top, -ZS], [-ZS.T, Si]])
-
-
-def _spd_inverse(A):
-    """A⁻¹ of symmetric positive definite matrices (…, n, n) by Cholesky, A⁻¹ = L⁻ᵀL⁻¹: two LAPACK calls, far less
-    to trace and compile than ``jnp.linalg.inv``'s differentiable LU solve. NaN where A is not positive definite."""
-    L = jax.lax.linalg.cholesky(A, symmetrize_input=False)
-    eye = jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape)
-    Li = jax.lax.linalg.triangular_solve(L, eye, left_side=True, lower=True)
-    return jnp.swapaxes(Li, -1, -2) @ Li
 
 
 def _poses_of(T_rig, E):

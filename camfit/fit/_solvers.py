@@ -1,4 +1,4 @@
-"""Nonlinear least-squares solvers by name: camfit's engine (the default, ``_engine.py``), and optimistix and
+"""Nonlinear least-squares solvers by name: camfit's engine (the default, ``camfit/numerics/_engine.py``), and optimistix and
 jaxopt on the dense residual vector behind one call.
 
 ``solve_least_squares(fn, x0, args, solver, max_steps, tol)`` minimises
@@ -14,7 +14,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ._engine import REASONS, step_small  # noqa: F401 - REASONS: the engine's, re-exported for the reports
+from ..numerics import REASONS, step_small  # noqa: F401 - REASONS: the engine's, re-exported for the reports
 
 SOLVERS = (
     "camfit.levenberg_marquardt",
@@ -24,7 +24,7 @@ SOLVERS = (
     "jaxopt.levenberg_marquardt",
     "jaxopt.gauss_newton",
 )
-DEFAULT_SOLVER = SOLVERS[0]   # camfit's own engine (_engine.py); the others run on the dense residual vector
+DEFAULT_SOLVER = SOLVERS[0]   # camfit's own engine (numerics/_engine.py); the others run on the dense residual vector
 ALIASES = {"lm": DEFAULT_SOLVER, "camfit": DEFAULT_SOLVER, "levenberg_marquardt": DEFAULT_SOLVER,
            "optimistix.lm": SOLVERS[1], "gauss_newton": SOLVERS[2], "gn": SOLVERS[2], "dogleg": SOLVERS[3],
            "jaxopt.lm": SOLVERS[4], "jaxopt.gn": SOLVERS[5]}
@@ -84,7 +84,7 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         # "madsen-nielsen" rule tests ‖δ‖ ≤ xtol·(‖x‖ − xtol), relative only: it never holds when
         # the optimum is x = 0 (measured: a noise-free pose at the world origin ran to maxiter).
         # So the loop stops on the optimistix branch's step test (``step_small``, the one stopping rule, in
-        # _engine.py): ``_jaxopt_run`` drives jaxopt's public ``init_state``/``update`` in its own loop (no
+        # numerics/_engine.py): ``_jaxopt_run`` drives jaxopt's public ``init_state``/``update`` in its own loop (no
         # private method of jaxopt is overridden) and differentiates it with jaxopt's public ``custom_root``.
         # Steps come from the materialised JᵀJ + µI by Cholesky (as the optimistix branch), not
         # from jaxopt's default matrix-free CG (inexact; measured: a first, compiling free-stereo

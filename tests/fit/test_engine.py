@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import camfit
-from camfit.fit import _engine, _model, _result
+from camfit.fit import _model, _result
+from camfit.numerics import _engine, _inverse
 from fit_scenes import H, W, board_sequence, make_scene
 
 MODELS = {
@@ -164,7 +165,7 @@ def test_arrow_inverse_equals_numpys_inverse_and_the_report_uses_it():
         N = J.T @ J
         d = np.sqrt(np.diag(N))
         Ns = N / np.outer(d, d)
-        inv = np.asarray(_result.arrow_inverse(Ns, P))
+        inv = np.asarray(_inverse.arrow_inverse(Ns, P))
         return N, Ns, (inv, np.linalg.norm(inv) * np.max(np.sum(np.abs(Ns), 1)), np.diag(N), np.ones(len(N), bool))
 
     N, Ns, pre = program(J)
