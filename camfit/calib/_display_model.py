@@ -38,7 +38,7 @@ import numpy as np
 from ..camera import frustum_to_intrinsics, intrinsics_to_frustum
 from ..camera._eye import eye_transform
 from ..camera._pixels import eye_to_opencv_frame, flip_pixels, opencv_to_eye_frame
-from ..fit._init import decompose_projection, dlt_projection, robust_dlt_projection
+from ..fit._closed_form import decompose_projection, dlt_projection, robust_dlt_projection
 from ..fit._model import robust_factor
 from ..fit._solvers import solve_least_squares
 from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_multiply, quat_normalize, quat_to_matrix

@@ -55,7 +55,7 @@ from .._compile_cache import call_traced_once, compiled_once, persistent_cache_d
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..numerics._engine import ANDERSON_MEMORY, levenberg_marquardt, scaled_step
-from ..fit._init import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
+from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
 from ..camera._stereo import EYES as STEREO_EYES

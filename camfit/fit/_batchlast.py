@@ -1,6 +1,6 @@
 """Small dense algebra on batch-last arrays, (k, k, B) and (k, B): the batch is the last axis, and each
 operation is a handful of whole-array ops (few, well-fused XLA kernels, so compilation stays quick). The
-batched pose fit (``_pose.py``) and its closed-form start (``_init.py``) are written in it."""
+batched pose fit (``_pose.py``) and its closed-form start (``_closed_form.py``) are written in it."""
 
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._buckets import bucketed_problem
-from ._init import image_dlts, mirrored_images
+from ._closed_form import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import Stages, call_traced_once, program_key
 from ..numerics import least_squares

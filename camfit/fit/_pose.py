@@ -21,7 +21,7 @@ another way.
   contiguous rows per pass (one read of the data). On XLA CPU this measured
   1.5× (N = 50) to 5× (N = 10⁴) faster per pass than the batch-last (N, B)
   layout, whose sums over the leading axis stream badly.
-- Start (closed form, no guess; ``_init._linear_start``): the DLT with known K, scaled by the depth of
+- Start (closed form, no guess; ``_closed_form._linear_start``): the DLT with known K, scaled by the depth of
   the points' centroid (which is positive for points in front), eliminated down
   to a 3×3 system from 35 moments of the data; its 3×3 part is made a rotation
   by Newton's polar iteration. For (near-)planar points the same elimination in
@@ -63,7 +63,7 @@ from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
 from ..numerics import levenberg_marquardt, scaled_step
-from ._init import _linear_start, _mirror_pose
+from ._closed_form import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import check_image_size, eye_quat_of_opencv, opencv_to_eye_frame
 from ..camera._projection import canonical_view_matrix

@@ -12,7 +12,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
-from ._init import tangents_to_k
+from ._closed_form import tangents_to_k
 from ..numerics import arrow_inverse, normal_equations, spd_inverse
 from ._model import (Layout, _match, dense_jacobian, depth_arrays, global_columns, image_table,
                      observation_jacobian, pose_columns, rig_transforms)

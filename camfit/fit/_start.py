@@ -1,4 +1,4 @@
-"""The fitter's start: θ₀ from the closed-form starts of ``_init.py`` (per image: DLT or homography, Zhang's
+"""The fitter's start: θ₀ from the closed-form starts of ``_closed_form.py`` (per image: DLT or homography, Zhang's
 focal lengths, or the pose for known intrinsics by ``fit_pose_batch``'s core), averaged per rig pose and eye."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 
 from ..camera._pixels import opencv_to_eye_frame
 from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_normalize, quat_to_matrix
-from ._init import (_k_to_tangents, decompose_projection, focal_from_homographies, plane_frame, pose_from_homography,
+from ._closed_form import (_k_to_tangents, decompose_projection, focal_from_homographies, plane_frame, pose_from_homography,
                     robust_dlt_homography, robust_dlt_projection, tangents_to_k)
 from ._model import Layout, image_rows
 from ._pose import _fit_core as _pose_core

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from camfit.fit._init import dlt_homography, focal_from_homographies, robust_dlt_homography
+from camfit.fit._closed_form import dlt_homography, focal_from_homographies, robust_dlt_homography
 
 
 def _board_views(K, n_views, seed, noise=0.0):
@@ -85,7 +85,7 @@ def test_robust_homography_reweighs_only_gross_outliers():
 def test_small_nanmedian_is_numpys_bitwise():
     """The rank-based median of the IRLS start is numpy's nanmedian to the bit: NaNs left out, ties, even
     and odd counts, all-NaN rows (NaN)."""
-    from camfit.fit._init import nanmedian_small
+    from camfit.fit._closed_form import nanmedian_small
 
     rng = np.random.default_rng(6)
     median = jax.jit(nanmedian_small)
@@ -109,7 +109,7 @@ def test_small_nanmedian_is_numpys_bitwise():
 def test_plane_frame_axes_are_the_svds():
     """The board's frame from its 3 × 3 scatter: an orthonormal right-handed basis whose third axis is the
     normal numpy's SVD of the centred points gives (to rounding), the points' plane coordinates z ≈ 0."""
-    from camfit.fit._init import plane_frame
+    from camfit.fit._closed_form import plane_frame
 
     rng = np.random.default_rng(7)
     R = cv2.Rodrigues(rng.normal(size=3))[0]
