@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import check_finite, check_trailing, is_concrete, safe_norm
+from .._checks import check_finite, check_trailing, concrete_values, is_concrete, safe_norm
+from ._valid import check_rotation
 
 Quat = Float[Array, "*batch 4"]
 
@@ -134,10 +135,11 @@ def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
     Of the four algebraically equal formulas the one with the largest pivot
     (1 + trace, or 1 + 2R_ii − trace) is used, so the square root never sees a
     small or negative number: accurate at angle π and everywhere else, with
-    finite gradients. ``R`` is assumed to be a rotation; a slightly
-    non-orthogonal input gives the quaternion of a nearby rotation.
+    finite gradients. A slightly non-orthogonal ``R`` (within ``ROTATION_TOLERANCE``) gives the quaternion
+    of a nearby rotation; a concrete non-rotation (zero, singular, a reflection) raises ``ValueError``.
     """
     R = check_trailing("R", R, (3, 3), finite=True)
+    check_rotation("R", R)
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = r00 + r11 + r22
     pivots = jnp.stack([1 + tr, 1 + 2 * r00 - tr, 1 + 2 * r11 - tr, 1 + 2 * r22 - tr], -1)
@@ -166,13 +168,22 @@ def quat_from_matrix(R: Float[Array, "*batch 3 3"]) -> Quat:
 
 
 def quat_from_axis_angle(axis: Float[Array, "*batch 3"], angle: Float[Array, "*batch"]) -> Quat:
-    """(3.30): q = (cos θ/2, v sin θ/2). The axis is normalised; a zero axis gives the identity."""
+    """(3.30): q = (cos θ/2, v sin θ/2). The axis is normalised.
+
+    A zero axis has no direction: with angle 0 (as ``quat_to_axis_angle`` gives the identity) it is the
+    identity; with any other concrete angle it raises ``ValueError``; traced, it gives the identity.
+    """
     axis = check_trailing("axis", axis, (3,), finite=True)
     angle = jnp.asarray(angle, dtype=axis.dtype)
     check_finite("angle", angle)
+    vals = concrete_values((axis, angle))
+    if vals is not None:
+        a, t = (np.asarray(x) for x in vals)
+        if bool(np.any(np.all(a == 0, -1) & (t != 0))):
+            raise ValueError("argument `axis` holds a zero vector, which has no direction, for a non-zero `angle`.")
     n, zero = safe_norm(axis, keepdims=True)
     v = jnp.where(zero, jnp.zeros_like(axis), axis / jnp.where(zero, jnp.ones_like(n), n))
-    half = 0.5 * angle
+    half = jnp.where(zero[..., 0], jnp.zeros_like(angle), 0.5 * angle)   # the identity, a unit quaternion
     return jnp.concatenate([jnp.cos(half)[..., None], v * jnp.sin(half)[..., None]], -1)
 
 
