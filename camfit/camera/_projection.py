@@ -18,6 +18,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._checks import any_traced, as_float_array, broadcast_named, check_trailing
+from ..geometry._valid import check_invertible, check_rigid
 from ._frustum import check_frustum
 from ._pixels import check_image_size, seed_to_opencv_pixels
 from ._stereo import check_eye_inputs, eye_from_world
@@ -143,7 +144,10 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
 
     NaN or infinite inputs (points, transforms, ``ipd``) raise ``ValueError``
     naming the argument when concrete; under ``jit`` nothing can be checked, and a
-    NaN input gives NaN pixels with ``in_front``/``in_frustum`` False.
+    NaN input gives NaN pixels with ``in_front``/``in_frustum`` False. A concrete
+    ``T_eye_world`` must be rigid (its rotation block a rotation to
+    ``ROTATION_TOLERANCE``, last row (0, 0, 0, 1)); a concrete ``T_world_model`` may
+    scale but must be invertible.
     """
     W, H = check_image_size(image_size)
     pts = check_trailing("points_world", points_world, (3,), finite=True, host=True)
@@ -151,6 +155,9 @@ def project(points_world: Float[Array, "*batch 3"], T_eye_world: Mat4, frustum, 
     Twm = None if T_world_model is None else check_trailing("T_world_model", T_world_model, (4, 4), finite=True,
                                                               host=True)
     fr = check_frustum(frustum)
+    check_rigid("T_eye_world", T)       # values known (not under jit): a zero or scaled T gives NaN or wrong pixels
+    if Twm is not None:
+        check_invertible("T_world_model", Twm)   # a model transform may scale, but not collapse
     if any_traced(pts, T, fr, ipd, Twm):   # inside the caller's jit/vmap/grad: traced with it
         return _project(pts, T, fr, ipd, Twm, W=W, H=H, which=which)
     # Concrete inputs, checked above: one compiled program per shape, not one per operation.
