@@ -54,7 +54,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
-from ..numerics._engine import ANDERSON_MEMORY, levenberg_marquardt, scaled_step
+from ..numerics import CONFIG, levenberg_marquardt, scaled_step
 from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -305,7 +305,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
 
     out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
                               max_steps=max_iterations, tol=xtol, start_in_loop=True,
-                              anderson=(ANDERSON_MEMORY, predict, units) if anderson else None)
+                              anderson=(CONFIG.anderson_memory, predict, units) if anderson else None)
     return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
 
 

@@ -1,16 +1,26 @@
-"""camfit's numerics core, below ``fit``, ``calib`` and ``display``: the one Levenberg–Marquardt loop and its
-stopping rule, the block normal equations with their damped Schur-complement solve, and the inverses of the
-matrices they form."""
+"""camfit's numerics core, below ``fit``, ``calib`` and ``display``: the one Levenberg–Marquardt loop, its named
+state and documented configuration, and its stopping rule (``_engine``); the block normal equations with their
+damped Schur-complement solve and predicted decrease (``_schur``); the inverses of the matrices they form
+(``_inverse``); the robust losses and their reweighting (``_robust``); and the planarity test of a point set
+(``_planarity``). Each formula is written here once; fit, calib and display calibration call it."""
 
+from ._engine import CONFIG as CONFIG
 from ._engine import REASONS as REASONS
 from ._engine import EngineResult as EngineResult
+from ._engine import LMConfig as LMConfig
 from ._engine import LoopResult as LoopResult
-from ._engine import NormalEquations as NormalEquations
+from ._engine import LoopState as LoopState
 from ._engine import least_squares as least_squares
 from ._engine import levenberg_marquardt as levenberg_marquardt
 from ._engine import normal_equations as normal_equations
 from ._engine import scaled_step as scaled_step
-from ._engine import solve_damped as solve_damped
 from ._engine import step_small as step_small
 from ._inverse import arrow_inverse as arrow_inverse
 from ._inverse import spd_inverse as spd_inverse
+from ._schur import NormalEquations as NormalEquations
+from ._schur import marquardt_diagonal as marquardt_diagonal
+from ._schur import model_decrease as model_decrease
+from ._schur import predicted_decrease as predicted_decrease
+from ._schur import schur_complement as schur_complement
+from ._schur import solve_damped as solve_damped
+from ._schur import solve_damped_small as solve_damped_small
