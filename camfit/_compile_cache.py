@@ -6,10 +6,9 @@ It is on by default, for the command line and for Python users alike (``import c
 ``CAMFIT_NO_CACHE=1`` (or ``camfit --no-cache …``) turns it off; ``camfit --cache-dir DIR …`` moves it. A
 cache folder the user gave JAX before importing camfit (``jax_compilation_cache_dir``) is kept as it is.
 
-``fast_compile_xla_flags()``: XLA CPU options that compile camfit's programs 3–4× faster for a run
-that is slower by about 1.5× (measured on the fit of ``camfit synth stereo-rig --poses 3``: compile
-15.2 → 4.2 s, run 162 → 240 ms on a loaded 2-core machine). The one-shot commands of the CLI use them
-(the first answer is the user's time); ``camfit bench`` and library users keep XLA's defaults.
+``fast_compile_xla_flags()``: XLA CPU options that compile camfit's programs several times faster for a
+somewhat slower run (BENCHMARKS.md, "First answer"). The one-shot commands of the CLI use them (the first
+answer is the user's time); ``camfit bench`` and library users keep XLA's defaults.
 """
 
 from __future__ import annotations
@@ -220,8 +219,7 @@ class Stages:
     Called, it is one jitted program of the whole chain, returning every stage's output (a tuple). Through
     ``call_traced_once`` each stage is traced, stored and compiled on its own, and each compilation (XLA, which
     leaves Python free) runs in a thread while the next stage is traced: with an empty cache the first answer
-    comes sooner by the time the stages' compilations overlap the tracing (on ``camfit fit`` of ``camfit synth
-    stereo-rig --poses 3``: BENCHMARKS.md, session 13).
+    comes sooner by the time the stages' compilations overlap the tracing (BENCHMARKS.md, session 13).
     """
 
     def __init__(self, stages, runs: tuple[str, ...] | None = None):

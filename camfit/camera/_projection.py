@@ -243,9 +243,8 @@ def _apply_affine_rows(Ab: np.ndarray, comps: list) -> list:
 def _stack_last(comps: list) -> Array:
     """``jnp.stack(comps, -1)`` written as selects on the last index.
 
-    On XLA's CPU backend these selects fuse into the producers' loops faster than
-    a concatenate along a size-2/3 trailing axis (measured on 10⁶ points, float64,
-    2 cores: the whole jitted ``project`` 17 → 12 ms).
+    On XLA's CPU backend these selects fuse into the producers' loops, where a
+    concatenate along a size-2/3 trailing axis does not (BENCHMARKS.md, Target 3).
     """
     k = len(comps)
     idx = jnp.arange(k)

@@ -52,8 +52,7 @@ def _null_vector(r1, r2, w):
     with the smallest eigenvalue, as OpenCV's homography and DLT kernels take it (the data are normalised
     first, so AᵀA is well conditioned; an SVD of the tall A costs ~M/12 times more)."""
     A1, A2 = r1 * w[:, None], r2 * w[:, None]
-    # (Inverse iteration, Cholesky once and three solves, ran 43 µs against eigh's 131 µs on 13 9 × 9 matrices
-    # but added ~0.15 s to a cold fit's compilation: BENCHMARKS.md, session 15.)
+    # eigh rather than inverse iteration, which runs faster but compiles slower (BENCHMARKS.md, session 15).
     _, V = jnp.linalg.eigh(A1.T @ A1 + A2.T @ A2)
     return V[:, 0]
 
@@ -61,7 +60,7 @@ def _null_vector(r1, r2, w):
 def nanmedian_small(x):
     """``jnp.nanmedian`` over the last axis (the same numbers: NaNs left out, the mean of the two middle values
     for an even count, NaN when all are NaN), by ranks instead of a sort: n² comparisons in one fused kernel,
-    for the ~50 points of an image far cheaper than XLA's sort (measured 13 × 56: BENCHMARKS.md, session 15).
+    for the ~50 points of an image far cheaper than XLA's sort (BENCHMARKS.md, session 15).
     For a long last axis (over 256) it is ``jnp.nanmedian`` itself."""
     n = x.shape[-1]
     if n > 256:
@@ -201,8 +200,7 @@ def focal_from_homographies(Hs, ws, cx, cy, default_f):
     A = jnp.concatenate([a1 * (scale * ws)[:, None], a2 * (scale * ws)[:, None]], 0)
     b = jnp.concatenate([b1 * scale * ws, b2 * scale * ws], 0)
     # The constraints are linear in (1/fx², 1/fy²); solve for u = (f0/fx)², (f0/fy)², which are O(1):
-    # a·(1/f²) = (a/f0²)·u. (Until session 2 this multiplied by f0², so u came out ~1e-12, failed the
-    # positivity test and the start always fell back to f0.)
+    # a·(1/f²) = (a/f0²)·u; a u near 1e-12 would fail the positivity test and fall back to f0.
     A = A / default_f ** 2
     sol, *_ = jnp.linalg.lstsq(A, b)
     # As OpenCV's initIntrinsicParams2D: |u| (noise can flip the sign of a weakly constrained one).

@@ -36,15 +36,16 @@ def given_values(layout: Layout, structure: FitStructure, model: FitModel):
     """θ-sized (values, initial-or-fixed mask) from the model's ``fixed``/``initial`` and near/far defaults."""
     vals = np.zeros(layout.size)
     mask = np.zeros(layout.size, bool)
-    for row in layout.frustum:
-        vals[row[4]], vals[row[5]] = model.near, model.far
-        mask[row[4]] = mask[row[5]] = True
+    near_far = [(near, far) for *_tangents, near, far in layout.frustum]   # θ indices of each group's planes
+    for near, far in near_far:
+        vals[near], vals[far] = model.near, model.far
+        mask[near] = mask[far] = True
     for src, field in ((model.initial_dict, "initial"), (model.fixed_dict, "fixed")):
         for i, v in expand_values(layout.names, src, field).items():
             vals[i] = v
             mask[i] = True
-    for row in layout.frustum:
-        if vals[row[5]] >= vals[row[4]] or vals[row[4]] >= 0:
+    for near, far in near_far:
+        if vals[far] >= vals[near] or vals[near] >= 0:
             raise ValueError("fields `near`/`far` must satisfy far < near < 0.")
     return vals, mask
 
@@ -339,8 +340,8 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
         return f"an image has {int(counts.min())} points"
     if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
         return "the points are near-planar"
-    for row in res.layout.frustum:
-        tl, tr = res.theta[row[0]], res.theta[row[1]]
+    for i_left, i_right, *_ in res.layout.frustum:
+        tl, tr = res.theta[i_left], res.theta[i_right]
         hfov = np.degrees(np.arctan(tr) - np.arctan(tl))
         if not 15.0 <= hfov <= 100.0:
             return f"the fitted field of view is {hfov:.3g}°"
@@ -410,7 +411,7 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     start = sb if structure is None else dataclasses.replace(sb, planar=structure.planar)
     gm = tuple(gmask.tolist())
     core = _jitted_core(start, model, solver, int(max_steps), tol, gm, sb)
-    # numpy arrays go to the compiled program as they are (jit's own transfer: ~1 ms less than jnp.asarray).
+    # numpy arrays go to the compiled program as they are: jit's own transfer is cheaper than jnp.asarray.
     npd = np.dtype(dtype)
     depth = None if pb.depth is None else np.asarray(pb.depth, npd)
     dmask = None if pb.depth_mask is None else np.asarray(pb.depth_mask)

@@ -363,58 +363,63 @@ def obs_jacobians(pose, glob, qref, d, ol: ObsLayout, eyes: tuple, robust: bool 
     see ``_eye_points``. ``glob_cols`` (static): the positions in the shared block whose columns ∂r/∂glob
     holds, in that order (default: all G; the engine asks for the free ones only).
     """
-    G = glob.shape[-1]
-    ec = eye_columns(ol)
     JE, E = _eye_jacobians(pose, qref[:pose.shape[0]], glob, qref[-1], ol)           # (P, 3, 3, 4, 6 + e)
-    e = d["eye"]
     pdp = _eye_points(jnp.concatenate([E[..., None], JE], -1), d, table)            # (M, 3, 1 + 6 + e)
     p, dp = pdp[..., 0], pdp[..., 1:]
-    cams = _cameras(glob, ol)
     act = camera_active(ol) if not every_column else np.arange(14 if ol.dist is not None else 6)
+    Jw, r = _pixel_jacobians(p, _cameras(glob, ol), d, ol, eyes, act, robust, table)   # (M, k, 3 + active)
+    # ∂r/∂z = ∂r/∂p · ∂p/∂z, the 3-term sum written out: as a reduction XLA makes it a batched matrix product of
+    # 2 × 3 by 3 × 7 per observation, a library call far slower than this elementwise loop.
+    Jz = sum(Jw[..., j, None] * dp[:, None, j] for j in range(3))                    # (M, k, 6 + e)
+    Jg = _shared_columns(Jz[..., 6:], Jw[..., 3:], r, d["eye"], ol, eyes, act, glob.shape[-1], glob_cols)
+    return r, Jz[..., :6], Jg
 
+
+def _pixel_jacobians(p, cams, d, ol: ObsLayout, eyes: tuple, act: np.ndarray, robust: bool, table):
+    """Each observation's residual r (M, k) and its derivatives (M, k, 3 + len(act)) in (the eye-frame point
+    ``p`` (M, 3), the entries ``act`` of its eye's camera ``cams`` (3, 14)), by forward mode per observation."""
     pos = {int(j): a for a, j in enumerate(act)}
 
     def pix(pp, cam, dd):
         def f(w):
             # The camera with w's entries where it is active, put together entry by entry: ``.at[act].set``
-            # (a scatter) cost three kernels more per evaluation, 8 % of the mono board's solve.
+            # (a scatter) costs more kernels per evaluation (BENCHMARKS.md, session 16).
             full = jnp.stack([w[3 + pos[j]] if j in pos else cam[j] for j in range(cam.shape[-1])])
             r = _residual_from_eye(w[:3], full, dd, ol, robust)
             return r, r
         return jax.jacfwd(f, has_aux=True)(jnp.concatenate([pp, cam[act]]))
 
     # Each observation's camera: broadcast where one eye sees everything or the rows come by image (``table``:
-    # each image's camera over its rows), gathered per observation otherwise (a gather of (M, 14) and its
-    # select cost 5–10 % of a solve).
+    # each image's camera over its rows), gathered per observation otherwise (the gather is the slower way).
     if len(eyes) == 1:
-        Jw, r = jax.vmap(pix, in_axes=(0, None, 0))(p, cams[eyes[0]], d)             # (M, k, 3 + active)
-    elif table is not None:
-        n_img = len(table[1])
-        cam_img = jnp.stack([cams[int(i)] for i in table[1]])                        # (I, 14)
+        return jax.vmap(pix, in_axes=(0, None, 0))(p, cams[eyes[0]], d)
+    if table is None:
+        return jax.vmap(pix)(p, cams[d["eye"]], d)
+    n_img = len(table[1])
+    cam_img = jnp.stack([cams[int(i)] for i in table[1]])                            # (I, 14)
 
-        def by_img(a):
-            return a.reshape((n_img, -1) + a.shape[1:])
+    def by_img(a):
+        return a.reshape((n_img, -1) + a.shape[1:])
 
-        Jw, r = jax.vmap(jax.vmap(pix, in_axes=(0, None, 0)))(by_img(p), cam_img, jax.tree.map(by_img, d))
-        Jw, r = Jw.reshape((-1,) + Jw.shape[2:]), r.reshape((-1,) + r.shape[2:])
-    else:
-        Jw, r = jax.vmap(pix)(p, cams[e], d)
-    # ∂r/∂z = ∂r/∂p · ∂p/∂z, the 3-term sum written out: as a reduction XLA makes it a batched matrix product of
-    # 2 × 3 by 3 × 7 per observation, a library call 20–40× slower than this elementwise loop.
-    Jz = sum(Jw[..., j, None] * dp[:, None, j] for j in range(3))                    # (M, k, 6 + e)
-    # The shared block's columns, each placed from its source (one concatenation, no products with a 0/1 matrix).
+    Jw, r = jax.vmap(jax.vmap(pix, in_axes=(0, None, 0)))(by_img(p), cam_img, jax.tree.map(by_img, d))
+    return Jw.reshape((-1,) + Jw.shape[2:]), r.reshape((-1,) + r.shape[2:])
+
+
+def _shared_columns(J_eye, J_cam, r, e, ol: ObsLayout, eyes: tuple, act: np.ndarray, G: int, glob_cols):
+    """∂r/∂glob (M, k, len(glob_cols) or G): the eye transforms' columns ``J_eye`` (M, k, e) and the cameras'
+    ``J_cam`` (M, k, len(act)) of the observations' eyes ``e``, each placed at its position in the shared block
+    (one stack, no products with a 0/1 matrix); zeros where the residuals cannot depend on an entry."""
     zero = jnp.zeros(r.shape, r.dtype)
     cols = [zero] * G
-    for j, c in enumerate(ec):
-        cols[int(c)] = Jz[..., 6 + j]
+    for j, c in enumerate(eye_columns(ol)):
+        cols[int(c)] = J_eye[..., j]
     for i in eyes:
         here = None if len(eyes) == 1 else (e == i)[:, None]
         for a, c in enumerate(camera_columns(ol, i)[act]):
-            v = Jw[..., 3 + a] if here is None else jnp.where(here, Jw[..., 3 + a], 0.0)
+            v = J_cam[..., a] if here is None else jnp.where(here, J_cam[..., a], 0.0)
             cols[int(c)] = v if cols[int(c)] is zero else cols[int(c)] + v
     keep = range(G) if glob_cols is None else [int(c) for c in glob_cols]
-    Jg = jnp.stack([cols[c] for c in keep], -1) if len(keep) else jnp.zeros(r.shape + (0,), r.dtype)
-    return r, Jz[..., :6], Jg
+    return jnp.stack([cols[c] for c in keep], -1) if len(keep) else jnp.zeros(r.shape + (0,), r.dtype)
 
 
 @functools.partial(jax.jit, static_argnums=4)

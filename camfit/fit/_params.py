@@ -46,19 +46,43 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     check_counts(layout, st, problem.weights if weights is None else None)
     vals, gmask = given_values(layout, st, model)
     dtype = jnp.result_type(float) if pixels is None else jnp.result_type(pixels)
-    theta_given = np.asarray(vals, dtype)
-    if fixed:
-        held = {i for i, f in enumerate(layout.free) if not f}
-        for name, v in fixed.items():
-            idx = np.array(list(expand_values(layout.names, {name: np.zeros(1)}, "fixed")))
-            if not set(idx.tolist()) <= held:
-                raise ValueError(f"argument `fixed` names {name!r}, which the model fits: hold it in "
-                                 "`model.fixed` first (which parameters are fitted is static).")
-            if is_concrete(v) and is_concrete(theta_given):
-                theta_given[idx] = np.broadcast_to(np.asarray(v, dtype), (len(idx),))
-            else:   # a traced value: the result is differentiable in it
-                theta_given = jnp.asarray(theta_given).at[idx].set(
-                    jnp.broadcast_to(jnp.asarray(v, dtype), (len(idx),)))
+    theta_given = _with_fixed(np.asarray(vals, dtype), layout, fixed, dtype)
+    pts, px, dep, dmask, wts = _arrays(problem, dtype, pixels, points, depth, weights)
+    static = (st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
+    args = (pts, px, dep, dmask, theta_given, wts)
+    values = concrete_values(args)
+    if values is not None:
+        # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
+        # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
+        # derivative at the optimum.
+        solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static), *values,
+                                    options=program_options("often"))
+    else:   # inside the caller's jit or vmap: traced with the caller's program
+        solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
+    return _optimum_program(*static)(solution, *args)
+
+
+def _with_fixed(theta_given, layout, fixed: dict | None, dtype):
+    """θ's given entries with ``fixed``'s values put in; ValueError if ``fixed`` names a fitted parameter."""
+    if not fixed:
+        return theta_given
+    held = {i for i, f in enumerate(layout.free) if not f}
+    for name, v in fixed.items():
+        idx = np.array(list(expand_values(layout.names, {name: np.zeros(1)}, "fixed")))
+        if not set(idx.tolist()) <= held:
+            raise ValueError(f"argument `fixed` names {name!r}, which the model fits: hold it in "
+                             "`model.fixed` first (which parameters are fitted is static).")
+        if is_concrete(v) and is_concrete(theta_given):
+            theta_given[idx] = np.broadcast_to(np.asarray(v, dtype), (len(idx),))
+        else:   # a traced value: the result is differentiable in it
+            theta_given = jnp.asarray(theta_given).at[idx].set(
+                jnp.broadcast_to(jnp.asarray(v, dtype), (len(idx),)))
+    return theta_given
+
+
+def _arrays(problem: FitProblem, dtype, pixels, points, depth, weights):
+    """(points, pixels, depth, depth_mask, weights): the problem's, each replaced by the argument given, checked."""
+    st = problem.structure
     px = _as(problem.pixels if pixels is None else pixels, dtype)
     if px.shape != (st.n_obs, 2):
         raise ValueError(f"argument `pixels` must have shape ({st.n_obs}, 2), got {tuple(px.shape)}.")
@@ -74,18 +98,7 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
         raise ValueError(f"argument `weights` must have shape ({st.n_obs},), got {tuple(wts.shape)}.")
     if wts is not None and is_concrete(wts) and not bool(np.all(np.isfinite(wts) & (np.asarray(wts) >= 0))):
         raise ValueError("argument `weights` must be finite and ≥ 0 (a negative weight has no square root).")
-    static = (st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
-    args = (pts, px, dep, dmask, theta_given, wts)
-    values = concrete_values(args)
-    if values is not None:
-        # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
-        # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
-        # derivative at the optimum.
-        solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static), *values,
-                                    options=program_options("often"))
-    else:   # inside the caller's jit or vmap: traced with the caller's program
-        solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
-    return _optimum_program(*static)(solution, *args)
+    return pts, px, dep, dmask, wts
 
 
 def _as(x, dtype):

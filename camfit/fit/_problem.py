@@ -188,14 +188,7 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     ``ValueError`` naming the field on bad input.
     """
     W, H = check_image_size(image_size)
-    try:
-        pts = np.asarray(points, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError("argument `points` must be an (N, 3) array of numbers.") from None
-    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-        raise ValueError(f"argument `points` must have shape (N, 3) with N ≥ 1, got {pts.shape}.")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("argument `points` holds NaN or infinite values.")
+    pts = _checked_points(points)
     if pixel_convention not in ("opencv", "seed"):
         raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
     if not isinstance(observations, (list, tuple)) or len(observations) == 0:
@@ -210,36 +203,7 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     seen_images: dict = {}
     for i, ob in enumerate(observations):
         f = f"observations[{i}]"
-        if not isinstance(ob, dict):
-            raise ValueError(f"field `{f}` must be an object (a dict with eye, point_index, pixels), "
-                             f"got {type(ob).__name__}.")
-        eye = ob.get("eye")
-        if eye not in EYE_CODES:
-            raise ValueError(f"field `{f}.eye` must be 'left', 'right' or 'mono', got {eye!r}.")
-        pose = ob.get("rig_pose", 0)
-        if isinstance(pose, bool) or not isinstance(pose, (int, np.integer)) or pose < 0:
-            raise ValueError(f"field `{f}.rig_pose` must be a non-negative integer, got {pose!r}.")
-        idx = np.asarray(ob.get("point_index", []))
-        try:
-            uv = np.asarray(ob.get("pixels", []), dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"field `{f}.pixels` must be a list of pairs [u, v] of numbers.") from None
-        if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError(f"field `{f}.point_index` must be a non-empty list of integers.")
-        if uv.shape != (len(idx), 2):
-            raise ValueError(f"field `{f}.pixels` must hold {len(idx)} pairs [u, v] (one per point_index), "
-                             f"got shape {uv.shape}.")
-        if np.any(idx < 0) or np.any(idx >= len(pts)):
-            bad = int(idx[(idx < 0) | (idx >= len(pts))][0])
-            raise ValueError(f"field `{f}.point_index` holds {bad}, out of range for {len(pts)} points.")
-        if len(np.unique(idx)) != len(idx):
-            raise ValueError(f"field `{f}.point_index` lists a point twice.")
-        if not np.all(np.isfinite(uv)):
-            raise ValueError(f"field `{f}.pixels` holds NaN or infinite values.")
-        spread = np.linalg.svd(uv - uv.mean(0), compute_uv=False) if len(uv) >= 2 else np.zeros(2)
-        if spread[-1] <= 1e-9 * max(spread[0], 1.0):
-            raise ValueError(f"field `{f}.pixels` is degenerate: " + ("all pixels are the same point."
-                             if spread[0] <= 1e-9 else "all pixels lie on one line."))
+        eye, pose, idx, uv = _checked_image(ob, f, len(pts))
         key = (eye, int(pose), idx.tobytes(), uv.tobytes())
         if key in seen_images:
             raise ValueError(f"field `{f}` repeats `observations[{seen_images[key]}]` (same eye, rig pose and "
@@ -247,43 +211,16 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
         seen_images[key] = i
         if pixel_convention == "seed":
             uv = flip_pixels(uv, H)
-        if "ndc_z" in ob and ob["ndc_z"] is not None:
-            dz = np.asarray(ob["ndc_z"], dtype=np.float64)
-            if dz.shape != (len(idx),) or not np.all(np.isfinite(dz)):
-                raise ValueError(f"field `{f}.ndc_z` must hold {len(idx)} finite numbers.")
-            depth.append(dz)
-            dmask.append(np.ones(len(idx), bool))
-        else:
-            depth.append(np.zeros(len(idx)))
-            dmask.append(np.zeros(len(idx), bool))
-        if ob.get("weights") is not None:
-            try:
-                wt = np.asarray(ob["weights"], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"field `{f}.weights` must be a list of numbers.") from None
-            if wt.shape != (len(idx),):
-                raise ValueError(f"field `{f}.weights` must hold {len(idx)} numbers (one per point_index), "
-                                 f"got shape {wt.shape}.")
-            bad = ~np.isfinite(wt) | (wt < 0)
-            if np.any(bad):
-                j = int(np.argmax(bad))
-                raise ValueError(f"field `{f}.weights` must be finite and ≥ 0, got {wt[j]} at index {j}.")
-            weights.append(wt)
-        else:
-            weights.append(None)
+        dz, has_depth = _image_depth(ob, f, len(idx))
+        depth.append(dz)
+        dmask.append(has_depth)
+        weights.append(_image_weights(ob, f, len(idx)))
         image_eye.append(EYE_CODES[eye])
         image_pose.append(int(pose))
         obs_point += idx.astype(int).tolist()
         obs_image += [i] * len(idx)
         pix.append(uv)
-    eyes = set(image_eye)
-    if 2 in eyes and len(eyes) > 1:
-        raise ValueError("argument `observations` mixes 'mono' images with 'left'/'right' ones; use one or the other.")
-    n_poses = max(image_pose) + 1
-    missing = sorted(set(range(n_poses)) - set(image_pose))
-    if missing:
-        raise ValueError(f"field `observations[*].rig_pose` skips pose {missing[0]}: every pose 0…{n_poses - 1} "
-                         "needs at least one image.")
+    n_poses = _checked_poses(image_eye, image_pose)
     dm = np.concatenate(dmask)
     st = FitStructure((W, H), len(pts), n_poses, tuple(image_eye), tuple(image_pose), tuple(obs_point),
                       tuple(obs_image), bool(dm.any()), planar)
@@ -292,3 +229,92 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
         w = np.concatenate([np.ones(len(u)) if x is None else x for x, u in zip(weights, pix)])
     return FitProblem(st, pts, np.concatenate(pix), np.concatenate(depth) if dm.any() else None,
                       dm if dm.any() else None, w)
+
+
+def _checked_points(points) -> np.ndarray:
+    """``points`` as a finite (N, 3) float64 array; ValueError naming the argument otherwise."""
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("argument `points` must be an (N, 3) array of numbers.") from None
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"argument `points` must have shape (N, 3) with N ≥ 1, got {pts.shape}.")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("argument `points` holds NaN or infinite values.")
+    return pts
+
+
+def _checked_image(ob, f: str, n_points: int):
+    """(eye, rig pose, point indices, pixels as given) of the image ``ob``, the field ``f``; ValueError naming the
+    field on a bad entry or on pixels that are one point or one line."""
+    if not isinstance(ob, dict):
+        raise ValueError(f"field `{f}` must be an object (a dict with eye, point_index, pixels), "
+                         f"got {type(ob).__name__}.")
+    eye = ob.get("eye")
+    if eye not in EYE_CODES:
+        raise ValueError(f"field `{f}.eye` must be 'left', 'right' or 'mono', got {eye!r}.")
+    pose = ob.get("rig_pose", 0)
+    if isinstance(pose, bool) or not isinstance(pose, (int, np.integer)) or pose < 0:
+        raise ValueError(f"field `{f}.rig_pose` must be a non-negative integer, got {pose!r}.")
+    idx = np.asarray(ob.get("point_index", []))
+    try:
+        uv = np.asarray(ob.get("pixels", []), dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"field `{f}.pixels` must be a list of pairs [u, v] of numbers.") from None
+    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer):
+        raise ValueError(f"field `{f}.point_index` must be a non-empty list of integers.")
+    if uv.shape != (len(idx), 2):
+        raise ValueError(f"field `{f}.pixels` must hold {len(idx)} pairs [u, v] (one per point_index), "
+                         f"got shape {uv.shape}.")
+    if np.any(idx < 0) or np.any(idx >= n_points):
+        bad = int(idx[(idx < 0) | (idx >= n_points)][0])
+        raise ValueError(f"field `{f}.point_index` holds {bad}, out of range for {n_points} points.")
+    if len(np.unique(idx)) != len(idx):
+        raise ValueError(f"field `{f}.point_index` lists a point twice.")
+    if not np.all(np.isfinite(uv)):
+        raise ValueError(f"field `{f}.pixels` holds NaN or infinite values.")
+    spread = np.linalg.svd(uv - uv.mean(0), compute_uv=False) if len(uv) >= 2 else np.zeros(2)
+    if spread[-1] <= 1e-9 * max(spread[0], 1.0):
+        raise ValueError(f"field `{f}.pixels` is degenerate: " + ("all pixels are the same point."
+                         if spread[0] <= 1e-9 else "all pixels lie on one line."))
+    return eye, pose, idx, uv
+
+
+def _image_depth(ob, f: str, n: int):
+    """(depth (n,), observed (n,) bool) of the image ``ob``: its ``ndc_z``, or zeros and False without one."""
+    if ob.get("ndc_z") is None:
+        return np.zeros(n), np.zeros(n, bool)
+    dz = np.asarray(ob["ndc_z"], dtype=np.float64)
+    if dz.shape != (n,) or not np.all(np.isfinite(dz)):
+        raise ValueError(f"field `{f}.ndc_z` must hold {n} finite numbers.")
+    return dz, np.ones(n, bool)
+
+
+def _image_weights(ob, f: str, n: int):
+    """The image's (n,) weights, finite and ≥ 0, or None when it gives none."""
+    if ob.get("weights") is None:
+        return None
+    try:
+        wt = np.asarray(ob["weights"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"field `{f}.weights` must be a list of numbers.") from None
+    if wt.shape != (n,):
+        raise ValueError(f"field `{f}.weights` must hold {n} numbers (one per point_index), got shape {wt.shape}.")
+    bad = ~np.isfinite(wt) | (wt < 0)
+    if np.any(bad):
+        j = int(np.argmax(bad))
+        raise ValueError(f"field `{f}.weights` must be finite and ≥ 0, got {wt[j]} at index {j}.")
+    return wt
+
+
+def _checked_poses(image_eye: list, image_pose: list) -> int:
+    """The number of rig poses; ValueError if mono images mix with stereo ones or a pose has no image."""
+    eyes = set(image_eye)
+    if 2 in eyes and len(eyes) > 1:
+        raise ValueError("argument `observations` mixes 'mono' images with 'left'/'right' ones; use one or the other.")
+    n_poses = max(image_pose) + 1
+    missing = sorted(set(range(n_poses)) - set(image_pose))
+    if missing:
+        raise ValueError(f"field `observations[*].rig_pose` skips pose {missing[0]}: every pose 0…{n_poses - 1} "
+                         "needs at least one image.")
+    return n_poses

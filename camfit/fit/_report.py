@@ -46,7 +46,6 @@ def _sd(result: dict, name: str):
 def quantities(result: dict, truth: dict | None) -> list[dict]:
     """Rows (quantity, unit, estimate, stddev, truth, error, z) in working units."""
     rows = []
-    unident = set(result.get("unidentifiable") or [])
     stereo = result.get("model", {}).get("stereo", "ipd")
     if result.get("ipd") is not None:
         t = truth.get("ipd") if truth else None
@@ -58,57 +57,72 @@ def quantities(result: dict, truth: dict | None) -> list[dict]:
         raise ValueError(f"TRUTH.json has {len(t_poses)} rig poses but RESULT.json {len(result['rig_poses'])}: "
                          "they are not of the same problem.")
     for k, p in enumerate(result["rig_poses"]):
-        for i, c in enumerate("xyz"):
-            sd = _sd(result, f"rig_pose[{k}].position.{c}") if stereo != "free" else None
-            t = 1e3 * t_poses[k]["position"][i] if truth else None
-            rows.append(_row(f"rig_pose[{k}] position {c}", "mm", 1e3 * p["position"][i],
-                             None if sd is None else 1e3 * sd, t))
-        sds = [_sd(result, f"rig_pose[{k}].rotation.{c}") for c in "xyz"]
-        sd = math.degrees(math.sqrt(sum(s * s for s in sds))) if all(s is not None for s in sds) else None
-        if truth:
-            ang = math.degrees(_angle_between(p["quaternion_wxyz"], t_poses[k]["quaternion_wxyz"]))
-            r = _row(f"rig_pose[{k}] orientation error", "deg", None, sd, None,
-                     "angle between fitted and true orientation; sd = √(σx²+σy²+σz²)")
-            r["error"] = ang
-            r["z"] = None if not sd else ang / sd
-            rows.append(r)
-        else:
-            rows.append(_row(f"rig_pose[{k}] orientation", "deg", None, sd, None, "sd = √(σx²+σy²+σz²)"))
+        rows += _pose_rows(result, k, p, t_poses[k] if truth else None, stereo)
     for eye, e in result["eyes"].items():
         te = truth["eyes"].get(eye) if truth else None
         if truth and te is None:
             raise ValueError(f"TRUTH.json has no `{eye}` eye but RESULT.json does: they are not of the same problem.")
-        g = _group(result, eye)
-        for a, tn in _TAN.items():
-            tan = math.tan(e["fov"][a])
-            sd = _sd(result, f"frustum.{g}.{tn}")
-            sd_deg = None if sd is None else math.degrees(sd / (1 + tan * tan))
-            rows.append(_row(f"{eye} {a}", "deg", math.degrees(e["fov"][a]), sd_deg,
-                             math.degrees(te["fov"][a]) if te else None))
-        K = e["opencv"]["K"]
-        for lab, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
-            rows.append(_row(f"{eye} {lab}", "px", float(K[i][j]), None,
-                             float(te["opencv"]["K"][i][j]) if te else None))
-        for plane, key in (("near", "n"), ("far", "f")):
-            name = f"frustum.{g}.{plane}"
-            sd = _sd(result, name)
-            note = "not identifiable from these data (held)" if name in unident else ""
-            r = _row(f"{eye} {plane} plane {key}", "m", float(e["frustum"][key]), sd,
-                     float(te["frustum"][key]) if te else None, note)
-            if note:
-                r["z"] = None
-            rows.append(r)
+        rows += _eye_rows(result, eye, e, te)
     if truth and result.get("stereo_opencv") and truth.get("stereo_opencv"):
-        T = np.asarray(result["stereo_opencv"]["T"], float)
-        Tt = np.asarray(truth["stereo_opencv"]["T"], float)
-        R = np.asarray(result["stereo_opencv"]["R"], float)
-        Rt = np.asarray(truth["stereo_opencv"]["R"], float)
-        r = _row("stereo R error (right from left)", "deg", None, None, None, "angle of R·R_trueᵀ")
-        r["error"] = math.degrees(float(rotation_angle(R, Rt)))
-        rows.append(r)
-        rows.append(_row("stereo T error ‖T − T_true‖", "mm", None, None, None))
-        rows[-1]["error"] = 1e3 * float(np.linalg.norm(T - Tt))
+        rows += _stereo_error_rows(result["stereo_opencv"], truth["stereo_opencv"])
     return rows
+
+
+def _pose_rows(result: dict, k: int, p: dict, tp: dict | None, stereo: str) -> list[dict]:
+    """Rig pose ``k``'s rows: its position in mm and its orientation (its error against ``tp``, the truth's)."""
+    rows = []
+    for i, c in enumerate("xyz"):
+        sd = _sd(result, f"rig_pose[{k}].position.{c}") if stereo != "free" else None
+        t = 1e3 * tp["position"][i] if tp else None
+        rows.append(_row(f"rig_pose[{k}] position {c}", "mm", 1e3 * p["position"][i],
+                         None if sd is None else 1e3 * sd, t))
+    sds = [_sd(result, f"rig_pose[{k}].rotation.{c}") for c in "xyz"]
+    sd = math.degrees(math.sqrt(sum(s * s for s in sds))) if all(s is not None for s in sds) else None
+    if not tp:
+        return rows + [_row(f"rig_pose[{k}] orientation", "deg", None, sd, None, "sd = √(σx²+σy²+σz²)")]
+    ang = math.degrees(_angle_between(p["quaternion_wxyz"], tp["quaternion_wxyz"]))
+    r = _row(f"rig_pose[{k}] orientation error", "deg", None, sd, None,
+             "angle between fitted and true orientation; sd = √(σx²+σy²+σz²)")
+    r["error"] = ang
+    r["z"] = None if not sd else ang / sd
+    return rows + [r]
+
+
+def _eye_rows(result: dict, eye: str, e: dict, te: dict | None) -> list[dict]:
+    """The eye's rows: its four frustum angles, OpenCV's fx, fy, cx, cy and its near and far planes."""
+    rows = []
+    unident = set(result.get("unidentifiable") or [])
+    g = _group(result, eye)
+    for a, tn in _TAN.items():
+        tan = math.tan(e["fov"][a])
+        sd = _sd(result, f"frustum.{g}.{tn}")
+        sd_deg = None if sd is None else math.degrees(sd / (1 + tan * tan))
+        rows.append(_row(f"{eye} {a}", "deg", math.degrees(e["fov"][a]), sd_deg,
+                         math.degrees(te["fov"][a]) if te else None))
+    K = e["opencv"]["K"]
+    for lab, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
+        rows.append(_row(f"{eye} {lab}", "px", float(K[i][j]), None,
+                         float(te["opencv"]["K"][i][j]) if te else None))
+    for plane, key in (("near", "n"), ("far", "f")):
+        name = f"frustum.{g}.{plane}"
+        note = "not identifiable from these data (held)" if name in unident else ""
+        r = _row(f"{eye} {plane} plane {key}", "m", float(e["frustum"][key]), _sd(result, name),
+                 float(te["frustum"][key]) if te else None, note)
+        if note:
+            r["z"] = None
+        rows.append(r)
+    return rows
+
+
+def _stereo_error_rows(fitted: dict, true: dict) -> list[dict]:
+    """The stereo relation's errors: the angle of R·R_trueᵀ and ‖T − T_true‖ of OpenCV's R, T."""
+    R, Rt = np.asarray(fitted["R"], float), np.asarray(true["R"], float)
+    T, Tt = np.asarray(fitted["T"], float), np.asarray(true["T"], float)
+    r = _row("stereo R error (right from left)", "deg", None, None, None, "angle of R·R_trueᵀ")
+    r["error"] = math.degrees(float(rotation_angle(R, Rt)))
+    t = _row("stereo T error ‖T − T_true‖", "mm", None, None, None)
+    t["error"] = 1e3 * float(np.linalg.norm(T - Tt))
+    return [r, t]
 
 
 def parameter_errors(result: dict, truth: dict) -> list[dict]:

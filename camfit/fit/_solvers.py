@@ -44,62 +44,60 @@ def solve_least_squares(fn, x0, args, solver: str, max_steps: int, tol: float):
         raise ValueError("camfit's own engine works on observation blocks, not on a dense residual function: "
                          "call camfit.fit (or fit_arrays) with solver='camfit.levenberg_marquardt'.")
     if solver.startswith("optimistix."):
-        import optimistix as optx
+        return _solve_optimistix(fn, x0, args, solver.split(".", 1)[1], max_steps, tol)
+    return _solve_jaxopt(fn, x0, args, solver.split(".", 1)[1], max_steps, tol)
 
-        import lineax as lx
 
-        cls = {"levenberg_marquardt": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton,
-               "dogleg": optx.Dogleg}[solver.split(".", 1)[1]]
-        # Normal equations by Cholesky: XLA's CPU QR of the tall (m × p) Jacobian is ~50× slower
-        # (measured: 450 ms against ~5 ms for a 1491 × 87 system), and JᵀJ is well conditioned
-        # enough in float64 for these problems (the damping keeps it positive definite).
-        s = cls(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
-        if jnp.result_type(x0) != jnp.result_type(float):
-            # optimistix starts some scalar state (the trust region's step size, the dogleg's Newton
-            # norm) as jnp.array(0.0 or 1.0): float64 when x64 is on, which then promotes a float32
-            # problem's damped system ("structures do not match"). Start them in the dtype of y.
-            import equinox as eqx
+def _solve_optimistix(fn, x0, args, kind: str, max_steps: int, tol: float):
+    """optimistix's ``kind`` solver on the dense residual vector; returns as ``solve_least_squares``."""
+    import optimistix as optx
 
-            for part in ("search", "descent"):
-                obj = getattr(s, part, None)
-                if obj is not None:
-                    typed = _typed_init(type(obj))(**{f: getattr(obj, f) for f in obj.__dataclass_fields__})
-                    s = eqx.tree_at(lambda t, part=part: getattr(t, part), s, typed)
-        sol = optx.least_squares(fn, s, x0, args=args, max_steps=max_steps, throw=False)
-        ok = sol.result == optx.RESULTS.successful
-        maxed = sol.result == optx.RESULTS.max_steps_reached
-        code = jnp.where(ok, 0, jnp.where(maxed, 1, 2))
-        return sol.value, ok, sol.stats["num_steps"], code
+    import lineax as lx
+
+    cls = {"levenberg_marquardt": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton,
+           "dogleg": optx.Dogleg}[kind]
+    # Normal equations by Cholesky: XLA's CPU QR of the tall Jacobian is far slower (BENCHMARKS.md, "Why the
+    # dense solvers are set up as they are"), and the damping keeps JᵀJ positive definite in float64.
+    s = cls(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
+    if jnp.result_type(x0) != jnp.result_type(float):
+        s = _typed_scalars(s)
+    sol = optx.least_squares(fn, s, x0, args=args, max_steps=max_steps, throw=False)
+    ok = sol.result == optx.RESULTS.successful
+    maxed = sol.result == optx.RESULTS.max_steps_reached
+    code = jnp.where(ok, 0, jnp.where(maxed, 1, 2))
+    return sol.value, ok, sol.stats["num_steps"], code
+
+
+def _typed_scalars(s):
+    """``s`` with its search and descent starting their float scalars in the dtype of y.
+
+    optimistix starts some scalar state (the trust region's step size, the dogleg's Newton norm) as a Python
+    float, float64 under x64, which would promote a float32 problem's damped system."""
+    import equinox as eqx
+
+    for part in ("search", "descent"):
+        obj = getattr(s, part, None)
+        if obj is not None:
+            typed = _typed_init(type(obj))(**{f: getattr(obj, f) for f in obj.__dataclass_fields__})
+            s = eqx.tree_at(lambda t, part=part: getattr(t, part), s, typed)
+    return s
+
+
+def _solve_jaxopt(fn, x0, args, kind: str, max_steps: int, tol: float):
+    """jaxopt's ``kind`` solver, stopped by camfit's step test and differentiated by LU; returns as
+    ``solve_least_squares``.
+
+    jaxopt's own stopping rules miss optima (its gradient test sits below the rounding floor, its step test
+    never holds at x = 0), so ``_jaxopt_run`` loops on ``step_small``: BENCHMARKS.md, "Why the dense solvers
+    are set up as they are". Every setting is a Python number, since a traced one leaks out of the implicit rule.
+    """
     import jaxopt
     from jaxopt.linear_solve import solve_lu
 
-    kind = solver.split(".", 1)[1]
     if kind == "levenberg_marquardt":
-        # Why jaxopt's own stopping rules are not used: its default "grad-l2-norm" stops on
-        # ‖Jᵀr‖ ≤ `tol` alone (`xtol`/`gtol` are ignored), and at the optimum ‖Jᵀr‖ cannot go below
-        # its rounding floor ≈ eps·‖JᵀJ‖·‖x‖, which is above a fixed gradient tolerance on noisy
-        # multi-view fits (measured, free-stereo board fit: floor ~2e-6, the threshold camfit used
-        # 5e-7; optimistix's optimum has ‖Jᵀr‖ = 2e-6…2e-5 there). The loop then ran to maxiter with
-        # the damping pinned at jaxopt's 2^32 cap: "not converged", though at the optimum. Its
-        # "madsen-nielsen" rule tests ‖δ‖ ≤ xtol·(‖x‖ − xtol), relative only: it never holds when
-        # the optimum is x = 0 (measured: a noise-free pose at the world origin ran to maxiter).
-        # So the loop stops on the optimistix branch's step test (``step_small``, the one stopping rule, in
-        # numerics/_engine.py): ``_jaxopt_run`` drives jaxopt's public ``init_state``/``update`` in its own loop (no
-        # private method of jaxopt is overridden) and differentiates it with jaxopt's public ``custom_root``.
-        # Steps come from the materialised JᵀJ + µI by Cholesky (as the optimistix branch), not
-        # from jaxopt's default matrix-free CG (inexact; measured: a first, compiling free-stereo
-        # board fit took 34 s with it against 17 s).
-        # The implicit derivative's linear system (the Hessian of ½‖r‖² at the optimum) is solved
-        # by LU, not by jaxopt's default CG on the normal equations (condition number squared,
-        # relative tolerance 1e-5), which gave derivatives 2.5 % off on a 12-point stereo fit.
-        # Every setting is a Python number: a traced one, stored on the solver, leaks out of the
-        # implicit-differentiation rule (UnexpectedTracerError under jax.grad).
         s = jaxopt.LevenbergMarquardt(residual_fun=fn, maxiter=max_steps, xtol=tol, solver="cholesky",
                                       materialize_jac=True, jit=True)
     else:
-        # The same stopping rule and implicit solve as the LM branch above (jaxopt's gradient-norm
-        # test sat below its rounding floor, and a tolerance traced from x0 leaked out of the
-        # implicit-differentiation rule: UnexpectedTracerError under jax.grad).
         s = jaxopt.GaussNewton(residual_fun=fn, maxiter=max_steps, tol=tol, jit=True)
     x, state = _jaxopt_run(s, x0, args, max_steps, tol, solve_lu)
     stopped = step_small(state.delta, x, tol)   # the loop's own test, re-evaluated at the end

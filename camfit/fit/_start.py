@@ -105,67 +105,76 @@ def initial_theta(points, pixels, structure: FitStructure, layout: Layout, theta
     centre = -jnp.einsum("nji,nj->ni", R_img, t_img)     # eye centre in the world
     q_img = quat_from_matrix(jnp.swapaxes(R_img, -1, -2))  # R_world_eye
     theta = jnp.zeros(layout.size, dtype)
-    # Frustum tangents: mean over the images of each group.
     tans = _k_to_tangents(K_img, W, H)
-    for g, row in enumerate(layout.frustum):
-        sel = jnp.asarray(groups == g, dtype)
-        tg = jnp.sum(tans * sel[:, None], 0) / jnp.maximum(jnp.sum(sel), 1.0)
-        theta = theta.at[np.array(row[:4])].set(tg)
-    # ipd: median distance between left and right eye centres at the same pose.
+    for g, row in enumerate(layout.frustum):   # each group's tangents: the mean over its images
+        theta = theta.at[np.array(row[:4])].set(_group_mean(tans, groups == g))
     ipd0 = jnp.asarray(0.064, dtype)
-    if layout.ipd is not None and {0, 1} <= set(eyes.tolist()):
-        pairs = [(np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0])
-                 for k in range(P)]
-        pairs = np.array([(li[0], ri[0]) for li, ri in pairs if len(li) and len(ri)], int).reshape(-1, 2)
-        if len(pairs):
-            ipd0 = jnp.median(jnp.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=-1))
     if layout.ipd is not None:
-        ipd0 = jnp.where(given_mask[layout.ipd], theta_given[layout.ipd], ipd0)
+        ipd0 = jnp.where(given_mask[layout.ipd], theta_given[layout.ipd], _start_ipd(centre, eyes, poses, P, ipd0))
         theta = theta.at[layout.ipd].set(ipd0)
-    q_rel = jnp.array([1.0, 0, 0, 0], dtype)
-    x_axis = jnp.swapaxes(R_img, -1, -2)[:, :, 0]       # eye x̂ in the world
+    q_rel, t_rel = jnp.array([1.0, 0, 0, 0], dtype), None
     if layout.stereo == "free":
-        # T_right_left from the first pose that has both eyes.
-        T_rel_t, found = jnp.zeros(3, dtype), False
-        for k in range(P):
-            li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
-            if len(li) and len(ri) and not found:
-                Rl, tl_, Rr, tr_ = R_img[li[0]], t_img[li[0]], R_img[ri[0]], t_img[ri[0]]
-                R_rel = Rr @ Rl.T
-                T_rel_t = tr_ - R_rel @ tl_
-                q_rel = quat_from_matrix(R_rel)
-                found = True
-        if not found:
-            T_rel_t = jnp.array([-0.064, 0.0, 0.0], dtype)
-        theta = theta.at[np.array(layout.rel_pos)].set(T_rel_t)
-    # Each rig pose: the mean of its images' cyclopean centres and rotations (all poses at once: W (P, I)).
-    q_img_k = q_img
-    if layout.stereo == "ipd":
-        offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), dtype)
-        cyc = centre + (offs * ipd0)[:, None] * x_axis
-    elif layout.stereo == "free":
-        # The rig pose is the left eye; a right-only image is mapped back through T_rel⁻¹:
-        # E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)].
+        t_rel, q_rel = _start_relation(R_img, t_img, eyes, poses, P, dtype)
+        theta = theta.at[np.array(layout.rel_pos)].set(t_rel)
+    cyc, q_img_k = _rig_eye_views(R_img, t_img, centre, q_img, eyes, layout.stereo, ipd0, q_rel, t_rel)
+    w = jnp.asarray(_pose_image_weights(poses, eyes, P, layout.stereo == "free"), dtype)
+    q_pose = _mean_quat(q_img_k, w)                                                 # (P, 4)
+    theta = theta.at[np.array(layout.pose_pos)].set(jnp.sum(cyc[None] * w[..., None], 1) / jnp.sum(w, 1)[:, None])
+    for *_tangents, near, far in layout.frustum:
+        theta = theta.at[near].set(-0.1).at[far].set(-100.0)
+    theta = jnp.where(given_mask, theta_given, theta)
+    qref = jnp.concatenate([q_pose, q_rel[None]], 0)
+    return theta, qref
+
+
+def _group_mean(tans, in_group: np.ndarray):
+    """The mean of the images' tangents (I, 4) over the images ``in_group`` (I,) bool (zeros for none)."""
+    sel = jnp.asarray(in_group, tans.dtype)
+    return jnp.sum(tans * sel[:, None], 0) / jnp.maximum(jnp.sum(sel), 1.0)
+
+
+def _start_ipd(centre, eyes: np.ndarray, poses: np.ndarray, P: int, default):
+    """The median distance between the left and right eye centres of the poses that have both, else ``default``."""
+    pairs = [(np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]) for k in range(P)]
+    pairs = np.array([(li[0], ri[0]) for li, ri in pairs if len(li) and len(ri)], int).reshape(-1, 2)
+    if not len(pairs):
+        return default
+    return jnp.median(jnp.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=-1))
+
+
+def _start_relation(R_img, t_img, eyes: np.ndarray, poses: np.ndarray, P: int, dtype):
+    """(t, q) of T_right_left from the first pose with both eyes; 6.4 cm along −x and no rotation without one."""
+    for k in range(P):
+        li, ri = np.nonzero((poses == k) & (eyes == 0))[0], np.nonzero((poses == k) & (eyes == 1))[0]
+        if len(li) and len(ri):
+            R_rel = R_img[ri[0]] @ R_img[li[0]].T
+            return t_img[ri[0]] - R_rel @ t_img[li[0]], quat_from_matrix(R_rel)
+    return jnp.array([-0.064, 0.0, 0.0], dtype), jnp.array([1.0, 0, 0, 0], dtype)
+
+
+def _rig_eye_views(R_img, t_img, centre, q_img, eyes: np.ndarray, stereo: str, ipd0, q_rel, t_rel):
+    """Each image's estimate of its rig eye: (centre (I, 3), R_world_eye quaternion (I, 4)).
+
+    "ipd": the cyclopean centre half an IPD along the eye's x̂; "free": the left eye, a right-only image mapped
+    back through T_rel⁻¹ (E_left = [R_relᵀ R_r | R_relᵀ (t_r − t_rel)]); mono: the eye itself."""
+    if stereo == "ipd":
+        offs = jnp.asarray(np.where(eyes == 0, 0.5, np.where(eyes == 1, -0.5, 0.0)), centre.dtype)
+        x_axis = jnp.swapaxes(R_img, -1, -2)[:, :, 0]       # eye x̂ in the world
+        return centre + (offs * ipd0)[:, None] * x_axis, q_img
+    if stereo == "free":
         R_rel = quat_to_matrix(q_rel)
-        t_rel = theta[np.array(layout.rel_pos)]
         Rl = jnp.einsum("ij,njk->nik", R_rel.T, R_img)
         tl_ = jnp.einsum("ij,nj->ni", R_rel.T, t_img - t_rel)
         cl = -jnp.einsum("nji,nj->ni", Rl, tl_)
         right = jnp.asarray(eyes == 1)[:, None]
-        cyc = jnp.where(right, cl, centre)
-        q_img_k = jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
-    else:
-        cyc = centre
-    Wp = (poses[None, :] == np.arange(P)[:, None]).astype(np.float64)             # (P, I)
-    if layout.stereo == "free":   # the left images where a pose has them
+        return jnp.where(right, cl, centre), jnp.where(right, quat_from_matrix(jnp.swapaxes(Rl, -1, -2)), q_img)
+    return centre, q_img
+
+
+def _pose_image_weights(poses: np.ndarray, eyes: np.ndarray, P: int, prefer_left: bool) -> np.ndarray:
+    """(P, I) numpy weights of the images in each rig pose's mean; ``prefer_left``: its left images where it has any."""
+    Wp = (poses[None, :] == np.arange(P)[:, None]).astype(np.float64)
+    if prefer_left:
         prefer = Wp * (eyes == 0)[None, :]
         Wp = np.where(prefer.sum(1, keepdims=True) > 0, prefer, Wp)
-    w = jnp.asarray(Wp, dtype)
-    q_pose = _mean_quat(q_img_k, w)                                                 # (P, 4)
-    theta = theta.at[np.array(layout.pose_pos)].set(jnp.sum(cyc[None] * w[..., None], 1) / jnp.sum(w, 1)[:, None])
-    # near / far
-    for row in layout.frustum:
-        theta = theta.at[row[4]].set(-0.1).at[row[5]].set(-100.0)
-    theta = jnp.where(given_mask, theta_given, theta)
-    qref = jnp.concatenate([q_pose, q_rel[None]], 0)
-    return theta, qref
+    return Wp
