@@ -128,10 +128,10 @@ def preload_lapack() -> bool:
     they are loaded.
 
     The first lowering of a program with a factorisation (every camfit fit: Cholesky, SVD) initialises
-    JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``: 0.25–0.45 s
-    of imports in every ``camfit fit``/``calibrate`` (measured with cProfile in a warm ``camfit calibrate``;
-    loaded from their files: 0.02 s). For the command line only: the package ``scipy.linalg``, if imported
-    later, works as usual (``from scipy.linalg import cython_lapack`` too) but lacks these two as attributes.
+    JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``, a large
+    part of a short command (BENCHMARKS.md, session 9). For the command line only: the package
+    ``scipy.linalg``, if imported later, works as usual (``from scipy.linalg import cython_lapack`` too)
+    but lacks these two as attributes.
     Does nothing where scipy.linalg is already imported, or where the files are not found.
     """
     import importlib.machinery

@@ -43,24 +43,38 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
+    res = cal.stereo_free or cal.left
+    eyes = ("left", "right") if cal.stereo_free is not None else ("mono",)
+    n = len(cal.object_points)
+    img_eye = np.array(res.structure.image_eye)
+    r = res.residuals_px
+    per_view = {eye: [float(np.sqrt(np.mean(np.sum(r[i * n:(i + 1) * n] ** 2, 1))))
+                      for i in np.nonzero(img_eye == _EYE_CODE[eye])[0]] for eye in eyes}
+    return [_residual_vectors_figure(cal, res, eyes, os.path.join(out, "residuals.png")),
+            per_view_rms_figure(cal.views, per_view, res.rms_px, os.path.join(out, "per_view_rms.png")),
+            _worst_view_figure(cal, res, eyes[0], paths, os.path.join(out, "corners_view.png"))]
+
+
+_EYE_CODE = {"left": 0, "right": 1, "mono": 2}
+
+
+def _eye_views(cal, eye: str):
+    return {"left": cal.left_views, "right": cal.right_views, "mono": cal.left_views}[eye]
+
+
+def _residual_vectors_figure(cal, res, eyes: tuple, path: str) -> str:
+    """The residual vectors of every view over the image, one panel per eye, coloured by view."""
     import matplotlib.pyplot as plt
 
     W, H = cal.image_size
-    res = cal.stereo_free or cal.left
-    eyes = ("left", "right") if cal.stereo_free is not None else ("mono",)
-    per_eye_views = {"left": cal.left_views, "right": cal.right_views, "mono": cal.left_views}
     n = len(cal.object_points)
-    r = res.residuals_px
-    st = res.structure
+    r, st = res.residuals_px, res.structure
     img_eye = np.array(st.image_eye)
-    files = []
-    # 1. Residual vectors over the image.
     fig, axes = plt.subplots(1, len(eyes), figsize=(6 * len(eyes), 4.8), constrained_layout=True, squeeze=False)
     scale = 0.05 * W / max(float(np.max(np.linalg.norm(r, axis=1))), 1e-12)
     for ax, eye in zip(axes[0], eyes):
-        code = {"left": 0, "right": 1, "mono": 2}[eye]
-        for i in np.nonzero(img_eye == code)[0]:
-            obs = np.asarray(per_eye_views[eye][st.image_pose[i]])
+        for i in np.nonzero(img_eye == _EYE_CODE[eye])[0]:
+            obs = np.asarray(_eye_views(cal, eye)[st.image_pose[i]])
             rr = r[i * n:(i + 1) * n]
             ax.quiver(obs[:, 0], obs[:, 1], rr[:, 0] * scale, rr[:, 1] * scale, angles="xy", scale_units="xy",
                       scale=1, width=0.002, color=f"C{st.image_pose[i] % 10}")
@@ -71,23 +85,22 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
         ax.set_xlabel("u [px]")
         ax.set_ylabel("v [px]")
     fig.suptitle(f"camfit calibrate — RMS {res.rms_px:.4f} px")
-    files.append(os.path.join(out, "residuals.png"))
-    _save(fig, files[-1], 90)
+    _save(fig, path, 90)
     _plt().close(fig)
-    # 2. Per-view RMS bars.
-    per_view = {}
-    for eye in eyes:
-        code = {"left": 0, "right": 1, "mono": 2}[eye]
-        per_view[eye] = [float(np.sqrt(np.mean(np.sum(r[i * n:(i + 1) * n] ** 2, 1))))
-                         for i in np.nonzero(img_eye == code)[0]]
-    files.append(per_view_rms_figure(cal.views, per_view, res.rms_px, os.path.join(out, "per_view_rms.png")))
-    # 3. Detected vs reprojected corners on one image (the worst view of the first eye).
-    eye = eyes[0]
-    code = {"left": 0, "right": 1, "mono": 2}[eye]
-    idx = np.nonzero(img_eye == code)[0]
+    return path
+
+
+def _worst_view_figure(cal, res, eye: str, paths, out_path: str) -> str:
+    """Detected against reprojected corners on the worst view of ``eye``, over its image when ``paths`` has it."""
+    import matplotlib.pyplot as plt
+
+    W, H = cal.image_size
+    n = len(cal.object_points)
+    r, st = res.residuals_px, res.structure
+    idx = np.nonzero(np.array(st.image_eye) == _EYE_CODE[eye])[0]
     worst = max(idx, key=lambda i: float(np.sum(r[i * n:(i + 1) * n] ** 2)))
     view = cal.views[st.image_pose[worst]]
-    obs = np.asarray(per_eye_views[eye][st.image_pose[worst]])
+    obs = np.asarray(_eye_views(cal, eye)[st.image_pose[worst]])
     pred = obs + r[worst * n:(worst + 1) * n]
     fig, ax = plt.subplots(figsize=(7, 5.6), constrained_layout=True)
     path = (paths or {}).get("left" if eye != "right" else "right", {}).get(view)
@@ -101,10 +114,9 @@ def calibration_figures(cal, out, paths=None) -> list[str]:
     ax.set_ylim(H, 0)
     ax.set_title(f"view {view} ({eye}): detected vs reprojected corners", y=1.0)
     ax.legend()
-    files.append(os.path.join(out, "corners_view.png"))
-    _save(fig, files[-1], 90)
+    _save(fig, out_path, 90)
     _plt().close(fig)
-    return files
+    return out_path
 
 
 # Every title here is placed at y=1.0 (``set_title(..., y=1.0)``) rather than automatically: matplotlib would
@@ -130,8 +142,8 @@ def _plt():
 def _subplots(nrows, ncols, figsize, *, left=0.75, right=0.2, bottom=0.6, top=0.45, wspace=0.3, hspace=0.3,
               **kw):
     """``plt.subplots`` with fixed margins in inches (left, right, bottom, top) and gaps as fractions of a
-    panel: constrained layout measured ~45 % of the figures' time (it draws every tick label to size them),
-    and these figures' contents are known in advance. Returns (fig, axes (nrows, ncols))."""
+    panel: constrained layout draws every tick label to size them, a large part of the figures' time
+    (BENCHMARKS.md, session 6), and these figures' contents are known in advance. Returns (fig, axes (nrows, ncols))."""
     fig, axes = _plt().subplots(nrows, ncols, figsize=figsize, squeeze=False, **kw)
     w, h = figsize
     fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
@@ -201,8 +213,8 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
     first), the view's RMS in its title; views in natural order.
 
     The panels are drawn in one Matplotlib axes, each image offset in its (u, v) coordinates, with one quiver
-    for all arrows and one collection for the frames: an axes per panel cost most of this figure's time (the
-    13 stereo views of OpenCV's sample, 32 axes: 2.8 s under cProfile, the longest of the calibration's figures)."""
+    for all arrows and one collection for the frames: an axes per panel cost most of this figure's time
+    (BENCHMARKS.md, session 19)."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Rectangle
 
@@ -517,10 +529,7 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
     pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
     residuals = {k: np.asarray(v) for k, v in residuals.items()}
-    # Longest first (the workers take them in this order). Measured warm, one process, on the 13 pairs of
-    # ``camfit calibrate`` (session 19's loaded machine, s): histogram 0.49–0.59, uncertainty 0.49–0.50,
-    # distortion 0.43–0.61, residuals 0.42–0.45, epipolar 0.36–0.60, per view 0.32–0.34, per-view RMS 0.24;
-    # coverage 0.51–0.55, drawn during the fit (``start_calibration_figures``).
+    # Longest first, as the workers take them in this order (BENCHMARKS.md, session 19, has each figure's time).
     jobs = [(histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
             (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
             (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),

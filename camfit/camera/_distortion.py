@@ -18,9 +18,33 @@ ignores the skew s = K[0, 1]; camfit applies it, so the two agree for s = 0,
 the only case OpenCV's calibration produces.) The thin-prism (s1..s4) and tilt
 (τx, τy) terms of 12/14-coefficient vectors are not modelled.
 
-Undistortion (the inverse map) is iterative; its convergence bound and the
-radial monotonicity check it relies on are documented in ``undistort_normalized``
-and ``radial_monotonic_limit``.
+Undistortion (the inverse map) is iterative (``undistort_normalized``); the
+radial monotonicity check it relies on is ``radial_monotonic_limit``.
+
+``undistort_normalized``'s convergence bound (Newton, float64; measured on 2000 random coefficient
+sets × 200 points uniform in a disc of undistorted radius, for each of
+three seeds, with k1 ∈ [−0.4, 0.4], k2 ∈ [−0.2, 0.2], p1, p2 ∈ [−0.01,
+0.01], k3 ∈ [−0.1, 0.1], k4, k5, k6 ∈ [−0.05, 0.05]; r_limit below is
+``radial_monotonic_limit(dist, min_slope=0.2).r_limit``, the radius where
+the radial slope d(r·radial)/dr first drops to 0.2):
+
+- r ≤ min(r_limit, 1.0) (up to 45° off the axis): after 6 steps every
+  residual |distort(x) − x_d| was ≤ 5e-14, after 8 steps ≤ 1e-15, with
+  |x − x_true| ≤ 3e-15.
+- r ≤ min(r_limit, 1.5) and |x_d| ≤ 2 (strong pincushion, and rational
+  models with a pole just past the disc): after 15 steps (the default)
+  every residual was ≤ 3e-15 and |x − x_true| ≤ 8e-15; after 10 steps
+  about 1 point in 30000 was still above 1e-12.
+
+So with the default 15 steps the residual is below 1e-14 wherever the
+radial slope stays above 0.2 and |x_d| ≤ 2. Closer to the fold (slope → 0)
+J tends to singular and Newton slows to linear convergence; and there the
+tangential terms can fold the 2D map before the radial fold, so that two
+points share one image: with the margin 0 instead of 0.2 (r ≤ 0.9·fold
+radius), a few points converged, residual 7e-16 and ``converged`` true, to
+the other preimage, 4e-3 away. Nothing is promised beyond the fold, where
+the inverse is not unique; check the image with
+``radial_monotonic_over_image(..., min_slope=0.2)``.
 """
 
 from __future__ import annotations
@@ -371,30 +395,9 @@ def undistort_normalized(
       distortion, and diverges for some lenses where Newton does not; with
       ``iterations=5`` (its default) it reproduces cv2.undistortPoints' default.
 
-    Convergence bound (Newton, float64; measured on 2000 random coefficient
-    sets × 200 points uniform in a disc of undistorted radius, for each of
-    three seeds, with k1 ∈ [−0.4, 0.4], k2 ∈ [−0.2, 0.2], p1, p2 ∈ [−0.01,
-    0.01], k3 ∈ [−0.1, 0.1], k4, k5, k6 ∈ [−0.05, 0.05]; r_limit below is
-    ``radial_monotonic_limit(dist, min_slope=0.2).r_limit``, the radius where
-    the radial slope d(r·radial)/dr first drops to 0.2):
-
-    - r ≤ min(r_limit, 1.0) (up to 45° off the axis): after 6 steps every
-      residual |distort(x) − x_d| was ≤ 5e-14, after 8 steps ≤ 1e-15, with
-      |x − x_true| ≤ 3e-15.
-    - r ≤ min(r_limit, 1.5) and |x_d| ≤ 2 (strong pincushion, and rational
-      models with a pole just past the disc): after 15 steps (the default)
-      every residual was ≤ 3e-15 and |x − x_true| ≤ 8e-15; after 10 steps
-      about 1 point in 30000 was still above 1e-12.
-
-    So with the default 15 steps the residual is below 1e-14 wherever the
-    radial slope stays above 0.2 and |x_d| ≤ 2. Closer to the fold (slope → 0)
-    J tends to singular and Newton slows to linear convergence; and there the
-    tangential terms can fold the 2D map before the radial fold, so that two
-    points share one image: with the margin 0 instead of 0.2 (r ≤ 0.9·fold
-    radius), a few points converged, residual 7e-16 and ``converged`` true, to
-    the other preimage, 4e-3 away. Nothing is promised beyond the fold, where
-    the inverse is not unique; check the image with
-    ``radial_monotonic_over_image(..., min_slope=0.2)``.
+    With the default 15 steps Newton's residual is below 1e-14 wherever the radial slope stays above 0.2 and
+    |x_d| ≤ 2; nothing is promised beyond the fold, where the inverse is not unique (the measured bound: this
+    module's docstring). Check an image with ``radial_monotonic_over_image(..., min_slope=0.2)``.
 
     Derivatives (jax.grad/jvp/jacfwd, any order) are those of the exact inverse
     by the implicit function theorem, dx = J⁻¹(dx_d − ∂distort/∂dist · d dist),

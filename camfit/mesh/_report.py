@@ -140,8 +140,26 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
     loop_label = boundary_loop_labels(he)
     loop_roots = np.unique(loop_label[loop_label >= 0])
 
+    n_comp, comps = _component_reports(he, used, pair[inconsistent], nm_vertex, deg, loop_roots)
+    problems = _problems(F, n_boundary, n_nm_edges, n_inconsistent, n_nm_vertices, int(deg.repeated_index.size))
+    coherent = not problems
+    return MeshReport(
+        vertices=V, triangles=F, edges=E, boundary_edges=n_boundary, boundary_loops=int(loop_roots.size),
+        non_manifold_edges=n_nm_edges, inconsistent_edges=n_inconsistent, non_manifold_vertices=n_nm_vertices,
+        degenerate_triangles=int(deg.repeated_index.size), zero_area_triangles=int(deg.zero_area.size),
+        isolated_vertices=n_isolated, components=n_comp, euler_characteristic=int(used.sum() - E + F),
+        consistently_oriented=n_inconsistent == 0 and n_nm_edges == 0, closed=n_boundary == 0,
+        coherent=coherent, volume=_volume(mesh) if coherent else None, problems=tuple(problems),
+        component_reports=tuple(comps),
+    )
+
+
+def _component_reports(he: HalfEdges, used, inconsistent_pairs, nm_vertex, deg, loop_roots):
+    """(number of components, their ``ComponentReport``s): counts, χ, closedness and a genus where the component
+    has no defect (non-manifold or inconsistent edge, non-manifold vertex, repeated vertex)."""
+    val = he.edge_valence
     n_comp, flabel, vlabel = connected_components(he)
-    elabel = vlabel[he.edges[:, 0]] if E else np.zeros(0, np.int64)
+    elabel = vlabel[he.edges[:, 0]] if he.n_edges else np.zeros(0, np.int64)
     cV = np.bincount(vlabel[used], minlength=n_comp)
     cF = np.bincount(flabel, minlength=n_comp)
     cE = np.bincount(elabel, minlength=n_comp)
@@ -149,7 +167,7 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
     cL = np.bincount(vlabel[he.origin[loop_roots]], minlength=n_comp)
     bad = np.zeros(n_comp, dtype=np.int64)
     bad += np.bincount(elabel[val > 2], minlength=n_comp)
-    bad += np.bincount(elabel[he.edge[he.edge_halfedges[pair[inconsistent]]]], minlength=n_comp)
+    bad += np.bincount(elabel[he.edge[he.edge_halfedges[inconsistent_pairs]]], minlength=n_comp)
     bad += np.bincount(vlabel[np.flatnonzero(nm_vertex)], minlength=n_comp)
     bad += np.bincount(flabel[deg.repeated_index], minlength=n_comp)
     comps = []
@@ -159,7 +177,12 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
         genus = g2 // 2 if bad[c] == 0 and g2 >= 0 and g2 % 2 == 0 else None
         comps.append(ComponentReport(int(cV[c]), int(cF[c]), int(cE[c]), int(cB[c]), int(cL[c]), chi,
                                      bool(cB[c] == 0), genus))
+    return n_comp, comps
 
+
+def _problems(F: int, n_boundary: int, n_nm_edges: int, n_inconsistent: int, n_nm_vertices: int,
+              n_repeated: int) -> list[str]:
+    """The report's problems in words (none for a coherent mesh)."""
     problems = []
     if F == 0:
         problems.append("no triangles")
@@ -168,21 +191,15 @@ def mesh_report(mesh: Mesh, he: HalfEdges | None = None) -> MeshReport:
         (n_nm_edges, "non-manifold edge", "non-manifold edges"),
         (n_inconsistent, "inconsistently oriented edge", "inconsistently oriented edges"),
         (n_nm_vertices, "non-manifold vertex", "non-manifold vertices"),
-        (int(deg.repeated_index.size), "triangle with a repeated vertex", "triangles with a repeated vertex"),
+        (n_repeated, "triangle with a repeated vertex", "triangles with a repeated vertex"),
     ):
         if n:
             problems.append(_plural(n, word, words))
-    coherent = not problems
-    volume = None
-    if coherent:
-        v = np.asarray(mesh.vertices, dtype=np.float64)
-        t = mesh.triangles
-        volume = float(np.einsum("fi,fi->", v[t[:, 0]], np.cross(v[t[:, 1]], v[t[:, 2]])) / 6.0)
-    return MeshReport(
-        vertices=V, triangles=F, edges=E, boundary_edges=n_boundary, boundary_loops=int(loop_roots.size),
-        non_manifold_edges=n_nm_edges, inconsistent_edges=n_inconsistent, non_manifold_vertices=n_nm_vertices,
-        degenerate_triangles=int(deg.repeated_index.size), zero_area_triangles=int(deg.zero_area.size),
-        isolated_vertices=n_isolated, components=n_comp, euler_characteristic=int(used.sum() - E + F),
-        consistently_oriented=n_inconsistent == 0 and n_nm_edges == 0, closed=n_boundary == 0,
-        coherent=coherent, volume=volume, problems=tuple(problems), component_reports=tuple(comps),
-    )
+    return problems
+
+
+def _volume(mesh: Mesh) -> float:
+    """The signed volume enclosed by a coherent mesh: Σ v₀·(v₁ × v₂)/6 over its triangles."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    t = mesh.triangles
+    return float(np.einsum("fi,fi->", v[t[:, 0]], np.cross(v[t[:, 1]], v[t[:, 2]])) / 6.0)
