@@ -54,7 +54,8 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
-from ..numerics import CONFIG, levenberg_marquardt, scaled_step
+from ..numerics import (CONFIG, NormalEquations, block_solve, levenberg_marquardt, predicted_decrease, scaled_step,
+                         schur_complement, solve_damped)
 from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -226,39 +227,25 @@ def _residuals(params, X, uvL, uvR):
     return _eye_rows(pl, intrL, uvL)[0], _eye_rows(pr, intrR, uvR)[0]
 
 
-def _chol_solve(A, b):
-    L = jnp.linalg.cholesky(A)
-    y = jax.scipy.linalg.solve_triangular(L, b, lower=True)
-    return jax.scipy.linalg.solve_triangular(jnp.swapaxes(L, -1, -2), y, lower=False)
-
-
-def _reduce(U, W, gg, tie):
-    """The global blocks over the free parameters θ of g = P·θ (``tie`` = P, (ng, ng), a held parameter's
-    column zero, a tied one's — e.g. fx = a·fy — spread over its rows): PᵀUP (a zero column's diagonal set to
-    1, so its step is 0), PᵀW, Pᵀg."""
-    P = jnp.asarray(tie, U.dtype)
-    held = (~jnp.any(P != 0, axis=0)).astype(U.dtype)
-    return P.T @ U @ P + jnp.diag(held), jnp.einsum("ji,vjk->vik", P, W), P.T @ gg, P
+def _normal(M, g, tie=None):
+    """The eyes' blocks as the engine's ``NormalEquations``: the views are its pose blocks (U = the views' 6 × 6
+    blocks, W (V, 6, ng)), the intrinsics and R, T its shared block. With ``tie`` (P of g = P·θ, (ng, ng): a
+    held parameter's column zero, a tied one's — e.g. fx = a·fy — spread over its rows) the shared block is
+    over the free parameters θ: PᵀUP (a zero column's diagonal set to 1, so its step is 0), PᵀW, Pᵀg."""
+    U, W, Vb, gg, gv = _blocks(M, g)
+    if tie is not None:
+        P = jnp.asarray(tie, U.dtype)
+        held = (~jnp.any(P != 0, axis=0)).astype(U.dtype)
+        U, W, gg = P.T @ U @ P + jnp.diag(held), jnp.einsum("ji,vjk->vik", P, W), P.T @ gg
+    return NormalEquations(Vb, jnp.swapaxes(W, -1, -2), U, gv, gg, jnp.zeros((), U.dtype))
 
 
 def _damped_step(M, g, lam, tie):
-    """The LM step (Schur complement over the per-view 6×6 blocks) and its predicted decrease of Σr²."""
-    U, W, Vb, gg, gv = _blocks(M, g)
-    U, W, gg, P = _reduce(U, W, gg, tie)
-    bg, bv = -gg, -gv
-    tiny = jnp.finfo(U.dtype).tiny ** 0.5
-    dU = jnp.diagonal(U) * lam + tiny
-    dV = jnp.diagonal(Vb, axis1=-2, axis2=-1) * lam + tiny
-    Ud = U + jnp.diag(dU)
-    Vd = Vb + jax.vmap(jnp.diag)(dV)
-    Y = jnp.swapaxes(_chol_solve(Vd, jnp.swapaxes(W, -1, -2)), -1, -2)   # W V⁻¹ (V, 24, 6)
-    S = Ud - jnp.einsum("vij,vkj->ik", Y, W)
-    rhs = bg - jnp.einsum("vij,vj->i", Y, bv)
-    dg = _chol_solve(S, rhs[:, None])[:, 0]
-    dv = _chol_solve(Vd, (bv - jnp.einsum("vij,i->vj", W, dg))[..., None])[..., 0]
-    # Predicted decrease of Σr² for the damped step: Δᵀb + λΔᵀDΔ (b = −Jᵀr) — minus the model's own.
-    pred = dg @ bg + jnp.sum(dv * bv) + jnp.sum(dg * dg * (dU - tiny)) + jnp.sum(dv * dv * (dV - tiny))
-    return P @ dg, dv, pred
+    """The LM step (the engine's damped Schur-complement solve, ``numerics.solve_damped``, over the per-view
+    6 × 6 blocks) in the global parameters g = P·θ, and its predicted decrease of Σr²."""
+    ne = _normal(M, g, tie)
+    dv, dtheta = solve_damped(ne, lam, jnp.ones(ne.bp.shape, bool))
+    return jnp.asarray(tie, dtheta.dtype) @ dtheta, dv, predicted_decrease(ne, (dv, dtheta))
 
 
 def _apply(params, dg, dv):
@@ -294,11 +281,9 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
         return jnp.maximum(scaled_step(step[0], x_g), scaled_step(step[1], x_v))
 
     def predict(normal, step):
-        # The decrease of Σr² the undamped model predicts for any step Δ: 2Δᵀb − ΔᵀJᵀJΔ (b = −Jᵀr).
-        U, W, Vb, gg, gv = _blocks(*normal)
-        dg, dv = step
-        quad = dg @ U @ dg + 2 * jnp.einsum("i,vij,vj->", dg, W, dv) + jnp.einsum("vi,vij,vj->", dv, Vb, dv)
-        return -2 * (dg @ gg + jnp.sum(dv * gv)) - quad
+        # The undamped model's decrease for any step in the global parameters (a combination of steps in
+        # range(P): the tied parameters' blocks need no reduction).
+        return predicted_decrease(_normal(*normal), step[::-1])
 
     def units(p):   # ``measure``'s
         return jax.tree.map(lambda x: 1.0 / (1.0 + jnp.abs(x)), coordinates(p))
@@ -427,10 +412,9 @@ def _global_stddev(normal, free, w, mono=False):
     free parameters θ of g = P·θ (``free`` = P; ``normal``: the cost and normal equations at the optimum, from
     ``_refine``). Held parameters get 0, tied ones their share (σ_fx = a·σ_fy)."""
     cost, M, g = normal
-    U, Wb, Vb, gg, _ = _blocks(M, g)
-    U, Wb, _, P = _reduce(U, Wb, gg, free)
-    Y = jnp.swapaxes(_chol_solve(Vb, jnp.swapaxes(Wb, -1, -2)), -1, -2)
-    S = U - jnp.einsum("vij,vkj->ik", Y, Wb)
+    ne = _normal(M, g, free)
+    P = jnp.asarray(free, ne.V.dtype)
+    S = schur_complement(ne.V, ne.W, block_solve(ne.U, ne.W))
     # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1), then invert by eigenvalues over the
     # directions the data determine (those above 1e-12 of the largest; all of them in a well-posed fit, where
     # this is the inverse). Where S is numerically singular (e.g. rational8 on 13 views at its optimum, whose

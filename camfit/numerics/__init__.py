@@ -18,6 +18,7 @@ from ._engine import step_small as step_small
 from ._inverse import arrow_inverse as arrow_inverse
 from ._inverse import spd_inverse as spd_inverse
 from ._schur import NormalEquations as NormalEquations
+from ._schur import block_solve as block_solve
 from ._schur import marquardt_diagonal as marquardt_diagonal
 from ._schur import model_decrease as model_decrease
 from ._schur import predicted_decrease as predicted_decrease

@@ -63,6 +63,12 @@ def _block_cho_solve(L, b):
     return jax.vmap(lambda Lk, bk: jax.scipy.linalg.cho_solve((Lk, True), bk))(L, b)
 
 
+def block_solve(U, B):
+    """U_k⁻¹B_k per pose block by Cholesky (U (P, dp, dp) symmetric positive definite, B (P, dp, m)): the
+    U⁻¹W of ``schur_complement``."""
+    return _block_cho_solve(jnp.linalg.cholesky(U), B)
+
+
 def solve_damped(ne: NormalEquations, lam, free_pose, *, floor_rtol: float = DAMPING_FLOOR):
     """(δpose, δglob) = −(JᵀJ + λ·D)⁻¹Jᵀr by the Schur complement over the pose blocks (module docstring).
 
