@@ -18,9 +18,9 @@ another way.
 - Layout: per-point arrays are (B, N) (points last) and per-problem ones (B,)
   or (k, k, B) (batch last), so the small per-problem algebra is elementwise
   over the batch and the sums over points are one variadic reduction over
-  contiguous rows per pass (one read of the data). On XLA CPU this measured
-  1.5× (N = 50) to 5× (N = 10⁴) faster per pass than the batch-last (N, B)
-  layout, whose sums over the leading axis stream badly.
+  contiguous rows per pass (one read of the data), faster on XLA CPU than the
+  batch-last (N, B) layout, whose sums over the leading axis stream badly
+  (BENCHMARKS.md).
 - Start (closed form, no guess; ``_closed_form._linear_start``): the DLT with known K, scaled by the depth of
   the points' centroid (which is positive for points in front), eliminated down
   to a 3×3 system from 35 moments of the data; its 3×3 part is made a rotation
@@ -32,8 +32,9 @@ another way.
   R ← Exp(δ)·R, d ← d + τ, where d is the centroid in the camera frame (the
   rotation is about the centroid, which decouples it from the translation).
   The Jacobian of the chain (rotate, translate, divide, intrinsics) is written
-  out analytically; the 6×6 normal equations are solved by an unrolled
-  LDLᵀ factorisation. One pass over the points per iteration gives the
+  out analytically; the 6×6 normal equations are solved by the engine's damped
+  solve for small batch-last problems (``numerics.solve_damped_small``, an
+  unrolled LDLᵀ). One pass over the points per iteration gives the
   candidate's cost, JᵀJ and Jᵀr together. The loop is camfit's one
   Levenberg–Marquardt loop (``numerics.levenberg_marquardt``), stepping the B
   problems together elementwise: each has its own damping and stops on the one
@@ -44,9 +45,8 @@ another way.
   options (no global flags); JAX's persistent compilation cache, where the
   caller enables it, keeps the executable across processes.
 
-``project_fast`` is the fused projection through the whole chain (3.41) with
-the in-front / in-frustum flags, for throughput (``camfit.project`` returns
-every intermediate as well).
+``project_fast`` (the fused projection) lives in ``camfit.camera._project_fast``; it is re-exported here
+for ``camfit.fit``.
 """
 
 from __future__ import annotations
@@ -62,11 +62,11 @@ from jaxtyping import Array, Bool, Float, Int
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
-from ..numerics import levenberg_marquardt, scaled_step
+from ..numerics import levenberg_marquardt, model_decrease, scaled_step, solve_damped_small
 from ._closed_form import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
-from ..camera._pixels import check_image_size, eye_quat_of_opencv, opencv_to_eye_frame
-from ..camera._projection import canonical_view_matrix
+from ..camera._pixels import check_image_size, eye_quat_of_opencv, flip_pixels, opencv_to_eye_frame
+from ..camera._project_fast import FastProjection, project_fast  # noqa: F401 - re-exported by camfit.fit
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_log, quat_multiply,
                           quat_to_matrix)
 from ..geometry._rigid import rigid_transform
@@ -163,32 +163,6 @@ def _normal_equations(R, d, Y, a, b, fx, fy):
     return jnp.where(jnp.isfinite(cost), cost, jnp.inf), H, sums[n_h:n_h + 6]
 
 
-def _solve_damped(H, g, lam):
-    """δ = −(JᵀJ + λ·diag(JᵀJ))⁻¹ Jᵀr per problem by an unrolled LDLᵀ factorisation (6×6, no roots).
-
-    The damped normal matrix is symmetric positive definite; a pivot that rounding
-    makes non-positive is clamped to the smallest normal number.
-    """
-    tiny = jnp.finfo(g.dtype).tiny
-    A = [[H[i, j] * (1.0 + lam) if i == j else H[i, j] for j in range(6)] for i in range(6)]
-    L = [[None] * 6 for _ in range(6)]
-    D, Di = [None] * 6, [None] * 6
-    for j in range(6):
-        D[j] = A[j][j] - sum(L[j][k] * L[j][k] * D[k] for k in range(j)) if j else A[j][j]
-        Di[j] = 1.0 / jnp.maximum(D[j], tiny)
-        for i in range(j + 1, 6):
-            s = A[i][j] - sum(L[i][k] * L[j][k] * D[k] for k in range(j)) if j else A[i][j]
-            L[i][j] = s * Di[j]
-    y = [None] * 6
-    for i in range(6):
-        y[i] = -g[i] - sum(L[i][k] * y[k] for k in range(i)) if i else -g[i]
-    x = [None] * 6
-    for i in reversed(range(6)):
-        z = y[i] * Di[i]
-        x[i] = z - sum(L[k][i] * x[k] for k in range(i + 1, 6)) if i < 5 else z
-    return jnp.stack(x)
-
-
 # ---------------------------------------------------------------------------------------------
 # The solver
 
@@ -222,9 +196,8 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 
     def solve(normal, lam):
         H, g = normal
-        step = _solve_damped(H, g, lam)
-        # Predicted decrease of Σr²: −2δᵀJᵀr − δᵀJᵀJδ, per problem.
-        return step, -2 * _sum0(step * g) - _sum0(step * _mv(H, step))
+        step = solve_damped_small(H, g, lam)
+        return step, model_decrease(_sum0(step * g), _sum0(step * _mv(H, step)))
 
     def apply(x, step):
         qT, dd = x
@@ -287,8 +260,8 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
 
 def _degenerate(points, pixels):
     """(B,) int8 per problem: 0, or 1 where the points coincide or lie on one line, 2 where the pixels do, 3 where
-    the points hold NaN or infinity, 4 where the pixels do — in the fit's own program (the host checks cost
-    6 µs per problem, more than the fit). The test: the second
+    the points hold NaN or infinity, 4 where the pixels do — in the fit's own program (host checks per problem
+    would cost more than the fit). The test: the second
     eigenvalue of the centred Gram is at its rounding floor, λ₂ ≲ 64·eps·λ₁, read from its invariants (the
     sum of its principal 2×2 minors over its squared trace; the determinant for the 2×2 of the pixels)."""
     X = jnp.moveaxis(points, -1, 0)
@@ -433,9 +406,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     if pixel_convention == "seed":
         if image_size is None:
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
-        H_img = check_image_size(image_size)[1]
-        xp = np if isinstance(pix, np.ndarray) else jnp
-        pix = xp.stack([pix[..., 0], (H_img - 1) - pix[..., 1]], -1)
+        pix = flip_pixels(pix, check_image_size(image_size)[1])
     pix = _as_dtype(pix, compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = _as_dtype(K, pix.dtype)
@@ -459,57 +430,6 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     out, flags = finish(layout, fn(pts, pix, K))
     _refuse_degenerate(flags, *given)
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# Fused projection
-
-
-class FastProjection(NamedTuple):
-    """What ``project_fast`` returns: OpenCV pixels (NaN behind the eye) and the two flags of ``camfit.project``."""
-
-    pixels: Float[Array, "*batch 2"]
-    in_front: Bool[Array, "*batch"]
-    in_frustum: Bool[Array, "*batch"]
-
-
-def project_fast(points_world: Float[Array, "*batch 3"], T_eye_world: Float[Array, "4 4"], frustum,
-                 image_size) -> FastProjection:
-    """The whole chain T_vp·T_can·T_eye (3.41) as one 4×4 matrix applied to each point, with the flags.
-
-    One eye (``T_eye_world`` (4, 4): for a stereo eye pass its own
-    T_left|right·T_eye) and one frustum (6,), any number of points. Agrees with
-    ``camfit.project(...).pixels``, ``.in_front`` and ``.in_frustum``;
-    ``in_frustum`` is tested before the divide, |v_i| ≤ |w| for the three
-    canonical coordinates with w = z_eye < 0. The pixels are OpenCV's (NaN
-    behind the eye).
-    """
-    W, H = check_image_size(image_size)
-    pts = check_trailing("points_world", points_world, (3,))
-    E = check_trailing("T_eye_world", T_eye_world, (4, 4)).astype(pts.dtype)
-    if E.shape != (4, 4):
-        raise ValueError(f"argument `T_eye_world` must be one 4×4 transform, got shape {tuple(E.shape)}.")
-    C = canonical_view_matrix(frustum).astype(pts.dtype)
-    if C.shape != (4, 4):
-        raise ValueError("argument `frustum` must be one frustum (l, r, b, t, n, f).")
-    M = C @ E                                   # rows 0-2: canonical v, row 3: w = z_eye
-    # Pixel rows: x_pix·w = (W/2)·v₀ + ((W−1)/2)·w; OpenCV's v = (H−1) − y_pix.
-    Pu = (W / 2) * M[0] + ((W - 1) / 2) * M[3]
-    Pv = -(H / 2) * M[1] + ((H - 1) / 2) * M[3]
-    x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
-
-    def row(r):
-        return r[0] * x + r[1] * y + r[2] * z + r[3]
-
-    w = row(M[3])
-    in_front = w < 0
-    aw = -w
-    inside = (jnp.abs(row(M[0])) <= aw) & (jnp.abs(row(M[1])) <= aw) & (jnp.abs(row(M[2])) <= aw)
-    w_safe = jnp.where(in_front, w, -jnp.ones_like(w))
-    nan = jnp.asarray(jnp.nan, pts.dtype)
-    u = jnp.where(in_front, row(Pu) / w_safe, nan)
-    v = jnp.where(in_front, row(Pv) / w_safe, nan)
-    return FastProjection(jnp.stack([u, v], -1), in_front, in_front & inside)
 
 
 __all__ = ["PoseFitResult", "FastProjection", "fit_pose_batch", "project_fast", "default_xtol"]
