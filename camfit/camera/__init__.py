@@ -15,6 +15,8 @@ from ._opencv import OpenCVCamera as OpenCVCamera
 from ._opencv import eye_to_opencv as eye_to_opencv
 from ._intrinsics import frustum_to_intrinsics as frustum_to_intrinsics
 from ._intrinsics import intrinsics_to_frustum as intrinsics_to_frustum
+from ._project_fast import FastProjection as FastProjection
+from ._project_fast import project_fast as project_fast
 from ._opencv import opencv_to_eye as opencv_to_eye
 from ._intrinsics import check_K as check_K
 from ._intrinsics import intrinsics_to_tangents as intrinsics_to_tangents
