@@ -12,6 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..numerics import LOSSES, irls_weights
+
 EYE_LABELS = ("left", "right")
 MONO_LABEL = "camera"
 
@@ -213,16 +215,11 @@ def format_view_table(rows: list[ViewReport], only_flagged: bool = False) -> str
 
 def robust_weights(errors, loss: str, scale: float = 1.0) -> np.ndarray:
     """Weights of the squared residuals that make least squares minimise a robust loss of the corner errors
-    (iteratively reweighted least squares): "huber" min(1, s/e), "cauchy" 1/(1 + (e/s)²), "l2" 1; NaN → 0."""
+    (iteratively reweighted least squares, ``numerics.irls_weights``): "huber" min(1, s/e), "cauchy"
+    1/(1 + (e/s)²), "l2" 1; NaN → 0."""
     e = np.asarray(errors, np.float64)
-    if loss not in ("l2", "huber", "cauchy"):
+    if loss not in LOSSES:
         raise ValueError(f"argument `loss` must be 'l2', 'huber' or 'cauchy', got {loss!r}.")
     if not scale > 0:
         raise ValueError(f"argument `scale` must be positive, got {scale}.")
-    if loss == "huber":
-        w = np.where(e <= scale, 1.0, scale / np.maximum(e, 1e-300))
-    elif loss == "cauchy":
-        w = 1.0 / (1.0 + (e / scale) ** 2)
-    else:
-        w = np.ones_like(e)
-    return np.where(np.isfinite(e), w, 0.0)
+    return irls_weights(e, loss, scale)

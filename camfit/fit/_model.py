@@ -35,6 +35,7 @@ from ..geometry._quaternion import quat_exp, quat_multiply, quat_to_matrix
 from ..geometry._rigid import rigid_transform
 from ..geometry._rotvec import rotvec_right_jacobian
 from ..camera._stereo import stereo_offset
+from ..numerics import robust_factor   # the robust losses' one home (numerics/_robust.py)
 
 ALIASES_SCALAR = ("near", "far", "ipd") + DIST_NAMES
 N_DIST = {"none": 0, "radtan5": 5, "rational8": 8}
@@ -550,20 +551,6 @@ def _distort(a, b, coeffs):
     """OpenCV's distortion on normalised OpenCV coordinates (x, y) = (a, −b) in seed axes."""
     xy = distort_normalized(jnp.stack([a, -b], -1), coeffs)
     return xy[..., 0], -xy[..., 1]
-
-
-def robust_factor(sq, loss: str, c: float):
-    """sqrt(ρ(s)/s) for s = ‖r‖²: scaling a residual by it makes ‖r̃‖² = ρ(‖r‖²) exactly."""
-    if loss == "l2":
-        return jnp.ones_like(sq)
-    c2 = c * c
-    small = sq < 1e-30
-    s = jnp.where(small, jnp.ones_like(sq), sq)
-    if loss == "huber":
-        rho = jnp.where(s <= c2, s, 2 * c * jnp.sqrt(s) - c2)
-    else:  # cauchy
-        rho = c2 * jnp.log1p(s / c2)
-    return jnp.where(small, jnp.ones_like(sq), jnp.sqrt(rho / s))
 
 
 def residuals(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,

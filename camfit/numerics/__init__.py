@@ -17,6 +17,10 @@ from ._engine import scaled_step as scaled_step
 from ._engine import step_small as step_small
 from ._inverse import arrow_inverse as arrow_inverse
 from ._inverse import spd_inverse as spd_inverse
+from ._robust import LOSSES as LOSSES
+from ._robust import irls_weights as irls_weights
+from ._robust import robust_factor as robust_factor
+from ._robust import robust_rho as robust_rho
 from ._schur import NormalEquations as NormalEquations
 from ._schur import block_solve as block_solve
 from ._schur import marquardt_diagonal as marquardt_diagonal
