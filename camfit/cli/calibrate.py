@@ -22,7 +22,8 @@ from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stere
                      run_calibration, sequential_record, stereo_record, view_key, write_opencv_json,
                      write_opencv_yaml)
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
-                            right_poses, robust_weights, stack_views)
+                            right_poses, stack_views)
+from ..calib._reweight import combined_errors, reweighted_fit
 from ..calib._figure_worker import figure_worker_started, start_figure_worker, stop_figure_worker
 from ..calib._figures import fast_calibration_figures, start_calibration_figures
 from ..fit import result_to_dict
@@ -192,22 +193,13 @@ def _found(views: dict, eye: str) -> dict:
 
 def _fit_joint(obj, size, eyes: dict, names, args, fix):
     """The joint fit over ``names``: (result, X, pixels per eye); with ``--loss`` reweighted until the weights
-    settle (each corner's weight from its error, both images' errors combined for a rig)."""
-    res, X, pix = _fit_joint_once(obj, size, eyes, names, args, fix, None)
-    if args.loss == "l2":
-        return res, X, pix
-    w_old = None
-    for it in range(30):
-        e = np.sqrt(np.mean([np.linalg.norm(r, axis=-1) ** 2 for r in _residuals(res, X, pix, len(pix) == 2).values()],
-                            axis=0))
-        w = robust_weights(e, args.loss, args.loss_scale)
-        if w_old is not None and np.max(np.abs(w - w_old)) < 1e-6:
-            break
-        res, X, pix = _fit_joint_once(obj, size, eyes, names, args, fix, w)
-        w_old = w
-    _err(f"  {args.loss} loss (scale {args.loss_scale:g} px): {it + 1} reweighted fits, "
-         f"{int(np.sum(w < 0.999))} corners down-weighted")
-    return res, X, pix
+    settle (``calib._reweight.reweighted_fit``: each corner's weight from its error, both images' combined)."""
+    out = reweighted_fit(lambda w: _fit_joint_once(obj, size, eyes, names, args, fix, w),
+                         lambda fit: combined_errors(_residuals(*fit, len(fit[2]) == 2)), args.loss, args.loss_scale)
+    if args.loss != "l2":
+        _err(f"  {args.loss} loss (scale {args.loss_scale:g} px): {out.rounds} reweighted fits, "
+             f"{int(np.sum(out.weights < 0.999))} corners down-weighted")
+    return out.result
 
 
 def _fit_joint_once(obj, size, eyes: dict, names, args, fix, weights):
