@@ -5,7 +5,7 @@ numbers (3.N) in the docstrings are the chapter's); the conventions and the
 exact map to OpenCV are in docs/conventions.md, the layout in
 docs/architecture.md. Every public name is re-exported here and offered by its
 subpackage: ``camfit.geometry``, ``camfit.camera``, ``camfit.mesh``,
-``camfit.fit``, ``camfit.calib``.
+``camfit.fit``, ``camfit.calib``, ``camfit.display``.
 """
 
 from importlib.metadata import PackageNotFoundError as _PackageNotFoundError
@@ -25,6 +25,7 @@ try:
 
     _enable_default_cache()
     from . import calib as calib
+    from . import display as display
     from . import camera as camera
     from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (camfit/fit/__init__.py)
     from . import geometry as geometry
@@ -181,10 +182,11 @@ from .calib import CameraCalibration as CameraCalibration
 from .calib import read_opencv_yaml as read_opencv_yaml
 from .calib import write_opencv_yaml as write_opencv_yaml
 from .calib import stereo_rectify as stereo_rectify
-from .calib import DisplayCalibration as DisplayCalibration
-from .calib import DisplayEye as DisplayEye
-from .calib import DisplayScreen as DisplayScreen
-from .calib import calibrate_display as calibrate_display
+# display
+from .display import DisplayCalibration as DisplayCalibration
+from .display import DisplayEye as DisplayEye
+from .display import DisplayScreen as DisplayScreen
+from .display import calibrate_display as calibrate_display
 # devices (docs/scaling.md)
 from ._sharding import shard_batch as shard_batch
 

@@ -9,10 +9,10 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PKG = ROOT / "camfit"
-# numerics, geometry ← camera ← fit / mesh ← calib ← bench ← cli; the top-level helpers sit below all of them.
+# numerics, geometry ← camera ← fit / mesh ← calib / display ← bench ← cli; the top-level helpers sit below all of them.
 LEVEL = {"_checks": 0, "_json_fields": 0, "_compile_cache": 0, "_sharding": 0, "numerics": 1, "geometry": 1,
          "camera": 2,
-         "fit": 3, "mesh": 3, "calib": 4, "bench": 5, "cli": 6, "data": 0}
+         "fit": 3, "mesh": 3, "calib": 4, "display": 4, "bench": 5, "cli": 6, "data": 0}
 
 
 def _room(path: pathlib.Path) -> str:
@@ -68,7 +68,7 @@ def test_nothing_in_the_repository_reads_outside_it():
 def test_every_subpackage_reexports_what_camfit_exports():
     import camfit
 
-    for sub in ("geometry", "camera", "mesh", "fit", "calib", "bench"):
+    for sub in ("geometry", "camera", "mesh", "fit", "calib", "display", "bench"):
         mod = getattr(camfit, sub, None) or __import__(f"camfit.{sub}", fromlist=["_"])
         names = [n for n in vars(mod) if not n.startswith("_")]
         assert names, sub

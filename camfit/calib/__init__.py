@@ -2,6 +2,9 @@
 the joint fast stereo fit), what a calibration writes (RESULT.json section, calibration.yml/.json), its figures,
 and the OpenCV sample data shipped with camfit."""
 
+import importlib as _importlib
+import warnings as _warnings
+
 from ._calibrate import Calibration as Calibration
 from ._calibrate import board_object_points as board_object_points
 from ._calibrate import calibrate_camera as calibrate_camera
@@ -12,11 +15,6 @@ from ._calibrate import intrinsics_of as intrinsics_of
 from ._calibrate import load_stored_corners as load_stored_corners
 from ._calibrate import run_calibration as run_calibration
 from ._calibrate import view_key as view_key
-from ._display import DisplayCalibration as DisplayCalibration
-from ._display import DisplayEye as DisplayEye
-from ._display import DisplayScreen as DisplayScreen
-from ._display import calibrate_display as calibrate_display
-from ._display import screens_from_dict as screens_from_dict
 from ._export import calibration_section as calibration_section
 from ._export import calibration_summary as calibration_summary
 from ._export import camera_section as camera_section
@@ -49,3 +47,13 @@ from ._stereo_fast import CameraCalibration as CameraCalibration
 from ._stereo_fast import StereoCalibration as StereoCalibration
 from ._stereo_fast import calibrate_camera_fast as calibrate_camera_fast
 from ._stereo_fast import calibrate_stereo_fast as calibrate_stereo_fast
+
+_MOVED_TO_DISPLAY = ("calibrate_display", "DisplayCalibration", "DisplayEye", "DisplayScreen", "screens_from_dict")
+
+
+def __getattr__(name):
+    """Display calibration is camfit.display (calib may not import it: the same level): one release with a warning."""
+    if name not in _MOVED_TO_DISPLAY:
+        raise AttributeError(f"module 'camfit.calib' has no attribute {name!r}")
+    _warnings.warn(f"camfit.calib.{name} moved to camfit.display.{name}", DeprecationWarning, stacklevel=2)
+    return getattr(_importlib.import_module("camfit.display"), name)

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 from .. import _json_fields as J
-from ..calib import calibrate_display, screens_from_dict
+from ..display import calibrate_display, screens_from_dict
 from .main import InputError
 
 EXAMPLES = """examples:

@@ -14,7 +14,7 @@ import pytest
 
 import camfit
 import data_synth
-from camfit.calib import DisplayScreen, calibrate_display, screens_from_dict
+from camfit.display import DisplayScreen, calibrate_display, screens_from_dict
 from data_synth import alignment_sessions, screen_eye
 
 SIZE = (1280, 1024)

@@ -48,7 +48,7 @@ from ..camera._pixels import eye_to_opencv_frame
 from ..geometry._quaternion import (quat_canonical, quat_exp, quat_from_matrix, quat_multiply, quat_normalize,
                                     quat_to_matrix)
 from ..geometry._rotvec import matrix_to_rotvec
-from . import _display_model as dm
+from . import _model as dm
 
 MODELS = ("dlt", "frustum", "screen")
 LOSSES = ("linear", "huber", "cauchy")
