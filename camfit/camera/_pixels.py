@@ -13,6 +13,8 @@ Every other module calls these; none writes the flips again.
 
 from __future__ import annotations
 
+import warnings
+
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -34,6 +36,19 @@ def check_image_size(image_size) -> tuple[int, int]:
     if W <= 0 or H <= 0:
         raise ValueError(f"argument `image_size` must be positive, got {(W, H)}.")
     return W, H
+
+
+PIXEL_CONVENTIONS = ("opencv", "lavalle")   # top-left origin, v down; the book's bottom-left origin (3.49), y up
+
+
+def check_pixel_convention(value, name: str = "pixel_convention") -> str:
+    """``value`` as one of PIXEL_CONVENTIONS: "opencv" or "lavalle"; "seed" is the deprecated name of "lavalle"."""
+    if isinstance(value, str) and value == "seed":
+        warnings.warn("pixel_convention='seed' is deprecated; use 'lavalle'", DeprecationWarning, stacklevel=3)
+        return "lavalle"
+    if not isinstance(value, str) or value not in PIXEL_CONVENTIONS:
+        raise ValueError(f"argument `{name}` must be 'opencv' or 'lavalle', got {value!r}.")
+    return value
 
 
 def flip_rows(y, height):

@@ -1,6 +1,7 @@
 """Head-mounted display calibration (issue 14) against an analytic screen/eye geometry (Kooima's off-axis
 frustum, built in data_synth independently of camfit's display model), camfit's own chain
-(``camfit.project``), OpenCV (``cv2.projectPoints``) and noise-free synthetic sessions with known truth.
+(``camfit.project``), OpenCV (``cv2.projectPoints``), noise-free synthetic sessions with known truth, and the
+numbers of the optimistix fit it replaced (``optimistix_reference.json``).
 
 The sessions share two shapes (3 stereo sessions × 12 alignments; 1 session × ≤ 8) so that the jitted
 fits compile once for the whole file.
@@ -8,16 +9,25 @@ fits compile once for the whole file.
 
 from __future__ import annotations
 
+import ast
+import json
+import pathlib
+import subprocess
+import sys
+import warnings
+
 import cv2
 import numpy as np
 import pytest
 
 import camfit
 import data_synth
+from camfit.camera._pixels import check_pixel_convention
 from camfit.display import DisplayScreen, calibrate_display, screens_from_dict
 from data_synth import alignment_sessions, screen_eye
 
 SIZE = (1280, 1024)
+HERE = pathlib.Path(__file__).parent
 
 
 def _ds(seed=3, **kw):
@@ -57,8 +67,8 @@ def test_screen_eye_is_the_composed_chain_of_the_analytic_geometry():
     X = e + rng.uniform([-0.5, -0.4, -2.0], [0.5, 0.4, -0.2], (50, 3))
     chain = np.asarray(camfit.project(X, T, fr, SIZE).pixels)
     np.testing.assert_allclose(got.project(X), chain, atol=1e-12 * 1280)
-    seed = scr.eye_at(e, pixel_convention="seed")
-    np.testing.assert_allclose(seed.project(X), np.asarray(camfit.project(X, T, fr, SIZE).pixels_seed),
+    lavalle = scr.eye_at(e, pixel_convention="lavalle")
+    np.testing.assert_allclose(lavalle.project(X), np.asarray(camfit.project(X, T, fr, SIZE).pixels_seed),
                                atol=1e-12 * 1280)
 
 
@@ -95,7 +105,7 @@ def test_frustum_and_dlt_models_match_opencv_and_the_truth(clean):
                 assert abs(e.skew) < 1e-10
                 cv, _ = cv2.projectPoints(X, e.rvec, e.tvec, e.K, None)
                 np.testing.assert_allclose(cv.reshape(-1, 2), e.project(X), atol=1e-8)
-                fov = np.asarray(camfit.frustum_to_fov(clean.truth_eye(i, eye)[1]))
+                fov = np.asarray(camfit.camera.frustum_to_fov(clean.truth_eye(i, eye)[1]))
                 np.testing.assert_allclose(e.fov, fov, atol=1e-10)
         np.testing.assert_allclose(r.ipd, [np.linalg.norm(p["left"] - p["right"]) for p in clean.eye_positions],
                                    atol=1e-9)
@@ -106,8 +116,8 @@ def test_recalibration_from_two_alignments_with_the_screen_fixed(clean, screen_f
     in both pixel conventions, and through the screens' JSON."""
     new = alignment_sessions(3, n_sessions=4, n_alignments=8, noise_px_range=(0.0, 0.0))
     i = 3                                                    # a wearing the screen fit never saw
-    for conv in ("opencv", "seed"):
-        pix = {e: (v["pixels"] if conv == "opencv" else np.asarray(camfit.opencv_to_seed_pixels(v["pixels"], SIZE)))
+    for conv in ("opencv", "lavalle"):
+        pix = {e: (v["pixels"] if conv == "opencv" else np.asarray(camfit.camera.opencv_to_seed_pixels(v["pixels"], SIZE)))
                for e, v in new.sessions[i].items()}
         sess = [{e: {"points": v["points"][:2], "pixels": pix[e][:2]} for e, v in new.sessions[i].items()}]
         screens = screen_fit.screens if conv == "opencv" else screens_from_dict(screen_fit.to_dict())
@@ -178,12 +188,12 @@ def test_bad_input_gets_a_clear_error(clean, screen_fit):
     with pytest.raises(ValueError, match="one ray"):
         calibrate_display([{"left": ray, "right": ray}], SIZE, model="screen", screen=screen_fit.screens)
     # Seed pixels passed as OpenCV ones: the image is upside down, a mirror image of any camera.
-    flipped = [{e: {"points": v["points"], "pixels": np.asarray(camfit.opencv_to_seed_pixels(v["pixels"], SIZE))}
+    flipped = [{e: {"points": v["points"], "pixels": np.asarray(camfit.camera.opencv_to_seed_pixels(v["pixels"], SIZE))}
                 for e, v in s.items()} for s in clean.sessions]
     with pytest.raises(ValueError, match="the data fit a mirror image: is `pixel_convention` right"):
         calibrate_display(flipped, SIZE, model="dlt")
     new = alignment_sessions(3, n_sessions=4, n_alignments=8, noise_px_range=(0.0, 0.0))
-    flipped = [{e: {"points": v["points"], "pixels": np.asarray(camfit.opencv_to_seed_pixels(v["pixels"], SIZE))}
+    flipped = [{e: {"points": v["points"], "pixels": np.asarray(camfit.camera.opencv_to_seed_pixels(v["pixels"], SIZE))}
                 for e, v in new.sessions[3].items()}]
     with pytest.raises(ValueError, match="mirror image"):
         calibrate_display(flipped, SIZE, model="screen", screen=screen_fit.screens)
@@ -200,3 +210,55 @@ def test_bad_input_gets_a_clear_error(clean, screen_fit):
         calibrate_display(clean.sessions, SIZE, model="spaam")
     with pytest.raises(ValueError, match="no screen for eye 'right'"):
         calibrate_display(clean.sessions, SIZE, model="screen", screen={"left": screen_fit.screens["left"]})
+
+
+def test_the_engine_fit_equals_the_optimistix_fit_it_replaced():
+    """Noisy sessions (2–5 px, Student-t tails), linear and robust losses: camfit's engine reaches the optimum the
+    optimistix Levenberg–Marquardt reached (its recorded numbers), to far below the noise; it also converges
+    where optimistix stopped at 200 steps (frustum, Huber: sessions[0]['left'])."""
+    ref = json.loads((HERE / "optimistix_reference.json").read_text())
+    noisy = alignment_sessions(5, n_sessions=3, n_alignments=12)
+    for case in ("screen_linear", "screen_cauchy", "frustum_huber", "dlt_linear"):
+        want = ref[case]
+        r = calibrate_display(noisy.sessions, SIZE, **want["options"])
+        assert r.converged, case
+        for i, s in enumerate(r.sessions):
+            for eye, e in s.items():
+                np.testing.assert_allclose(e.eye_position, want["eye_position"][i][eye], atol=1e-8, err_msg=case)
+                np.testing.assert_allclose(e.rms_px, want["rms_px"][i][eye], atol=1e-6, err_msg=case)
+        np.testing.assert_allclose(r.ipd, want["ipd"], atol=1e-8, err_msg=case)
+        for eye, sc in want["screens"].items():
+            np.testing.assert_allclose(r.screens[eye].tangents, sc["tangents"], atol=1e-8, err_msg=case)
+            np.testing.assert_allclose(r.screens[eye].inverse_distance, sc["inverse_distance"], atol=1e-6,
+                                       err_msg=case)
+            q, q_ref = r.screens[eye].quaternion_wxyz, np.asarray(sc["quaternion_wxyz"])
+            np.testing.assert_allclose(q * np.sign(q @ q_ref), q_ref, atol=1e-8, err_msg=case)
+
+
+def test_display_imports_no_optimistix():
+    for path in sorted((HERE.parents[1] / "camfit" / "display").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
+                assert not any("optimistix" in n or "_solvers" in n for n in names), (path.name, node.lineno)
+    code = "import sys, camfit.display; assert 'optimistix' not in sys.modules, 'optimistix imported'"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={
+        "CAMFIT_NO_CACHE": "1", "PATH": "/usr/bin:/bin", "PYTHONPATH": str(HERE.parents[1])})
+    assert out.returncode == 0, out.stderr
+
+
+def test_pixel_convention_seed_is_the_deprecated_name_of_lavalle(screen_fit):
+    e = screen_fit.screens["left"].reference_eye
+    with pytest.warns(DeprecationWarning, match="pixel_convention='seed' is deprecated; use 'lavalle'"):
+        old = screen_fit.screens["left"].eye_at(e, pixel_convention="seed")
+    new = screen_fit.screens["left"].eye_at(e, pixel_convention="lavalle")
+    assert old.pixel_convention == new.pixel_convention == "lavalle"
+    np.testing.assert_array_equal(old.P, new.P)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert check_pixel_convention("opencv") == "opencv" and check_pixel_convention("lavalle") == "lavalle"
+    with pytest.raises(ValueError, match="argument `pixel_convention` must be 'opencv' or 'lavalle', got 'gl'"):
+        calibrate_display([{"left": {"points": np.zeros((6, 3)), "pixels": np.zeros((6, 2))}}], SIZE, model="dlt",
+                          pixel_convention="gl")
+    with pytest.raises(ValueError, match="argument `convention` must be"):
+        check_pixel_convention(None, "convention")
