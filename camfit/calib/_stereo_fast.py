@@ -54,8 +54,8 @@ from jaxtyping import Array, Bool, Float, Int
 from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
-from ..numerics import (CONFIG, NormalEquations, block_solve, levenberg_marquardt, predicted_decrease, scaled_step,
-                         schur_complement, solve_damped)
+from ..numerics import (BOARD_PLANAR_RTOL, COLLINEAR_RTOL, CONFIG, NormalEquations, block_solve, levenberg_marquardt,
+                        planarity, predicted_decrease, scaled_step, schur_complement, solve_damped)
 from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -636,13 +636,12 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if xp is np:
         if not np.all(np.isfinite(X)):
             raise ValueError("argument `object_points` must be finite.")
-        x = X.reshape(-1, N, 3)
-        sv = np.linalg.svd(x - x.mean(1, keepdims=True), compute_uv=False)
-        if np.any(sv[:, 1] <= 1e-9 * np.maximum(sv[:, 0], np.finfo(np.float64).tiny)):
+        line, plane = planarity(X.reshape(-1, N, 3))
+        if np.any(line <= COLLINEAR_RTOL):
             # A board whose corners coincide or lie on one line has no homography: the fit returned NaN.
             raise ValueError("argument `object_points` is degenerate: the board's corners lie on one line "
                              "(or coincide).")
-        if np.any(sv[:, 2] > 1e-6 * sv[:, 0]):
+        if np.any(plane > BOARD_PLANAR_RTOL):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
     if mask is None:
         wts = xp.ones(batch + (V, N), dtype)

@@ -62,7 +62,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
-from ..numerics import levenberg_marquardt, model_decrease, scaled_step, solve_damped_small
+from ..numerics import HOMOGRAPHY_START_RATIO, levenberg_marquardt, model_decrease, scaled_step, solve_damped_small
 from ._closed_form import _linear_start, _mirror_pose
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import check_image_size, eye_quat_of_opencv, flip_pixels, opencv_to_eye_frame
@@ -356,7 +356,7 @@ def _as_dtype(x, dtype):
 def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*B N 2"], K=None, *,
                    frustum=None, image_size=None, pixel_convention: str = "opencv",
                    max_iterations: int = 20, xtol: float | None = None,
-                   planar_ratio: float = 1e-2, devices=None, dtype=None) -> PoseFitResult:
+                   planar_ratio: float = HOMOGRAPHY_START_RATIO, devices=None, dtype=None) -> PoseFitResult:
     """Fit the 6-DoF pose of many eyes with known intrinsics, with no initial guess; see the module docstring.
 
     ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;

@@ -17,6 +17,12 @@ from ._engine import scaled_step as scaled_step
 from ._engine import step_small as step_small
 from ._inverse import arrow_inverse as arrow_inverse
 from ._inverse import spd_inverse as spd_inverse
+from ._planarity import BOARD_PLANAR_RTOL as BOARD_PLANAR_RTOL
+from ._planarity import COLLINEAR_RTOL as COLLINEAR_RTOL
+from ._planarity import HOMOGRAPHY_START_RATIO as HOMOGRAPHY_START_RATIO
+from ._planarity import NEAR_PLANAR as NEAR_PLANAR
+from ._planarity import PLANAR_RTOL as PLANAR_RTOL
+from ._planarity import planarity as planarity
 from ._robust import LOSSES as LOSSES
 from ._robust import irls_weights as irls_weights
 from ._robust import robust_factor as robust_factor
