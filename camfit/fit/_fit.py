@@ -22,7 +22,7 @@ from ._buckets import bucketed_problem
 from ._closed_form import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import Stages, call_traced_once, program_key
-from ..numerics import least_squares
+from ..numerics import NEAR_PLANAR, least_squares, planarity
 from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
@@ -319,12 +319,11 @@ FOV_GRID_DEG = (8.0, 25.0, 60.0, 90.0, 120.0)   # horizontal fields of view of t
 MORE_STEPS = 5            # the further starts get this many times `max_steps` (a narrow view's focal length and
                           # depth trade off along a long valley: 8° near-planar rigs took 200–300 steps)
 FEW_POINTS = 10           # fewer points than this in some image: a hard scene
-NEAR_PLANAR = 0.05        # smallest / largest singular value of the centred points below this: near-planar
 
 
 def _flatness(points) -> float:
-    s = np.linalg.svd(np.asarray(points) - np.mean(points, 0), compute_uv=False)
-    return float(s[2] / max(s[0], 1e-300))
+    """s₃/s₁ of the centred points (``numerics.planarity``), compared with ``NEAR_PLANAR``."""
+    return float(planarity(points)[1])
 
 
 def doubtful_start(res: FitResult, problem: FitProblem) -> str:

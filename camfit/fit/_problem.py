@@ -17,6 +17,7 @@ import numpy as np
 
 from ..camera._distortion import DIST_FIELDS
 from ..camera._pixels import check_image_size, flip_pixels
+from ..numerics import COLLINEAR_RTOL, PLANAR_RTOL, planarity
 
 EYE_CODES = {"left": 0, "right": 1, "mono": 2}
 EYE_NAMES = ("left", "right", "mono")
@@ -194,12 +195,10 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     if not isinstance(observations, (list, tuple)) or len(observations) == 0:
         raise ValueError("argument `observations` must be a non-empty list of images.")
     image_eye, image_pose, obs_point, obs_image, pix, depth, dmask, weights = [], [], [], [], [], [], [], []
-    centred = pts - pts.mean(0)
-    s = np.linalg.svd(centred, compute_uv=False) if len(pts) >= 3 else np.array([1.0, 0.0, 0.0])
-    scale = max(s[0], 1e-300)
-    if len(pts) < 3 or s[1] / scale < 1e-9:
+    line, plane = planarity(pts) if len(pts) >= 3 else (0.0, 0.0)
+    if len(pts) < 3 or line < COLLINEAR_RTOL:
         raise ValueError("argument `points` is degenerate: all points lie on one line (or coincide).")
-    planar = bool(s[2] / scale < 1e-9)
+    planar = bool(plane < PLANAR_RTOL)
     seen_images: dict = {}
     for i, ob in enumerate(observations):
         f = f"observations[{i}]"
