@@ -50,7 +50,7 @@ def test_project_matches_opencv_and_flags_points(tmp_path, capsys):
 
 
 def test_project_with_quaternion_equals_look_at(tmp_path, capsys):
-    R = camfit.look_at_rotation(np.array([0.1, 1.6, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    R = camfit.camera.look_at_rotation(np.array([0.1, 1.6, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
     q = np.asarray(camfit.quat_from_matrix(R)).tolist()
     s2 = copy.deepcopy(SCENE)
     s2["eye"] = {"position": [0.1, 1.6, 2.0], "quaternion_wxyz": q}
