@@ -24,34 +24,34 @@ I4, I3 = np.eye(4), np.eye(3)
 WRONG_SHAPES = [
     ("quat_multiply q1", lambda: camfit.quat_multiply(np.ones(3), Q), "q1"),
     ("quat_multiply q2", lambda: camfit.quat_multiply(Q, np.ones(5)), "q2"),
-    ("quat_conjugate", lambda: camfit.quat_conjugate(np.ones((2, 3))), "q"),
-    ("quat_inverse", lambda: camfit.quat_inverse(np.ones(3)), "q"),
-    ("quat_normalize", lambda: camfit.quat_normalize(np.ones(2)), "q"),
-    ("quat_canonical", lambda: camfit.quat_canonical(np.ones(3)), "q"),
+    ("quat_conjugate", lambda: camfit.geometry.quat_conjugate(np.ones((2, 3))), "q"),
+    ("quat_inverse", lambda: camfit.geometry.quat_inverse(np.ones(3)), "q"),
+    ("quat_normalize", lambda: camfit.geometry.quat_normalize(np.ones(2)), "q"),
+    ("quat_canonical", lambda: camfit.geometry.quat_canonical(np.ones(3)), "q"),
     ("quat_rotate q", lambda: camfit.quat_rotate(np.ones(3), P), "q"),
     ("quat_rotate p", lambda: camfit.quat_rotate(Q, np.ones(4)), "p"),
     ("quat_to_matrix", lambda: camfit.quat_to_matrix(np.ones((4, 1))), "q"),
     ("quat_from_matrix", lambda: camfit.quat_from_matrix(np.ones((3, 4))), "R"),
     ("quat_from_axis_angle", lambda: camfit.quat_from_axis_angle(np.ones(4), 1.0), "axis"),
-    ("quat_to_axis_angle", lambda: camfit.quat_to_axis_angle(np.ones(3)), "q"),
-    ("quat_exp", lambda: camfit.quat_exp(np.ones(4)), "rotvec"),
-    ("quat_log", lambda: camfit.quat_log(np.ones(3)), "q"),
+    ("quat_to_axis_angle", lambda: camfit.geometry.quat_to_axis_angle(np.ones(3)), "q"),
+    ("quat_exp", lambda: camfit.geometry.quat_exp(np.ones(4)), "rotvec"),
+    ("quat_log", lambda: camfit.geometry.quat_log(np.ones(3)), "q"),
     ("quat_slerp q0", lambda: camfit.quat_slerp(np.ones(3), Q, 0.5), "q0"),
     ("quat_slerp q1", lambda: camfit.quat_slerp(Q, np.ones(5), 0.5), "q1"),
     ("rotvec_to_matrix", lambda: camfit.rotvec_to_matrix(np.ones(4)), "rotvec"),
     ("matrix_to_rotvec", lambda: camfit.matrix_to_rotvec(np.ones(3)), "R"),
     ("matrix_to_ypr", lambda: camfit.matrix_to_ypr(I4), "R"),
     ("ypr_to_matrix broadcast", lambda: camfit.ypr_to_matrix(np.zeros(2), np.zeros(3), 0.0), "pitch"),
-    ("rotation_2d not numbers", lambda: camfit.rotation_2d("half a turn"), "theta"),
-    ("classify_linear_map", lambda: camfit.classify_linear_map(I4), "M"),
-    ("translation_matrix", lambda: camfit.translation_matrix(np.ones(4)), "t"),
+    ("rotation_2d not numbers", lambda: camfit.geometry.rotation_2d("half a turn"), "theta"),
+    ("classify_linear_map", lambda: camfit.geometry.classify_linear_map(I4), "M"),
+    ("translation_matrix", lambda: camfit.geometry.translation_matrix(np.ones(4)), "t"),
     ("rigid_transform R", lambda: camfit.rigid_transform(I4, P), "R"),
     ("rigid_transform t", lambda: camfit.rigid_transform(I3, np.ones(2)), "t"),
     ("rigid_inverse", lambda: camfit.rigid_inverse(I3), "T"),
-    ("rigid_rotation", lambda: camfit.rigid_rotation(I3), "T"),
-    ("rigid_translation", lambda: camfit.rigid_translation(np.ones(4)), "T"),
-    ("compose", lambda: camfit.compose(I4, I3), "transforms[1]"),
-    ("compose empty", lambda: camfit.compose(), "transforms"),
+    ("rigid_rotation", lambda: camfit.geometry.rigid_rotation(I3), "T"),
+    ("rigid_translation", lambda: camfit.geometry.rigid_translation(np.ones(4)), "T"),
+    ("compose", lambda: camfit.geometry.compose(I4, I3), "transforms[1]"),
+    ("compose empty", lambda: camfit.geometry.compose(), "transforms"),
     ("transform_points T", lambda: camfit.transform_points(I3, P), "T"),
     ("transform_points points", lambda: camfit.transform_points(I4, np.ones(4)), "points"),
     ("eye_transform position", lambda: camfit.eye_transform(np.ones(2), I3), "position"),
@@ -59,15 +59,15 @@ WRONG_SHAPES = [
     ("look_at position", lambda: camfit.look_at(np.ones(4), P, P), "position"),
     ("look_at target", lambda: camfit.look_at(P, np.ones(2), P), "target"),
     ("look_at up", lambda: camfit.look_at(P, -P, np.ones(2)), "up"),
-    ("frustum_to_fov", lambda: camfit.frustum_to_fov(FR[:5]), "frustum"),
+    ("frustum_to_fov", lambda: camfit.camera.frustum_to_fov(FR[:5]), "frustum"),
     ("fov_to_frustum", lambda: camfit.fov_to_frustum(np.ones(3), -1.0, -2.0), "fov"),
-    ("box_to_cube_matrix", lambda: camfit.box_to_cube_matrix(np.ones(7)), "frustum"),
-    ("canonical_view_matrix", lambda: camfit.canonical_view_matrix(FR[None, :4]), "frustum"),
-    ("perspective_matrix broadcast", lambda: camfit.perspective_matrix(-np.ones(2), -np.ones(3)), "far"),
-    ("perspective_project", lambda: camfit.perspective_project(np.ones(2), -1.0), "points_eye"),
-    ("orthographic_project", lambda: camfit.orthographic_project(np.ones(4)), "points_eye"),
-    ("homogeneous_divide", lambda: camfit.homogeneous_divide(np.ones(3)), "v"),
-    ("viewport_matrix", lambda: camfit.viewport_matrix((640,)), "image_size"),
+    ("box_to_cube_matrix", lambda: camfit.camera.box_to_cube_matrix(np.ones(7)), "frustum"),
+    ("canonical_view_matrix", lambda: camfit.camera.canonical_view_matrix(FR[None, :4]), "frustum"),
+    ("perspective_matrix broadcast", lambda: camfit.camera.perspective_matrix(-np.ones(2), -np.ones(3)), "far"),
+    ("perspective_project", lambda: camfit.camera.perspective_project(np.ones(2), -1.0), "points_eye"),
+    ("orthographic_project", lambda: camfit.camera.orthographic_project(np.ones(4)), "points_eye"),
+    ("homogeneous_divide", lambda: camfit.camera.homogeneous_divide(np.ones(3)), "v"),
+    ("viewport_matrix", lambda: camfit.camera.viewport_matrix((640,)), "image_size"),
     ("project points", lambda: camfit.project(np.ones(2), I4, FR, SIZE), "points_world"),
     ("project T", lambda: camfit.project(P, I3, FR, SIZE), "T_eye_world"),
     ("project frustum", lambda: camfit.project(P, I4, FR[:5], SIZE), "frustum"),
@@ -77,10 +77,10 @@ WRONG_SHAPES = [
     ("project which", lambda: camfit.project(P, I4, FR, SIZE, ipd=0.06, which="middle"), "which"),
     ("project ipd missing", lambda: camfit.project(P, I4, FR, SIZE, which="left"), "ipd"),
     ("project T_world_model", lambda: camfit.project(P, I4, FR, SIZE, T_world_model=I3), "T_world_model"),
-    ("chain_matrix T", lambda: camfit.chain_matrix(np.ones((4, 3)), FR, SIZE), "T_eye_world"),
-    ("chain_matrix T_world_model", lambda: camfit.chain_matrix(I4, FR, SIZE, T_world_model=I3), "T_world_model"),
-    ("stereo_offset which", lambda: camfit.stereo_offset(0.064, "center"), "which"),
-    ("stereo_eye_transform T", lambda: camfit.stereo_eye_transform(I3, 0.064, "left"), "T_cyc_world"),
+    ("chain_matrix T", lambda: camfit.camera.chain_matrix(np.ones((4, 3)), FR, SIZE), "T_eye_world"),
+    ("chain_matrix T_world_model", lambda: camfit.camera.chain_matrix(I4, FR, SIZE, T_world_model=I3), "T_world_model"),
+    ("stereo_offset which", lambda: camfit.camera.stereo_offset(0.064, "center"), "which"),
+    ("stereo_eye_transform T", lambda: camfit.camera.stereo_eye_transform(I3, 0.064, "left"), "T_cyc_world"),
     ("frustum_to_intrinsics", lambda: camfit.frustum_to_intrinsics(FR[:4], SIZE), "frustum"),
     ("intrinsics_to_frustum K", lambda: camfit.intrinsics_to_frustum(K[:2], SIZE, -1.0, -2.0), "K"),
     ("eye_to_opencv T", lambda: camfit.eye_to_opencv(I3, FR, SIZE), "T_eye_world"),
@@ -88,8 +88,8 @@ WRONG_SHAPES = [
     ("opencv_to_eye rvec", lambda: camfit.opencv_to_eye(K, np.ones(4), P, SIZE, -1.0, -2.0), "rvec"),
     ("opencv_to_eye tvec", lambda: camfit.opencv_to_eye(K, P, np.ones(2), SIZE, -1.0, -2.0), "tvec"),
     ("opencv_to_eye ipd missing", lambda: camfit.opencv_to_eye(K, P, P, SIZE, -1.0, -2.0, which="right"), "ipd"),
-    ("seed_to_opencv_pixels", lambda: camfit.seed_to_opencv_pixels(np.ones(3), SIZE), "pixels_seed"),
-    ("opencv_to_seed_pixels", lambda: camfit.opencv_to_seed_pixels(np.ones((2, 1)), SIZE), "pixels"),
+    ("seed_to_opencv_pixels", lambda: camfit.camera.seed_to_opencv_pixels(np.ones(3), SIZE), "pixels_seed"),
+    ("opencv_to_seed_pixels", lambda: camfit.camera.opencv_to_seed_pixels(np.ones((2, 1)), SIZE), "pixels"),
 ]
 
 
@@ -116,9 +116,9 @@ def test_non_unit_quaternions_are_normalised(scale):
     q = scale * Q
     np.testing.assert_allclose(camfit.quat_to_matrix(q), camfit.quat_to_matrix(u), atol=1e-14)
     np.testing.assert_allclose(camfit.quat_rotate(q, P), camfit.quat_rotate(u, P), atol=1e-14)
-    np.testing.assert_allclose(camfit.quat_log(q), camfit.quat_log(u), atol=1e-14)
-    axis, angle = camfit.quat_to_axis_angle(q)
-    axis_u, angle_u = camfit.quat_to_axis_angle(u)
+    np.testing.assert_allclose(camfit.geometry.quat_log(q), camfit.geometry.quat_log(u), atol=1e-14)
+    axis, angle = camfit.geometry.quat_to_axis_angle(q)
+    axis_u, angle_u = camfit.geometry.quat_to_axis_angle(u)
     np.testing.assert_allclose(axis, axis_u, atol=1e-14)
     assert float(angle) == pytest.approx(float(angle_u), abs=1e-14)
     # slerp starts at q0's sign (-q is the same rotation), so compare the rotations.
@@ -126,23 +126,23 @@ def test_non_unit_quaternions_are_normalised(scale):
         camfit.quat_to_matrix(camfit.quat_slerp(q, 2 * q[::-1], 0.3)),
         camfit.quat_to_matrix(camfit.quat_slerp(u, u[::-1], 0.3)), atol=1e-14,
     )
-    np.testing.assert_allclose(np.linalg.norm(camfit.quat_normalize(q)), 1.0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(camfit.geometry.quat_normalize(q)), 1.0, atol=1e-15)
 
 
 def test_algebraic_functions_keep_the_norm():
     # quat_multiply and quat_conjugate work on any quaternion; quat_inverse is q*/|q|^2.
     a, b = 2.0 * Q, np.array([0.0, 3.0, 0.0, 4.0])
     assert np.linalg.norm(camfit.quat_multiply(a, b)) == pytest.approx(np.linalg.norm(a) * np.linalg.norm(b), rel=1e-14)
-    np.testing.assert_allclose(camfit.quat_inverse(b), np.asarray(camfit.quat_conjugate(b)) / 25.0, atol=1e-16)
+    np.testing.assert_allclose(camfit.geometry.quat_inverse(b), np.asarray(camfit.geometry.quat_conjugate(b)) / 25.0, atol=1e-16)
 
 
 ZERO_Q_CALLS = [
-    ("quat_normalize", lambda z: camfit.quat_normalize(z), "q"),
-    ("quat_inverse", lambda z: camfit.quat_inverse(z), "q"),
+    ("quat_normalize", lambda z: camfit.geometry.quat_normalize(z), "q"),
+    ("quat_inverse", lambda z: camfit.geometry.quat_inverse(z), "q"),
     ("quat_to_matrix", lambda z: camfit.quat_to_matrix(z), "q"),
     ("quat_rotate", lambda z: camfit.quat_rotate(z, P), "q"),
-    ("quat_to_axis_angle", lambda z: camfit.quat_to_axis_angle(z), "q"),
-    ("quat_log", lambda z: camfit.quat_log(z), "q"),
+    ("quat_to_axis_angle", lambda z: camfit.geometry.quat_to_axis_angle(z), "q"),
+    ("quat_log", lambda z: camfit.geometry.quat_log(z), "q"),
     ("quat_slerp q0", lambda z: camfit.quat_slerp(z, Q, 0.5), "q0"),
     ("quat_slerp q1", lambda z: camfit.quat_slerp(Q, z, 0.5), "q1"),
 ]
@@ -159,7 +159,7 @@ def test_zero_quaternion_raises_when_concrete(what, call, arg):
 def test_zero_quaternion_under_tracing_is_the_identity_with_finite_gradients():
     def traced(z):
         g = jax.grad(lambda q: jnp.sum(camfit.quat_to_matrix(q) ** 2) + jnp.sum(camfit.quat_rotate(q, P)))(z)
-        return camfit.quat_to_matrix(z), camfit.quat_normalize(z), camfit.quat_rotate(z, P), g
+        return camfit.quat_to_matrix(z), camfit.geometry.quat_normalize(z), camfit.quat_rotate(z, P), g
 
     R, u, p, g = (np.asarray(a) for a in jax.jit(traced)(jnp.zeros(4)))
     np.testing.assert_array_equal(R, np.eye(3))
@@ -188,12 +188,12 @@ BAD_FRUSTA = {
 def test_bad_frustum_raises(fr):
     fr = np.array(fr, dtype=float)
     for call in (
-        lambda: camfit.check_frustum(fr),
+        lambda: camfit.camera.check_frustum(fr),
         lambda: camfit.make_frustum(*fr),
-        lambda: camfit.frustum_to_fov(fr),
+        lambda: camfit.camera.frustum_to_fov(fr),
         lambda: camfit.frustum_to_intrinsics(fr, SIZE),
         lambda: camfit.project(P, I4, fr, SIZE),
-        lambda: camfit.box_to_cube_matrix(np.stack([FR, fr])),  # one bad frustum in a batch
+        lambda: camfit.camera.box_to_cube_matrix(np.stack([FR, fr])),  # one bad frustum in a batch
     ):
         with pytest.raises(ValueError, match="`frustum`"):
             call()
@@ -221,13 +221,13 @@ def test_bad_fov_and_intrinsics_raise():
 
 def test_look_at_target_equal_to_position_raises():
     e = np.array([1.0, 2.0, 3.0])
-    for call in (camfit.look_at, camfit.look_at_rotation):
+    for call in (camfit.look_at, camfit.camera.look_at_rotation):
         with pytest.raises(ValueError, match="`target`.*`position`"):
             call(e, e.copy(), np.array([0.0, 1.0, 0.0]))
         with pytest.raises(ValueError, match="`target`"):  # one eye of a batch
             call(np.stack([e, e]), np.stack([e + 1, e]), np.array([0.0, 1.0, 0.0]))
     # Under tracing the look direction falls back to world -z (documented), with finite values.
-    R = jax.jit(camfit.look_at_rotation)(e, e, jnp.array([0.0, 1.0, 0.0]))
+    R = jax.jit(camfit.camera.look_at_rotation)(e, e, jnp.array([0.0, 1.0, 0.0]))
     np.testing.assert_allclose(R, np.eye(3), atol=1e-15)
 
 
@@ -253,43 +253,43 @@ def test_float32_inputs_stay_float32_eager():
 
 
 FLOAT32_CALLS = {
-    "rotation_2d": lambda: camfit.rotation_2d(F32(0.3)),
+    "rotation_2d": lambda: camfit.geometry.rotation_2d(F32(0.3)),
     "ypr_to_matrix": lambda: camfit.ypr_to_matrix(F32(0.1), F32(0.2), F32(0.3)),
     "matrix_to_ypr": lambda: tuple(camfit.matrix_to_ypr(f32(I3)))[:3],
     "quat_multiply": lambda: camfit.quat_multiply(f32(Q), f32(Q)),
-    "quat_inverse": lambda: camfit.quat_inverse(f32(Q)),
-    "quat_canonical": lambda: camfit.quat_canonical(f32(-Q)),
+    "quat_inverse": lambda: camfit.geometry.quat_inverse(f32(Q)),
+    "quat_canonical": lambda: camfit.geometry.quat_canonical(f32(-Q)),
     "quat_rotate": lambda: camfit.quat_rotate(f32(Q), f32(P)),
     "quat_to_matrix": lambda: camfit.quat_to_matrix(f32(Q)),
     "quat_from_matrix": lambda: camfit.quat_from_matrix(f32(I3)),
     "quat_from_axis_angle": lambda: camfit.quat_from_axis_angle(f32(P), F32(1.0)),
-    "quat_to_axis_angle": lambda: camfit.quat_to_axis_angle(f32(Q)),
-    "quat_exp": lambda: camfit.quat_exp(f32(P)),
-    "quat_log": lambda: camfit.quat_log(f32(Q)),
+    "quat_to_axis_angle": lambda: camfit.geometry.quat_to_axis_angle(f32(Q)),
+    "quat_exp": lambda: camfit.geometry.quat_exp(f32(P)),
+    "quat_log": lambda: camfit.geometry.quat_log(f32(Q)),
     "quat_slerp": lambda: camfit.quat_slerp(f32(Q), f32(Q[::-1]), F32(0.3)),
     "rotvec_to_matrix": lambda: camfit.rotvec_to_matrix(f32(P)),
     "matrix_to_rotvec": lambda: camfit.matrix_to_rotvec(f32(I3)),
-    "translation_matrix": lambda: camfit.translation_matrix(f32(P)),
+    "translation_matrix": lambda: camfit.geometry.translation_matrix(f32(P)),
     "rigid_transform": lambda: camfit.rigid_transform(f32(I3), f32(P)),
     "rigid_inverse": lambda: camfit.rigid_inverse(f32(I4)),
-    "compose": lambda: camfit.compose(f32(I4), f32(I4)),
+    "compose": lambda: camfit.geometry.compose(f32(I4), f32(I4)),
     "transform_points": lambda: camfit.transform_points(f32(I4), f32(P)),
     "eye_transform": lambda: camfit.eye_transform(f32(P), f32(I3)),
-    "look_at_rotation": lambda: camfit.look_at_rotation(f32(P), f32(-P), f32([0, 1, 0])),
-    "frustum_to_fov": lambda: camfit.frustum_to_fov(f32(FR)),
+    "look_at_rotation": lambda: camfit.camera.look_at_rotation(f32(P), f32(-P), f32([0, 1, 0])),
+    "frustum_to_fov": lambda: camfit.camera.frustum_to_fov(f32(FR)),
     "fov_to_frustum": lambda: camfit.fov_to_frustum(f32([-0.5, 0.5, 0.4, -0.4]), F32(-1.0), F32(-10.0)),
-    "perspective_project": lambda: camfit.perspective_project(f32(P), F32(-1.0)),
-    "perspective_matrix": lambda: camfit.perspective_matrix(F32(-1.0), F32(-10.0)),
-    "box_to_cube_matrix": lambda: camfit.box_to_cube_matrix(f32(FR)),
-    "canonical_view_matrix": lambda: camfit.canonical_view_matrix(f32(FR)),
-    "homogeneous_divide": lambda: camfit.homogeneous_divide(f32([1, 2, 3, 4])),
-    "viewport_matrix": lambda: camfit.viewport_matrix(SIZE, dtype=jnp.float32),
-    "chain_matrix": lambda: camfit.chain_matrix(f32(I4), f32(FR), SIZE, ipd=F32(0.06), which="left"),
-    "stereo_offset": lambda: camfit.stereo_offset(F32(0.064), "right"),
+    "perspective_project": lambda: camfit.camera.perspective_project(f32(P), F32(-1.0)),
+    "perspective_matrix": lambda: camfit.camera.perspective_matrix(F32(-1.0), F32(-10.0)),
+    "box_to_cube_matrix": lambda: camfit.camera.box_to_cube_matrix(f32(FR)),
+    "canonical_view_matrix": lambda: camfit.camera.canonical_view_matrix(f32(FR)),
+    "homogeneous_divide": lambda: camfit.camera.homogeneous_divide(f32([1, 2, 3, 4])),
+    "viewport_matrix": lambda: camfit.camera.viewport_matrix(SIZE, dtype=jnp.float32),
+    "chain_matrix": lambda: camfit.camera.chain_matrix(f32(I4), f32(FR), SIZE, ipd=F32(0.06), which="left"),
+    "stereo_offset": lambda: camfit.camera.stereo_offset(F32(0.064), "right"),
     "frustum_to_intrinsics": lambda: camfit.frustum_to_intrinsics(f32(FR), SIZE),
     "intrinsics_to_frustum": lambda: camfit.intrinsics_to_frustum(f32(K), SIZE, F32(-0.4), F32(-30.0)),
     "opencv_to_eye": lambda: camfit.opencv_to_eye(f32(K), f32(P), f32(P), SIZE, F32(-0.4), F32(-30.0)),
-    "seed_to_opencv_pixels": lambda: camfit.seed_to_opencv_pixels(f32([1, 2]), SIZE),
+    "seed_to_opencv_pixels": lambda: camfit.camera.seed_to_opencv_pixels(f32([1, 2]), SIZE),
 }
 
 
@@ -315,19 +315,19 @@ NON_FINITE = [
     ("project T_world_model", lambda: camfit.project(P, I4, FR, SIZE, T_world_model=I4 * np.nan), "T_world_model"),
     ("project ipd", lambda: camfit.project(P, I4, FR, SIZE, ipd=np.nan, which="left"), "ipd"),
     ("quat_multiply", lambda: camfit.quat_multiply(Q, INF4), "q2"),
-    ("quat_conjugate", lambda: camfit.quat_conjugate(INF4), "q"),
-    ("quat_inverse", lambda: camfit.quat_inverse(INF4), "q"),
-    ("quat_normalize", lambda: camfit.quat_normalize(INF4), "q"),
-    ("quat_canonical", lambda: camfit.quat_canonical(INF4), "q"),
+    ("quat_conjugate", lambda: camfit.geometry.quat_conjugate(INF4), "q"),
+    ("quat_inverse", lambda: camfit.geometry.quat_inverse(INF4), "q"),
+    ("quat_normalize", lambda: camfit.geometry.quat_normalize(INF4), "q"),
+    ("quat_canonical", lambda: camfit.geometry.quat_canonical(INF4), "q"),
     ("quat_rotate q", lambda: camfit.quat_rotate(INF4, P), "q"),
     ("quat_rotate p", lambda: camfit.quat_rotate(Q, NAN3), "p"),
     ("quat_to_matrix", lambda: camfit.quat_to_matrix(INF4), "q"),
     ("quat_from_matrix", lambda: camfit.quat_from_matrix(I3 * np.nan), "R"),
     ("quat_from_axis_angle axis", lambda: camfit.quat_from_axis_angle(NAN3, 1.0), "axis"),
     ("quat_from_axis_angle angle", lambda: camfit.quat_from_axis_angle(P, np.inf), "angle"),
-    ("quat_to_axis_angle", lambda: camfit.quat_to_axis_angle(INF4), "q"),
-    ("quat_exp", lambda: camfit.quat_exp(NAN3), "rotvec"),
-    ("quat_log", lambda: camfit.quat_log(INF4), "q"),
+    ("quat_to_axis_angle", lambda: camfit.geometry.quat_to_axis_angle(INF4), "q"),
+    ("quat_exp", lambda: camfit.geometry.quat_exp(NAN3), "rotvec"),
+    ("quat_log", lambda: camfit.geometry.quat_log(INF4), "q"),
     ("quat_slerp q0", lambda: camfit.quat_slerp(INF4, Q, 0.5), "q0"),
     ("quat_slerp t", lambda: camfit.quat_slerp(Q, Q, np.nan), "t"),
     ("matrix_to_ypr", lambda: camfit.matrix_to_ypr(I3 * np.nan), "R"),
@@ -355,7 +355,7 @@ def test_negative_ipd_is_refused_by_project():
     with pytest.raises(ValueError, match="`ipd` must not be negative"):
         camfit.project(P, I4, FR, SIZE, ipd=-0.06, which="left")
     with pytest.raises(ValueError, match="`ipd` must not be negative"):
-        camfit.chain_matrix(I4, FR, SIZE, ipd=-0.06, which="right")
+        camfit.camera.chain_matrix(I4, FR, SIZE, ipd=-0.06, which="right")
 
 
 # ---- issue 12: the command line refuses bad input by name: exit 2, one line, nothing written, no traceback

@@ -120,7 +120,7 @@ IDQ = np.array([1.0, 0.0, 0.0, 0.0])
 PI_AXIS = unit([0.3, -0.5, 0.8])
 PI_Q = np.concatenate([[0.0], PI_AXIS])  # angle pi
 PI_R = np.asarray(camfit.quat_to_matrix(PI_Q))
-NEAR_PI_Q = np.asarray(camfit.quat_exp((np.pi - 1e-3) * PI_AXIS))
+NEAR_PI_Q = np.asarray(camfit.geometry.quat_exp((np.pi - 1e-3) * PI_AXIS))
 NEAR_PI_R = np.asarray(camfit.quat_to_matrix(NEAR_PI_Q))
 FR2 = np.array([-1.0, 1.0, -0.75, 0.75, -1.0, -100.0])  # centred
 T_EYE = np.asarray(camfit.look_at(np.array([0.5, 1.0, 2.0]), np.array([0.0, 0.2, -1.0]), Y))
@@ -153,10 +153,10 @@ def rand3():
 
 
 CASES = {
-    "rotation_2d": Case(camfit.rotation_2d, [(0.7,), (0.0,), (np.pi,), (-2.0,)]),
-    "rotation_roll": Case(camfit.rotation_roll, [(-1.2,), (0.0,), (np.pi,), (np.pi / 2,)]),
-    "rotation_pitch": Case(camfit.rotation_pitch, [(0.4,), (0.0,), (np.pi,), (-np.pi / 2,)]),
-    "rotation_yaw": Case(camfit.rotation_yaw, [(2.1,), (0.0,), (np.pi,), (np.pi / 2,)]),
+    "rotation_2d": Case(camfit.geometry.rotation_2d, [(0.7,), (0.0,), (np.pi,), (-2.0,)]),
+    "rotation_roll": Case(camfit.geometry.rotation_roll, [(-1.2,), (0.0,), (np.pi,), (np.pi / 2,)]),
+    "rotation_pitch": Case(camfit.geometry.rotation_pitch, [(0.4,), (0.0,), (np.pi,), (-np.pi / 2,)]),
+    "rotation_yaw": Case(camfit.geometry.rotation_yaw, [(2.1,), (0.0,), (np.pi,), (np.pi / 2,)]),
     "ypr_to_matrix": Case(camfit.ypr_to_matrix, [(0.3, -0.5, 1.9), (0.0, 0.0, 0.0), (0.4, np.pi / 2, -0.3), (-2.0, 1.0, 3.0)]),
     "matrix_to_ypr": Case(
         ypr_tuple,
@@ -167,11 +167,11 @@ CASES = {
         eps=1e-7,
     ),
     "quat_multiply": Case(camfit.quat_multiply, [(rand_quat(), 2 * rand_quat()), (IDQ, IDQ), (PI_Q, rand_quat()), (rand_quat(), rand_quat())]),
-    "quat_conjugate": Case(camfit.quat_conjugate, [(rand_quat(),), (IDQ,), (PI_Q,), (3 * rand_quat(),)]),
-    "quat_inverse": Case(camfit.quat_inverse, [(1.5 * rand_quat(),), (IDQ,), (PI_Q,), (0.5 * rand_quat(),)]),
-    "quat_normalize": Case(camfit.quat_normalize, [(0.7 * rand_quat(),), (IDQ,), (PI_Q,), (4 * rand_quat(),)]),
+    "quat_conjugate": Case(camfit.geometry.quat_conjugate, [(rand_quat(),), (IDQ,), (PI_Q,), (3 * rand_quat(),)]),
+    "quat_inverse": Case(camfit.geometry.quat_inverse, [(1.5 * rand_quat(),), (IDQ,), (PI_Q,), (0.5 * rand_quat(),)]),
+    "quat_normalize": Case(camfit.geometry.quat_normalize, [(0.7 * rand_quat(),), (IDQ,), (PI_Q,), (4 * rand_quat(),)]),
     "quat_canonical": Case(
-        camfit.quat_canonical,
+        camfit.geometry.quat_canonical,
         [(_q1 * np.sign(_q1[0]),), (-_q2 * np.sign(_q2[0]),), (IDQ,), (-IDQ,)],
         [(np.array([0.0, -0.6, 0.8, 0.0]),), (PI_Q,)],
     ),
@@ -190,11 +190,11 @@ CASES = {
         [(np.zeros(3), 0.0)],
     ),
     "quat_to_axis_angle": Case(
-        camfit.quat_to_axis_angle, [(rand_quat(),), (NEAR_PI_Q,), (-rand_quat(),), (2 * rand_quat(),)],
+        camfit.geometry.quat_to_axis_angle, [(rand_quat(),), (NEAR_PI_Q,), (-rand_quat(),), (2 * rand_quat(),)],
         [(IDQ,), (PI_Q,)], eps=1e-6,
     ),
-    "quat_exp": Case(camfit.quat_exp, [(rand3(),), (np.zeros(3),), (np.pi * PI_AXIS,), (1e-7 * rand3(),)]),
-    "quat_log": Case(camfit.quat_log, [(1.2 * rand_quat(),), (IDQ,), (NEAR_PI_Q,), (-rand_quat(),)], [(PI_Q,)], eps=1e-6),
+    "quat_exp": Case(camfit.geometry.quat_exp, [(rand3(),), (np.zeros(3),), (np.pi * PI_AXIS,), (1e-7 * rand3(),)]),
+    "quat_log": Case(camfit.geometry.quat_log, [(1.2 * rand_quat(),), (IDQ,), (NEAR_PI_Q,), (-rand_quat(),)], [(PI_Q,)], eps=1e-6),
     "quat_slerp": Case(
         camfit.quat_slerp,
         [(rand_quat(), rand_quat(), 0.3), (_q1, _q1, 0.4), (_q2, -_q2, 0.7), (IDQ, _q2, 0.5)],
@@ -202,19 +202,19 @@ CASES = {
     ),
     "rotvec_to_matrix": Case(camfit.rotvec_to_matrix, [(rand3(),), (np.zeros(3),), (np.pi * PI_AXIS,), (1e-7 * rand3(),)]),
     # The angle has a kink at the identity (|θ|) and at π: pairs of random rotations lie strictly between.
-    "rotation_angle": Case(camfit.rotation_angle, [(rand_rot(), rand_rot()), (rand_rot(), rand_rot()),
+    "rotation_angle": Case(camfit.geometry.rotation_angle, [(rand_rot(), rand_rot()), (rand_rot(), rand_rot()),
                                                    (rand_rot(), rand_rot()), (rand_rot(), rand_rot())]),
     "matrix_to_rotvec": Case(camfit.matrix_to_rotvec, [(rand_rot(),), (np.eye(3),), (NEAR_PI_R,), (rand_rot(),)], [(PI_R,)], eps=1e-6),
-    "translation_matrix": Case(camfit.translation_matrix, [(rand3(),), (np.zeros(3),), (rand3(),), (rand3(),)]),
+    "translation_matrix": Case(camfit.geometry.translation_matrix, [(rand3(),), (np.zeros(3),), (rand3(),), (rand3(),)]),
     "rigid_transform": Case(camfit.rigid_transform, [(rand_rot(), rand3()), (np.eye(3), np.zeros(3)), (PI_R, rand3()), (rand_rot(), rand3())]),
-    "rigid_rotation": Case(camfit.rigid_rotation, [(rand_rigid(),), (np.eye(4),)]),
-    "rigid_translation": Case(camfit.rigid_translation, [(rand_rigid(),), (np.eye(4),)]),
+    "rigid_rotation": Case(camfit.geometry.rigid_rotation, [(rand_rigid(),), (np.eye(4),)]),
+    "rigid_translation": Case(camfit.geometry.rigid_translation, [(rand_rigid(),), (np.eye(4),)]),
     "rigid_inverse": Case(camfit.rigid_inverse, [(rand_rigid(),), (np.eye(4),), (rand_rigid(),), (rand_rigid(),)]),
-    "compose": Case(camfit.compose, [(rand_rigid(), rand_rigid()), (np.eye(4), rand_rigid()), (rand_rigid(), rand_rigid()), (T_EYE, T_EYE2)]),
+    "compose": Case(camfit.geometry.compose, [(rand_rigid(), rand_rigid()), (np.eye(4), rand_rigid()), (rand_rigid(), rand_rigid()), (T_EYE, T_EYE2)]),
     "transform_points": Case(camfit.transform_points, [(rand_rigid(), rand3()), (np.eye(4), rand3()), (rand_rigid(), rand3()), (T_EYE, rand3())]),
     "eye_transform": Case(camfit.eye_transform, [(rand3(), rand_rot()), (np.zeros(3), np.eye(3)), (rand3(), PI_R), (rand3(), rand_rot())]),
     "look_at_rotation": Case(
-        camfit.look_at_rotation,
+        camfit.camera.look_at_rotation,
         [(rand3(), rand3() + 3, rand3()), (rand3(), rand3() - 3, Y), (DOWN_E, DOWN_TARGET, NEARLY_UP[0]), (DOWN_E, DOWN_TARGET, NEARLY_UP[1])],
         [(DOWN_E, DOWN_TARGET, Y), (DOWN_E, DOWN_TARGET, -Y), (DOWN_E, DOWN_TARGET, 3 * Y), (DOWN_E, DOWN_TARGET, np.zeros(3))],
         eps=1e-7,
@@ -225,21 +225,24 @@ CASES = {
         [(DOWN_E, DOWN_TARGET, Y), (DOWN_E, DOWN_TARGET, -Y), (DOWN_E, DOWN_TARGET, 3 * Y), (DOWN_E, DOWN_TARGET, np.zeros(3))],
         eps=1e-7,
     ),
-    "frustum_to_fov": Case(camfit.frustum_to_fov, [(FR,), (FR2,)]),
-    "fov_to_frustum": Case(camfit.fov_to_frustum, [(np.asarray(camfit.frustum_to_fov(FR)), -0.4, -30.0), (np.asarray(camfit.frustum_to_fov(FR2)), -1.0, -100.0)]),
-    "perspective_project": Case(camfit.perspective_project, [(np.array([0.3, -0.2, -2.0]), -0.4), (np.array([1.0, 0.5, -7.0]), -1.0)]),
-    "orthographic_project": Case(camfit.orthographic_project, [(rand3(),), (rand3(),)]),
-    "perspective_matrix": Case(camfit.perspective_matrix, [(-0.4, -30.0), (-1.0, -100.0)]),
-    "box_to_cube_matrix": Case(camfit.box_to_cube_matrix, [(FR,), (FR2,)]),
-    "canonical_view_matrix": Case(camfit.canonical_view_matrix, [(FR,), (FR2,)]),
-    "homogeneous_divide": Case(camfit.homogeneous_divide, [(np.array([1.0, -2.0, 0.5, -3.0]),), (np.array([0.1, 0.2, 0.3, 1e-3]),)], eps=1e-7),
+    "frustum_to_fov": Case(camfit.camera.frustum_to_fov, [(FR,), (FR2,)]),
+    "fov_to_frustum": Case(camfit.fov_to_frustum, [(np.asarray(camfit.camera.frustum_to_fov(FR)), -0.4, -30.0), (np.asarray(camfit.camera.frustum_to_fov(FR2)), -1.0, -100.0)]),
+    "perspective_project": Case(camfit.camera.perspective_project, [(np.array([0.3, -0.2, -2.0]), -0.4), (np.array([1.0, 0.5, -7.0]), -1.0)]),
+    "orthographic_project": Case(camfit.camera.orthographic_project, [(rand3(),), (rand3(),)]),
+    "perspective_matrix": Case(camfit.camera.perspective_matrix, [(-0.4, -30.0), (-1.0, -100.0)]),
+    "box_to_cube_matrix": Case(camfit.camera.box_to_cube_matrix, [(FR,), (FR2,)]),
+    "canonical_view_matrix": Case(camfit.camera.canonical_view_matrix, [(FR,), (FR2,)]),
+    "homogeneous_divide": Case(camfit.camera.homogeneous_divide, [(np.array([1.0, -2.0, 0.5, -3.0]),), (np.array([0.1, 0.2, 0.3, 1e-3]),)], eps=1e-7),
     "chain_matrix": Case(
-        lambda T, fr, T_rb, ipd: camfit.chain_matrix(T, fr, SIZE, T_world_model=T_rb, ipd=ipd, which="right"),
+        lambda T, fr, T_rb, ipd: camfit.camera.chain_matrix(T, fr, SIZE, T_world_model=T_rb, ipd=ipd, which="right"),
         [(T_EYE, FR, rand_rigid(), 0.064), (T_EYE2, FR2, np.eye(4), 0.07)],
     ),
     "project": Case(project_floats, [(near_plane_points(), T_EYE, FR, 0.064)], eps=1e-7, jit=True),
-    "stereo_offset": Case(lambda ipd: camfit.stereo_offset(ipd, "left"), [(0.064,), (0.05,)]),
-    "stereo_eye_transform": Case(lambda T, ipd: camfit.stereo_eye_transform(T, ipd, "right"), [(T_EYE, 0.07), (T_EYE2, 0.064)]),
+    "stereo_offset": Case(lambda ipd: camfit.camera.stereo_offset(ipd, "left"), [(0.064,), (0.05,)]),
+    "stereo_eye_transform": Case(lambda T, ipd: camfit.camera.stereo_eye_transform(T, ipd, "right"), [(T_EYE, 0.07), (T_EYE2, 0.064)]),
+    "eye_from_world": Case(lambda T, ipd: camfit.camera.eye_from_world(T, ipd, "left"), [(T_EYE, 0.07), (T_EYE2, 0.064)]),
+    "eye_to_opencv_frame": Case(camfit.camera.eye_to_opencv_frame, [(T_EYE,), (T_EYE2,)]),
+    "opencv_to_eye_frame": Case(camfit.camera.opencv_to_eye_frame, [(rand_rot(), rand3()), (PI_R, rand3())]),
     "frustum_to_intrinsics": Case(lambda fr: camfit.frustum_to_intrinsics(fr, SIZE), [(FR,), (FR2,)]),
     "intrinsics_to_frustum": Case(intrinsics_to_frustum_params, [(*k_params(FR), -0.4, -30.0), (*k_params(FR2), -1.0, -100.0)]),
     "eye_to_opencv": Case(eye_to_opencv_floats, [(T_EYE, FR, 0.064), (T_EYE2, FR2, 0.07)]),
@@ -247,8 +250,8 @@ CASES = {
         opencv_to_eye_floats,
         [(*k_params(FR), CAM.rvec, CAM.tvec, -0.4, -30.0, 0.064), (*k_params(FR2), CAM2.rvec, CAM2.tvec, -1.0, -100.0, 0.07)],
     ),
-    "seed_to_opencv_pixels": Case(lambda p: camfit.seed_to_opencv_pixels(p, SIZE), [(np.array([10.0, 20.0]),), (np.array([-3.0, 500.0]),)]),
-    "opencv_to_seed_pixels": Case(lambda p: camfit.opencv_to_seed_pixels(p, SIZE), [(np.array([10.0, 20.0]),), (np.array([-3.0, 500.0]),)]),
+    "seed_to_opencv_pixels": Case(lambda p: camfit.camera.seed_to_opencv_pixels(p, SIZE), [(np.array([10.0, 20.0]),), (np.array([-3.0, 500.0]),)]),
+    "opencv_to_seed_pixels": Case(lambda p: camfit.camera.opencv_to_seed_pixels(p, SIZE), [(np.array([10.0, 20.0]),), (np.array([-3.0, 500.0]),)]),
 }
 
 
@@ -271,8 +274,8 @@ def test_every_public_differentiable_function_has_a_case():
         "gimbal_tolerance",   # a dtype in, a float out
     }
     public = {
-        name for name in dir(camfit)
-        if callable(obj := getattr(camfit, name)) and not isinstance(obj, type)
+        name for sub in (camfit.geometry, camfit.camera) for name in sub.__all__
+        if callable(obj := getattr(sub, name)) and not isinstance(obj, type)
         and getattr(obj, "__module__", "").removeprefix("camfit.") in FOUNDATION
     }
     assert len(public) > 40
@@ -305,14 +308,14 @@ def test_exp_log_derivative_at_identity():
     # d quat_exp / d omega at 0 is [0; I/2]; d quat_log / d q at 1 maps (0, v) to 2 v.
     # Batches of 4: row k of the tangent is the unit vector e_(k mod 3), so row k of the output is column k of J.
     tangent = np.eye(3)[[0, 1, 2, 0]]
-    dq = np.asarray(jax.jvp(camfit.quat_exp, (np.zeros((4, 3)),), (tangent,))[1])
+    dq = np.asarray(jax.jvp(camfit.geometry.quat_exp, (np.zeros((4, 3)),), (tangent,))[1])
     np.testing.assert_allclose(dq, np.concatenate([np.zeros((4, 1)), 0.5 * tangent], -1), atol=1e-15)
-    dw = np.asarray(jax.jvp(camfit.quat_log, (np.tile(IDQ, (4, 1)),), (np.concatenate([np.zeros((4, 1)), tangent], -1),))[1])
+    dw = np.asarray(jax.jvp(camfit.geometry.quat_log, (np.tile(IDQ, (4, 1)),), (np.concatenate([np.zeros((4, 1)), tangent], -1),))[1])
     np.testing.assert_allclose(dw, 2 * tangent, atol=1e-15)
 
 
 def test_look_at_parallel_fallback_ignores_up():
     # In the fallback (up exactly parallel) the eye's axes do not depend on up at all.
     e, target, up = stack([(DOWN_E, DOWN_TARGET, Y), (DOWN_E, DOWN_TARGET, -2 * Y)], 4)
-    d_up = np.asarray(jax.jvp(camfit.look_at_rotation, (e, target, up), (0 * e, 0 * target, RNG.normal(size=(4, 3))))[1])
+    d_up = np.asarray(jax.jvp(camfit.camera.look_at_rotation, (e, target, up), (0 * e, 0 * target, RNG.normal(size=(4, 3))))[1])
     np.testing.assert_array_equal(d_up, 0.0)

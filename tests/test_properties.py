@@ -51,9 +51,9 @@ def test_quat_matrix_round_trip(q):
     R = np.asarray(camfit.quat_to_matrix(q))
     assert_rotation(R)
     back = np.asarray(camfit.quat_from_matrix(R))
-    u = np.asarray(camfit.quat_normalize(q))
+    u = np.asarray(camfit.geometry.quat_normalize(q))
     if abs(u[0]) > 1e-8:  # the canonical sign is decided by w; a w this small does not survive in R
-        np.testing.assert_allclose(back, camfit.quat_canonical(u), atol=1e-12)
+        np.testing.assert_allclose(back, camfit.geometry.quat_canonical(u), atol=1e-12)
     else:
         assert min(np.abs(back - u).max(), np.abs(back + u).max()) < 1e-12
     assert back[0] >= 0
@@ -71,9 +71,9 @@ def test_q_and_minus_q_give_one_matrix(q):
 @SETTINGS
 @given(quats)
 def test_canonical_sign_unique(q):
-    c = np.asarray(camfit.quat_canonical(q))
-    np.testing.assert_array_equal(np.asarray(camfit.quat_canonical(-q)), c)
-    np.testing.assert_array_equal(np.asarray(camfit.quat_canonical(c)), c)
+    c = np.asarray(camfit.geometry.quat_canonical(q))
+    np.testing.assert_array_equal(np.asarray(camfit.geometry.quat_canonical(-q)), c)
+    np.testing.assert_array_equal(np.asarray(camfit.geometry.quat_canonical(c)), c)
     lead = c[np.flatnonzero(c)[0]]  # w, or the first non-zero of x, y, z when w = 0
     assert lead > 0
     assert c[0] >= 0
@@ -85,7 +85,7 @@ def test_rotvec_matrix_round_trip(w):
     R = np.asarray(camfit.rotvec_to_matrix(w))
     assert_rotation(R)
     np.testing.assert_allclose(camfit.matrix_to_rotvec(R), w, atol=1e-10)
-    np.testing.assert_allclose(camfit.quat_log(camfit.quat_exp(w)), w, atol=1e-12)
+    np.testing.assert_allclose(camfit.geometry.quat_log(camfit.geometry.quat_exp(w)), w, atol=1e-12)
 
 
 @SETTINGS
@@ -101,7 +101,7 @@ def test_ypr_matrix_round_trip_away_from_lock(alpha, beta, gamma):
 @SETTINGS
 @given(frusta())
 def test_frustum_fov_intrinsics_round_trips(fr):
-    fov = camfit.frustum_to_fov(fr)
+    fov = camfit.camera.frustum_to_fov(fr)
     np.testing.assert_allclose(camfit.fov_to_frustum(fov, fr[4], fr[5]), fr, rtol=1e-14, atol=1e-15 * np.abs(fr).max())
     K = camfit.frustum_to_intrinsics(fr, SIZE)
     np.testing.assert_allclose(camfit.intrinsics_to_frustum(K, SIZE, fr[4], fr[5]), fr, rtol=1e-13, atol=1e-14 * np.abs(fr[:4]).max())
@@ -121,7 +121,7 @@ def test_rigid_inverse_times_T_is_identity(q, t):
 def test_look_at_is_a_rotation_looking_at_the_target(e, p, u):
     if np.linalg.norm(p - e) < 1e-3:
         p = e + np.array([0.0, 0.0, -1.0])
-    R = np.asarray(camfit.look_at_rotation(e, p, u))
+    R = np.asarray(camfit.camera.look_at_rotation(e, p, u))
     assert_rotation(R, atol=1e-12)
     np.testing.assert_allclose(R[:, 2], -(p - e) / np.linalg.norm(p - e), atol=1e-12)
 
@@ -165,7 +165,7 @@ def batch_inputs(b, seed=0):
         "q1": _quat(rng, b), "q2": _quat(rng, b), "p": rng.normal(size=b + (3,)), "w": rng.normal(size=b + (3,)),
         "R": _rot(rng, b), "T1": _rigid(rng, b), "T2": _rigid(rng, b), "e": rng.normal(size=b + (3,)),
         "target": rng.normal(size=b + (3,)) + 5, "up": rng.normal(size=b + (3,)), "fr": fr,
-        "fov": np.asarray(camfit.frustum_to_fov(fr)), "ipd": rng.uniform(0.05, 0.08, b), "T": T, "pts": pts,
+        "fov": np.asarray(camfit.camera.frustum_to_fov(fr)), "ipd": rng.uniform(0.05, 0.08, b), "T": T, "pts": pts,
         "v4": np.concatenate([rng.normal(size=b + (3,)), rng.uniform(1, 2, b + (1,))], -1),
         "pix": rng.uniform(0, 400, b + (2,)), "K": np.asarray(camfit.frustum_to_intrinsics(fr, SIZE)),
         "t01": rng.uniform(0, 1, b),
@@ -173,55 +173,55 @@ def batch_inputs(b, seed=0):
 
 
 BATCHED = {
-    "rotation_2d": lambda x: camfit.rotation_2d(x["theta"]),
-    "rotation_roll": lambda x: camfit.rotation_roll(x["a"]),
-    "rotation_pitch": lambda x: camfit.rotation_pitch(x["b"]),
-    "rotation_yaw": lambda x: camfit.rotation_yaw(x["c"]),
+    "rotation_2d": lambda x: camfit.geometry.rotation_2d(x["theta"]),
+    "rotation_roll": lambda x: camfit.geometry.rotation_roll(x["a"]),
+    "rotation_pitch": lambda x: camfit.geometry.rotation_pitch(x["b"]),
+    "rotation_yaw": lambda x: camfit.geometry.rotation_yaw(x["c"]),
     "ypr_to_matrix": lambda x: camfit.ypr_to_matrix(x["a"], x["b"], x["c"]),
     "matrix_to_ypr": lambda x: tuple(camfit.matrix_to_ypr(x["R"])),
     "quat_multiply": lambda x: camfit.quat_multiply(x["q1"], x["q2"]),
-    "quat_conjugate": lambda x: camfit.quat_conjugate(x["q1"]),
-    "quat_inverse": lambda x: camfit.quat_inverse(x["q1"]),
-    "quat_normalize": lambda x: camfit.quat_normalize(x["q1"]),
-    "quat_canonical": lambda x: camfit.quat_canonical(x["q1"]),
+    "quat_conjugate": lambda x: camfit.geometry.quat_conjugate(x["q1"]),
+    "quat_inverse": lambda x: camfit.geometry.quat_inverse(x["q1"]),
+    "quat_normalize": lambda x: camfit.geometry.quat_normalize(x["q1"]),
+    "quat_canonical": lambda x: camfit.geometry.quat_canonical(x["q1"]),
     "quat_rotate": lambda x: camfit.quat_rotate(x["q1"], x["p"]),
     "quat_to_matrix": lambda x: camfit.quat_to_matrix(x["q1"]),
     "quat_from_matrix": lambda x: camfit.quat_from_matrix(x["R"]),
     "quat_from_axis_angle": lambda x: camfit.quat_from_axis_angle(x["p"], x["a"]),
-    "quat_to_axis_angle": lambda x: camfit.quat_to_axis_angle(x["q1"]),
-    "quat_exp": lambda x: camfit.quat_exp(x["w"]),
-    "quat_log": lambda x: camfit.quat_log(x["q1"]),
+    "quat_to_axis_angle": lambda x: camfit.geometry.quat_to_axis_angle(x["q1"]),
+    "quat_exp": lambda x: camfit.geometry.quat_exp(x["w"]),
+    "quat_log": lambda x: camfit.geometry.quat_log(x["q1"]),
     "quat_slerp": lambda x: camfit.quat_slerp(x["q1"], x["q2"], x["t01"]),
     "rotvec_to_matrix": lambda x: camfit.rotvec_to_matrix(x["w"]),
     "matrix_to_rotvec": lambda x: camfit.matrix_to_rotvec(x["R"]),
-    "translation_matrix": lambda x: camfit.translation_matrix(x["p"]),
+    "translation_matrix": lambda x: camfit.geometry.translation_matrix(x["p"]),
     "rigid_transform": lambda x: camfit.rigid_transform(x["R"], x["p"]),
     "rigid_inverse": lambda x: camfit.rigid_inverse(x["T1"]),
-    "rigid_rotation": lambda x: camfit.rigid_rotation(x["T1"]),
-    "rigid_translation": lambda x: camfit.rigid_translation(x["T1"]),
-    "compose": lambda x: camfit.compose(x["T1"], x["T2"]),
+    "rigid_rotation": lambda x: camfit.geometry.rigid_rotation(x["T1"]),
+    "rigid_translation": lambda x: camfit.geometry.rigid_translation(x["T1"]),
+    "compose": lambda x: camfit.geometry.compose(x["T1"], x["T2"]),
     "transform_points": lambda x: camfit.transform_points(x["T1"], x["p"]),
     "eye_transform": lambda x: camfit.eye_transform(x["e"], x["R"]),
-    "look_at_rotation": lambda x: camfit.look_at_rotation(x["e"], x["target"], x["up"]),
+    "look_at_rotation": lambda x: camfit.camera.look_at_rotation(x["e"], x["target"], x["up"]),
     "look_at": lambda x: camfit.look_at(x["e"], x["target"], x["up"]),
-    "frustum_to_fov": lambda x: camfit.frustum_to_fov(x["fr"]),
+    "frustum_to_fov": lambda x: camfit.camera.frustum_to_fov(x["fr"]),
     "fov_to_frustum": lambda x: camfit.fov_to_frustum(x["fov"], x["fr"][..., 4], x["fr"][..., 5]),
-    "perspective_project": lambda x: camfit.perspective_project(x["p"], x["a"]),
-    "orthographic_project": lambda x: camfit.orthographic_project(x["p"]),
-    "perspective_matrix": lambda x: camfit.perspective_matrix(x["fr"][..., 4], x["fr"][..., 5]),
-    "box_to_cube_matrix": lambda x: camfit.box_to_cube_matrix(x["fr"]),
-    "canonical_view_matrix": lambda x: camfit.canonical_view_matrix(x["fr"]),
-    "homogeneous_divide": lambda x: camfit.homogeneous_divide(x["v4"]),
-    "chain_matrix": lambda x: camfit.chain_matrix(x["T"], x["fr"], SIZE, T_world_model=x["T2"], ipd=x["ipd"], which="left"),
+    "perspective_project": lambda x: camfit.camera.perspective_project(x["p"], x["a"]),
+    "orthographic_project": lambda x: camfit.camera.orthographic_project(x["p"]),
+    "perspective_matrix": lambda x: camfit.camera.perspective_matrix(x["fr"][..., 4], x["fr"][..., 5]),
+    "box_to_cube_matrix": lambda x: camfit.camera.box_to_cube_matrix(x["fr"]),
+    "canonical_view_matrix": lambda x: camfit.camera.canonical_view_matrix(x["fr"]),
+    "homogeneous_divide": lambda x: camfit.camera.homogeneous_divide(x["v4"]),
+    "chain_matrix": lambda x: camfit.camera.chain_matrix(x["T"], x["fr"], SIZE, T_world_model=x["T2"], ipd=x["ipd"], which="left"),
     "project": lambda x: tuple(camfit.project(x["pts"], x["T"], x["fr"], SIZE, ipd=x["ipd"], which="right")),
-    "stereo_offset": lambda x: camfit.stereo_offset(x["ipd"], "left"),
-    "stereo_eye_transform": lambda x: camfit.stereo_eye_transform(x["T"], x["ipd"], "right"),
+    "stereo_offset": lambda x: camfit.camera.stereo_offset(x["ipd"], "left"),
+    "stereo_eye_transform": lambda x: camfit.camera.stereo_eye_transform(x["T"], x["ipd"], "right"),
     "frustum_to_intrinsics": lambda x: camfit.frustum_to_intrinsics(x["fr"], SIZE),
     "intrinsics_to_frustum": lambda x: camfit.intrinsics_to_frustum(x["K"], SIZE, x["fr"][..., 4], x["fr"][..., 5]),
     "eye_to_opencv": lambda x: tuple(camfit.eye_to_opencv(x["T"], x["fr"], SIZE, ipd=x["ipd"], which="left")),
     "opencv_to_eye": lambda x: camfit.opencv_to_eye(x["K"], x["w"], x["p"], SIZE, x["fr"][..., 4], x["fr"][..., 5], ipd=x["ipd"], which="right"),
-    "seed_to_opencv_pixels": lambda x: camfit.seed_to_opencv_pixels(x["pix"], SIZE),
-    "opencv_to_seed_pixels": lambda x: camfit.opencv_to_seed_pixels(x["pix"], SIZE),
+    "seed_to_opencv_pixels": lambda x: camfit.camera.seed_to_opencv_pixels(x["pix"], SIZE),
+    "opencv_to_seed_pixels": lambda x: camfit.camera.opencv_to_seed_pixels(x["pix"], SIZE),
 }
 
 ALL = jax.jit(lambda x: {name: f(x) for name, f in BATCHED.items()})

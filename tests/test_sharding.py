@@ -129,8 +129,8 @@ def run_checks() -> dict:
 
     jobs = {
         "pose_ref": lambda: camfit.fit_pose_batch(points, pixels, K),
-        "stereo_ref": lambda: camfit.calibrate_stereo_fast(obj, LB, RB, size),
-        "stereo": lambda: camfit.calibrate_stereo_fast(obj, sL, sR, size),
+        "stereo_ref": lambda: camfit.calib.calibrate_stereo(obj, LB, RB, size),
+        "stereo": lambda: camfit.calib.calibrate_stereo(obj, sL, sR, size),
         "batch_ref": lambda: camfit.fit_batch(p8[:4], x8[:4], prob.structure, model),
         "batch": lambda: camfit.fit_batch(sp8, sx8, prob.structure, model),
     }
@@ -169,7 +169,7 @@ def run_checks() -> dict:
     bodd = camfit.fit_batch(p8[:7], x8[:7], prob.structure, model, devices=devs)
     rec["fit_batch"] = {"sharded": _compare(res["batch"], bref, sx8), "uneven": _uneven(bodd, bref, 7),
                         "converged": float(np.mean(bref["converged"]))}
-    sodd = camfit.calibrate_stereo_fast(obj, LB[:3], RB[:3], size, devices=devs)
+    sodd = camfit.calib.calibrate_stereo(obj, LB[:3], RB[:3], size, devices=devs)
     rec["calibrate_stereo_fast"] = {"sharded": _compare(res["stereo"], res["stereo_ref"], sL),
                                     "uneven": _uneven(sodd, res["stereo_ref"], 3),
                                     "converged": float(np.mean(np.asarray(res["stereo_ref"].converged)))}

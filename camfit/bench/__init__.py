@@ -12,3 +12,6 @@ from ._bench import machine_info as machine_info
 from ._bench import plot_scaling as plot_scaling
 from ._bench import pose_problems as pose_problems
 from ._bench import summary_lines as summary_lines
+
+# The public names are the ones imported above, one line each (the helpers stay in their private modules).
+__all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]

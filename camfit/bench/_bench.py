@@ -9,7 +9,7 @@
   ``cv2.projectPoints``.
 - ``bench_stereo``: whole stereo calibration (both cameras' intrinsics and distortion,
   the board pose per view, R and T) on OpenCV's own stereo sample corners:
-  ``camfit.calibrate_stereo_fast`` against ``cv2.stereoCalibrate``.
+  ``camfit.calib.calibrate_stereo`` (the joint fit) against ``cv2.stereoCalibrate``.
 - ``bench_scaling``: time per problem against the batch size and against the points
   per problem, plotted (PNG).
 
@@ -28,12 +28,10 @@ import time
 import numpy as np
 
 from .._compile_cache import enable_persistent_cache
-from ..calib._calibrate import load_stored_corners
-from ..camera._pixels import eye_to_opencv_frame
-from ..calib._sample import sample_stereo_9x6
-from ..calib._stereo_fast import calibrate_stereo_fast
-from ..geometry._rotvec import rotation_angle
-from ..fit._pose import _compiled_fit, default_xtol, fit_pose_batch, project_fast
+from ..calib import calibrate_stereo, load_stored_corners, sample_stereo_9x6
+from ..camera import eye_to_opencv, eye_to_opencv_frame, frustum_to_intrinsics, look_at, project
+from ..fit import fit_pose_batch, project_fast
+from ..geometry import rotation_angle, rotvec_to_matrix
 from .._sharding import request_devices, shard_batch
 
 FRUSTUM = (-0.062, 0.055, -0.044, 0.041, -0.1, -100.0)
@@ -68,9 +66,8 @@ def best_of_alternating(fns: dict, repeats: int, block: int = 3) -> dict:
     """``best_of`` for several callables side by side: ``repeats`` rounds, each running every one of ``fns``
     (name → callable) ``block`` times in a row in turn, so that a burst of load on the machine falls on all of
     them alike rather than on whichever ran during it. Within a block the later calls are warm (back to back,
-    as ``best_of``'s): a call right after another library's runs on cold caches and sleeping worker threads
-    (camfit's stereo rig 3 fit: 2.7 ms back to back, 4.1–4.7 ms right after each stereoCalibrate; BENCHMARKS.md,
-    session 14). Returns name → ``best_of``'s record over all its calls."""
+    as ``best_of``'s): a call right after another library's runs on cold caches and sleeping worker threads, and
+    is slower for it (BENCHMARKS.md, session 14). Returns name → ``best_of``'s record over all its calls."""
     walls = {k: [] for k in fns}
     cpus = {k: [] for k in fns}
     for _ in range(max(1, repeats)):
@@ -99,8 +96,6 @@ def pose_problems(batch: int, points: int, noise: float, seed: int = 0):
     """
     import jax.numpy as jnp
 
-    import camfit
-
     rng = np.random.default_rng(seed)
     pts = np.empty((batch, points, 3))
     pix = np.empty((batch, points, 2))
@@ -109,21 +104,21 @@ def pose_problems(batch: int, points: int, noise: float, seed: int = 0):
     while len(todo):
         m = len(todo)
         local = rng.uniform(-1, 1, (m, points, 3))
-        R = np.asarray(camfit.rotvec_to_matrix(jnp.asarray(rng.normal(size=(m, 3)))))
+        R = np.asarray(rotvec_to_matrix(jnp.asarray(rng.normal(size=(m, 3)))))
         p = np.einsum("bij,bnj->bni", R, local) + rng.normal(size=(m, 1, 3)) * 3
         c = p.mean(1)
         v = rng.normal(size=(m, 3))
         v /= np.linalg.norm(v, axis=1, keepdims=True)
         eye = c + v * rng.uniform(4.0, 8.0, (m, 1))
-        Tm = np.asarray(camfit.look_at(jnp.asarray(eye), jnp.asarray(c + rng.normal(size=(m, 3)) * 0.2),
-                                       jnp.asarray(rng.normal(size=(m, 3)))))
-        pr = camfit.project(jnp.asarray(p), jnp.asarray(Tm)[:, None], jnp.asarray(FRUSTUM), IMAGE_SIZE)
+        Tm = np.asarray(look_at(jnp.asarray(eye), jnp.asarray(c + rng.normal(size=(m, 3)) * 0.2),
+                                jnp.asarray(rng.normal(size=(m, 3)))))
+        pr = project(jnp.asarray(p), jnp.asarray(Tm)[:, None], jnp.asarray(FRUSTUM), IMAGE_SIZE)
         ok = np.all(np.asarray(pr.in_frustum), axis=1)
         idx = todo[ok]
         pts[idx], T[idx] = p[ok], Tm[ok]
         pix[idx] = np.asarray(pr.pixels)[ok] + rng.normal(size=(int(ok.sum()), points, 2)) * noise
         todo = todo[~ok]
-    K = np.asarray(camfit.frustum_to_intrinsics(jnp.asarray(FRUSTUM), IMAGE_SIZE))
+    K = np.asarray(frustum_to_intrinsics(jnp.asarray(FRUSTUM), IMAGE_SIZE))
     return pts, pix, T, K
 
 
@@ -156,11 +151,10 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
                dtype: str = "float64", cache_dir=None, opencv: bool = True, devices: int | None = None) -> dict:
     """Target 1 of issue 7: camfit's batched fit against a loop of cv2.solvePnP; see the module docstring.
 
-    ``devices`` (N): also the same batch split over N devices (``_devices_record``)."""
-    import cv2
+    ``compile_s``: the first call (the compile and one run). ``devices`` (N): also the same batch split over N
+    devices (``_devices_record``)."""
     import jax
     import jax.numpy as jnp
-
 
     jax.config.update("jax_enable_x64", True)
     _enable_cache(cache_dir)
@@ -172,35 +166,50 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
     jax.block_until_ready((P, X, Kj))
 
     c0, t0 = time.process_time(), time.perf_counter()
-    _compiled_fit(P, X, Kj, 20, default_xtol(dt), 1e-2)
+    res = jax.block_until_ready(fit_pose_batch(P, X, Kj))
     compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    res = fit_pose_batch(P, X, Kj)
-    jax.block_until_ready(res)
     t_cf = best_of(lambda: jax.block_until_ready(fit_pose_batch(P, X, Kj)), repeats)
 
     R_cf, _ = eye_to_opencv_frame(np.asarray(res.T_eye_world, np.float64))   # OpenCV's R
-    t_fit = np.asarray(res.tvec, np.float64)
-    err = {"camfit": _errors(R_cf, t_fit, T_true, pts, pix, K)}
+    err = {"camfit": _errors(R_cf, np.asarray(res.tvec, np.float64), T_true, pts, pix, K)}
     times = {"camfit": t_cf}
     if opencv:
-        for name, flag in (("iterative", cv2.SOLVEPNP_ITERATIVE), ("sqpnp", cv2.SOLVEPNP_SQPNP)):
-            out = [None] * batch
+        _solvepnp(pts, pix, K, T_true, repeats, times, err)
+    rec = _pose_record(batch, points, noise, dtype, times, err, res, repeats, info)
+    rec.update(compile_s=compile_s, compile_cpu_s=compile_cpu_s, compile_cache=bool(cache_dir))
+    if devs is not None:
+        rec["devices"] = _devices_record(lambda *a, **k: fit_pose_batch(*a, **k), (P, X), (Kj,), devs, repeats,
+                                         t_cf, res)
+        rec["speedup_over_one_device"] = rec["devices"]["speedup_over_one_device"]
+    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
 
-            def loop(flag=flag, out=out):
-                for i in range(batch):
-                    out[i] = cv2.solvePnP(pts[i], pix[i], K, None, flags=flag)
 
-            times[name] = best_of(loop, max(1, min(repeats, 3)))
-            R = np.stack([cv2.Rodrigues(o[1])[0] for o in out])
-            t = np.stack([o[2].ravel() for o in out])
-            err[name] = _errors(R, t, T_true, pts, pix, K)
+def _solvepnp(pts, pix, K, T_true, repeats: int, times: dict, err: dict) -> None:
+    """cv2.solvePnP (SOLVEPNP_ITERATIVE and SOLVEPNP_SQPNP) in a loop over the problems, into ``times``/``err``."""
+    import cv2
+
+    for name, flag in (("iterative", cv2.SOLVEPNP_ITERATIVE), ("sqpnp", cv2.SOLVEPNP_SQPNP)):
+        out = [None] * len(pts)
+
+        def loop(flag=flag, out=out):
+            for i in range(len(pts)):
+                out[i] = cv2.solvePnP(pts[i], pix[i], K, None, flags=flag)
+
+        times[name] = best_of(loop, max(1, min(repeats, 3)))
+        R = np.stack([cv2.Rodrigues(o[1])[0] for o in out])
+        t = np.stack([o[2].ravel() for o in out])
+        err[name] = _errors(R, t, T_true, pts, pix, K)
+
+
+def _pose_record(batch, points, noise, dtype, times: dict, err: dict, res, repeats, info) -> dict:
+    """``bench_pose``'s record: time per problem and errors of each method, camfit's convergence."""
     us = {k: v["wall_s"] / batch * 1e6 for k, v in times.items()}
     cpu_us = {k: v["cpu_s"] / batch * 1e6 for k, v in times.items()}
     rec = {
         "benchmark": "pose", "batch": batch, "points": points, "noise_px": noise, "dtype": dtype,
         "intrinsics": "known K (frustum %s on %dx%d)" % (list(FRUSTUM), *IMAGE_SIZE), "initial_guess": "none",
         "us_per_problem": us, "cpu_us_per_problem": cpu_us,
-        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "compile_cache": bool(cache_dir),
         "max_rotation_error_deg": {k: float(v[0].max()) for k, v in err.items()},
         "max_translation_error": {k: float(v[1].max()) for k, v in err.items()},
         "rotation_error_deg": {k: _summary(v[0]) for k, v in err.items()},
@@ -211,16 +220,11 @@ def bench_pose(batch: int = 1000, points: int = 50, noise: float = 0.5, repeats:
         "camfit_passes_histogram": np.bincount(np.asarray(res.iterations)).tolist(),
         "repeats": repeats, "machine": info,
     }
-    if opencv:
-        for k in ("iterative", "sqpnp"):
+    for k in ("iterative", "sqpnp"):
+        if k in times:
             rec[f"speedup_vs_solvepnp_{k}"] = us[k] / us["camfit"]
             rec[f"cpu_speedup_vs_solvepnp_{k}"] = cpu_us[k] / cpu_us["camfit"]
             rec[f"camfit_rms_not_above_{k}"] = float(np.mean(err["camfit"][2] <= err[k][2] * (1 + 1e-9)))
-    if devs is not None:
-        rec["devices"] = _devices_record(lambda *a, **k: fit_pose_batch(*a, **k), (P, X), (Kj,), devs, repeats,
-                                         t_cf, res)
-        rec["speedup_over_one_device"] = rec["devices"]["speedup_over_one_device"]
-    rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return rec
 
 
@@ -260,7 +264,7 @@ def stereo_corners_default() -> str:
 
 def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, batch: int = 0, noise: float = 0.2,
                  seed: int = 0, devices: int | None = None) -> dict:
-    """Target 2 of issue 7: whole stereo calibration, camfit's fast path against cv2.stereoCalibrate.
+    """Target 2 of issue 7: whole stereo calibration, camfit's joint fit against cv2.stereoCalibrate.
 
     Three settings, each timed for both on the same corners (OpenCV's default criteria, 30 iterations /
     1e-6): from scratch (cv2: flags 0, which runs its own intrinsic start), intrinsics free from a guess
@@ -271,9 +275,7 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
     cv2.stereoCalibrate (flags 0). ``devices`` (N, with ``batch``): also that batch split over N devices
     (time per rig and speed-up over one device).
     """
-    import cv2
     import jax
-
 
     if devices and batch < 1:
         raise ValueError("argument `devices` splits the batch of rigs over devices: give `batch` as well.")
@@ -282,96 +284,10 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
     devs = request_devices(devices) if devices else None
     info = machine_info()
     path = corners or stereo_corners_default()
-    obj, size, views = load_stored_corners(path)
-    names = sorted(set(views["left"]) & set(views["right"]))
-    if len(names) < 3:
-        raise ValueError(f"corners file {path!r} holds {len(names)} paired views; the benchmark needs 3.")
-    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
-    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
-    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(names)
-    Lc = [x.astype(np.float32).reshape(-1, 1, 2) for x in L]
-    Rc = [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
-    cal_l = cv2.calibrateCamera(O, Lc, size, None, None)
-    cal_r = cv2.calibrateCamera(O, Rc, size, None, None)
-    guess = dict(K_left=cal_l[1].copy(), dist_left=cal_l[2].ravel()[:5].copy(), K_right=cal_r[1].copy(),
-                 dist_right=cal_r[2].ravel()[:5].copy())
-    settings = {
-        "from_scratch": ({}, dict(cameraMatrix1=None, distCoeffs1=None, cameraMatrix2=None, distCoeffs2=None,
-                                  flags=0)),
-        "intrinsics_free": (guess, dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
-                                        distCoeffs2=cal_r[2], flags=cv2.CALIB_USE_INTRINSIC_GUESS)),
-        "intrinsics_fixed": ({**guess, "fix_intrinsics": True},
-                             dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1],
-                                  distCoeffs2=cal_r[2], flags=cv2.CALIB_FIX_INTRINSIC)),
-    }
-    out = {}
-    for name, (kw, cvkw) in settings.items():
-        c0, t0 = time.process_time(), time.perf_counter()
-        res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw))
-        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-        t_cf = best_of(lambda kw=kw: jax.block_until_ready(calibrate_stereo_fast(obj, L, R, size, **kw)), repeats)
-
-        def cv_run(cvkw=cvkw):
-            # stereoCalibrate writes its results into the camera matrices it is given: pass copies.
-            args = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in cvkw.items()}
-            return cv2.stereoCalibrate(O, Lc, Rc, imageSize=size, **args)
-
-        ref = cv_run()
-        t_cv = best_of(cv_run, repeats)
-        rms_cv, K1, D1, K2, D2, Rcv, Tcv = ref[:7]
-        out[name] = {
-            "camfit_ms": t_cf["wall_s"] * 1e3, "camfit_cpu_ms": t_cf["cpu_s"] * 1e3,
-            "opencv_ms": t_cv["wall_s"] * 1e3, "opencv_cpu_ms": t_cv["cpu_s"] * 1e3,
-            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
-            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
-            "camfit_rms_px": float(res.rms), "opencv_rms_px": float(rms_cv),
-            "camfit_iterations": int(res.iterations), "camfit_converged": bool(res.converged),
-            "max_abs_diff_vs_opencv": {
-                "K": float(max(np.abs(np.asarray(res.K_left) - K1).max(), np.abs(np.asarray(res.K_right) - K2).max())),
-                "dist": float(max(np.abs(np.asarray(res.dist_left) - D1.ravel()[:5]).max(),
-                                  np.abs(np.asarray(res.dist_right) - D2.ravel()[:5]).max())),
-                "R": float(np.abs(np.asarray(res.R) - Rcv).max()),
-                "T": float(np.abs(np.asarray(res.T) - Tcv.ravel()).max()),
-            },
-            "camfit": {"K_left": np.asarray(res.K_left).tolist(), "dist_left": np.asarray(res.dist_left).tolist(),
-                       "K_right": np.asarray(res.K_right).tolist(), "dist_right": np.asarray(res.dist_right).tolist(),
-                       "R": np.asarray(res.R).tolist(), "T": np.asarray(res.T).tolist()},
-        }
-    batch_rec = None
-    if batch > 0:
-        rng = np.random.default_rng(seed)
-        LB = (L + rng.normal(0, noise, (batch,) + L.shape)).astype(np.float32).astype(np.float64)
-        RB = (R + rng.normal(0, noise, (batch,) + R.shape)).astype(np.float32).astype(np.float64)
-        c0, t0 = time.process_time(), time.perf_counter()
-        resb = jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size))
-        compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-        t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo_fast(obj, LB, RB, size)), max(1, repeats // 5))
-        rms_cv = np.zeros(batch)
-
-        def cv_loop():
-            for b in range(batch):
-                Ob, Lb, Rb = O, [x.astype(np.float32).reshape(-1, 1, 2) for x in LB[b]], \
-                    [x.astype(np.float32).reshape(-1, 1, 2) for x in RB[b]]
-                rms_cv[b] = cv2.stereoCalibrate(Ob, Lb, Rb, None, None, None, None, size, flags=0)[0]
-
-        t_cv = best_of(cv_loop, 1)
-        rms_cf = np.asarray(resb.rms)
-        batch_rec = {
-            "batch": batch, "noise_px": noise, "camfit_ms_per_rig": t_cf["wall_s"] * 1e3 / batch,
-            "camfit_cpu_ms_per_rig": t_cf["cpu_s"] * 1e3 / batch,
-            "opencv_ms_per_rig": t_cv["wall_s"] * 1e3 / batch, "opencv_cpu_ms_per_rig": t_cv["cpu_s"] * 1e3 / batch,
-            "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
-            "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
-            "camfit_converged": float(np.mean(np.asarray(resb.converged))),
-            "camfit_rms_not_above_opencv": float(np.mean(rms_cf <= rms_cv + 1e-12)),
-            "max_rms_excess_over_opencv_px": float(np.max(rms_cf - rms_cv)),
-            "camfit_iterations_histogram": np.bincount(np.asarray(resb.iterations)).tolist(),
-        }
-        if devs is not None:
-            d = _devices_record(lambda L_, R_, **k: calibrate_stereo_fast(obj, L_, R_, size, **k), (LB, RB), (), devs,
-                                max(1, repeats // 5), t_cf, resb)
-            d["ms_per_rig"], d["one_device_ms_per_rig"] = d["us_per_problem"] / 1e3, d["one_device_us_per_problem"] / 1e3
-            batch_rec["devices"] = d
+    obj, size, names, L, R = _stereo_views(path)
+    O, Lc, Rc, settings = _stereo_settings(obj, L, R, size)
+    out = {name: _stereo_setting(obj, L, R, size, kw, (O, Lc, Rc, cvkw), repeats)
+           for name, (kw, cvkw) in settings.items()}
     rec = {"benchmark": "stereo", "corners": os.path.basename(path), "views": len(names), "corners_per_view": len(obj),
            "image_size": list(size), "model": "fx fy cx cy k1 k2 p1 p2 k3 per camera, board pose per view, R T",
            "opencv_criteria": "default (COUNT+EPS, 30, 1e-6)", "settings": out, "repeats": repeats,
@@ -380,11 +296,121 @@ def bench_stereo(corners: str | None = None, repeats: int = 20, cache_dir=None, 
            "camfit_from_scratch_vs_stereocalibrate_guess":
                out["intrinsics_free"]["opencv_ms"] / out["from_scratch"]["camfit_ms"],
            "machine": info}
-    if batch_rec is not None:
-        rec["batch"] = batch_rec
-        if "devices" in batch_rec:
-            rec["speedup_over_one_device"] = batch_rec["devices"]["speedup_over_one_device"]
+    if batch > 0:
+        rec["batch"] = _stereo_batch(obj, L, R, size, O, batch, noise, seed, max(1, repeats // 5), devs)
+        if "devices" in rec["batch"]:
+            rec["speedup_over_one_device"] = rec["batch"]["devices"]["speedup_over_one_device"]
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    return rec
+
+
+def _stereo_views(path: str):
+    """(board, image size, paired view names, left corners (V, N, 2), right corners) of a corners file."""
+    obj, size, views = load_stored_corners(path)
+    names = sorted(set(views["left"]) & set(views["right"]))
+    if len(names) < 3:
+        raise ValueError(f"corners file {path!r} holds {len(names)} paired views; the benchmark needs 3.")
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return obj, size, names, L, R
+
+
+def _stereo_settings(obj, L, R, size):
+    """OpenCV's inputs (float32 lists) and the three settings: name → (camfit's options, stereoCalibrate's)."""
+    import cv2
+
+    O = [obj.astype(np.float32).reshape(-1, 1, 3)] * len(L)
+    Lc = [x.astype(np.float32).reshape(-1, 1, 2) for x in L]
+    Rc = [x.astype(np.float32).reshape(-1, 1, 2) for x in R]
+    cal_l = cv2.calibrateCamera(O, Lc, size, None, None)
+    cal_r = cv2.calibrateCamera(O, Rc, size, None, None)
+    guess = dict(K_left=cal_l[1].copy(), dist_left=cal_l[2].ravel()[:5].copy(), K_right=cal_r[1].copy(),
+                 dist_right=cal_r[2].ravel()[:5].copy())
+    given = dict(cameraMatrix1=cal_l[1], distCoeffs1=cal_l[2], cameraMatrix2=cal_r[1], distCoeffs2=cal_r[2])
+    return O, Lc, Rc, {
+        "from_scratch": ({}, dict(cameraMatrix1=None, distCoeffs1=None, cameraMatrix2=None, distCoeffs2=None,
+                                  flags=0)),
+        "intrinsics_free": (guess, dict(given, flags=cv2.CALIB_USE_INTRINSIC_GUESS)),
+        "intrinsics_fixed": ({**guess, "fix_intrinsics": True}, dict(given, flags=cv2.CALIB_FIX_INTRINSIC)),
+    }
+
+
+def _stereo_setting(obj, L, R, size, kw: dict, opencv: tuple, repeats: int) -> dict:
+    """One setting of ``bench_stereo``: camfit (options ``kw``) and stereoCalibrate (``opencv``: its board,
+    corners and options) timed on the same corners, and how far their answers are apart."""
+    import cv2
+    import jax
+
+    O, Lc, Rc, cvkw = opencv
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = jax.block_until_ready(calibrate_stereo(obj, L, R, size, **kw))
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo(obj, L, R, size, **kw)), repeats)
+
+    def cv_run():
+        # stereoCalibrate writes its results into the camera matrices it is given: pass copies.
+        args = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in cvkw.items()}
+        return cv2.stereoCalibrate(O, Lc, Rc, imageSize=size, **args)
+
+    rms_cv, K1, D1, K2, D2, Rcv, Tcv = cv_run()[:7]
+    t_cv = best_of(cv_run, repeats)
+    a = {k: np.asarray(getattr(res, k)) for k in ("K_left", "dist_left", "K_right", "dist_right", "R", "T")}
+    return {
+        "camfit_ms": t_cf["wall_s"] * 1e3, "camfit_cpu_ms": t_cf["cpu_s"] * 1e3,
+        "opencv_ms": t_cv["wall_s"] * 1e3, "opencv_cpu_ms": t_cv["cpu_s"] * 1e3,
+        "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+        "camfit_rms_px": float(res.rms), "opencv_rms_px": float(rms_cv),
+        "camfit_iterations": int(res.iterations), "camfit_converged": bool(res.converged),
+        "max_abs_diff_vs_opencv": {
+            "K": float(max(np.abs(a["K_left"] - K1).max(), np.abs(a["K_right"] - K2).max())),
+            "dist": float(max(np.abs(a["dist_left"] - D1.ravel()[:5]).max(),
+                              np.abs(a["dist_right"] - D2.ravel()[:5]).max())),
+            "R": float(np.abs(a["R"] - Rcv).max()),
+            "T": float(np.abs(a["T"] - Tcv.ravel()).max()),
+        },
+        "camfit": {k: v.tolist() for k, v in a.items()},
+    }
+
+
+def _stereo_batch(obj, L, R, size, O, batch: int, noise: float, seed: int, repeats: int, devs) -> dict:
+    """``batch`` noisy copies of the rig: one batched camfit call against a loop of stereoCalibrate."""
+    import cv2
+    import jax
+
+    rng = np.random.default_rng(seed)
+    LB = (L + rng.normal(0, noise, (batch,) + L.shape)).astype(np.float32).astype(np.float64)
+    RB = (R + rng.normal(0, noise, (batch,) + R.shape)).astype(np.float32).astype(np.float64)
+    c0, t0 = time.process_time(), time.perf_counter()
+    resb = jax.block_until_ready(calibrate_stereo(obj, LB, RB, size))
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo(obj, LB, RB, size)), repeats)
+    rms_cv = np.zeros(batch)
+
+    def cv_loop():
+        for b in range(batch):
+            Lb = [x.astype(np.float32).reshape(-1, 1, 2) for x in LB[b]]
+            Rb = [x.astype(np.float32).reshape(-1, 1, 2) for x in RB[b]]
+            rms_cv[b] = cv2.stereoCalibrate(O, Lb, Rb, None, None, None, None, size, flags=0)[0]
+
+    t_cv = best_of(cv_loop, 1)
+    rms_cf = np.asarray(resb.rms)
+    rec = {
+        "batch": batch, "noise_px": noise, "camfit_ms_per_rig": t_cf["wall_s"] * 1e3 / batch,
+        "camfit_cpu_ms_per_rig": t_cf["cpu_s"] * 1e3 / batch,
+        "opencv_ms_per_rig": t_cv["wall_s"] * 1e3 / batch, "opencv_cpu_ms_per_rig": t_cv["cpu_s"] * 1e3 / batch,
+        "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
+        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
+        "camfit_converged": float(np.mean(np.asarray(resb.converged))),
+        "camfit_rms_not_above_opencv": float(np.mean(rms_cf <= rms_cv + 1e-12)),
+        "max_rms_excess_over_opencv_px": float(np.max(rms_cf - rms_cv)),
+        "camfit_iterations_histogram": np.bincount(np.asarray(resb.iterations)).tolist(),
+    }
+    if devs is not None:
+        d = _devices_record(lambda L_, R_, **k: calibrate_stereo(obj, L_, R_, size, **k), (LB, RB), (), devs,
+                            repeats, t_cf, resb)
+        d["ms_per_rig"], d["one_device_ms_per_rig"] = d["us_per_problem"] / 1e3, d["one_device_us_per_problem"] / 1e3
+        rec["devices"] = d
     return rec
 
 
@@ -395,19 +421,17 @@ def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtyp
     import jax
     import jax.numpy as jnp
 
-    import camfit
-
     jax.config.update("jax_enable_x64", True)
     _enable_cache(cache_dir)
     info = machine_info()
     rng = np.random.default_rng(seed)
-    T = camfit.look_at(jnp.array([0.4, 1.6, 2.5]), jnp.array([0.0, 1.2, -4.0]), jnp.array([0.0, 1.0, 0.0]))
+    T = look_at(jnp.array([0.4, 1.6, 2.5]), jnp.array([0.0, 1.2, -4.0]), jnp.array([0.0, 1.0, 0.0]))
     pts = rng.uniform(-8, 8, (points, 3)) + np.array([0.0, 1.0, -6.0])   # some behind, some outside the view
     dt = jnp.float64 if dtype == "float64" else jnp.float32
     P = jnp.asarray(pts, dt)
     Tj = T.astype(dt)
     fr = jnp.asarray(FRUSTUM, dt)
-    full = jax.jit(lambda p, T, f: camfit.project(p, T, f, IMAGE_SIZE))
+    full = jax.jit(lambda p, T, f: project(p, T, f, IMAGE_SIZE))
     fast = jax.jit(lambda p, T, f: project_fast(p, T, f, IMAGE_SIZE))
     rec = {"benchmark": "project", "points": points, "dtype": dtype, "repeats": repeats}
     times, comp = {}, {}
@@ -418,7 +442,7 @@ def bench_project(points: int = 1_000_000, repeats: int = 5, seed: int = 0, dtyp
         times[name] = best_of(lambda fn=fn: jax.block_until_ready(fn(P, Tj, fr)), repeats)
         rec[f"{name}_in_front"] = int(np.sum(np.asarray(out.in_front)))
         rec[f"{name}_in_frustum"] = int(np.sum(np.asarray(out.in_frustum)))
-    cam = camfit.eye_to_opencv(T, jnp.asarray(FRUSTUM), IMAGE_SIZE)
+    cam = eye_to_opencv(T, jnp.asarray(FRUSTUM), IMAGE_SIZE)
     K, rvec, tvec = (np.asarray(x, np.float64) for x in (cam.K, cam.rvec, cam.tvec))
     box = {}
     times["cv2.projectPoints"] = best_of(

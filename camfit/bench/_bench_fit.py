@@ -26,13 +26,9 @@ import time
 
 import numpy as np
 
-from ..calib._calibrate import board_object_points
-from ..camera._eye import look_at
-from ..camera._intrinsics import frustum_to_intrinsics
-from ..camera._pixels import eye_to_opencv_frame
-from ..camera._projection import project
-from ..fit._fit import fit
-from ..fit._problem import FitModel, make_problem
+from ..calib import board_object_points
+from ..camera import eye_to_opencv_frame, frustum_to_intrinsics, look_at, project
+from ..fit import FitModel, fit, make_problem
 from ._bench import _enable_cache, best_of_alternating, machine_info
 
 IMAGE_SIZE = (640, 480)
@@ -100,7 +96,6 @@ def _side_by_side(prob, model, opencv, repeats):
 def bench_fit(repeats: int = 30, seed: int = 0, noise: float = 0.3, cache_dir=None, stereo_views=(3, 20),
               mono_views: int = 13) -> dict:
     """The record of ``camfit bench fit --json`` (module docstring); ``stereo_views``: the rig-pose counts."""
-    import cv2
     import jax
 
     jax.config.update("jax_enable_x64", True)   # the fitter's float64 (the RMS check is a float64 claim)
@@ -109,57 +104,9 @@ def bench_fit(repeats: int = 30, seed: int = 0, noise: float = 0.3, cache_dir=No
            "timing": "best call; each round runs camfit then OpenCV, calls_per_round calls each", "noise_px": noise,
            "image_size": list(IMAGE_SIZE), "board": list(BOARD), "settings": {}}
     rng = np.random.default_rng(seed)
-    zero = (cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
-    tight = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
     for n_views in stereo_views:
-        obj, views = _views(rng, n_views, ("left", "right"), noise)
-        prob = _problem(obj, views, ("left", "right"))
-        seed_model = FitModel(stereo="ipd", frustum="per_eye")
-        res, compile_s = _first_fit(prob, seed_model)
-        # float64 for OpenCV too: float32 pixels alone move the RMS by ~1e-7 relative.
-        o32 = [obj] * n_views
-        L = [v.reshape(-1, 1, 2) for v in views["left"]]
-        R = [v.reshape(-1, 1, 2) for v in views["right"]]
-        K0 = np.asarray(frustum_to_intrinsics(np.array(FRUSTA["left"]), IMAGE_SIZE))
-
-        def stereo_cv(crit=None):
-            kw = {} if crit is None else {"criteria": crit}
-            # OpenCV's stereoCalibrate needs a start for the intrinsics of a 3-view set (its own
-            # initialisation takes ≥ 4 views' homographies reliably): calibrateCamera per eye, as its
-            # documentation recommends, counted in OpenCV's time.
-            _, Kl, Dl, _, _ = cv2.calibrateCamera(o32, L, IMAGE_SIZE, K0.copy(), None,
-                                                  flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS)
-            _, Kr, Dr, _, _ = cv2.calibrateCamera(o32, R, IMAGE_SIZE, K0.copy(), None,
-                                                  flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS)
-            return cv2.stereoCalibrate(o32, L, R, Kl, Dl, Kr, Dr, IMAGE_SIZE,
-                                       flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS, **kw)
-
-        t, t_cv = _side_by_side(prob, seed_model, stereo_cv, repeats)
-        rms_cv_tight = stereo_cv(tight)[0]
-        free = fit(prob, FitModel(stereo="free", frustum="per_eye"))
-        rec["settings"][f"stereo_ipd_{n_views}"] = {
-            "views": n_views, "observations": int(prob.structure.n_obs),
-            "camfit_model": "stereo ipd, frustum per_eye (seed's rig)", "ms_per_fit": 1e3 * t["wall_s"],
-            "compile_s": compile_s, "rms_px": res.rms_px, "converged": res.converged, "iterations": res.iterations,
-            "ipd_mm": 1e3 * res.param("ipd"), "opencv_ms": 1e3 * t_cv["wall_s"],
-            "speedup_vs_stereocalibrate": t_cv["wall_s"] / t["wall_s"],
-            "common_model_rms_px": {"camfit_free": free.rms_px, "stereocalibrate_tight": float(rms_cv_tight),
-                                    "relative_difference": abs(free.rms_px - rms_cv_tight) / rms_cv_tight}}
-    obj, views = _views(rng, mono_views, ("mono",), noise, dist=MONO_DIST)
-    prob = _problem(obj, views, ("mono",))
-    model = FitModel(stereo="mono", distortion="radtan5")
-    res, compile_s = _first_fit(prob, model)
-    o32 = [obj] * mono_views
-    M = [v.reshape(-1, 1, 2) for v in views["mono"]]
-    t, t_cv = _side_by_side(prob, model, lambda: cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None), repeats)
-    rms_cv_tight = cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None, criteria=tight)[0]
-    rec["settings"]["mono_board"] = {
-        "views": mono_views, "observations": int(prob.structure.n_obs), "camfit_model": "mono, radtan5",
-        "ms_per_fit": 1e3 * t["wall_s"], "compile_s": compile_s, "rms_px": res.rms_px,
-        "converged": res.converged, "iterations": res.iterations, "opencv_ms": 1e3 * t_cv["wall_s"],
-        "speedup_vs_calibratecamera": t_cv["wall_s"] / t["wall_s"],
-        "common_model_rms_px": {"camfit": res.rms_px, "calibratecamera_tight": float(rms_cv_tight),
-                                "relative_difference": abs(res.rms_px - rms_cv_tight) / rms_cv_tight}}
+        rec["settings"][f"stereo_ipd_{n_views}"] = _stereo_setting(rng, n_views, noise, repeats)
+    rec["settings"]["mono_board"] = _mono_setting(rng, mono_views, noise, repeats)
     s = rec["settings"]
     rec["speedup_vs_stereocalibrate"] = min(s[k]["speedup_vs_stereocalibrate"] for k in s if k.startswith("stereo"))
     rec["speedup_vs_calibratecamera"] = s["mono_board"]["speedup_vs_calibratecamera"]
@@ -168,6 +115,78 @@ def bench_fit(repeats: int = 30, seed: int = 0, noise: float = 0.3, cache_dir=No
     rec["rms_px"] = {k: v["rms_px"] for k, v in s.items()}
     rec["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return rec
+
+
+def _zero_distortion(cv2) -> int:
+    """OpenCV's flags that hold its distortion at zero (the seed's rig has none)."""
+    return cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+
+
+def _tight(cv2) -> tuple:
+    """OpenCV's tight termination, for the common model's RMS."""
+    return (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
+
+
+def _stereo_setting(rng, n_views: int, noise: float, repeats: int) -> dict:
+    """The seed's rig on ``n_views`` rig poses: camfit's fit against stereoCalibrate, and both on the common
+    (free R, T) model."""
+    import cv2
+
+    zero = _zero_distortion(cv2)
+    obj, views = _views(rng, n_views, ("left", "right"), noise)
+    prob = _problem(obj, views, ("left", "right"))
+    seed_model = FitModel(stereo="ipd", frustum="per_eye")
+    res, compile_s = _first_fit(prob, seed_model)
+    # float64 for OpenCV too: float32 pixels alone move the RMS by ~1e-7 relative.
+    o32 = [obj] * n_views
+    L = [v.reshape(-1, 1, 2) for v in views["left"]]
+    R = [v.reshape(-1, 1, 2) for v in views["right"]]
+    K0 = np.asarray(frustum_to_intrinsics(np.array(FRUSTA["left"]), IMAGE_SIZE))
+
+    def stereo_cv(crit=None):
+        kw = {} if crit is None else {"criteria": crit}
+        # OpenCV's stereoCalibrate needs a start for the intrinsics of a 3-view set (its own
+        # initialisation takes ≥ 4 views' homographies reliably): calibrateCamera per eye, as its
+        # documentation recommends, counted in OpenCV's time.
+        _, Kl, Dl, _, _ = cv2.calibrateCamera(o32, L, IMAGE_SIZE, K0.copy(), None,
+                                              flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS)
+        _, Kr, Dr, _, _ = cv2.calibrateCamera(o32, R, IMAGE_SIZE, K0.copy(), None,
+                                              flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS)
+        return cv2.stereoCalibrate(o32, L, R, Kl, Dl, Kr, Dr, IMAGE_SIZE,
+                                   flags=zero | cv2.CALIB_USE_INTRINSIC_GUESS, **kw)
+
+    t, t_cv = _side_by_side(prob, seed_model, stereo_cv, repeats)
+    rms_cv_tight = stereo_cv(_tight(cv2))[0]
+    free = fit(prob, FitModel(stereo="free", frustum="per_eye"))
+    return {
+        "views": n_views, "observations": int(prob.structure.n_obs),
+        "camfit_model": "stereo ipd, frustum per_eye (seed's rig)", "ms_per_fit": 1e3 * t["wall_s"],
+        "compile_s": compile_s, "rms_px": res.rms_px, "converged": res.converged, "iterations": res.iterations,
+        "ipd_mm": 1e3 * res.param("ipd"), "opencv_ms": 1e3 * t_cv["wall_s"],
+        "speedup_vs_stereocalibrate": t_cv["wall_s"] / t["wall_s"],
+        "common_model_rms_px": {"camfit_free": free.rms_px, "stereocalibrate_tight": float(rms_cv_tight),
+                                "relative_difference": abs(free.rms_px - rms_cv_tight) / rms_cv_tight}}
+
+
+def _mono_setting(rng, mono_views: int, noise: float, repeats: int) -> dict:
+    """One camera with radtan5 distortion on ``mono_views`` board views: camfit against calibrateCamera."""
+    import cv2
+
+    obj, views = _views(rng, mono_views, ("mono",), noise, dist=MONO_DIST)
+    prob = _problem(obj, views, ("mono",))
+    model = FitModel(stereo="mono", distortion="radtan5")
+    res, compile_s = _first_fit(prob, model)
+    o32 = [obj] * mono_views
+    M = [v.reshape(-1, 1, 2) for v in views["mono"]]
+    t, t_cv = _side_by_side(prob, model, lambda: cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None), repeats)
+    rms_cv_tight = cv2.calibrateCamera(o32, M, IMAGE_SIZE, None, None, criteria=_tight(cv2))[0]
+    return {
+        "views": mono_views, "observations": int(prob.structure.n_obs), "camfit_model": "mono, radtan5",
+        "ms_per_fit": 1e3 * t["wall_s"], "compile_s": compile_s, "rms_px": res.rms_px,
+        "converged": res.converged, "iterations": res.iterations, "opencv_ms": 1e3 * t_cv["wall_s"],
+        "speedup_vs_calibratecamera": t_cv["wall_s"] / t["wall_s"],
+        "common_model_rms_px": {"camfit": res.rms_px, "calibratecamera_tight": float(rms_cv_tight),
+                                "relative_difference": abs(res.rms_px - rms_cv_tight) / rms_cv_tight}}
 
 
 def fit_summary_lines(rec: dict) -> list[str]:

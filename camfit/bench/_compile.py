@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..calib._sample import sample_stereo_9x6
+from ..calib import sample_stereo_9x6
 from . import _tour
 from ._bench import machine_info
 from ._tour import TOUR_STEPS

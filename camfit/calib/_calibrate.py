@@ -1,7 +1,8 @@
 """Chessboard calibration: corners from images (or stored corners), per-eye intrinsics and
 distortion, rig poses, and the stereo relation (the seed's IPD model and free extrinsics side by side).
 
-The fits are camfit's own (``camfit.fit``): a homography start, then
+The fits (``method="sequential"`` of ``camfit.calib.calibrate_camera`` / ``calibrate_stereo``, and
+``run_calibration``) are camfit's general fitter (``camfit.fit``): a homography start, then
 Levenberg–Marquardt over the same parameters as cv2.calibrateCamera (fx, fy, cx,
 cy as frustum tangents, k1 k2 p1 p2 k3 [k4 k5 k6], one pose per view) and
 cv2.stereoCalibrate (CALIB_FIX_INTRINSIC: the left pose per view and R, T).
@@ -80,48 +81,68 @@ def load_stored_corners(path: str):
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"corners file {path!r} does not exist.")
-    views = {"left": {}, "right": {}}
-    per_view = {}
     if p.suffix == ".npz":
-        d = np.load(p)
-        if "object_points_m" not in d or "image_size" not in d:
-            raise ValueError(f"corners file {path!r} lacks `object_points_m` or `image_size`.")
-        obj = np.asarray(d["object_points_m"], np.float64)
-        size = tuple(int(v) for v in d["image_size"])
-        for k in d.files:
-            m = re.fullmatch(r"(left|right|camera)(.*)", k)
-            if m:
-                c = np.asarray(d[k], np.float64)
-                if c.size % 2:
-                    raise ValueError(f"corners file {path!r}: array `{k}` holds {c.size} numbers, not (u, v) pairs.")
-                views["right" if m.group(1) == "right" else "left"][m.group(2)] = c.reshape(-1, 2)
-            m = re.fullmatch(r"object_points_m_(.+)", k)
-            if m:
-                per_view[m.group(1)] = np.asarray(d[k], np.float64)
+        obj, per_view, size, views = _read_npz(p, path)
     elif p.suffix == ".json":
         try:
-            d = J.load_json(path, "corners")
-            o = J.require(d, "object_points", "object_points")
-            size = J.image_size(J.require(d, "image_size", "image_size"))
-            if isinstance(o, dict):
-                per_view = {str(v): _number_array(x, f"object_points.{v}", 3) for v, x in o.items()}
-                obj = None
-            else:
-                obj = _number_array(o, "object_points", 3)
-            for key in ("left", "right", "camera"):
-                if d.get(key) is not None and not isinstance(d[key], dict):
-                    raise ValueError(f"field `{key}` must be an object of view name → corners.")
-            if d.get("camera") and (d.get("left") or d.get("right")):
-                raise ValueError("give `camera` (one camera) or `left`/`right`, not both.")
-            for eye, key in (("left", "left"), ("right", "right"), ("left", "camera")):
-                for v, c in (d.get(key) or {}).items():
-                    views[eye][str(v)] = _number_array(c, f"{key}.{v}", 2)
+            obj, per_view, size, views = _read_json(path)
         except ValueError as err:
             msg = str(err)
             raise ValueError(msg if msg.startswith("corners file") else f"corners file {path!r}: {msg}") from None
     else:
         raise ValueError(f"corners file {path!r} must be .npz or .json.")
-    layouts = dict(per_view)
+    _check_layouts(path, obj, per_view, views)
+    if per_view:
+        all_views = set(views["left"]) | set(views["right"])
+        obj = {v: per_view.get(v, obj) for v in all_views}
+    return obj, size, views
+
+
+def _read_npz(p: Path, path: str):
+    """(object points or None, {view: its own layout}, image size, corners per eye) of a stored .npz."""
+    views, per_view = {"left": {}, "right": {}}, {}
+    d = np.load(p)
+    if "object_points_m" not in d or "image_size" not in d:
+        raise ValueError(f"corners file {path!r} lacks `object_points_m` or `image_size`.")
+    obj = np.asarray(d["object_points_m"], np.float64)
+    size = tuple(int(v) for v in d["image_size"])
+    for k in d.files:
+        m = re.fullmatch(r"(left|right|camera)(.*)", k)
+        if m:
+            c = np.asarray(d[k], np.float64)
+            if c.size % 2:
+                raise ValueError(f"corners file {path!r}: array `{k}` holds {c.size} numbers, not (u, v) pairs.")
+            views["right" if m.group(1) == "right" else "left"][m.group(2)] = c.reshape(-1, 2)
+        m = re.fullmatch(r"object_points_m_(.+)", k)
+        if m:
+            per_view[m.group(1)] = np.asarray(d[k], np.float64)
+    return obj, per_view, size, views
+
+
+def _read_json(path: str):
+    """As ``_read_npz`` for a stored .json; ValueError naming the field."""
+    views, per_view = {"left": {}, "right": {}}, {}
+    d = J.load_json(path, "corners")
+    o = J.require(d, "object_points", "object_points")
+    size = J.image_size(J.require(d, "image_size", "image_size"))
+    if isinstance(o, dict):
+        per_view = {str(v): _number_array(x, f"object_points.{v}", 3) for v, x in o.items()}
+        obj = None
+    else:
+        obj = _number_array(o, "object_points", 3)
+    for key in ("left", "right", "camera"):
+        if d.get(key) is not None and not isinstance(d[key], dict):
+            raise ValueError(f"field `{key}` must be an object of view name → corners.")
+    if d.get("camera") and (d.get("left") or d.get("right")):
+        raise ValueError("give `camera` (one camera) or `left`/`right`, not both.")
+    for eye, key in (("left", "left"), ("right", "right"), ("left", "camera")):
+        for v, c in (d.get(key) or {}).items():
+            views[eye][str(v)] = _number_array(c, f"{key}.{v}", 2)
+    return obj, per_view, size, views
+
+
+def _check_layouts(path: str, obj, per_view: dict, views: dict) -> None:
+    """Every view's corners match its board layout (its own, or the shared one) and are finite."""
     if obj is not None:
         if obj.ndim != 2 or obj.shape[1] != 3:
             raise ValueError(f"corners file {path!r}: object points must be (N, 3), got {obj.shape}.")
@@ -130,15 +151,11 @@ def load_stored_corners(path: str):
             raise ValueError(f"corners file {path!r}: object points of view {v!r} must be (N, 3) and finite.")
     for eye in views:
         for v, c in views[eye].items():
-            o = layouts.get(v, obj)
+            o = per_view.get(v, obj)
             if o is None:
                 raise ValueError(f"corners file {path!r}: view {v!r} has no object points.")
             if c.shape != (len(o), 2) or not np.all(np.isfinite(c)):
                 raise ValueError(f"corners file {path!r}: view {eye}{v} must hold {len(o)} finite (u, v) corners.")
-    if per_view:
-        all_views = set(views["left"]) | set(views["right"])
-        obj = {v: layouts.get(v, obj) for v in all_views}
-    return obj, size, views
 
 
 def _model_for(distortion, fixed=None, stereo="mono", frustum="shared", loss="l2", loss_scale=1.0):
@@ -146,12 +163,12 @@ def _model_for(distortion, fixed=None, stereo="mono", frustum="shared", loss="l2
                     loss_scale=float(loss_scale))
 
 
-def calibrate_camera(object_points, views: list, image_size, *, distortion: str = "radtan5", fix: dict | None = None,
-                     solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
-                     loss_scale: float = 1.0) -> FitResult:
-    """One camera from many views of a board (cv2.calibrateCamera's model) with camfit's general fitter.
-    ``fix``: distortion coefficients held at a value, e.g. {"k3": 0} (the fast path
-    ``calibrate_camera_fast`` takes every OpenCV flag). ``loss``: "l2", "huber" or "cauchy" (scale
+def sequential_camera(object_points, views: list, image_size, *, distortion: str = "radtan5", fix: dict | None = None,
+                      solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
+                      loss_scale: float = 1.0) -> FitResult:
+    """One camera from many views of a board (cv2.calibrateCamera's model) with camfit's general fitter
+    (``camfit.calib.calibrate_camera(..., method="sequential")``). ``fix``: distortion coefficients held at a
+    value, e.g. {"k3": 0} (the joint fit takes every OpenCV flag). ``loss``: "l2", "huber" or "cauchy" (scale
     ``loss_scale`` px), a robust loss against bad corners."""
     obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(object_points))), pixels=np.asarray(c).tolist())
            for k, c in enumerate(views)]
@@ -169,13 +186,14 @@ def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:
     return out
 
 
-def calibrate_stereo(object_points, left_views: list, right_views: list, image_size, left: FitResult,
-                     right: FitResult, *, stereo: str = "free", distortion: str = "radtan5",
-                     solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
-                     loss_scale: float = 1.0) -> FitResult:
+def sequential_stereo(object_points, left_views: list, right_views: list, image_size, left: FitResult,
+                      right: FitResult, *, stereo: str = "free", distortion: str = "radtan5",
+                      solver: str = "camfit.levenberg_marquardt", max_steps: int = 500, loss: str = "l2",
+                      loss_scale: float = 1.0) -> FitResult:
     """The rig from paired views with both cameras' intrinsics and distortion held at their own
-    calibrations (cv2.stereoCalibrate with CALIB_FIX_INTRINSIC): ``stereo="free"`` fits R, T between
-    the eyes; ``stereo="ipd"`` fits the seed's rig (parallel eyes ∓t/2 apart)."""
+    calibrations (cv2.stereoCalibrate with CALIB_FIX_INTRINSIC; ``camfit.calib.calibrate_stereo(...,
+    method="sequential")``): ``stereo="free"`` fits R, T between the eyes; ``stereo="ipd"`` fits the seed's
+    rig (parallel eyes ∓t/2 apart)."""
     n = len(object_points)
     obs = []
     for k, (cl, cr) in enumerate(zip(left_views, right_views)):
@@ -206,7 +224,7 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
                     loss_scale: float = 1.0) -> Calibration:
     """The sequential calibration from corners {"left": {view: (N,2)}, "right": {...}} (right optional): each
     camera alone, then the rig with the intrinsics held (free R, T; and the seed's IPD model when
-    ``seed_ipd``). ``loss``: a robust loss for every fit (see ``calibrate_camera``).
+    ``seed_ipd``). ``loss``: a robust loss for every fit (see ``sequential_camera``).
 
     ``progress``: an optional callable taking one line of text per stage (the CLI prints them to stderr).
     """
@@ -222,16 +240,16 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
     names_l = natural_sorted(left)
     cam = "left camera" if right else "camera"
     progress(f"fitting the {cam} on {len(names_l)} views ({distortion}) …")
-    res_l = calibrate_camera(object_points, [left[v] for v in names_l], image_size, distortion=distortion, fix=fix,
-                             solver=solver, **rl)
+    res_l = sequential_camera(object_points, [left[v] for v in names_l], image_size, distortion=distortion, fix=fix,
+                              solver=solver, **rl)
     progress(f"  {cam}: RMS {res_l.rms_px:.4f} px, {'converged' if res_l.converged else 'NOT converged'}")
     if not right:
         return Calibration(image_size, object_points, names_l, [left[v] for v in names_l], None, res_l, None, None,
                            None, not_found)
     names_r = natural_sorted(right)
     progress(f"fitting the right camera on {len(names_r)} views …")
-    res_r = calibrate_camera(object_points, [right[v] for v in names_r], image_size, distortion=distortion, fix=fix,
-                             solver=solver, **rl)
+    res_r = sequential_camera(object_points, [right[v] for v in names_r], image_size, distortion=distortion,
+                              fix=fix, solver=solver, **rl)
     progress(f"  right: RMS {res_r.rms_px:.4f} px, {'converged' if res_r.converged else 'NOT converged'}")
     pairs = natural_sorted(set(left) & set(right))
     if len(pairs) < 1:
@@ -239,12 +257,12 @@ def run_calibration(object_points, image_size, corners: dict, *, distortion="rad
     lv, rv = [left[v] for v in pairs], [right[v] for v in pairs]
     progress(f"fitting the stereo rig on {len(pairs)} paired views: free R, T"
              + (" and the seed's IPD model …" if seed_ipd else " …"))
-    free = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="free", distortion=distortion,
-                            solver=solver, **rl)
+    free = sequential_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="free", distortion=distortion,
+                             solver=solver, **rl)
     ipd = None
     if seed_ipd:
-        ipd = calibrate_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="ipd", distortion=distortion,
-                               solver=solver, **rl)
+        ipd = sequential_stereo(object_points, lv, rv, image_size, res_l, res_r, stereo="ipd",
+                                distortion=distortion, solver=solver, **rl)
     progress(f"  free extrinsics: RMS {free.rms_px:.4f} px"
              + (f"; seed IPD model: RMS {ipd.rms_px:.4f} px" if ipd is not None else ""))
     return Calibration(image_size, object_points, pairs, lv, rv, res_l, res_r, free, ipd, not_found)

@@ -45,7 +45,7 @@ def calibration_section(cal) -> dict:
 
 def write_calibration_yaml(cal, path) -> str:
     """calibration.yml (cv2.FileStorage) of a ``Calibration``."""
-    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
+    import cv2  # here: most commands never need OpenCV, and its import is long
     sec = calibration_section(cal)
     fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
     fs.write("image_width", int(cal.image_size[0]))
@@ -92,7 +92,7 @@ def calibration_summary(cal) -> str:
 
 
 def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:
-    """calibration.json of the joint stereo fit (``calibrate_stereo_fast``): K, dist, σ, R, T, per-view RMS."""
+    """calibration.json of the joint stereo fit (``calibrate_stereo``): K, dist, σ, R, T, per-view RMS."""
     out = {"model": "joint stereo calibration (camfit.calibrate_stereo_fast; cv2.stereoCalibrate's model)",
            "image_size": list(size), "views": pairs, "fixed_at_zero": sorted(fix), "rms_px": float(res.rms),
            "converged": bool(res.converged), "iterations": int(res.iterations),
@@ -110,7 +110,7 @@ def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:
 
 def write_fast_yaml(out: dict, path) -> str:
     """calibration.yml (cv2.FileStorage) of ``fast_calibration_dict``'s record."""
-    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
+    import cv2  # here: most commands never need OpenCV, and its import is long
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     fs.write("image_width", int(out["image_size"][0]))
     fs.write("image_height", int(out["image_size"][1]))

@@ -45,7 +45,7 @@ def _fov_of(K, image_size):
 
 def _fov(K, image_size) -> np.ndarray:
     """OpenXR angles (angle_left, angle_right, angle_up, angle_down) of K over the image, radians (one compiled
-    program: eager, its dozens of small operations cost ~0.1 s of dispatch and cache look-ups per process)."""
+    program: eager, its dozens of small operations would each pay JAX's dispatch and cache look-up)."""
     return np.asarray(_fov_of(np.asarray(K, np.float64), tuple(int(v) for v in image_size)), np.float64)
 
 
@@ -69,7 +69,7 @@ def _stddev_split(sd, n_dist):
 
 def stereo_record(res, image_size, views, *, units: str = "m", method: str = "joint",
                   fixed=(), distortion: str | None = None, alpha: float = -1.0, extra: dict | None = None) -> dict:
-    """The record of a stereo calibration ``res`` (``StereoCalibration`` of ``calibrate_stereo_fast``, or any
+    """The record of a stereo calibration ``res`` (``StereoCalibration`` of ``calibrate_stereo``, or any
     object with its fields K_left, dist_left, K_right, dist_right, R, T, rms, per_view_rms and the stddevs):
     OpenCV's names, the rectification of ``cv2.stereoRectify`` (``alpha``), E and F, σ in pixels, per-view
     RMS [left, right], and each eye's OpenXR fov and pose (reference: the left eye, OpenXR axes)."""
@@ -111,7 +111,7 @@ def stereo_record(res, image_size, views, *, units: str = "m", method: str = "jo
 
 def camera_record(res, image_size, views, *, units: str = "m", fixed=(), distortion: str | None = None,
                   extra: dict | None = None) -> dict:
-    """The record of one camera (``CameraCalibration`` of ``calibrate_camera_fast``, or any object with K,
+    """The record of one camera (``CameraCalibration`` of ``calibrate_camera``, or any object with K,
     dist, rvecs, tvecs, rms, per_view_rms, stddev, converged, iterations) in the names of OpenCV's calibration
     sample, with σ in pixels, per-view RMS, and the camera's OpenXR fov (pose: the identity)."""
     W, H = (int(v) for v in image_size)
@@ -143,7 +143,7 @@ def write_opencv_yaml(path, record: dict) -> str:
     """Write ``record`` with ``cv2.FileStorage`` (YAML for .yml/.yaml, XML for .xml): arrays as
     ``!!opencv-matrix`` (1-D arrays as flow sequences), numbers, strings, lists of strings as sequences;
     a comment at the top names the units (and the field ``units`` holds them)."""
-    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
+    import cv2  # here: most commands never need OpenCV, and its import is long
     path = str(path)
     if Path(path).suffix.lower() not in (".yml", ".yaml", ".xml"):
         raise ValueError(f"argument `path` must end in .yml, .yaml or .xml, got {path!r}.")
@@ -255,7 +255,7 @@ def read_opencv_yaml(path) -> dict:
     ``write_opencv_json`` (.json) back to its record: matrices as float64 arrays, numeric sequences as arrays,
     lists of strings as lists. Any FileStorage file of top-level fields reads (e.g. OpenCV's own
     intrinsics.yml)."""
-    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
+    import cv2  # here: most commands never need OpenCV, and its import is long
     path = str(path)
     if not os.path.isfile(path):
         raise ValueError(f"argument `path`: calibration file {path!r} does not exist.")

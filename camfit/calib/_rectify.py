@@ -58,7 +58,7 @@ def stereo_rectify(K1, D1, K2, D2, image_size, R, T, *, alpha: float = -1.0, zer
     0 only valid pixels, 1 all source pixels. ``zero_disparity``: CALIB_ZERO_DISPARITY (OpenCV's default),
     the principal points made equal.
     """
-    import cv2  # here: most commands never need OpenCV, whose import takes ~65 ms
+    import cv2  # here: most commands never need OpenCV, and its import is long
     W, H = check_image_size(image_size)
     K1, K2 = _mat("K1", K1, (3, 3)), _mat("K2", K2, (3, 3))
     D1, D2 = _dist("D1", D1), _dist("D2", D2)

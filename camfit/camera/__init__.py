@@ -2,6 +2,8 @@
 stereo eyes, the projection chain, OpenCV interop, lens distortion.
 """
 
+from .._deprecated import moved_getattr as _moved_getattr
+
 from ._eye import eye_transform as eye_transform
 from ._eye import look_at as look_at
 from ._eye import look_at_rotation as look_at_rotation
@@ -18,15 +20,7 @@ from ._intrinsics import intrinsics_to_frustum as intrinsics_to_frustum
 from ._project_fast import FastProjection as FastProjection
 from ._project_fast import project_fast as project_fast
 from ._opencv import opencv_to_eye as opencv_to_eye
-from ._intrinsics import check_K as check_K
-from ._intrinsics import intrinsics_to_tangents as intrinsics_to_tangents
-from ._intrinsics import tangents_to_intrinsics as tangents_to_intrinsics
-from ._pixels import OPENCV_FLIP as OPENCV_FLIP
-from ._pixels import check_image_size as check_image_size
-from ._pixels import eye_quat_of_opencv as eye_quat_of_opencv
 from ._pixels import eye_to_opencv_frame as eye_to_opencv_frame
-from ._pixels import flip_pixels as flip_pixels
-from ._pixels import opencv_quat_of_eye as opencv_quat_of_eye
 from ._pixels import opencv_to_eye_frame as opencv_to_eye_frame
 from ._pixels import opencv_to_seed_pixels as opencv_to_seed_pixels
 from ._pixels import seed_to_opencv_pixels as seed_to_opencv_pixels
@@ -58,3 +52,12 @@ from ._distortion import radial_monotonic_limit as radial_monotonic_limit
 from ._distortion import radial_monotonic_over_image as radial_monotonic_over_image
 from ._distortion import undistort_normalized as undistort_normalized
 from ._distortion import undistort_pixels as undistort_pixels
+
+# The public names are the ones imported above, one line each (the helpers stay in their private modules).
+__all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]
+
+# The helpers this package re-exported before: one release with a warning.
+__getattr__ = _moved_getattr(__name__, {n: (f"camfit.camera.{m}", f"camfit.camera.{m}.{n}") for m, names in {
+    "_intrinsics": ("check_K", "intrinsics_to_tangents", "tangents_to_intrinsics"),
+    "_pixels": ("OPENCV_FLIP", "check_image_size", "eye_quat_of_opencv", "flip_pixels", "opencv_quat_of_eye"),
+}.items() for n in names})

@@ -7,42 +7,76 @@ import sys
 
 import numpy as np
 
+from ..camera import eye_transform, project
+from ..fit import FitModel, fit, make_problem, result_to_dict
+from ..geometry import ypr_to_matrix
+
 NOISE_PX = 0.3
 POSE_TOL = 1e-6
 
 
 def fit_report(scene: dict, args, out=sys.stdout) -> bool:
-    import cv2
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import camfit
-
     rng = np.random.default_rng(args.seed)
+    W, H = scene["image_size"]
+    Ts, obs = _observations(scene, rng)
+    problem = make_problem(scene["points"], obs, (W, H))
+    print(f"\nFit: {len(Ts)} rig poses × 2 eyes, {problem.structure.n_obs} observations with {NOISE_PX} px noise, "
+          "no initial guess (linear start, then Levenberg–Marquardt in tangent space)", file=out)
+    res = fit(problem, FitModel(stereo="ipd", frustum="shared"))
+    d = result_to_dict(res)
+    print(f"  status: {'converged' if res.converged else 'NOT converged'} in {res.iterations} iterations; "
+          f"RMS {res.rms_px:.4f} px (noise {NOISE_PX} px)", file=out)
+    rows = _parameter_rows(scene, Ts, res, d)
+    print(f"  {'parameter':24s} {'truth':>12s} {'estimate':>12s} {'std dev':>10s} {'error':>10s} {'err/std':>8s}",
+          file=out)
+    for name, t, est, sd in rows:
+        print(f"  {name:24s} {t:12.5f} {est:12.5f} {sd:10.5f} {est - t:10.5f} {(est - t) / sd:8.2f}", file=out)
+    print("  not identifiable from 2D projections: " + ", ".join(res.unidentifiable) +
+          " (only l/|n|, r/|n|, b/|n|, t/|n| reach the image; n and f stay at their given values)", file=out)
+    worst, rms_cv = _opencv_check(obs, scene["points"], d)
+    print(f"  OpenCV check: cv2.projectPoints of the fitted cameras gives RMS {rms_cv:.6f} px "
+          f"(camfit {res.rms_px:.6f}); per-image cv2.solvePnP differs from the joint stereo fit by at most "
+          f"{worst:.2e} (rotation entries / metres) — the noise, as expected for a joint fit", file=out)
+    ok = res.converged and abs(rms_cv - res.rms_px) < 1e-9
+    errs = [(est - t) / sd for _, t, est, sd in rows]
+    ok = ok and max(abs(e) for e in errs) < 5
+    print(f"  fit check {'PASS' if ok else 'FAIL'} (converged, OpenCV reprojection equal to 1e-9 px, "
+          "every error within 5 standard deviations)", file=out)
+    os.makedirs(args.out, exist_ok=True)
+    fig_path = os.path.join(args.out, "demo_residuals.png")
+    _figure(obs, res, (W, H), fig_path)
+    print(f"  residual figure: {fig_path}", file=out)
+    return ok
+
+
+def _observations(scene: dict, rng):
+    """Three rig poses (the head turns and moves a little between them; the IPD and frustum stay) and each
+    eye's noisy pixels of the points in its frustum: (T_eye_world per pose, observations)."""
     W, H = scene["image_size"]
     frustum, ipd, pts = scene["frustum"], scene["ipd"], scene["points"]
     T0 = np.asarray(scene["T"])
-    # Three rig poses: the head turns and moves a little between them (the IPD and frustum stay).
     Ts = [T0]
     for _ in range(2):
-        dR = np.asarray(camfit.ypr_to_matrix(*rng.uniform(-0.12, 0.12, 3)))
+        dR = np.asarray(ypr_to_matrix(*rng.uniform(-0.12, 0.12, 3)))
         R = T0[:3, :3].T @ dR
         e = -T0[:3, :3].T @ T0[:3, 3] + rng.normal(size=3) * 0.05
-        Ts.append(np.asarray(camfit.eye_transform(e, R)))
+        Ts.append(np.asarray(eye_transform(e, R)))
     obs = []
     for k, T in enumerate(Ts):
         for which in ("left", "right"):
-            pr = camfit.project(pts, T, frustum, (W, H), ipd=ipd, which=which)
+            pr = project(pts, T, frustum, (W, H), ipd=ipd, which=which)
             keep = np.nonzero(np.asarray(pr.in_frustum))[0]
             px = np.asarray(pr.pixels)[keep] + rng.normal(size=(len(keep), 2)) * NOISE_PX
             obs.append(dict(eye=which, rig_pose=k, point_index=keep.tolist(), pixels=px.tolist()))
-    problem = camfit.make_problem(pts, obs, (W, H))
-    print(f"\nFit: {len(Ts)} rig poses × 2 eyes, {problem.structure.n_obs} observations with {NOISE_PX} px noise, "
-          "no initial guess (linear start, then Levenberg–Marquardt in tangent space)", file=out)
-    res = camfit.fit(problem, camfit.FitModel(stereo="ipd", frustum="shared"))
-    d = camfit.result_to_dict(res)
-    print(f"  status: {'converged' if res.converged else 'NOT converged'} in {res.iterations} iterations; "
-          f"RMS {res.rms_px:.4f} px (noise {NOISE_PX} px)", file=out)
+    return Ts, obs
+
+
+def _parameter_rows(scene: dict, Ts, res, d: dict) -> list:
+    """(name, truth, estimate, standard deviation) of the IPD, the frustum's tangents and each eye position."""
+    frustum, ipd = scene["frustum"], scene["ipd"]
     tans_true = np.asarray(frustum[:4]) / -frustum[4]
     rows = [("ipd [mm]", ipd * 1e3, d["ipd"] * 1e3, res.stddev["ipd"] * 1e3)]
     for name, sym, tv in zip(("tan_left", "tan_right", "tan_down", "tan_up"), "lrbt", tans_true):
@@ -54,13 +88,14 @@ def fit_report(scene: dict, args, out=sys.stdout) -> bool:
             key = f"rig_pose[{k}].position.{c}"
             rows.append((f"pose {k} e_{c} [mm]", e_true[i] * 1e3, d["rig_poses"][k]["position"][i] * 1e3,
                          res.stddev[key] * 1e3))
-    print(f"  {'parameter':24s} {'truth':>12s} {'estimate':>12s} {'std dev':>10s} {'error':>10s} {'err/std':>8s}",
-          file=out)
-    for name, t, est, sd in rows:
-        print(f"  {name:24s} {t:12.5f} {est:12.5f} {sd:10.5f} {est - t:10.5f} {(est - t) / sd:8.2f}", file=out)
-    print("  not identifiable from 2D projections: " + ", ".join(res.unidentifiable) +
-          " (only l/|n|, r/|n|, b/|n|, t/|n| reach the image; n and f stay at their given values)", file=out)
-    # Check against OpenCV: solvePnP with the fitted K from the same pixels gives the same eye poses.
+    return rows
+
+
+def _opencv_check(obs, pts, d: dict):
+    """(largest difference of a per-image cv2.solvePnP from the fitted poses, cv2.projectPoints' RMS of the
+    fitted cameras)."""
+    import cv2
+
     worst = 0.0
     for ob in obs:
         eye = d["eyes"]["left" if ob["eye"] == "left" else "right"]
@@ -82,20 +117,7 @@ def fit_report(scene: dict, args, out=sys.stdout) -> bool:
         uv, _ = cv2.projectPoints(pts[ob["point_index"]], np.array(p["rvec"]), np.array(p["tvec"]),
                                   np.array(eye["opencv"]["K"]), None)
         rms_cv.append(np.sum((uv[:, 0] - np.array(ob["pixels"])) ** 2, 1))
-    rms_cv = float(np.sqrt(np.mean(np.concatenate(rms_cv))))
-    print(f"  OpenCV check: cv2.projectPoints of the fitted cameras gives RMS {rms_cv:.6f} px "
-          f"(camfit {res.rms_px:.6f}); per-image cv2.solvePnP differs from the joint stereo fit by at most "
-          f"{worst:.2e} (rotation entries / metres) — the noise, as expected for a joint fit", file=out)
-    ok = res.converged and abs(rms_cv - res.rms_px) < 1e-9
-    errs = [(est - t) / sd for _, t, est, sd in rows]
-    ok = ok and max(abs(e) for e in errs) < 5
-    print(f"  fit check {'PASS' if ok else 'FAIL'} (converged, OpenCV reprojection equal to 1e-9 px, "
-          "every error within 5 standard deviations)", file=out)
-    os.makedirs(args.out, exist_ok=True)
-    fig_path = os.path.join(args.out, "demo_residuals.png")
-    _figure(obs, res, (W, H), fig_path)
-    print(f"  residual figure: {fig_path}", file=out)
-    return ok
+    return worst, float(np.sqrt(np.mean(np.concatenate(rms_cv))))
 
 
 def _figure(obs, res, size, path):

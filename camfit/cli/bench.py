@@ -97,59 +97,73 @@ def run(args) -> int:
     if kind == "compile":
         rec = bench_compile(cli=not args.no_cli, progress=lambda msg: print(f"camfit bench compile: {msg}",
                                                                             file=sys.stderr, flush=True))
-        if args.json:
-            json.dump(rec, sys.stdout, indent=1)
-            sys.stdout.write("\n")
-        else:
-            print("\n".join(compile_summary_lines(rec)))
+        _print(rec, args.json, compile_summary_lines)
         return 0
     if getattr(args, "repeats", 1) < 1:
         raise InputError("argument `--repeats` must be at least 1.")
-    if kind == "pose":
-        if args.batch < 1:
-            raise InputError("argument `--batch` must be at least 1.")
-        if args.points < 6:
-            raise InputError("argument `--points` must be at least 6 (non-planar targets).")
-        if not args.noise >= 0:
-            raise InputError("argument `--noise` must be non-negative.")
-        if args.devices is not None and args.devices < 1:
-            raise InputError("argument `--devices` must be at least 1.")
-        try:
-            rec = bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir,
-                             devices=args.devices)
-        except ValueError as err:
-            raise InputError(str(err)) from err
-    elif kind == "stereo":
-        try:
-            if args.batch < 0 or not args.noise >= 0:
-                raise InputError("arguments `--batch` and `--noise` must be non-negative.")
-            if args.devices is not None and (args.devices < 1 or args.batch < 1):
-                raise InputError("argument `--devices` must be at least 1 and needs `--batch`.")
-            rec = bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed,
-                               devices=args.devices)
-        except ValueError as err:
-            raise InputError(str(err)) from err
-    elif kind == "fit":
-        if not args.noise > 0:
-            raise InputError("argument `--noise` must be positive.")
-        rec = bench_fit(args.repeats, args.seed, args.noise, args.cache_dir)
-    elif kind == "project":
-        if args.points < 1:
-            raise InputError("argument `--points` must be at least 1.")
-        rec = bench_project(args.points, args.repeats, args.seed, args.dtype, args.cache_dir)
-    else:
-        batches = _ints(args.batches, "--batches")
-        pts = _ints(args.points_list, "--points-list")
-        if min(pts) < 6 or args.scaling_points < 6:
-            raise InputError("argument `--points-list` must hold at least 6 points per problem.")
-        rec = bench_scaling(batches, pts, args.scaling_points, args.scaling_batch, args.repeats, args.seed,
-                            args.out_dir, args.cache_dir)
-        if args.out_dir:
-            with open(os.path.join(args.out_dir, "scaling.json"), "w") as f:
-                json.dump(rec, f, indent=1)
-    if args.json:
+    try:
+        rec = RUNS[kind](args)
+    except ValueError as err:   # InputError is not a ValueError: it passes as it is
+        if kind not in ("pose", "stereo"):
+            raise
+        raise InputError(str(err)) from err
+    _print(rec, args.json, fit_summary_lines if kind == "fit" else summary_lines)
+    return 0
+
+
+def _print(rec: dict, as_json: bool, summary) -> None:
+    if as_json:
         json.dump(rec, sys.stdout, indent=1)
         sys.stdout.write("\n")
     else:
-        print("\n".join(fit_summary_lines(rec) if kind == "fit" else summary_lines(rec)))
-    return 0
+        print("\n".join(summary(rec)))
+
+
+def _pose(args) -> dict:
+    if args.batch < 1:
+        raise InputError("argument `--batch` must be at least 1.")
+    if args.points < 6:
+        raise InputError("argument `--points` must be at least 6 (non-planar targets).")
+    if not args.noise >= 0:
+        raise InputError("argument `--noise` must be non-negative.")
+    if args.devices is not None and args.devices < 1:
+        raise InputError("argument `--devices` must be at least 1.")
+    return bench_pose(args.batch, args.points, args.noise, args.repeats, args.seed, args.dtype, args.cache_dir,
+                      devices=args.devices)
+
+
+def _stereo(args) -> dict:
+    if args.batch < 0 or not args.noise >= 0:
+        raise InputError("arguments `--batch` and `--noise` must be non-negative.")
+    if args.devices is not None and (args.devices < 1 or args.batch < 1):
+        raise InputError("argument `--devices` must be at least 1 and needs `--batch`.")
+    return bench_stereo(args.corners, max(args.repeats, 1), args.cache_dir, args.batch, args.noise, args.seed,
+                        devices=args.devices)
+
+
+def _fit(args) -> dict:
+    if not args.noise > 0:
+        raise InputError("argument `--noise` must be positive.")
+    return bench_fit(args.repeats, args.seed, args.noise, args.cache_dir)
+
+
+def _project(args) -> dict:
+    if args.points < 1:
+        raise InputError("argument `--points` must be at least 1.")
+    return bench_project(args.points, args.repeats, args.seed, args.dtype, args.cache_dir)
+
+
+def _scaling(args) -> dict:
+    batches = _ints(args.batches, "--batches")
+    pts = _ints(args.points_list, "--points-list")
+    if min(pts) < 6 or args.scaling_points < 6:
+        raise InputError("argument `--points-list` must hold at least 6 points per problem.")
+    rec = bench_scaling(batches, pts, args.scaling_points, args.scaling_batch, args.repeats, args.seed,
+                        args.out_dir, args.cache_dir)
+    if args.out_dir:
+        with open(os.path.join(args.out_dir, "scaling.json"), "w") as f:
+            json.dump(rec, f, indent=1)
+    return rec
+
+
+RUNS = {"pose": _pose, "stereo": _stereo, "fit": _fit, "project": _project, "scaling": _scaling}

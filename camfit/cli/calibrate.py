@@ -14,13 +14,16 @@ import argparse
 import json
 import os
 import sys
+import warnings
 
 import numpy as np
 
-from ..calib import (board_object_points, calibrate_camera_fast, calibrate_stereo_fast, calibration_figures,
-                     calibration_section, calibration_summary, camera_record, find_images, load_stored_corners,
-                     run_calibration, sequential_record, stereo_record, view_key, write_opencv_json,
+from ..calib import (board_object_points, calibration_figures, calibration_section, calibration_summary,
+                     camera_record, load_stored_corners, run_calibration, stereo_record, write_opencv_json,
                      write_opencv_yaml)
+from ..calib._calibrate import find_images, view_key
+from ..calib._export import sequential_record
+from ..calib._stereo_fast import calibrate_camera_fast, calibrate_stereo_fast   # the joint fit, without the warning
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -68,9 +71,9 @@ def register(sub) -> None:
                         "well-posed fit stops in 10-30; rational8 on OpenCV's 13-pair sample crawls along a "
                         "valley for ~300)")
     p.add_argument("--method", choices=("joint", "sequential"), default="joint",
-                   help="joint (default): everything in one fit (camfit.calib.calibrate_stereo_fast / "
-                        "calibrate_camera_fast); sequential: camfit's general fitter per camera, then the rig")
-    p.add_argument("--fast", action="store_true", help="the joint fit (the default now; kept for old scripts)")
+                   help="joint (default): everything in one fit (camfit.calib.calibrate_stereo / "
+                        "calibrate_camera); sequential: camfit's general fitter per camera, then the rig")
+    p.add_argument("--fast", action="store_true", help="deprecated: the joint fit, now the default (--method joint)")
     p.add_argument("--seed-ipd", action="store_true",
                    help="with --method sequential: also fit the seed's IPD model (parallel eyes), labelled as such")
     p.add_argument("--loss", default="l2", choices=("l2", "huber", "cauchy"),
@@ -154,6 +157,10 @@ def run(args) -> int:
     method = args.method
     if args.fast and method == "sequential":
         raise InputError("option `--fast` is the joint fit; it cannot go with `--method sequential`.")
+    if args.fast:
+        msg = "option `--fast` is deprecated; the joint fit is the default (`--method joint`)"
+        warnings.warn(msg, DeprecationWarning, stacklevel=2)
+        _err(f"warning: {msg}")
     if not args.loss_scale > 0:
         raise InputError(f"option `--loss-scale` must be positive, got {args.loss_scale}.")
     if args.max_iterations < 1:
@@ -232,9 +239,8 @@ def _errors(res, X, pix, stereo: bool):
     return r, {eye: np.linalg.norm(v, axis=-1) for eye, v in r.items()}
 
 
-def _run_joint(args, obj, size, views, fix, paths) -> int:
-    import time
-
+def _joint_views(views: dict):
+    """(corners per eye, the views fitted, the images without the board) of a joint fit; InputError under 3."""
     left, right = _found(views, "left"), _found(views, "right")
     stereo = bool(views.get("right"))
     missing = [f"{'left' if stereo else ''}{v}" for v, c in (views.get("left") or {}).items() if c is None]
@@ -247,31 +253,32 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     if len(names) < 3:
         raise InputError(f"the board was found in {len(names)} {'paired ' if stereo else ''}views; a calibration "
                          "needs at least 3.")
-    eyes = {"left": left, "right": right} if stereo else {"left": left}
-    kind = "stereo rig (joint fit)" if stereo else "camera"
-    started = None
-    if not args.no_figures:
-        started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
-    _err(f"fitting the {kind} on {len(names)} views …")
-    t0 = time.perf_counter()
+    return ({"left": left, "right": right} if stereo else {"left": left}), names, missing
+
+
+def _fit_and_flag(args, obj, size, eyes: dict, names, fix, paths):
+    """The joint fit, its per-view table, and with ``--drop-bad`` the refit without the flagged views:
+    (result, X, pixels, residuals, table rows, views fitted, views dropped, the first fit's rows)."""
+    stereo = "right" in eyes
     res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
     resid, errs = _errors(res, X, pix, stereo)
     rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
                       other=paths.get("blurred"))
-    dropped = []
-    if args.drop_bad:
-        dropped = natural_sorted({r.view for r in rows if r.bad})
-        if dropped:
-            if len(names) - len(dropped) < 3:
-                raise InputError(f"option `--drop-bad` would leave {len(names) - len(dropped)} views; need 3.")
-            first_rows = rows
-            names = [v for v in names if v not in dropped]
-            _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
-            res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
-            resid, errs = _errors(res, X, pix, stereo)
-            rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
-                      other=paths.get("blurred"))
-    seconds = time.perf_counter() - t0
+    first_rows, dropped = rows, natural_sorted({r.view for r in rows if r.bad}) if args.drop_bad else []
+    if dropped:
+        if len(names) - len(dropped) < 3:
+            raise InputError(f"option `--drop-bad` would leave {len(names) - len(dropped)} views; need 3.")
+        names = [v for v in names if v not in dropped]
+        _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
+        res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
+        resid, errs = _errors(res, X, pix, stereo)
+        rows = flag_views(names, errs, view_factor=args.bad_factor, corner_sigma=args.corner_sigma,
+                          other=paths.get("blurred"))
+    return res, X, pix, resid, rows, names, dropped, first_rows
+
+
+def _held(args, fix: dict) -> list:
+    """The held intrinsics and ties as the record's ``fixed`` list."""
     held = sorted(k if v is None else f"{k}={v:g}" for k, v in fix.items())
     if args.zero_tangent:
         held.append("p1=p2=0")
@@ -279,27 +286,28 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
         held.append(f"fx/fy={args.fix_aspect_ratio:g}")
     if args.same_focal_length:
         held.append("fx,fy right=left")
-    extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(seconds),
+    return held
+
+
+def _run_joint(args, obj, size, views, fix, paths) -> int:
+    import time
+
+    eyes, names, missing = _joint_views(views)
+    stereo = "right" in eyes
+    started = None
+    if not args.no_figures:
+        started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
+    _err(f"fitting the {'stereo rig (joint fit)' if stereo else 'camera'} on {len(names)} views …")
+    t0 = time.perf_counter()
+    res, X, pix, resid, rows, names, dropped, first_rows = _fit_and_flag(args, obj, size, eyes, names, fix, paths)
+    extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(time.perf_counter() - t0),
                  loss=args.loss if args.loss == "l2" else f"{args.loss}, scale {args.loss_scale:g} px (reweighted)")
-    if stereo:
-        rec = stereo_record(res, size, names, units="m", fixed=held, distortion=args.distortion, extra=extra)
-    else:
-        rec = camera_record(res, size, names, units="m", fixed=held, distortion=args.distortion, extra=extra)
+    record = stereo_record if stereo else camera_record
+    rec = record(res, size, names, units="m", fixed=_held(args, fix), distortion=args.distortion, extra=extra)
     yml = write_opencv_yaml(os.path.join(args.out, "calibration.yml"), rec)
     js = write_opencv_json(os.path.join(args.out, "calibration.json"), rec)
     _print_joint(res, rec, stereo)
-    if missing:
-        print(f"board not found in {len(missing)} image(s): {', '.join(natural_sorted(missing))}")
-    if dropped:
-        print("flagged and dropped before the refit:")
-        print(format_view_table(first_rows, only_flagged=True))
-    table = format_view_table(rows)
-    print("per view (after the fit):")
-    print(table)
-    flagged = [r for r in rows if r.bad]
-    if flagged:
-        print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
-              "; rerun with --drop-bad to drop them and refit")
+    _print_views(rows, missing, dropped, first_rows)
     if not args.no_figures:
         _err("drawing the figures" + (" (in worker processes)" if figure_worker_started() else "") + " …")
         for f in fast_calibration_figures(res, rec, X, pix, resid, args.out, paths, bad_factor=args.bad_factor,
@@ -307,6 +315,20 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
             print(f"figure: {f}")
     print(f"wrote {yml} and {js}")
     return 0 if bool(res.converged) else 1
+
+
+def _print_views(rows, missing, dropped, first_rows) -> None:
+    if missing:
+        print(f"board not found in {len(missing)} image(s): {', '.join(natural_sorted(missing))}")
+    if dropped:
+        print("flagged and dropped before the refit:")
+        print(format_view_table(first_rows, only_flagged=True))
+    print("per view (after the fit):")
+    print(format_view_table(rows))
+    flagged = [r for r in rows if r.bad]
+    if flagged:
+        print(f"warning: RMS far above the median in view(s) {', '.join(natural_sorted({r.view for r in flagged}))}"
+              "; rerun with --drop-bad to drop them and refit")
 
 
 def _print_joint(res, rec, stereo: bool) -> None:
@@ -323,7 +345,7 @@ def _print_joint(res, rec, stereo: bool) -> None:
               f"m (baseline {np.linalg.norm(T) * 1000:.3f} mm), RMS {float(res.rms):.6f} px, {state}")
     else:
         print(f"camera: RMS {float(res.rms):.6f} px, {state}")
-    # σ NaN: a combination the views leave undetermined (``calibrate_stereo_fast``'s determined directions).
+    # σ NaN: a combination the views leave undetermined (the joint fit's determined directions).
     sd_dist = ("std_dev_D1", "std_dev_D2") if stereo else ("std_dev_distortion_coefficients",)
     undetermined = [f"{eye}.{name}" for (eye, _, _, kS), kSD in zip(cams, sd_dist)
                     for name, s in zip(INTRINSICS, np.concatenate([rec[kS].ravel()[:4], rec[kSD].ravel()]))

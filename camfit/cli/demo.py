@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from ..camera import eye_to_opencv, look_at, project
 from ._demo_fit import fit_report
 
 PARITY_TOL_PX = 1e-9
@@ -46,20 +47,18 @@ def parity_report(out=sys.stdout):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import camfit
-
     W, H = 1280, 1024
     ipd = 0.064
     frustum = np.array([-0.11, 0.09, -0.095, 0.085, -0.1, -50.0])  # asymmetric, like a headset eye
     e = np.array([0.25, 1.65, 0.9])
-    T = camfit.look_at(e, np.array([0.0, 1.2, -1.0]), np.array([0.0, 1.0, 0.0]))
+    T = look_at(e, np.array([0.0, 1.2, -1.0]), np.array([0.0, 1.0, 0.0]))
     pts = demo_model()
     worst = 0.0
     lines = []
     cams = {}
     for which in ("left", "right"):
-        pr = camfit.project(pts, T, frustum, (W, H), ipd=ipd, which=which)
-        cam = camfit.eye_to_opencv(T, frustum, (W, H), ipd=ipd, which=which)
+        pr = project(pts, T, frustum, (W, H), ipd=ipd, which=which)
+        cam = eye_to_opencv(T, frustum, (W, H), ipd=ipd, which=which)
         uv, _ = cv2.projectPoints(pts, np.asarray(cam.rvec), np.asarray(cam.tvec), np.asarray(cam.K), None)
         diff = float(np.max(np.abs(uv[:, 0, :] - np.asarray(pr.pixels))))
         worst = max(worst, diff)

@@ -66,10 +66,10 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
         use_fast_compile()
         if own_process:
             # and without Python's cyclic garbage collector: JAX's tracing makes many young objects, and the
-            # collections over them took 0.2–0.4 s of a cold `camfit fit` and 0.1–0.2 s of a warm one (gc's
-            # callbacks; BENCHMARKS.md, session 14). The process ends with the command; the benchmarks keep it.
+            # collections over them are a large part of a short command (BENCHMARKS.md, session 14). The
+            # process ends with the command; the benchmarks keep the collector.
             gc.disable()
-    preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg (0.25–0.45 s)
+    preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg, whose import is long
     if args.no_cache or cache_disabled_by_env():
         disable_persistent_cache()   # ``import camfit`` turned it on
     else:
@@ -94,9 +94,9 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
 
 
 def entry() -> None:
-    """The ``camfit`` command: ``main``, then the process ends without Python's finalisation, which tore down
-    XLA's compiled programs and thread pools for 0.3–0.5 s after every command (measured from the last
-    ``atexit`` handler to the process's end). Everything a command writes is closed before ``main`` returns."""
+    """The ``camfit`` command: ``main``, then the process ends without Python's finalisation, whose teardown of
+    XLA's compiled programs and thread pools would only delay the exit (BENCHMARKS.md). Everything a command
+    writes is closed before ``main`` returns."""
     rc = main(own_process=True)
     sys.stdout.flush()
     sys.stderr.flush()

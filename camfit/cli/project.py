@@ -20,6 +20,8 @@ import sys
 import numpy as np
 
 from .. import _json_fields as J
+from ..camera import eye_to_opencv, eye_transform, look_at, project
+from ..geometry import quat_to_matrix
 from .main import InputError
 
 
@@ -77,11 +79,9 @@ def parse_scene(doc: dict) -> dict:
 
 
 def eye_transform_of(scene: dict):
-    import camfit
-
     if "quaternion" in scene:
-        return camfit.eye_transform(scene["position"], camfit.quat_to_matrix(scene["quaternion"]))
-    return camfit.look_at(scene["position"], scene["target"], scene["up"])
+        return eye_transform(scene["position"], quat_to_matrix(scene["quaternion"]))
+    return look_at(scene["position"], scene["target"], scene["up"])
 
 
 def _clean(a) -> list:
@@ -93,13 +93,11 @@ def project_scene(scene: dict) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import camfit
-
     T = eye_transform_of(scene)
-    pr = camfit.project(np.asarray(scene["points"], dtype=np.float64), T, np.asarray(scene["frustum"]),
-                        scene["image_size"], ipd=scene["ipd"], which=scene["which"])
-    cam = camfit.eye_to_opencv(T, np.asarray(scene["frustum"]), scene["image_size"], ipd=scene["ipd"],
-                               which=scene["which"])
+    pr = project(np.asarray(scene["points"], dtype=np.float64), T, np.asarray(scene["frustum"]),
+                 scene["image_size"], ipd=scene["ipd"], which=scene["which"])
+    cam = eye_to_opencv(T, np.asarray(scene["frustum"]), scene["image_size"], ipd=scene["ipd"],
+                        which=scene["which"])
     ndc = np.asarray(pr.ndc)
     return {
         "image_size": list(scene["image_size"]),

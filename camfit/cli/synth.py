@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from ..camera._pixels import check_pixel_convention
 from .main import InputError
 
 EPILOG = """examples:
@@ -20,7 +21,7 @@ EPILOG = """examples:
   camfit report run1/RESULT.json --truth run1/TRUTH.json
   camfit synth stereo-rig --seed 2 --pitch 90 --noise 1 --outliers 0.05 -o up   # looking straight up
   camfit synth mono --points 30 --depth -o mono          # also observe NDC depth
-  camfit synth calibration-board --poses 12 --board 7x10 --square 0.03 -o board
+  camfit synth calibration-board --poses 12 --board 10x7 --square 0.03 -o board
   camfit synth mesh --mesh torus --poses 3 --stereo free -o torus
 """
 
@@ -31,11 +32,21 @@ FLAGS = {"n_points": "--points", "n_poses": "--poses", "image_size": "--image", 
          "near": "--near", "far": "--far", "square": "--square", "kind": "KIND", "seed": "--seed"}
 
 
-def _board(text: str):
+def _pixel_convention(text: str) -> str:
+    """``--pixel-convention`` as data_synth spells it (its bottom-left origin is still named "seed" there)."""
     try:
-        r, c = (int(v) for v in text.lower().split("x"))
+        return {"opencv": "opencv", "lavalle": "seed"}[check_pixel_convention(text)]
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"must be ROWSxCOLS like 6x9, got {text!r}") from err
+        raise argparse.ArgumentTypeError("must be opencv or lavalle") from err
+
+
+def _board(text: str):
+    """``--board COLSxROWS`` (as ``camfit calibrate --board`` and OpenCV's pattern size) as data_synth's
+    (rows, cols)."""
+    try:
+        c, r = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"must be COLSxROWS like 9x6, got {text!r}") from err
     if r < 2 or c < 2:
         raise argparse.ArgumentTypeError(f"needs at least 2x2 corners, got {text!r}")
     return r, c
@@ -71,13 +82,15 @@ def register(sub) -> None:
                    help="the model written to PROBLEM.json (default ipd)")
     p.add_argument("--image", type=int, nargs=2, metavar=("W", "H"), help="image size (default 1440 1600; mono "
                                                                         "1280 960)")
-    p.add_argument("--board", type=_board, default=(6, 9), metavar="ROWSxCOLS", help="inner corners (default 6x9)")
+    p.add_argument("--board", type=_board, default=(6, 9), metavar="COLSxROWS",
+                   help="inner corners, columns first as `camfit calibrate --board` (default 9x6)")
     p.add_argument("--square", type=float, default=0.05, metavar="METRES", help="board square (default 0.05)")
     p.add_argument("--mesh", choices=("icosphere", "torus", "cube"), default="icosphere", help="mesh shape")
     p.add_argument("--near", type=float, default=-0.1, help="true near plane n < 0 (default −0.1)")
     p.add_argument("--far", type=float, default=-100.0, help="true far plane f < n (default −100)")
-    p.add_argument("--pixel-convention", choices=("opencv", "seed"), default="opencv",
-                   help="pixels of PROBLEM.json: OpenCV's (default) or the seed's (3.49)")
+    p.add_argument("--pixel-convention", type=_pixel_convention, default="opencv", metavar="{opencv,lavalle}",
+                   help="pixels of PROBLEM.json: OpenCV's (default) or the book's (3.49), origin bottom-left "
+                        "(seed: the deprecated name of lavalle)")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of text")
     p.set_defaults(func=run)
 

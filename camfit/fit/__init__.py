@@ -36,3 +36,6 @@ class _CallableModule(_types.ModuleType):
 
 
 _sys.modules[__name__].__class__ = _CallableModule
+
+# The public names are the ones imported above, one line each (the helpers stay in their private modules).
+__all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]

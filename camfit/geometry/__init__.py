@@ -36,3 +36,6 @@ from ._rotation2d import rotation_2d as rotation_2d
 from ._rotvec import matrix_to_rotvec as matrix_to_rotvec
 from ._rotvec import rotation_angle as rotation_angle
 from ._rotvec import rotvec_to_matrix as rotvec_to_matrix
+
+# The public names are the ones imported above, one line each (the helpers stay in their private modules).
+__all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]

@@ -38,3 +38,6 @@ from ._report import mesh_report as mesh_report
 from ._shapes import cube as cube
 from ._shapes import icosphere as icosphere
 from ._shapes import torus as torus
+
+# The public names are the ones imported above, one line each (the helpers stay in their private modules).
+__all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]

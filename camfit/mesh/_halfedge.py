@@ -25,7 +25,7 @@ import numpy as np
 from jaxtyping import Bool, Int
 
 from ._mesh import check_triangles
-from ._union_find import union_find_labels
+from ._components import component_labels
 
 IntArr = Int[np.ndarray, " n"]
 
@@ -269,7 +269,7 @@ def boundary_loop_labels(he: HalfEdges) -> IntArr:
     """
     nxt = boundary_next(he)
     bh = np.flatnonzero(nxt >= 0)
-    label = union_find_labels(he.n_halfedges, np.stack([bh, nxt[bh]], -1))
+    label = component_labels(he.n_halfedges, np.stack([bh, nxt[bh]], -1))
     return np.where(he.boundary, label, -1)
 
 
@@ -312,7 +312,7 @@ def connected_components(he: HalfEdges) -> tuple[int, IntArr, IntArr]:
     0…count−1 ordered by lowest vertex; a vertex no triangle uses gets −1.
     Two triangles that touch only at a vertex are in one component.
     """
-    root = union_find_labels(he.n_vertices, he.edges)
+    root = component_labels(he.n_vertices, he.edges)
     used = np.zeros(he.n_vertices, dtype=bool)
     used[he.origin] = True
     roots, inv = np.unique(root[used], return_inverse=True)

@@ -20,7 +20,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import check_trailing
-from ._union_find import union_find_labels
+from ._components import component_labels
 from ..camera._projection import Projection, project
 from ..camera._stereo import eye_from_world
 from ..geometry._rigid import transform_points
@@ -159,7 +159,7 @@ def weld_vertices(mesh: Mesh, tol: float = 0.0) -> WeldResult:
     if V == 0:
         return WeldResult(mesh, np.zeros(0, np.int64), 0)
     pairs = cKDTree(v).query_pairs(float(tol), output_type="ndarray").astype(np.int64)
-    root = union_find_labels(V, pairs)  # root = lowest index in the group
+    root = component_labels(V, pairs)  # root = lowest index in the group
     reps, index_map = np.unique(root, return_inverse=True)
     welded = Mesh(v[reps], index_map[mesh.triangles].astype(np.int64))
     return WeldResult(welded, index_map.astype(np.int64), int(V - reps.size))

@@ -39,8 +39,8 @@ from ._halfedge import (
     boundary_loop_labels,
     build_halfedges,
     connected_components,
-    union_find_labels,
 )
+from ._components import component_labels
 from ._mesh import Mesh, degenerate_triangles
 
 
@@ -106,7 +106,7 @@ def non_manifold_vertex_mask(he: HalfEdges) -> np.ndarray:
     c2u = np.where(same, h2, he.next[h2])
     c2w = np.where(same, he.next[h2], h2)
     links = np.concatenate([np.stack([c1u, c2u], -1), np.stack([c1w, c2w], -1)])
-    label = union_find_labels(he.n_halfedges, links)
+    label = component_labels(he.n_halfedges, links)
     H = max(he.n_halfedges, 1)
     fans = np.unique(he.origin.astype(np.int64) * H + label) // H  # one entry per (vertex, fan)
     n_fans = np.bincount(fans, minlength=V)

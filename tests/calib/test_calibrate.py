@@ -92,13 +92,69 @@ def test_fix_k3_matches_calib_fix_k3(data):
     import cv2
 
     obj, size, views, _ = data
-    from camfit.calib._calibrate import calibrate_camera
+    from camfit.calib import calibrate_camera
 
     names = sorted(views["left"])
-    res = calibrate_camera(obj, [views["left"][v] for v in names], size, fix={"k3": 0.0})
+    res = calibrate_camera(obj, [views["left"][v] for v in names], size, method="sequential", fix={"k3": 0.0})
     rms, K, dist, _, _ = cv2.calibrateCamera([obj.astype(np.float32)] * len(names),
                                              [views["left"][v].astype(np.float32).reshape(-1, 1, 2) for v in names],
                                              tuple(size), None, None, flags=cv2.CALIB_FIX_K3)
     assert res.param("distortion.mono.k3") == 0.0
     assert abs(res.param("distortion.mono.k1") - dist.ravel()[0]) < 1e-3
     assert abs(res.rms_px - rms) < 1e-3
+
+
+def test_method_sequential_is_run_calibrations_fit_and_the_old_call_warns(data):
+    # camfit.calib.calibrate_camera / calibrate_stereo with method="sequential" are the fits run_calibration
+    # makes (the same numbers); the general fitter's old spellings still give them, with a warning.
+    from camfit.calib import calibrate_camera, calibrate_stereo
+
+    obj, size, views, cal = data
+    mono = calibrate_camera(obj, cal.left_views, size, method="sequential")
+    np.testing.assert_array_equal(mono.theta, cal.left.theta)
+    rig = calibrate_stereo(obj, cal.left_views, cal.right_views, size, method="sequential", left=cal.left,
+                           right=cal.right)
+    np.testing.assert_array_equal(rig.theta, cal.stereo_free.theta)
+    with pytest.warns(DeprecationWarning, match=r"use camfit\.calib\.calibrate_stereo\(.*method='sequential', "
+                                                r"left=left, right=right\)"):
+        old = calibrate_stereo(obj, cal.left_views, cal.right_views, size, cal.left, cal.right)
+    np.testing.assert_array_equal(old.theta, cal.stereo_free.theta)
+    with pytest.warns(DeprecationWarning, match=r"method='sequential', solver=\.\.\."):
+        old = calibrate_camera(obj, cal.left_views, size, solver="camfit.levenberg_marquardt")
+    np.testing.assert_array_equal(old.theta, cal.left.theta)
+
+
+def test_joint_is_the_default_and_the_fast_names_warn_with_the_same_result(data):
+    from camfit.calib import _stereo_fast, calibrate_camera, calibrate_stereo
+
+    obj, size, views, cal = data
+    L, R = np.stack(cal.left_views), np.stack(cal.right_views)
+    new = calibrate_stereo(obj, L, R, size)
+    assert isinstance(new, camfit.calib.StereoCalibration)
+    ref = _stereo_fast.calibrate_stereo_fast(obj, L, R, size)
+    with pytest.warns(DeprecationWarning, match=r"calibrate_stereo_fast is deprecated; use camfit\.calib\."
+                                                r"calibrate_stereo"):
+        old = camfit.calib.calibrate_stereo_fast(obj, L, R, size)
+    for a, b, c in zip(new, ref, old):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(c), np.asarray(b))
+    mono = calibrate_camera(obj, L, size)
+    with pytest.warns(DeprecationWarning, match=r"use camfit\.calib\.calibrate_camera"):
+        old = camfit.calib.calibrate_camera_fast(obj, L, size)
+    for a, b in zip(mono, old):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_method_takes_only_its_own_options(data):
+    from camfit.calib import calibrate_camera, calibrate_stereo
+
+    obj, size, views, cal = data
+    with pytest.raises(ValueError, match="argument `method` must be one of 'joint', 'sequential'"):
+        calibrate_camera(obj, cal.left_views, size, method="bundle")
+    with pytest.raises(ValueError, match="argument `solver` is an option of method='sequential', not of "
+                                         "method='joint'"):
+        calibrate_camera(obj, cal.left_views, size, method="joint", solver="camfit.levenberg_marquardt")
+    with pytest.raises(ValueError, match="argument `K_left` is an option of method='joint'"):
+        calibrate_stereo(obj, cal.left_views, cal.right_views, size, method="sequential", K_left=np.eye(3))
+    with pytest.raises(ValueError, match="argument `colour` is no option of calibrate_stereo"):
+        calibrate_stereo(obj, cal.left_views, cal.right_views, size, colour=1)

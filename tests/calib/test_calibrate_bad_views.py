@@ -9,7 +9,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from camfit.calib import board_object_points, calibrate_camera_fast, detect_views, flag_views, format_view_table  # noqa
+from camfit.calib import board_object_points, calibrate_camera, detect_views, flag_views, format_view_table  # noqa
 from camfit.calib._views import corner_errors, natural_sorted  # noqa: E402
 
 K_TRUE = np.array([[600.0, 0, 322.0], [0, 600.0, 236.0], [0, 0, 1]])
@@ -87,7 +87,7 @@ def sets(image_set, detected):
     clean = pix.copy()
     clean[names.index("cam7")] = detect_views([str(image_set / "clean_cam7.png")], BOARD).corners[
         str(image_set / "clean_cam7.png")]
-    return obj, names, pix, clean, np.asarray(calibrate_camera_fast(obj, clean, SIZE).K)
+    return obj, names, pix, clean, np.asarray(calibrate_camera(obj, clean, SIZE).K)
 
 
 def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected, sets):
@@ -97,7 +97,7 @@ def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected, s
     assert set(det.blurred) == {str(image_set / "cam7.png")}
     assert np.max(np.abs(K_clean - K_TRUE)) < 1.0                   # the renderer is right
     bad = _shift(pix, names, obj)
-    res = calibrate_camera_fast(obj, bad, SIZE)
+    res = calibrate_camera(obj, bad, SIZE)
     err = corner_errors(res.K, res.dist, res.rvecs, res.tvecs, np.broadcast_to(obj, bad.shape[:2] + (3,)), bad)
     other = {os.path.basename(p)[:-4]: why for p, why in det.blurred.items()}
     rows = flag_views(names, {"camera": err}, other=other)
@@ -107,7 +107,7 @@ def test_bad_views_are_named_and_dropping_them_recovers_k(image_set, detected, s
     assert "blurred" in table and "RMS" in table and "cam11" in table
     # Dropped and refitted: K within 0.1 px of the clean set's.
     keep = [i for i, n in enumerate(names) if n not in flagged]
-    K_kept = np.asarray(calibrate_camera_fast(obj, bad[keep], SIZE).K)
+    K_kept = np.asarray(calibrate_camera(obj, bad[keep], SIZE).K)
     assert np.max(np.abs(K_kept - K_clean)) < 0.1, (K_kept, K_clean)
     # Without dropping, the shifted corners pull K away.
     assert np.max(np.abs(np.asarray(res.K) - K_clean)) > 0.1
@@ -157,7 +157,7 @@ def test_robust_loss_on_the_joint_fit_resists_shifted_corners(sets, tmp_path, ca
     f = tmp_path / "bad.json"
     f.write_text(json.dumps({"image_size": list(SIZE), "object_points": obj.tolist(),
                              "camera": {n: bad[i].tolist() for i, n in enumerate(names)}}))
-    K_l2 = np.asarray(calibrate_camera_fast(obj, bad, SIZE).K)
+    K_l2 = np.asarray(calibrate_camera(obj, bad, SIZE).K)
     assert main(["calibrate", "--corners", str(f), "--loss", "cauchy", "--loss-scale", "0.5", "--no-figures",
                  "-o", str(tmp_path / "o")]) == 0
     assert "corners down-weighted" in capsys.readouterr().err

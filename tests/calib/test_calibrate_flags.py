@@ -11,7 +11,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from camfit.calib import board_object_points, calibrate_camera_fast, calibrate_stereo_fast, sample_stereo_9x6  # noqa
+from camfit.calib import board_object_points, calibrate_camera, calibrate_stereo, sample_stereo_9x6  # noqa
 from camfit.calib._calibrate import load_stored_corners  # noqa: E402
 
 CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 2000, 1e-15)
@@ -66,7 +66,7 @@ MONO_FLAGS = {
 @pytest.fixture(scope="module")
 def mono_default(sample):
     obj, size, L, _ = sample
-    return calibrate_camera_fast(obj, L, size)
+    return calibrate_camera(obj, L, size)
 
 
 def test_mono_default_is_calibratecamera_with_its_stddevs(sample, mono_default):
@@ -86,7 +86,7 @@ def test_mono_default_is_calibratecamera_with_its_stddevs(sample, mono_default):
 def test_mono_flag_equals_opencvs(sample, name):
     obj, size, L, _ = sample
     kw, flags, K0, check = MONO_FLAGS[name]
-    f = calibrate_camera_fast(obj, L, size, **kw)
+    f = calibrate_camera(obj, L, size, **kw)
     O, P = _cv(obj, L)
     _, K, D, rv, tv = cv2.calibrateCamera(O, P, size, None if K0 is None else K0.copy(), None, flags=flags,
                                           criteria=CRIT)
@@ -123,7 +123,7 @@ def rational_lens():
 @pytest.mark.parametrize("fix_k", [(), ("k5",)], ids=["rational8", "rational8_fix_k5"])
 def test_rational8_equals_calib_rational_model(rational_lens, fix_k):
     obj, pix = rational_lens
-    f = calibrate_camera_fast(obj, pix, (640, 480), distortion="rational8", fix=fix_k)
+    f = calibrate_camera(obj, pix, (640, 480), distortion="rational8", fix=fix_k)
     O, P = _cv(obj, pix)
     flags = C.CALIB_RATIONAL_MODEL | (C.CALIB_FIX_K5 if fix_k else 0)
     _, K, D, rv, tv = cv2.calibrateCamera(O, P, (640, 480), None, None, flags=flags, criteria=CRIT)
@@ -137,7 +137,7 @@ def test_rational8_equals_calib_rational_model(rational_lens, fix_k):
 
 def test_stereo_aspect_ratio_and_fix_k3_equal_stereocalibrates(sample):
     obj, size, L, R = sample
-    s = calibrate_stereo_fast(obj, L, R, size, fix_aspect_ratio=True, fix=("k3",))
+    s = calibrate_stereo(obj, L, R, size, fix_aspect_ratio=True, fix=("k3",))
     O, Lc = _cv(obj, L)
     _, Rc = _cv(obj, R)
     out = cv2.stereoCalibrate(O, Lc, Rc, np.eye(3), None, np.eye(3), None, size,
@@ -159,7 +159,7 @@ def test_same_focal_length_is_the_constrained_optimum(sample):
     are stationary in fx, fy: a higher RMS. Shown here: ours is below OpenCV's, and is a minimum (the same
     fit with fx, fy held at ours ± 0.05 px is worse on both sides)."""
     obj, size, L, R = sample
-    s = calibrate_stereo_fast(obj, L, R, size, same_focal_length=True)
+    s = calibrate_stereo(obj, L, R, size, same_focal_length=True)
     KL, KR = np.asarray(s.K_left), np.asarray(s.K_right)
     assert KL[0, 0] == KR[0, 0] and KL[1, 1] == KR[1, 1] and KL[0, 2] != KR[0, 2]
     O, Lc = _cv(obj, L)
@@ -169,7 +169,7 @@ def test_same_focal_length_is_the_constrained_optimum(sample):
     assert out[1][0, 0] == out[3][0, 0]
     assert float(s.rms) < out[0]
     for d in (-0.05, 0.05):
-        held = calibrate_stereo_fast(obj, L, R, size, same_focal_length=True,
+        held = calibrate_stereo(obj, L, R, size, same_focal_length=True,
                                      fix={"fx": KL[0, 0] + d, "fy": KL[1, 1] + d})
         assert float(held.rms) > float(s.rms)
 
@@ -177,13 +177,13 @@ def test_same_focal_length_is_the_constrained_optimum(sample):
 def test_bad_flags_are_named(sample):
     obj, size, L, R = sample
     with pytest.raises(ValueError, match="`fix`.*'k4'.*rational8"):
-        calibrate_camera_fast(obj, L, size, fix=("k4",))
+        calibrate_camera(obj, L, size, fix=("k4",))
     with pytest.raises(ValueError, match="`fix`"):
-        calibrate_camera_fast(obj, L, size, fix=("left.k1",))
+        calibrate_camera(obj, L, size, fix=("left.k1",))
     with pytest.raises(ValueError, match="`fix_aspect_ratio`"):
-        calibrate_camera_fast(obj, L, size, fix_aspect_ratio=-1.0)
+        calibrate_camera(obj, L, size, fix_aspect_ratio=-1.0)
     with pytest.raises(ValueError, match="`distortion`"):
-        calibrate_camera_fast(obj, L, size, distortion="thin_prism")
+        calibrate_camera(obj, L, size, distortion="thin_prism")
 
 
 def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsys):

@@ -109,7 +109,7 @@ def test_per_view_board_layouts_in_a_json_corners_file(tmp_path):
     observation: `camfit calibrate --corners c.json` (one camera) gives the fit of the shared layout."""
     import json
 
-    from camfit.calib import calibrate_camera_fast
+    from camfit.calib import calibrate_camera
     from camfit.cli.main import main
 
     obj, size, views = load_stored_corners(str(sample_stereo_9x6() / "corners_9x6_subpix.npz"))
@@ -123,7 +123,7 @@ def test_per_view_board_layouts_in_a_json_corners_file(tmp_path):
     path.write_text(json.dumps({"image_size": list(size), "object_points": layouts, "camera": cam}))
     assert main(["calibrate", "--corners", str(path), "--no-figures", "-o", str(tmp_path / "out")]) == 0
     y = read_opencv_yaml(tmp_path / "out" / "calibration.yml")
-    ref = calibrate_camera_fast(obj, np.stack([views["left"][v] for v in names]), size)
+    ref = calibrate_camera(obj, np.stack([views["left"][v] for v in names]), size)
     assert abs(y["avg_reprojection_error"] - float(ref.rms)) < 1e-10
     np.testing.assert_allclose(y["camera_matrix"], np.asarray(ref.K), atol=1e-6)
     assert y["view_names"] == names

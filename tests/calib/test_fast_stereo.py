@@ -249,12 +249,12 @@ def test_inside_the_callers_jit_gives_the_same_fit(corners, from_scratch):
 
 
 def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_scratch, tmp_path, capsys):
-    """`camfit calibrate --corners … --fast`: calibration.yml/json (OpenCV's names, issue 13) hold the fast path's
-    optimum, whose RMS is cv2.stereoCalibrate's (flags 0) computed here; bad options exit 2 naming the option."""
+    """`camfit calibrate --corners …` (the joint fit, the default): calibration.yml/json (OpenCV's names, issue 13)
+    hold the fast path's optimum, whose RMS is cv2.stereoCalibrate's (flags 0) computed here; bad options exit 2 naming the option."""
     from camfit.cli.main import main
 
     path = str(stereo_9x6_dir / "corners_9x6_subpix.npz")
-    assert main(["calibrate", "--corners", path, "--fast", "--no-figures", "-o", str(tmp_path)]) == 0
+    assert main(["calibrate", "--corners", path, "--no-figures", "-o", str(tmp_path)]) == 0
     fsr = cv2.FileStorage(str(tmp_path / "calibration.yml"), cv2.FILE_STORAGE_READ)
     np.testing.assert_allclose(fsr.getNode("K1").mat(), np.asarray(from_scratch.K_left), rtol=1e-9)
     np.testing.assert_allclose(fsr.getNode("T").mat().ravel(), np.asarray(from_scratch.T), rtol=0, atol=1e-10)
@@ -270,7 +270,7 @@ def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_s
     assert d["converged"] and len(d["view_names"]) == len(L)
     assert d["std_dev_D1"][0][0] == pytest.approx(float(from_scratch.stddev_left[4]), rel=1e-9)
     assert "undetermined" not in capsys.readouterr().out        # radtan5: every σ finite
-    assert main(["calibrate", "--corners", path, "--fast", "--fix", "q3=0.1", "-o", str(tmp_path)]) == 2
+    assert main(["calibrate", "--corners", path, "--fix", "q3=0.1", "-o", str(tmp_path)]) == 2
     assert "--fix q3=0.1" in capsys.readouterr().err
 
 

@@ -51,7 +51,7 @@ def test_look_at_is_3_37_3_38_with_normalisation():
         x = np.cross(u, z)
         x /= np.linalg.norm(x)
         y = np.cross(z, x)  # (3.38), with x normalised
-        R = np.asarray(camfit.look_at_rotation(e, p, u))
+        R = np.asarray(camfit.camera.look_at_rotation(e, p, u))
         np.testing.assert_allclose(R, np.stack([x, y, z], -1), atol=1e-14)
         T = np.asarray(camfit.look_at(e, p, u))
         np.testing.assert_allclose(T, camfit.eye_transform(e, R), atol=1e-14)
@@ -66,7 +66,7 @@ def test_erratum_3_unnormalised_x_is_not_unit():
     c = (p - e) / np.linalg.norm(p - e)
     text_x = np.cross(u, -c)  # (3.38) as printed
     assert abs(np.linalg.norm(text_x) - 1 / np.sqrt(2)) < 1e-15  # not a unit vector
-    R = np.asarray(camfit.look_at_rotation(e, p, u))
+    R = np.asarray(camfit.camera.look_at_rotation(e, p, u))
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-15)
     assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-15)
     np.testing.assert_allclose(R[:, 0], text_x / np.linalg.norm(text_x), atol=1e-15)
@@ -76,9 +76,9 @@ def test_erratum_3_unnormalised_x_is_not_unit():
 
 
 def test_look_at_with_up_perpendicular_keeps_up_as_y():
-    R = np.asarray(camfit.look_at_rotation(np.zeros(3), np.array([0.0, 0.0, -5.0]), np.array([0.0, 1.0, 0.0])))
+    R = np.asarray(camfit.camera.look_at_rotation(np.zeros(3), np.array([0.0, 0.0, -5.0]), np.array([0.0, 1.0, 0.0])))
     np.testing.assert_allclose(R, np.eye(3), atol=1e-15)  # the eye of Fig. 3.14 itself
-    R = np.asarray(camfit.look_at_rotation(np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 2.0])))
+    R = np.asarray(camfit.camera.look_at_rotation(np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 2.0])))
     np.testing.assert_allclose(R[:, 1], [0, 0, 1], atol=1e-15)
     np.testing.assert_allclose(R[:, 2], [-1, 0, 0], atol=1e-15)
 
@@ -94,7 +94,7 @@ def test_look_at_with_up_perpendicular_keeps_up_as_y():
     ],
 )
 def test_look_at_up_parallel_is_defined_and_a_rotation(target, up, x_expected):
-    R = np.asarray(camfit.look_at_rotation(np.zeros(3), np.array(target), np.array(up)))
+    R = np.asarray(camfit.camera.look_at_rotation(np.zeros(3), np.array(target), np.array(up)))
     assert np.all(np.isfinite(R))
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-15)
     assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-15)
@@ -106,7 +106,7 @@ def test_look_at_up_parallel_is_defined_and_a_rotation(target, up, x_expected):
 def test_look_at_nearly_parallel_uses_the_up_vector():
     # Just off parallel, the true (normalised) cross product decides, however small.
     up = np.array([1e-6, 1.0, 0.0])
-    R = np.asarray(camfit.look_at_rotation(np.zeros(3), np.array([0.0, -1.0, 0.0]), up))
+    R = np.asarray(camfit.camera.look_at_rotation(np.zeros(3), np.array([0.0, -1.0, 0.0]), up))
     x = np.cross(up, [0.0, 1.0, 0.0])
     np.testing.assert_allclose(R[:, 0], x / np.linalg.norm(x), atol=1e-9)
     np.testing.assert_allclose(R[:, 0], [0.0, 0.0, 1.0], atol=1e-9)

@@ -21,7 +21,7 @@ SIZE = (640, 480)
 
 def test_orthographic_drops_z():
     p = np.array([[1.0, 2.0, -3.0], [-0.5, 0.1, 7.0]])
-    np.testing.assert_array_equal(camfit.orthographic_project(p), p[:, :2])
+    np.testing.assert_array_equal(camfit.camera.orthographic_project(p), p[:, :2])
 
 
 def test_perspective_3_40_and_screen_at_minus_one():
@@ -29,25 +29,25 @@ def test_perspective_3_40_and_screen_at_minus_one():
     p = rng.normal(size=(20, 3))
     p[:, 2] = -rng.uniform(0.5, 10, 20)
     d = -2.5
-    np.testing.assert_allclose(camfit.perspective_project(p, d), d * p[:, :2] / p[:, 2:], atol=1e-14)
+    np.testing.assert_allclose(camfit.camera.perspective_project(p, d), d * p[:, :2] / p[:, 2:], atol=1e-14)
     # The screen z = -1 of Fig. 3.17: x' = -x/z, y' = -y/z.
-    np.testing.assert_allclose(camfit.perspective_project(p, -1.0), -p[:, :2] / p[:, 2:], atol=1e-14)
+    np.testing.assert_allclose(camfit.camera.perspective_project(p, -1.0), -p[:, :2] / p[:, 2:], atol=1e-14)
     # (3.39): every point lambda * p on the line through the origin lands on the same image point.
-    np.testing.assert_allclose(camfit.perspective_project(3.7 * p, -1.0), camfit.perspective_project(p, -1.0), atol=1e-14)
+    np.testing.assert_allclose(camfit.camera.perspective_project(3.7 * p, -1.0), camfit.camera.perspective_project(p, -1.0), atol=1e-14)
     # A point straight ahead lands at the screen's centre; aspect ratio is kept.
-    np.testing.assert_allclose(camfit.perspective_project(np.array([0.0, 0.0, -4.0]), -1.0), [0, 0], atol=0)
-    img = np.asarray(camfit.perspective_project(np.array([2.0, 1.0, -4.0]), -1.0))
+    np.testing.assert_allclose(camfit.camera.perspective_project(np.array([0.0, 0.0, -4.0]), -1.0), [0, 0], atol=0)
+    img = np.asarray(camfit.camera.perspective_project(np.array([2.0, 1.0, -4.0]), -1.0))
     assert img[0] / img[1] == pytest.approx(2.0, rel=1e-15)
 
 
 def test_T_p_3_45_and_depth_kept_at_near_and_far_3_46():
     n, f = -0.4, -30.0
-    Tp = np.asarray(camfit.perspective_matrix(n, f))
+    Tp = np.asarray(camfit.camera.perspective_matrix(n, f))
     np.testing.assert_array_equal(Tp, [[n, 0, 0, 0], [0, n, 0, 0], [0, 0, n + f, -f * n], [0, 0, 1, 0]])
     for z in (n, f):
         v = Tp @ np.array([0.3, -0.2, z, 1.0])
         assert v[2] == pytest.approx((n + f) * z - f * n, rel=1e-15)  # (3.46)
-        out = np.asarray(camfit.homogeneous_divide(v))
+        out = np.asarray(camfit.camera.homogeneous_divide(v))
         assert out[2] == pytest.approx(z, rel=1e-14)  # z = n and z = f are kept
         np.testing.assert_allclose(out[:2], n * np.array([0.3, -0.2]) / z, rtol=1e-14)  # (3.44): d = n
     # Between the planes depth order is kept (not the distance).
@@ -58,12 +58,12 @@ def test_T_p_3_45_and_depth_kept_at_near_and_far_3_46():
 
 def test_homogeneous_divide_3_43():
     v = np.array([2.0, -4.0, 6.0, -2.0])
-    np.testing.assert_array_equal(camfit.homogeneous_divide(v), [-1.0, 2.0, -3.0])
+    np.testing.assert_array_equal(camfit.camera.homogeneous_divide(v), [-1.0, 2.0, -3.0])
 
 
 def test_T_st_3_47_maps_box_corners_to_cube():
     l, r, b, t, n, f = FR
-    Tst = np.asarray(camfit.box_to_cube_matrix(FR))
+    Tst = np.asarray(camfit.camera.box_to_cube_matrix(FR))
     expected = np.array(
         [
             [2 / (r - l), 0, 0, -(r + l) / (r - l)],
@@ -76,24 +76,24 @@ def test_T_st_3_47_maps_box_corners_to_cube():
     for (x, sx), (y, sy), (z, sz) in itertools.product(((l, -1), (r, 1)), ((b, -1), (t, 1)), ((f, -1), (n, 1))):
         np.testing.assert_allclose(Tst @ np.array([x, y, z, 1.0]), [sx, sy, sz, 1.0], atol=1e-14)
     # A centred frustum has no translation in x and y.
-    sym = np.asarray(camfit.box_to_cube_matrix(np.array([-1.0, 1.0, -0.5, 0.5, -1.0, -10.0])))
+    sym = np.asarray(camfit.camera.box_to_cube_matrix(np.array([-1.0, 1.0, -0.5, 0.5, -1.0, -10.0])))
     assert sym[0, 3] == 0 and sym[1, 3] == 0
 
 
 def test_T_can_3_48_maps_frustum_corners_to_cube_near_plus_one():
     l, r, b, t, n, f = FR
-    Tcan = np.asarray(camfit.canonical_view_matrix(FR))
-    np.testing.assert_allclose(Tcan, np.asarray(camfit.box_to_cube_matrix(FR)) @ np.asarray(camfit.perspective_matrix(n, f)), rtol=1e-15)
+    Tcan = np.asarray(camfit.camera.canonical_view_matrix(FR))
+    np.testing.assert_allclose(Tcan, np.asarray(camfit.camera.box_to_cube_matrix(FR)) @ np.asarray(camfit.camera.perspective_matrix(n, f)), rtol=1e-15)
     for z in (n, f):
         s = z / n  # the window grows linearly with depth
         for (x, sx), (y, sy) in itertools.product(((l, -1), (r, 1)), ((b, -1), (t, 1))):
-            out = np.asarray(camfit.homogeneous_divide(Tcan @ np.array([x * s, y * s, z, 1.0])))
+            out = np.asarray(camfit.camera.homogeneous_divide(Tcan @ np.array([x * s, y * s, z, 1.0])))
             np.testing.assert_allclose(out, [sx, sy, 1.0 if z == n else -1.0], atol=1e-13)
 
 
 def test_T_vp_3_49_pixel_centres():
     m, npx = 1920, 1080
-    Tvp = np.asarray(camfit.viewport_matrix((m, npx)))
+    Tvp = np.asarray(camfit.camera.viewport_matrix((m, npx)))
     np.testing.assert_array_equal(Tvp, [[m / 2, 0, 0, (m - 1) / 2], [0, npx / 2, 0, (npx - 1) / 2], [0, 0, 1, 0], [0, 0, 0, 1]])
     # The centre of pixel i spans ndc x in [2i/m - 1, 2(i+1)/m - 1]; its midpoint maps to the integer i.
     for i in (0, 1, 959, 1919):
@@ -106,9 +106,9 @@ def test_T_vp_3_49_pixel_centres():
 
 def test_seed_and_opencv_pixels():
     seed = np.array([[0.0, 0.0], [10.0, 479.0]])  # bottom-left and top row
-    cv = np.asarray(camfit.seed_to_opencv_pixels(seed, SIZE))
+    cv = np.asarray(camfit.camera.seed_to_opencv_pixels(seed, SIZE))
     np.testing.assert_array_equal(cv, [[0.0, 479.0], [10.0, 0.0]])
-    np.testing.assert_array_equal(camfit.opencv_to_seed_pixels(cv, SIZE), seed)
+    np.testing.assert_array_equal(camfit.camera.opencv_to_seed_pixels(cv, SIZE), seed)
 
 
 def eye_and_points(seed=0, n=30):
@@ -124,14 +124,14 @@ def test_chain_3_41_is_the_product_and_matches_project():
     R_rb = camfit.quat_to_matrix(np.array([0.9, 0.1, -0.3, 0.2]))
     T_rb = np.asarray(camfit.rigid_transform(R_rb, np.array([0.1, 0.2, -0.3])))
     p_model = np.asarray(camfit.transform_points(camfit.rigid_inverse(T_rb), p))
-    M = np.asarray(camfit.chain_matrix(T, FR, SIZE, T_world_model=T_rb))
-    product = np.asarray(camfit.viewport_matrix(SIZE)) @ np.asarray(camfit.canonical_view_matrix(FR)) @ T @ T_rb
+    M = np.asarray(camfit.camera.chain_matrix(T, FR, SIZE, T_world_model=T_rb))
+    product = np.asarray(camfit.camera.viewport_matrix(SIZE)) @ np.asarray(camfit.camera.canonical_view_matrix(FR)) @ T @ T_rb
     np.testing.assert_allclose(M, product, rtol=1e-13, atol=1e-13)
     h = np.concatenate([p_model, np.ones((len(p), 1))], -1) @ M.T
-    pix = np.asarray(camfit.homogeneous_divide(h))[:, :2]
+    pix = np.asarray(camfit.camera.homogeneous_divide(h))[:, :2]
     proj = camfit.project(p_model, T, FR, SIZE, T_world_model=T_rb)
     np.testing.assert_allclose(proj.pixels_seed, pix, atol=1e-9)
-    np.testing.assert_allclose(proj.pixels, camfit.seed_to_opencv_pixels(pix, SIZE), atol=1e-9)
+    np.testing.assert_allclose(proj.pixels, camfit.camera.seed_to_opencv_pixels(pix, SIZE), atol=1e-9)
     world = camfit.project(p, T, FR, SIZE)  # T_rb applied first = the world points
     for field in ("pixels", "ndc", "depth"):
         np.testing.assert_allclose(getattr(proj, field), getattr(world, field), atol=1e-9)
@@ -153,19 +153,19 @@ def test_project_is_the_pinhole_model():
 
 def test_stereo_offsets_3_50_3_52():
     t = 0.064
-    np.testing.assert_array_equal(camfit.stereo_offset(t, "left"), [[1, 0, 0, t / 2], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-    np.testing.assert_array_equal(camfit.stereo_offset(t, "right"), [[1, 0, 0, -t / 2], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-    np.testing.assert_array_equal(camfit.stereo_offset(t, "cyclopean"), np.eye(4))
+    np.testing.assert_array_equal(camfit.camera.stereo_offset(t, "left"), [[1, 0, 0, t / 2], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(camfit.camera.stereo_offset(t, "right"), [[1, 0, 0, -t / 2], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(camfit.camera.stereo_offset(t, "cyclopean"), np.eye(4))
 
 
 def test_left_eye_sits_at_minus_half_ipd_on_cyclopean_x():
     t = 0.064
     T, p = eye_and_points(3)
-    R_world_eye = np.asarray(camfit.rigid_rotation(T)).T
-    e = np.asarray(camfit.rigid_translation(camfit.rigid_inverse(T)))
+    R_world_eye = np.asarray(camfit.geometry.rigid_rotation(T)).T
+    e = np.asarray(camfit.geometry.rigid_translation(camfit.rigid_inverse(T)))
     x_hat = R_world_eye[:, 0]
     for which, sign in (("left", -1), ("right", +1)):
-        E = np.asarray(camfit.stereo_eye_transform(T, t, which))
+        E = np.asarray(camfit.camera.stereo_eye_transform(T, t, which))
         centre = e + sign * t / 2 * x_hat
         np.testing.assert_allclose(camfit.transform_points(E, centre), np.zeros(3), atol=1e-15)
         # The eye at that centre with the cyclopean orientation sees exactly the same pixels (3.51).
@@ -173,8 +173,8 @@ def test_left_eye_sits_at_minus_half_ipd_on_cyclopean_x():
         np.testing.assert_allclose(E, moved, atol=1e-15)
         a = camfit.project(p, T, FR, SIZE, ipd=t, which=which).pixels
         np.testing.assert_allclose(a, camfit.project(p, moved, FR, SIZE).pixels, atol=1e-9)
-        M = np.asarray(camfit.chain_matrix(T, FR, SIZE, ipd=t, which=which))
-        np.testing.assert_allclose(M, np.asarray(camfit.chain_matrix(moved, FR, SIZE)), atol=1e-12)
+        M = np.asarray(camfit.camera.chain_matrix(T, FR, SIZE, ipd=t, which=which))
+        np.testing.assert_allclose(M, np.asarray(camfit.camera.chain_matrix(moved, FR, SIZE)), atol=1e-12)
     # Left eye: the model moves right, so a point straight ahead of the cyclopean eye lands right of centre.
     ahead = e - 5.0 * R_world_eye[:, 2]
     lx = float(camfit.project(ahead, T, FR, SIZE, ipd=t, which="left").ndc[0])
@@ -251,22 +251,22 @@ def random_frusta(n, seed):
 
 def test_fov_angles_are_openxr_definitions():
     fr, ang = random_frusta(200, 4)
-    fov = np.asarray(camfit.frustum_to_fov(fr))
+    fov = np.asarray(camfit.camera.frustum_to_fov(fr))
     l, r, b, t, n = fr[:, 0], fr[:, 1], fr[:, 2], fr[:, 3], fr[:, 4]
     np.testing.assert_allclose(fov, np.stack([np.arctan(l / -n), np.arctan(r / -n), np.arctan(t / -n), np.arctan(b / -n)], -1), rtol=1e-15)
     np.testing.assert_allclose(fov, ang, rtol=1e-14, atol=1e-15)
     # A symmetric 90-degree frustum: angleLeft = -pi/4, angleRight = pi/4.
-    np.testing.assert_allclose(camfit.frustum_to_fov(np.array([-1.0, 1.0, -1.0, 1.0, -1.0, -9.0])), [-np.pi / 4, np.pi / 4, np.pi / 4, -np.pi / 4], rtol=1e-15)
-    assert camfit.FOV_FIELDS == ("angle_left", "angle_right", "angle_up", "angle_down")
-    assert camfit.FRUSTUM_FIELDS == ("l", "r", "b", "t", "n", "f")
+    np.testing.assert_allclose(camfit.camera.frustum_to_fov(np.array([-1.0, 1.0, -1.0, 1.0, -1.0, -9.0])), [-np.pi / 4, np.pi / 4, np.pi / 4, -np.pi / 4], rtol=1e-15)
+    assert camfit.camera.FOV_FIELDS == ("angle_left", "angle_right", "angle_up", "angle_down")
+    assert camfit.camera.FRUSTUM_FIELDS == ("l", "r", "b", "t", "n", "f")
 
 
 def test_frustum_fov_round_trip_exact():
     fr, _ = random_frusta(500, 5)
-    back = np.asarray(camfit.fov_to_frustum(camfit.frustum_to_fov(fr), fr[:, 4], fr[:, 5]))
+    back = np.asarray(camfit.fov_to_frustum(camfit.camera.frustum_to_fov(fr), fr[:, 4], fr[:, 5]))
     np.testing.assert_allclose(back, fr, rtol=1e-15, atol=0)
-    fov = np.asarray(camfit.frustum_to_fov(fr))
-    again = np.asarray(camfit.frustum_to_fov(camfit.fov_to_frustum(fov, fr[:, 4], fr[:, 5])))
+    fov = np.asarray(camfit.camera.frustum_to_fov(fr))
+    again = np.asarray(camfit.camera.frustum_to_fov(camfit.fov_to_frustum(fov, fr[:, 4], fr[:, 5])))
     np.testing.assert_allclose(again, fov, rtol=4e-15, atol=1e-17)
 
 
@@ -284,8 +284,8 @@ def test_intrinsics_are_pinhole_and_round_trip_exact():
     back = np.asarray(camfit.intrinsics_to_frustum(K, SIZE, n, fr[:, 5]))
     np.testing.assert_allclose(back, fr, rtol=1e-14, atol=1e-15 * np.abs(fr).max())
     # fov -> frustum -> K -> frustum -> fov
-    fov = np.asarray(camfit.frustum_to_fov(fr))
-    fov2 = np.asarray(camfit.frustum_to_fov(camfit.intrinsics_to_frustum(camfit.frustum_to_intrinsics(camfit.fov_to_frustum(fov, n, fr[:, 5]), SIZE), SIZE, n, fr[:, 5])))
+    fov = np.asarray(camfit.camera.frustum_to_fov(fr))
+    fov2 = np.asarray(camfit.camera.frustum_to_fov(camfit.intrinsics_to_frustum(camfit.frustum_to_intrinsics(camfit.fov_to_frustum(fov, n, fr[:, 5]), SIZE), SIZE, n, fr[:, 5])))
     np.testing.assert_allclose(fov2, fov, rtol=1e-14, atol=1e-15)
 
 

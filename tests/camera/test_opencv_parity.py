@@ -52,7 +52,7 @@ def random_rig(seed):
     p_eye = np.stack([(l + (r - l) * u) * s, (b + (t - b) * v) * s, -depth], -1)
     E = np.select(
         [(which == w)[:, None, None] for w in WHICH],
-        [np.asarray(camfit.stereo_eye_transform(T, ipd, w)) for w in WHICH],
+        [np.asarray(camfit.camera.stereo_eye_transform(T, ipd, w)) for w in WHICH],
     )
     points = np.asarray(camfit.transform_points(camfit.rigid_inverse(E)[:, None], p_eye))
     return dict(T=T, fr=fr, ipd=ipd, which=which, size_index=size_index, points=points, near=near, far=far)
@@ -96,7 +96,7 @@ def test_opencv_R_is_rodrigues_of_rvec_and_the_flip(rig):
     # All eyes at once (the shapes of the test above, so nothing new is compiled); check every 7th.
     cam = camfit.eye_to_opencv(rig["T"], rig["fr"], SIZES[0], ipd=rig["ipd"], which="left")
     R, rvec, tvec = (np.asarray(x) for x in (cam.R, cam.rvec, cam.tvec))
-    E = np.asarray(camfit.stereo_eye_transform(rig["T"], rig["ipd"], "left"))
+    E = np.asarray(camfit.camera.stereo_eye_transform(rig["T"], rig["ipd"], "left"))
     F = np.diag([1.0, -1.0, -1.0])
     for j in range(0, N_EYES, 7):
         R_cv, _ = cv2.Rodrigues(rvec[j])
@@ -137,7 +137,7 @@ def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
     # scipy's rotations as the reference: R(q_cv) = F·R_eye_world = F·R_world_eyeᵀ, and cv2.Rodrigues of its log.
     from scipy.spatial.transform import Rotation
 
-    from camfit.camera import opencv_quat_of_eye
+    from camfit.camera._pixels import opencv_quat_of_eye
 
     F = np.diag([1.0, -1.0, -1.0])
     rot = Rotation.random(50, random_state=3)
@@ -147,10 +147,10 @@ def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
     R_want = F @ np.swapaxes(Rotation.from_quat(np.roll(q_we, -1, -1)).as_matrix(), -1, -2)
     np.testing.assert_allclose(Rotation.from_quat(np.roll(q_cv, -1, -1)).as_matrix(), R_want, atol=1e-15)
     for j in range(0, len(q_cv), 9):
-        rvec = np.asarray(camfit.quat_log(q_cv[j]))
+        rvec = np.asarray(camfit.geometry.quat_log(q_cv[j]))
         np.testing.assert_allclose(cv2.Rodrigues(rvec)[0], R_want[j], atol=1e-14)
     # The way back: R_world_eye = R_cvᵀ·F, and the round trip is exact (a permutation with signs).
-    from camfit.camera import eye_quat_of_opencv
+    from camfit.camera._pixels import eye_quat_of_opencv
 
     back = np.asarray(eye_quat_of_opencv(q_cv))
     np.testing.assert_allclose(Rotation.from_quat(np.roll(back, -1, -1)).as_matrix(),
@@ -159,9 +159,9 @@ def test_opencv_quat_of_eye_is_the_flip_of_the_eye_rotation():
 
 
 def test_opencv_quat_of_eye_names_a_bad_shape():
-    from camfit.camera import opencv_quat_of_eye
+    from camfit.camera._pixels import opencv_quat_of_eye
 
-    from camfit.camera import eye_quat_of_opencv
+    from camfit.camera._pixels import eye_quat_of_opencv
 
     with pytest.raises(ValueError, match="q_world_eye"):
         opencv_quat_of_eye(np.zeros((5, 3)))

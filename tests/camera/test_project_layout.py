@@ -100,7 +100,7 @@ def test_stereo_eye_and_model_frame_match_cv2():
     T, fr = T[0], fr[0]
     R_model = camfit.quat_to_matrix(rng.normal(size=4))
     T_world_model = np.asarray(camfit.eye_transform(rng.normal(size=3), R_model))
-    E = np.asarray(camfit.stereo_eye_transform(T, 0.064, "right")) @ T_world_model
+    E = np.asarray(camfit.camera.stereo_eye_transform(T, 0.064, "right")) @ T_world_model
     p_eye = np.stack([rng.uniform(-0.5, 0.5, 40), rng.uniform(-0.5, 0.5, 40), -rng.uniform(0.5, 5, 40)], -1)
     p_model = (p_eye - E[:3, 3]) @ E[:3, :3]
     out = camfit.project(p_model, T, fr, SIZE, ipd=0.064, which="right", T_world_model=T_world_model)
@@ -162,6 +162,6 @@ def test_private_helpers_match_their_references():
     np.testing.assert_array_equal(np.asarray(_stack_last(comps)), np.asarray(jnp.stack(comps, -1)))
     # CONVENTIONS: OpenCV (u, v) = (x_pix, (H − 1) − y_pix), an affine map with A = diag(1, −1).
     W, H = SIZE
-    Ab = _affine_rows(lambda q: camfit.seed_to_opencv_pixels(q, SIZE), 2)
+    Ab = _affine_rows(lambda q: camfit.camera.seed_to_opencv_pixels(q, SIZE), 2)
     np.testing.assert_array_equal(Ab, [[1, 0, 0], [0, -1, H - 1]])
 

@@ -113,3 +113,19 @@ def test_main_called_as_a_function_leaves_the_garbage_collector_on(run_dir):
     import gc
 
     assert gc.isenabled()
+
+
+@pytest.mark.parametrize("board, rows, cols", [("9x6", 6, 9), ("5x3", 3, 5), (None, 6, 9)])
+def test_synth_board_is_columns_by_rows_as_calibrate_takes_it(tmp_path, capsys, board, rows, cols):
+    # COLSxROWS as `camfit calibrate --board` and OpenCV's patternSize (cols, rows); the default is 9x6.
+    out = tmp_path / "b"
+    assert main(["synth", "calibration-board", "--seed", "1", "--poses", "3", *(["--board", board] if board else []),
+                 "-o", str(out)]) == 0
+    truth = json.loads((out / "TRUTH.json").read_text())
+    scene = truth["scene"]
+    assert (scene["rows"], scene["cols"]) == (rows, cols)
+    pts = np.asarray(json.loads((out / "PROBLEM.json").read_text())["points"])
+    assert len(pts) == rows * cols
+    # Corner k = i·cols + j (OpenCV's order): consecutive corners along a row are one square apart.
+    step = np.linalg.norm(np.diff(pts[:cols], axis=0), axis=1)
+    np.testing.assert_allclose(step, scene["square"], rtol=1e-9)

@@ -98,7 +98,7 @@ def test_agrees_with_the_optimistix_fitter(noisy, noisy_fit):
     names = list(ref["names"])
     pos = np.asarray(ref["theta"])[:, [names.index(f"rig_pose[0].position.{c}") for c in "xyz"]]
     rot = np.asarray(ref["theta"])[:, [names.index(f"rig_pose[0].rotation.{c}") for c in "xyz"]]
-    R_ref = np.asarray(camfit.quat_to_matrix(camfit.quat_multiply(ref["qref"][:, 0], camfit.quat_exp(rot))))
+    R_ref = np.asarray(camfit.quat_to_matrix(camfit.quat_multiply(ref["qref"][:, 0], camfit.geometry.quat_exp(rot))))
     assert bool(np.all(noisy_fit.converged))
     fast = noisy_fit._replace(**{k: v[: B // 2] for k, v in noisy_fit._asdict().items()})
     np.testing.assert_allclose(np.asarray(fast.position), pos, rtol=0, atol=1e-8)
@@ -153,7 +153,7 @@ def test_accuracy_equals_solvepnp(noisy, noisy_fit):
 def test_frustum_seed_pixels_and_shared_points_match_K(noisy, noisy_fit):
     """The same fit from (K, OpenCV pixels) and from (frustum, seed pixels), and with the points given once."""
     pts, _, pix = noisy
-    seed = np.asarray(camfit.opencv_to_seed_pixels(pix, (W, H)))
+    seed = np.asarray(camfit.camera.opencv_to_seed_pixels(pix, (W, H)))
     r = fit_pose_batch(pts, seed, frustum=FRUSTUM, image_size=(W, H), pixel_convention="seed")
     np.testing.assert_allclose(np.asarray(r.T_eye_world), np.asarray(noisy_fit.T_eye_world), rtol=0, atol=1e-12)
     # One target seen by B eyes: the points given once (N, 3) or per problem (B, N, 3).

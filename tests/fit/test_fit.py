@@ -44,7 +44,7 @@ def test_noise_free_recovery(name):
     assert res.converged and res.rms_px < 1e-8
     for k, (e, R) in enumerate(truth["poses"]):
         assert rel_err(d["rig_poses"][k]["position"], e) < 1e-8
-        q_true = np.asarray(camfit.quat_canonical(camfit.quat_from_matrix(R)))
+        q_true = np.asarray(camfit.geometry.quat_canonical(camfit.quat_from_matrix(R)))
         assert np.max(np.abs(np.array(d["rig_poses"][k]["quaternion_wxyz"]) - q_true)) < 1e-8
     if case["scene"].get("stereo", True):
         assert abs(d["ipd"] - truth["ipd"]) / truth["ipd"] < 1e-8

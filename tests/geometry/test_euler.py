@@ -32,17 +32,17 @@ ANGLES = [0.0, 0.4, -1.3, np.pi / 2, np.pi, 2.7]
 
 @pytest.mark.parametrize("angle", ANGLES)
 def test_single_axis_matrices_match_text(angle):
-    np.testing.assert_allclose(camfit.rotation_roll(angle), Rz_text(angle), atol=1e-15)
-    np.testing.assert_allclose(camfit.rotation_pitch(angle), Rx_text(angle), atol=1e-15)
-    np.testing.assert_allclose(camfit.rotation_yaw(angle), Ry_text(angle), atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_roll(angle), Rz_text(angle), atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_pitch(angle), Rx_text(angle), atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_yaw(angle), Ry_text(angle), atol=1e-15)
 
 
 def test_single_axis_matrices_fix_their_axis():
     # Roll leaves z, pitch x, yaw y unchanged (§3.2).
     a = 0.77
-    np.testing.assert_allclose(camfit.rotation_roll(a) @ np.array([0, 0, 1.0]), [0, 0, 1], atol=1e-15)
-    np.testing.assert_allclose(camfit.rotation_pitch(a) @ np.array([1.0, 0, 0]), [1, 0, 0], atol=1e-15)
-    np.testing.assert_allclose(camfit.rotation_yaw(a) @ np.array([0, 1.0, 0]), [0, 1, 0], atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_roll(a) @ np.array([0, 0, 1.0]), [0, 0, 1], atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_pitch(a) @ np.array([1.0, 0, 0]), [1, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.rotation_yaw(a) @ np.array([0, 1.0, 0]), [0, 1, 0], atol=1e-15)
 
 
 def test_ypr_is_Ry_Rx_Rz_3_19():
@@ -53,8 +53,8 @@ def test_ypr_is_Ry_Rx_Rz_3_19():
 
 def test_ypr_order_matters():
     # The text: yaw pi/2 then pitch pi/2 differs from pitch then yaw.
-    A = np.asarray(camfit.rotation_yaw(np.pi / 2) @ camfit.rotation_pitch(np.pi / 2))
-    B = np.asarray(camfit.rotation_pitch(np.pi / 2) @ camfit.rotation_yaw(np.pi / 2))
+    A = np.asarray(camfit.geometry.rotation_yaw(np.pi / 2) @ camfit.geometry.rotation_pitch(np.pi / 2))
+    B = np.asarray(camfit.geometry.rotation_pitch(np.pi / 2) @ camfit.geometry.rotation_yaw(np.pi / 2))
     assert np.max(np.abs(A - B)) > 0.5
 
 
@@ -134,4 +134,4 @@ def test_gimbal_lock_is_found_in_float32(pitch):
     # float32 one step (1e-3) from the lock is not locked; float64 keeps its 1e-9.
     assert not bool(camfit.matrix_to_ypr(camfit.ypr_to_matrix(np.float32(0.3), np.float32(pitch * (1 - 1e-3)),
                                                                np.float32(0.2))).gimbal_lock)
-    assert camfit.gimbal_tolerance(np.float64) == 1e-9
+    assert camfit.geometry.gimbal_tolerance(np.float64) == 1e-9

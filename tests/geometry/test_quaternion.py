@@ -30,7 +30,7 @@ FIG_3_11 = [
     ((S, 0, S, 0), (0, 1, 0), np.pi / 2, "yaw"),
     ((S, 0, 0, S), (0, 0, 1), np.pi / 2, "roll"),
 ]
-SINGLE_AXIS = {"pitch": camfit.rotation_pitch, "yaw": camfit.rotation_yaw, "roll": camfit.rotation_roll}
+SINGLE_AXIS = {"pitch": camfit.geometry.rotation_pitch, "yaw": camfit.geometry.rotation_yaw, "roll": camfit.geometry.rotation_roll}
 
 
 def random_quats(n, seed):
@@ -52,7 +52,7 @@ def same_rotation_quat(a, b, atol):
 @pytest.mark.parametrize("q,axis,angle,what", FIG_3_11, ids=[f"{r[3]}-{r[2]:.3f}" for r in FIG_3_11])
 def test_fig_3_11_table(q, axis, angle, what):
     q = np.asarray(q, dtype=float)
-    got_axis, got_angle = camfit.quat_to_axis_angle(q)
+    got_axis, got_angle = camfit.geometry.quat_to_axis_angle(q)
     assert float(got_angle) == pytest.approx(angle, abs=1e-15)
     if axis is None:  # "undefined" axis: returned as zeros, the identity matrix
         np.testing.assert_array_equal(got_axis, np.zeros(3))
@@ -88,7 +88,7 @@ def test_3_30_and_3_32_agree_with_single_axis_matrices(axis_index, single):
 def test_axis_angle_3_31_where_the_text_formula_is_valid():
     for a, b, c, d in random_quats(20, 1):
         q = np.array([a, b, c, d]) * np.sign(a)  # a in (0, 1): 3.31 is well defined
-        axis, angle = camfit.quat_to_axis_angle(q)
+        axis, angle = camfit.geometry.quat_to_axis_angle(q)
         assert float(angle) == pytest.approx(2 * np.arccos(q[0]), abs=1e-12)
         np.testing.assert_allclose(axis, q[1:] / np.sqrt(1 - q[0] ** 2), atol=1e-12)
 
@@ -98,7 +98,7 @@ def test_axis_angle_near_identity_beats_3_31_erratum_4():
     q = np.array([np.cos(theta / 2), np.sin(theta / 2), 0.0, 0.0])
     text_angle = 2 * np.arccos(q[0])  # cos(5e-10) rounds to 1: the text's formula says 0
     assert text_angle == 0.0
-    axis, angle = camfit.quat_to_axis_angle(q)
+    axis, angle = camfit.geometry.quat_to_axis_angle(q)
     assert float(angle) == pytest.approx(theta, rel=1e-12)
     np.testing.assert_allclose(axis, [1, 0, 0], atol=1e-15)
 
@@ -123,13 +123,13 @@ def test_hamilton_product_matches_kornia_and_composes_rotations():
 
 def test_conjugate_inverse_and_identity():
     q = np.array([0.3, -1.2, 0.5, 2.0])  # not unit
-    np.testing.assert_array_equal(camfit.quat_conjugate(q), [0.3, 1.2, -0.5, -2.0])
-    np.testing.assert_allclose(camfit.quat_multiply(q, camfit.quat_inverse(q)), [1, 0, 0, 0], atol=1e-15)
-    np.testing.assert_allclose(camfit.quat_multiply(camfit.quat_inverse(q), q), [1, 0, 0, 0], atol=1e-15)
+    np.testing.assert_array_equal(camfit.geometry.quat_conjugate(q), [0.3, 1.2, -0.5, -2.0])
+    np.testing.assert_allclose(camfit.quat_multiply(q, camfit.geometry.quat_inverse(q)), [1, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(camfit.quat_multiply(camfit.geometry.quat_inverse(q), q), [1, 0, 0, 0], atol=1e-15)
     u = q / np.linalg.norm(q)
-    np.testing.assert_allclose(camfit.quat_inverse(u), camfit.quat_conjugate(u), atol=1e-15)
-    np.testing.assert_array_equal(camfit.quat_identity(), [1, 0, 0, 0])
-    np.testing.assert_allclose(camfit.quat_normalize(q), u, atol=1e-15)
+    np.testing.assert_allclose(camfit.geometry.quat_inverse(u), camfit.geometry.quat_conjugate(u), atol=1e-15)
+    np.testing.assert_array_equal(camfit.geometry.quat_identity(), [1, 0, 0, 0])
+    np.testing.assert_allclose(camfit.geometry.quat_normalize(q), u, atol=1e-15)
 
 
 def test_rotate_3_34_equals_matrix_and_scipy():
@@ -148,12 +148,12 @@ def test_erratum_1_worked_example_after_3_34():
     got = np.asarray(camfit.quat_rotate(q_text, p))
     np.testing.assert_allclose(got, [-1.0, 0.0, 0.0], atol=1e-15)
     assert np.linalg.norm(got - text_claim) > 1.4  # sqrt(2) away from the claim  # the claimed (0,1,0) is wrong
-    np.testing.assert_allclose(got, camfit.rotation_yaw(np.pi) @ p, atol=1e-15)
+    np.testing.assert_allclose(got, camfit.geometry.rotation_yaw(np.pi) @ p, atol=1e-15)
     # Yaw by pi/2 is (1/sqrt2, 0, 1/sqrt2, 0); it sends (1,0,0) to (0,0,-1), like R_y(pi/2) (3.18) and (3.32).
     q_yaw = np.array([S, 0.0, S, 0.0])
     got = np.asarray(camfit.quat_rotate(q_yaw, p))
     np.testing.assert_allclose(got, [0.0, 0.0, -1.0], atol=1e-15)
-    np.testing.assert_allclose(got, camfit.rotation_yaw(np.pi / 2) @ p, atol=1e-15)
+    np.testing.assert_allclose(got, camfit.geometry.rotation_yaw(np.pi / 2) @ p, atol=1e-15)
     np.testing.assert_allclose(got, camfit.quat_to_matrix(q_yaw) @ p, atol=1e-15)
     assert np.linalg.norm(got - text_claim) > 1.4  # sqrt(2) away from the claim
 
@@ -162,7 +162,7 @@ def test_erratum_2_point_enters_as_pure_quaternion():
     # The text's p = (x, y, z, 1), read as the quaternion (a, b, c, d) = (1, 0, 0, 1), does not give the
     # rotated point in its first three slots; the pure quaternion (0, x, y, z) does, in its vector part.
     q = np.array([0.0, 0.0, 1.0, 0.0])
-    qi = np.asarray(camfit.quat_conjugate(q))
+    qi = np.asarray(camfit.geometry.quat_conjugate(q))
     text_way = np.asarray(camfit.quat_multiply(camfit.quat_multiply(q, [1.0, 0.0, 0.0, 1.0]), qi))
     np.testing.assert_allclose(text_way, [1.0, 0.0, 0.0, -1.0], atol=1e-15)  # neither (0,1,0,1) nor the point
     pure = np.asarray(camfit.quat_multiply(camfit.quat_multiply(q, [0.0, 1.0, 0.0, 0.0]), qi))
@@ -197,7 +197,7 @@ def test_quat_from_matrix_at_angle_pi_and_near_it():
 
 def test_axis_angle_matches_kornia_and_scipy():
     q = random_quats(100, 10)
-    axis, angle = camfit.quat_to_axis_angle(q)
+    axis, angle = camfit.geometry.quat_to_axis_angle(q)
     rv = np.asarray(axis) * np.asarray(angle)[:, None]
     np.testing.assert_allclose(rv, Rotation.from_quat(q, scalar_first=True).as_rotvec(), atol=1e-13)
     np.testing.assert_allclose(rv, kc.quaternion_to_axis_angle(to_torch(q * np.sign(q[:, :1]))).numpy(), atol=1e-13)
@@ -223,35 +223,35 @@ def test_rotation_vectors_match_scipy_kornia_and_rodrigues():
     np.testing.assert_allclose(back, Rotation.from_matrix(R).as_rotvec(), atol=1e-12)
     np.testing.assert_allclose(back, kc.rotation_matrix_to_axis_angle(to_torch(R)).numpy(), atol=1e-7)
     # exp/log are the same map on quaternions (kornia's log is the half-angle vector).
-    np.testing.assert_allclose(camfit.quat_exp(rv), Rotation.from_rotvec(rv).as_quat(scalar_first=True), atol=1e-14)
-    np.testing.assert_allclose(camfit.quat_log(camfit.quat_exp(rv)), rv, atol=1e-12)
-    q = np.asarray(camfit.quat_exp(rv))
-    np.testing.assert_allclose(camfit.quat_log(q), 2 * kc.quaternion_exp_to_log(to_torch(q)).numpy(), atol=1e-12)
+    np.testing.assert_allclose(camfit.geometry.quat_exp(rv), Rotation.from_rotvec(rv).as_quat(scalar_first=True), atol=1e-14)
+    np.testing.assert_allclose(camfit.geometry.quat_log(camfit.geometry.quat_exp(rv)), rv, atol=1e-12)
+    q = np.asarray(camfit.geometry.quat_exp(rv))
+    np.testing.assert_allclose(camfit.geometry.quat_log(q), 2 * kc.quaternion_exp_to_log(to_torch(q)).numpy(), atol=1e-12)
 
 
 def test_exp_log_at_and_near_identity():
-    np.testing.assert_array_equal(camfit.quat_exp(np.zeros(3)), [1, 0, 0, 0])
-    np.testing.assert_array_equal(camfit.quat_log(np.array([1.0, 0, 0, 0])), np.zeros(3))
+    np.testing.assert_array_equal(camfit.geometry.quat_exp(np.zeros(3)), [1, 0, 0, 0])
+    np.testing.assert_array_equal(camfit.geometry.quat_log(np.array([1.0, 0, 0, 0])), np.zeros(3))
     for s in (1e-3, 1e-7, 1e-10):
         rv = np.array([s, -2 * s, 0.5 * s])
-        np.testing.assert_allclose(camfit.quat_exp(rv), Rotation.from_rotvec(rv).as_quat(scalar_first=True), rtol=0, atol=1e-16)
-        np.testing.assert_allclose(camfit.quat_log(camfit.quat_exp(rv)), rv, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(camfit.geometry.quat_exp(rv), Rotation.from_rotvec(rv).as_quat(scalar_first=True), rtol=0, atol=1e-16)
+        np.testing.assert_allclose(camfit.geometry.quat_log(camfit.geometry.quat_exp(rv)), rv, rtol=1e-12, atol=0)
 
 
 def test_log_of_minus_q_is_log_of_q():
     q = random_quats(50, 12)
-    np.testing.assert_allclose(camfit.quat_log(-q), camfit.quat_log(q), atol=1e-14)
+    np.testing.assert_allclose(camfit.geometry.quat_log(-q), camfit.geometry.quat_log(q), atol=1e-14)
     np.testing.assert_allclose(camfit.quat_to_matrix(-q), camfit.quat_to_matrix(q), atol=1e-15)
 
 
 def test_canonical_sign():
     q = random_quats(50, 13)
-    c = np.asarray(camfit.quat_canonical(q))
+    c = np.asarray(camfit.geometry.quat_canonical(q))
     assert np.all(c[:, 0] > 0)
-    np.testing.assert_array_equal(np.asarray(camfit.quat_canonical(-q)), c)
+    np.testing.assert_array_equal(np.asarray(camfit.geometry.quat_canonical(-q)), c)
     # w = 0: the first non-zero of (x, y, z) is made positive.
-    np.testing.assert_array_equal(camfit.quat_canonical(np.array([0.0, -0.6, 0.8, 0.0])), [0.0, 0.6, -0.8, 0.0])
-    np.testing.assert_array_equal(camfit.quat_canonical(np.array([0.0, 0.0, 0.0, -1.0])), [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(camfit.geometry.quat_canonical(np.array([0.0, -0.6, 0.8, 0.0])), [0.0, 0.6, -0.8, 0.0])
+    np.testing.assert_array_equal(camfit.geometry.quat_canonical(np.array([0.0, 0.0, 0.0, -1.0])), [0.0, 0.0, 0.0, 1.0])
 
 
 def test_slerp_matches_scipy_and_kornia():
@@ -289,7 +289,7 @@ def test_normalise_without_overflow_or_underflow(scale):
     R = np.asarray(camfit.quat_to_matrix(scale * q))
     np.testing.assert_allclose(R, ref, atol=1e-15)
     assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)
-    np.testing.assert_allclose(camfit.quat_normalize(scale * q), q / np.sqrt(2), atol=1e-16)
+    np.testing.assert_allclose(camfit.geometry.quat_normalize(scale * q), q / np.sqrt(2), atol=1e-16)
     q4 = np.array([0.5, -0.1, 0.7, 0.2])
     np.testing.assert_allclose(camfit.quat_rotate(scale * q4, [1.0, 2.0, 3.0]),
                                Rotation.from_quat(q4, scalar_first=True).apply([1.0, 2.0, 3.0]), atol=1e-14)

@@ -15,10 +15,10 @@ from camfit.mesh._halfedge import (
     face_adjacency,
     triangles_sharing_edge,
     triangles_sharing_vertex,
-    union_find_labels,
     vertex_faces,
     vertex_one_ring,
 )
+from camfit.mesh._components import component_labels
 from camfit.mesh._mesh import Mesh
 from camfit.mesh._report import mesh_report
 from camfit.mesh._shapes import cube, icosphere, torus
@@ -203,22 +203,32 @@ def test_two_shapes_components_euler_and_genus():
     np.testing.assert_array_equal(vlabel, lab_sp)
 
 
-def test_union_find_matches_scipy_on_random_graphs():
+def _search_labels(n, pairs):
+    """Each node's lowest reachable node, by a breadth-first search from every node in index order."""
+    nbrs = [[] for _ in range(n)]
+    for a, b in pairs.tolist():
+        nbrs[a].append(b)
+        nbrs[b].append(a)
+    label = [-1] * n
+    for s in range(n):
+        if label[s] < 0:
+            label[s], todo = s, [s]
+            while todo:
+                u = todo.pop()
+                for v in nbrs[u]:
+                    if label[v] < 0:
+                        label[v] = s
+                        todo.append(v)
+    return np.array(label)
+
+
+def test_component_labels_match_a_search_and_name_the_lowest_node():
     rng = np.random.default_rng(3)
-    for n, k in ((50, 30), (500, 400), (2000, 2500)):
+    for n, k in ((1, 0), (50, 30), (500, 400), (2000, 2500)):
         pairs = rng.integers(0, n, size=(k, 2))
-        lab = union_find_labels(n, pairs)
-        g = scipy.sparse.coo_matrix((np.ones(k), pairs.T), shape=(n, n))
-        _, ref = scipy.sparse.csgraph.connected_components(g, directed=False)
-        # Same partition; our label is the lowest node of each component.
-        assert _same_partition(lab, ref)
-        for c in np.unique(lab):
-            assert lab[c] == c and c == np.flatnonzero(lab == c).min()
-
-
-def _same_partition(a, b):
-    pairs = set(zip(a.tolist(), b.tolist()))
-    return len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
+        lab = component_labels(n, pairs)
+        np.testing.assert_array_equal(lab, _search_labels(n, pairs))   # lowest node of each group, as welding needs
+        assert lab.dtype == np.int64
 
 
 def _sorted_pairs(p):

@@ -140,7 +140,7 @@ def test_mesh_points_are_differentiable_known_points():
     m = cube()
 
     def loss(t):
-        return jnp.sum(mesh_points(m, camfit.translation_matrix(t)) ** 2)
+        return jnp.sum(mesh_points(m, camfit.geometry.translation_matrix(t)) ** 2)
 
     t = jnp.array([0.1, 0.2, -0.3])
     g = jax.grad(loss)(t)
@@ -154,7 +154,7 @@ def test_project_mesh_matches_opencv_and_visible_cap():
     T_eye_world = camfit.look_at(jnp.asarray(eye), jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]))
     frustum = camfit.make_frustum(-0.2, 0.2, -0.15, 0.15, -0.5, -100.0)
     size = (640, 480)
-    T_rb = camfit.translation_matrix(jnp.array([0.1, -0.05, 0.0]))
+    T_rb = camfit.geometry.translation_matrix(jnp.array([0.1, -0.05, 0.0]))
     mp = project_mesh(sphere, T_eye_world, frustum, size, T_world_model=T_rb)
     cam = camfit.eye_to_opencv(T_eye_world, frustum, size)
     world = np.asarray(sphere.vertices) + [0.1, -0.05, 0.0]

@@ -1,0 +1,129 @@
+"""camfit's two calibration entry points, ``calibrate_camera`` and ``calibrate_stereo``, each with ``method=``.
+
+- ``method="joint"`` (the default): every parameter in one fit, intrinsics, distortion, the board's pose per
+  view and (for a rig) R, T together: cv2.calibrateCamera's / cv2.stereoCalibrate's problem, with OpenCV's
+  flags (``camfit/calib/_stereo_fast.py``). Returns ``CameraCalibration`` / ``StereoCalibration``.
+- ``method="sequential"``: camfit's general fitter (``camfit.fit``): each camera alone, then the rig with
+  both cameras' intrinsics held (cv2.stereoCalibrate with CALIB_FIX_INTRINSIC); ``stereo="ipd"`` fits the
+  seed's rig of parallel eyes instead of free R, T (``camfit/calib/_calibrate.py``). Returns ``FitResult``.
+
+The old names ``calibrate_camera_fast`` / ``calibrate_stereo_fast`` (the joint fit) and the old positional
+call of ``calibrate_stereo`` with two mono ``FitResult``s (the sequential rig) keep working for one release,
+with a DeprecationWarning that names the new spelling.
+"""
+
+from __future__ import annotations
+
+import inspect
+import warnings
+
+from ._calibrate import sequential_camera, sequential_stereo
+from ._stereo_fast import CameraCalibration, StereoCalibration
+from ._stereo_fast import calibrate_camera_fast as _joint_camera
+from ._stereo_fast import calibrate_stereo_fast as _joint_stereo
+
+METHODS = ("joint", "sequential")
+
+
+def _options(fn, skip: int) -> frozenset:
+    """The keyword options of ``fn`` after its first ``skip`` positional arguments, private ones left out."""
+    names = list(inspect.signature(fn).parameters)[skip:]
+    return frozenset(n for n in names if not n.startswith("_"))
+
+
+_OPTIONS = {
+    ("camera", "joint"): _options(_joint_camera, 3),
+    ("camera", "sequential"): _options(sequential_camera, 3),
+    ("stereo", "joint"): _options(_joint_stereo, 4),
+    ("stereo", "sequential"): _options(sequential_stereo, 4) | {"fix"},
+}
+
+
+def _method(kind: str, method: str | None, options: dict) -> str:
+    """``method``, or where it is not given and an option is the sequential fit's alone (an old call of the
+    general fitter, which had the plain name before), "sequential" with a DeprecationWarning."""
+    if method is not None:
+        return method
+    old = sorted(set(options) - _OPTIONS[kind, "joint"])
+    if old and set(old) <= _OPTIONS[kind, "sequential"]:
+        warnings.warn(f"calibrate_{kind}(..., {old[0]}=...) without `method` is deprecated (the default is now "
+                      f"the joint fit); use camfit.calib.calibrate_{kind}(..., method='sequential', "
+                      f"{old[0]}=...)", DeprecationWarning, stacklevel=3)
+        return "sequential"
+    return "joint"
+
+
+def _check(kind: str, method: str, options: dict) -> None:
+    if method not in METHODS:
+        raise ValueError(f"argument `method` must be one of {', '.join(map(repr, METHODS))}, got {method!r}.")
+    for name in options:
+        if name not in _OPTIONS[kind, method]:
+            other = [m for m in METHODS if m != method and name in _OPTIONS[kind, m]]
+            where = f"an option of method={other[0]!r}, not of method={method!r}" if other else "no option"
+            raise ValueError(f"argument `{name}` is {where} of calibrate_{kind}.")
+
+
+def calibrate_camera(object_points, pixels, image_size, *, method: str | None = None, **options):
+    """One camera from V views of a planar board (cv2.calibrateCamera's model).
+
+    ``object_points`` (N, 3) or (V, N, 3); ``pixels`` (V, N, 2) OpenCV pixels (or a list of V (N, 2)
+    arrays); ``image_size`` (W, H). ``method="joint"`` (default) takes the options of the joint fit
+    (``K``, ``dist``, ``fix``, ``fix_aspect_ratio``, ``zero_tangent``, ``distortion``, ``max_iterations``,
+    ``xtol``, ``dtype``, ``mask``, ``weights``) and returns a ``CameraCalibration``;
+    ``method="sequential"`` takes camfit's general fitter's (``distortion``, ``fix`` as name → value,
+    ``solver``, ``max_steps``, ``loss``, ``loss_scale``) and returns a ``FitResult``.
+    """
+    method = _method("camera", method, options)
+    _check("camera", method, options)
+    if method == "sequential":
+        return sequential_camera(object_points, list(pixels), image_size, **options)
+    return _joint_camera(object_points, pixels, image_size, **options)
+
+
+def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_positional,
+                     method: str | None = None, **options):
+    """A stereo rig from V paired views of a planar board (cv2.stereoCalibrate's model).
+
+    ``pixels_left``/``pixels_right``: (V, N, 2) OpenCV pixels of the same corners. ``method="joint"``
+    (default) fits both cameras and R, T at once with the joint fit's options (``K_left``, ``dist_left``,
+    ``K_right``, ``dist_right``, ``fix_intrinsics``, ``fix``, ``fix_aspect_ratio``, ``same_focal_length``,
+    ``zero_tangent``, ``distortion``, ``max_iterations``, ``xtol``, ``dtype``, ``mask``, ``devices``,
+    ``weights``) and returns a ``StereoCalibration``. ``method="sequential"`` holds each camera's
+    intrinsics at its own calibration, ``left=``/``right=`` (``FitResult``s of
+    ``calibrate_camera(..., method="sequential")``; fitted here when not given, with ``fix``), and fits
+    the rig with camfit's general fitter (``stereo="free"``: R, T; ``"ipd"``: the seed's parallel eyes);
+    also ``distortion``, ``solver``, ``max_steps``, ``loss``, ``loss_scale``. It returns a ``FitResult``.
+    """
+    if old_positional:
+        if len(old_positional) != 2 or method is not None:
+            raise TypeError("calibrate_stereo takes 4 positional arguments; give the mono calibrations as "
+                            "`left=`/`right=` with method='sequential'.")
+        warnings.warn("calibrate_stereo(object_points, left_views, right_views, image_size, left, right) is "
+                      "deprecated; use camfit.calib.calibrate_stereo(object_points, left_views, right_views, "
+                      "image_size, method='sequential', left=left, right=right)", DeprecationWarning, stacklevel=2)
+        options.update(left=old_positional[0], right=old_positional[1])
+        method = "sequential"
+    method = _method("stereo", method, options)
+    _check("stereo", method, options)
+    if method == "joint":
+        return _joint_stereo(object_points, pixels_left, pixels_right, image_size, **options)
+    fix = options.pop("fix", None)
+    mono = {k: options[k] for k in ("distortion", "solver", "max_steps", "loss", "loss_scale") if k in options}
+    for eye, pixels in (("left", pixels_left), ("right", pixels_right)):
+        if options.get(eye) is None:
+            options[eye] = sequential_camera(object_points, list(pixels), image_size, fix=fix, **mono)
+    return sequential_stereo(object_points, list(pixels_left), list(pixels_right), image_size, **options)
+
+
+def calibrate_camera_fast(*args, **kwargs) -> CameraCalibration:
+    """Deprecated: ``camfit.calib.calibrate_camera`` (its default ``method="joint"``) is this fit."""
+    warnings.warn("camfit.calib.calibrate_camera_fast is deprecated; use camfit.calib.calibrate_camera "
+                  "(method='joint', the default)", DeprecationWarning, stacklevel=2)
+    return _joint_camera(*args, **kwargs)
+
+
+def calibrate_stereo_fast(*args, **kwargs) -> StereoCalibration:
+    """Deprecated: ``camfit.calib.calibrate_stereo`` (its default ``method="joint"``) is this fit."""
+    warnings.warn("camfit.calib.calibrate_stereo_fast is deprecated; use camfit.calib.calibrate_stereo "
+                  "(method='joint', the default)", DeprecationWarning, stacklevel=2)
+    return _joint_stereo(*args, **kwargs)
