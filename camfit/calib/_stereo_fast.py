@@ -615,6 +615,43 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     dtype = np.dtype(compute_dtype(jnp.result_type(float), dtype, devices, pixels_left))   # float32 on GPU/TPU
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise ValueError(f"argument `dtype` must be float32 or float64, got {dtype}.")
+    uvL, uvR, batch = _checked_pixels(pixels_left, pixels_right, xp, dtype)
+    X = _checked_board(object_points, uvL.shape, batch, xp, dtype)
+    wts, masked = _corner_weights(mask, weights, uvL, uvR, batch, xp, dtype)
+    X = xp.broadcast_to(X, uvL.shape[:-1] + (3,))
+    W, H = check_image_size(image_size)
+    have = K_left is not None or K_right is not None
+    if have and (K_left is None or K_right is None):
+        raise ValueError("arguments `K_left` and `K_right` go together: give both or neither.")
+    if not have and (dist_left is not None or dist_right is not None):
+        raise ValueError("arguments `dist_left`/`dist_right` need `K_left`/`K_right`.")
+    if fix_intrinsics and not have:
+        raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
+    if distortion not in DISTORTION_MODELS:
+        raise ValueError(f"argument `distortion` must be one of {', '.join(DISTORTION_MODELS)}, got {distortion!r}.")
+    n_dist = DISTORTION_MODELS[distortion]
+    ni = 4 + n_dist
+    intr0, fixed, start_from = _intrinsics_start((K_left, dist_left, K_right, dist_right), fix, zero_tangent,
+                                                 distortion, dtype, batch, xp)
+    aspect = _aspect_ratios(fix_aspect_ratio, (K_left, K_right) if have else None, xp, fixed, ni)
+    if int(max_iterations) < 1:
+        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
+                      same_focal_length=bool(same_focal_length), mono=bool(_mono))
+    static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
+                  batched=bool(batch), masked=masked, mono=bool(_mono),
+                  max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
+    tie = xp.broadcast_to(xp.asarray(tie.astype(dtype)), batch + tie.shape)
+    start_from = xp.broadcast_to(xp.asarray(start_from), batch + start_from.shape)
+    args = (X, uvL, uvR, intr0, wts, tie, start_from)
+    if devices is not None and (not batch or xp is jnp):
+        raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
+                         "jit/vmap of the caller's.")
+    return _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+
+
+def _checked_pixels(pixels_left, pixels_right, xp, dtype):
+    """The two images' corners as arrays of ``dtype`` (V, N, 2) or (B, V, N, 2), checked; and the batch shape."""
     uvL = _array("pixels_left", pixels_left, (2,), xp, dtype)
     uvR = _array("pixels_right", pixels_right, (2,), xp, dtype)
     if uvL.ndim not in (3, 4):
@@ -622,13 +659,19 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if uvR.shape != uvL.shape:
         raise ValueError(f"argument `pixels_right` must have the shape of `pixels_left` {tuple(uvL.shape)}, "
                          f"got {tuple(uvR.shape)}.")
-    batch = tuple(uvL.shape[:-3])
     V, N = uvL.shape[-3:-1]
     if V < 2:
         raise ValueError(f"argument `pixels_left` holds {V} view; a calibration needs at least 2 (3 or more "
                          "for free intrinsics).")
     if N < 4:
         raise ValueError(f"argument `pixels_left` holds {N} corners per view; a homography needs at least 4.")
+    return uvL, uvR, tuple(uvL.shape[:-3])
+
+
+def _checked_board(object_points, shape, batch: tuple, xp, dtype):
+    """The board's corners (N, 3), (V, N, 3) or (B, V, N, 3) for pixels of ``shape``, checked planar
+    (``numerics.planarity``, ``BOARD_PLANAR_RTOL``) and not on one line where concrete."""
+    V, N = shape[-3:-1]
     X = _array("object_points", object_points, (3,), xp, dtype)
     if X.shape not in ((N, 3), (V, N, 3), batch + (V, N, 3)):
         raise ValueError(f"argument `object_points` must have shape ({N}, 3) or ({V}, {N}, 3) to match the "
@@ -643,6 +686,14 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
                              "(or coincide).")
         if np.any(plane > BOARD_PLANAR_RTOL):
             raise ValueError("argument `object_points` must be planar (a board); use camfit.fit for 3D targets.")
+    return X
+
+
+def _corner_weights(mask, weights, uvL, uvR, batch: tuple, xp, dtype):
+    """(√weight per corner (*B, V, N): 0 where masked, the square root of ``weights``; whether any corner has a
+    weight other than 1 or is unseen — unknown, so True, where not concrete). Concrete corners are checked:
+    every view needs 4 seen in both images, spread over each image."""
+    V, N = uvL.shape[-3:-1]
     if mask is None:
         wts = xp.ones(batch + (V, N), dtype)
     else:
@@ -654,25 +705,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if xp is np:
         seen = (wts > 0) & np.all(np.isfinite(uvL), -1) & np.all(np.isfinite(uvR), -1)
         masked = not bool(np.all(seen))
-        n_seen = seen.reshape(-1, V, N).sum(-1)
-        if np.any(n_seen < 4):
-            b, v = np.argwhere(n_seen < 4)[0]
-            where = f"view {v}" + (f" of rig {b}" if batch else "")
-            raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
-                             "both images (finite, not masked); a view needs at least 4.")
-        for name, uv in (("pixels_left", uvL), ("pixels_right", uvR)):
-            # The seen corners of a view on one line (or one point): no homography, the fit returned NaN.
-            w = seen.reshape(-1, V, N).astype(np.float64)
-            u = np.where(seen[..., None], uv, 0.0).reshape(-1, V, N, 2).astype(np.float64)
-            c = (u * w[..., None]).sum(2, keepdims=True) / w.sum(-1)[..., None, None]
-            y = (u - c) * w[..., None]
-            ev = np.linalg.eigvalsh(np.einsum("bvni,bvnj->bvij", y, y))
-            flat = ev[..., 0] <= 1e-14 * np.maximum(ev[..., 1], np.finfo(np.float64).tiny)
-            if np.any(flat):
-                b, v = np.argwhere(flat)[0]
-                where = f"view {v}" + (f" of rig {b}" if batch else "")
-                raise ValueError(f"argument `{name}`: the corners of {where} lie on one line (or coincide); "
-                                 "a view of a board needs corners spread over the image.")
+        _check_seen(seen, uvL, uvR, batch)
     if weights is not None:
         # Per-corner weights of the squared residuals (IRLS for a robust loss): their square roots
         # multiply the rows, on top of the mask.
@@ -684,20 +717,41 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
             raise ValueError("argument `weights` must be finite and non-negative.")
         wts = wts * xp.sqrt(xp.broadcast_to(wv, batch + (V, N)))
         masked = True
-    X = xp.broadcast_to(X, batch + (V, N, 3))
-    W, H = check_image_size(image_size)
-    have = K_left is not None or K_right is not None
-    if have and (K_left is None or K_right is None):
-        raise ValueError("arguments `K_left` and `K_right` go together: give both or neither.")
-    if not have and (dist_left is not None or dist_right is not None):
-        raise ValueError("arguments `dist_left`/`dist_right` need `K_left`/`K_right`.")
-    if fix_intrinsics and not have:
-        raise ValueError("argument `fix_intrinsics=True` needs `K_left` and `K_right`.")
-    if distortion not in DISTORTION_MODELS:
-        raise ValueError(f"argument `distortion` must be one of {', '.join(DISTORTION_MODELS)}, got {distortion!r}.")
+    return wts, masked
+
+
+def _check_seen(seen, uvL, uvR, batch: tuple) -> None:
+    """Refuse a view with fewer than 4 corners ``seen`` in both images, or whose seen corners lie on one line
+    in an image (no homography: the fit returned NaN)."""
+    V, N = uvL.shape[-3:-1]
+    n_seen = seen.reshape(-1, V, N).sum(-1)
+    if np.any(n_seen < 4):
+        b, v = np.argwhere(n_seen < 4)[0]
+        where = f"view {v}" + (f" of rig {b}" if batch else "")
+        raise ValueError(f"arguments `pixels_left`/`pixels_right`: {where} has {n_seen[b, v]} corners seen in "
+                         "both images (finite, not masked); a view needs at least 4.")
+    for name, uv in (("pixels_left", uvL), ("pixels_right", uvR)):
+        w = seen.reshape(-1, V, N).astype(np.float64)
+        u = np.where(seen[..., None], uv, 0.0).reshape(-1, V, N, 2).astype(np.float64)
+        c = (u * w[..., None]).sum(2, keepdims=True) / w.sum(-1)[..., None, None]
+        y = (u - c) * w[..., None]
+        ev = np.linalg.eigvalsh(np.einsum("bvni,bvnj->bvij", y, y))
+        flat = ev[..., 0] <= 1e-14 * np.maximum(ev[..., 1], np.finfo(np.float64).tiny)
+        if np.any(flat):
+            b, v = np.argwhere(flat)[0]
+            where = f"view {v}" + (f" of rig {b}" if batch else "")
+            raise ValueError(f"argument `{name}`: the corners of {where} lie on one line (or coincide); "
+                             "a view of a board needs corners spread over the image.")
+
+
+def _intrinsics_start(given: tuple, fix, zero_tangent: bool, distortion: str, dtype, batch: tuple, xp):
+    """(the intrinsics' start (*B, 2·ni): the given K and dist, or zeros, with the values ``fix`` gives;
+    ``_fix_indices``' held entries, with p1 = p2 = 0 for ``zero_tangent`` and the coefficients 0 for "none";
+    which entries replace the closed-form start (2·ni,) booleans)."""
+    K_left, dist_left, K_right, dist_right = given
     n_dist = DISTORTION_MODELS[distortion]
     ni = 4 + n_dist
-    if have:
+    if K_left is not None:
         intr0 = xp.concatenate([_intrinsics_vector(K_left, dist_left, "left", dtype, batch, xp, n_dist),
                                 _intrinsics_vector(K_right, dist_right, "right", dtype, batch, xp, n_dist)], -1)
     else:
@@ -717,42 +771,40 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         else:
             intr0 = intr0.at[..., jnp.asarray(idx)].set(jnp.asarray(vals))
         start_from[idx] = True
-    aspect = None
-    if fix_aspect_ratio is not False and fix_aspect_ratio is not None:
-        if fix_aspect_ratio is True:
-            if have and xp is not np:
-                raise ValueError("argument `fix_aspect_ratio=True` takes the ratio from `K_left`/`K_right`, which "
-                                 "must then be concrete; give the ratio as a number.")
-            aspect = ((float(np.asarray(K_left)[..., 0, 0].ravel()[0] / np.asarray(K_left)[..., 1, 1].ravel()[0]),
-                       float(np.asarray(K_right)[..., 0, 0].ravel()[0] / np.asarray(K_right)[..., 1, 1].ravel()[0]))
-                      if have else (1.0, 1.0))
-        else:
-            a = float(fix_aspect_ratio)
-            if not (np.isfinite(a) and a > 0):
-                raise ValueError(f"argument `fix_aspect_ratio` must be True or a positive ratio fx/fy, got {a}.")
-            aspect = (a, a)
-        for e in (0, 1):
-            if ni * e in fixed and ni * e + 1 not in fixed:
-                raise ValueError("argument `fix_aspect_ratio` ties fx to fy: hold both or neither.")
-    if int(max_iterations) < 1:
-        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
-    tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
-                      same_focal_length=bool(same_focal_length), mono=bool(_mono))
-    static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
-                  batched=bool(batch), masked=masked, mono=bool(_mono),
-                  max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
-    tie = xp.broadcast_to(xp.asarray(tie.astype(dtype)), batch + tie.shape)
-    start_from = xp.broadcast_to(xp.asarray(start_from), batch + start_from.shape)
-    args = (X, uvL, uvR, intr0, wts, tie, start_from)
-    if devices is not None and (not batch or xp is jnp):
-        raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
-                         "jit/vmap of the caller's.")
+    return intr0, fixed, start_from
+
+
+def _aspect_ratios(fix_aspect_ratio, K, xp, fixed: dict, ni: int):
+    """(a_left, a_right) of CALIB_FIX_ASPECT_RATIO (fx = a·fy: True takes a from the given ``K`` = (K_left,
+    K_right), 1 without; a number is a for both), or None."""
+    if fix_aspect_ratio is False or fix_aspect_ratio is None:
+        return None
+    if fix_aspect_ratio is True:
+        if K is not None and xp is not np:
+            raise ValueError("argument `fix_aspect_ratio=True` takes the ratio from `K_left`/`K_right`, which "
+                             "must then be concrete; give the ratio as a number.")
+        aspect = (tuple(float(np.asarray(k)[..., 0, 0].ravel()[0] / np.asarray(k)[..., 1, 1].ravel()[0]) for k in K)
+                  if K is not None else (1.0, 1.0))
+    else:
+        a = float(fix_aspect_ratio)
+        if not (np.isfinite(a) and a > 0):
+            raise ValueError(f"argument `fix_aspect_ratio` must be True or a positive ratio fx/fy, got {a}.")
+        aspect = (a, a)
+    for e in (0, 1):
+        if ni * e in fixed and ni * e + 1 not in fixed:
+            raise ValueError("argument `fix_aspect_ratio` ties fx to fy: hold both or neither.")
+    return aspect
+
+
+def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels) -> StereoCalibration:
+    """Run the core on the assembled arguments: traced into the caller's jit/vmap, or compiled once (kept
+    with its traced program where the persistent cache is on), or laid out over devices."""
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         return (jax.vmap(core) if batch else core)(*args)
     # Rigs laid out over devices (the inputs' layout, or ``devices``): padded to a multiple of them with
     # copies of the last rig, each device calibrates its part, the results keep the layout (cut back to B).
-    layout = batch_layout(batch[0], devices, pixels_left, pixels_right) if batch else None
+    layout = batch_layout(batch[0], devices, *pixels) if batch else None
     if layout is None:
         if persistent_cache_dir() is not None:
             # The persistent cache is on (the command line): keep the traced program too, so that a later
