@@ -20,6 +20,7 @@ import sys
 import numpy as np
 
 from .. import _json_fields as J
+from ..camera._pixels import check_pixel_convention
 from ..display import calibrate_display, screens_from_dict
 from .main import InputError
 
@@ -53,7 +54,8 @@ def register(sub) -> None:
 def read_alignments(doc: dict) -> tuple[list, tuple, str]:
     """(sessions, image_size, pixel_convention) of an ALIGNMENTS.json document."""
     size = J.image_size(J.require(doc, "image_size", "image_size"))
-    conv = J.choice(doc.get("pixel_convention", "opencv"), ("opencv", "seed"), "pixel_convention")
+    conv = check_pixel_convention(J.choice(doc.get("pixel_convention", "opencv"), ("opencv", "lavalle", "seed"),
+                                           "pixel_convention"))
     raw = J.require(doc, "sessions", "sessions")
     if not isinstance(raw, list) or not raw:
         raise InputError("field `sessions` must be a non-empty list of sessions.")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera._pixels import flip_pixels
+from ..camera._pixels import check_pixel_convention, flip_pixels
 
 
 def report_figures(result: dict, problem: dict | None, rep: dict, out: Path) -> list[str]:
@@ -24,10 +24,10 @@ def report_figures(result: dict, problem: dict | None, rep: dict, out: Path) -> 
     if problem is None:
         return files
     W, H = (int(v) for v in problem["image_size"])
-    seed_px = problem.get("pixel_convention", "opencv") == "seed"
+    lavalle_px = check_pixel_convention(problem.get("pixel_convention", "opencv")) == "lavalle"
     obs = problem["observations"]
     px = np.concatenate([np.asarray(o["pixels"], float).reshape(-1, 2) for o in obs])
-    if seed_px:
+    if lavalle_px:
         px = flip_pixels(px, H)
     eye_of = np.concatenate([[o["eye"]] * len(o["point_index"]) for o in obs])
     inl = norms[~outl]

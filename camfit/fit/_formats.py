@@ -10,6 +10,7 @@ import json
 import numpy as np
 
 from .. import _json_fields as J
+from ..camera._pixels import check_pixel_convention
 from ._problem import FitModel, make_problem
 
 
@@ -50,7 +51,8 @@ def problem_from_dict(doc: dict):
             raise ValueError(f"field `{name}` must be an object of parameter name → value.")
     near = J.number(fixed.get("near", -0.1), "fixed.near")
     far = J.number(fixed.get("far", -100.0), "fixed.far")
-    conv = J.choice(doc.get("pixel_convention", "opencv"), ("opencv", "seed"), "pixel_convention")
+    conv = check_pixel_convention(J.choice(doc.get("pixel_convention", "opencv"), ("opencv", "lavalle", "seed"),
+                                           "pixel_convention"))
     problem = make_problem(np.array(points), obs, size, pixel_convention=conv)
     model = FitModel(stereo=stereo, frustum=frustum, distortion=distortion, loss=loss, loss_scale=scale,
                      fixed={k: v for k, v in fixed.items()}, initial=dict(initial), near=near, far=far)

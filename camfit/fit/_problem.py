@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from ..camera._distortion import DIST_FIELDS
-from ..camera._pixels import check_image_size, flip_pixels
+from ..camera._pixels import check_image_size, check_pixel_convention, flip_pixels
 from ..numerics import COLLINEAR_RTOL, PLANAR_RTOL, planarity
 
 EYE_CODES = {"left": 0, "right": 1, "mono": 2}
@@ -185,13 +185,12 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
     point: the weight of its squared pixel error; 0 leaves the observation out of the fit, 2 counts it as
     two observations; a weight ∝ 1/σ² for corners of different accuracy). Pixels are
     OpenCV's (origin at the centre of the top-left pixel, v down) unless
-    ``pixel_convention="seed"`` ((3.49)'s, origin bottom-left). Raises
+    ``pixel_convention="lavalle"`` ((3.49)'s, origin bottom-left; "seed" is its deprecated name). Raises
     ``ValueError`` naming the field on bad input.
     """
     W, H = check_image_size(image_size)
     pts = _checked_points(points)
-    if pixel_convention not in ("opencv", "seed"):
-        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
+    pixel_convention = check_pixel_convention(pixel_convention)
     if not isinstance(observations, (list, tuple)) or len(observations) == 0:
         raise ValueError("argument `observations` must be a non-empty list of images.")
     image_eye, image_pose, obs_point, obs_image, pix, depth, dmask, weights = [], [], [], [], [], [], [], []
@@ -208,7 +207,7 @@ def make_problem(points, observations, image_size, *, pixel_convention: str = "o
             raise ValueError(f"field `{f}` repeats `observations[{seen_images[key]}]` (same eye, rig pose and "
                              "pixels): one image listed twice would count its evidence twice.")
         seen_images[key] = i
-        if pixel_convention == "seed":
+        if pixel_convention == "lavalle":
             uv = flip_pixels(uv, H)
         dz, has_depth = _image_depth(ob, f, len(idx))
         depth.append(dz)

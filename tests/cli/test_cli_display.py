@@ -61,3 +61,21 @@ def test_display_bad_input_exits_2(tmp_path, capsys):
     assert code == 2 and "has 3 alignments; model 'dlt' needs at least 6" in err
     code, _, err = _run(capsys, tmp_path / "missing.json")
     assert code == 2 and "does not exist" in err
+
+
+def test_display_reads_lavalle_pixels(tmp_path, capsys):
+    """ALIGNMENTS.json with the book's pixels (bottom-left origin): the truth's eyes, P in those pixels."""
+    ds = alignment_sessions(3, n_sessions=3, n_alignments=12, noise_px_range=(0.0, 0.0), pixel_convention="seed")
+    doc = dict(ds.to_dict(), pixel_convention="lavalle")
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    code, _, err = _run(capsys, tmp_path / "a.json", "-o", tmp_path / "r.json")
+    assert code == 0, err
+    d = json.loads((tmp_path / "r.json").read_text())
+    assert d["pixel_convention"] == "lavalle"
+    for i in range(3):
+        for eye in ("left", "right"):
+            e = d["sessions"][i][eye]
+            np.testing.assert_allclose(e["eye_position"], ds.eye_positions[i][eye], atol=1e-9)
+            X = np.array(doc["sessions"][i][eye]["points"])
+            h = np.column_stack([X, np.ones(len(X))]) @ np.array(e["P"]).T
+            np.testing.assert_allclose(h[:, :2] / h[:, 2:], doc["sessions"][i][eye]["pixels"], atol=1e-6)

@@ -262,3 +262,31 @@ def test_pixel_convention_seed_is_the_deprecated_name_of_lavalle(screen_fit):
                           pixel_convention="gl")
     with pytest.raises(ValueError, match="argument `convention` must be"):
         check_pixel_convention(None, "convention")
+
+
+def test_pixel_convention_lavalle_everywhere_it_is_read():
+    """make_problem, PROBLEM.json, ALIGNMENTS.json and ``camfit synth --pixel-convention`` take "lavalle" (and
+    "seed", warning): the same problem as OpenCV's pixels flipped upside down."""
+    from camfit.cli.display import read_alignments
+    from camfit.cli.synth import _pixel_convention
+    from camfit.fit._formats import problem_from_dict
+
+    pts = np.array([[0.0, 0.0, -2.0], [0.3, 0.1, -2.5], [-0.2, 0.4, -3.0], [0.1, -0.3, -1.5]])
+    uv = np.array([[600.5, 500.25], [700.0, 450.0], [550.0, 300.0], [640.0, 620.0]])
+    obs = lambda px: [{"eye": "mono", "rig_pose": 0, "point_index": [0, 1, 2, 3], "pixels": px.tolist()}]  # noqa: E731
+    flipped = np.column_stack([uv[:, 0], SIZE[1] - 1 - uv[:, 1]])   # v_lavalle = (H − 1) − v
+    want = camfit.make_problem(pts, obs(uv), SIZE).pixels
+    np.testing.assert_array_equal(camfit.make_problem(pts, obs(flipped), SIZE, pixel_convention="lavalle").pixels, want)
+    with pytest.warns(DeprecationWarning, match="use 'lavalle'"):
+        np.testing.assert_array_equal(camfit.make_problem(pts, obs(flipped), SIZE, pixel_convention="seed").pixels, want)
+    doc = {"image_size": list(SIZE), "pixel_convention": "lavalle", "points": pts.tolist(), "observations": obs(flipped)}
+    np.testing.assert_array_equal(problem_from_dict(doc)[0].pixels, want)
+    with pytest.raises(ValueError, match="field `pixel_convention` must be one of 'opencv', 'lavalle', 'seed'"):
+        problem_from_dict(dict(doc, pixel_convention="gl"))
+    al = {"image_size": list(SIZE), "pixel_convention": "seed",
+          "sessions": [{"left": {"points": pts.tolist(), "pixels": flipped.tolist()}}]}
+    with pytest.warns(DeprecationWarning, match="use 'lavalle'"):
+        assert read_alignments(al)[2] == "lavalle"
+    assert _pixel_convention("lavalle") == "seed" and _pixel_convention("opencv") == "opencv"   # data_synth's names
+    with pytest.raises(Exception, match="must be opencv or lavalle"):
+        _pixel_convention("gl")
