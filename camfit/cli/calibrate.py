@@ -18,12 +18,11 @@ import warnings
 
 import numpy as np
 
-from ..calib import (board_object_points, calibration_figures, calibration_section, calibration_summary,
-                     camera_record, load_stored_corners, run_calibration, stereo_record, write_opencv_json,
-                     write_opencv_yaml)
+from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, calibration_figures,
+                     calibration_section, calibration_summary, camera_record, load_stored_corners, run_calibration,
+                     stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
 from ..calib._export import sequential_record
-from ..calib._stereo_fast import calibrate_camera_fast, calibrate_stereo_fast   # the joint fit, without the warning
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -216,13 +215,13 @@ def _fit_joint_once(obj, size, eyes: dict, names, args, fix, weights):
               fix_aspect_ratio=False if args.fix_aspect_ratio is None else args.fix_aspect_ratio)
     if "right" in eyes:
         R = stack_views(obj, eyes["right"], names)[1]
-        return calibrate_stereo_fast(X, L, R, size, same_focal_length=args.same_focal_length, weights=weights,
-                                     **kw), X, (L, R)
+        return calibrate_stereo(X, L, R, size, same_focal_length=args.same_focal_length, weights=weights,
+                                **kw), X, (L, R)
     if args.same_focal_length:
         raise InputError("option `--same-focal-length` needs a stereo rig (`--right` or right views).")
     if any("." in k for k in fix):
         raise InputError("option `--fix`: one camera takes names without 'left.'/'right.'.")
-    return calibrate_camera_fast(X, L, size, weights=weights, **kw), X, (L,)
+    return calibrate_camera(X, L, size, weights=weights, **kw), X, (L,)
 
 
 def _residuals(res, X, pix, stereo: bool) -> dict:
