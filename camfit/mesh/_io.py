@@ -14,6 +14,12 @@ Small self-contained readers and writers (NumPy only):
 Writers keep float64 coordinates exactly (``%.17g`` in text, ``double`` in
 binary PLY) and float32 ones as ``float``. Every error is a ``ValueError``
 naming the file and the problem.
+
+Why not trimesh or meshio (both were measured beside this reader): neither is a dependency of camfit's
+(trimesh is the tests' independent reference), trimesh's import is several times longer than a read, a
+malformed file raises a ``KeyError`` or ``IndexError`` from inside either library rather than one sentence
+naming the file (what ``camfit mesh`` turns into exit code 2), meshio keeps quads as quads (the triangle fans
+would stay here), and trimesh writes float32 PLY coordinates, where these writers keep float64 exactly.
 """
 
 from __future__ import annotations
