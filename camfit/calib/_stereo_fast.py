@@ -386,9 +386,8 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     w = seen.astype(uvL.dtype)                         # seen (1) or not (0): the statistics count corners
     wi = wfit if masked else None
     params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
-    # Anderson steps for the rational model only: its k4–k6 valley is slow (the 13 pairs: 237 → 134 steps, and
-    # the mono fit converged in 303 where 500 did not suffice); radtan5's 8-step fits gain nothing and would pay
-    # ~0.25 s more compilation per program (BENCHMARKS.md, session 15).
+    # Anderson steps for the rational model only: its k4–k6 valley is slow, while radtan5's short fits gain
+    # nothing and would pay more compilation per program (BENCHMARKS.md).
     rational = params[0].shape[-1] == 12          # 4 + 8 coefficients, as ``_d8`` tells them
     params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics,
                                      anderson=rational)
@@ -436,7 +435,7 @@ def _global_stddev(normal, free, w, mono=False):
 
 def _compiled(args, static: dict, sharding=None):
     """The executable for these shapes, options and batch layout (XLA's default options: the per-computation
-    CPU options of ``camfit.fit._pose`` measured slower here). ``sharding``: the batch layout
+    CPU options of ``camfit.fit._pose`` are slower here, BENCHMARKS.md). ``sharding``: the batch layout
     (``camfit._sharding``) of every argument, and of the results."""
     platform = jax.default_backend() if isinstance(args[1], np.ndarray) else next(iter(args[1].devices())).platform
     key = tuple((a.shape, np.dtype(a.dtype)) for a in args) + (platform, sharding) + tuple(sorted(static.items()))

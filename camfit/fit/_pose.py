@@ -185,10 +185,20 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
     q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio, _cost)
+    refine = _refiner(Y, a, b, fx, fy, max_iterations, xtol)
+    first = refine(q, d, jnp.zeros((B,), bool))
+    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), lambda: _mirror_start(refine, first, nrm, flat, Y),
+                                                 lambda: first)
+    converged = _not_outlying(cost, converged, pixels.shape[1])
+    return _pose_result(q, d, c, cost, converged, passes, pixels.shape[1])
 
-    # Levenberg–Marquardt on camfit's one loop, every leaf of its state batch-last (q as (4, B)), so that a
-    # problem's choice between two states is a plain ``where`` on its (B,) mask. One pass over the points per
-    # iteration gives the candidate's cost, JᵀJ and Jᵀr together.
+
+def _refiner(Y, a, b, fx, fy, max_iterations: int, xtol: float):
+    """``refine(q0, d0, skip) -> (q, d, cost, converged, passes)``: Levenberg–Marquardt on camfit's one loop
+    from (q0 (B, 4), d0 (3, B)), leaving the ``skip`` problems at their start."""
+    # Every leaf of the loop's state batch-last (q as (4, B)), so that a problem's choice between two states
+    # is a plain ``where`` on its (B,) mask. One pass over the points per iteration gives the candidate's
+    # cost, JᵀJ and Jᵀr together.
     def evaluate(x):
         qT, dd = x
         cost_x, H, g = _normal_equations(_bl(quat_to_matrix(_t(qT))), dd, Y, a, b, fx, fy)
@@ -217,44 +227,47 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
         # Passes over the points: the start's, and one per step but the last (taken without one).
         return _t(qT), dd, out.cost, out.converged, out.steps + (~skip).astype(jnp.int32) - out.converged
 
-    zeros_b = jnp.zeros((B,), bool)
+    return refine
 
-    q, d, cost, converged, passes = refine(q, d, zeros_b)
 
-    # (Near-)planar points: the other pose of planar PnP's two-fold ambiguity, from the refined one; the
-    # better of the two is kept. Where both converged to distinct poses that the data cannot tell apart
-    # (their costs differ by less than AMBIGUOUS_CHI2 noise variances), the pose is ambiguous and is not
-    # reported as converged.
-    def second_start():
-        qm, dm = _mirror_pose(q, d, nrm)
-        q2, d2, cost2, conv2, passes2 = refine(qm, dm, ~flat)
-        rot = quat_multiply(q2, quat_conjugate(q))
-        apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, dtype) / 2)
-        # Two starts that converged to the same minimum keep the first (their costs differ by the convergence
-        # error; a choice on that would hang on how the program was compiled).
-        better = flat & (cost2 < cost) & (conv2 | ~converged) & ~(converged & conv2 & ~apart)
-        dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
-        sigma2 = jnp.minimum(cost, cost2) / dof
-        ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
-        return (jnp.where(better[:, None], q2, q), jnp.where(better, d2, d), jnp.where(better, cost2, cost),
-                jnp.where(better, conv2, converged) & ~ambiguous, passes + passes2)
+def _mirror_start(refine, first, nrm, flat, Y):
+    """(Near-)planar points: the other pose of planar PnP's two-fold ambiguity, refined from the mirror of the
+    ``first`` refined one (q, d, cost, converged, passes); the better of the two is kept. Where both converged
+    to distinct poses that the data cannot tell apart (their costs differ by less than AMBIGUOUS_CHI2 noise
+    variances), the pose is ambiguous and is not reported as converged."""
+    q, d, cost, converged, passes = first
+    qm, dm = _mirror_pose(q, d, nrm)
+    q2, d2, cost2, conv2, passes2 = refine(qm, dm, ~flat)
+    rot = quat_multiply(q2, quat_conjugate(q))
+    apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, q.dtype) / 2)
+    # Two starts that converged to the same minimum keep the first (their costs differ by the convergence
+    # error; a choice on that would hang on how the program was compiled).
+    better = flat & (cost2 < cost) & (conv2 | ~converged) & ~(converged & conv2 & ~apart)
+    dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
+    sigma2 = jnp.minimum(cost, cost2) / dof
+    ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
+    return (jnp.where(better[:, None], q2, q), jnp.where(better, d2, d), jnp.where(better, cost2, cost),
+            jnp.where(better, conv2, converged) & ~ambiguous, passes + passes2)
 
-    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), second_start,
-                                                 lambda: (q, d, cost, converged, passes))
-    # A problem whose error is far above the noise the batch's other converged problems show has stopped
-    # in a local minimum (or its data are not those of one pose): not converged.
-    rms_all = jnp.sqrt(cost / pixels.shape[1])
+
+def _not_outlying(cost, converged, n_points: int):
+    """``converged`` but where a problem's error is far above the noise the batch's other converged problems
+    show: it has stopped in a local minimum (or its data are not those of one pose)."""
+    rms_all = jnp.sqrt(cost / n_points)
     typical = jnp.nanmedian(jnp.where(converged, rms_all, jnp.nan))
     limit = OUTLIER_RMS_FACTOR * typical + OUTLIER_RMS_FLOOR
-    converged = converged & ~(rms_all > jnp.where(jnp.isfinite(typical), limit, jnp.inf))
+    return converged & ~(rms_all > jnp.where(jnp.isfinite(typical), limit, jnp.inf))
 
-    # Back to OpenCV's (R_cv, t_cv = d − R_cv·c) and camfit's eye.
+
+def _pose_result(q, d, c, cost, converged, passes, n_points: int) -> PoseFitResult:
+    """The ``PoseFitResult`` of the fitted (q, d) about the centroid ``c``: back to OpenCV's
+    (R_cv, t_cv = d − R_cv·c) and camfit's eye."""
     R_cv = quat_to_matrix(q)
     t_cv = _t(d) - jnp.einsum("bij,bj->bi", R_cv, _t(c))
     T_eye_world = rigid_transform(*opencv_to_eye_frame(R_cv, t_cv))
     q_we = quat_canonical(eye_quat_of_opencv(q))
     position = -jnp.einsum("bji,bj->bi", R_cv, t_cv)
-    rms = jnp.sqrt(cost / pixels.shape[1])
+    rms = jnp.sqrt(cost / n_points)
     return PoseFitResult(T_eye_world, q_we, position, quat_log(q), t_cv, rms, converged, passes)
 
 
@@ -396,13 +409,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
-    if (K is None) == (frustum is None):
-        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
-    if frustum is not None:
-        if image_size is None:
-            raise ValueError("argument `image_size` is required with `frustum`.")
-        K = frustum_to_intrinsics(frustum, image_size)
-    K = _check_K(K)
+    K = _intrinsics_of(K, frustum, image_size)
     if pixel_convention == "seed":
         if image_size is None:
             raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
@@ -410,6 +417,24 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     pix = _as_dtype(pix, compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)
     K = _as_dtype(K, pix.dtype)
+    return _fit_laid_out(pts, pix, K, int(max_iterations), tol, float(planar_ratio), devices)
+
+
+def _intrinsics_of(K, frustum, image_size):
+    """``fit_pose_batch``'s K (3, 3) or (B, 3, 3): the given one, or the frustum's with ``image_size``."""
+    if (K is None) == (frustum is None):
+        raise ValueError("arguments `K` and `frustum` are alternatives: give exactly one of them.")
+    if frustum is not None:
+        if image_size is None:
+            raise ValueError("argument `image_size` is required with `frustum`.")
+        K = frustum_to_intrinsics(frustum, image_size)
+    return _check_K(K)
+
+
+def _fit_laid_out(pts, pix, K, max_iterations: int, tol: float, planar_ratio: float, devices) -> PoseFitResult:
+    """The compiled fit of checked inputs (pixels (B, N, 2)), on one device or laid out over several; the
+    degenerate problems it flags are refused."""
+    B, N = pix.shape[0], pix.shape[1]
     given = (pts, pix)   # for the messages of ``_refuse_degenerate``
     layout = batch_layout(B, devices, pix, *(a for a in (pts, K) if a.ndim == 3))
     if layout is None:
@@ -417,7 +442,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
         pts = _as_dtype(pts, pix.dtype)
         if pts.shape != (B, N, 3):
             pts = pts[None] if B == 1 else (np if isinstance(pts, np.ndarray) else jnp).broadcast_to(pts, (B, N, 3))
-        fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio))
+        fn = _compiled_fit(pts, pix, K, max_iterations, tol, planar_ratio)
         out, flags = fn(pts, pix, K)
         _refuse_degenerate(flags, *given)
         return out
@@ -426,7 +451,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     pts = (place_batch(layout, pts.astype(pix.dtype)) if pts.ndim == 3
            else broadcast_batch(layout, pts.astype(pix.dtype), (layout.padded, N, 3)))
     K = place_batch(layout, K) if K.ndim == 3 else place_shared(layout, K)
-    fn = _compiled_fit(pts, pix, K, int(max_iterations), tol, float(planar_ratio), layout.sharding)
+    fn = _compiled_fit(pts, pix, K, max_iterations, tol, planar_ratio, layout.sharding)
     out, flags = finish(layout, fn(pts, pix, K))
     _refuse_degenerate(flags, *given)
     return out

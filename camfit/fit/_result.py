@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +67,7 @@ def report_blocks(theta, qref, points, pixels, depth, depth_mask, weights, layou
     E (3, 4, 4) and OpenCV poses. ``fit`` computes them in its compiled program."""
     rb, Jb, normals = report_jacobian(theta, qref, points, pixels, depth, depth_mask, weights, layout, structure,
                                       model)
-    return (rb, Jb) + report_poses(theta, qref, layout) + (normals,)
+    return ReportBlocks(rb, Jb, *report_poses(theta, qref, layout), normals)
 
 
 def report_jacobian(theta, qref, points, pixels, depth, depth_mask, weights, layout, structure, model):
@@ -305,7 +306,7 @@ def identifiability(J, names):
         if full is not None:
             return full
     # Only V is needed. For a tall J, the SVD of R from J = QR has the same singular values and right
-    # vectors and costs a fraction of the SVD of J itself (measured: 27 ms → ~1 ms for 720 × 30).
+    # vectors and costs a fraction of the SVD of J itself.
     if Jn.shape[0] > Jn.shape[1]:
         Jn = np.linalg.qr(Jn, mode="r")
     _, s, Vt = np.linalg.svd(Jn, full_matrices=Jn.shape[0] < Jn.shape[1])
@@ -342,8 +343,7 @@ def invalid_parameters(layout: Layout, theta: np.ndarray) -> list[str]:
 
 def make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=None):
     """The ``FitResult`` of a solution; ``blocks``: ``report_blocks`` at it, when the fit computed them."""
-    # The report's matrices are small (p ≲ a few hundred): multithreaded BLAS only adds synchronisation
-    # (measured on 2 loaded cores: a 2160 × 134 QR 2.4 s with OpenBLAS's threads, 23 ms with one).
+    # The report's matrices are small (p ≲ a few hundred): multithreaded BLAS only adds synchronisation.
     with _BLAS.limit(limits=1, user_api="blas"):
         return _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks)
 
@@ -353,7 +353,7 @@ _BLAS = ThreadpoolController()
 
 def _median(x):
     """``np.median`` of a 1-D array (the same value: the middle one, or the mean of the two middle ones; NaN
-    where one is NaN) by ``np.partition``, without np.median's generic machinery (~40 µs of a warm fit)."""
+    where one is NaN) by ``np.partition``, without np.median's generic machinery (a visible share of a warm fit)."""
     n = len(x)
     if n == 0 or np.isnan(x).any():
         return np.float64(np.nan)
@@ -364,18 +364,41 @@ def _median(x):
     return (part[k - 1] + part[k]) / 2
 
 
-def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
+class ReportBlocks(NamedTuple):
+    """``report_blocks``' arrays by name (the fit's program returns them as a plain tuple in this order)."""
+
+    residuals: object        # rb (M, k): the plain residuals per observation
+    jacobian: object         # Jb (M, k, 6 + G): their Jacobian blocks
+    T_rig: object            # (P, 4, 4) world → rig eye
+    E: object                # (3, 4, 4) rig eye → left, right, mono eye
+    poses: object            # ``_poses_of``' OpenCV poses
+    normals: object          # ``ReportNormals``' fields as a tuple
+
+
+class ReportNormals(NamedTuple):
+    """``report_jacobian``'s normal matrices by name: JᵀJ over θ of every row, of the rows the covariance
+    keeps (None with l2), and ``candidate_inverse``'s (Nₛ⁻¹, its bound)."""
+
+    all: object
+    keep: object
+    candidate: object
+
+
+class _Rows(NamedTuple):
+    """The residual rows of a result (``_residual_rows``)."""
+
+    res_px: np.ndarray       # (M, 2) plain pixel errors, whatever the weights
+    per_point: np.ndarray    # (M,) their norms
+    used: np.ndarray         # (M,) the observations in use (weight > 0)
+    sw: np.ndarray | None    # √w per row entry of rb, or None without weights
+    rb: np.ndarray           # the weighted residual blocks
+    r: np.ndarray            # the weighted residual vector (pixel rows, then depth rows)
+    rms: float               # over the observations in use
+
+
+def _residual_rows(problem, rb) -> _Rows:
     st = problem.structure
-    theta = np.asarray(theta)
-    free = layout.free_index
-    cand = report_candidates(layout, model)
-    if blocks is None:
-        blocks = _blocks_of(theta, qref, problem, layout, model)
-    rb = np.asarray(blocks[0])
-    T_rig, E_off = np.asarray(blocks[2]), np.asarray(blocks[3])
-    poses = tuple(np.asarray(a) for a in blocks[4])
-    n_pix = 2 * st.n_obs
-    res_px = rb[:, :2]                      # plain pixel errors, whatever the weights
+    res_px = rb[:, :2]
     per_point = np.sqrt(np.sum(res_px * res_px, axis=1))   # np.linalg.norm's own sum, without its overhead
     used = observations_in_use(st, problem.weights)
     sw = None
@@ -388,71 +411,87 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
         rb = rb * sw
     r = np.concatenate([rb[:, :2].reshape(-1)] + ([rb[:, 2]] if st.has_depth else []))
     in_use = per_point if problem.weights is None else per_point[used]
-    rms = float(np.sqrt(np.mean(in_use ** 2)))
+    return _Rows(res_px, per_point, used, sw, rb, r, float(np.sqrt(np.mean(in_use ** 2))))
+
+
+def _outliers(rows: _Rows, model, weighted: bool) -> np.ndarray:
+    """The flagged observations: the robust loss's rule (``robust_outliers``), or beyond 5 MAD with l2."""
     if model.loss != "l2":
-        outliers = np.nonzero(used & robust_outliers(per_point, model))[0]
-    else:
-        mad = _median(in_use) * 1.4826
-        outliers = (np.nonzero(used & (per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
-                    else np.zeros(0, int))
-    N_all, N_keep = (None if a is None else np.asarray(a) for a in blocks[5][:2])
-    N_keep = N_all if N_keep is None or not len(outliers) else N_keep
+        return np.nonzero(rows.used & robust_outliers(rows.per_point, model))[0]
+    in_use = rows.per_point[rows.used] if weighted else rows.per_point
+    mad = _median(in_use) * 1.4826
+    return (np.nonzero(rows.used & (rows.per_point > max(5.0 * mad, 1e-9) + 0.0))[0] if mad > 0
+            else np.zeros(0, int))
+
+
+def _rank(blocks: ReportBlocks, rows: _Rows, N_all, layout, model, st):
+    """(the identifiability of the candidates (rank, unidentifiable, null combinations), the rank over the
+    free parameters, ``_full_rank_inverse``'s result, its live candidates and their inverse)."""
+    free = layout.free_index
+    cand = report_candidates(layout, model)
     diag_all = np.diag(N_all)
 
     def dense(cols):
         def J():
             # A diverged fit (non-finite values; reported not converged below) must not crash the eigensolvers.
-            Jb = np.asarray(blocks[1])
-            Jb = Jb if sw is None else Jb * sw[..., None]
-            Jd = _from_blocks((rb, Jb) + tuple(blocks[2:]), layout, st, cols)[0]
+            Jb = np.asarray(blocks.jacobian)
+            Jb = Jb if rows.sw is None else Jb * rows.sw[..., None]
+            Jd = _from_blocks((rows.rb, Jb) + tuple(blocks[2:]), layout, st, cols)[0]
             return np.where(np.isfinite(Jd), Jd, 0.0)
         return J
 
     cand_names = [layout.names[i] for i in cand]
-    p = len(free)
-    pre = tuple(np.asarray(a) for a in blocks[5][2]) + (diag_all[cand], _expected_live(layout, model, st.has_depth))
+    pre = tuple(np.asarray(a) for a in ReportNormals(*blocks.normals).candidate) + (
+        diag_all[cand], _expected_live(layout, model, st.has_depth))
     full, live_cand, inv_cand = _full_rank_inverse(lambda: N_all[np.ix_(cand, cand)], cand_names, pre)
     if full is not None:
         # Every live candidate column well determined: so is every live free one (the free columns are some
         # of the candidates; a principal submatrix's eigenvalues lie within the whole's), and JᵀJ over the
-        # free parameters is inverted directly below.
+        # free parameters is inverted directly (``_covariance``).
         rank, unident, combos = full
-        rank_free = int(np.sum(_live(_column_norms(diag_all[free])))) if p else 0
+        rank_free = int(np.sum(_live(_column_norms(diag_all[free])))) if len(free) else 0
     else:
         rank, unident, combos = identifiability(dense(cand)(), cand_names)
         rank_free, _, _ = identifiability_from_normal(N_all[np.ix_(free, free)], [layout.names[i] for i in free],
-                                                      dense(free)) if p else (0, [], [])
-    # The noise estimate and JᵀJ: with a robust loss the flagged outliers carry (almost) no weight
-    # in the fit, so they are left out here too; with plain least squares every row counts.
-    keep = np.ones(len(r), bool)
-    keep[:n_pix] = np.repeat(used, 2)       # weight-0 rows are no residuals (the degrees of freedom)
+                                                      dense(free)) if len(free) else (0, [], [])
+    return (rank, unident, combos), rank_free, (full, np.asarray(cand)[live_cand], inv_cand)
+
+
+def _noise(rows: _Rows, outliers, model, rank_free: int, n_pix: int) -> float:
+    """σ² = Σr² / dof over the rows in use; with a robust loss the flagged outliers carry (almost) no weight
+    in the fit, so they are left out here too; with plain least squares every row counts."""
+    keep = np.ones(len(rows.r), bool)
+    keep[:n_pix] = np.repeat(rows.used, 2)       # weight-0 rows are no residuals (the degrees of freedom)
     if model.loss != "l2" and len(outliers):
         keep[np.concatenate([2 * outliers, 2 * outliers + 1])] = False
-    rk = r[keep]
-    ssr = float(np.sum(r ** 2))
     dof = int(np.sum(keep)) - rank_free
-    sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
-    # Column-scale before the pseudo-inverse: parameters of very different scales (a far plane of
-    # hundreds of metres beside angles) would otherwise fall under rcond and get a variance of ~0.
+    return float(np.sum(rows.r[keep] ** 2)) / dof if dof > 0 else float("nan")
+
+
+def _covariance(N_keep, same_as_all: bool, free, sigma2: float, full_rank, rank_free: int):
+    """σ²·(JᵀJ)⁻¹ over the free parameters, column-scaled before the (pseudo-)inverse: parameters of very
+    different scales (a far plane of hundreds of metres beside angles) would otherwise fall under rcond and
+    get a variance of ~0. ``full_rank``: ``_rank``'s (result, live candidates, their inverse)."""
+    p = len(free)
     cs = _column_norms(np.diag(N_keep)[free])
     cs = np.where(cs > 0, cs, 1.0)
+    full, live_cand, inv_cand = full_rank
     if not p:
-        cov = np.zeros((0, 0))
-    elif full is not None and rank_free == p and N_keep is N_all:
+        return np.zeros((0, 0))
+    if full is not None and rank_free == p and same_as_all:
         # Full rank, every eigenvalue of the scaled matrix above 1e-10 of the largest (``_full_rank``): the
         # pseudo-inverse (rcond 1e-12) would cut nothing, so it is the inverse, computed directly.
         # The candidates' inverse where their live columns are the free ones: the same matrix, the same numbers.
-        same = inv_cand is not None and np.array_equal(np.asarray(cand)[live_cand], free)
+        same = inv_cand is not None and np.array_equal(live_cand, free)
         Ninv = inv_cand if same else np.linalg.inv(N_keep[np.ix_(free, free)] / np.outer(cs, cs))
-        cov = sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
-    else:
-        Nk = N_keep[np.ix_(free, free)]
-        cov = sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
-    sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if p else np.zeros(0)
-    not_seen = set(unident)
-    stddev = {}
-    for i, v in zip(free.tolist(), sd.tolist()):
-        stddev[layout.names[i]] = None if layout.names[i] in not_seen else v
+        return sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
+    Nk = N_keep[np.ix_(free, free)]
+    return sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
+
+
+def _status(layout, theta, ok, code, stddev: dict):
+    """(ok, reason, warnings, stddev): an invalid camera is never reported as converged, and a fit that did
+    not converge gives no standard deviations."""
     warnings = []
     reason = REASONS[int(code)]
     if not bool(ok):
@@ -467,17 +506,48 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     if not bool(ok):
         stddev = {k: None for k in stddev}
         warnings.append("standard deviations are not given: they mean nothing where the fit did not converge.")
-    image_eye, image_pose, obs_point, obs_image = structure_arrays(st)
+    return ok, reason, warnings, stddev
+
+
+def _points_behind_count(problem, T_rig, E_off) -> int:
+    """How many observed points lie behind their eye (z ≥ 0 in the eye frame) in the fitted model."""
+    image_eye, image_pose, obs_point, obs_image = structure_arrays(problem.structure)
     E_img = E_off[image_eye] @ T_rig[image_pose]
     X = np.asarray(problem.points)[obs_point]
     Eo = E_img[obs_image]
     z = np.einsum("nj,nj->n", Eo[:, 2, :3], X) + Eo[:, 2, 3]
-    behind = int(np.sum(z >= 0))
+    return int(np.sum(z >= 0))
+
+
+def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
+    st = problem.structure
+    theta = np.asarray(theta)
+    free = layout.free_index
+    if blocks is None:
+        blocks = _blocks_of(theta, qref, problem, layout, model)
+    blocks = ReportBlocks(*blocks)
+    T_rig, E_off = np.asarray(blocks.T_rig), np.asarray(blocks.E)
+    poses = tuple(np.asarray(a) for a in blocks.poses)
+    rows = _residual_rows(problem, np.asarray(blocks.residuals))
+    outliers = _outliers(rows, model, problem.weights is not None)
+    normals = ReportNormals(*blocks.normals)
+    N_all, N_keep = (None if a is None else np.asarray(a) for a in (normals.all, normals.keep))
+    N_keep = N_all if N_keep is None or not len(outliers) else N_keep
+    (rank, unident, combos), rank_free, full_rank = _rank(blocks, rows, N_all, layout, model, st)
+    sigma2 = _noise(rows, outliers, model, rank_free, 2 * st.n_obs)
+    cov = _covariance(N_keep, N_keep is N_all, free, sigma2, full_rank, rank_free)
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if len(free) else np.zeros(0)
+    not_seen = set(unident)
+    stddev = {}
+    for i, v in zip(free.tolist(), sd.tolist()):
+        stddev[layout.names[i]] = None if layout.names[i] in not_seen else v
+    ok, reason, warnings, stddev = _status(layout, theta, ok, code, stddev)
+    behind = _points_behind_count(problem, T_rig, E_off)
     if behind:
         warnings.append(f"{behind} observed points lie behind their eye in the fitted model.")
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
-                     reason, res_px, rms, ssr, sigma2, cov, stddev, rank, len(free), unident, combos,
-                     outliers, warnings, T_rig, E_off, opencv_poses=poses)
+                     reason, rows.res_px, rows.rms, float(np.sum(rows.r ** 2)), sigma2, cov, stddev, rank, len(free),
+                     unident, combos, outliers, warnings, T_rig, E_off, opencv_poses=poses)
 
 
 def _frustum_of(res, g):

@@ -6,20 +6,23 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ._schur import schur_complement
+
 
 def arrow_inverse(N, n_blocks: int):
     """N⁻¹ of a symmetric N whose first 6·n_blocks rows and columns are n_blocks 6 × 6 diagonal blocks U (no
     coupling between two blocks), the rest the shared block V, coupled to them by W: by the Schur complement
-    S = V − WᵀU⁻¹W, N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W (jax.numpy, in the fit's
-    program: 87 × 87 for 13 views; each block inverted by ``spd_inverse``). A singular or indefinite block
+    S = V − WᵀU⁻¹W (``schur_complement``), N⁻¹ = [[U⁻¹ + Z S⁻¹ Zᵀ, −Z S⁻¹], [−S⁻¹Zᵀ, S⁻¹]] with Z = U⁻¹W
+    (jax.numpy, in the fit's program; each block inverted by ``spd_inverse``). A singular or indefinite block
     gives non-finite or huge entries."""
     N = jnp.asarray(N)
     n = 6 * n_blocks
     U = jnp.moveaxis(jnp.diagonal(N[:n, :n].reshape(n_blocks, 6, n_blocks, 6), axis1=0, axis2=2), -1, 0)
-    W = N[:n, n:]
+    W = N[:n, n:].reshape(n_blocks, 6, -1)
     Ui = spd_inverse(U)                                                     # (n_blocks, 6, 6)
-    Z = (Ui @ W.reshape(n_blocks, 6, -1)).reshape(n, -1)
-    Si = spd_inverse(N[n:, n:] - W.T @ Z)
+    Zb = Ui @ W
+    Si = spd_inverse(schur_complement(N[n:, n:], W, Zb))
+    Z = Zb.reshape(n, -1)
     ZS = Z @ Si
     eye = jnp.eye(n_blocks, dtype=N.dtype)
     top = ZS @ Z.T + (Ui[:, :, None, :] * eye[:, None, :, None]).reshape(n, n)
