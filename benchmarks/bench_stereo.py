@@ -2,7 +2,7 @@
 
     python benchmarks/bench_stereo.py [--repeats 20] [--batch 100] [--corners PATH]
 
-Times ``camfit.calibrate_stereo_fast`` and ``cv2.stereoCalibrate`` one after the
+Times ``camfit.calib.calibrate_stereo`` and ``cv2.stereoCalibrate`` one after the
 other in this process on the same corners — from scratch (flags 0), intrinsics
 free from cv2.calibrateCamera's guess (CALIB_USE_INTRINSIC_GUESS), intrinsics
 fixed (CALIB_FIX_INTRINSIC) — and, with ``--batch``, B noisy copies of the rig

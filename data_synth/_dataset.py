@@ -39,7 +39,7 @@ import jax
 import numpy as np
 
 import camfit
-from camfit.camera import flip_pixels
+from camfit.camera._pixels import flip_pixels
 
 from . import _noise, _rigs, _scenes
 
@@ -285,7 +285,7 @@ def _generate(kind: str, seed: int, o: SynthOptions) -> tuple[dict, dict]:
 
 def _eye_entry(rig, eye, poses, W, H) -> dict:
     fr = np.asarray(rig.frusta[eye], np.float64)
-    fov = np.asarray(camfit.frustum_to_fov(fr))
+    fov = np.asarray(camfit.camera.frustum_to_fov(fr))
     entry_poses, K = [], None
     for pose in poses:
         cam = camfit.eye_to_opencv(pose.T_eye_world, fr, (W, H), ipd=rig.ipd if rig.stereo else None,
@@ -294,8 +294,8 @@ def _eye_entry(rig, eye, poses, W, H) -> dict:
         entry_poses.append({"rvec": np.asarray(cam.rvec), "tvec": np.asarray(cam.tvec),
                             "position": _eye_centre(pose, rig, eye),
                             "quaternion_wxyz": np.asarray(pose.quaternion_wxyz)})
-    return {"fov": dict(zip(camfit.FOV_FIELDS, fov.tolist())),
-            "frustum": dict(zip(camfit.FRUSTUM_FIELDS, fr.tolist())),
+    return {"fov": dict(zip(camfit.camera.FOV_FIELDS, fov.tolist())),
+            "frustum": dict(zip(camfit.camera.FRUSTUM_FIELDS, fr.tolist())),
             "opencv": {"K": K, "dist": [0.0] * 5, "poses": entry_poses}}
 
 
@@ -419,7 +419,7 @@ class Dataset:
             ds.rig_quaternions = np.array([p["quaternion_wxyz"] for p in truth["rig_poses"]], np.float64)
             ds.ipd = truth.get("ipd")
             for eye, e in truth["eyes"].items():
-                ds.frusta[eye] = np.array([e["frustum"][c] for c in camfit.FRUSTUM_FIELDS], np.float64)
+                ds.frusta[eye] = np.array([e["frustum"][c] for c in camfit.camera.FRUSTUM_FIELDS], np.float64)
                 ds.K[eye] = np.array(e["opencv"]["K"], np.float64)
                 ds.rvecs[eye] = np.array([p["rvec"] for p in e["opencv"]["poses"]], np.float64)
                 ds.tvecs[eye] = np.array([p["tvec"] for p in e["opencv"]["poses"]], np.float64)
@@ -434,7 +434,7 @@ class Dataset:
         return _rigs.RigPose(self.rig_positions[pose], self.rig_quaternions[pose]).T_eye_world
 
     def fit_problem(self):
-        """(camfit.FitProblem, camfit.FitModel) exactly as ``camfit fit`` reads PROBLEM.json."""
+        """(camfit.fit.FitProblem, camfit.FitModel) exactly as ``camfit fit`` reads PROBLEM.json."""
         from camfit.fit import problem_from_dict as parse_problem
 
         return parse_problem(self.problem)

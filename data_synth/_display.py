@@ -207,8 +207,8 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
                 err = rng_a.standard_t(tail_dof, size=(n_alignments, 2)) / np.sqrt(tail_dof / (tail_dof - 2))
             obs = px + sigma * err
             if pixel_convention == "seed":
-                obs = np.asarray(camfit.opencv_to_seed_pixels(obs, image_size))
-                px = np.asarray(camfit.opencv_to_seed_pixels(px, image_size))
+                obs = np.asarray(camfit.camera.opencv_to_seed_pixels(obs, image_size))
+                px = np.asarray(camfit.camera.opencv_to_seed_pixels(px, image_size))
             s[eye] = {"points": X, "pixels": obs}
             tp[eye], ep[eye] = px, e
         sessions.append(s)

@@ -80,7 +80,7 @@ def stray_points(rng, n: int, tangents, depth_range, where: str) -> Float[np.nda
 
 
 def visibility_flags(projection, image_size=None) -> dict:
-    """Flags of a ``camfit.Projection``: ``behind`` (not in front of the eye), ``outside`` (in front, not
+    """Flags of a ``camfit.camera.Projection``: ``behind`` (not in front of the eye), ``outside`` (in front, not
     in the frustum: beyond the window or the near/far planes) and ``visible`` (in the frustum)."""
     front = np.asarray(projection.in_front)
     inside = np.asarray(projection.in_frustum)

@@ -150,7 +150,7 @@ def orientation_from_ypr(yaw, pitch, roll) -> np.ndarray:
     """Unit quaternion (w ≥ 0) of R_y(yaw) R_x(pitch) R_z(roll) (3.19), angles in radians."""
     with jax.enable_x64(True):
         R = camfit.ypr_to_matrix(float(yaw), float(pitch), float(roll))
-        return np.asarray(camfit.quat_canonical(camfit.quat_from_matrix(R)))
+        return np.asarray(camfit.geometry.quat_canonical(camfit.quat_from_matrix(R)))
 
 
 def random_orientation(rng, *, pitch_deg: float | None = None, roll_deg: float = 30.0) -> np.ndarray:
@@ -232,9 +232,9 @@ def orbit_poses(rng, n_poses: int, target, R_world_frame, *, distance_range=(0.5
         aim = c + B[:, 0] * off[0] + B[:, 1] * off[1]
         e = aim - d * view
         with jax.enable_x64(True):
-            R = np.asarray(camfit.look_at_rotation(e, aim, B[:, 1]))
+            R = np.asarray(camfit.camera.look_at_rotation(e, aim, B[:, 1]))
         R = R @ _rotate_about([0.0, 0.0, 1.0], roll)
         with jax.enable_x64(True):
-            q = np.asarray(camfit.quat_canonical(camfit.quat_from_matrix(R)))
+            q = np.asarray(camfit.geometry.quat_canonical(camfit.quat_from_matrix(R)))
         poses.append(RigPose(e, q))
     return poses

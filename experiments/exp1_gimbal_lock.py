@@ -141,7 +141,7 @@ def solve_tangent(frustum, trials, tol, solver):
         th = vals
         q = jnp.stack([q0, jnp.array([1.0, 0, 0, 0])])
         steps, ok = [], False
-        for _ in range(2):   # as camfit.fit_arrays: solve in the chart at R_ref, re-centre, solve again
+        for _ in range(2):   # as camfit.fit.fit_arrays: solve in the chart at R_ref, re-centre, solve again
             x, ok, n, _ = solve_least_squares(fn, th[free], (th, q, pts, pix), name, MAX_STEPS, tol)
             th, q = _recentre(th.at[free].set(x), q, layout)
             steps.append(n)
@@ -162,7 +162,7 @@ def solve_fit_batch(frustum, trials):
     out = camfit.fit_batch(np.stack([t["pts"] for t in trials]), np.stack([t["pix"] for t in trials]), st, model)
     names = list(out["names"])
     rot = [names.index(f"rig_pose[0].rotation.{c}") for c in "xyz"]
-    q = camfit.quat_multiply(out["qref"][:, 0], camfit.quat_exp(out["theta"][:, rot]))
+    q = camfit.quat_multiply(out["qref"][:, 0], camfit.geometry.quat_exp(out["theta"][:, rot]))
     return np.asarray(camfit.quat_to_matrix(q)), np.asarray(out["converged"]), np.asarray(out["steps"])
 
 

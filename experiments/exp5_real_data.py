@@ -24,7 +24,8 @@ from _common import header, out_dir, progress, table, write_markdown  # noqa: E4
 
 import camfit  # noqa: E402,F401
 from camfit.calib import (board_object_points, calibration_figures, calibration_section,  # noqa: E402
-                          detect_corners, load_stored_corners, run_calibration, sample_stereo_9x6, view_key)
+                          detect_corners, load_stored_corners, run_calibration, sample_stereo_9x6)
+from camfit.calib._calibrate import view_key  # noqa: E402
 
 DATA = sample_stereo_9x6()
 

@@ -4,7 +4,7 @@ Synthetic stereo rigs (a 9 × 6 board, 25 mm squares, 640 × 480, baseline 65 mm
 0.2 px corner noise) with four kinds of lens: normal (f 600 px, barrel), wide
 (f 330 px, k1 −0.4), pincushion (f 700 px, k1 +0.3) and long (f 2000 px, board
 at 1.5 m, near-affine views). Each rig is calibrated from scratch by
-``camfit.calibrate_stereo_fast`` (float64 and float32) and by
+``camfit.calib.calibrate_stereo`` (float64 and float32) and by
 cv2.stereoCalibrate (flags 0: its own start; with its default criteria, and
 with tight ones — 1000 iterations, ε 1e-15 — to find its optimum). The table
 gives the share of fits that converged, the largest RMS excess over OpenCV's
@@ -30,7 +30,7 @@ from _common import header, out_dir, progress, table, write_markdown  # noqa: E4
 import cv2  # noqa: E402
 import jax  # noqa: E402
 
-from camfit import calibrate_stereo_fast  # noqa: E402
+from camfit.calib import calibrate_stereo  # noqa: E402
 
 SIZE = (640, 480)
 LENSES = {
@@ -94,8 +94,8 @@ def main(argv):
             dflt = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, SIZE, flags=0)
             ms_cv = best_ms(lambda: cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, SIZE, flags=0), 3)
             for dt in per:
-                res = jax.block_until_ready(calibrate_stereo_fast(obj, L, R, SIZE, dtype=dt))
-                ms = best_ms(lambda dt=dt: jax.block_until_ready(calibrate_stereo_fast(obj, L, R, SIZE, dtype=dt)))
+                res = jax.block_until_ready(calibrate_stereo(obj, L, R, SIZE, dtype=dt))
+                ms = best_ms(lambda dt=dt: jax.block_until_ready(calibrate_stereo(obj, L, R, SIZE, dtype=dt)))
                 per[dt].append(dict(conv=bool(res.converged), it=int(res.iterations),
                                     excess=float(res.rms) - tight[0], excess_default=float(res.rms) - dflt[0],
                                     fx_err=abs(float(res.K_left[0, 0]) - K1[0, 0]),

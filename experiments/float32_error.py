@@ -10,7 +10,7 @@ pts, pix, T, K = pose_problems(10000, 50, 0.5, seed=0)
 r64 = camfit.fit_pose_batch(pts, pix, K)
 r32 = camfit.fit_pose_batch(jnp.asarray(pts, jnp.float32), jnp.asarray(pix, jnp.float32), jnp.asarray(K, jnp.float32))
 R64 = np.asarray(r64.T_eye_world)[:, :3, :3]; R32 = np.asarray(r32.T_eye_world, np.float64)[:, :3, :3]
-ang = np.degrees(np.asarray(camfit.rotation_angle(R64, R32)))
+ang = np.degrees(np.asarray(camfit.geometry.rotation_angle(R64, R32)))
 p64, p32 = np.asarray(r64.position), np.asarray(r32.position, np.float64)
 dist = np.linalg.norm(p64 - pts.mean(1), axis=1)
 out = {"pose_B": 10000, "pose_N": 50, "converged32": float(np.mean(np.asarray(r32.converged))),
@@ -21,8 +21,8 @@ out = {"pose_B": 10000, "pose_N": 50, "converged32": float(np.mean(np.asarray(r3
 obj, size, views = camfit.load_stored_corners(stereo_corners_default())
 names = sorted(set(views["left"]) & set(views["right"]))
 L = np.stack([views["left"][v] for v in names]); R = np.stack([views["right"][v] for v in names])
-s64 = camfit.calibrate_stereo_fast(obj, L, R, size)
-s32 = camfit.calibrate_stereo_fast(obj, L, R, size, dtype=np.float32)
+s64 = camfit.calib.calibrate_stereo(obj, L, R, size)
+s32 = camfit.calib.calibrate_stereo(obj, L, R, size, dtype=np.float32)
 out.update({"stereo_converged32": bool(s32.converged),
             "stereo_max_K_diff_px": float(max(np.abs(np.asarray(s64.K_left) - np.asarray(s32.K_left)).max(),
                                               np.abs(np.asarray(s64.K_right) - np.asarray(s32.K_right)).max())),

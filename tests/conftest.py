@@ -1,11 +1,16 @@
 """Tests run in float64: every precision claim in the suite is a float64 claim."""
 
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# The CLI keeps compiled programs in a persistent cache by default; the suite runs the CLI in-process
-# and must neither read a user's cache nor write one (tests/cli/test_compile_cache.py tests the cache).
-os.environ.setdefault("CAMFIT_NO_CACHE", "1")
+# camfit keeps compiled programs in a persistent cache; the suite must neither read a user's cache nor
+# write one, so its workers share one folder of this run's own (a program another test file compiled is
+# read, not compiled again) and the controller removes it at the end. CAMFIT_NO_CACHE=1 runs without.
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    os.environ["CAMFIT_TEST_CACHE"] = tempfile.mkdtemp(prefix="camfit-test-cache-")
+os.environ["CAMFIT_CACHE_DIR"] = os.environ["CAMFIT_TEST_CACHE"]
 # The suite's time is XLA compilation, not running: compile with the CLI's quick-compile XLA options
 # (camfit/_compile_cache.py: no LLVM backend optimisation, classic CPU emitters; measured: the ten
 # foundation test files 124 s -> 82 s on 2 cores). Values are unchanged at the suite's tolerances; nothing
@@ -28,3 +33,8 @@ def stereo_9x6_dir() -> Path:
     from camfit.calib import sample_stereo_9x6
 
     return sample_stereo_9x6()
+
+
+def pytest_unconfigure(config):
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        shutil.rmtree(os.environ.get("CAMFIT_TEST_CACHE", ""), ignore_errors=True)
