@@ -13,7 +13,7 @@ initial guess:
   tangents l/|n|, r/|n|, b/|n|, t/|n| (10 dof, zero skew). The frustum with a
   skew term is the refined "dlt" (exactly that parametrization, 11 dof); on
   the synthetic sessions of experiment 8 (zero skew) it predicts left-out
-  alignments worse (median leave-one-out 5.15 against 4.96 px), so the skew
+  alignments worse (experiments/results/exp8_display/results.md), so the skew
   is not needed there;
 - ``model="screen"``: one screen per eye name, rigid in the head frame and
   shared by every session (its pose and pixel pitch: 8 dof), and one eye centre

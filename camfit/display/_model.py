@@ -36,7 +36,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from ..camera import frustum_to_intrinsics, intrinsics_to_frustum
 from ..camera._eye import eye_transform
@@ -103,7 +103,7 @@ class ScreenData(NamedTuple):
     screens: Float[Array, "S 8"]          # the rows held fixed (with ``fixed``; else the start's, unused)
     qrefs: Float[Array, "S 4"]            # each screen's reference rotation
     anchors: Float[Array, "S 3"]          # each screen's reference point a (head frame)
-    unit_screen: Array                    # (U,) int: the screen of each unit
+    unit_screen: Int[Array, " U"]        # the screen of each unit
     X: Float[Array, "U N 3"]
     uv: Float[Array, "U N 2"]             # OpenCV pixels
     w: Float[Array, "U N"]                # 1 for an alignment, 0 for padding
@@ -122,7 +122,8 @@ def _unit_frustum(tans):
     return jnp.concatenate([tans, -one, FAR * one], -1)
 
 
-def camera_matrix(R_head_eye, position, tans, skew, image_size) -> EyeCamera:
+def camera_matrix(R_head_eye: Float[Array, "*b 3 3"], position: Float[Array, "*b 3"], tans: Float[Array, "*b 4"],
+                  skew: Float[Array, "*b"], image_size) -> EyeCamera:
     """The eye's P_cv (3, 4), T_eye_head (4, 4) and K (3, 3); broadcasts over leading axes."""
     T = eye_transform(position, R_head_eye)
     R_cv, t_cv = eye_to_opencv_frame(T)
@@ -131,7 +132,7 @@ def camera_matrix(R_head_eye, position, tans, skew, image_size) -> EyeCamera:
     return EyeCamera(K @ jnp.concatenate([R_cv, t_cv[..., None]], -1), T, K)
 
 
-def pixels_of(P, X):
+def pixels_of(P: Float[Array, "3 4"], X: Float[Array, "N 3"]) -> Float[Array, "N 2"]:
     """P·[X; 1] after the divide, (N, 2) for P (3, 4) and X (N, 3); depths below TINY_DEPTH are clamped."""
     h = X @ P[:, :3].T + P[:, 3]
     w = h[:, 2:3]
@@ -139,12 +140,12 @@ def pixels_of(P, X):
     return h[:, :2] / w
 
 
-def rotation(qref, delta):
+def rotation(qref: Float[Array, "*b 4"], delta: Float[Array, "*b 3"]) -> Float[Array, "*b 3 3"]:
     """R = R(q_ref)·Exp(δ): the rotation of a tangent increment on its reference quaternion."""
     return quat_to_matrix(quat_multiply(qref, quat_exp(delta)))
 
 
-def robust_scaled(r, loss_code, scale):
+def robust_scaled(r: Float[Array, "*b 2"], loss_code, scale) -> Float[Array, "*b 2"]:
     """Residuals (…, 2) scaled so that ‖r̃‖² = ρ(‖r‖²) (``camfit.fit._model.robust_factor``); ``loss_code``
     (traced) picks ρ, so one compiled fit serves every loss."""
     sq = jnp.sum(r * r, -1)
@@ -157,12 +158,14 @@ def robust_scaled(r, loss_code, scale):
 # per-unit models: "dlt" (skew) and "frustum" (no skew)
 
 
-def unit_camera(theta, qref, image_size, skew: bool) -> EyeCamera:
+def unit_camera(theta: Float[Array, " p"], qref: Float[Array, " 4"], image_size, skew: bool) -> EyeCamera:
+    """A unit's eye θ (``UNIT_NAMES``; the skew only with ``skew``) as its camera."""
     s = theta[10] if skew else jnp.zeros((), theta.dtype)
     return camera_matrix(rotation(qref, theta[3:6]), theta[0:3], theta[6:10], s, image_size)
 
 
-def unit_alignment_residual(theta, qref, X, uv, loss_code, scale, image_size, skew: bool):
+def unit_alignment_residual(theta: Float[Array, " p"], qref: Float[Array, " 4"], X: Float[Array, " 3"],
+                            uv: Float[Array, " 2"], loss_code, scale, image_size, skew: bool) -> Float[Array, " 2"]:
     """One alignment's robust-scaled pixel residual (2,) of a unit's eye θ: what the fit minimises."""
     r = pixels_of(unit_camera(theta, qref, image_size, skew).P, X[None])[0] - uv
     return robust_scaled(r, loss_code, scale)
@@ -219,13 +222,15 @@ def unit_outputs_fn(image_size, skew):
 # the "screen" model
 
 
-def screen_unit_tangents(tans_a, inv_d, q):
+def screen_unit_tangents(tans_a: Float[Array, "*b 4"], inv_d: Float[Array, "*b"], q: Float[Array, "*b 3"]
+                         ) -> Float[Array, "*b 4"]:
     """The tangents seen from an eye at q (screen axes, relative to the reference point) of a screen (t_a, ι)."""
     shift = jnp.stack([q[..., 0], q[..., 0], q[..., 1], q[..., 1]], -1)
     return (tans_a - inv_d[..., None] * shift) / (1.0 + inv_d * q[..., 2])[..., None]
 
 
-def screen_cameras(screens, qrefs, anchors, positions, unit_screen, image_size) -> ScreenCameras:
+def screen_cameras(screens: Float[Array, "S 8"], qrefs: Float[Array, "S 4"], anchors: Float[Array, "S 3"],
+                   positions: Float[Array, "U 3"], unit_screen: Int[Array, " U"], image_size) -> ScreenCameras:
     """Every unit's camera (U, …), tangents and distance |n| to its screen plane, for screen rows (S, 8)."""
     R = rotation(qrefs, screens[:, 0:3])[unit_screen]                     # (U, 3, 3) R_head_screen = R_head_eye
     q = jnp.einsum("uji,uj->ui", R, positions - anchors[unit_screen])     # Rᵀ(e − a)
@@ -235,7 +240,9 @@ def screen_cameras(screens, qrefs, anchors, positions, unit_screen, image_size) 
     return ScreenCameras(*cam, tans, (1.0 + inv_d * q[:, 2]) / inv_d)
 
 
-def eye_prior_rows(screens, qrefs, positions, unit_screen, prior, centre):
+def eye_prior_rows(screens: Float[Array, "S 8"], qrefs: Float[Array, "S 4"], positions: Float[Array, "U 3"],
+                   unit_screen: Int[Array, " U"], prior: Float[Array, "U 3"], centre: Float[Array, "U 3"]
+                   ) -> Float[Array, "U 3"]:
     """The prior's rows ``prior·Rᵀ(e − c)`` (U, 3) in each eye's screen axes (zero where ``prior`` is 0)."""
     R = rotation(qrefs, screens[:, 0:3])[unit_screen]
     return prior * jnp.einsum("uji,uj->ui", R, positions - centre)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -23,7 +24,10 @@ import pytest
 import camfit
 import data_synth
 from camfit.camera._pixels import check_pixel_convention
+from camfit.cli.display import read_alignments
+from camfit.cli.synth import _pixel_convention
 from camfit.display import DisplayScreen, calibrate_display, screens_from_dict
+from camfit.fit._formats import problem_from_dict
 from data_synth import alignment_sessions, screen_eye
 
 SIZE = (1280, 1024)
@@ -242,8 +246,8 @@ def test_display_imports_no_optimistix():
                 names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
                 assert not any("optimistix" in n or "_solvers" in n for n in names), (path.name, node.lineno)
     code = "import sys, camfit.display; assert 'optimistix' not in sys.modules, 'optimistix imported'"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={
-        "CAMFIT_NO_CACHE": "1", "PATH": "/usr/bin:/bin", "PYTHONPATH": str(HERE.parents[1])})
+    env = dict(os.environ, CAMFIT_NO_CACHE="1", PYTHONPATH=str(HERE.parents[1]))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
 
 
@@ -267,10 +271,6 @@ def test_pixel_convention_seed_is_the_deprecated_name_of_lavalle(screen_fit):
 def test_pixel_convention_lavalle_everywhere_it_is_read():
     """make_problem, PROBLEM.json, ALIGNMENTS.json and ``camfit synth --pixel-convention`` take "lavalle" (and
     "seed", warning): the same problem as OpenCV's pixels flipped upside down."""
-    from camfit.cli.display import read_alignments
-    from camfit.cli.synth import _pixel_convention
-    from camfit.fit._formats import problem_from_dict
-
     pts = np.array([[0.0, 0.0, -2.0], [0.3, 0.1, -2.5], [-0.2, 0.4, -3.0], [0.1, -0.3, -1.5]])
     uv = np.array([[600.5, 500.25], [700.0, 450.0], [550.0, 300.0], [640.0, 620.0]])
     obs = lambda px: [{"eye": "mono", "rig_pose": 0, "point_index": [0, 1, 2, 3], "pixels": px.tolist()}]  # noqa: E731
