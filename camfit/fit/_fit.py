@@ -27,6 +27,7 @@ from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, 
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_jacobian, report_poses
+from ._sanity import check_fit_arguments, checked_result
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, REASONS, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch, to_host
@@ -290,6 +291,7 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     still descending). ``FitResult.start`` says which won and the warnings say
     what was tried. ``restarts=False``: the linear start only.
     """
+    check_fit_arguments(problem, model, dtype)
     model = model or FitModel()
     solver = canonical_solver(solver)
     check_options(max_steps, tol)
@@ -421,7 +423,8 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
     # Everything to the host at once (each scalar's own conversion was a transfer of its own).
     (theta, qref, ok, steps, code), blocks, dlts = to_host((out, jac[:2] + poses + jac[2:], dlts))
     blocks = (blocks[0][where], blocks[1][where]) + tuple(blocks[2:])
-    return make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks), dlts
+    res = make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks=blocks)
+    return checked_result(res, problem, model), dlts     # points behind an eye, a collapsed focal length
 
 
 def check_options(max_steps, tol) -> None:

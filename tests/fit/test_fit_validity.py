@@ -157,3 +157,81 @@ def test_a_converged_worse_minimum_does_not_replace_a_better_fit_out_of_steps():
     assert not _better_start(as_(False, "max_steps reached", 0.5 * c), as_(True, "converged", c))
     behind = dataclasses.replace(out, warnings=["2 observed points lie behind their eye in the fitted model."])
     assert _better_start(as_(True, "converged", 3 * c), behind)
+
+
+# ---- issue 36: fit's arguments by name; a fit no camera could have made is never "converged"
+
+def test_fit_refuses_what_is_no_problem_model_or_float_dtype(mono):
+    """`fit` given a dict raised an AttributeError, and `dtype=int32` a TypeError from inside lax.while_loop."""
+    _, _, prob, _ = mono
+    with pytest.raises(ValueError, match="argument `problem` must be a FitProblem"):
+        camfit.fit({"points": [], "observations": []})
+    with pytest.raises(ValueError, match="argument `model` must be a FitModel"):
+        camfit.fit(prob, {"stereo": "ipd"})
+    for dt in (np.int32, "int64", bool, "no such type"):
+        with pytest.raises(ValueError, match="argument `dtype` must be a floating dtype"):
+            camfit.fit(prob, dtype=dt)
+
+
+def _checked(prob, res, theta=None, qref=None):
+    from camfit.fit._sanity import checked_result
+
+    theta = res.theta if theta is None else theta
+    qref = res.qref if qref is None else qref
+    raw = make_result(prob, res.model, res.layout, res.solver, theta, qref, True, 5, 0)
+    assert raw.converged      # the solver's own test and ``invalid_parameters`` pass: only the new check refuses
+    return checked_result(raw, prob, res.model)
+
+
+def test_a_sound_fit_passes_the_plausibility_checks(mono):
+    from camfit.fit._sanity import plausibility, unexplained_share
+
+    _, _, prob, res = mono
+    assert res.converged and plausibility(res, prob) == []
+    assert unexplained_share(res, prob) < 0.01        # residuals ~0.3 px against pixels spread over ~100 px
+
+
+def test_a_collapsed_focal_length_is_never_converged(mono):
+    """`camfit fit` on random pixels said "converged" with fx = fy = 0. Tangents ±1e4 (fx = 640/2e4 = 0.032 px,
+    a 179.99° field of view) are a camera to ``invalid_parameters`` (l < r); the plausibility check refuses it."""
+    _, _, prob, res = mono
+    theta = res.theta.copy()
+    for name, v in (("tan_left", -1e4), ("tan_right", 1e4)):
+        theta[res.layout.index(f"frustum.mono.{name}")] = v
+    bad = _checked(prob, res, theta)
+    assert not bad.converged and bad.reason.startswith("invalid result:")
+    assert "frustum.mono: the focal length collapsed, fx 0.032 px" in bad.reason
+    assert all(v is None for v in bad.stddev.values())
+    assert camfit.result_to_dict(bad)["status"]["converged"] is False
+
+
+def test_points_behind_the_eye_are_never_converged(mono):
+    """The fitted eye turned by π about its own y axis sees every point behind it."""
+    _, _, prob, res = mono
+    turn = np.asarray(camfit.quat_multiply(res.qref, np.array([0.0, 0.0, 1.0, 0.0])))
+    bad = _checked(prob, res, qref=turn)
+    assert not bad.converged and f"{prob.structure.n_obs} of {prob.structure.n_obs} observed points lie behind" \
+        in bad.reason
+
+
+def test_residuals_as_large_as_the_pixels_spread_are_never_converged(mono):
+    """The sound fit's model against uniformly random pixels: its median residual is about the pixels' own
+    spread (``UNEXPLAINED``)."""
+    _, _, prob, res = mono
+    rng = np.random.default_rng(0)
+    rand = dataclasses.replace(prob, pixels=rng.uniform((0, 0), (W, H), prob.pixels.shape))
+    bad = _checked(rand, res)
+    assert not bad.converged and "the model explains little" in bad.reason
+
+
+def test_an_ipd_held_at_zero_on_stereo_data_is_warned():
+    """A fixed `ipd = 0` on stereo data converged at 5.33 px RMS (noise 0.5 px) with no warning."""
+    from camfit.fit._sanity import boundary_warnings
+
+    obs, pts, truth = make_scene(np.random.default_rng(5), stereo=True, n_points=20, noise=0.5)
+    prob = camfit.make_problem(pts, obs, (W, H))
+    held = camfit.fit(prob, camfit.FitModel(fixed={"ipd": 0.0}), restarts=False)
+    assert any("IPD is held at 0" in w for w in held.warnings), held.warnings
+    assert held.rms_px > 3 * 0.5      # the warning is about a real misfit: the pixel noise is 0.5 px
+    assert boundary_warnings(held, camfit.FitModel(fixed={"ipd": truth["ipd"]})) == []
+    assert boundary_warnings(held, camfit.FitModel()) == []
