@@ -6,9 +6,29 @@ Every failure raises ``ValueError`` with one sentence that names the field
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 from pathlib import Path
+
+
+def check_keys(doc: dict, allowed, where: str = "", strict: bool = True) -> list[str]:
+    """The fields of the object ``doc`` (at ``where``, "" for the top level) whose keys are not in ``allowed``.
+
+    ``strict``: the first raises ``ValueError`` naming it, with the nearest allowed key as a hint (a typo such
+    as ``model.stero`` must not be ignored silently). ``strict=False`` returns them, for the caller to warn.
+    """
+    if not isinstance(doc, dict):
+        return []
+    allowed = tuple(allowed)
+    prefix = f"{where}." if where else ""
+    unknown = [k for k in doc if isinstance(k, str) and k not in allowed]
+    if unknown and strict:
+        k = unknown[0]
+        near = difflib.get_close_matches(k, allowed, n=1)
+        hint = f"did you mean `{prefix}{near[0]}`?" if near else f"the fields are {', '.join(allowed)}"
+        raise ValueError(f"field `{prefix}{k}` is not a known field ({hint}).")
+    return [prefix + k for k in unknown]
 
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 
 import numpy as np
 
@@ -29,6 +30,8 @@ def register(sub) -> None:
                         "optimistix.gauss_newton, optimistix.dogleg, jaxopt.levenberg_marquardt, jaxopt.gauss_newton")
     p.add_argument("--max-steps", type=int, default=200)
     p.add_argument("--json", action="store_true", help="print RESULT.json to stdout instead of a summary")
+    p.add_argument("--lenient", action="store_true",
+                   help="ignore unknown PROBLEM.json fields with a warning (default: exit 2 naming the field)")
     p.set_defaults(func=run)
 
 
@@ -66,7 +69,12 @@ def run(args) -> int:
         raise InputError(f"option `--max-steps` must be at least 1, got {args.max_steps}.")
     doc = J.load_json(args.problem, "PROBLEM")
     try:
-        problem, model = problem_from_dict(doc)
+        with warnings.catch_warnings(record=True) as ignored:
+            warnings.simplefilter("always", UserWarning)
+            problem, model = problem_from_dict(doc, strict=not args.lenient)
+        for w in ignored:
+            if issubclass(w.category, UserWarning):
+                print(f"warning: {w.message}", file=sys.stderr)
         res = fit(problem, model, solver=args.solver, max_steps=args.max_steps)
     except ValueError as err:
         raise InputError(f"PROBLEM file {args.problem!r}: {err}") from err

@@ -6,6 +6,7 @@ RESULT.json out is ``result_to_dict`` (``_result.py``).
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 
@@ -14,8 +15,20 @@ from ..camera._pixels import check_pixel_convention
 from ._problem import FitModel, make_problem
 
 
-def problem_from_dict(doc: dict):
-    """PROBLEM.json (a parsed dict) → (FitProblem, FitModel); ValueError naming the field on bad input."""
+PROBLEM_FIELDS = ("image_size", "points", "observations", "pixel_convention", "model", "fixed", "initial")
+OBSERVATION_FIELDS = ("eye", "rig_pose", "point_index", "pixels", "ndc_z", "weights")
+MODEL_FIELDS = ("stereo", "frustum", "distortion", "loss", "loss_scale", "skew")
+
+
+def problem_from_dict(doc: dict, strict: bool = True):
+    """PROBLEM.json (a parsed dict) → (FitProblem, FitModel); ValueError naming the field on bad input.
+
+    ``strict``: an unknown field (a typo such as ``model.stero`` or ``fixd``) is a ValueError naming it and the
+    nearest known one; ``strict=False`` ignores it with a ``UserWarning``.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"argument `doc` must be a dict (a parsed PROBLEM.json object), got {type(doc).__name__}.")
+    unknown = J.check_keys(doc, PROBLEM_FIELDS, strict=strict)
     size = J.image_size(J.require(doc, "image_size", "image_size"))
     points = J.vectors(J.require(doc, "points", "points"), 3, "points")
     obs = J.require(doc, "observations", "observations")
@@ -24,6 +37,7 @@ def problem_from_dict(doc: dict):
     for i, ob in enumerate(obs):
         if not isinstance(ob, dict):
             raise ValueError(f"field `observations[{i}]` must be an object.")
+        unknown += J.check_keys(ob, OBSERVATION_FIELDS, f"observations[{i}]", strict=strict)
         J.require(ob, "eye", f"observations[{i}].eye")
         J.require(ob, "point_index", f"observations[{i}].point_index")
         px = J.require(ob, "pixels", f"observations[{i}].pixels")
@@ -37,6 +51,9 @@ def problem_from_dict(doc: dict):
     m = doc.get("model", {}) or {}
     if not isinstance(m, dict):
         raise ValueError("field `model` must be an object.")
+    unknown += J.check_keys(m, MODEL_FIELDS, "model", strict=strict)
+    for field in unknown:
+        warnings.warn(f"PROBLEM field `{field}` is not a known field and is ignored.", UserWarning, stacklevel=2)
     stereo = J.choice(m.get("stereo", "ipd"), ("ipd", "free", "mono"), "model.stereo")
     frustum = J.choice(m.get("frustum", "shared"), ("shared", "per_eye"), "model.frustum")
     distortion = J.choice(m.get("distortion", "none"), ("none", "radtan5", "rational8"), "model.distortion")
@@ -59,9 +76,10 @@ def problem_from_dict(doc: dict):
     return problem, model
 
 
-def read_problem(path):
-    """Read PROBLEM.json from ``path`` → (FitProblem, FitModel); ValueError naming the file or field."""
-    return problem_from_dict(J.load_json(path, "PROBLEM"))
+def read_problem(path, strict: bool = True):
+    """Read PROBLEM.json from ``path`` → (FitProblem, FitModel); ValueError naming the file or field
+    (``strict``: as ``problem_from_dict``'s)."""
+    return problem_from_dict(J.load_json(path, "PROBLEM"), strict=strict)
 
 
 _FOV_KEYS = ("angle_left", "angle_right", "angle_up", "angle_down")
@@ -105,11 +123,20 @@ def _optional_numbers(doc: dict, key: str) -> None:
             J.number(v, f"{key}.{k}")
 
 
-def check_result_dict(doc: dict) -> dict:
-    """The fields of RESULT.json that ``camfit report`` reads (docs/formats.md); ValueError naming the field."""
+RESULT_FIELDS = ("status", "rms_px", "model", "ipd", "rig_poses", "eyes", "stddev", "sigma2_px2", "rank", "n_free",
+                 "unidentifiable", "null_combinations", "residuals_px", "outliers", "parameters", "stereo_opencv",
+                 "calibration")   # ``result_to_dict``'s, and the ``calibration`` section of ``camfit calibrate``
+STATUS_FIELDS = ("converged", "iterations", "reason", "solver", "start", "warnings")
+
+
+def check_result_dict(doc: dict, strict: bool = True) -> dict:
+    """The fields of RESULT.json that ``camfit report`` reads (docs/formats.md); ValueError naming the field
+    (``strict``: an unknown top-level or ``status`` field too, as ``problem_from_dict`` does)."""
+    J.check_keys(doc, RESULT_FIELDS, strict=strict)
     st = J.require(doc, "status", "status")
     if not isinstance(st, dict):
         raise ValueError(f"field `status` must be an object with `converged`, got {json.dumps(st)}.")
+    J.check_keys(st, STATUS_FIELDS, "status", strict=strict)
     if not isinstance(J.require(st, "converged", "status.converged"), bool):
         raise ValueError(f"field `status.converged` must be true or false, got {json.dumps(st['converged'])}.")
     if not isinstance(st.get("warnings", []), list):

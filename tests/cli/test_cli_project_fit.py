@@ -109,3 +109,72 @@ def test_fit_cli_writes_result_and_refuses_bad_problems(tmp_path, capsys):
     bad["model"]["stereo"] = "wide"
     code, out, err = run_cli(tmp_path, capsys, bad, name="bad3.json", cmd="fit")
     assert code == 2 and "model.stereo" in err
+
+
+# ---- issue 36: strict PROBLEM/RESULT fields; `camfit fit` on random pixels is never "converged"
+
+def _small_problem():
+    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_points=15)
+    return {"image_size": [W, H], "points": pts.tolist(), "observations": obs, "model": {"stereo": "ipd"}}
+
+
+@pytest.mark.parametrize("path, key, field, hint", [
+    (("model",), "stero", "model.stero", "model.stereo"),
+    ((), "fixd", "fixd", "fixed"),
+    (("observations", 1), "weigths", "observations[1].weigths", "observations[1].weights"),
+])
+def test_fit_cli_refuses_an_unknown_field_with_the_nearest_one(tmp_path, capsys, path, key, field, hint):
+    """A typo of an optional field (`model.stero`, `fixd`) was ignored, exit 0: the IPD was not held."""
+    doc = _small_problem()
+    at = doc
+    for p in path:
+        at = at[p]
+    at[key] = {"ipd": 0.06} if key == "fixd" else ("free" if key == "stero" else [1.0] * 15)
+    code, out, err = run_cli(tmp_path, capsys, doc, name="typo.json", cmd="fit")
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+    assert f"field `{field}` is not a known field (did you mean `{hint}`?)" in err
+    code, out, err = run_cli(tmp_path, capsys, doc, "--lenient", name="typo.json", cmd="fit")
+    assert code == 0 and "status: converged" in out
+    assert f"warning: PROBLEM field `{field}` is not a known field and is ignored." in err
+
+
+def test_problem_and_result_readers_are_strict_with_an_escape():
+    from camfit.fit import problem_from_dict
+    from camfit.fit._formats import check_result_dict
+
+    doc = _small_problem()
+    doc["model"]["frustrum"] = "per_eye"
+    with pytest.raises(ValueError, match=r"`model\.frustrum` is not a known field \(did you mean `model\.frustum`"):
+        problem_from_dict(doc)
+    with pytest.warns(UserWarning, match="`model.frustrum`"):
+        prob, model = problem_from_dict(doc, strict=False)
+    assert model.frustum == "shared"        # ignored, not read as the field it resembles
+    del doc["model"]["frustrum"]
+    prob, model = problem_from_dict(doc)
+    d = json.loads(json.dumps(camfit.result_to_dict(camfit.fit(prob, model))))
+    assert check_result_dict(d) is d        # every field that result_to_dict writes is known
+    d["rms_pix"] = 1.0
+    with pytest.raises(ValueError, match=r"`rms_pix` is not a known field \(did you mean `rms_px`"):
+        check_result_dict(d)
+    d.pop("rms_pix")
+    d["status"]["convergd"] = True
+    with pytest.raises(ValueError, match=r"`status\.convergd`.*`status\.converged`"):
+        check_result_dict(d)
+    assert check_result_dict(d, strict=False) is d
+
+
+def test_fit_cli_on_uniformly_random_pixels_exits_1(tmp_path, capsys):
+    """`camfit synth` with its pixels replaced by uniform random ones: `camfit fit` said "converged" (exit 0)
+    with the focal lengths collapsed and the points behind the eye. It must exit 1, saying why."""
+    assert main(["synth", "mono", "-o", str(tmp_path / "s")]) == 0
+    capsys.readouterr()
+    doc = json.loads((tmp_path / "s" / "PROBLEM.json").read_text())
+    rng = np.random.default_rng(0)
+    Wd, Hd = doc["image_size"]
+    for ob in doc["observations"]:
+        ob["pixels"] = rng.uniform((0, 0), (Wd, Hd), (len(ob["pixels"]), 2)).tolist()
+    code, out, err = run_cli(tmp_path, capsys, doc, "--json", name="random.json", cmd="fit")
+    assert code == 1, out
+    st = json.loads(out)["status"]
+    assert st["converged"] is False
+    assert any("cannot have taken these pictures" in w for w in st["warnings"]), st["warnings"]
