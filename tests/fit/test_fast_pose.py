@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import camfit
-from camfit.fit._pose import fit_pose_batch, project_fast
+from camfit.camera import project_fast
+from camfit.fit._pose import fit_pose_batch
 
 W, H = 640, 480
 FRUSTUM = np.array([-0.062, 0.055, -0.044, 0.041, -0.1, -100.0])
@@ -260,3 +261,11 @@ def test_planar_narrow_view_leaves_the_mirror_minimum():
         if bool(r.converged[i]):
             assert float(r.rms_px[i]) <= best * (1 + 1e-6), i
     assert bool(r.converged[3]) and float(r.rms_px[3]) == pytest.approx(1.0645753, rel=1e-6)
+
+
+def test_project_fast_lives_in_camera_and_fit_keeps_its_names():
+    """``project_fast``'s home is camfit.camera; camfit.fit's and camfit's names are the same function."""
+    import camfit.fit
+
+    assert camfit.fit.project_fast is project_fast and camfit.project_fast is project_fast
+    assert camfit.fit.FastProjection is camfit.camera.FastProjection
