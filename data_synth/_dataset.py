@@ -39,7 +39,7 @@ import jax
 import numpy as np
 
 import camfit
-from camfit.camera._pixels import flip_pixels
+from camfit.camera._pixels import check_pixel_convention, flip_pixels
 
 from . import _noise, _rigs, _scenes
 
@@ -70,7 +70,7 @@ class SynthOptions:
       shape and ``mesh_size`` (radius, metres);
     - ``near``, ``far``: the true planes (f < n < 0); ``depth_range`` of the
       random points (metres in front of the eye); ``pixel_convention`` of
-      PROBLEM.json ("opencv" or "seed").
+      PROBLEM.json ("opencv" or "lavalle", the book's bottom-left origin).
     """
 
     n_points: int | None = None
@@ -116,8 +116,7 @@ class SynthOptions:
             raise ValueError(f"argument `frustum` must be 'per_eye' or 'shared', got {self.frustum!r}.")
         if self.stereo not in ("ipd", "free"):
             raise ValueError(f"argument `stereo` must be 'ipd' or 'free', got {self.stereo!r}.")
-        if self.pixel_convention not in ("opencv", "seed"):
-            raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {self.pixel_convention!r}.")
+        convention = check_pixel_convention(self.pixel_convention)
         for name in ("outlier_fraction", "outside_fraction", "behind_fraction"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"argument `{name}` must lie in [0, 1], got {getattr(self, name)}.")
@@ -127,7 +126,7 @@ class SynthOptions:
             raise ValueError(f"arguments `near` and `far` must satisfy far < near < 0, got {self.near}, {self.far}.")
         rows, cols = (int(v) for v in self.board)
         return dataclasses.replace(self, eyes=eyes, image_size=(W, H), n_poses=int(n_poses),
-                                   n_points=int(n_points), board=(rows, cols))
+                                   n_points=int(n_points), board=(rows, cols), pixel_convention=convention)
 
 
 def _plain(x):
@@ -304,7 +303,7 @@ def _documents(kind, seed, o, rig, poses, pts, scene, images, dropped):
     obs = []
     for im in images:
         px = im["pixels"]
-        if o.pixel_convention == "seed":
+        if o.pixel_convention == "lavalle":
             px = flip_pixels(px, H)
         ob = {"eye": im["eye"], "rig_pose": im["rig_pose"], "point_index": im["point_index"], "pixels": px}
         if o.depth:
@@ -394,7 +393,7 @@ class Dataset:
     def from_documents(cls, problem: dict, truth: dict | None = None) -> Dataset:
         W, H = (int(v) for v in problem["image_size"])
         obs = problem["observations"]
-        seed_px = problem.get("pixel_convention", "opencv") == "seed"
+        seed_px = check_pixel_convention(problem.get("pixel_convention", "opencv")) == "lavalle"
 
         def cat(key, ims, dtype=np.float64):
             return np.concatenate([np.asarray(im[key], dtype) for im in ims])

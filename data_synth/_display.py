@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import camfit
+from camfit.camera._pixels import check_pixel_convention
 
 
 def _rng(rng) -> np.random.Generator:
@@ -154,12 +155,11 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
     """Seeded alignment sessions of one wearer and one headset (see the module docstring).
 
     ``tail_dof=None`` gives Gaussian noise; ``noise_px_range=(0, 0)`` none.
-    ``pixel_convention`` "seed" writes the pixels with the bottom-left origin.
+    ``pixel_convention`` "lavalle" writes the pixels with the bottom-left origin.
     ``tilt_deg`` bounds the screens' tilt; ``shifts`` (n_sessions, 3), head frame,
     metres, replaces the random eye shifts of the wearings.
     """
-    if pixel_convention not in ("opencv", "seed"):
-        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
+    pixel_convention = check_pixel_convention(pixel_convention)
     if tail_dof is not None and not tail_dof > 2:
         raise ValueError(f"argument `tail_dof` must exceed 2 (a finite standard deviation), got {tail_dof!r}.")
     if n_sessions < 1 or n_alignments < 1:
@@ -206,7 +206,7 @@ def alignment_sessions(seed: int = 0, *, n_sessions: int = 10, n_alignments: int
             else:   # Student-t scaled to standard deviation 1 (tail_dof > 2)
                 err = rng_a.standard_t(tail_dof, size=(n_alignments, 2)) / np.sqrt(tail_dof / (tail_dof - 2))
             obs = px + sigma * err
-            if pixel_convention == "seed":
+            if pixel_convention == "lavalle":
                 obs = np.asarray(camfit.camera.opencv_to_seed_pixels(obs, image_size))
                 px = np.asarray(camfit.camera.opencv_to_seed_pixels(px, image_size))
             s[eye] = {"points": X, "pixels": obs}

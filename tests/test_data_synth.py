@@ -129,7 +129,7 @@ def test_observed_depth_follows_the_canonical_view_transform():
     assert np.all(np.abs(ds.ndc_z) <= 1)
 
 
-@pytest.mark.parametrize("convention", ["opencv", "seed"])
+@pytest.mark.parametrize("convention", ["opencv", "lavalle"])
 def test_problem_json_round_trips_through_camfit_fit_parse(tmp_path, convention):
     ds = data_synth.generate("calibration-board", 1, n_poses=2, pixel_sigma=0.0, depth=True,
                              pixel_convention=convention)

@@ -33,9 +33,9 @@ FLAGS = {"n_points": "--points", "n_poses": "--poses", "image_size": "--image", 
 
 
 def _pixel_convention(text: str) -> str:
-    """``--pixel-convention`` as data_synth spells it (its bottom-left origin is still named "seed" there)."""
+    """``--pixel-convention``: opencv or lavalle (seed, its old name, still accepted with a warning)."""
     try:
-        return {"opencv": "opencv", "lavalle": "seed"}[check_pixel_convention(text)]
+        return check_pixel_convention(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError("must be opencv or lavalle") from err
 
