@@ -296,12 +296,16 @@ def test_anderson_step_solves_a_linear_contraction_in_a_few_steps():
     assert np.max(np.abs(x_plain - xs)) > 1e-3
 
 
-def test_anderson_steps_reach_the_plain_loops_optimum_in_fewer_steps():
+def test_anderson_steps_reach_the_plain_loops_optimum_in_fewer_steps(monkeypatch):
     """least_squares with Anderson steps (the default) and without, on a board calibration whose k3 converges
     slowly under Gauss–Newton (real residuals): the same optimum to 1e-10 (relative to 1 + |θ|), in fewer
     steps."""
+    from camfit import _compile_cache
     from camfit.bench import _bench_fit as B
     from camfit.fit import _fit
+
+    # The two programs differ only in a default the persistent cache's key does not see: trace both.
+    monkeypatch.setattr(_compile_cache, "persistent_cache_dir", lambda: None)
 
     rng = np.random.default_rng(0)
     for n in (3, 20):    # ``camfit bench fit``'s mono board: its draws after the two stereo problems'
