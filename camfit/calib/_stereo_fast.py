@@ -607,6 +607,21 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     results laid out the same way; ``devices`` lays B rigs of any number out
     over them (padded with copies of the last rig, cut back to B).
     """
+    args, static, xp, batch = _prepared(
+        object_points, pixels_left, pixels_right, image_size, (K_left, dist_left, K_right, dist_right),
+        fix_intrinsics=fix_intrinsics, fix=fix, fix_aspect_ratio=fix_aspect_ratio,
+        same_focal_length=same_focal_length, zero_tangent=zero_tangent, distortion=distortion,
+        max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, devices=devices, weights=weights,
+        mono=_mono)
+    return _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+
+
+def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrinsics: tuple, *, fix_intrinsics,
+              fix, fix_aspect_ratio, same_focal_length, zero_tangent, distortion, max_iterations, xtol, dtype, mask,
+              devices, weights, mono):
+    """``calibrate_stereo_fast``'s arguments checked and assembled for ``_core``: (its array arguments, its
+    static options, numpy or jax.numpy (the inputs concrete or not), the batch shape)."""
+    K_left, dist_left, K_right, dist_right = given_intrinsics
     # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
     # would cost more than the compiled fit itself.
     given = (object_points, pixels_left, pixels_right, K_left, dist_left, K_right, dist_right, mask, weights)
@@ -636,9 +651,9 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if int(max_iterations) < 1:
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
-                      same_focal_length=bool(same_focal_length), mono=bool(_mono))
+                      same_focal_length=bool(same_focal_length), mono=bool(mono))
     static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
-                  batched=bool(batch), masked=masked, mono=bool(_mono),
+                  batched=bool(batch), masked=masked, mono=bool(mono),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
     tie = xp.broadcast_to(xp.asarray(tie.astype(dtype)), batch + tie.shape)
     start_from = xp.broadcast_to(xp.asarray(start_from), batch + start_from.shape)
@@ -646,7 +661,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     if devices is not None and (not batch or xp is jnp):
         raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
                          "jit/vmap of the caller's.")
-    return _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+    return args, static, xp, batch
 
 
 def _checked_pixels(pixels_left, pixels_right, xp, dtype):
