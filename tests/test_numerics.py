@@ -204,3 +204,23 @@ def test_lm_config_holds_the_loops_constants_and_is_used():
     np.testing.assert_allclose(np.asarray(out.x), [1.0, 1.0], atol=1e-8)
     stuck = run(cfg._replace(lam_max=1e-6))
     assert not bool(stuck.converged) and int(stuck.reason) == 1 and int(stuck.steps) < int(out.steps)
+
+
+def test_scaled_inverse_and_covariance_against_numpy():
+    """scaled_inverse is numpy's inverse of a full-rank JᵀJ (columns of very different scales) and, where two
+    columns are equal, gives those two (only) a large share of the null direction; scaled_covariance is
+    σ²·(JᵀJ)⁻¹ at full rank and numpy's column-scaled pseudo-inverse otherwise."""
+    rng = np.random.default_rng(6)
+    J = rng.normal(size=(50, 5)) * [500.0, 1.0, 0.1, 3.0, 1e-3]
+    N = J.T @ J
+    Sinv, share = numerics.scaled_inverse(jnp.asarray(N))
+    np.testing.assert_allclose(np.asarray(Sinv), np.linalg.inv(N), rtol=1e-9)
+    assert float(jnp.max(share)) == 0.0
+    np.testing.assert_allclose(numerics.scaled_covariance(N, 2.5), 2.5 * np.linalg.inv(N), rtol=1e-9)
+    J[:, 3] = J[:, 1]
+    N = J.T @ J
+    _, share = numerics.scaled_inverse(jnp.asarray(N))
+    assert np.all(np.asarray(share)[[1, 3]] > 0.4) and np.all(np.asarray(share)[[0, 2, 4]] < 1e-12)
+    cs = np.sqrt(np.diag(N))
+    want = 2.5 * np.linalg.pinv(N / np.outer(cs, cs), rcond=1e-12) / np.outer(cs, cs)
+    np.testing.assert_allclose(numerics.scaled_covariance(N, 2.5), want, rtol=1e-8, atol=1e-12 * np.abs(want).max())

@@ -55,7 +55,7 @@ from .._compile_cache import call_traced_once, compiled_once, persistent_cache_d
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..numerics import (BOARD_PLANAR_RTOL, COLLINEAR_RTOL, CONFIG, NormalEquations, block_solve, levenberg_marquardt,
-                        planarity, predicted_decrease, scaled_step, schur_complement, solve_damped)
+                        planarity, predicted_decrease, scaled_inverse, scaled_step, schur_complement, solve_damped)
 from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
@@ -414,16 +414,11 @@ def _global_stddev(normal, free, w, mono=False):
     ne = _normal(M, g, free)
     P = jnp.asarray(free, ne.V.dtype)
     S = schur_complement(ne.V, ne.W, block_solve(ne.U, ne.W))
-    # Scale to unit diagonal before inverting (fx ~ 500 px beside k3 ~ 0.1), then invert by eigenvalues over the
-    # directions the data determine (those above 1e-12 of the largest; all of them in a well-posed fit, where
-    # this is the inverse). Where S is numerically singular (e.g. rational8 on 13 views at its optimum, whose
-    # numerator and denominator coefficients nearly cancel), a parameter with more than 5 % of its weight in
-    # the other directions is not determined: σ NaN for it alone (T and R, outside them, keep theirs).
-    d = jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
-    lam, V = jnp.linalg.eigh(S / jnp.outer(d, d))
-    null = lam <= 1e-12 * jnp.max(lam)
-    Sinv = (V * jnp.where(null, 0.0, 1.0 / jnp.where(null, 1.0, lam))) @ V.T / jnp.outer(d, d)
-    share_null = jnp.sum(jnp.where(null, V ** 2, 0.0), -1)                  # per free parameter θ
+    # The inverse over the directions the data determine (``numerics.scaled_inverse``). Where S is numerically
+    # singular (e.g. rational8 on 13 views at its optimum, whose numerator and denominator coefficients nearly
+    # cancel), a parameter with more than 5 % of its weight in the null directions is not determined: σ NaN
+    # for it alone (T and R, outside them, keep theirs).
+    Sinv, share_null = scaled_inverse(S)                                     # share per free parameter θ
     undetermined = (jnp.abs(P) > 0).astype(S.dtype) @ (share_null > 0.05).astype(S.dtype) > 0
     n_free = jnp.sum(jnp.any(P != 0, axis=0))
     dof = (2 if mono else 4) * jnp.sum(w) - (n_free + 6 * w.shape[0])

@@ -14,7 +14,7 @@ from threadpoolctl import ThreadpoolController
 
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._closed_form import tangents_to_k
-from ..numerics import arrow_inverse, normal_equations, spd_inverse
+from ..numerics import arrow_inverse, normal_equations, scaled_covariance, spd_inverse
 from ._model import (Layout, _match, dense_jacobian, depth_arrays, global_columns, image_table,
                      observation_jacobian, pose_columns, rig_transforms)
 from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
@@ -485,8 +485,7 @@ def _covariance(N_keep, same_as_all: bool, free, sigma2: float, full_rank, rank_
         same = inv_cand is not None and np.array_equal(live_cand, free)
         Ninv = inv_cand if same else np.linalg.inv(N_keep[np.ix_(free, free)] / np.outer(cs, cs))
         return sigma2 * (0.5 * (Ninv + Ninv.T)) / np.outer(cs, cs)
-    Nk = N_keep[np.ix_(free, free)]
-    return sigma2 * np.linalg.pinv(Nk / np.outer(cs, cs), rcond=1e-12, hermitian=True) / np.outer(cs, cs)
+    return scaled_covariance(N_keep[np.ix_(free, free)], sigma2)
 
 
 def _status(layout, theta, ok, code, stddev: dict):

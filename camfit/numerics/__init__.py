@@ -16,6 +16,9 @@ from ._engine import normal_equations as normal_equations
 from ._engine import scaled_step as scaled_step
 from ._engine import step_small as step_small
 from ._inverse import arrow_inverse as arrow_inverse
+from ._inverse import NULL_RTOL as NULL_RTOL
+from ._inverse import scaled_covariance as scaled_covariance
+from ._inverse import scaled_inverse as scaled_inverse
 from ._inverse import spd_inverse as spd_inverse
 from ._planarity import BOARD_PLANAR_RTOL as BOARD_PLANAR_RTOL
 from ._planarity import COLLINEAR_RTOL as COLLINEAR_RTOL

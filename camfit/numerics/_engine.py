@@ -24,9 +24,9 @@ the bundle-adjustment structure. One iteration
 Stopping rule (the one rule of camfit's loops, ``step_small``): every component of the last proposed step is
 below ``tol·(1 + |x|)``. At the rounding floor (the damped model predicts a decrease below
 ``LMConfig.floor_ulps`` ulps of the cost, ``at_rounding_floor``) the cost comparison is noise: a step is taken
-unless it raises the cost beyond rounding (``LMConfig.rise_ulps`` ulps of it: a pixel residual of 0.3 px on coordinates of ~600 px carries ~4000 ulps
-of the cost's rounding), and the loop also ends once the steps stop shrinking (they are then the rounding of
-the solve). A step rejected there raises the damping like any other, so the loop still ends on a small step:
+unless it raises the cost beyond rounding (``LMConfig.rise_ulps`` ulps of it: a pixel residual of 0.3 px on
+coordinates of ~600 px carries ~4000 ulps of the cost's rounding), and the loop also ends once the steps
+stop shrinking (they are then the rounding of the solve). A step rejected there raises the damping like any other, so the loop still ends on a small step:
 when a rejection at the floor ended it, short of ``tol``, the step counts and the last digits hung on how the
 program was compiled (a batch split over two devices). A problem whose cost is not finite stops as diverged.
 Missing or down-weighted observations come as ``weights`` (0 drops one); robust losses are the model's
