@@ -11,7 +11,7 @@ import scipy.optimize
 
 from camfit import numerics
 from camfit.calib._reweight import combined_errors, reweighted_fit
-from camfit.numerics import _engine, _schur
+from camfit.numerics import _engine
 
 
 def _arrow(rng, P=4, dp=6, G=5, rows=40):
