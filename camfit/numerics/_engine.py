@@ -415,7 +415,7 @@ def _pose_block_problem(jac, data, obs_pose, weights, free_pose, n_poses: int, b
 
 def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_poses: int,
                   recentre: Callable | None = None, weights=None, free_pose=None,
-                  max_steps: int = 100, tol: float = 1e-12, lam0: float = CONFIG.lam0,
+                  max_steps: int = 100, tol: float = 1e-12, lam0: float | None = None,
                   jac: Callable | None = None, block: int = 1, anderson: bool = True,
                   config: LMConfig = CONFIG) -> EngineResult:
     """Minimise Σᵢ wᵢ‖f_obs(pose[obs_pose[i]], glob, ref, dataᵢ)‖² by Levenberg–Marquardt (module docstring).
@@ -435,7 +435,8 @@ def least_squares(f_obs: Callable, pose0, glob0, ref0, data, obs_pose, *, n_pose
     - ``block``: the observations come in runs of ``block`` rows with one pose (``normal_equations``; pad a
       short run with rows of weight 0).
     - ``anderson``: Anderson steps in the linear phase (``levenberg_marquardt``'s ``anderson``); False takes
-      the plain steps only. ``config``: the loop's constants (``LMConfig``).
+      the plain steps only. ``config``: the loop's constants (``LMConfig``); ``lam0`` overrides its
+      starting damping.
     """
     dtype = glob0.dtype if glob0.size else pose0.dtype
     M = obs_pose.shape[0]
