@@ -14,6 +14,7 @@ import dataclasses
 import glob
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -67,7 +68,7 @@ def _number_array(x, field: str, width: int) -> np.ndarray:
     return a
 
 
-def load_stored_corners(path: str):
+def load_stored_corners(path: str, strict: bool = True):
     """(object_points, image_size, {"left": {view: corners}, "right": {...}}) from .npz or .json
     (docs/formats.md, "Stored corners").
 
@@ -76,7 +77,8 @@ def load_stored_corners(path: str):
     layout has ``object_points_m_<view>``. .json: {"image_size": [W, H], "object_points": [[x,y,z], …] or
     {view: [[x,y,z], …]} (a layout per view, e.g. a view whose board axes are swapped), "left": {view:
     [[u,v], …]}, "right": {…}} ("camera" for one camera is read as "left"). ``object_points`` is returned
-    as one (N, 3) array, or as {view: (N_v, 3)} when the views have their own layouts.
+    as one (N, 3) array, or as {view: (N_v, 3)} when the views have their own layouts. ``strict``: an unknown
+    top-level field of a .json is a ValueError naming it (as PROBLEM.json's); ``strict=False`` warns.
     """
     p = Path(path)
     if not p.is_file():
@@ -85,7 +87,7 @@ def load_stored_corners(path: str):
         obj, per_view, size, views = _read_npz(p, path)
     elif p.suffix == ".json":
         try:
-            obj, per_view, size, views = _read_json(path)
+            obj, per_view, size, views = _read_json(path, strict)
         except ValueError as err:
             msg = str(err)
             raise ValueError(msg if msg.startswith("corners file") else f"corners file {path!r}: {msg}") from None
@@ -119,10 +121,16 @@ def _read_npz(p: Path, path: str):
     return obj, per_view, size, views
 
 
-def _read_json(path: str):
-    """As ``_read_npz`` for a stored .json; ValueError naming the field."""
+CORNERS_FIELDS = ("image_size", "object_points", "left", "right", "camera")
+
+
+def _read_json(path: str, strict: bool = True):
+    """As ``_read_npz`` for a stored .json; ValueError naming the field (``strict``: an unknown one too; else a
+    ``UserWarning``)."""
     views, per_view = {"left": {}, "right": {}}, {}
     d = J.load_json(path, "corners")
+    for field in J.check_keys(d, CORNERS_FIELDS, strict=strict):
+        warnings.warn(f"corners field `{field}` is not a known field and is ignored.", UserWarning, stacklevel=3)
     o = J.require(d, "object_points", "object_points")
     size = J.image_size(J.require(d, "image_size", "image_size"))
     if isinstance(o, dict):

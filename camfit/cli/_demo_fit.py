@@ -10,6 +10,7 @@ import numpy as np
 from ..camera import eye_transform, project
 from ..fit import FitModel, fit, make_problem, result_to_dict
 from ..geometry import ypr_to_matrix
+from .main import output_errors
 
 NOISE_PX = 0.3
 POSE_TOL = 1e-6
@@ -45,9 +46,10 @@ def fit_report(scene: dict, args, out=sys.stdout) -> bool:
     ok = ok and max(abs(e) for e in errs) < 5
     print(f"  fit check {'PASS' if ok else 'FAIL'} (converged, OpenCV reprojection equal to 1e-9 px, "
           "every error within 5 standard deviations)", file=out)
-    os.makedirs(args.out, exist_ok=True)
     fig_path = os.path.join(args.out, "demo_residuals.png")
-    _figure(obs, res, (W, H), fig_path)
+    with output_errors(args.out, "--out"):
+        os.makedirs(args.out, exist_ok=True)
+        _figure(obs, res, (W, H), fig_path)
     print(f"  residual figure: {fig_path}", file=out)
     return ok
 

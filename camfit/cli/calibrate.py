@@ -23,6 +23,7 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
 from ..calib._export import sequential_record
+from ..calib._view_checks import corners_outside
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -30,7 +31,7 @@ from ..calib._figure_worker import figure_worker_started, start_figure_worker, s
 from ..calib._figures import fast_calibration_figures, start_calibration_figures
 from ..fit import result_to_dict
 from ._progress import progress_bar
-from .main import InputError
+from .main import InputError, output_errors
 
 EXAMPLES = """examples:
   camfit calibrate --left 'data/left*.jpg' --right 'data/right*.jpg' --board 9x6 --square 0.025 -o calib
@@ -51,6 +52,8 @@ def register(sub) -> None:
     p.add_argument("--left", help="glob of left (or single-camera) images")
     p.add_argument("--right", help="glob of right images (optional)")
     p.add_argument("--corners", help="stored corners (.npz or .json, docs/formats.md) instead of images")
+    p.add_argument("--lenient", action="store_true",
+                   help="ignore unknown fields of a --corners .json with a warning (default: exit 2 naming the field)")
     p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
     p.add_argument("--square", type=float, default=0.025, help="square size in metres (default 0.025)")
     p.add_argument("--distortion", default="radtan5", choices=("none", "radtan5", "rational8"),
@@ -122,7 +125,10 @@ def _corners_from_images(args, board):
     for eye, pattern in (("left", args.left), ("right", args.right)):
         if not pattern:
             continue
-        files = find_images(pattern)
+        try:
+            files = find_images(pattern)
+        except ValueError as err:
+            raise InputError(f"option `--{eye}`: {err}") from None
         label = eye if args.right else "camera"
         _err(f"detecting {board[0]}×{board[1]} corners in {len(files)} {label} images …")
         det = detect_views(files, board, progress=progress_bar, image_size=size)
@@ -176,21 +182,46 @@ def _run(args, method, cols, rows, fix) -> int:
     paths = {}
     try:
         if args.corners:
+            if os.path.isdir(args.corners):
+                raise InputError(f"option `--corners`: {args.corners!r} is a directory; give the corners file "
+                                 "itself (.npz or .json, docs/formats.md).")
             try:
-                obj, size, views = load_stored_corners(args.corners)
+                with warnings.catch_warnings(record=True) as ignored:
+                    warnings.simplefilter("always", UserWarning)
+                    obj, size, views = load_stored_corners(args.corners, strict=not args.lenient)
             except ValueError as err:
                 raise InputError(f"option `--corners`: {err}") from None
+            for w in ignored:
+                _err(f"warning: {w.message}")
+            _check_inside(views, size)
         elif args.left:
             obj = board_object_points(cols, rows, args.square)
             size, views, paths = _corners_from_images(args, (cols, rows))
         else:
             raise InputError("give `--left` (and optionally `--right`) image globs, or `--corners`.")
-        os.makedirs(args.out, exist_ok=True)
-        if method == "sequential":
-            return _run_sequential(args, obj, size, views, fix, paths)
-        return _run_joint(args, obj, size, views, fix, paths)
+        with output_errors(args.out):
+            os.makedirs(args.out, exist_ok=True)
+            if method == "sequential":
+                return _run_sequential(args, obj, size, views, fix, paths)
+            return _run_joint(args, obj, size, views, fix, paths)
     except ValueError as err:
         raise InputError(str(err)) from err
+
+
+def _check_inside(views: dict, size) -> None:
+    """InputError naming the first stored corner outside ``image_size`` (corners from a larger image, or
+    the wrong ``image_size``), by view and corner."""
+    stereo = bool(views.get("right"))
+    for eye in ("left", "right"):
+        for v, c in (views.get(eye) or {}).items():
+            if c is None:
+                continue
+            out = corners_outside(np.asarray(c)[None], size, [f"{eye if stereo else ''}{v}"])
+            if out:
+                name, k, u, w = out[0]
+                raise InputError(f"option `--corners`: view {name} corner {k} at ({u:.1f}, {w:.1f}) px lies outside "
+                                 f"the {size[0]}×{size[1]} image of `image_size` ({len(out)} corners of the view "
+                                 "do): are the corners from another image size?")
 
 
 def _found(views: dict, eye: str) -> dict:

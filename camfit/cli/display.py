@@ -16,13 +16,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 
 import numpy as np
 
 from .. import _json_fields as J
 from ..camera._pixels import check_pixel_convention
 from ..display import calibrate_display, screens_from_dict
-from .main import InputError
+from .main import InputError, output_errors
 
 EXAMPLES = """examples:
   camfit display alignments.json -o display.json                       (screens + eyes from all sessions)
@@ -48,11 +49,19 @@ def register(sub) -> None:
                    help="default: the file's `loss`, else 'linear'")
     p.add_argument("--loss-scale", type=float, default=None, help="robust loss scale in px (default 5)")
     p.add_argument("--json", action="store_true", help="print RESULT.json to stdout instead of a summary")
+    p.add_argument("--lenient", action="store_true",
+                   help="ignore unknown ALIGNMENTS.json / screen fields with a warning (default: exit 2 naming the "
+                        "field)")
     p.set_defaults(func=run)
 
 
-def read_alignments(doc: dict) -> tuple[list, tuple, str]:
-    """(sessions, image_size, pixel_convention) of an ALIGNMENTS.json document."""
+ALIGNMENTS_FIELDS = ("image_size", "pixel_convention", "sessions", "model", "loss", "loss_scale")
+
+
+def read_alignments(doc: dict, strict: bool = True) -> tuple[list, tuple, str]:
+    """(sessions, image_size, pixel_convention) of an ALIGNMENTS.json document; ``strict``: an unknown field is
+    an error naming it and the nearest known one, else a ``UserWarning``."""
+    unknown = J.check_keys(doc, ALIGNMENTS_FIELDS, strict=strict)
     size = J.image_size(J.require(doc, "image_size", "image_size"))
     conv = check_pixel_convention(J.choice(doc.get("pixel_convention", "opencv"), ("opencv", "lavalle", "seed"),
                                            "pixel_convention"))
@@ -68,12 +77,15 @@ def read_alignments(doc: dict) -> tuple[list, tuple, str]:
             f = f"sessions[{i}].{eye}"
             if eye not in ("left", "right", "mono"):
                 raise InputError(f"field `sessions[{i}]` names an unknown eye {eye!r} (use left, right or mono).")
+            unknown += J.check_keys(a, ("points", "pixels"), f, strict=strict)
             pts = J.vectors(J.require(a, "points", f"{f}.points"), 3, f"{f}.points")
             pix = J.vectors(J.require(a, "pixels", f"{f}.pixels"), 2, f"{f}.pixels")
             if len(pts) != len(pix):
                 raise InputError(f"field `{f}` has {len(pts)} points but {len(pix)} pixels.")
             out[eye] = {"points": np.array(pts), "pixels": np.array(pix)}
         sessions.append(out)
+    for field in unknown:
+        warnings.warn(f"ALIGNMENTS field `{field}` is not a known field and is ignored.", UserWarning, stacklevel=2)
     return sessions, size, conv
 
 
@@ -111,21 +123,28 @@ def run(args) -> int:
 
     jax.config.update("jax_enable_x64", True)
     doc = J.load_json(args.alignments, "ALIGNMENTS.json")
-    sessions, size, conv = read_alignments(doc)
+    strict = not args.lenient
+    with warnings.catch_warnings(record=True) as ignored:
+        warnings.simplefilter("always", UserWarning)
+        sessions, size, conv = read_alignments(doc, strict)
+        if args.screen:
+            screens_doc = J.load_json(args.screen, "previous RESULT.json")
+            screens = screens_from_dict(screens_doc, "screens", strict=strict)
+    for w in ignored:
+        print(f"warning: {w.message}", file=sys.stderr)
     model = args.model or J.choice(doc.get("model", "screen"), ("screen", "frustum", "dlt"), "model")
     loss = args.loss or J.choice(doc.get("loss", "linear"), ("linear", "huber", "cauchy"), "loss")
     scale = args.loss_scale if args.loss_scale is not None else J.number(doc.get("loss_scale", 5.0), "loss_scale")
-    screens = None
-    if args.screen:
-        if model != "screen":
-            raise InputError(f"option `--screen` needs model 'screen', got {model!r}.")
-        screens = screens_from_dict(J.load_json(args.screen, "previous RESULT.json"), "screens")
+    if not args.screen:
+        screens = None
+    elif model != "screen":
+        raise InputError(f"option `--screen` needs model 'screen', got {model!r}.")
     res = calibrate_display(sessions, size, model=model, pixel_convention=conv, screen=screens, loss=loss,
                             loss_scale=scale, eye_prior=not args.no_eye_prior)
     d = res.to_dict()
     text = json.dumps(d, indent=1)
     if args.output:
-        with open(args.output, "w") as f:
+        with output_errors(args.output), open(args.output, "w") as f:
             f.write(text + "\n")
     if args.json:
         print(text)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import _json_fields as J
 from ..fit import fit, problem_from_dict, result_to_dict
-from .main import InputError
+from .main import InputError, output_errors
 
 
 def register(sub) -> None:
@@ -68,6 +68,9 @@ def run(args) -> int:
     if args.max_steps < 1:
         raise InputError(f"option `--max-steps` must be at least 1, got {args.max_steps}.")
     doc = J.load_json(args.problem, "PROBLEM")
+    for block in ("fixed", "initial"):
+        if isinstance(doc.get(block), dict):   # a block's list of values as a tuple: the model is hashed
+            doc[block] = {k: tuple(v) if isinstance(v, list) else v for k, v in doc[block].items()}
     try:
         with warnings.catch_warnings(record=True) as ignored:
             warnings.simplefilter("always", UserWarning)
@@ -80,7 +83,7 @@ def run(args) -> int:
         raise InputError(f"PROBLEM file {args.problem!r}: {err}") from err
     d = result_to_dict(res)
     if args.output:
-        with open(args.output, "w") as fh:
+        with output_errors(args.output), open(args.output, "w") as fh:
             json.dump(d, fh, indent=1)
     if args.json:
         json.dump(d, sys.stdout)

@@ -17,6 +17,7 @@ run of a command compiles nothing; ``--no-cache`` / ``CAMFIT_NO_CACHE=1`` turn i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import importlib
 import importlib.util
@@ -33,6 +34,18 @@ EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 class InputError(Exception):
     """Bad input to a subcommand; the message is one sentence naming the field."""
+
+
+@contextlib.contextmanager
+def output_errors(path, option: str = "-o"):
+    """Writing a command's output at ``path`` (its ``option``): an OSError becomes an InputError naming the
+    option and the file, so a missing folder or a read-only target is bad input, not a bare errno."""
+    try:
+        yield
+    except OSError as err:
+        target = err.filename if err.filename is not None else path
+        why = err.strerror or type(err).__name__
+        raise InputError(f"option `{option}`: cannot write {str(target)!r} ({why}).") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

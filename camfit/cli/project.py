@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import warnings
 
 import numpy as np
 
@@ -34,14 +35,28 @@ def register(sub) -> None:
     )
     p.add_argument("scene", help="SCENE.json")
     p.add_argument("--indent", type=int, default=None, help="indent the JSON output")
+    p.add_argument("--lenient", action="store_true",
+                   help="ignore unknown SCENE.json fields with a warning (default: exit 2 naming the field)")
     p.set_defaults(func=run)
 
 
-def parse_scene(doc: dict) -> dict:
+SCENE_FIELDS = ("image_size", "eye", "frustum", "ipd", "which", "points")
+EYE_FIELDS = ("position", "look_at", "quaternion_wxyz")
+
+
+def parse_scene(doc: dict, strict: bool = True) -> dict:
+    """The checked SCENE.json (module docstring); ``strict``: an unknown field is an error naming it and the
+    nearest known one, else a ``UserWarning``."""
+    unknown = J.check_keys(doc, SCENE_FIELDS, strict=strict)
     W, H = J.image_size(J.require(doc, "image_size", "image_size"))
     eye = J.require(doc, "eye", "eye")
     if not isinstance(eye, dict):
         raise InputError("field `eye` must be an object.")
+    unknown += J.check_keys(eye, EYE_FIELDS, "eye", strict=strict)
+    unknown += J.check_keys(eye.get("look_at"), ("target", "up"), "eye.look_at", strict=strict)
+    unknown += J.check_keys(doc.get("frustum"), tuple("lrbtnf"), "frustum", strict=strict)
+    for field in unknown:
+        warnings.warn(f"SCENE field `{field}` is not a known field and is ignored.", UserWarning, stacklevel=2)
     position = np.array(J.vector(J.require(eye, "position", "eye.position"), 3, "eye.position"))
     has_look, has_quat = "look_at" in eye, "quaternion_wxyz" in eye
     if has_look == has_quat:
@@ -115,7 +130,11 @@ def project_scene(scene: dict) -> dict:
 
 
 def run(args) -> int:
-    scene = parse_scene(J.load_json(args.scene, "SCENE"))
+    with warnings.catch_warnings(record=True) as ignored:
+        warnings.simplefilter("always", UserWarning)
+        scene = parse_scene(J.load_json(args.scene, "SCENE"), strict=not args.lenient)
+    for w in ignored:
+        print(f"warning: {w.message}", file=sys.stderr)
     json.dump(project_scene(scene), sys.stdout, indent=args.indent)
     sys.stdout.write("\n")
     return 0

@@ -19,11 +19,13 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 
 from ..fit import build_report, markdown_report, problem_from_dict, report_figures, text_report
-from ..fit._formats import check_result_dict, check_truth_dict, read_checked
-from .main import InputError
+from .. import _json_fields as J
+from ..fit._formats import RESULT_FIELDS, STATUS_FIELDS, check_result_dict, check_truth_dict, read_checked
+from .main import InputError, output_errors
 
 EPILOG = """examples:
   camfit report run1/RESULT.json                         # summary + figures beside RESULT.json
@@ -42,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", metavar="DIR", help="folder for REPORT.md and figures (default: beside "
                                                         "RESULT.json)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
+    p.add_argument("--lenient", action="store_true",
+                   help="ignore unknown RESULT.json / PROBLEM.json fields with a warning (default: exit 2 naming the "
+                        "field)")
     p.add_argument("--no-figures", action="store_true", help="write no PNG figures")
     p.add_argument("--check-z", type=float, metavar="Z",
                    help="exit 1 when some |error| exceeds Z standard deviations (needs --truth)")
@@ -50,32 +55,51 @@ def register(sub) -> None:
 
 # ----------------------------------------------------------------------------- command
 
-def _check_problem(doc: dict) -> dict:
-    problem_from_dict(doc)          # every field checked as `camfit fit` checks it
+def _check_problem(doc: dict, strict: bool = True) -> dict:
+    with warnings.catch_warnings(record=True) as ignored:
+        warnings.simplefilter("always", UserWarning)
+        problem_from_dict(doc, strict=strict)          # every field checked as `camfit fit` checks it
+    for w in ignored:
+        print(f"warning: {w.message}", file=sys.stderr)
+    return doc
+
+
+def _check_result(doc: dict, strict: bool = True) -> dict:
+    check_result_dict(doc, strict=strict)
+    if not strict:
+        unknown = J.check_keys(doc, RESULT_FIELDS, strict=False)
+        unknown += J.check_keys(doc["status"], STATUS_FIELDS, "status", strict=False)
+        for field in unknown:
+            print(f"warning: RESULT field `{field}` is not a known field and is ignored.", file=sys.stderr)
     return doc
 
 
 def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)   # as `camfit fit`: the report's rotations in float64, no truncation
     # Everything is read and checked before anything is written (a bad input writes nothing).
     if args.check_z is not None and not (math.isfinite(args.check_z) and args.check_z > 0):
         raise InputError(f"option `--check-z` must be a positive number of standard deviations, got {args.check_z}.")
-    result = read_checked(args.result, "RESULT", check_result_dict)
+    strict = not args.lenient
+    result = read_checked(args.result, "RESULT", lambda d: _check_result(d, strict))
     truth = read_checked(args.truth, "TRUTH", check_truth_dict) if args.truth else None
     if args.check_z is not None and truth is None:
         raise InputError("option `--check-z` needs `--truth`.")
     prob_path = Path(args.problem) if args.problem else Path(args.result).resolve().parent / "PROBLEM.json"
     problem = None
     if args.problem or prob_path.is_file():
-        problem = read_checked(str(prob_path), "PROBLEM", _check_problem)
+        problem = read_checked(str(prob_path), "PROBLEM", lambda d: _check_problem(d, strict))
     try:
         rep = build_report(result, truth, problem)
     except (KeyError, TypeError, IndexError) as err:
         raise InputError(f"RESULT file {args.result!r} and its TRUTH/PROBLEM files do not fit together "
                          f"(field {err}).") from None
     out = Path(args.output) if args.output else Path(args.result).resolve().parent
-    out.mkdir(parents=True, exist_ok=True)
-    rep["figures"] = [] if args.no_figures else report_figures(result, problem, rep, out)
-    (out / "REPORT.md").write_text(markdown_report(rep, args.result))
+    with output_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
+        rep["figures"] = [] if args.no_figures else report_figures(result, problem, rep, out)
+        (out / "REPORT.md").write_text(markdown_report(rep, args.result))
     rep["files"] = [str(out / "REPORT.md")] + rep["figures"]
     bad_z = []
     if args.check_z is not None:

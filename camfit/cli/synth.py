@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from ..camera._pixels import check_pixel_convention
-from .main import InputError
+from .main import InputError, output_errors
 
 EPILOG = """examples:
   camfit synth stereo-rig --seed 1 -o run1            # a headset and 60 points
@@ -109,6 +110,13 @@ def run(args) -> int:
 
     if args.seed < 0:
         raise InputError(f"option `--seed` must be a non-negative integer, got {args.seed}.")
+    for flag in ("--noise", "--depth-noise", "--outliers", "--outside", "--behind", "--ipd", "--pitch", "--square",
+                 "--near", "--far"):
+        v = getattr(args, flag[2:].replace("-", "_"))
+        if v is not None and not math.isfinite(v):   # named here: the generator's own names are not the options
+            raise InputError(f"option `{flag}` must be a finite number, got {v}.")
+    if args.noise < 0:
+        raise InputError(f"option `--noise` must be a non-negative number of pixels, got {args.noise}.")
     if args.kind in ("calibration-board", "mesh") and args.points is not None:
         raise InputError(f"option `--points` does not apply to kind {args.kind} (its points are the "
                          f"{'board corners' if args.kind == 'calibration-board' else 'mesh vertices'}).")
@@ -119,7 +127,8 @@ def run(args) -> int:
         for name, flag in FLAGS.items():
             msg = msg.replace(f"argument `{name}`", f"option `{flag}`").replace(f"`{name}`", f"`{flag}`")
         raise InputError(msg.replace("argument `", "option `").replace("arguments `", "options `")) from err
-    prob_path, truth_path = ds.write(args.output)
+    with output_errors(args.output):
+        prob_path, truth_path = ds.write(args.output)
     t = ds.truth
     n_drop = {}
     for d in t["dropped"]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Mapping
 
 import jax
@@ -12,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._json_fields import image_size as read_size
-from .._json_fields import number, require, vector
+from .._json_fields import check_keys, number, require, vector
 from ..camera import frustum_to_fov
 from ..camera._pixels import check_image_size, check_pixel_convention, eye_to_opencv_frame, flip_pixels
 from ..geometry._quaternion import quat_canonical, quat_from_matrix, quat_normalize, quat_to_matrix
@@ -20,6 +21,9 @@ from ..geometry._rotvec import matrix_to_rotvec
 from . import _model as dm
 
 EYE_NAMES = ("left", "right", "mono")
+SCREEN_FIELDS = ("eye", "image_size", "reference_eye", "quaternion_wxyz", "tangents", "inverse_distance", "stddev",
+                 "eye_mean", "eye_spread", "pixel_sigma", "derived")   # ``DisplayScreen.to_dict``'s
+TANGENT_FIELDS = ("tan_left", "tan_right", "tan_down", "tan_up")
 
 
 @dataclasses.dataclass
@@ -184,9 +188,15 @@ class DisplayScreen:
         )
 
     @classmethod
-    def from_dict(cls, d, field: str = "screen") -> "DisplayScreen":
+    def from_dict(cls, d, field: str = "screen", strict: bool = True) -> "DisplayScreen":
+        """The screen of a display RESULT.json's object ``d`` (at ``field``); ``strict``: an unknown field is a
+        ValueError naming it and the nearest known one, else a ``UserWarning``."""
         if not isinstance(d, Mapping):
             raise ValueError(f"field `{field}` must be an object (a screen of a display RESULT.json).")
+        unknown = check_keys(dict(d), SCREEN_FIELDS, field, strict=strict)
+        unknown += check_keys(d.get("tangents"), TANGENT_FIELDS, f"{field}.tangents", strict=strict)
+        for name in unknown:
+            warnings.warn(f"screen field `{name}` is not a known field and is ignored.", UserWarning, stacklevel=2)
         eye = require(d, "eye", f"{field}.eye")
         if eye not in EYE_NAMES:
             raise ValueError(f"field `{field}.eye` must be one of {EYE_NAMES}, got {eye!r}.")
@@ -197,7 +207,7 @@ class DisplayScreen:
             raise ValueError(f"field `{field}.quaternion_wxyz` must not be zero.")
         t = require(d, "tangents", f"{field}.tangents")
         tans = np.array([number(require(t, k, f"{field}.tangents.{k}"), f"{field}.tangents.{k}")
-                         for k in ("tan_left", "tan_right", "tan_down", "tan_up")])
+                         for k in TANGENT_FIELDS])
         if not (tans[0] < tans[1] and tans[2] < tans[3]):
             raise ValueError(f"field `{field}.tangents` must have tan_left < tan_right and tan_down < tan_up.")
         inv = number(require(d, "inverse_distance", f"{field}.inverse_distance"), f"{field}.inverse_distance")
@@ -264,13 +274,16 @@ class DisplayCalibration:
         )
 
 
-def screens_from_dict(doc, field: str = "screens") -> dict:
-    """The ``DisplayScreen`` per eye name of a display RESULT.json (its ``screens`` object, or the whole document)."""
+def screens_from_dict(doc, field: str = "screens", strict: bool = True) -> dict:
+    """The ``DisplayScreen`` per eye name of a display RESULT.json (its ``screens`` object, or the whole document);
+    ``strict``: an unknown eye name or screen field is a ValueError naming it, else a ``UserWarning``."""
     if isinstance(doc, Mapping) and "screens" in doc and doc.get("kind") == "display_calibration":
         doc = doc["screens"]
     if not isinstance(doc, Mapping) or not doc:
         raise ValueError(f"field `{field}` must be an object of screens by eye name (from model 'screen').")
-    return {k: DisplayScreen.from_dict(v, f"{field}.{k}") for k, v in doc.items()}
+    for name in check_keys(dict(doc), EYE_NAMES, field, strict=strict):
+        warnings.warn(f"screen `{name}` names no eye and is ignored.", UserWarning, stacklevel=2)
+    return {k: DisplayScreen.from_dict(v, f"{field}.{k}", strict) for k, v in doc.items() if k in EYE_NAMES}
 
 
 def _finite_or_none(x):
