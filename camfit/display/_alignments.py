@@ -65,6 +65,44 @@ def read_sessions(sessions, H: int, convention: str) -> list[Unit]:
     return units
 
 
+DUPLICATE_PX = 1.0        # px RMS: two wearings' alignments closer than this in the display …
+DUPLICATE_M = 1e-3        # … and than this (m RMS) in the tracker are one wearing given twice (a head moves by
+                          # centimetres between wearings, and a wearer's own crosshair clicks scatter by pixels)
+
+
+def check_inside(units: list[Unit], size) -> None:
+    """Refuse an alignment pixel outside the display: OpenCV pixel centres are at 0 … W − 1, so the display spans
+    [−0.5, W − 0.5] × [−0.5, H − 0.5] (the same span in the bottom-left convention); a crosshair is drawn on it."""
+    W, H = size
+    for u in units:
+        out = (u.uv[:, 0] < -0.5) | (u.uv[:, 0] > W - 0.5) | (u.uv[:, 1] < -0.5) | (u.uv[:, 1] > H - 0.5)
+        if np.any(out):
+            k = int(np.argmax(out))
+            raise ValueError(f"argument `{u.name}['pixels'][{k}]` lies outside the {W}×{H} display of `image_size` "
+                             f"({int(out.sum())} of its {len(out)} pixels do): are the pixels from another display "
+                             "size?")
+
+
+def check_duplicates(units: list[Unit], n_sessions: int) -> None:
+    """Refuse sessions that repeat an earlier one: every eye's alignments equal within ``DUPLICATE_PX`` and
+    ``DUPLICATE_M`` (a wearing copied counts as several, and the statistics of the wearings would be false)."""
+    by_session = [{u.eye: u for u in units if u.session == i} for i in range(n_sessions)]
+    repeats = {}
+    for j in range(n_sessions):
+        for i in range(j):
+            a, b = by_session[i], by_session[j]
+            if i in repeats or set(a) != set(b) or any(len(a[e].X) != len(b[e].X) for e in a):
+                continue
+            if all(np.sqrt(np.mean(np.sum((a[e].uv - b[e].uv) ** 2, -1))) <= DUPLICATE_PX and
+                   np.sqrt(np.mean(np.sum((a[e].X - b[e].X) ** 2, -1))) <= DUPLICATE_M for e in a):
+                repeats[j] = i
+                break
+    if repeats:
+        pairs = ", ".join(f"sessions[{j}] repeats sessions[{i}]" for j, i in repeats.items())
+        raise ValueError(f"argument `sessions` holds duplicate sessions ({pairs}: the same alignments within "
+                         f"{DUPLICATE_PX:g} px and {DUPLICATE_M * 1000:g} mm); give each wearing once.")
+
+
 def check_count(u: Unit, need: int, model: str, why: str) -> None:
     if len(u.X) < need:
         raise ValueError(f"argument `{u.name}` has {len(u.X)} alignments; model {model!r} needs at least {need} "

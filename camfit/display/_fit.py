@@ -35,7 +35,7 @@ import math
 import numpy as np
 
 from ..camera._pixels import check_image_size, check_pixel_convention
-from ._alignments import read_sessions
+from ._alignments import check_duplicates, check_inside, read_sessions
 from ._formats import DisplayCalibration, DisplayScreen, screens_from_dict
 from ._screen import fit_screen
 from ._units import fit_units
@@ -65,6 +65,8 @@ def calibrate_display(sessions, image_size, *, model: str, pixel_convention: str
     pixel_convention = check_pixel_convention(pixel_convention)
     _check_options(model, loss, loss_scale, screen)
     units = read_sessions(sessions, H, pixel_convention)
+    check_inside(units, size)
+    check_duplicates(units, len(sessions))
     if model == "screen":
         fit = fit_screen(units, size, pixel_convention, _given_screens(screen, size), loss, float(loss_scale),
                          eye_prior)

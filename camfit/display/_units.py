@@ -9,6 +9,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from ..numerics import NEAR_PLANAR, planarity
 from . import _model as dm
 from . import _solve
 from ._alignments import Unit, bucket, check_count, check_spread, mirror_error, pad_units
@@ -55,6 +56,10 @@ def unit_starts(units: list[Unit], size, convention: str, robust: bool, warnings
         if pick.median_depth[k] < 0:
             # With fewer alignments a 3×4 fits noise in either orientation, and the test means nothing.
             if st.flipped_depth[k] > 0 and len(u.X) >= MIRROR_MIN_ALIGNMENTS:
+                # Near one plane the DLT's depth is noise, and so is its mirror image's: no evidence either way.
+                if planarity(u.X)[1] < NEAR_PLANAR:
+                    raise ValueError(f"argument `{u.name}`: the points lie nearly on one plane; depth is barely "
+                                     "determined (align points at several depths).")
                 raise mirror_error(u, convention)
             warnings.append(f"{u.name}: the linear start puts the points behind the eye (too few or too noisy "
                             "alignments for a 3×4 matrix).")

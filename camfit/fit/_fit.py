@@ -297,12 +297,10 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     check_options(max_steps, tol)
     res, dlts = _fit_once(problem, model, solver, max_steps, tol, dtype)
     mirrored = mirrored_images(problem.points, problem.structure, dlts)
-    if mirrored and 2 * len(mirrored) > problem.structure.n_images:
-        raise ValueError(f"field `observations[{mirrored[0]}]`: the data fit a mirror image (the linear start's "
-                         "camera has det < 0): is `pixel_convention` right?")
+    mirrored = mirrored if 2 * len(mirrored) > problem.structure.n_images else []
     why = doubtful_start(res, problem) if restarts else None
     if not why:
-        return res
+        return _mirror_checked(res, mirrored, problem, model, solver, max_steps, tol, dtype)
     best = res
     tried = []
     for name, structure, tangents in _more_starts(res, problem, model):
@@ -314,13 +312,46 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
             best = alt
     best.warnings.append(f"the linear start was doubtful ({why}); {len(tried)} more starts were tried "
                          f"({', '.join(tried)}); kept: {best.start}.")
-    return best
+    return _mirror_checked(best, mirrored, problem, model, solver, max_steps, tol, dtype)
+
+
+def _mirror_checked(res: FitResult, mirrored: list, problem: FitProblem, model, solver, max_steps, tol, dtype
+                    ) -> FitResult:
+    """``res``, or the ValueError blaming ``pixel_convention`` when the linear start's cameras were mirror
+    images (``mirrored``, most images) and the pixels upside down fit far better than ``res`` (the best fit as
+    given). Near-planar points make mirrored starts by chance; there the result says so."""
+    if not mirrored:
+        return res
+    if _mirror_fits_better(res, problem, model, solver, max_steps, tol, dtype):
+        raise ValueError(f"field `observations[{mirrored[0]}]`: the data fit a mirror image (the pixels upside "
+                         "down fit far better than as given): is `pixel_convention` right?")
+    if _flatness(problem.points) < NEAR_PLANAR:
+        res.warnings.append("the points lie nearly on one plane; depth is barely determined.")
+    return res
 
 
 FOV_GRID_DEG = (8.0, 25.0, 60.0, 90.0, 120.0)   # horizontal fields of view of the grid starts
 MORE_STEPS = 5            # the further starts get this many times `max_steps` (a narrow view's focal length and
                           # depth trade off along a long valley: 8° near-planar rigs took 200–300 steps)
 FEW_POINTS = 10           # fewer points than this in some image: a hard scene
+
+
+MIRROR_GAIN = 0.25        # the pixels upside down must fit with less than this fraction of the cost to blame
+                          # `pixel_convention` (a wrong convention leaves a proper camera far off, not a little)
+
+
+def _mirror_fits_better(res: FitResult, problem: FitProblem, model, solver, max_steps, tol, dtype) -> bool:
+    """Whether the pixels upside down (the other pixel convention) fit far better than as given. A linear
+    start whose cameras are mirror images (``mirrored_images``) is what a wrong convention gives, but also what
+    near-planar points give by chance, where the 3-D DLT is ill-conditioned: the fits decide, not its sign."""
+    H = problem.structure.image_size[1]
+    px = np.asarray(problem.pixels, np.float64)
+    flipped = dataclasses.replace(problem, pixels=np.column_stack([px[:, 0], (H - 1) - px[:, 1]]))
+    alt, _ = _fit_once(flipped, model, solver, max_steps, tol, dtype)
+    cost, alt_cost = float(res.cost), float(alt.cost)
+    if not np.isfinite(alt_cost):
+        return False
+    return not np.isfinite(cost) or alt_cost < MIRROR_GAIN * cost
 
 
 def _flatness(points) -> float:
