@@ -18,7 +18,7 @@ import gc as _gc
 from ._deprecated import moved_getattr as _moved_getattr
 
 # The subpackages' imports (JAX's with them) make about a million objects that live as long as the process, and
-# the cyclic garbage collector's passes over them would only slow the import (BENCHMARKS.md, session 14): it is
+# the cyclic garbage collector's passes over them would only slow the import (BENCHMARKS.md): it is
 # off while they load, and back as it was after.
 _GC_WAS_ON = _gc.isenabled()
 _gc.disable()

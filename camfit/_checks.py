@@ -19,7 +19,7 @@ _to_concrete_value = getattr(_jax_core, "to_concrete_value", None)
 def as_float_array(name: str, x) -> jax.Array:
     """Return ``x`` as a floating JAX array (integers become the default float)."""
     if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating):
-        return x      # already one (``jnp.asarray`` would return it too, after ~20 µs of dispatch)
+        return x      # already one (``jnp.asarray`` would return it too, after a dispatch)
     try:
         arr = jnp.asarray(x)
     except (TypeError, ValueError) as err:

@@ -129,7 +129,7 @@ def preload_lapack() -> bool:
 
     The first lowering of a program with a factorisation (every camfit fit: Cholesky, SVD) initialises
     JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``, a large
-    part of a short command (BENCHMARKS.md, session 9). For the command line only: the package
+    part of a short command (BENCHMARKS.md). For the command line only: the package
     ``scipy.linalg``, if imported later, works as usual (``from scipy.linalg import cython_lapack`` too)
     but lacks these two as attributes.
     Does nothing where scipy.linalg is already imported, or where the files are not found.
@@ -219,7 +219,7 @@ class Stages:
     Called, it is one jitted program of the whole chain, returning every stage's output (a tuple). Through
     ``call_traced_once`` each stage is traced, stored and compiled on its own, and each compilation (XLA, which
     leaves Python free) runs in a thread while the next stage is traced: with an empty cache the first answer
-    comes sooner by the time the stages' compilations overlap the tracing (BENCHMARKS.md, session 13).
+    comes sooner by the time the stages' compilations overlap the tracing (BENCHMARKS.md).
     """
 
     def __init__(self, stages, runs: tuple[str, ...] | None = None):

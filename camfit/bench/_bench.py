@@ -67,7 +67,7 @@ def best_of_alternating(fns: dict, repeats: int, block: int = 3) -> dict:
     (name → callable) ``block`` times in a row in turn, so that a burst of load on the machine falls on all of
     them alike rather than on whichever ran during it. Within a block the later calls are warm (back to back,
     as ``best_of``'s): a call right after another library's runs on cold caches and sleeping worker threads, and
-    is slower for it (BENCHMARKS.md, session 14). Returns name → ``best_of``'s record over all its calls."""
+    is slower for it (BENCHMARKS.md). Returns name → ``best_of``'s record over all its calls."""
     walls = {k: [] for k in fns}
     cpus = {k: [] for k in fns}
     for _ in range(max(1, repeats)):

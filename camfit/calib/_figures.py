@@ -143,7 +143,7 @@ def _subplots(nrows, ncols, figsize, *, left=0.75, right=0.2, bottom=0.6, top=0.
               **kw):
     """``plt.subplots`` with fixed margins in inches (left, right, bottom, top) and gaps as fractions of a
     panel: constrained layout draws every tick label to size them, a large part of the figures' time
-    (BENCHMARKS.md, session 6), and these figures' contents are known in advance. Returns (fig, axes (nrows, ncols))."""
+    (BENCHMARKS.md), and these figures' contents are known in advance. Returns (fig, axes (nrows, ncols))."""
     fig, axes = _plt().subplots(nrows, ncols, figsize=figsize, squeeze=False, **kw)
     w, h = figsize
     fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
@@ -214,7 +214,7 @@ def residuals_per_view_figure(cams, residuals, views, W, H, path) -> str:
 
     The panels are drawn in one Matplotlib axes, each image offset in its (u, v) coordinates, with one quiver
     for all arrows and one collection for the frames: an axes per panel cost most of this figure's time
-    (BENCHMARKS.md, session 19)."""
+    (BENCHMARKS.md)."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Rectangle
 
@@ -529,7 +529,7 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     n_free = int(sum(np.sum(~h) for h in held.values())) + 6 * len(views) + (6 if "K1" in rec else 0)
     pv = {name: np.sqrt(np.nanmean(np.sum(r ** 2, -1), axis=1)) for name, r in residuals.items()}
     residuals = {k: np.asarray(v) for k, v in residuals.items()}
-    # Longest first, as the workers take them in this order (BENCHMARKS.md, session 19, has each figure's time).
+    # Longest first, as the workers take them in this order (BENCHMARKS.md has each figure's time).
     jobs = [(histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
             (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
             (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),

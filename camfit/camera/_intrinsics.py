@@ -38,7 +38,7 @@ def check_K(K, name: str = "K", *, allow_skew: bool = False, batch: bool = True)
     if not batch and K.ndim != 2:
         raise ValueError(f"argument `{name}` must have shape (3, 3), got {tuple(K.shape)}.")
     if k is not None and k.ndim == 2 and _plain_k_ok(k.tolist(), allow_skew):
-        return K      # one valid K, checked on Python floats (the numpy checks below cost ~40 µs)
+        return K      # one valid K, checked on Python floats (cheaper than the numpy checks below)
     if k is not None:
         if not np.all(np.isfinite(k)):
             raise ValueError(f"argument `{name}` holds NaN or infinite values.")

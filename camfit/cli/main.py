@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
         use_fast_compile()
         if own_process:
             # and without Python's cyclic garbage collector: JAX's tracing makes many young objects, and the
-            # collections over them are a large part of a short command (BENCHMARKS.md, session 14). The
+            # collections over them are a large part of a short command (BENCHMARKS.md). The
             # process ends with the command; the benchmarks keep the collector.
             gc.disable()
     preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg, whose import is long

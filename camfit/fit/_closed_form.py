@@ -52,7 +52,7 @@ def _null_vector(r1, r2, w):
     with the smallest eigenvalue, as OpenCV's homography and DLT kernels take it (the data are normalised
     first, so AᵀA is well conditioned; an SVD of the tall A costs ~M/12 times more)."""
     A1, A2 = r1 * w[:, None], r2 * w[:, None]
-    # eigh rather than inverse iteration, which runs faster but compiles slower (BENCHMARKS.md, session 15).
+    # eigh rather than inverse iteration, which runs faster but compiles slower (BENCHMARKS.md).
     _, V = jnp.linalg.eigh(A1.T @ A1 + A2.T @ A2)
     return V[:, 0]
 
@@ -60,7 +60,7 @@ def _null_vector(r1, r2, w):
 def nanmedian_small(x):
     """``jnp.nanmedian`` over the last axis (the same numbers: NaNs left out, the mean of the two middle values
     for an even count, NaN when all are NaN), by ranks instead of a sort: n² comparisons in one fused kernel,
-    for the ~50 points of an image far cheaper than XLA's sort (BENCHMARKS.md, session 15).
+    for the ~50 points of an image far cheaper than XLA's sort (BENCHMARKS.md).
     For a long last axis (over 256) it is ``jnp.nanmedian`` itself."""
     n = x.shape[-1]
     if n > 256:

@@ -384,7 +384,7 @@ def _pixel_jacobians(p, cams, d, ol: ObsLayout, eyes: tuple, act: np.ndarray, ro
     def pix(pp, cam, dd):
         def f(w):
             # The camera with w's entries where it is active, put together entry by entry: ``.at[act].set``
-            # (a scatter) costs more kernels per evaluation (BENCHMARKS.md, session 16).
+            # (a scatter) costs more kernels per evaluation (BENCHMARKS.md).
             full = jnp.stack([w[3 + pos[j]] if j in pos else cam[j] for j in range(cam.shape[-1])])
             r = _residual_from_eye(w[:3], full, dd, ol, robust)
             return r, r
