@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..fit._result import identifiability
+from ..numerics import scaled_covariance
 
 OUTLIER_FACTOR = 3.0      # robust losses: a point off by more than this × loss_scale counts as an outlier
 
@@ -42,10 +43,7 @@ def stats(J, r, names, keep_rows, sigma2=None) -> Stats:
     dof = len(rk) - rank
     if sigma2 is None:
         sigma2 = float(np.sum(rk ** 2)) / dof if dof > 0 else float("nan")
-    cs = np.linalg.norm(Jk, axis=0)
-    cs = np.where(cs > 0, cs, 1.0)
-    Js = Jk / cs
-    cov = sigma2 * np.linalg.pinv(Js.T @ Js, rcond=1e-12, hermitian=True) / np.outer(cs, cs) if p else np.zeros((0, 0))
+    cov = scaled_covariance(Jk.T @ Jk, sigma2) if p else np.zeros((0, 0))
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     stddev = {n: (None if n in unident or not np.isfinite(sd[j]) else float(sd[j])) for j, n in enumerate(names)}
     return Stats(rank, unident, combos, cov, stddev)

@@ -64,8 +64,10 @@ from .._compile_cache import compiled_once
 from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
 from ..numerics import HOMOGRAPHY_START_RATIO, levenberg_marquardt, model_decrease, scaled_step, solve_damped_small
 from ._closed_form import _linear_start, _mirror_pose
+from ._sanity import check_step_count, check_tolerance
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
-from ..camera._pixels import check_image_size, eye_quat_of_opencv, flip_pixels, opencv_to_eye_frame
+from ..camera._pixels import (check_image_size, check_pixel_convention, eye_quat_of_opencv, flip_pixels,
+                              opencv_to_eye_frame)
 from ..camera._project_fast import FastProjection, project_fast  # noqa: F401 - re-exported by camfit.fit
 from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_log, quat_multiply,
                           quat_to_matrix)
@@ -374,7 +376,7 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
 
     ``points_world`` (B, N, 3), or (N, 3) for the same target in every problem;
     ``pixels`` (B, N, 2), OpenCV's (origin at the centre of the top-left pixel,
-    v down), or the seed's (3.49) with ``pixel_convention="seed"``. The
+    v down), or LaValle's (3.49, bottom-left) with ``pixel_convention="lavalle"`` ("seed": its deprecated name). The
     intrinsics are ``K`` ((3, 3) or (B, 3, 3), zero skew) or ``frustum`` ((6,)
     or (B, 6)) with ``image_size`` (W, H). N ≥ 6 points for non-planar targets,
     N ≥ 4 for planar ones, all in front of the eye. ``max_iterations`` bounds the
@@ -399,20 +401,21 @@ def fit_pose_batch(points_world: Float[Array, "*B N 3"], pixels: Float[Array, "*
     if pix.ndim != 3:
         raise ValueError(f"argument `pixels` must have shape (B, N, 2), got {tuple(pix.shape)}.")
     B, N = pix.shape[0], pix.shape[1]
+    if B == 0:
+        raise ValueError("argument `pixels` holds an empty batch (shape (0, N, 2)); give at least one problem.")
     pts = check_trailing("points_world", points_world, (3,), host=True)
     if pts.shape not in ((N, 3), (B, N, 3)):
         raise ValueError(f"argument `points_world` must have shape ({B}, {N}, 3) or ({N}, 3) to match `pixels`, "
                          f"got {tuple(pts.shape)}.")
     if N < 4:
         raise ValueError(f"argument `pixels` holds {N} points per problem; a pose needs at least 4.")
-    if pixel_convention not in ("opencv", "seed"):
-        raise ValueError(f"argument `pixel_convention` must be 'opencv' or 'seed', got {pixel_convention!r}.")
-    if int(max_iterations) < 1:
-        raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
+    pixel_convention = check_pixel_convention(pixel_convention)
+    max_iterations = check_step_count(max_iterations, "max_iterations")
+    xtol = check_tolerance(xtol, "xtol")
     K = _intrinsics_of(K, frustum, image_size)
-    if pixel_convention == "seed":
+    if pixel_convention == "lavalle":
         if image_size is None:
-            raise ValueError("argument `image_size` is required with pixel_convention='seed'.")
+            raise ValueError("argument `image_size` is required with pixel_convention='lavalle'.")
         pix = flip_pixels(pix, check_image_size(image_size)[1])
     pix = _as_dtype(pix, compute_dtype(pix.dtype, dtype, devices, pix))
     tol = default_xtol(pix.dtype) if xtol is None else float(xtol)

@@ -121,3 +121,25 @@ def checked_result(res: FitResult, problem: FitProblem, model: FitModel) -> FitR
     warnings.append("standard deviations are not given: they mean nothing where the fit did not converge.")
     return dataclasses.replace(res, converged=False, reason="invalid result: " + "; ".join(why), warnings=warnings,
                                stddev={k: None for k in res.stddev})
+
+
+def check_step_count(value, name: str = "max_steps") -> int:
+    """``value`` as an int of at least 1 (an iteration bound), else a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float, np.floating)) or \
+            not np.isfinite(float(value)) or int(value) != value or int(value) < 1:
+        raise ValueError(f"argument `{name}` must be an integer of at least 1, got {value!r}.")
+    return int(value)
+
+
+def check_tolerance(value, name: str = "tol") -> float | None:
+    """``value`` (None: the default) as a finite float ≥ 0, else a ValueError naming ``name``: a NaN tolerance
+    is never met, so the loop would run to its bound and report it as not converged."""
+    if value is None:
+        return None
+    try:
+        tol = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"argument `{name}` must be a finite number ≥ 0, got {value!r}.") from None
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"argument `{name}` must be a finite number ≥ 0, got {value!r}.")
+    return tol

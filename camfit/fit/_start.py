@@ -9,6 +9,7 @@ import numpy as np
 
 from ..camera._pixels import opencv_to_eye_frame
 from ..geometry._quaternion import quat_exp, quat_from_matrix, quat_normalize, quat_to_matrix
+from ..numerics import HOMOGRAPHY_START_RATIO
 from ._closed_form import (_k_to_tangents, decompose_projection, focal_from_homographies, plane_frame, pose_from_homography,
                     robust_dlt_homography, robust_dlt_projection, tangents_to_k)
 from ._model import Layout, image_rows
@@ -69,7 +70,7 @@ def pnp_poses(points, pixels, structure: FitStructure, K_img):
     idx, _ = image_rows(structure)
     dtype = pixels.dtype
     res = _pose_core(points[obs_pt[idx]], pixels[idx], K_img.astype(dtype), max_iterations=30,
-                     xtol=default_pose_xtol(dtype), planar_ratio=1e-2)
+                     xtol=default_pose_xtol(dtype), planar_ratio=HOMOGRAPHY_START_RATIO)
     return quat_to_matrix(quat_exp(res.rvec)), res.tvec
 
 

@@ -155,8 +155,11 @@ def test_frustum_seed_pixels_and_shared_points_match_K(noisy, noisy_fit):
     """The same fit from (K, OpenCV pixels) and from (frustum, seed pixels), and with the points given once."""
     pts, _, pix = noisy
     seed = np.asarray(camfit.camera.opencv_to_seed_pixels(pix, (W, H)))
-    r = fit_pose_batch(pts, seed, frustum=FRUSTUM, image_size=(W, H), pixel_convention="seed")
+    r = fit_pose_batch(pts, seed, frustum=FRUSTUM, image_size=(W, H), pixel_convention="lavalle")
     np.testing.assert_allclose(np.asarray(r.T_eye_world), np.asarray(noisy_fit.T_eye_world), rtol=0, atol=1e-12)
+    with pytest.warns(DeprecationWarning, match="'lavalle'"):   # "seed": the deprecated name of "lavalle"
+        old = fit_pose_batch(pts, seed, frustum=FRUSTUM, image_size=(W, H), pixel_convention="seed")
+    np.testing.assert_array_equal(np.asarray(old.T_eye_world), np.asarray(r.T_eye_world))
     # One target seen by B eyes: the points given once (N, 3) or per problem (B, N, 3).
     rng = np.random.default_rng(5)
     centre = pts[0].mean(0)
@@ -203,7 +206,11 @@ def test_project_fast_matches_project():
         (dict(K=np.eye(3), frustum=FRUSTUM, image_size=(W, H)), "alternatives"),
         (dict(K=np.array([[500.0, 1.0, 320], [0, 500, 240], [0, 0, 1]])), "skew"),
         (dict(frustum=FRUSTUM), "image_size"),
-        (dict(K=np.eye(3), pixel_convention="gl"), "pixel_convention"),
+        (dict(K=np.eye(3), pixel_convention="gl"), "`pixel_convention` must be 'opencv' or 'lavalle'"),
+        (dict(K=np.eye(3), xtol=float("nan")), "`xtol` must be a finite number"),
+        (dict(K=np.eye(3), xtol=-1e-8), "`xtol` must be a finite number"),
+        (dict(K=np.eye(3), max_iterations=0), "`max_iterations` must be an integer of at least 1"),
+        (dict(K=np.eye(3), max_iterations=2.5), "`max_iterations` must be an integer of at least 1"),
     ],
 )
 def test_input_errors(kwargs, match):
@@ -217,6 +224,8 @@ def test_shape_errors():
         fit_pose_batch(np.zeros((2, 7, 3)), np.zeros((2, 8, 2)), np.eye(3))
     with pytest.raises(ValueError, match="at least 4"):
         fit_pose_batch(np.zeros((2, 3, 3)), np.zeros((2, 3, 2)), np.eye(3))
+    with pytest.raises(ValueError, match="`pixels` holds an empty batch"):     # was an IndexError
+        fit_pose_batch(np.zeros((8, 3)), np.zeros((0, 8, 2)), np.eye(3))
 
 
 def test_degenerate_points_are_refused_by_name():
