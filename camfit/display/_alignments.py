@@ -71,8 +71,8 @@ DUPLICATE_M = 1e-3        # … and than this (m RMS) in the tracker are one wea
 
 
 def check_inside(units: list[Unit], size) -> None:
-    """Refuse an alignment pixel outside the display: OpenCV pixel centres are at 0 … W − 1, so the display spans
-    [−0.5, W − 0.5] × [−0.5, H − 0.5] (the same span in the bottom-left convention); a crosshair is drawn on it."""
+    """Refuse an alignment pixel outside the display (a crosshair is drawn on it): OpenCV pixel centres are at
+    0 … W − 1, so the display spans [−0.5, W − 0.5] × [−0.5, H − 0.5], the same in the bottom-left convention."""
     W, H = size
     for u in units:
         out = (u.uv[:, 0] < -0.5) | (u.uv[:, 0] > W - 0.5) | (u.uv[:, 1] < -0.5) | (u.uv[:, 1] > H - 0.5)
