@@ -298,6 +298,10 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
     res, dlts = _fit_once(problem, model, solver, max_steps, tol, dtype)
     mirrored = mirrored_images(problem.points, problem.structure, dlts)
     mirrored = mirrored if 2 * len(mirrored) > problem.structure.n_images else []
+    if mirrored and _flatness(problem.points) >= NEAR_PLANAR:
+        # Off a plane no proper camera fits a mirror image, so the linear start's fit is enough to compare.
+        res = _mirror_checked(res, mirrored, problem, model, solver, max_steps, tol, dtype)
+        mirrored = []
     why = doubtful_start(res, problem) if restarts else None
     if not why:
         return _mirror_checked(res, mirrored, problem, model, solver, max_steps, tol, dtype)
@@ -318,8 +322,9 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
 def _mirror_checked(res: FitResult, mirrored: list, problem: FitProblem, model, solver, max_steps, tol, dtype
                     ) -> FitResult:
     """``res``, or the ValueError blaming ``pixel_convention`` when the linear start's cameras were mirror
-    images (``mirrored``, most images) and the pixels upside down fit far better than ``res`` (the best fit as
-    given). Near-planar points make mirrored starts by chance; there the result says so."""
+    images (``mirrored``, most images) and the pixels upside down fit far better than ``res`` (for near-planar
+    points the best fit as given, after the further starts). Near-planar points make mirrored starts by
+    chance; there the result says so."""
     if not mirrored:
         return res
     if _mirror_fits_better(res, problem, model, solver, max_steps, tol, dtype):
