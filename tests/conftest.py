@@ -1,5 +1,6 @@
 """Tests run in float64: every precision claim in the suite is a float64 claim."""
 
+import gc
 import os
 import shutil
 import tempfile
@@ -35,6 +36,12 @@ def stereo_9x6_dir() -> Path:
     return sample_stereo_9x6()
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_unconfigure(config):
-    if "PYTEST_XDIST_WORKER" not in os.environ:
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        # pytest's last garbage collection walks every object a worker's tests left (JAX's traces and
+        # programs); execnet interrupts a worker still busy 5 s after it is told to stop, which printed a
+        # KeyboardInterrupt traceback from jax's gc callback (issue 36). The worker is about to exit.
+        gc.freeze()
+    else:
         shutil.rmtree(os.environ.get("CAMFIT_TEST_CACHE", ""), ignore_errors=True)

@@ -68,9 +68,6 @@ def run(args) -> int:
     if args.max_steps < 1:
         raise InputError(f"option `--max-steps` must be at least 1, got {args.max_steps}.")
     doc = J.load_json(args.problem, "PROBLEM")
-    for block in ("fixed", "initial"):
-        if isinstance(doc.get(block), dict):   # a block's list of values as a tuple: the model is hashed
-            doc[block] = {k: tuple(v) if isinstance(v, list) else v for k, v in doc[block].items()}
     try:
         with warnings.catch_warnings(record=True) as ignored:
             warnings.simplefilter("always", UserWarning)

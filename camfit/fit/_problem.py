@@ -26,6 +26,18 @@ DISTORTIONS = ("none", "radtan5", "rational8")
 DIST_NAMES = DIST_FIELDS   # OpenCV's order of the distortion coefficients (one home: camera/_distortion.py)
 
 
+def _hashable(v):
+    """A given value as hashable: a list or an array (one value per component) as a tuple of floats."""
+    if isinstance(v, np.ndarray) and v.ndim == 0:
+        return float(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        try:
+            return tuple(float(x) for x in np.ravel(np.asarray(v, dtype=float)))
+        except (TypeError, ValueError):
+            return tuple(v) if isinstance(v, list) else v   # ``check_given_values`` names what is wrong
+    return v
+
+
 @dataclasses.dataclass(frozen=True)
 class FitModel:
     """What is fitted.
@@ -65,10 +77,14 @@ class FitModel:
             raise ValueError(f"argument `loss` must be one of {LOSSES}, got {self.loss!r}.")
         if not self.loss_scale > 0:
             raise ValueError(f"argument `loss_scale` must be positive, got {self.loss_scale}.")
-        if isinstance(self.fixed, dict):
-            object.__setattr__(self, "fixed", tuple(sorted(self.fixed.items())))
-        if isinstance(self.initial, dict):
-            object.__setattr__(self, "initial", tuple(sorted(self.initial.items())))
+        # The model is hashed (it keys compiled programs): a given block's values as tuples, lists included.
+        for block in ("fixed", "initial"):
+            items = getattr(self, block)
+            try:
+                pairs = tuple(sorted((str(k), _hashable(v)) for k, v in (dict(items).items())))
+            except (TypeError, ValueError):
+                raise ValueError(f"argument `{block}` must map parameter names to values, got {items!r}.") from None
+            object.__setattr__(self, block, pairs)
         if not (self.far < self.near < 0):
             raise ValueError(f"arguments `near` and `far` must satisfy far < near < 0, got {self.near}, {self.far}.")
         check_given_values(self.fixed_dict, "fixed")

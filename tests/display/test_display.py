@@ -287,6 +287,6 @@ def test_pixel_convention_lavalle_everywhere_it_is_read():
           "sessions": [{"left": {"points": pts.tolist(), "pixels": flipped.tolist()}}]}
     with pytest.warns(DeprecationWarning, match="use 'lavalle'"):
         assert read_alignments(al)[2] == "lavalle"
-    assert _pixel_convention("lavalle") == "seed" and _pixel_convention("opencv") == "opencv"   # data_synth's names
+    assert _pixel_convention("lavalle") == "lavalle" and _pixel_convention("opencv") == "opencv"
     with pytest.raises(Exception, match="must be opencv or lavalle"):
         _pixel_convention("gl")
