@@ -97,7 +97,7 @@ def main(argv):
                 res = jax.block_until_ready(calibrate_stereo(obj, L, R, SIZE, dtype=dt))
                 ms = best_ms(lambda dt=dt: jax.block_until_ready(calibrate_stereo(obj, L, R, SIZE, dtype=dt)))
                 per[dt].append(dict(conv=bool(res.converged), it=int(res.iterations),
-                                    excess=float(res.rms) - tight[0], excess_default=float(res.rms) - dflt[0],
+                                    excess=float(res.rms_px) - tight[0], excess_default=float(res.rms_px) - dflt[0],
                                     fx_err=abs(float(res.K_left[0, 0]) - K1[0, 0]),
                                     fx_err_cv=abs(tight[1][0, 0] - K1[0, 0]), ms=ms, ms_cv=ms_cv))
             progress(f"{lens}: rig {seed + 1}/{n_rigs}")

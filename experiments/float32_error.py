@@ -29,6 +29,6 @@ out.update({"stereo_converged32": bool(s32.converged),
             "stereo_max_dist_diff": float(max(np.abs(np.asarray(s64.dist_left) - np.asarray(s32.dist_left)).max(),
                                               np.abs(np.asarray(s64.dist_right) - np.asarray(s32.dist_right)).max())),
             "stereo_T_diff": float(np.abs(np.asarray(s64.T) - np.asarray(s32.T)).max()),
-            "stereo_rms_diff_px": float(abs(float(s64.rms) - float(s32.rms))),
+            "stereo_rms_diff_px": float(abs(float(s64.rms_px) - float(s32.rms_px))),
             "stereo_sigma_K_px": float(np.asarray(s64.stddev_left)[:4].max())})
 print(json.dumps(out, indent=1))

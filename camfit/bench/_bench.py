@@ -360,7 +360,7 @@ def _stereo_setting(obj, L, R, size, kw: dict, opencv: tuple, repeats: int) -> d
         "opencv_ms": t_cv["wall_s"] * 1e3, "opencv_cpu_ms": t_cv["cpu_s"] * 1e3,
         "speedup": t_cv["wall_s"] / t_cf["wall_s"], "cpu_speedup": t_cv["cpu_s"] / t_cf["cpu_s"],
         "compile_s": compile_s, "compile_cpu_s": compile_cpu_s,
-        "camfit_rms_px": float(res.rms), "opencv_rms_px": float(rms_cv),
+        "camfit_rms_px": float(res.rms_px), "opencv_rms_px": float(rms_cv),
         "camfit_iterations": int(res.iterations), "camfit_converged": bool(res.converged),
         "max_abs_diff_vs_opencv": {
             "K": float(max(np.abs(a["K_left"] - K1).max(), np.abs(a["K_right"] - K2).max())),
@@ -394,7 +394,7 @@ def _stereo_batch(obj, L, R, size, O, batch: int, noise: float, seed: int, repea
             rms_cv[b] = cv2.stereoCalibrate(O, Lb, Rb, None, None, None, None, size, flags=0)[0]
 
     t_cv = best_of(cv_loop, 1)
-    rms_cf = np.asarray(resb.rms)
+    rms_cf = np.asarray(resb.rms_px)
     rec = {
         "batch": batch, "noise_px": noise, "camfit_ms_per_rig": t_cf["wall_s"] * 1e3 / batch,
         "camfit_cpu_ms_per_rig": t_cf["cpu_s"] * 1e3 / batch,

@@ -94,9 +94,9 @@ def calibration_summary(cal) -> str:
 def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:
     """calibration.json of the joint stereo fit (``calibrate_stereo``): K, dist, σ, R, T, per-view RMS."""
     out = {"model": "joint stereo calibration (camfit.calibrate_stereo_fast; cv2.stereoCalibrate's model)",
-           "image_size": list(size), "views": pairs, "fixed_at_zero": sorted(fix), "rms_px": float(res.rms),
+           "image_size": list(size), "views": pairs, "fixed_at_zero": sorted(fix), "rms_px": float(res.rms_px),
            "converged": bool(res.converged), "iterations": int(res.iterations),
-           "per_view_rms_px": {v: np.asarray(res.per_view_rms[i]).tolist() for i, v in enumerate(pairs)},
+           "per_view_rms_px": {v: np.asarray(res.per_view_rms_px[i]).tolist() for i, v in enumerate(pairs)},
            "seconds": seconds}
     for eye, K, D, sd in (("left", res.K_left, res.dist_left, res.stddev_left),
                           ("right", res.K_right, res.dist_right, res.stddev_right)):
@@ -136,7 +136,7 @@ class _SequentialStereo:
         self.K_left, self.dist_left = np.array(sec["left"]["K"]), np.array(sec["left"]["dist"])
         self.K_right, self.dist_right = np.array(sec["right"]["K"]), np.array(sec["right"]["dist"])
         self.R, self.T = np.array(sec["stereo"]["free"]["R"]), np.array(sec["stereo"]["free"]["T"])
-        self.rms, self.per_view_rms = cal.stereo_free.rms_px, e
+        self.rms_px, self.per_view_rms_px = cal.stereo_free.rms_px, e
         nd = len(self.dist_left)
         self.stddev_left = self.stddev_right = np.full(4 + nd, np.nan)
         self.stddev_R = self.stddev_T = np.full(3, np.nan)

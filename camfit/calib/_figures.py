@@ -537,7 +537,7 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     if "K1" in rec:
         jobs.append((epipolar_figure, (rec, pix, views, os.path.join(out, "epipolar.png"), paths)))
     jobs += [(residuals_per_view_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals_per_view.png"))),
-             (per_view_figure, (views, pv, float(res.rms), os.path.join(out, "per_view_rms.png"), bad_factor)),
+             (per_view_figure, (views, pv, float(res.rms_px), os.path.join(out, "per_view_rms.png"), bad_factor)),
              (coverage_figure, ([(c[0], c[5]) for c in cams], views, W, H, os.path.join(out, "coverage.png")))]
     early = {}
     if started is not None:

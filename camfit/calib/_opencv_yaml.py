@@ -70,7 +70,7 @@ def _stddev_split(sd, n_dist):
 def stereo_record(res, image_size, views, *, units: str = "m", method: str = "joint",
                   fixed=(), distortion: str | None = None, alpha: float = -1.0, extra: dict | None = None) -> dict:
     """The record of a stereo calibration ``res`` (``StereoCalibration`` of ``calibrate_stereo``, or any
-    object with its fields K_left, dist_left, K_right, dist_right, R, T, rms, per_view_rms and the stddevs):
+    object with its fields K_left, dist_left, K_right, dist_right, R, T, rms_px, per_view_rms_px and the stddevs):
     OpenCV's names, the rectification of ``cv2.stereoRectify`` (``alpha``), E and F, σ in pixels, per-view
     RMS [left, right], and each eye's OpenXR fov and pose (reference: the left eye, OpenXR axes)."""
     W, H = (int(v) for v in image_size)
@@ -79,7 +79,7 @@ def stereo_record(res, image_size, views, *, units: str = "m", method: str = "jo
     R, T = np.asarray(res.R, np.float64), np.asarray(res.T, np.float64).reshape(3, 1)
     E, F = essential_fundamental(K1, K2, R, T)
     rect = stereo_rectify(K1, D1, K2, D2, (W, H), R, T, alpha=alpha)
-    pv = np.asarray(res.per_view_rms, np.float64).reshape(-1, 2)
+    pv = np.asarray(res.per_view_rms_px, np.float64).reshape(-1, 2)
     n_dist = D1.shape[1]
     sK1, sD1 = _stddev_split(res.stddev_left, n_dist)
     sK2, sD2 = _stddev_split(res.stddev_right, n_dist)
@@ -93,7 +93,7 @@ def stereo_record(res, image_size, views, *, units: str = "m", method: str = "jo
                K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, E=E, F=F,
                R1=rect.R1, R2=rect.R2, P1=rect.P1, P2=rect.P2, Q=rect.Q,
                validPixROI1=np.array(rect.roi1), validPixROI2=np.array(rect.roi2), rectify_alpha=float(alpha),
-               rms=float(res.rms), rms_1=float(np.sqrt(np.mean(pv[:, 0] ** 2))),
+               rms=float(res.rms_px), rms_1=float(np.sqrt(np.mean(pv[:, 0] ** 2))),
                rms_2=float(np.sqrt(np.mean(pv[:, 1] ** 2))), nr_of_frames=len(views),
                per_view_errors=pv, view_names=[str(v) for v in views],
                std_dev_K1=sK1, std_dev_D1=sD1, std_dev_K2=sK2, std_dev_D2=sD2,
@@ -112,7 +112,7 @@ def stereo_record(res, image_size, views, *, units: str = "m", method: str = "jo
 def camera_record(res, image_size, views, *, units: str = "m", fixed=(), distortion: str | None = None,
                   extra: dict | None = None) -> dict:
     """The record of one camera (``CameraCalibration`` of ``calibrate_camera``, or any object with K,
-    dist, rvecs, tvecs, rms, per_view_rms, stddev, converged, iterations) in the names of OpenCV's calibration
+    dist, rvecs, tvecs, rms_px, per_view_rms_px, stddev, converged, iterations) in the names of OpenCV's calibration
     sample, with σ in pixels, per-view RMS, and the camera's OpenXR fov (pose: the identity)."""
     W, H = (int(v) for v in image_size)
     K = np.asarray(res.K, np.float64)
@@ -123,8 +123,8 @@ def camera_record(res, image_size, views, *, units: str = "m", fixed=(), distort
                "cv2.calibrateCamera's model)", units=units, image_size=np.array([W, H]), image_width=W,
                image_height=H, distortion_model=distortion or ("rational8" if D.shape[1] == 8 else "radtan5"),
                nr_of_frames=len(views), camera_matrix=K, distortion_coefficients=D,
-               avg_reprojection_error=float(res.rms),
-               per_view_reprojection_errors=np.asarray(res.per_view_rms, np.float64).reshape(-1, 1),
+               avg_reprojection_error=float(res.rms_px),
+               per_view_reprojection_errors=np.asarray(res.per_view_rms_px, np.float64).reshape(-1, 1),
                view_names=[str(v) for v in views], std_dev_camera_matrix=sK, std_dev_distortion_coefficients=sD,
                extrinsic_parameters=ext, fixed=[str(f) for f in fixed], converged=int(bool(res.converged)),
                iterations=int(res.iterations),

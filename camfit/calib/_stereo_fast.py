@@ -44,6 +44,7 @@ reached another way.
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import NamedTuple, Sequence
 
 import jax
@@ -60,6 +61,7 @@ from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_fr
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
 from ..camera._stereo import EYES as STEREO_EYES
+from ._view_checks import check_view_count, refuse_bad_views, suspect_rigs
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from .._sharding import batch_layout, compute_dtype, finish, per_device, place_batch
 
@@ -76,8 +78,9 @@ class StereoCalibration(NamedTuple):
     - ``K_left``, ``K_right``: (3, 3) camera matrices; ``dist_left``, ``dist_right``: (5,) k1 k2 p1 p2 k3.
     - ``R``, ``T``: p_right = R·p_left + T (as cv2.stereoCalibrate).
     - ``rvecs``, ``tvecs``: (V, 3) board → left camera per view (as cv2.calibrateCamera's).
-    - ``rms``: √(mean squared corner error) over both cameras' corners (stereoCalibrate's return value).
-    - ``per_view_rms``: (V, 2) the same per view and camera.
+    - ``rms_px``: √(mean squared corner error) over both cameras' corners (stereoCalibrate's return value).
+    - ``per_view_rms_px``: (V, 2) the same per view and camera. (``rms`` and ``per_view_rms``: their old,
+      deprecated names.)
     - ``iterations``: Levenberg–Marquardt passes; ``converged``: the step criterion was met.
     - ``stddev_left``, ``stddev_right``: (9,) standard deviations of fx fy cx cy k1 k2 p1 p2 k3;
       ``stddev_R`` (3,) of R's rotation vector (radians, a left perturbation R ← Exp(δ)R),
@@ -94,14 +97,24 @@ class StereoCalibration(NamedTuple):
     T: Float[Array, "*B 3"]
     rvecs: Float[Array, "*B V 3"]
     tvecs: Float[Array, "*B V 3"]
-    rms: Float[Array, "*B"]
-    per_view_rms: Float[Array, "*B V 2"]
+    rms_px: Float[Array, "*B"]
+    per_view_rms_px: Float[Array, "*B V 2"]
     iterations: Int[Array, "*B"]
     converged: Bool[Array, "*B"]
     stddev_left: Float[Array, "*B 9"]
     stddev_right: Float[Array, "*B 9"]
     stddev_R: Float[Array, "*B 3"]
     stddev_T: Float[Array, "*B 3"]
+
+    rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
+    per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
+                            doc="Deprecated: ``per_view_rms_px``.")
+
+
+def _renamed(result, old: str, new: str):
+    """A result's field ``new`` read by its old name ``old``, with a DeprecationWarning naming the new one."""
+    warnings.warn(f"{type(result).__name__}.{old} is deprecated; use .{new}", DeprecationWarning, stacklevel=3)
+    return getattr(result, new)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -593,6 +606,11 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     iterations are a ``lax.while_loop``): for derivatives of a fit with respect
     to the observations use ``camfit.fit_arrays`` (implicit differentiation).
 
+    Refused with a ValueError naming the view (concrete inputs; ``calib._view_checks``, skipped under the
+    caller's jit/vmap): corners outside ``image_size`` or far outside any image, a view that repeats another
+    within ``DUPLICATE_PX``, fewer than ``MIN_VIEWS_FREE`` views with any intrinsic free, a view whose board
+    scale disagrees with the others' by far. These gave converged fits with σ far below the error.
+
     Batches: pixels (B, V, N, 2) calibrate B rigs in one call (one compiled
     ``jax.vmap``; each rig stops on its own criterion, the call when all have);
     ``object_points`` then (N, 3), (V, N, 3) or (B, V, N, 3), and each of
@@ -647,6 +665,8 @@ def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrin
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
                       same_focal_length=bool(same_focal_length), mono=bool(mono))
+    if xp is np:
+        _refuse_bad_views(X, uvL, uvR, wts, (W, H), tie, ni, batch, mono)
     static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
                   batched=bool(batch), masked=masked, mono=bool(mono),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
@@ -657,6 +677,26 @@ def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrin
         raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
                          "jit/vmap of the caller's.")
     return args, static, xp, batch
+
+
+def _refuse_bad_views(X, uvL, uvR, wts, image_size, tie, ni: int, batch: tuple, mono: bool) -> None:
+    """``_view_checks.refuse_bad_views`` on each rig of concrete inputs: corners outside the image, duplicate
+    views, too few views for the intrinsics left free by ``tie`` (P of g = P·θ), a view of another scale."""
+    names = INTRINSIC_NAMES_8 if ni == 12 else INTRINSIC_NAMES
+    free = [names[j % ni] for j in range(ni if mono else 2 * ni) if np.any(tie[j] != 0)]
+    free = list(dict.fromkeys(free))                                    # each name once, for both eyes
+    V, N = uvL.shape[-3:-1]
+    seen = (wts > 0).reshape(-1, V, N, 1)
+    Xs = np.broadcast_to(X, seen.shape[:1] + (V, N, 3))
+    uvs = [np.where(seen, uv.reshape(-1, V, N, 2), np.nan) for uv in ((uvL,) if mono else (uvL, uvR))]
+    one_board = np.all(Xs == Xs[:, :1], axis=(1, 2, 3))
+    # A batch is screened at once (``suspect_rigs``), and only its suspect rigs are examined for the message.
+    rigs = np.nonzero(suspect_rigs(Xs, uvs, image_size, one_board=one_board))[0] if batch else [0]
+    for b in rigs:
+        pixels = {"pixels": uvs[0][b]} if mono else {"pixels_left": uvs[0][b], "pixels_right": uvs[1][b]}
+        refuse_bad_views(Xs[b, 0] if one_board[b] else None, pixels, image_size, free,
+                         rig=f" of rig {b}" if batch else "")
+    check_view_count(V, free, argument="pixels" if mono else "pixels_left")
 
 
 def _checked_pixels(pixels_left, pixels_right, xp, dtype):
@@ -830,19 +870,24 @@ def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels) -> StereoC
 
 class CameraCalibration(NamedTuple):
     """What ``calibrate_camera_fast`` returns (cv2.calibrateCamera's outputs and units): ``K`` (3, 3), ``dist``
-    (5,) or (8,), ``rvecs``/``tvecs`` (V, 3) board → camera, ``rms`` (calibrateCamera's return value),
-    ``per_view_rms`` (V,), ``iterations``, ``converged``, ``stddev`` (9,)/(12,) of fx fy cx cy (pixels) and the
+    (5,) or (8,), ``rvecs``/``tvecs`` (V, 3) board → camera, ``rms_px`` (calibrateCamera's return value),
+    ``per_view_rms_px`` (V,) (``rms``, ``per_view_rms``: their deprecated names),
+    ``iterations``, ``converged``, ``stddev`` (9,)/(12,) of fx fy cx cy (pixels) and the
     coefficients (σ²·(JᵀJ)⁻¹, the poses eliminated, as calibrateCameraExtended's; held ones 0)."""
 
     K: Float[Array, "*B 3 3"]
     dist: Float[Array, "*B D"]
     rvecs: Float[Array, "*B V 3"]
     tvecs: Float[Array, "*B V 3"]
-    rms: Float[Array, "*B"]
-    per_view_rms: Float[Array, "*B V"]
+    rms_px: Float[Array, "*B"]
+    per_view_rms_px: Float[Array, "*B V"]
     iterations: Int[Array, "*B"]
     converged: Bool[Array, "*B"]
     stddev: Float[Array, "*B P"]
+
+    rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
+    per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
+                            doc="Deprecated: ``per_view_rms_px``.")
 
 
 def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
@@ -864,7 +909,7 @@ def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[
                                 fix_aspect_ratio=fix_aspect_ratio, zero_tangent=zero_tangent, distortion=distortion,
                                 max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, weights=weights,
                                 _mono=True)
-    return CameraCalibration(res.K_left, res.dist_left, res.rvecs, res.tvecs, res.rms, res.per_view_rms[..., 0],
+    return CameraCalibration(res.K_left, res.dist_left, res.rvecs, res.tvecs, res.rms_px, res.per_view_rms_px[..., 0],
                              res.iterations, res.converged, res.stddev_left)
 
 

@@ -47,22 +47,33 @@ def _checked(pixels, names) -> tuple[np.ndarray, list[str]]:
     return px, names
 
 
+def _close_pairs(px, tol_px: float):
+    """(RMS difference (…, V, V) of the corners seen in both views, pairs (later j, earlier i) within
+    ``tol_px`` over 4 corners or more) of corners (…, V, N, 2): the test of ``duplicate_views``."""
+    m = np.all(np.isfinite(px), -1).astype(np.float64)                  # (…, V, N) seen
+    z = np.where(m[..., None] > 0, px, 0.0)
+    # Σₙ mᵢmⱼ|zᵢ − zⱼ|² as products of (V, N) matrices (z is 0 where unseen); float64 keeps the cancellation
+    # (|z|² ≲ 1e8 per view) far below the threshold's 1 px².
+    zz = np.sum(z * z, -1)
+    d2 = zz @ np.swapaxes(m, -1, -2) + m @ np.swapaxes(zz, -1, -2) - 2 * np.einsum("...ink,...jnk->...ij", z, z)
+    n = m @ np.swapaxes(m, -1, -2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.clip(d2, 0.0, None) / n)
+    return rms, np.tril((n >= 4) & (rms <= tol_px), -1)
+
+
 def duplicate_views(pixels: Float[np.ndarray, "V N 2"], names=None, *, tol_px: float = DUPLICATE_PX
                     ) -> list[tuple[str, str, float]]:
     """(first view, its duplicate, RMS difference px) of every pair of views whose corners seen in both agree
     within ``tol_px`` RMS; each duplicate is paired with the first view it repeats."""
     px, names = _checked(pixels, names)
-    seen = np.all(np.isfinite(px), -1)                                   # (V, N)
-    both = seen[:, None] & seen[None]                                    # (V, V, N)
-    d2 = np.where(both, np.sum((np.nan_to_num(px)[:, None] - np.nan_to_num(px)[None]) ** 2, -1), 0.0)
-    n = both.sum(-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(d2.sum(-1) / n)
+    close = _close_pairs(px, tol_px)[1]
     out, taken = [], set()
-    for j in range(len(px)):
+    for j in np.nonzero(np.any(close, 1))[0] if np.any(close) else ():
         for i in range(j):
-            if i not in taken and n[i, j] >= 4 and rms[i, j] <= tol_px:
-                out.append((names[i], names[j], float(rms[i, j])))
+            if i not in taken and close[j, i]:
+                d = px[i] - px[j]                                        # exact, where the products round
+                out.append((names[i], names[j], float(np.sqrt(np.nanmean(np.sum(d * d, -1))))))
                 taken.add(j)
                 break
     return out
@@ -89,11 +100,17 @@ def corners_outside(pixels: Float[np.ndarray, "V N 2"], image_size, names=None) 
     """(view, corner index, u, v) of every seen corner outside the image: OpenCV pixel centres are at
     0 … W − 1, so the image spans [−0.5, W − 0.5] × [−0.5, H − 0.5]."""
     px, names = _checked(pixels, names)
+    out = _outside(px, image_size)
+    u, v = px[..., 0], px[..., 1]
+    return [(names[i], int(k), float(u[i, k]), float(v[i, k])) for i, k in zip(*np.nonzero(out))]
+
+
+def _outside(px, image_size):
+    """(…, N) whether each seen corner of ``px`` (…, N, 2) lies outside the image: ``corners_outside``' test."""
     W, H = (float(s) for s in image_size)
     u, v = px[..., 0], px[..., 1]
     with np.errstate(invalid="ignore"):
-        out = (u < -0.5) | (u > W - 0.5) | (v < -0.5) | (v > H - 0.5)
-    return [(names[i], int(k), float(u[i, k]), float(v[i, k])) for i, k in zip(*np.nonzero(out))]
+        return (u < -0.5) | (u > W - 0.5) | (v < -0.5) | (v > H - 0.5)
 
 
 def views_far_outside(pixels: Float[np.ndarray, "V N 2"], image_size, names=None, *, factor: float = FAR_FACTOR
@@ -101,11 +118,13 @@ def views_far_outside(pixels: Float[np.ndarray, "V N 2"], image_size, names=None
     """(view, its largest |coordinate| px) of every view with a coordinate more than ``factor`` image sizes
     outside the image (pixels scaled by mistake, e.g. ×1.5e6): no fit of such a view means anything."""
     px, names = _checked(pixels, names)
-    W, H = (float(s) for s in image_size)
-    lim = factor * max(W, H)
-    with np.errstate(invalid="ignore"):
-        far = np.nanmax(np.abs(np.where(np.isfinite(px), px, 0.0)), axis=(1, 2))
+    far, lim = _largest(px), factor * max(float(s) for s in image_size)
     return [(names[i], float(far[i])) for i in np.nonzero(far > lim)[0]]
+
+
+def _largest(px):
+    """(…,) the largest |coordinate| of the seen corners of each view (…, N, 2)."""
+    return np.max(np.abs(np.where(np.isfinite(px), px, 0.0)), axis=(-2, -1))
 
 
 def scale_outliers(pixels: Float[np.ndarray, "V N 2"], object_points: Float[np.ndarray, "N 3"], names=None, *,
@@ -119,19 +138,89 @@ def scale_outliers(pixels: Float[np.ndarray, "V N 2"], object_points: Float[np.n
     X = np.asarray(object_points, dtype=np.float64)
     if X.ndim != 2 or X.shape[0] != px.shape[1]:
         raise ValueError(f"argument `object_points` must have shape ({px.shape[1]}, 3), got {tuple(X.shape)}.")
-    scales = np.full(len(px), np.nan)
-    for i, p in enumerate(px):
-        s = np.all(np.isfinite(p), -1)
-        if s.sum() >= 3:
-            img = p[s] - p[s].mean(0)
-            obj = X[s] - X[s].mean(0)
-            scales[i] = np.sqrt(np.mean(np.sum(img ** 2, -1)) / max(np.mean(np.sum(obj ** 2, -1)), 1e-300))
-    ok = np.isfinite(scales) & (scales > 0)
-    if ok.sum() < 4:
-        return []
-    logs = np.log(scales[ok])
-    med = np.median(logs)
-    sigma = 1.4826 * np.median(np.abs(logs - med))
-    lim = max(sigmas * sigma, np.log(floor))
-    idx = np.nonzero(ok)[0]
-    return [(names[i], float(np.exp(l - med))) for i, l in zip(idx, logs) if abs(l - med) > lim]
+    odd, ratio = _scale_flags(px, X, sigmas, floor)
+    return [(names[i], float(ratio[i])) for i in np.nonzero(odd)[0]]
+
+
+def _scale_flags(px, X, sigmas: float, floor: float):
+    """(the views ``scale_outliers`` names (…, V), each view's scale over the median (…, V)) of corners
+    (…, V, N, 2) of the board ``X`` (N, 3) or (…, V, N, 3); none in a set of fewer than 4 measurable views."""
+    s = np.all(np.isfinite(px), -1)                                      # (…, V, N) seen
+    n = s.sum(-1)
+    w = s / np.maximum(n, 1)[..., None]
+    img = np.where(s[..., None], px, 0.0)
+    def spread(y):   # the mean squared distance of the seen corners from their centroid, per view
+        return np.sum(w * np.sum((y - np.einsum("...n,...ni->...i", w, y)[..., None, :]) ** 2, -1), -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scales = np.sqrt(spread(img) / np.maximum(spread(np.broadcast_to(X, img.shape[:-1] + (3,))), 1e-300))
+        logs = np.where((n >= 3) & np.isfinite(scales) & (scales > 0), np.log(scales), np.nan)
+    ok = np.isfinite(logs)
+    enough = ok.sum(-1, keepdims=True) >= 4
+    logs_ok = np.where(enough, logs, 0.0)                                # a set too small is not measured
+    med = np.nanmedian(logs_ok, -1, keepdims=True)
+    sigma = 1.4826 * np.nanmedian(np.abs(logs_ok - med), -1, keepdims=True)
+    lim = np.maximum(sigmas * sigma, np.log(floor))
+    dev = logs_ok - med
+    return ok & enough & (np.abs(np.where(ok, dev, 0.0)) > lim), np.exp(dev)
+
+
+def _listed(items: list, k: int = 3) -> str:
+    return ", ".join(items[:k]) + (f" and {len(items) - k} more" if len(items) > k else "")
+
+
+def refuse_bad_views(object_points: Float[np.ndarray, "N 3"], pixels: dict, image_size, free_intrinsics,
+                     rig: str = "") -> None:
+    """Refuse, with a ValueError naming the argument and the views, the inputs of a calibration that give
+    confident wrong answers: coordinates far outside the image (``views_far_outside``), corners outside it
+    (``corners_outside``), duplicate board poses (``duplicate_views``, over every camera's corners together),
+    too few views for ``free_intrinsics`` (``check_view_count``) and a view whose scale disagrees with the
+    others' (``scale_outliers``; not with ``object_points`` None: boards that differ per view). ``pixels``:
+    {argument name: (V, N, 2)}, NaN where a corner is not seen, one entry per camera; ``rig``: where in a batch
+    (" of rig 3"), or empty."""
+    W, H = (int(s) for s in image_size)
+    for arg, px in pixels.items():
+        far = views_far_outside(px, image_size)
+        if far:
+            raise ValueError(f"argument `{arg}`: view{'s' if len(far) > 1 else ''}{rig} "
+                             f"{_listed([v for v, _ in far])} hold coordinates up to {far[0][1]:.3g} px, far outside "
+                             f"any {W}×{H} image of `image_size`: are the pixels scaled, or in other units?")
+    for arg, px in pixels.items():
+        out = corners_outside(px, image_size)
+        if out:
+            v, k, u, w = out[0]
+            views = sorted({o[0] for o in out}, key=int)
+            s = "s" if len(views) > 1 else ""
+            raise ValueError(f"argument `{arg}`: view {v}{rig} corner {k} at ({u:.1f}, {w:.1f}) px lies outside the "
+                             f"{W}×{H} image of `image_size` ({len(out)} corners of view{s} {_listed(views)} do): "
+                             "are the corners from another image size?")
+    both = np.concatenate(list(pixels.values()), axis=1)
+    dups = duplicate_views(both)
+    if dups:
+        pairs = [f"{b} repeats {a} ({d:.2g} px RMS)" for a, b, d in dups]
+        args = "/".join(f"`{a}`" for a in pixels)
+        raise ValueError(f"argument{'s' if len(pixels) > 1 else ''} {args}: view {_listed(pairs)}{rig}: the same "
+                         f"board pose within {DUPLICATE_PX:g} px adds no information but shrinks the standard deviations; "
+                         "drop the repeats.")
+    check_view_count(len(both) - len({d for _, d, _ in dups}), free_intrinsics, argument=next(iter(pixels)))
+    for arg, px in pixels.items() if object_points is not None else ():
+        odd = scale_outliers(px, object_points)
+        if odd:
+            views = [f"{v} ({s:.2g}× the median view's)" for v, s in odd]
+            raise ValueError(f"argument `{arg}`: the board of view{'s' if len(odd) > 1 else ''}{rig} {_listed(views)} "
+                             "has a size that disagrees with the other views' by far: are its corners from an image "
+                             "of another size?")
+
+
+def suspect_rigs(object_points: Float[np.ndarray, "B V N 3"], pixels: list, image_size, *,
+                 one_board: np.ndarray | None = None) -> np.ndarray:
+    """(B,) whether ``refuse_bad_views`` may refuse each rig of a batch: the same tests at once over the
+    batch (corners ``pixels``: one (B, V, N, 2) per camera, NaN where not seen), so that only those rigs are
+    examined one by one; ``one_board`` (B,): the rigs whose views share one board (else no scale test)."""
+    W, H = (float(s) for s in image_size)
+    bad = np.zeros(pixels[0].shape[0], bool)
+    for px in pixels:
+        bad |= np.any(_outside(px, image_size), axis=(-2, -1)) | np.any(_largest(px) > FAR_FACTOR * max(W, H), -1)
+        odd = _scale_flags(px, object_points, SCALE_SIGMAS, SCALE_FLOOR)[0]
+        bad |= np.any(odd, -1) & (True if one_board is None else one_board)
+    bad |= np.any(_close_pairs(np.concatenate(pixels, axis=-2), DUPLICATE_PX)[1], axis=(-2, -1))
+    return bad

@@ -23,7 +23,7 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
 from ..calib._export import sequential_record
-from ..calib._view_checks import corners_outside
+from ..calib._view_checks import MIN_VIEWS_FREE, corners_outside
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -280,9 +280,9 @@ def _joint_views(views: dict):
         only = natural_sorted(set(left) ^ set(right))
         if only:
             _err(f"views without the board in both images (left out of the rig): {', '.join(only)}")
-    if len(names) < 3:
+    if len(names) < MIN_VIEWS_FREE:
         raise InputError(f"the board was found in {len(names)} {'paired ' if stereo else ''}views; a calibration "
-                         "needs at least 3.")
+                         f"needs at least {MIN_VIEWS_FREE}.")
     return ({"left": left, "right": right} if stereo else {"left": left}), names, missing
 
 
@@ -296,8 +296,9 @@ def _fit_and_flag(args, obj, size, eyes: dict, names, fix, paths):
                       other=paths.get("blurred"))
     first_rows, dropped = rows, natural_sorted({r.view for r in rows if r.bad}) if args.drop_bad else []
     if dropped:
-        if len(names) - len(dropped) < 3:
-            raise InputError(f"option `--drop-bad` would leave {len(names) - len(dropped)} views; need 3.")
+        if len(names) - len(dropped) < MIN_VIEWS_FREE:
+            raise InputError(f"option `--drop-bad` would leave {len(names) - len(dropped)} views; need "
+                             f"{MIN_VIEWS_FREE}.")
         names = [v for v in names if v not in dropped]
         _err(f"dropping {len(dropped)} flagged view(s): {', '.join(dropped)}; refitting on {len(names)} …")
         res, X, pix = _fit_joint(obj, size, eyes, names, args, fix)
@@ -372,9 +373,9 @@ def _print_joint(res, rec, stereo: bool) -> None:
     if stereo:
         T = rec["T"].ravel()
         print(f"stereo (joint fit): T = {np.round(T, 6).tolist()} ± {np.round(rec['std_dev_T'].ravel(), 6).tolist()} "
-              f"m (baseline {np.linalg.norm(T) * 1000:.3f} mm), RMS {float(res.rms):.6f} px, {state}")
+              f"m (baseline {np.linalg.norm(T) * 1000:.3f} mm), RMS {float(res.rms_px):.6f} px, {state}")
     else:
-        print(f"camera: RMS {float(res.rms):.6f} px, {state}")
+        print(f"camera: RMS {float(res.rms_px):.6f} px, {state}")
     # σ NaN: a combination the views leave undetermined (the joint fit's determined directions).
     sd_dist = ("std_dev_D1", "std_dev_D2") if stereo else ("std_dev_distortion_coefficients",)
     undetermined = [f"{eye}.{name}" for (eye, _, _, kS), kSD in zip(cams, sd_dist)

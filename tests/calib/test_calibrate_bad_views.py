@@ -165,3 +165,105 @@ def test_robust_loss_on_the_joint_fit_resists_shifted_corners(sets, tmp_path, ca
     err_robust = np.max(np.abs(y["camera_matrix"] - K_clean))
     assert err_robust < 0.1 < np.max(np.abs(K_l2 - K_clean)), (err_robust, np.max(np.abs(K_l2 - K_clean)))
     assert y["loss"].startswith("cauchy")
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 36: the joint calibration refuses the views that gave confident wrong answers (OpenCV's 13-pair sample)
+
+
+@pytest.fixture(scope="module")
+def stereo_sample():
+    from camfit.calib import load_stored_corners, sample_stereo_9x6
+
+    obj, size, views = load_stored_corners(str(sample_stereo_9x6() / "corners_9x6_subpix.npz"))
+    names = sorted(views["left"])
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return obj, tuple(size), L, R
+
+
+def test_copies_of_one_view_are_refused_by_name(stereo_sample):
+    """All 13 views copies of view 0 came back converged, fx 943 ± 40 (truth 535.7 ± 0.7)."""
+    from camfit.calib import calibrate_camera, calibrate_stereo
+
+    obj, size, L, R = stereo_sample
+    with pytest.raises(ValueError, match=r"`pixels_left`/`pixels_right`: view 1 repeats 0 \(0 px RMS\), 2 repeats 0"):
+        calibrate_stereo(obj, np.repeat(L[:1], 13, 0), np.repeat(R[:1], 13, 0), size)
+    near = L.copy()
+    near[7] = L[2] + np.random.default_rng(0).normal(0, 0.1, L[2].shape)   # the board left still: noise only
+    with pytest.raises(ValueError, match=r"argument `pixels`: view 7 repeats 2 \(0\.1\d* px RMS\)"):
+        calibrate_camera(obj, near, size)
+    batch = np.stack([L, L])
+    batch[1, 5], Rb = batch[1, 3], np.stack([R, R])
+    Rb[1, 5] = Rb[1, 3]
+    with pytest.raises(ValueError, match="view 5 repeats 3 .* of rig 1: the same board pose"):
+        calibrate_stereo(obj, batch, Rb, size)
+
+
+def test_too_few_views_for_free_intrinsics_is_refused_as_the_cli_does(stereo_sample):
+    """2 views with free intrinsics fitted fx 473 ± 6.8 (9σ off); the CLI refuses them. Held intrinsics need
+    only the views R, T need."""
+    from camfit.calib import calibrate_camera, calibrate_stereo
+    from camfit.calib._view_checks import MIN_VIEWS_FREE
+
+    obj, size, L, R = stereo_sample
+    assert MIN_VIEWS_FREE == 3
+    with pytest.raises(ValueError, match=r"`pixels_left` holds 2 distinct views; 3 are needed with fx, fy, cx, cy, "
+                                         r"k1, k2, p1, p2, k3 free: .* `fix=`"):
+        calibrate_stereo(obj, L[:2], R[:2], size)
+    with pytest.raises(ValueError, match=r"`pixels` holds 2 distinct views; 3 are needed with k1, k2, p1, p2, k3 "
+                                         "free"):
+        calibrate_camera(obj, L[:2], size, fix={"fx": 535.7, "fy": 535.7, "cx": 320.0, "cy": 240.0})
+    full = calibrate_stereo(obj, L, R, size)
+    held = calibrate_stereo(obj, L[:2], R[:2], size, K_left=full.K_left, dist_left=full.dist_left,
+                            K_right=full.K_right, dist_right=full.dist_right, fix_intrinsics=True)
+    assert bool(held.converged)
+    # R, T from 2 views with the 13 views' intrinsics: the baseline within 1 mm of the full fit's (83.45 mm).
+    assert abs(np.linalg.norm(np.asarray(held.T)) - np.linalg.norm(np.asarray(full.T))) < 1.0
+
+
+def test_a_view_from_another_image_size_is_named(stereo_sample):
+    """One view's corners doubled (as if from a 1280 × 960 image) fitted fx 733 ± 6.8 (29σ off): refused by
+    view and corner; halved (from 320 × 240, inside the image) it is named by its scale."""
+    from camfit.calib import calibrate_camera, calibrate_stereo
+
+    obj, size, L, R = stereo_sample
+    big = L.copy()
+    big[5] *= 2.0
+    with pytest.raises(ValueError, match=r"`pixels_left`: view 5 corner 0 at \(1177\.8, 277\.5\) px lies outside the "
+                                         r"640×480 image of `image_size` \(54 corners of view 5 do\)"):
+        calibrate_stereo(obj, big, R, size)
+    small = L.copy()
+    small[5] *= 0.5
+    with pytest.raises(ValueError, match=r"`pixels`: the board of view 5 \(0\.43× the median view's\) has a size "
+                                         "that disagrees"):
+        calibrate_camera(obj, small, size)
+    # The same corners, halved, are a sound calibration of a 320 × 240 camera: half the focal length.
+    half = calibrate_camera(obj, L * 0.5, (320, 240))
+    full = calibrate_camera(obj, L, size)
+    assert bool(half.converged)
+    np.testing.assert_allclose(float(half.K[0, 0]), 0.5 * float(full.K[0, 0]), rtol=1e-3)
+
+
+def test_pixels_far_outside_any_image_are_refused(stereo_sample):
+    """Pixel coordinates × 1.5e6 came back converged with RMS 9.7e6 px, cx 4.7e8 and σ NaN."""
+    from camfit.calib import calibrate_stereo
+
+    obj, size, L, R = stereo_sample
+    with pytest.raises(ValueError, match=r"`pixels_left`: views 0, 1, 2 and 10 more hold coordinates up to 7\.71e\+08 px, "
+                                         "far outside any 640×480 image"):
+        calibrate_stereo(obj, L * 1.5e6, R * 1.5e6, size)
+
+
+def test_the_view_checks_are_skipped_under_the_callers_jit(stereo_sample):
+    """Traced inputs (the caller's jit) have no values to check: the copies are fitted, as before."""
+    import jax
+
+    from camfit.calib import calibrate_camera
+
+    obj, size, L, _ = stereo_sample
+    copies = np.concatenate([L[:4], L[:1]])
+    res = jax.jit(lambda p: calibrate_camera(obj, p, size, max_iterations=3))(copies)
+    assert res.K.shape == (3, 3)
+    with pytest.raises(ValueError, match="view 4 repeats 0"):
+        calibrate_camera(obj, copies, size, max_iterations=3)

@@ -75,11 +75,11 @@ def test_mono_default_is_calibratecamera_with_its_stddevs(sample, mono_default):
     rms, K, D, rv, tv, sd_i, _, pve = cv2.calibrateCameraExtended(O, P, size, None, None, criteria=CRIT)
     f = mono_default
     assert bool(f.converged)
-    assert abs(float(f.rms) - _rms(obj, L, K, D, rv, tv)) < 1e-9
+    assert abs(float(f.rms_px) - _rms(obj, L, K, D, rv, tv)) < 1e-9
     np.testing.assert_allclose(np.asarray(f.K), K, atol=1e-6)
     # σ in pixels (fx fy cx cy) and of k1 k2 p1 p2 k3: calibrateCameraExtended's stdDeviationsIntrinsics.
     np.testing.assert_allclose(np.asarray(f.stddev), sd_i.ravel()[:9], rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(f.per_view_rms), pve.ravel(), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(f.per_view_rms_px), pve.ravel(), atol=1e-6)
 
 
 @pytest.mark.parametrize("name", list(MONO_FLAGS))
@@ -92,7 +92,7 @@ def test_mono_flag_equals_opencvs(sample, name):
                                           criteria=CRIT)
     ours = _rms(obj, L, f.K, f.dist, f.rvecs, f.tvecs)
     assert bool(f.converged)
-    assert abs(float(f.rms) - ours) < 1e-12
+    assert abs(float(f.rms_px) - ours) < 1e-12
     assert ours <= _rms(obj, L, K, D, rv, tv) + 1e-10
     assert abs(ours - _rms(obj, L, K, D, rv, tv)) < 1e-9, name
     np.testing.assert_allclose(np.asarray(f.K), K, atol=1e-4)
@@ -123,10 +123,11 @@ def rational_lens():
 @pytest.mark.parametrize("fix_k", [(), ("k5",)], ids=["rational8", "rational8_fix_k5"])
 def test_rational8_equals_calib_rational_model(rational_lens, fix_k):
     obj, pix = rational_lens
-    f = calibrate_camera(obj, pix, (640, 480), distortion="rational8", fix=fix_k)
+    size = (720, 520)   # an image that holds the synthetic corners (u up to 715, v up to 511): none lies outside
+    f = calibrate_camera(obj, pix, size, distortion="rational8", fix=fix_k)
     O, P = _cv(obj, pix)
     flags = C.CALIB_RATIONAL_MODEL | (C.CALIB_FIX_K5 if fix_k else 0)
-    _, K, D, rv, tv = cv2.calibrateCamera(O, P, (640, 480), None, None, flags=flags, criteria=CRIT)
+    _, K, D, rv, tv = cv2.calibrateCamera(O, P, size, None, None, flags=flags, criteria=CRIT)
     ours, theirs = _rms(obj, pix, f.K, f.dist, f.rvecs, f.tvecs), _rms(obj, pix, K, D, rv, tv)
     assert bool(f.converged) and np.asarray(f.dist).shape == (8,) and np.asarray(f.stddev).shape == (12,)
     assert ours <= theirs + 1e-10 and abs(ours - theirs) < 1e-9
@@ -144,7 +145,7 @@ def test_stereo_aspect_ratio_and_fix_k3_equal_stereocalibrates(sample):
                               flags=C.CALIB_FIX_ASPECT_RATIO | C.CALIB_FIX_K3, criteria=CRIT)
     K1, K2 = out[1], out[3]
     assert bool(s.converged)
-    assert abs(float(s.rms) - out[0]) < 1e-8
+    assert abs(float(s.rms_px) - out[0]) < 1e-8
     for K, Kc in ((s.K_left, K1), (s.K_right, K2)):
         K = np.asarray(K)
         assert abs(K[0, 0] - K[1, 1]) < 1e-9 and abs(Kc[0, 0] - Kc[1, 1]) < 1e-9
@@ -167,11 +168,11 @@ def test_same_focal_length_is_the_constrained_optimum(sample):
     out = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=C.CALIB_SAME_FOCAL_LENGTH,
                               criteria=CRIT)
     assert out[1][0, 0] == out[3][0, 0]
-    assert float(s.rms) < out[0]
+    assert float(s.rms_px) < out[0]
     for d in (-0.05, 0.05):
         held = calibrate_stereo(obj, L, R, size, same_focal_length=True,
                                      fix={"fx": KL[0, 0] + d, "fy": KL[1, 1] + d})
-        assert float(held.rms) > float(s.rms)
+        assert float(held.rms_px) > float(s.rms_px)
 
 
 def test_bad_flags_are_named(sample):

@@ -124,7 +124,7 @@ def test_per_view_board_layouts_in_a_json_corners_file(tmp_path):
     assert main(["calibrate", "--corners", str(path), "--no-figures", "-o", str(tmp_path / "out")]) == 0
     y = read_opencv_yaml(tmp_path / "out" / "calibration.yml")
     ref = calibrate_camera(obj, np.stack([views["left"][v] for v in names]), size)
-    assert abs(y["avg_reprojection_error"] - float(ref.rms)) < 1e-10
+    assert abs(y["avg_reprojection_error"] - float(ref.rms_px)) < 1e-10
     np.testing.assert_allclose(y["camera_matrix"], np.asarray(ref.K), atol=1e-6)
     assert y["view_names"] == names
 

@@ -94,7 +94,7 @@ def test_agrees_with_the_general_optimistix_fitter(corners, from_scratch):
     np.testing.assert_allclose(np.asarray(fast.R), np.array(d["stereo_opencv"]["R"]), rtol=0, atol=1e-8)
     np.testing.assert_allclose(np.asarray(fast.T), np.array(d["stereo_opencv"]["T"]).ravel(), rtol=0,
                                atol=1e-8 * 0.0836)
-    assert abs(float(fast.rms) - res.rms_px) < 1e-10
+    assert abs(float(fast.rms_px) - res.rms_px) < 1e-10
     # The reported uncertainties: the same σ²·(JᵀJ)⁻¹ as the general fitter's report, where both use the
     # same parameters (distortion coefficients; T, whose OpenCV axes differ from the eye's by signs only).
     for e, sd in (("left", fast.stddev_left), ("right", fast.stddev_right)):
@@ -112,15 +112,15 @@ def test_from_scratch_matches_stereocalibrate(corners, from_scratch):
                                                         criteria=CRIT)[:7]
     fast = from_scratch
     # The same optimum: equal RMS (camfit's not above OpenCV's) and the same rig.
-    assert float(fast.rms) <= rms + 1e-12
-    assert abs(float(fast.rms) - rms) < 1e-10
+    assert float(fast.rms_px) <= rms + 1e-12
+    assert abs(float(fast.rms_px) - rms) < 1e-10
     assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7          # metres (baseline 8.4 cm)
     assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-6
     # OpenCV stops short along the intrinsics' weakest direction; within 0.01 px there.
     assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
     assert np.max(np.abs(np.asarray(fast.K_right) - K2)) < 1e-2
-    assert fast.per_view_rms.shape == (len(L), 2)
-    np.testing.assert_allclose(float(jnp.sqrt(jnp.mean(fast.per_view_rms ** 2))), float(fast.rms), rtol=1e-12)
+    assert fast.per_view_rms_px.shape == (len(L), 2)
+    np.testing.assert_allclose(float(jnp.sqrt(jnp.mean(fast.per_view_rms_px ** 2))), float(fast.rms_px), rtol=1e-12)
 
 
 def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
@@ -137,13 +137,13 @@ def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
     np.testing.assert_array_equal(np.asarray(fast.K_left), cl[1])
     np.testing.assert_array_equal(np.asarray(fast.dist_right), cr[2].ravel())
     assert float(np.max(np.abs(fast.stddev_left))) == 0.0 and float(np.min(fast.stddev_T)) > 0
-    assert abs(float(fast.rms) - rms) < 1e-10
+    assert abs(float(fast.rms_px) - rms) < 1e-10
     assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-8
     assert np.max(np.abs(np.asarray(fast.R) - Rcv)) < 1e-8
     # The board pose in the left camera per view, and the per-view RMS of each camera.
     assert np.max(np.abs(np.asarray(fast.rvecs) - np.stack([r.ravel() for r in rvecs]))) < 1e-7
     assert np.max(np.abs(np.asarray(fast.tvecs) - np.stack([t.ravel() for t in tvecs]))) < 1e-8
-    np.testing.assert_allclose(np.asarray(fast.per_view_rms), per_view, rtol=0, atol=1e-6)   # OpenCV: float32 sums
+    np.testing.assert_allclose(np.asarray(fast.per_view_rms_px), per_view, rtol=0, atol=1e-6)   # OpenCV: float32 sums
 
 
 def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
@@ -172,7 +172,7 @@ def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
     assert np.all((L > 0) & (L < [640, 480])) and np.all((R > 0) & (R < [640, 480]))
     fast = calibrate_stereo_fast(obj, L, R, (640, 480), fix=("k3",))
     assert bool(fast.converged)
-    assert float(fast.rms) < 1e-9
+    assert float(fast.rms_px) < 1e-9
     np.testing.assert_allclose(np.asarray(fast.K_left), K1, rtol=1e-8, atol=1e-7)
     np.testing.assert_allclose(np.asarray(fast.K_right), K2, rtol=1e-8, atol=1e-7)
     np.testing.assert_allclose(np.asarray(fast.dist_left), D1, rtol=0, atol=1e-8)
@@ -235,7 +235,7 @@ def test_a_batch_of_rigs_equals_one_call_per_rig(corners, from_scratch):
     # Rig 1 against cv2.stereoCalibrate on the perturbed corners.
     O, Lc, Rc = _cv(obj, LB[1], RB[1])
     rms, *_ = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0, criteria=CRIT)
-    assert float(batch.rms[1]) <= rms + 1e-12 and abs(float(batch.rms[1]) - rms) < 1e-9
+    assert float(batch.rms_px[1]) <= rms + 1e-12 and abs(float(batch.rms_px[1]) - rms) < 1e-9
     with pytest.raises(ValueError, match="K_left"):
         calibrate_stereo_fast(obj, LB, RB, size, K_left=np.stack([np.eye(3)] * 3), K_right=np.eye(3))
 
@@ -245,7 +245,7 @@ def test_inside_the_callers_jit_gives_the_same_fit(corners, from_scratch):
     f = jax.jit(lambda a, b: calibrate_stereo_fast(obj, a, b, size))
     res = f(jnp.asarray(L), jnp.asarray(R))
     np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=1e-9)
-    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-12
+    assert abs(float(res.rms_px) - float(from_scratch.rms_px)) < 1e-12
 
 
 def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_scratch, tmp_path, capsys):
@@ -277,11 +277,11 @@ def test_cli_calibrate_fast_writes_the_joint_fit(stereo_9x6_dir, corners, from_s
 def test_float32_stays_float32_and_near_the_float64_optimum(corners, from_scratch):
     obj, size, L, R = corners
     res = calibrate_stereo_fast(obj, L, R, size, dtype="float32")
-    assert res.K_left.dtype == jnp.float32 and res.rms.dtype == jnp.float32 and res.stddev_T.dtype == jnp.float32
+    assert res.K_left.dtype == jnp.float32 and res.rms_px.dtype == jnp.float32 and res.stddev_T.dtype == jnp.float32
     assert bool(res.converged)
     np.testing.assert_allclose(np.asarray(res.K_left), np.asarray(from_scratch.K_left), rtol=0, atol=0.02)
     np.testing.assert_allclose(np.asarray(res.T), np.asarray(from_scratch.T), rtol=0, atol=1e-6)
-    assert abs(float(res.rms) - float(from_scratch.rms)) < 1e-5
+    assert abs(float(res.rms_px) - float(from_scratch.rms_px)) < 1e-5
 
 
 def test_missing_corners_match_stereocalibrate_on_the_seen_subsets(corners):
@@ -301,14 +301,14 @@ def test_missing_corners_match_stereocalibrate_on_the_seen_subsets(corners):
     rms, K1, D1, K2, D2, Rcv, Tcv = cv2.stereoCalibrate(O, Lc, Rc, None, None, None, None, size, flags=0,
                                                         criteria=CRIT)[:7]
     assert bool(fast.converged)
-    assert float(fast.rms) <= rms + 1e-12 and abs(float(fast.rms) - rms) < 1e-10
+    assert float(fast.rms_px) <= rms + 1e-12 and abs(float(fast.rms_px) - rms) < 1e-10
     assert np.max(np.abs(np.asarray(fast.T) - Tcv.ravel())) < 1e-7
     assert np.max(np.abs(np.asarray(fast.K_left) - K1)) < 1e-2
     # Per-view RMS over the seen corners only.
     e = np.linalg.norm(cv2.projectPoints(obj[seen[0]], np.asarray(fast.rvecs[0]), np.asarray(fast.tvecs[0]),
                                          np.asarray(fast.K_left), np.asarray(fast.dist_left))[0].reshape(-1, 2)
                        - L[0][seen[0]], axis=1)
-    np.testing.assert_allclose(float(fast.per_view_rms[0, 0]), np.sqrt(np.mean(e ** 2)), rtol=1e-9)
+    np.testing.assert_allclose(float(fast.per_view_rms_px[0, 0]), np.sqrt(np.mean(e ** 2)), rtol=1e-9)
 
 
 def test_degenerate_boards_and_views_are_refused(corners):
@@ -378,8 +378,23 @@ def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
                             lambda *a, anderson_=anderson, **k: refine(*a, **{**k, "anderson": anderson_}))
         out[anderson] = [calibrate_stereo_fast(obj, L, R, size, distortion=d) for d in ("radtan5", "rational8")]
     (a5, a8), (p5, p8) = out[True], out[False]
-    np.testing.assert_allclose(float(a5.rms), float(p5.rms), rtol=1e-12)
+    np.testing.assert_allclose(float(a5.rms_px), float(p5.rms_px), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(a5.K_left), np.asarray(p5.K_left), rtol=1e-6)
     # rational8's path is chaotic (rounding alone moved the plain loop's end from RMS 0.43745 to 0.43850 between
     # runs of the suite; 237 plain steps against 134 in one process, BENCHMARKS.md session 15): only the valley.
-    np.testing.assert_allclose(float(a8.rms), float(p8.rms), rtol=1e-2)
+    np.testing.assert_allclose(float(a8.rms_px), float(p8.rms_px), rtol=1e-2)
+
+
+def test_rms_fields_are_rms_px_and_the_old_names_warn(corners, from_scratch):
+    """Issue 35: the joint results name their RMS ``rms_px`` and ``per_view_rms_px`` (as FitResult does); the
+    old names still read the same values, with a DeprecationWarning naming the new one."""
+    res = from_scratch
+    assert "rms_px" in res._fields and "rms" not in res._fields
+    with pytest.warns(DeprecationWarning, match=r"StereoCalibration\.rms is deprecated; use \.rms_px"):
+        assert float(res.rms) == float(res.rms_px)
+    with pytest.warns(DeprecationWarning, match=r"per_view_rms is deprecated; use \.per_view_rms_px"):
+        np.testing.assert_array_equal(np.asarray(res.per_view_rms), np.asarray(res.per_view_rms_px))
+    cam = fs.calibrate_camera_fast(corners[0], corners[2], corners[1])
+    with pytest.warns(DeprecationWarning, match=r"CameraCalibration\.rms is deprecated"):
+        assert float(cam.rms) == float(cam.rms_px)
+    assert cam.per_view_rms_px.shape == (len(corners[2]),)
