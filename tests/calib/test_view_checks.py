@@ -85,3 +85,37 @@ def test_bad_arguments_are_named(sample):
         corners_outside(px, size, names[:3])
     with pytest.raises(ValueError, match="`object_points`"):
         scale_outliers(px, X[:5], names)
+
+
+def test_the_batch_screen_flags_exactly_the_rigs_refused_one_by_one(sample):
+    """``suspect_rigs`` (a batch at once) against ``refuse_bad_views`` (one rig at a time) on a seeded sweep of
+    the sample's corners: random drops, copies, near-copies, scalings and shifts of views."""
+    from camfit.calib._view_checks import refuse_bad_views, suspect_rigs
+
+    px, _, X, size = sample
+    rng = np.random.default_rng(36)
+    rigs = []
+    for _ in range(60):
+        p = px.astype(np.float64).copy()
+        p[rng.random(p.shape[:2]) < 0.1] = np.nan                            # corners not seen
+        kind, v, w = rng.integers(0, 5), *rng.choice(len(p), 2, replace=False)
+        if kind == 1:
+            p[v] = p[w]
+        elif kind == 2:
+            p[v] = p[w] + rng.normal(0, rng.choice([0.2, 3.0]), p[w].shape)   # within noise, or another pose
+        elif kind == 3:
+            p[v] = p[v] * rng.choice([0.5, 0.8, 2.0])
+        elif kind == 4:
+            p[v] += rng.choice([-60.0, 60.0], 2)
+        rigs.append(p)
+    batch = np.stack(rigs)
+    flagged = suspect_rigs(np.broadcast_to(X, batch.shape[:-1] + (3,)), [batch], size)
+    refused = []
+    for p in rigs:
+        try:
+            refuse_bad_views(X, {"pixels": p}, size, ["fx"])
+            refused.append(False)
+        except ValueError:
+            refused.append(True)
+    np.testing.assert_array_equal(flagged, refused)
+    assert 10 < sum(refused) < 50                                             # the sweep holds both kinds
