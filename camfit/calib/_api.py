@@ -17,10 +17,13 @@ from __future__ import annotations
 import inspect
 import warnings
 
+import numpy as np
+
 from ._calibrate import sequential_camera, sequential_stereo
 from ._stereo_fast import CameraCalibration, StereoCalibration
 from ._stereo_fast import calibrate_camera_fast as _joint_camera
 from ._stereo_fast import calibrate_stereo_fast as _joint_stereo
+from ._view_checks import refuse_bad_views
 
 METHODS = ("joint", "sequential")
 
@@ -76,6 +79,7 @@ def calibrate_camera(object_points, pixels, image_size, *, method: str | None = 
     method = _method("camera", method, options)
     _check("camera", method, options)
     if method == "sequential":
+        _sequential_checks(object_points, {"pixels": pixels}, image_size, held=False)
         return sequential_camera(object_points, list(pixels), image_size, **options)
     return _joint_camera(object_points, pixels, image_size, **options)
 
@@ -107,6 +111,8 @@ def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_
     _check("stereo", method, options)
     if method == "joint":
         return _joint_stereo(object_points, pixels_left, pixels_right, image_size, **options)
+    _sequential_checks(object_points, {"pixels_left": pixels_left, "pixels_right": pixels_right}, image_size,
+                       held=options.get("left") is not None and options.get("right") is not None)
     fix = options.pop("fix", None)
     mono = {k: options[k] for k in ("distortion", "solver", "max_steps", "loss", "loss_scale") if k in options}
     for eye, pixels in (("left", pixels_left), ("right", pixels_right)):
@@ -127,3 +133,18 @@ def calibrate_stereo_fast(*args, **kwargs) -> StereoCalibration:
     warnings.warn("camfit.calib.calibrate_stereo_fast is deprecated; use camfit.calib.calibrate_stereo "
                   "(method='joint', the default)", DeprecationWarning, stacklevel=2)
     return _joint_stereo(*args, **kwargs)
+
+
+def _sequential_checks(object_points, pixels: dict, image_size, *, held: bool) -> None:
+    """The joint fit's refusals (``_view_checks.refuse_bad_views``) for the sequential method's views, where
+    they stack into (V, N, 2) arrays of one board: the intrinsics (fx fy cx cy) are free unless ``held``."""
+    try:
+        X = np.asarray(object_points, np.float64)
+        px = {k: np.asarray(v, np.float64) for k, v in pixels.items()}
+    except (TypeError, ValueError):
+        return                                   # ragged or not numbers: the fitter's own checks name it
+    if X.ndim != 2 or any(p.ndim != 3 or p.shape[1:] != (len(X), 2) for p in px.values()):
+        return
+    if len({p.shape for p in px.values()}) != 1:
+        return
+    refuse_bad_views(X, px, image_size, [] if held else ["fx", "fy", "cx", "cy"])

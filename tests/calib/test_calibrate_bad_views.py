@@ -267,3 +267,16 @@ def test_the_view_checks_are_skipped_under_the_callers_jit(stereo_sample):
     assert res.K.shape == (3, 3)
     with pytest.raises(ValueError, match="view 4 repeats 0"):
         calibrate_camera(obj, copies, size, max_iterations=3)
+
+
+def test_the_sequential_method_refuses_the_same_views(stereo_sample):
+    """method="sequential" (camfit's general fitter) meets the same refusals before it fits."""
+    from camfit.calib import calibrate_camera, calibrate_stereo
+
+    obj, size, L, R = stereo_sample
+    with pytest.raises(ValueError, match="view 1 repeats 0"):
+        calibrate_camera(obj, np.repeat(L[:1], 5, 0), size, method="sequential")
+    with pytest.raises(ValueError, match="`pixels_left`: views 0, 1, 2 and 10 more hold coordinates"):
+        calibrate_stereo(obj, L * 1.5e6, R * 1.5e6, size, method="sequential")
+    with pytest.raises(ValueError, match="`pixels` holds 2 distinct views; 3 are needed with fx, fy, cx, cy free"):
+        calibrate_camera(obj, L[:2], size, method="sequential")
