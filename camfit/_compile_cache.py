@@ -310,6 +310,13 @@ def program_key(name: str, *static) -> str:
     return repr((name,) + static)
 
 
+def _dtype_of(a):
+    """The dtype of an array, a tracer or a Python number."""
+    import numpy as np
+
+    return np.dtype(a.dtype) if hasattr(a, "dtype") else np.result_type(a)
+
+
 def call_traced_once(fn, key: str, *args, options: dict | None = None):
     """``fn(*args)`` for a jitted ``fn`` (or ``Stages``), skipping JAX's tracing when the persistent cache is on.
 
@@ -327,7 +334,7 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
     if cache is None:
         return fn(*args)
     # This process's own look-up first, by the key and the arguments' shapes and dtypes (no digest).
-    fast = (key, str(cache), tuple(None if a is None else (np.shape(a), np.result_type(a).str)
+    fast = (key, str(cache), tuple(None if a is None else (np.shape(a), _dtype_of(a).str)
                                    for a in jax.tree_util.tree_leaves(args, is_leaf=lambda x: x is None)),
             jax.tree_util.tree_structure(args))
     call = _EXPORTS.get(fast)

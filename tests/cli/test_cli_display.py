@@ -65,7 +65,7 @@ def test_display_bad_input_exits_2(tmp_path, capsys):
 
 def test_display_reads_lavalle_pixels(tmp_path, capsys):
     """ALIGNMENTS.json with the book's pixels (bottom-left origin): the truth's eyes, P in those pixels."""
-    ds = alignment_sessions(3, n_sessions=3, n_alignments=12, noise_px_range=(0.0, 0.0), pixel_convention="seed")
+    ds = alignment_sessions(3, n_sessions=3, n_alignments=12, noise_px_range=(0.0, 0.0), pixel_convention="lavalle")
     doc = dict(ds.to_dict(), pixel_convention="lavalle")
     (tmp_path / "a.json").write_text(json.dumps(doc))
     code, _, err = _run(capsys, tmp_path / "a.json", "-o", tmp_path / "r.json")

@@ -88,7 +88,7 @@ def test_a_mirror_image_is_named(mono):
     with pytest.raises(ValueError, match="mirror image.*`pixel_convention`"):
         camfit.fit(camfit.make_problem(pts, flipped, (W, H)), camfit.FitModel(), restarts=False)
     # The same pixels read in the seed's convention are the original ones again.
-    prob = camfit.make_problem(pts, flipped, (W, H), pixel_convention="seed")
+    prob = camfit.make_problem(pts, flipped, (W, H), pixel_convention="lavalle")
     np.testing.assert_allclose(prob.pixels, camfit.make_problem(pts, obs, (W, H)).pixels, atol=1e-12)
     assert dataclasses.replace(res).converged
 
