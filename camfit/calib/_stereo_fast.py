@@ -683,15 +683,15 @@ def _refuse_bad_views(X, uvL, uvR, wts, image_size, tie, ni: int, batch: tuple, 
     """``_view_checks.refuse_bad_views`` on each rig of concrete inputs: corners outside the image, duplicate
     views, too few views for the intrinsics left free by ``tie`` (P of g = P·θ), a view of another scale."""
     names = INTRINSIC_NAMES_8 if ni == 12 else INTRINSIC_NAMES
-    free = [names[j % ni] for j in range(ni if mono else 2 * ni) if np.any(tie[j] != 0)]
-    free = list(dict.fromkeys(free))                                    # each name once, for both eyes
+    used = np.any(np.asarray(tie)[:ni if mono else 2 * ni] != 0, axis=1)
+    free = list(dict.fromkeys(names[j % ni] for j in np.nonzero(used)[0]))   # each name once, for both eyes
     V, N = uvL.shape[-3:-1]
     seen = (wts > 0).reshape(-1, V, N, 1)
     Xs = np.broadcast_to(X, seen.shape[:1] + (V, N, 3))
     uvs = [np.where(seen, uv.reshape(-1, V, N, 2), np.nan) for uv in ((uvL,) if mono else (uvL, uvR))]
     one_board = np.all(Xs == Xs[:, :1], axis=(1, 2, 3))
-    # A batch is screened at once (``suspect_rigs``), and only its suspect rigs are examined for the message.
-    rigs = np.nonzero(suspect_rigs(Xs, uvs, image_size, one_board=one_board))[0] if batch else [0]
+    # The rigs are screened at once (``suspect_rigs``), and only the suspect ones examined for the message.
+    rigs = np.nonzero(suspect_rigs(Xs, uvs, image_size, one_board=one_board))[0]
     for b in rigs:
         pixels = {"pixels": uvs[0][b]} if mono else {"pixels_left": uvs[0][b], "pixels_right": uvs[1][b]}
         refuse_bad_views(Xs[b, 0] if one_board[b] else None, pixels, image_size, free,

@@ -157,8 +157,9 @@ def _scale_flags(px, X, sigmas: float, floor: float):
     ok = np.isfinite(logs)
     enough = ok.sum(-1, keepdims=True) >= 4
     logs_ok = np.where(enough, logs, 0.0)                                # a set too small is not measured
-    med = np.nanmedian(logs_ok, -1, keepdims=True)
-    sigma = 1.4826 * np.nanmedian(np.abs(logs_ok - med), -1, keepdims=True)
+    median = np.median if np.all(ok | ~enough) else np.nanmedian         # nanmedian is slow; rarely needed
+    med = median(logs_ok, -1, keepdims=True)
+    sigma = 1.4826 * median(np.abs(logs_ok - med), -1, keepdims=True)
     lim = np.maximum(sigmas * sigma, np.log(floor))
     dev = logs_ok - med
     return ok & enough & (np.abs(np.where(ok, dev, 0.0)) > lim), np.exp(dev)
