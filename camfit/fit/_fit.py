@@ -27,7 +27,7 @@ from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, 
                      obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
 from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_jacobian, report_poses
-from ._sanity import check_fit_arguments, checked_result
+from ._sanity import check_fit_arguments, check_step_count, check_tolerance, checked_result
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, REASONS, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch, to_host
@@ -464,11 +464,9 @@ def _fit_once(problem, model, solver, max_steps, tol, dtype, *, tangents: dict |
 
 
 def check_options(max_steps, tol) -> None:
-    """Refuse ``max_steps`` < 1 and a negative or non-finite ``tol``, by name."""
-    if isinstance(max_steps, bool) or int(max_steps) != max_steps or int(max_steps) < 1:
-        raise ValueError(f"argument `max_steps` must be an integer of at least 1, got {max_steps!r}.")
-    if tol is not None and not (np.isfinite(float(tol)) and float(tol) >= 0):
-        raise ValueError(f"argument `tol` must be a finite number ≥ 0, got {tol!r}.")
+    """Refuse ``max_steps`` < 1 and a negative or non-finite ``tol``, by name (the rules of ``fit_pose_batch`` too)."""
+    check_step_count(max_steps, "max_steps")
+    check_tolerance(tol, "tol")
 
 
 def check_counts(layout: Layout, st: FitStructure, weights=None) -> None:
