@@ -77,23 +77,26 @@ def plausibility(res: FitResult, problem: FitProblem) -> list[str]:
     ratio = unexplained_share(res, problem)
     if ratio >= UNEXPLAINED:
         out.append(f"the median residual is {ratio:.2g} of the pixels' own median spread about their image's "
-                   "median (the model explains little of them)")
+                   "mean (the model explains little of them)")
     return out
 
 
 def unexplained_share(res: FitResult, problem: FitProblem) -> float:
-    """Median residual length over the median distance of each image's pixels from that image's median pixel
+    """Median residual length over the median distance of each image's pixels from that image's mean pixel
     (observations of weight > 0): about 1 for a model that explains nothing, ~1e-3 for a sound fit."""
     used = observations_in_use(res.structure, problem.weights)
-    obs_image = structure_arrays(res.structure)[3]
-    px = np.asarray(problem.pixels, np.float64)
-    spread = np.full(len(px), np.nan)
-    for i in np.unique(obs_image[used]):
-        s = used & (obs_image == i)
-        spread[s] = np.linalg.norm(px[s] - np.median(px[s], 0), axis=1)
+    image = structure_arrays(res.structure)[3][used]
+    px = np.asarray(problem.pixels, np.float64)[used]
+    if not len(px):
+        return float("nan")
+    # One pass over the observations (per-image sums by bincount): this runs after every fit.
+    count = np.bincount(image)
+    mean = np.stack([np.bincount(image, px[:, k], minlength=len(count)) for k in (0, 1)], -1) / \
+        np.maximum(count, 1)[:, None]
+    spread = np.linalg.norm(px - mean[image], axis=1)
     with np.errstate(all="ignore"):
         r = np.nanmedian(np.linalg.norm(np.asarray(res.residuals_px, np.float64)[used], axis=1))
-        return float(r / np.nanmedian(spread[used]))
+        return float(r / np.median(spread))
 
 
 def boundary_warnings(res: FitResult, model: FitModel) -> list[str]:
