@@ -9,9 +9,8 @@ done (``draw_split``), and the pool gives each figure to the first free worker. 
 (library calls, a platform without fork, XLA already running) every figure is drawn here, as before; a
 figure whose worker died or failed is drawn here. ``CAMFIT_FIGURE_WORKER=0`` turns them off.
 
-Measured (``camfit calibrate`` on the 13 JPEG pairs, warm, 2 cores): this process drawing half the figures
-paid 0.3 s for its own first figure (matplotlib's import and fonts); loading matplotlib here on a thread
-during the fit or the detection slowed those by more than it saved (the GIL), so this process draws none.
+This process draws none: its own first figure would pay matplotlib's import and fonts, and loading matplotlib
+on a thread during the fit or the detection slows those by more than it saves (the GIL; BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ import os
 import sys
 
 _POOL: cf.ProcessPoolExecutor | None = None
-WORKERS = 2   # the figures' processes (each ~0.35 s to start warm; the 2-core machine's two cores)
+WORKERS = 2   # the figures' processes: the 2-core machine's two cores
 
 
 def _xla_started() -> bool:
