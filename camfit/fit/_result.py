@@ -508,14 +508,17 @@ def _status(layout, theta, ok, code, stddev: dict):
     return ok, reason, warnings, stddev
 
 
+def observation_depths(structure, points, T_rig, E_off) -> np.ndarray:
+    """(M,) depth −z of each observed point in its eye's frame under the fitted rig (> 0: in front)."""
+    image_eye, image_pose, obs_point, obs_image = structure_arrays(structure)
+    E = (np.asarray(E_off)[image_eye] @ np.asarray(T_rig)[image_pose])[obs_image]
+    X = np.asarray(points)[obs_point]
+    return -(np.einsum("nj,nj->n", E[:, 2, :3], X) + E[:, 2, 3])
+
+
 def _points_behind_count(problem, T_rig, E_off) -> int:
     """How many observed points lie behind their eye (z ≥ 0 in the eye frame) in the fitted model."""
-    image_eye, image_pose, obs_point, obs_image = structure_arrays(problem.structure)
-    E_img = E_off[image_eye] @ T_rig[image_pose]
-    X = np.asarray(problem.points)[obs_point]
-    Eo = E_img[obs_image]
-    z = np.einsum("nj,nj->n", Eo[:, 2, :3], X) + Eo[:, 2, 3]
-    return int(np.sum(z >= 0))
+    return int(np.sum(observation_depths(problem.structure, problem.points, T_rig, E_off) <= 0))
 
 
 def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from ._problem import FitModel, FitProblem, observations_in_use, structure_arrays
-from ._result import FitResult
+from ._result import FitResult, observation_depths
 
 COLLAPSED_FOV_DEG = 175.0
 """A fitted field of view (per axis) at or above this is a collapsed focal length: a pinhole's fx = W/(r − l)
@@ -44,14 +44,6 @@ def check_fit_arguments(problem, model, dtype) -> None:
             raise ValueError(f"argument `dtype` must be a floating dtype (float32 or float64), got {dt.name}.")
 
 
-def observation_depths(res: FitResult, problem: FitProblem) -> np.ndarray:
-    """(M,) depth −z of each observed point in its eye's frame under the fitted model (> 0: in front)."""
-    image_eye, image_pose, obs_point, obs_image = structure_arrays(res.structure)
-    E = (np.asarray(res.E_offsets)[image_eye] @ np.asarray(res.T_rig)[image_pose])[obs_image]
-    X = np.asarray(problem.points)[obs_point]
-    return -(np.einsum("nj,nj->n", E[:, 2, :3], X) + E[:, 2, 3])
-
-
 def plausibility(res: FitResult, problem: FitProblem) -> list[str]:
     """What makes a fitted model unable to have taken the pictures, one phrase each (empty when plausible):
     observed points (of weight > 0) behind their eye, a collapsed focal length (``COLLAPSED_FOV_DEG``), residuals
@@ -59,7 +51,7 @@ def plausibility(res: FitResult, problem: FitProblem) -> list[str]:
     out = []
     used = observations_in_use(res.structure, problem.weights)
     with np.errstate(all="ignore"):
-        depth = observation_depths(res, problem)
+        depth = observation_depths(res.structure, problem.points, res.T_rig, res.E_offsets)
     behind = int(np.sum(~(depth[used] > 0)))
     if behind:
         out.append(f"{behind} of {int(used.sum())} observed points lie behind their eye")
