@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from jaxtyping import Float
 
+from ..camera._pixels import outside_image
+
 DUPLICATE_PX = 1.0
 """RMS corner difference (px) at or below which two views are one board pose: separate captures of a handheld
 board differ by tens of pixels (OpenCV's 13-pair sample: 16.7 px at the closest pair); a copy by 0, a board
@@ -100,17 +102,9 @@ def corners_outside(pixels: Float[np.ndarray, "V N 2"], image_size, names=None) 
     """(view, corner index, u, v) of every seen corner outside the image: OpenCV pixel centres are at
     0 … W − 1, so the image spans [−0.5, W − 0.5] × [−0.5, H − 0.5]."""
     px, names = _checked(pixels, names)
-    out = _outside(px, image_size)
+    out = outside_image(px, image_size)
     u, v = px[..., 0], px[..., 1]
     return [(names[i], int(k), float(u[i, k]), float(v[i, k])) for i, k in zip(*np.nonzero(out))]
-
-
-def _outside(px, image_size):
-    """(…, N) whether each seen corner of ``px`` (…, N, 2) lies outside the image: ``corners_outside``' test."""
-    W, H = (float(s) for s in image_size)
-    u, v = px[..., 0], px[..., 1]
-    with np.errstate(invalid="ignore"):
-        return (u < -0.5) | (u > W - 0.5) | (v < -0.5) | (v > H - 0.5)
 
 
 def views_far_outside(pixels: Float[np.ndarray, "V N 2"], image_size, names=None, *, factor: float = FAR_FACTOR
@@ -220,7 +214,7 @@ def suspect_rigs(object_points: Float[np.ndarray, "B V N 3"], pixels: list, imag
     W, H = (float(s) for s in image_size)
     bad = np.zeros(pixels[0].shape[0], bool)
     for px in pixels:
-        bad |= np.any(_outside(px, image_size), axis=(-2, -1)) | np.any(_largest(px) > FAR_FACTOR * max(W, H), -1)
+        bad |= np.any(outside_image(px, image_size), axis=(-2, -1)) | np.any(_largest(px) > FAR_FACTOR * max(W, H), -1)
         odd = _scale_flags(px, object_points, SCALE_SIGMAS, SCALE_FLOOR)[0]
         bad |= np.any(odd, -1) & (True if one_board is None else one_board)
     bad |= np.any(_close_pairs(np.concatenate(pixels, axis=-2), DUPLICATE_PX)[1], axis=(-2, -1))

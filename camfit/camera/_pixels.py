@@ -51,6 +51,16 @@ def check_pixel_convention(value, name: str = "pixel_convention") -> str:
     return value
 
 
+def outside_image(px, image_size):
+    """(…, N) whether each pixel of ``px`` (…, N, 2) lies outside the image: OpenCV's pixel centres are at
+    0 … W − 1, so the image spans [−0.5, W − 0.5] × [−0.5, H − 0.5] (the same in the book's bottom-left
+    convention). NaN (an unseen corner) is inside. numpy in, numpy out."""
+    W, H = (float(s) for s in image_size)
+    u, v = px[..., 0], px[..., 1]
+    with np.errstate(invalid="ignore"):
+        return (u < -0.5) | (u > W - 0.5) | (v < -0.5) | (v > H - 0.5)
+
+
 def flip_rows(y, height):
     """The pixel flip v = (H − 1) − y (seed rows ↔ OpenCV rows); numpy in, numpy out; jnp in, jnp out."""
     return (height - 1) - y

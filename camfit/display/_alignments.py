@@ -10,7 +10,7 @@ import numpy as np
 
 from .._checks import is_concrete
 from .._compile_cache import bucket_size
-from ..camera._pixels import flip_pixels
+from ..camera._pixels import flip_pixels, outside_image
 from ._formats import EYE_NAMES
 
 
@@ -71,11 +71,10 @@ DUPLICATE_M = 1e-3        # … and than this (m RMS) in the tracker are one wea
 
 
 def check_inside(units: list[Unit], size) -> None:
-    """Refuse an alignment pixel outside the display (a crosshair is drawn on it): OpenCV pixel centres are at
-    0 … W − 1, so the display spans [−0.5, W − 0.5] × [−0.5, H − 0.5], the same in the bottom-left convention."""
+    """Refuse an alignment pixel outside the display (a crosshair is drawn on it; ``outside_image``)."""
     W, H = size
     for u in units:
-        out = (u.uv[:, 0] < -0.5) | (u.uv[:, 0] > W - 0.5) | (u.uv[:, 1] < -0.5) | (u.uv[:, 1] > H - 0.5)
+        out = outside_image(u.uv, size)
         if np.any(out):
             k = int(np.argmax(out))
             raise ValueError(f"argument `{u.name}['pixels'][{k}]` lies outside the {W}×{H} display of `image_size` "
