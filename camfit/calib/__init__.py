@@ -1,4 +1,5 @@
-"""Chessboard calibration: boards and corner detection, mono and stereo calibration (``calibrate_camera``,
+"""Chessboard calibration: boards and corner detection (and targets whose corners carry ids: ChArUco, AprilGrid,
+circle grids, with their stored corners), mono and stereo calibration (``calibrate_camera``,
 ``calibrate_stereo``: the joint fit by default, camfit's general fitter with ``method="sequential"``), what a
 calibration writes (RESULT.json section, calibration.yml/.json), its figures, and the OpenCV sample data shipped
 with camfit."""
@@ -30,9 +31,25 @@ from ._views import detect_views as detect_views
 from ._views import flag_views as flag_views
 from ._views import format_view_table as format_view_table
 from ._figures import calibration_figures as calibration_figures
+from ._id_corners import DenseIdCorners as DenseIdCorners
+from ._id_corners import IdCorners as IdCorners
+from ._id_corners import ViewCorners as ViewCorners
+from ._id_corners import dense_id_corners as dense_id_corners
+from ._id_corners import id_corners_from_detections as id_corners_from_detections
+from ._id_corners import read_id_corners as read_id_corners
+from ._id_corners import write_id_corners as write_id_corners
 from ._sample import sample_stereo_9x6 as sample_stereo_9x6
 from ._stereo_fast import CameraCalibration as CameraCalibration
 from ._stereo_fast import StereoCalibration as StereoCalibration
+from ._targets import AprilGridTarget as AprilGridTarget
+from ._targets import CharucoTarget as CharucoTarget
+from ._targets import ChessboardTarget as ChessboardTarget
+from ._targets import CircleGridTarget as CircleGridTarget
+from ._targets import TargetDetection as TargetDetection
+from ._targets import detect_targets as detect_targets
+from ._targets import parse_target as parse_target
+from ._targets import render_target as render_target
+from ._targets import write_target as write_target
 
 # The public names are the ones imported above, one line each (the helpers stay in their private modules),
 # less the joint fit's two old names.

@@ -27,7 +27,7 @@ import sys
 from .._compile_cache import (cache_disabled_by_env, disable_persistent_cache, enable_persistent_cache, preload_lapack,
                               use_fast_compile)
 
-SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "mesh", "report", "bench", "display")
+SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "board", "mesh", "report", "bench", "display")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
