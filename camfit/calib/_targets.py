@@ -105,10 +105,6 @@ class _Target:
     def inverted(self) -> bool:
         return False
 
-    def id_index(self) -> dict:
-        """{id: row of ``object_points``}."""
-        return {int(i): k for k, i in enumerate(self.ids)}
-
 
 @dataclasses.dataclass(frozen=True)
 class ChessboardTarget(_Target):
@@ -495,7 +491,7 @@ def _write_vector(target: Target, path: str, fmt: str, margin: float) -> None:
     fig.savefig(path, format=fmt, facecolor=paper)
 
 
-def check_view_ids(ids, pixels, board_ids, where: str) -> tuple[np.ndarray, np.ndarray]:
+def check_view_ids(ids, pixels, board_ids, where: str) -> tuple[Int[np.ndarray, " n"], Float[np.ndarray, "n 2"]]:
     """(ids (n,) int64, pixels (n, 2) float64) of one view at ``where`` (e.g. ``camera cam0, view 12``), checked:
     as many finite pixels as ids, every id on the board (``board_ids``) and none twice; else a ValueError naming
     the view and the id."""

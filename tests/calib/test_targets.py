@@ -88,8 +88,7 @@ def test_half_a_charuco_board_gives_its_visible_ids_at_their_places():
     cut = int(round((MARGIN + 3 * 0.012) * dpi / 0.0254))          # the right half of the board hidden
     img[:, cut:] = 255
     ids, pix = target.detect(img)
-    assert len(ids) >= 12                                            # 5 × 7 corners, those left of the cut
-    assert np.all(expected[ids, 0] < cut - 5)
+    np.testing.assert_array_equal(ids, np.flatnonzero(expected[:, 0] < cut - 5))   # the 2 × 7 left of the cut
     assert np.abs(pix - expected[ids]).max() < 0.1
 
 
