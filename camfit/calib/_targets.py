@@ -33,9 +33,7 @@ from ._calibrate import board_object_points
 METRES_PER_INCH = 0.0254
 # cv2.cornerSubPix's window and stopping rule as camfit's chessboard detection (``_views.detect_views``) has them.
 _CHESS_SUBPIX = ((11, 11), 30, 0.001)
-# Kalibr drops a refined AprilGrid corner that moved more than this (its maxSubpixDisplacement2, px²).
-_APRIL_MAX_SHIFT2 = 1.5
-# and a tag with a corner nearer the image border than this (its minBorderDistance, px).
+# Kalibr drops an AprilGrid tag with a corner nearer the image border than this (its minBorderDistance, px).
 _APRIL_MIN_BORDER = 4.0
 # OpenCV's gen_pattern.py draws circles of radius spacing / 5.
 _CIRCLE_RADIUS_RATE = 5.0
@@ -262,16 +260,17 @@ class AprilGridTarget(_Target):
         return Shapes((width, height), np.array(rects), np.zeros((0, 3)))
 
     def detect(self, image) -> tuple[Int[np.ndarray, " n"], Float[np.ndarray, "n 2"]]:
-        """cv2.aruco's 36h11 detector with a 2-bit border and AprilTag's quad fit, then cornerSubPix in a window
-        inside the clean cross where a tag's corner meets its corner square (Kalibr's 2×2 window presumes the
-        AprilTag library's finer corners), dropping corners that moved over √1.5 px, tags near the border and tags
-        not on the grid, as Kalibr does. The same tag twice is a ValueError (a stray tag, as in Kalibr)."""
+        """cv2.aruco's 36h11 detector with a 2-bit border and its line fit of the tag's sides, then cornerSubPix
+        in a window inside the clean cross where a tag's corner meets its corner square, dropping a corner that
+        moved out of its window, tags near the border and tags not on the grid, as Kalibr does. (Kalibr's 2 × 2
+        window and √1.5 px limit presume the AprilTag library's corners, a pixel finer than aruco's.) The same tag
+        twice is a ValueError (a stray tag, as in Kalibr)."""
         import cv2
 
         img = _gray(image)
         params = cv2.aruco.DetectorParameters()
         params.markerBorderBits = 2
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
         corners, tags, _ = cv2.aruco.ArucoDetector(self._dictionary(), params).detectMarkers(img)
         if tags is None or len(tags) == 0:
             return _found(None, None)
@@ -284,19 +283,22 @@ class AprilGridTarget(_Target):
         if np.any(counts > 1):
             raise ValueError(f"AprilTag {int(uniq[counts > 1][0])} is seen twice in the image (a stray tag not on "
                              "the board?).")
-        refined = np.concatenate([self._refine(img, q) for q in corners]) if len(tags) else np.zeros((0, 2))
-        moved = np.sum((refined - corners.reshape(-1, 2)) ** 2, -1) <= _APRIL_MAX_SHIFT2
+        if not len(tags):
+            return _found(None, None)
+        refined, half = zip(*(self._refine(img, q) for q in corners))
+        refined = np.concatenate(refined)
+        moved = np.max(np.abs(refined - corners.reshape(-1, 2)), -1) < np.repeat(half, 4)
         return _found(self.tag_corner_ids(tags).ravel()[moved], refined[moved])
 
-    def _refine(self, img: np.ndarray, quad: np.ndarray) -> np.ndarray:
-        """cornerSubPix of a tag's 4 corners, its half-window 0.4 × the clean cross's arm (the smaller of the gap
-        and the 2-bit border, from the quad's mean side in pixels), at least 2 px."""
+    def _refine(self, img: np.ndarray, quad: np.ndarray) -> tuple[np.ndarray, int]:
+        """(cornerSubPix of a tag's 4 corners, its half-window): 0.4 × the clean cross's arm (the smaller of the
+        gap and the 2-bit border, from the quad's mean side in pixels), at least 2 px."""
         import cv2
 
         side = float(np.mean(np.linalg.norm(quad - np.roll(quad, 1, 0), axis=-1)))
         half = max(int(0.4 * min(self.spacing, 2.0 / (self._dictionary().markerSize + 4)) * side), 2)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, _CHESS_SUBPIX[1], _CHESS_SUBPIX[2])
-        return cv2.cornerSubPix(img, quad.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit).reshape(-1, 2)
+        return cv2.cornerSubPix(img, quad.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit).reshape(-1, 2), half
 
 
 @dataclasses.dataclass(frozen=True)
