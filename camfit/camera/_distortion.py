@@ -4,19 +4,20 @@ Convention: distortion acts where OpenCV applies it, on *normalised* coordinates
 (x, y) = (X/Z, Y/Z) of a point in OpenCV's camera frame (+z forward, y down;
 camfit's eye frame after the axis flip F = diag(1, −1, −1), see ``_opencv.py``),
 after the perspective divide and before the intrinsics K. Coefficients are a
-trailing axis of length 4, 5 or 8 in OpenCV's order
-``(k1, k2, p1, p2[, k3[, k4, k5, k6]])``; missing ones are zero. With
+trailing axis of length 4, 5, 8, 12 or 14 in OpenCV's order
+``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, τx, τy]]]])``; missing ones are zero. With
 r² = x² + y²::
 
     radial = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶)
-    x' = x·radial + 2 p1 x y + p2 (r² + 2x²)
-    y' = y·radial + p1 (r² + 2y²) + 2 p2 x y
-    u = fx x' + s y' + cx,   v = fy y' + cy
+    x' = x·radial + 2 p1 x y + p2 (r² + 2x²) + s1 r² + s2 r⁴
+    y' = y·radial + p1 (r² + 2y²) + 2 p2 x y + s3 r² + s4 r⁴
+    (x'', y'') = the tilt homography M(τx, τy) applied to (x', y')  (``_tilt_matrix``)
+    u = fx x'' + s y'' + cx,   v = fy y'' + cy
 
 exactly as ``cv2.projectPoints``. (OpenCV reads only fx, fy, cx, cy from K: it
 ignores the skew s = K[0, 1]; camfit applies it, so the two agree for s = 0,
-the only case OpenCV's calibration produces.) The thin-prism (s1..s4) and tilt
-(τx, τy) terms of 12/14-coefficient vectors are not modelled.
+the only case OpenCV's calibration produces.) Vectors of 4, 5 or 8 run on 8
+coefficients (``_distort``), of 12 or 14 on 14 (``_distort14``, built on it).
 
 Undistortion (the inverse map) is iterative (``undistort_normalized``); the
 radial monotonicity check it relies on is ``radial_monotonic_limit``.
@@ -75,6 +76,11 @@ DIST_MODELS = {
 
 _DIST_SIZES = (4, 5, 8)
 
+OPENCV_DIST_FIELDS = DIST_FIELDS + ("s1", "s2", "s3", "s4", "tau_x", "tau_y")
+"""All 14 of OpenCV's ``distCoeffs``: thin prism s1–s4 (CALIB_THIN_PRISM_MODEL), tilt τx, τy (CALIB_TILTED_MODEL)."""
+
+_DIST_SIZES_14 = (12, 14)
+
 
 def dist_to_8(dist, name: str = "dist") -> Float[Array, "*batch 8"]:
     """Check a coefficient vector of length 4, 5 or 8 (OpenCV's order) and pad it with zeros to 8."""
@@ -90,17 +96,37 @@ def dist_to_8(dist, name: str = "dist") -> Float[Array, "*batch 8"]:
     return d
 
 
+def dist_to_model(dist, name: str = "dist") -> Float[Array, "*batch ncoef"]:
+    """Check a coefficient vector of 4, 5, 8, 12 or 14 (OpenCV's order) and pad it with zeros to 8 or 14.
+
+    Up to 8 coefficients give the 8 of ``dist_to_8`` (so radtan5 and rational8 run exactly as before);
+    12 or 14 give all 14 of ``OPENCV_DIST_FIELDS``, the tilt τx, τy zero when only 12 are given.
+    """
+    d = as_float_array(name, dist)
+    if d.ndim >= 1 and d.shape[-1] in _DIST_SIZES_14:
+        if d.shape[-1] == 12:
+            d = jnp.concatenate([d, jnp.zeros(d.shape[:-1] + (2,), d.dtype)], -1)
+        return d
+    if d.ndim < 1 or d.shape[-1] not in _DIST_SIZES:
+        raise ValueError(
+            f"argument `{name}` must have a last axis of 4, 5, 8, 12 or 14 coefficients "
+            f"(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tau_x, tau_y]]]]), got shape {tuple(d.shape)}."
+        )
+    return dist_to_8(d, name)
+
+
 def _dist8_or_zeros(dist, dtype) -> jax.Array:
     if dist is None:
         return jnp.zeros((8,), dtype)
-    return dist_to_8(dist)
+    return dist_to_model(dist)
 
 
 def _broadcast(xy: jax.Array, d8: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Broadcast points (*a, 2) and coefficients (*b, 8) to one batch shape and one float dtype."""
+    """Broadcast points (*a, 2) and coefficients (*b, 8 or 14) to one batch shape and one float dtype."""
     batch = jnp.broadcast_shapes(xy.shape[:-1], d8.shape[:-1])
     dtype = jnp.result_type(xy.dtype, d8.dtype)
-    return (jnp.broadcast_to(xy, batch + (2,)).astype(dtype), jnp.broadcast_to(d8, batch + (8,)).astype(dtype))
+    return (jnp.broadcast_to(xy, batch + (2,)).astype(dtype),
+            jnp.broadcast_to(d8, batch + d8.shape[-1:]).astype(dtype))
 
 
 def _radial_parts(r2, d8):
@@ -182,18 +208,130 @@ def _jacobian_xy_of(x, y, p1, p2, num, den, dnum, dden, sden, radial):
     return j00, j01, j11
 
 
+# ---------------------------------------------------------------------------
+# The 14-coefficient model: thin prism and tilted sensor on top of the 8
+
+
+def _tilt_rotation(tau: Float[Array, "*batch 2"]) -> Float[Array, "*batch 3 3"]:
+    """R = R_y(τy)·R_x(τx), the sensor's tilt as OpenCV's computeTiltProjectionMatrix writes it."""
+    cx_, sx_ = jnp.cos(tau[..., 0]), jnp.sin(tau[..., 0])
+    cy_, sy_ = jnp.cos(tau[..., 1]), jnp.sin(tau[..., 1])
+    o, z = jnp.ones_like(cx_), jnp.zeros_like(cx_)
+    rx = jnp.stack([o, z, z, z, cx_, sx_, z, -sx_, cx_], -1).reshape(tau.shape[:-1] + (3, 3))
+    ry = jnp.stack([cy_, z, -sy_, z, o, z, sy_, z, cy_], -1).reshape(tau.shape[:-1] + (3, 3))
+    return ry @ rx
+
+
+def _tilt_matrix(tau: Float[Array, "*batch 2"]) -> Float[Array, "*batch 3 3"]:
+    """OpenCV's matTilt, M = P_z·R, with P_z the projection of the tilted plane back to z = 1."""
+    r = _tilt_rotation(tau)
+    r22, z, o = r[..., 2, 2], jnp.zeros_like(r[..., 2, 2]), jnp.ones_like(r[..., 2, 2])
+    pz = jnp.stack([r22, z, -r[..., 0, 2], z, r22, -r[..., 1, 2], z, z, o], -1).reshape(r.shape)
+    return pz @ r
+
+
+def _tilt_inverse(tau: Float[Array, "*batch 2"]) -> Float[Array, "*batch 3 3"]:
+    """OpenCV's invMatTilt, M⁻¹ = Rᵀ·P_z⁻¹ (cv2.undistortPoints' untilt)."""
+    r = _tilt_rotation(tau)
+    r22 = r[..., 2, 2]
+    # R22 = cos τx cos τy vanishes only at a 90° tilt; replaced there so values stay finite.
+    inv = 1 / jnp.where(r22 == 0, jnp.ones_like(r22), r22)
+    z, o = jnp.zeros_like(inv), jnp.ones_like(inv)
+    pz_inv = jnp.stack([inv, z, inv * r[..., 0, 2], z, inv, inv * r[..., 1, 2], z, z, o], -1).reshape(r.shape)
+    return jnp.swapaxes(r, -1, -2) @ pz_inv
+
+
+def _homography_apply(m, q):
+    """(x, y) of M·(q, 1), with 1/w read as 1 where w = 0 (as OpenCV), and 1/w."""
+    h = jnp.einsum("...ij,...j->...i", m, jnp.concatenate([q, jnp.ones_like(q[..., :1])], -1))
+    w = h[..., 2]
+    zero = w == 0
+    inv_w = jnp.where(zero, jnp.ones_like(w), 1 / jnp.where(zero, jnp.ones_like(w), w))
+    return h[..., :2] * inv_w[..., None], h, inv_w
+
+
+def _prism(xy, d14):
+    """x', y' of the 12 untilted coefficients: the 8's model plus s1 r² + s2 r⁴, s3 r² + s4 r⁴."""
+    out8 = _distort_parts(xy, d14[..., :8])[0]
+    r2 = xy[..., 0] * xy[..., 0] + xy[..., 1] * xy[..., 1]
+    s1, s2, s3, s4 = (d14[..., i] for i in range(8, 12))
+    return out8 + jnp.stack([r2 * (s1 + s2 * r2), r2 * (s3 + s4 * r2)], -1)
+
+
+def _prism_jacobian_xy(xy, d14):
+    """∂(x', y')/∂(x, y) of ``_prism`` (not symmetric): (J00, J01, J10, J11)."""
+    a00, a01, a11 = _jacobian_xy(xy, d14[..., :8])
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    gx = 2 * (d14[..., 8] + 2 * d14[..., 9] * r2)
+    gy = 2 * (d14[..., 10] + 2 * d14[..., 11] * r2)
+    return a00 + x * gx, a01 + y * gx, a01 + x * gy, a11 + y * gy
+
+
+@jax.custom_jvp
+def _distort14(xy, d14):
+    """The 14-coefficient model on broadcast arrays, as cv2.projectPoints computes it."""
+    return _homography_apply(_tilt_matrix(d14[..., 12:14]), _prism(xy, d14))[0]
+
+
+@_distort14.defjvp
+def _distort14_jvp(primals, tangents):
+    xy, d14 = primals
+    txy, td = tangents
+    out, (j00, j01, j10, j11), (dx, dy) = _distort14_with_jacobian(xy, d14)
+    tx, ty = txy[..., 0], txy[..., 1]
+    txd = j00 * tx + j01 * ty + sum(c * td[..., j] for j, c in enumerate(dx))
+    tyd = j10 * tx + j11 * ty + sum(c * td[..., j] for j, c in enumerate(dy))
+    return out, jnp.stack([txd, tyd], -1)
+
+
+def _distort14_with_jacobian(xy, d14):
+    """``_distort_with_jacobian`` for 14 coefficients: ((x'', y''), ∂/∂(x, y) as (J00, J01, J10, J11), and
+    ∂x''/∂c, ∂y''/∂c for the 14 coefficients as two lists of 14), by the chain rule through the 8's derivatives,
+    the prism terms and the tilt homography."""
+    out8, (a00, a01, a11), (dx8, dy8) = _distort_with_jacobian(xy, d14[..., :8])
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    q = out8 + jnp.stack([r2 * (d14[..., 8] + d14[..., 9] * r2), r2 * (d14[..., 10] + d14[..., 11] * r2)], -1)
+    gx = 2 * (d14[..., 8] + 2 * d14[..., 9] * r2)
+    gy = 2 * (d14[..., 10] + 2 * d14[..., 11] * r2)
+    zero = jnp.zeros_like(r2)
+    dq = list(zip(dx8, dy8)) + [(r2, zero), (r4, zero), (zero, r2), (zero, r4)]
+    tau = d14[..., 12:14]
+    m = _tilt_matrix(tau)
+    out, h, inv_w = _homography_apply(m, q)
+    # ∂out/∂q = (M[:2, :2] − out ⊗ M[2, :2]) / w
+    a = [[(m[..., i, j] - out[..., i] * m[..., 2, j]) * inv_w for j in range(2)] for i in range(2)]
+    jq = ((a00 + x * gx, a01 + y * gx), (a01 + x * gy, a11 + y * gy))
+    jac = tuple(a[i][0] * jq[0][k] + a[i][1] * jq[1][k] for i in range(2) for k in range(2))
+    dx = [a[0][0] * u + a[0][1] * v for u, v in dq]
+    dy = [a[1][0] * u + a[1][1] * v for u, v in dq]
+    for k in range(2):
+        dm = jax.jvp(_tilt_matrix, (tau,), (jnp.zeros_like(tau).at[..., k].set(1),))[1]
+        dh = jnp.einsum("...ij,...j->...i", dm, jnp.concatenate([q, jnp.ones_like(q[..., :1])], -1))
+        dx.append((dh[..., 0] - out[..., 0] * dh[..., 2]) * inv_w)
+        dy.append((dh[..., 1] - out[..., 1] * dh[..., 2]) * inv_w)
+    return out, jac, (dx, dy)
+
+
+def _distort_any(xy, d):
+    """The model for 8 coefficients (``_distort``) or 14 (``_distort14``), by the static length of ``d``."""
+    return _distort(xy, d) if d.shape[-1] == 8 else _distort14(xy, d)
+
+
 def distort_normalized(xy: Float[Array, "*batch 2"], dist: Float[Array, "*batch ncoef"]) -> Float[Array, "*batch 2"]:
     """Apply OpenCV's distortion to normalised camera coordinates (x, y) = (X/Z, Y/Z).
 
-    ``dist`` holds 4, 5 or 8 coefficients in OpenCV's order (k1, k2, p1, p2, k3,
-    k4, k5, k6), the rest taken as zero; it broadcasts against ``xy``. The formula
+    ``dist`` holds 4, 5, 8, 12 or 14 coefficients in OpenCV's order (k1, k2, p1, p2, k3,
+    k4, k5, k6, s1, s2, s3, s4, τx, τy), the rest taken as zero; it broadcasts against ``xy``. The formula
     is the module's (that of cv2.projectPoints). It is a polynomial/rational map:
     values and gradients are finite everywhere, r = 0 included (on an exact pole
     of the rational denominator the value is meaningless but finite).
     """
     xy = check_trailing("xy", xy, (2,))
-    xy, d8 = _broadcast(xy, dist_to_8(dist))
-    return _distort(xy, d8)
+    xy, d8 = _broadcast(xy, dist_to_model(dist))
+    return _distort_any(xy, d8)
 
 
 # ---------------------------------------------------------------------------
@@ -236,26 +374,39 @@ def _on_sheet(x, d8):
     symmetric: iff J00 > 0 and det J > 0)."""
     r2 = jnp.sum(x * x, -1)
     num, den, _, _ = _radial_parts(r2, d8)
-    j00, j01, j11 = _jacobian_xy(x, d8)
-    det = j00 * j11 - j01 * j01
-    return (num > 0) & (den > 0) & (j00 > 0) & (det > 0) & jnp.isfinite(det), (j00, j01, j11, det)
+    j00, j01, j10, j11 = _sheet_jacobian(x, d8)
+    det = j00 * j11 - j01 * j10
+    return (num > 0) & (den > 0) & (j00 > 0) & (det > 0) & jnp.isfinite(det), (j00, j01, j10, j11, det)
+
+
+def _sheet_distort(x, d):
+    """What the inverse solves for: the 8's model, or for 14 coefficients the untilted 12 (the tilt is undone first)."""
+    return _distort(x, d) if d.shape[-1] == 8 else _prism(x, d)
+
+
+def _sheet_jacobian(x, d):
+    """``_sheet_distort``'s ∂/∂(x, y) as (J00, J01, J10, J11); J10 is J01 for the 8's symmetric Jacobian."""
+    if d.shape[-1] == 8:
+        j00, j01, j11 = _jacobian_xy(x, d)
+        return j00, j01, j01, j11
+    return _prism_jacobian_xy(x, d)
 
 
 @partial(jax.jit, static_argnums=2)
 def _newton_solve(xd, d8, iterations):
     def step(_, x):
-        r = _distort(x, d8) - xd
+        r = _sheet_distort(x, d8) - xd
         f2 = jnp.sum(r * r, -1)
-        pd, (j00, j01, j11, det) = _on_sheet(x, d8)
+        pd, (j00, j01, j10, j11, det) = _on_sheet(x, d8)
         sdet = jnp.where(pd, det, jnp.ones_like(det))
-        dx = jnp.stack([j11 * r[..., 0] - j01 * r[..., 1], j00 * r[..., 1] - j01 * r[..., 0]], -1) / sdet[..., None]
+        dx = jnp.stack([j11 * r[..., 0] - j01 * r[..., 1], j00 * r[..., 1] - j10 * r[..., 0]], -1) / sdet[..., None]
         pd = pd & jnp.all(jnp.isfinite(dx), -1)
         dx = jnp.where(pd[..., None], dx, 0)
         # Backtracking: the longest of the steps 1, 1/2, ..., 1/32 that lowers the
         # residual and stays on the unfolded sheet (all candidates in one batch).
         t = jnp.asarray(_BACKTRACK, x.dtype).reshape((-1,) + (1,) * x.ndim)
         cand = x[None] - t * dx[None]
-        rc = _distort(cand, d8[None]) - xd[None]
+        rc = _sheet_distort(cand, d8[None]) - xd[None]
         good = (jnp.sum(rc * rc, -1) < f2[None]) & _on_sheet(cand, d8[None])[0]
         first = jnp.argmax(good, 0)  # the first (longest) good step
         new = jnp.take_along_axis(cand, first[None, ..., None], 0)[0]
@@ -286,9 +437,11 @@ def _initial_guess(xd, d8):
     num, den, _, _ = _radial_parts(r2, d8)
     good = (num > 0) & (den > 0)
     icdist = jnp.where(good, den, 1) / jnp.where(good, num, 1)
-    gx = (x - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) * icdist
-    gy = (y - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) * icdist
-    g = jnp.stack([gx, gy], -1)
+    gx = x - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)
+    gy = y - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y
+    if d8.shape[-1] == 14:
+        gx, gy = gx - r2 * (d8[..., 8] + d8[..., 9] * r2), gy - r2 * (d8[..., 10] + d8[..., 11] * r2)
+    g = jnp.stack([gx * icdist, gy * icdist], -1)
     good = good & jnp.all(jnp.isfinite(g), -1) & _on_sheet(g, d8)[0]
     scale = (2.0 ** -jnp.arange(13)).astype(xd.dtype).reshape((-1,) + (1,) * xd.ndim)
     cand = xd[None] * scale
@@ -312,6 +465,8 @@ def _fixed_point_solve(xd, d8, iterations):
         bad = (icdist < 0) | (num == 0)
         dx = 2 * k[..., 2] * x * y + k[..., 3] * (r2 + 2 * x * x)
         dy = k[..., 2] * (r2 + 2 * y * y) + 2 * k[..., 3] * x * y
+        if k.shape[-1] == 14:  # cv2.undistortPoints' thin-prism terms
+            dx, dy = dx + k[..., 8] * r2 + k[..., 9] * r2 * r2, dy + k[..., 10] * r2 + k[..., 11] * r2 * r2
         nx, ny = (x0 - dx) * icdist, (y0 - dy) * icdist
         # OpenCV resets to the distorted point and stops when radial turns negative.
         failed_now = failed | bad
@@ -331,7 +486,8 @@ def _undistort_core(xd, d8, iterations, method):
     n = int(np.prod(batch, dtype=np.int64))
     size = bucket_size(n, 64) if is_concrete(xd) and is_concrete(d8) else n
     flat_x = jnp.zeros((size, 2), xd.dtype).at[:n].set(xd.reshape(n, 2))
-    flat_d = jnp.zeros((size, 8), d8.dtype).at[:n].set(d8.reshape(n, 8))
+    nd = d8.shape[-1]
+    flat_d = jnp.zeros((size, nd), d8.dtype).at[:n].set(d8.reshape(n, nd))
     solve = _newton_solve if method == "newton" else _fixed_point_solve
     return solve(flat_x, flat_d, iterations)[:n].reshape(batch + (2,))
 
@@ -344,12 +500,12 @@ def _undistort_core_jvp(iterations, method, primals, tangents):
     xd, d8 = primals
     dxd, dd8 = tangents
     x = _undistort_core(xd, d8, iterations, method)
-    _, ddist = jax.jvp(lambda d: _distort(x, d), (d8,), (dd8,))
+    _, ddist = jax.jvp(lambda d: _sheet_distort(x, d), (d8,), (dd8,))
     rhs = dxd - ddist
-    j00, j01, j11 = _jacobian_xy(x, d8)
-    det = j00 * j11 - j01 * j01
+    j00, j01, j10, j11 = _sheet_jacobian(x, d8)
+    det = j00 * j11 - j01 * j10
     sdet = jnp.where(det == 0, jnp.ones_like(det), det)
-    dx = jnp.stack([j11 * rhs[..., 0] - j01 * rhs[..., 1], j00 * rhs[..., 1] - j01 * rhs[..., 0]], -1) / sdet[..., None]
+    dx = jnp.stack([j11 * rhs[..., 0] - j01 * rhs[..., 1], j00 * rhs[..., 1] - j10 * rhs[..., 0]], -1) / sdet[..., None]
     return x, dx
 
 
@@ -405,14 +561,19 @@ def undistort_normalized(
     r = 0. ``tol`` (default 100·eps·max(1, |x_d|)) only sets ``converged``.
     """
     xd = check_trailing("xy_distorted", xy_distorted, (2,))
-    xd, d8 = _broadcast(xd, dist_to_8(dist))
-    x = _undistort_core(xd, d8, _check_solver(method, iterations), method)
+    xd, d8 = _broadcast(xd, dist_to_model(dist))
+    x = _undistort_core(_untilt(xd, d8), d8, _check_solver(method, iterations), method)
     return _undistortion(x, xd, d8, tol)
+
+
+def _untilt(xd, d):
+    """The tilt undone in closed form (OpenCV's invMatTilt) before the iterative inverse of the rest; 8: as is."""
+    return xd if d.shape[-1] == 8 else _homography_apply(_tilt_inverse(d[..., 12:14]), xd)[0]
 
 
 def _undistortion(x, xd, d8, tol, scale=None):
     xs = jax.lax.stop_gradient(x)
-    err = _distort(xs, d8) - xd
+    err = _distort_any(xs, d8) - xd
     if scale is not None:
         err = scale(err)
     residual = jnp.sqrt(jnp.sum(err * err, -1))
@@ -463,8 +624,8 @@ def project_opencv(
 
     Without ``rvec``/``tvec`` the points are in OpenCV's camera frame; with them
     they are world points mapped by X_cam = Rodrigues(rvec)·X + tvec (give both
-    or neither). Then (x, y) = (X/Z, Y/Z), the distortion (``dist``: 4, 5 or 8
-    coefficients, None for none), and K. Like OpenCV, points with Z < 0 are
+    or neither). Then (x, y) = (X/Z, Y/Z), the distortion (``dist``: 4, 5, 8,
+    12 or 14 coefficients, None for none), and K. Like OpenCV, points with Z < 0 are
     projected through the centre as well (there is no visibility test here), and
     Z = 0 is read as 1/Z = 1, so values and gradients stay finite.
     """
@@ -484,7 +645,7 @@ def project_opencv(
     inv_z = jnp.where(zero, jnp.ones_like(z), 1 / jnp.where(zero, jnp.ones_like(z), z))
     xy = X[..., :2] * inv_z[..., None]
     xy, d8 = _broadcast(xy, d8)
-    return _apply_K(_distort(xy, d8), K.astype(xy.dtype))
+    return _apply_K(_distort_any(xy, d8), K.astype(xy.dtype))
 
 
 def undistort_pixels(
@@ -519,7 +680,7 @@ def undistort_pixels(
     if tol is None:
         f = jnp.maximum(jnp.abs(K[..., 0, 0]), jnp.abs(K[..., 1, 1]))
         tol = _default_tol(xd.dtype, xd) * f
-    x = _undistort_core(xd, d8, _check_solver(method, iterations), method)
+    x = _undistort_core(_untilt(xd, d8), d8, _check_solver(method, iterations), method)
     # Residual in pixels of K: K's linear part applied to the normalised error.
     Kb = jnp.broadcast_to(K, xd.shape[:-1] + (3, 3))
 

@@ -478,7 +478,7 @@ def test_no_nan_at_the_centre():
 # Input errors and tables
 
 
-@pytest.mark.parametrize("n", [0, 1, 3, 6, 7, 12, 14])
+@pytest.mark.parametrize("n", [0, 1, 3, 6, 7, 9, 13, 15])
 def test_wrong_dist_length_names_dist(n):
     with pytest.raises(ValueError, match="`dist`"):
         distort_normalized(np.zeros(2), np.zeros(n))
