@@ -41,6 +41,7 @@ from ._id_corners import write_id_corners as write_id_corners
 from ._sample import sample_stereo_9x6 as sample_stereo_9x6
 from ._stereo_fast import CameraCalibration as CameraCalibration
 from ._stereo_fast import StereoCalibration as StereoCalibration
+from ._uncertainty import projection_uncertainty as projection_uncertainty
 from ._targets import AprilGridTarget as AprilGridTarget
 from ._targets import CharucoTarget as CharucoTarget
 from ._targets import ChessboardTarget as ChessboardTarget

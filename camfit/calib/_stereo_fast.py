@@ -61,7 +61,7 @@ from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_fr
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
 from ..camera._stereo import EYES as STEREO_EYES
-from ._view_checks import check_view_count, refuse_bad_views, suspect_rigs
+from ._view_checks import check_view_count, refuse_bad_views, suspect_rigs, untrusted_sigma
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from .._sharding import batch_layout, compute_dtype, finish, per_device, place_batch
 
@@ -70,6 +70,19 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 INTRINSIC_NAMES_8 = INTRINSIC_NAMES + ("k4", "k5", "k6")   # distortion="rational8" (CALIB_RATIONAL_MODEL)
 N_GLOBAL = 24  # radtan5: 9 intrinsics per eye, then R (3, tangent), T (3); rational8: 12 per eye (30)
 DISTORTION_MODELS = {"none": 5, "radtan5": 5, "rational8": 8}
+
+
+class FitInputs(NamedTuple):
+    """What a joint fit saw besides the pixels, kept with its result so that its JᵀJ can be formed again
+    (``_uncertainty.projection_uncertainty``): the board's corners per view, each corner's √weight in the fit
+    (0 where unseen or masked), and P of g = P·θ (the flags' held and tied parameters)."""
+
+    object_points: Float[Array, "*B V N 3"]
+    weights: Float[Array, "*B V N"]
+    tie: Float[Array, "*B G G"]
+
+_DEGENERATE_DOC = ("Why the σ cannot be trusted (a degenerate set of views: ``calib._view_checks.untrusted_sigma``), "
+                   "or \"\" where it can; an array of them over a batch; on the host, from the result's fields.")
 
 
 class StereoCalibration(NamedTuple):
@@ -87,6 +100,7 @@ class StereoCalibration(NamedTuple):
       ``stddev_T`` (3,) of T: σ²·(JᵀJ)⁻¹ with σ² = Σr² / (2·corners − free parameters) (as
       cv2.calibrateCameraExtended's stdDeviations), the per-view poses eliminated. Held
       parameters have 0.
+    - ``observations``: what the fit saw besides the pixels (``FitInputs``), for ``projection_uncertainty``.
     """
 
     K_left: Float[Array, "*B 3 3"]
@@ -105,10 +119,13 @@ class StereoCalibration(NamedTuple):
     stddev_right: Float[Array, "*B 9"]
     stddev_R: Float[Array, "*B 3"]
     stddev_T: Float[Array, "*B 3"]
+    observations: FitInputs | None = None
 
     rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
     per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
                             doc="Deprecated: ``per_view_rms_px``.")
+    degenerate = property(lambda self: untrusted_sigma(np.stack([self.K_left, self.K_right]), np.stack(
+        [self.stddev_left, self.stddev_right]), self.rvecs, EYES), doc=_DEGENERATE_DOC)
 
 
 def _renamed(result, old: str, new: str):
@@ -167,43 +184,27 @@ def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None, mono: bool =
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     pl = q + tv[:, None, :]
     s = jnp.einsum("ij,vnj->vni", Rs, pl)                # R p_left
-    pr = s + Ts
-    rL, JpL, JiL = _eye_rows(pl, intrL, uvL)
-    rR, JpR, JiR = _eye_rows(pr, intrR, uvR)
-    # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
-    colsL, colsR = [], []
-    for k in range(2):                                   # u rows, then v rows
-        jl, jr = JpL[k], JpR[k]
-        jr_l = [sum(jr[i] * Rs[i, j] for i in range(3)) for j in range(3)]   # rows of ∂uv_r/∂p_left
-        iL, iR = (JiL[k], JiR[k]) if intrinsics else ([], [])
-        colsL.append(jnp.stack(iL + _cross(q, jl) + jl, 1))                       # (V, 15, N)
-        colsR.append(jnp.stack(iR + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
-    AL = jnp.concatenate(colsL, -1)
-    AR = jnp.concatenate(colsR, -1)
-    r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
-    r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
-    if w is not None:
-        w2 = jnp.concatenate([w, w], -1)
-        AL, AR, r_L, r_R = AL * w2[:, None, :], AR * w2[:, None, :], r_L * w2, r_R * w2
-    ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
-    MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
-    gL = jnp.einsum("vcr,vr->vc", AL, r_L)
-    gR = jnp.einsum("vcr,vr->vc", AR, r_R)
-    if not intrinsics:
-        ni = intrL.shape[-1]
-        pad = [(0, 0), (ni, 0)]
-        ML, MR = jnp.pad(ML, pad + [(ni, 0)]), jnp.pad(MR, pad + [(ni, 0)])
-        gL, gR = jnp.pad(gL, pad), jnp.pad(gR, pad)
+    r_L, ML, gL = _eye_blocks(_eye_rows, pl, intrL, uvL, q, None, intrinsics, w)
+    r_R, MR, gR = _eye_blocks(_eye_rows, s + Ts, intrR, uvR, q, (s, Rs), intrinsics, w)
     return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
 
 
-def _evaluate_mono(params, X, uv, intrinsics: bool, w):
-    """``_evaluate`` for one camera: the left eye's blocks, the right's zero."""
-    intr, _, _, _, Rv, tv = params
-    ni = intr.shape[-1]
-    q = jnp.einsum("vij,vnj->vni", Rv, X)
-    r, Jp, Ji = _eye_rows(q + tv[:, None, :], intr, uv)
-    cols = [jnp.stack((Ji[k] if intrinsics else []) + _cross(q, Jp[k]) + Jp[k], 1) for k in range(2)]
+def _eye_blocks(rows, p, intr, uv, q, placed=None, intrinsics: bool = True, w=None):
+    """One camera's residual rows (2VN: u then v, times ``w``) and its per-view blocks of JᵀJ (V, k+6, k+6)
+    and Jᵀr (V, k+6) over [intrinsics | R 3, T 3 where ``placed`` | the view's pose 6]. ``rows``: the camera
+    model's residuals and Jacobian rows (``_eye_rows``'s signature); ``p`` (V, N, 3) the corners in this camera;
+    ``q`` = R_v·X the board rotated into the reference camera; ``placed`` = (s = R·p_ref, R) for a camera at
+    p = R·p_ref + T, None for the reference camera. Without ``intrinsics`` their columns are zero."""
+    r, Jp, Ji = rows(p, intr, uv)
+    cols = []
+    for k in range(2):                                   # u rows, then v rows
+        j, ext, j_ref = Jp[k], [], Jp[k]
+        if placed is not None:
+            s, R = placed
+            j_ref = [sum(j[i] * R[i, m] for i in range(3)) for m in range(3)]   # rows of ∂uv/∂p_ref
+            ext = _cross(s, j) + j
+        # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
+        cols.append(jnp.stack((Ji[k] if intrinsics else []) + ext + _cross(q, j_ref) + j_ref, 1))
     A = jnp.concatenate(cols, -1)
     rr = jnp.concatenate([r[..., 0], r[..., 1]], -1)
     if w is not None:
@@ -212,24 +213,37 @@ def _evaluate_mono(params, X, uv, intrinsics: bool, w):
     M = jnp.einsum("vcr,vdr->vcd", A, A)
     g = jnp.einsum("vcr,vr->vc", A, rr)
     if not intrinsics:
+        ni = intr.shape[-1]
         M, g = jnp.pad(M, [(0, 0), (ni, 0), (ni, 0)]), jnp.pad(g, [(0, 0), (ni, 0)])
+    return rr, M, g
+
+
+def _evaluate_mono(params, X, uv, intrinsics: bool, w):
+    """``_evaluate`` for one camera: the left eye's blocks, the right's zero."""
+    intr, _, _, _, Rv, tv = params
+    ni = intr.shape[-1]
+    q = jnp.einsum("vij,vnj->vni", Rv, X)
+    rr, M, g = _eye_blocks(_eye_rows, q + tv[:, None, :], intr, uv, q, None, intrinsics, w)
     V = M.shape[0]
     return (jnp.sum(rr * rr), (M, jnp.zeros((V, ni + 12, ni + 12), M.dtype)),
             (g, jnp.zeros((V, ni + 12), M.dtype)))
 
 
 def _blocks(M, g):
-    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks."""
-    ML, MR = M
-    gL, gR = g
-    ni = ML.shape[-1] - 6                                                      # intrinsics per eye
-    ng = 2 * ni + 6
-    U = jnp.zeros((ng, ng), ML.dtype)
-    U = U.at[:ni, :ni].set(jnp.sum(ML[:, :ni, :ni], 0)).at[ni:, ni:].set(jnp.sum(MR[:, :ni + 6, :ni + 6], 0))
-    W = jnp.concatenate([ML[:, :ni, ni:], MR[:, :ni + 6, ni + 6:]], 1)         # (V, ng, 6)
-    Vb = ML[:, ni:, ni:] + MR[:, ni + 6:, ni + 6:]
-    gg = jnp.concatenate([jnp.sum(gL[:, :ni], 0), jnp.sum(gR[:, :ni + 6], 0)])
-    gv = gL[:, ni:] + gR[:, ni + 6:]
+    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks: each
+    eye's (V, k+6, k+6) over [its k global parameters | the view's pose 6], the eyes' global parameters laid
+    end to end (two eyes: [intrL | intrR, R, T]; a rig's cameras: ``calib._rig``)."""
+    ks = [m.shape[-1] - 6 for m in M]                                          # global parameters per eye
+    U = jnp.zeros((sum(ks), sum(ks)), M[0].dtype)
+    o = 0
+    for m, k in zip(M, ks):
+        U = U.at[o:o + k, o:o + k].set(jnp.sum(m[:, :k, :k], 0))
+        o += k
+    W = jnp.concatenate([m[:, :k, k:] for m, k in zip(M, ks)], 1)             # (V, ng, 6)
+    Vb, gv = M[0][:, ks[0]:, ks[0]:], g[0][:, ks[0]:]
+    for m, gi, k in zip(M[1:], g[1:], ks[1:]):
+        Vb, gv = Vb + m[:, k:, k:], gv + gi[:, k:]
+    gg = jnp.concatenate([jnp.sum(gi[:, :k], 0) for gi, k in zip(g, ks)])
     return U, W, Vb, gg, gv
 
 
@@ -279,15 +293,23 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
         cost, M, g = _evaluate(p, X, uvL, uvR, intrinsics, w, mono)
         return cost, (M, g)
 
-    def solve(normal, lam):
-        dg, dv, pred = _damped_step(*normal, lam, free)
-        return (dg, dv), pred
-
     def coordinates(p):
         # Rotations are tangent steps about the current rotation (their coordinate is 0).
         intrL, intrR, _, Ts, _, tv = p
         return (jnp.concatenate([intrL, intrR, jnp.zeros(3, Ts.dtype), Ts]),
                 jnp.concatenate([jnp.zeros_like(tv), tv], -1))
+
+    return _refine_views(evaluate, _apply, coordinates, params, free, max_iterations, xtol, anderson)
+
+
+def _refine_views(evaluate, apply, coordinates, params, free, max_iterations: int, xtol: float,
+                  anderson: bool = False):
+    """camfit's one loop on a fit laid out as ``_blocks``' eyes: ``evaluate(p) -> (cost, (M, g))`` the eyes'
+    blocks, ``apply(p, δglobal, δviews)``, ``coordinates(p)`` the (global, per-view) coordinates of the step
+    test; ``free`` is P of g = P·θ. Returns ``_refine``'s (parameters, iterations, converged, (cost, M, g))."""
+    def solve(normal, lam):
+        dg, dv, pred = _damped_step(*normal, lam, free)
+        return (dg, dv), pred
 
     def measure(p, step):
         x_g, x_v = coordinates(p)
@@ -301,7 +323,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
     def units(p):   # ``measure``'s
         return jax.tree.map(lambda x: 1.0 / (1.0 + jnp.abs(x)), coordinates(p))
 
-    out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
+    out = levenberg_marquardt(evaluate, solve, lambda p, st: apply(p, *st), measure, params,
                               max_steps=max_iterations, tol=xtol, start_in_loop=True,
                               anderson=(CONFIG.anderson_memory, predict, units) if anderson else None)
     return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
@@ -334,9 +356,10 @@ def _k_matrix(i):
     return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
 
 
-def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_from=None):
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_from=None, view_w=None):
     """One camera's intrinsics (9- or 12-vector) and per-view poses from the closed form; ``start_from``
-    (booleans, or None): entries taken from ``intr0`` instead (values given for held parameters)."""
+    (booleans, or None): entries taken from ``intr0`` instead (values given for held parameters); ``view_w``
+    (V,): each view's weight in Zhang's focal lengths (None: 1; 0 for a view the camera did not see)."""
     if have_intrinsics:
         # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
         # then the homographies of normalised points give the poses with K = I.
@@ -349,7 +372,8 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_f
     Hs = _homographies(x2, uv, w)
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
-    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
+    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype) if view_w is None else view_w, cx, cy,
+                                        f0)
     intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
                             jnp.zeros((intr0.shape[-1] - 4,), uv.dtype)])
     intr = jnp.where(start_from, intr0, intr) if start_from is not None else intr
@@ -391,11 +415,10 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
     # image centre (double-where: nothing NaN enters the arithmetic). ``masked=False`` (every corner seen,
     # known on the host) leaves the weights out of the iterations.
-    seen = jnp.all(jnp.isfinite(uvL), -1) & jnp.all(jnp.isfinite(uvR), -1) & (w > 0)
+    seen, wfit = _fitted_weights(uvL, uvR, w)          # √weights of the seen corners (1 without ``weights``)
     centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
     uvL = jnp.where(seen[..., None], uvL, centre)
     uvR = jnp.where(seen[..., None], uvR, centre)
-    wfit = jnp.where(seen, w, 0.0).astype(uvL.dtype)   # √weights of the seen corners (1 without ``weights``)
     w = seen.astype(uvL.dtype)                         # seen (1) or not (0): the statistics count corners
     wi = wfit if masked else None
     params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
@@ -417,6 +440,13 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
                              tv, rms, per_view, it, ok, sd[:ni], sd[ni:2 * ni], sd[2 * ni:2 * ni + 3],
                              sd[2 * ni + 3:2 * ni + 6])
+
+
+def _fitted_weights(uvL, uvR, w, xp=jnp):
+    """(seen (…, V, N), each corner's √weight in the fit): a corner missing (NaN) from either image or with
+    weight 0 is unseen and weighs 0."""
+    seen = xp.all(xp.isfinite(uvL), -1) & xp.all(xp.isfinite(uvR), -1) & (w > 0)
+    return seen, xp.where(seen, w, 0.0).astype(uvL.dtype)
 
 
 def _global_stddev(normal, free, w, mono=False):
@@ -626,7 +656,10 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         same_focal_length=same_focal_length, zero_tangent=zero_tangent, distortion=distortion,
         max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, devices=devices, weights=weights,
         mono=_mono)
-    return _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+    res = _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+    # The inputs the fit's JᵀJ needs again, attached on the host: the compiled program is unchanged.
+    X, uvL, uvR, _, wts, tie, _ = args
+    return res._replace(observations=FitInputs(X, _fitted_weights(uvL, uvR, wts, xp)[1], tie))
 
 
 def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrinsics: tuple, *, fix_intrinsics,
@@ -873,7 +906,8 @@ class CameraCalibration(NamedTuple):
     (5,) or (8,), ``rvecs``/``tvecs`` (V, 3) board → camera, ``rms_px`` (calibrateCamera's return value),
     ``per_view_rms_px`` (V,) (``rms``, ``per_view_rms``: their deprecated names),
     ``iterations``, ``converged``, ``stddev`` (9,)/(12,) of fx fy cx cy (pixels) and the
-    coefficients (σ²·(JᵀJ)⁻¹, the poses eliminated, as calibrateCameraExtended's; held ones 0)."""
+    coefficients (σ²·(JᵀJ)⁻¹, the poses eliminated, as calibrateCameraExtended's; held ones 0),
+    ``observations`` (``FitInputs``: what the fit saw besides the pixels)."""
 
     K: Float[Array, "*B 3 3"]
     dist: Float[Array, "*B D"]
@@ -884,10 +918,13 @@ class CameraCalibration(NamedTuple):
     iterations: Int[Array, "*B"]
     converged: Bool[Array, "*B"]
     stddev: Float[Array, "*B P"]
+    observations: FitInputs | None = None
 
     rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
     per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
                             doc="Deprecated: ``per_view_rms_px``.")
+    degenerate = property(lambda self: untrusted_sigma(np.asarray(self.K)[None], np.asarray(self.stddev)[None],
+                                                       self.rvecs), doc=_DEGENERATE_DOC)
 
 
 def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
@@ -910,7 +947,7 @@ def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[
                                 max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, weights=weights,
                                 _mono=True)
     return CameraCalibration(res.K_left, res.dist_left, res.rvecs, res.tvecs, res.rms_px, res.per_view_rms_px[..., 0],
-                             res.iterations, res.converged, res.stddev_left)
+                             res.iterations, res.converged, res.stddev_left, res.observations)
 
 
-__all__ = ["CameraCalibration", "StereoCalibration", "calibrate_camera_fast", "calibrate_stereo_fast"]
+__all__ = ["CameraCalibration", "FitInputs", "StereoCalibration", "calibrate_camera_fast", "calibrate_stereo_fast"]

@@ -1,0 +1,176 @@
+"""Projection uncertainty of a joint calibration, computed as mrcal computes it (its "mean-pcam" method).
+
+The point seen at a pixel q is unprojected to p_cam (at ``distance`` along the ray, or a direction at infinity).
+The world does not know the camera frame: it knows the boards. So p_cam is carried into each board's frame
+with the fitted poses, p_v = T_v⁻¹·T_c⁻¹·p_cam, and back with perturbed ones; the reference frame is the mean
+over the boards, p_ref' = (1/V)·Σ_v T_v'·p_v, and q' = π_c'(T_c'·p_ref'). Linearised, dq = G·dθ with G over
+the camera's intrinsics, its extrinsics (R, T of the right camera) and every board pose, and
+Var(q) = σ²·G·(JᵀJ)⁻¹·Gᵀ with the whole solution's JᵀJ: intrinsics, extrinsics and the board poses
+(mrcal 2.2, ``mrcal/model_analysis.py``: ``projection_uncertainty``, ``_projection_uncertainty``,
+``_projection_uncertainty_rotationonly``, ``_propagate_calibration_uncertainty``). At infinity the
+translations drop out.
+
+- JᵀJ: the joint fit's own analytic blocks (``_stereo_fast._evaluate``, ``_normal`` with the flags' P of
+  g = P·θ), inverted by the Schur complement over the board poses (``numerics.arrow_inverse``), its columns
+  scaled to unit diagonal first.
+- σ of a pixel coordinate: the fit's RMS over corners divided by √2 (``rms_px`` is per corner, √(du² + dv²);
+  mrcal's per coordinate), with no correction for the degrees of freedom, as mrcal 2.2 estimates it.
+- The "naive" number (the intrinsics' marginal covariance through a camera frame held fixed) counts board
+  motion a fixed world point never sees, and is several times larger.
+
+Convention: OpenCV's camera frame and pixels (origin at the centre of the top-left pixel), rotations updated
+as R ← Exp(δ)·R, the fit's tangent steps; the covariance does not depend on that choice.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..camera._distortion import undistort_normalized
+from ..geometry._rotvec import rotvec_to_matrix
+from ..numerics import arrow_inverse
+from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal
+
+CAMERAS = ("left", "right")
+
+
+def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera: str = "left", distance=None,
+                           pixel_sigma=None, covariance: bool = False):
+    """The worst-direction 1σ [px] of projecting the point seen at each of ``pixels`` (…, 2) (OpenCV pixels of
+    ``camera``), mrcal's way (module docstring): √λmax of Var(q) (…,); with ``covariance=True`` Var(q) itself
+    (…, 2, 2) [px²].
+
+    ``calibration``: a ``StereoCalibration`` (``camera`` "left" or "right") or ``CameraCalibration``
+    (``camera`` "left", the default, or "camera") of ``camfit.calib.calibrate_stereo``/``calibrate_camera``
+    (the joint fit); a batch of them (leading axes) gives leading axes to the output. ``distance``: the
+    point's range along the ray, in the board's units; None puts it at infinity. ``pixel_sigma``: σ of an
+    observed corner coordinate [px]; None takes it from the residuals (``rms_px / √2``). Differentiable in
+    the pixels and in the calibration's arrays (jax.grad, jax.jit)."""
+    right, mono = _which_camera(calibration, camera)
+    if calibration.observations is None:
+        raise ValueError("argument `calibration` carries no `observations` (the board and the corners' "
+                         "weights): give the result of camfit.calib.calibrate_camera/calibrate_stereo as returned.")
+    if jnp.ndim(calibration.rms_px) > 0:   # a batch of rigs: one rig at a time, the pixels shared
+        return jax.vmap(lambda c: projection_uncertainty(c, pixels, camera=camera, distance=distance,
+                                                         pixel_sigma=pixel_sigma, covariance=covariance))(calibration)
+    params = rig_params(calibration)
+    pixels = jnp.asarray(pixels, params[0].dtype)
+    if pixels.ndim < 1 or pixels.shape[-1] != 2:
+        raise ValueError(f"argument `pixels` must have shape (..., 2), got {tuple(pixels.shape)}.")
+    sigma = calibration.rms_px / jnp.sqrt(2.0) if pixel_sigma is None else jnp.asarray(pixel_sigma)
+    obs = jax.tree.map(lambda a: jnp.asarray(a, params[0].dtype), tuple(calibration.observations))
+    cov = _covariance(params, obs, pixels, sigma, 0.0 if distance is None else distance, float(right), mono=mono,
+                      finite=distance is not None)
+    return cov if covariance else worst_direction_stddev(cov)
+
+
+@functools.partial(jax.jit, static_argnames=("mono", "finite"))
+def _covariance(params, observations, pixels, sigma, distance, right, *, mono: bool, finite: bool):
+    """Var(q) (…, 2, 2) = σ²·G·(JᵀJ)⁻¹·Gᵀ of ``projection_uncertainty``: one program serves both cameras."""
+    Ninv = solution_inverse(params, observations, mono)
+    G = query_jacobian(params, observations[2], pixels, right=right, distance=distance if finite else None)
+    return sigma ** 2 * jnp.einsum("...in,nm,...jm->...ij", G, Ninv, G)
+
+
+def _which_camera(calibration, camera: str) -> tuple[bool, bool]:
+    """(the right camera?, a mono calibration?) of ``calibration`` and ``camera``, checked."""
+    if isinstance(calibration, CameraCalibration):
+        if camera not in ("left", "camera"):
+            raise ValueError(f"argument `camera` must be 'camera' (or 'left') for a CameraCalibration, got {camera!r}.")
+        return False, True
+    if not isinstance(calibration, StereoCalibration):
+        raise ValueError("argument `calibration` must be a CameraCalibration or StereoCalibration (the joint fit), "
+                         f"got {type(calibration).__name__}.")
+    if camera not in CAMERAS:
+        raise ValueError(f"argument `camera` must be 'left' or 'right', got {camera!r}.")
+    return camera == "right", False
+
+
+def rig_params(calibration) -> tuple:
+    """The joint fit's parameter tuple (intrL, intrR, R, T, R_v, t_v) of one calibration's arrays (a
+    ``CameraCalibration``'s right camera zero and R, T the identity)."""
+    dtype = jnp.result_type(float)
+    if isinstance(calibration, CameraCalibration):
+        K, dist = jnp.asarray(calibration.K, dtype), jnp.asarray(calibration.dist, dtype)
+        intr = jnp.concatenate([jnp.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), dist])
+        other = (jnp.zeros_like(intr), jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))
+    else:
+        intr = _intrinsics(calibration.K_left, calibration.dist_left, dtype)
+        other = (_intrinsics(calibration.K_right, calibration.dist_right, dtype),
+                 jnp.asarray(calibration.R, dtype), jnp.asarray(calibration.T, dtype))
+    Rv = rotvec_to_matrix(jnp.asarray(calibration.rvecs, dtype))
+    return (intr,) + other + (Rv, jnp.asarray(calibration.tvecs, dtype))
+
+
+def _intrinsics(K, dist, dtype):
+    K = jnp.asarray(K, dtype)
+    return jnp.concatenate([jnp.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), jnp.asarray(dist, dtype)])
+
+
+def solution_inverse(params: tuple, observations, mono: bool):
+    """(JᵀJ)⁻¹ of the whole solution over [the V board poses (6 each) | the free global parameters θ of
+    g = P·θ], ``observations`` the fit's (object points, weights, P), from the joint fit's blocks at ``params`` (``_evaluate``, ``_normal``) by the Schur complement
+    over the poses (``arrow_inverse``), the columns scaled to unit diagonal first."""
+    X, w, tie = (jnp.asarray(a, params[0].dtype) for a in observations)
+    uv = jnp.zeros(X.shape[:-1] + (2,), X.dtype)          # the residuals are not needed, only JᵀJ
+    _, M, g = _evaluate(params, X, uv, uv, True, w, mono)
+    return normal_inverse(_normal(M, g, tie))
+
+
+def normal_inverse(ne):
+    """N⁻¹ of the engine's block normal equations ``ne`` (pose blocks first), scaled to unit diagonal for
+    ``arrow_inverse`` and back."""
+    V = ne.U.shape[0]
+    eye = jnp.eye(V, dtype=ne.U.dtype)
+    poses = (ne.U[:, :, None, :] * eye[:, None, :, None]).reshape(6 * V, 6 * V)
+    Wf = ne.W.reshape(6 * V, -1)
+    N = jnp.block([[poses, Wf], [Wf.T, ne.V]])
+    d = jnp.sqrt(jnp.diagonal(N))
+    return arrow_inverse(N / jnp.outer(d, d), V) / jnp.outer(d, d)
+
+
+def query_jacobian(params: tuple, tie, pixels, *, right, distance=None):
+    """G = ∂q/∂[board poses | θ] (…, 2, 6V + G) of the point seen at ``pixels`` (module docstring) by the left
+    (``right`` 0) or right (1, a traced number) camera: its intrinsics, its extrinsics (the right camera's R, T;
+    the left camera is the reference), and each board pose through the mean of the boards' frames (1/V each)."""
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    ni = intrL.shape[-1]
+    right = jnp.asarray(right, intrL.dtype)
+    intr = jnp.where(right > 0, intrR, intrL)
+    R_c = jnp.where(right > 0, Rs, jnp.eye(3, dtype=Rs.dtype))
+    xd = jnp.stack([(pixels[..., 0] - intr[2]) / intr[0], (pixels[..., 1] - intr[3]) / intr[1]], -1)
+    xn = undistort_normalized(xd, jnp.broadcast_to(_d8(intr), xd.shape[:-1] + (8,))).points
+    ray = jnp.concatenate([xn, jnp.ones_like(xn[..., :1])], -1)
+    finite = distance is not None
+    p_cam = distance * ray / jnp.linalg.norm(ray, axis=-1, keepdims=True) if finite else ray
+    _, (ju, jv), (iu, iv) = _eye_rows(p_cam, intr, jnp.zeros_like(pixels))
+    Jp = jnp.stack([jnp.stack(ju, -1), jnp.stack(jv, -1)], -2)                 # (…, 2, 3) ∂q/∂p_cam
+    Ji = jnp.stack([jnp.stack(iu, -1), jnp.stack(iv, -1)], -2)                 # (…, 2, ni) ∂q/∂intrinsics
+    moved = p_cam - right * Ts if finite else p_cam                            # R_c·p_ref
+    ext = jnp.concatenate([jnp.cross(moved[..., None, :], Jp), Jp * (1.0 if finite else 0.0)], -1)
+    G = jnp.concatenate([Ji * (1.0 - right), Ji * right, ext * right], -1)    # (…, 2, 2·ni + 6)
+    p_ref, J_ref = moved @ R_c, Jp @ R_c                                       # R_cᵀ(p − T_c), ∂q/∂p_ref
+    V = Rv.shape[0]
+    lever = p_ref[..., None, :] - (tv if finite else jnp.zeros_like(tv))        # (…, V, 3): R_v·p_v
+    rot = jnp.cross(lever[..., None, :, :], J_ref[..., :, None, :])            # (…, 2, V, 3)
+    shift = jnp.broadcast_to(J_ref[..., :, None, :], rot.shape) * (1.0 if finite else 0.0)
+    poses = jnp.concatenate([rot, shift], -1).reshape(pixels.shape[:-1] + (2, 6 * V)) / V
+    return jnp.concatenate([poses, G @ jnp.asarray(tie, G.dtype)], -1)
+
+
+def worst_direction_stddev(cov: Float[Array, "*P 2 2"]) -> Float[Array, "*P"]:
+    """√λmax of 2 × 2 covariances (mrcal's ``worst_direction_stdev``): √((a + c)/2 + √((a − c)²/4 + b²)),
+    NaN-free with its gradient where the two eigenvalues meet (double-where guard)."""
+    a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
+    d2 = 0.25 * (a - c) ** 2 + b * b
+    tiny = jnp.finfo(cov.dtype).tiny
+    root = jnp.where(d2 > tiny, jnp.sqrt(jnp.where(d2 > tiny, d2, 1.0)), 0.0)
+    lam = 0.5 * (a + c) + root
+    return jnp.where(lam > tiny, jnp.sqrt(jnp.where(lam > tiny, lam, 1.0)), 0.0)
+
+
+__all__ = ["projection_uncertainty", "worst_direction_stddev"]

@@ -1,0 +1,155 @@
+"""camfit.calib.projection_uncertainty (issue 37) against mrcal's numbers on the shipped sample, a Monte Carlo
+of noisy re-calibrations, the naive number it replaces, and finite differences."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from camfit.calib import calibrate_camera, calibrate_stereo, load_stored_corners, projection_uncertainty
+from camfit.calib import _uncertainty as U
+
+# mrcal 2.2 (Debian's python3-mrcal), issue 37: mrcal-calibrate-cameras --lensmodel LENSMODEL_OPENCV5
+# --skip-regularization --skip-outlier-rejection --skip-calobject-warp-solve --pairs on the stored corners
+# camfit/data/opencv_stereo_9x6/corners_9x6_subpix.npz, then mrcal.projection_uncertainty(atinfinity=True,
+# what='worstdirection-stdev') (method mean-pcam, σ from the residuals) on the 3 × 3 grid at 10/50/90 % of
+# width and height, rows from the top.
+MRCAL_WORST_PX = {
+    "left": [3.020, 0.271, 0.770, 0.427, 0.194, 0.350, 3.469, 0.307, 0.937],
+    "right": [0.440, 0.301, 0.666, 0.278, 0.227, 0.507, 0.373, 0.293, 0.629],
+}
+# camfit's uncertainty.png before issue 37 (the intrinsics' marginal covariance, the camera frame held), the
+# issue's table: its centre value for each camera.
+NAIVE_CENTRE_PX = {"left": 1.094, "right": 1.209}
+
+
+def _grid(W, H):
+    return np.array([[f * W, g * H] for g in (0.1, 0.5, 0.9) for f in (0.1, 0.5, 0.9)])
+
+
+@pytest.fixture(scope="module")
+def sample(stereo_9x6_dir):
+    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
+    names = sorted(set(views["left"]) & set(views["right"]))
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return calibrate_stereo(obj, L, R, size), size, obj, {"left": L, "right": R}
+
+
+@pytest.mark.parametrize("camera", ["left", "right"])
+def test_matches_mrcal_on_the_shipped_sample(sample, camera):
+    res, size = sample[:2]
+    got = np.asarray(projection_uncertainty(res, _grid(*size), camera=camera))
+    np.testing.assert_allclose(got, MRCAL_WORST_PX[camera], rtol=0.02)   # the issue asks 10 %; it is ~0.2 %
+
+
+def _naive_worst(K, D, rvecs, tvecs, obj, corners, pixels, sigma):
+    """The number the old figure drew, in OpenCV alone: the intrinsics' marginal covariance σ²·S⁻¹ (S the
+    Schur complement of JᵀJ over this camera's board poses, J from cv2.projectPoints) through a camera frame
+    held fixed, for the ray through each pixel."""
+    S = np.zeros((9, 9))
+    for r, t, uv in zip(rvecs, tvecs, corners):
+        J = cv2.projectPoints(obj, r, t, K, D)[1]
+        Jp, Ji = J[:, :6], J[:, 6:15]
+        S += Ji.T @ Ji - Ji.T @ Jp @ np.linalg.solve(Jp.T @ Jp, Jp.T @ Ji)
+    xn = cv2.undistortPoints(pixels.reshape(-1, 1, 2), K, D, criteria=(3, 50, 1e-14)).reshape(-1, 2)
+    Jq = cv2.projectPoints(np.column_stack([xn, np.ones(len(xn))]), np.zeros(3), np.zeros(3), K, D)[1]
+    Ji = Jq[:, 6:15].reshape(-1, 2, 9)
+    cov = sigma ** 2 * np.einsum("nij,jk,nlk->nil", Ji, np.linalg.inv(S), Ji)
+    return np.sqrt(np.linalg.eigvalsh(cov)[:, -1])
+
+
+@pytest.mark.parametrize("camera", ["left", "right"])
+def test_the_naive_number_is_larger_everywhere(sample, camera):
+    res, size, obj, corners = sample
+    rv, tv = np.asarray(res.rvecs), np.asarray(res.tvecs)
+    K, D = np.asarray(res.K_left), np.asarray(res.dist_left)
+    if camera == "right":
+        K, D = np.asarray(res.K_right), np.asarray(res.dist_right)
+        R = np.asarray(res.R)
+        rv = np.array([cv2.Rodrigues(R @ cv2.Rodrigues(r)[0])[0].ravel() for r in rv])
+        tv = tv @ R.T + np.asarray(res.T)
+    r = np.stack([cv2.projectPoints(obj, a, b, K, D)[0].reshape(-1, 2) for a, b in zip(rv, tv)]) - corners[camera]
+    sigma = np.sqrt(np.sum(r ** 2) / (r.size - 9 - 6 * len(rv)))      # the old figure's: per camera, per coordinate
+    naive = _naive_worst(K, D, rv, tv, obj, corners[camera], _grid(*size), sigma)
+    np.testing.assert_allclose(naive[4], NAIVE_CENTRE_PX[camera], rtol=0.02)
+    # Larger everywhere, 3–6 times at the centre (issue 37); least so at the corners far from every board.
+    assert np.all(naive > np.asarray(MRCAL_WORST_PX[camera]))
+    assert naive[4] > 3 * MRCAL_WORST_PX[camera][4]
+
+
+def _synthetic(rng):
+    """A camera, 6 views of an 8 × 6 board (3 cm squares) at 35–50 cm, tilted, and their exact corners."""
+    K = np.array([[520.0, 0, 318.0], [0, 515.0, 243.0], [0, 0, 1]])
+    D = np.array([-0.25, 0.08, 1e-3, -5e-4, 0.0])
+    gx, gy = np.meshgrid(np.arange(8), np.arange(6))
+    obj = np.stack([gx.ravel() * 0.03, gy.ravel() * 0.03, 0.0 * gx.ravel()], -1)
+    rv, tv = rng.normal(0, 0.35, (6, 3)), []
+    for r in rv:
+        t = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), rng.uniform(0.35, 0.5)])
+        tv.append(t - cv2.Rodrigues(r)[0] @ obj.mean(0))
+    tv = np.array(tv)
+    uv = np.stack([cv2.projectPoints(obj, r, t, K, D)[0].reshape(-1, 2) for r, t in zip(rv, tv)])
+    return K, D, obj, rv, tv, uv
+
+
+def test_monte_carlo_spread_of_fixed_world_points(capsys):
+    """200 re-calibrations from noisy corners (σ = 0.1 px, one batched call): the spread of the projections of
+    points fixed in the boards' mean frame (1 m away along five rays) against the prediction at the truth."""
+    rng = np.random.default_rng(0)
+    K, D, obj, rv, tv, uv = _synthetic(rng)
+    rng = np.random.default_rng(1)
+    S, sigma = 200, 0.1
+    px = np.concatenate([uv[None], uv[None] + sigma * rng.standard_normal((S,) + uv.shape)])
+    res = calibrate_camera(obj, px, (640, 480))
+    assert bool(np.all(np.asarray(res.converged)))
+    q = np.array([[320.0, 240], [64, 48], [576, 432], [100, 400], [500, 100]])
+    truth = jax.tree.map(lambda a: a[0], res)                 # the noise-free corners give the truth back
+    pred = np.asarray(projection_uncertainty(truth, q, distance=1.0, pixel_sigma=sigma, covariance=True))
+    # The empirical side in OpenCV's own projection: each ray's point at 1 m carried into every true board
+    # frame, back through each solve's boards (their mean), and projected by that solve's camera.
+    xn = cv2.undistortPoints(q.reshape(-1, 1, 2), K, D, criteria=(3, 50, 1e-14)).reshape(-1, 2)
+    p = np.column_stack([xn, np.ones(len(q))])
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    p_board = [(p - t) @ cv2.Rodrigues(r)[0] for r, t in zip(rv, tv)]
+    qs = []
+    for s in range(1, S + 1):
+        Rs = [cv2.Rodrigues(r)[0] for r in np.asarray(res.rvecs[s])]
+        p_ref = np.mean([pb @ R.T + t for R, pb, t in zip(Rs, p_board, np.asarray(res.tvecs[s]))], 0)
+        qs.append(cv2.projectPoints(p_ref, np.zeros(3), np.zeros(3), np.asarray(res.K[s]),
+                                    np.asarray(res.dist[s]))[0].reshape(-1, 2))
+    d = np.array(qs) - np.mean(qs, 0)
+    emp = np.einsum("sni,snj->nij", d, d) / (S - 1)
+    worst_emp, worst_pred = np.sqrt(np.linalg.eigvalsh(emp)[:, -1]), np.sqrt(np.linalg.eigvalsh(pred)[:, -1])
+    np.testing.assert_allclose(worst_emp, worst_pred, rtol=0.15)
+    np.testing.assert_allclose(np.asarray(U.worst_direction_stddev(jnp.asarray(pred))), worst_pred, rtol=1e-12)
+
+
+def test_gradients_match_finite_differences(sample):
+    """jax.grad of the centre's σ with respect to the pixel and to fx of the left camera."""
+    res, size = sample[:2]
+
+    def f(q, fx):
+        return projection_uncertainty(res._replace(K_left=res.K_left.at[0, 0].set(fx)), q)
+
+    q0, fx0 = jnp.array([200.0, 150.0]), res.K_left[0, 0]
+    gq, gf = jax.grad(f, argnums=(0, 1))(q0, fx0)
+    h = 1e-3
+    fd_q = [(f(q0.at[i].add(h), fx0) - f(q0.at[i].add(-h), fx0)) / (2 * h) for i in range(2)]
+    fd_f = (f(q0, fx0 + h) - f(q0, fx0 - h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(gq), np.asarray(fd_q), rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(float(gf), float(fd_f), rtol=1e-5)
+    assert np.all(np.isfinite(np.asarray(jax.grad(lambda c: U.worst_direction_stddev(c))(jnp.eye(2)))))
+
+
+def test_refuses_what_it_cannot_serve(sample):
+    res, size = sample[:2]
+    with pytest.raises(ValueError, match="`camera`"):
+        projection_uncertainty(res, [[1.0, 2.0]], camera="middle")
+    with pytest.raises(ValueError, match="`pixels`"):
+        projection_uncertainty(res, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="observations"):
+        projection_uncertainty(res._replace(observations=None), [[1.0, 2.0]])
