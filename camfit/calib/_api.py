@@ -72,7 +72,9 @@ def calibrate_camera(object_points, pixels, image_size, *, method: str | None = 
     ``object_points`` (N, 3) or (V, N, 3); ``pixels`` (V, N, 2) OpenCV pixels (or a list of V (N, 2)
     arrays); ``image_size`` (W, H). ``method="joint"`` (default) takes the options of the joint fit
     (``K``, ``dist``, ``fix``, ``fix_aspect_ratio``, ``zero_tangent``, ``distortion``, ``max_iterations``,
-    ``xtol``, ``dtype``, ``mask``, ``weights``) and returns a ``CameraCalibration``;
+    ``xtol``, ``dtype``, ``mask``, ``weights``) and returns a ``CameraCalibration``, whose ``degenerate`` says
+    why its σ cannot be trusted (views that leave fx, fy, cx, cy undetermined or barely determined, boards all
+    parallel), or is "" where it can;
     ``method="sequential"`` takes camfit's general fitter's (``distortion``, ``fix`` as name → value,
     ``solver``, ``max_steps``, ``loss``, ``loss_scale``) and returns a ``FitResult``.
     """
@@ -92,7 +94,8 @@ def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_
     (default) fits both cameras and R, T at once with the joint fit's options (``K_left``, ``dist_left``,
     ``K_right``, ``dist_right``, ``fix_intrinsics``, ``fix``, ``fix_aspect_ratio``, ``same_focal_length``,
     ``zero_tangent``, ``distortion``, ``max_iterations``, ``xtol``, ``dtype``, ``mask``, ``devices``,
-    ``weights``) and returns a ``StereoCalibration``. ``method="sequential"`` holds each camera's
+    ``weights``) and returns a ``StereoCalibration`` (``degenerate``: as ``calibrate_camera``'s, over both
+    cameras). ``method="sequential"`` holds each camera's
     intrinsics at its own calibration, ``left=``/``right=`` (``FitResult``s of
     ``calibrate_camera(..., method="sequential")``; fitted here when not given, with ``fix``), and fits
     the rig with camfit's general fitter (``stereo="free"``: R, T; ``"ipd"``: the seed's parallel eyes);

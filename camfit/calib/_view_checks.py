@@ -11,6 +11,9 @@ decides whether to refuse, warn or drop. Nothing is printed and nothing is fitte
 - ``views_far_outside``: coordinates far outside any image of that size (pixels scaled by mistake).
 - ``scale_outliers``: a view whose board looks far larger or smaller than the others' (corners from an
   image of another size).
+
+After a joint fit, ``untrusted_sigma`` says why its σ cannot be trusted (a degenerate set of views), from the
+result alone: it is the results' ``degenerate`` property.
 """
 
 from __future__ import annotations
@@ -37,6 +40,16 @@ OpenCV's sample: scales 0.79–1.14 of the median, robust σ 0.12 of the log; it
 
 MIN_VIEWS_FREE = 3
 """Distinct views needed when some intrinsic is free (the command line's rule: 2 views fitted fx 9σ off)."""
+
+SIGMA_SHARE_MAX = 0.05
+"""σ of fx, fy, cx or cy over the focal length above which the views barely determine the intrinsics and the
+linear σ is no guide to the error. Measured (experiments/exp9_degenerate_views.py): ≤ 0.017 on 720 subsets of
+3–10 of OpenCV's 13 sample views; ≤ 0.044 on synthetic boards all turned about one axis; ≥ 0.054 on boards all
+parallel, ≥ 0.11 on boards tilted ≤ 3°, ≥ 1.7 on fronto-parallel boards."""
+
+NORMAL_SPREAD_MIN_DEG = 5.0
+"""The largest angle between two views' board normals below which the boards are parallel, which leaves the
+focal length undetermined (Zhang 2000, §3.3); OpenCV's sample's subsets of 3 views spread ≥ 7.2°."""
 
 
 def _checked(pixels, names) -> tuple[np.ndarray, list[str]]:
@@ -219,3 +232,54 @@ def suspect_rigs(object_points: Float[np.ndarray, "B V N 3"], pixels: list, imag
         bad |= np.any(odd, -1) & (True if one_board is None else one_board)
     bad |= np.any(_close_pairs(np.concatenate(pixels, axis=-2), DUPLICATE_PX)[1], axis=(-2, -1))
     return bad
+
+
+_SIGMA_NAMES = ("fx", "fy", "cx", "cy")
+
+
+def untrusted_sigma(K: Float[np.ndarray, "E *B 3 3"], stddev: Float[np.ndarray, "E *B P"],
+                    rvecs: Float[np.ndarray, "*B V 3"], eyes=("",)):
+    """Why a joint calibration's σ cannot be trusted, or "" where it can: per rig (…) of the cameras' ``K``
+    and ``stddev`` (fx fy cx cy first; held ones 0) stacked on a leading axis, one per name in ``eyes``, and
+    the board → (first) camera rotation vectors ``rvecs``. A str, or an array of them over a batch.
+
+    The reasons, first found first: σ NaN for fx, fy, cx or cy (the views leave it undetermined); boards
+    whose normals spread less than ``NORMAL_SPREAD_MIN_DEG`` with a focal length free (parallel views); a σ
+    of fx, fy, cx or cy above ``SIGMA_SHARE_MAX`` of the focal length (near-singular intrinsics block of JᵀJ).
+    """
+    K, sd = np.asarray(K, np.float64), np.asarray(stddev, np.float64)[..., :4]
+    f = K[..., [0, 1, 0, 1], [0, 1, 0, 1]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = sd / f                                                   # (E, …, 4)
+    n = _board_normals(np.asarray(rvecs, np.float64))                     # (…, V, 3)
+    cos = np.min(np.abs(np.einsum("...ik,...jk->...ij", n, n)), axis=(-2, -1))
+    spread = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    focal_free = np.any(sd[..., :2] > 0, axis=(0, -1))
+    out = np.empty(spread.shape, object)
+    for b in np.ndindex(spread.shape):
+        out[b] = _reason(share[(slice(None),) + b], spread[b], bool(focal_free[b]), eyes)
+    return out[()] if out.ndim == 0 else out
+
+
+def _board_normals(rvecs):
+    """(…, V, 3) the board's normals (R's third column) of rotation vectors (…, V, 3), by cv2.Rodrigues: on
+    the host, where JAX's eager rotations would compile for each new shape."""
+    import cv2  # here: most of camfit never needs OpenCV, and its import is long
+    flat = rvecs.reshape(-1, 3)
+    return np.array([cv2.Rodrigues(v)[0][:, 2] for v in flat]).reshape(rvecs.shape)
+
+
+def _reason(share, spread: float, focal_free: bool, eyes) -> str:
+    """``untrusted_sigma``'s sentence for one rig: ``share`` (E, 4) σ over f, ``spread`` degrees."""
+    label = [f"{e}." if e else "" for e in eyes]
+    undetermined = [label[e] + _SIGMA_NAMES[k] for e, k in zip(*np.nonzero(np.isnan(share)))]
+    if undetermined:
+        return f"σ of {', '.join(undetermined)} is undetermined (NaN): these views do not fix it"
+    if focal_free and spread < NORMAL_SPREAD_MIN_DEG:
+        return (f"the board's normals differ by at most {spread:.1f}° over the views: parallel boards leave the "
+                "focal length undetermined; tilt the board in two directions")
+    e, k = np.unravel_index(np.argmax(share), share.shape)
+    if share[e, k] > SIGMA_SHARE_MAX:
+        return (f"σ of {label[e]}{_SIGMA_NAMES[k]} is {100 * share[e, k]:.0f} % of the focal length: these views "
+                "barely determine the intrinsics; add views of the board tilted in other directions")
+    return ""

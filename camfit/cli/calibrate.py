@@ -333,6 +333,9 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     res, X, pix, resid, rows, names, dropped, first_rows = _fit_and_flag(args, obj, size, eyes, names, fix, paths)
     extra = dict(dropped_views=dropped, board_not_found=missing, seconds=float(time.perf_counter() - t0),
                  loss=args.loss if args.loss == "l2" else f"{args.loss}, scale {args.loss_scale:g} px (reweighted)")
+    degenerate = str(res.degenerate)
+    if degenerate:
+        extra["sigma_untrusted"] = degenerate
     record = stereo_record if stereo else camera_record
     rec = record(res, size, names, units="m", fixed=_held(args, fix), distortion=args.distortion, extra=extra)
     yml = write_opencv_yaml(os.path.join(args.out, "calibration.yml"), rec)
@@ -345,7 +348,9 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
                                           started=started):
             print(f"figure: {f}")
     print(f"wrote {yml} and {js}")
-    return 0 if bool(res.converged) else 1
+    if degenerate:
+        print(f"warning: the σ cannot be trusted (a degenerate set of views): {degenerate}")
+    return 0 if bool(res.converged) and not degenerate else 1
 
 
 def _print_views(rows, missing, dropped, first_rows) -> None:
