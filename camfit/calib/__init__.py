@@ -39,6 +39,15 @@ from ._id_corners import id_corners_from_detections as id_corners_from_detection
 from ._id_corners import read_id_corners as read_id_corners
 from ._id_corners import write_id_corners as write_id_corners
 from ._sample import sample_stereo_9x6 as sample_stereo_9x6
+from ._sources import CameraSource as CameraSource
+from ._sources import SourceDetection as SourceDetection
+from ._sources import camera_source as camera_source
+from ._sources import check_frame_counts as check_frame_counts
+from ._sources import detect_sources as detect_sources
+from ._sources import parse_camera_option as parse_camera_option
+from ._sources import parse_camera_options as parse_camera_options
+from ._sources import video_frames as video_frames
+from ._sources import view_names_by_stem as view_names_by_stem
 from ._stereo_fast import CameraCalibration as CameraCalibration
 from ._stereo_fast import StereoCalibration as StereoCalibration
 from ._uncertainty import projection_uncertainty as projection_uncertainty
