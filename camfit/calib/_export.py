@@ -1,5 +1,6 @@
 """What a calibration writes: the RESULT.json ``calibration`` section, calibration.yml (cv2.FileStorage),
-calibration.json of the joint fast path, and the printed summary."""
+calibration.json of the joint fast path, and the printed summaries (``uncertainty_summary``: mrcal's projection
+uncertainty)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from ..camera._distortion import radial_monotonic_over_image
 from ..fit._result import result_to_dict
 from ._opencv_yaml import stereo_record
 from ._stereo_fast import INTRINSIC_NAMES
+from ._uncertainty import uncertainty_maps
 
 
 def camera_section(res) -> dict:
@@ -89,6 +91,17 @@ def calibration_summary(cal) -> str:
             lines.append(f"seed IPD model (on request; eyes parallel, offset on x̂ only): t = {s['ipd_m'] * 1000:.3f} mm,"
                          f" RMS {s['rms_px']:.4f} px")
     return "\n".join(lines)
+
+
+def uncertainty_summary(res, image_size, maps: dict | None = None) -> str:
+    """The line ``camfit calibrate`` prints for a joint fit's result ``res``: each camera's projection uncertainty
+    (mrcal's method, ``_uncertainty.uncertainty_maps``) at the image centre and the worst inside the region its
+    board corners cover."""
+    maps = uncertainty_maps(res, image_size) if maps is None else maps
+    parts = [f"{name} {m.grid_stddev[4]:.3f} px at the centre, at most "
+             f"{float(np.max(m.stddev[m.inside])) if np.any(m.inside) else float('nan'):.3f} px inside the corners' "
+             "region" for name, m in maps.items()]
+    return "projection uncertainty (mrcal's method; 1σ, worst direction, a point at infinity): " + "; ".join(parts)
 
 
 def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:

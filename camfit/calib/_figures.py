@@ -1,8 +1,8 @@
 """Calibration figures (PNG): residual vectors over the image, per-view RMS, detected vs reprojected corners
 (the sequential path, ``calibration_figures``); and those of the joint fit (``fast_calibration_figures``):
 residuals per view with a scale key, the residual histogram against the fitted noise, the coverage of the image
-by the corners, the distortion map, the projection-uncertainty map from the covariance of the intrinsics (as
-mrcal draws it), per-view RMS in natural order, and the rectification/epipolar check of a rig."""
+by the corners, the distortion map, the projection-uncertainty map (mrcal's method, ``_uncertainty``), per-view
+RMS in natural order, and the rectification/epipolar check of a rig."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import os
 import numpy as np
 
 from ._figure_worker import draw_split, submit
+from ._uncertainty import uncertainty_maps
 from ._views import natural_key, right_poses
 
 
@@ -354,69 +355,38 @@ def distortion_figure(cams, W, H, path) -> str:
     return path
 
 
-def intrinsics_covariance(K, D, rvecs, tvecs, X, pixels, held=None) -> tuple[np.ndarray, float]:
-    """Covariance of (fx, fy, cx, cy, dist…) of one camera, σ²·S⁻¹ with S the Schur complement of JᵀJ over the
-    per-view poses (J from cv2.projectPoints' analytic Jacobian), σ² = Σr² / dof; held parameters (``held``
-    booleans) have zero rows and columns. Returns (covariance, σ)."""
-    import cv2
-
-    nd = len(np.ravel(D))
-    ni = 4 + nd
-    free = np.ones(ni, bool) if held is None else ~np.asarray(held, bool)
-    U = np.zeros((ni, ni))
-    S_terms = []
-    ssr, m = 0.0, 0
-    for r, t, x, p in zip(rvecs, tvecs, X, pixels):
-        ok = np.all(np.isfinite(p), -1)
-        q, J = cv2.projectPoints(np.asarray(x, np.float64)[ok], np.asarray(r, float), np.asarray(t, float),
-                                 np.asarray(K, float), np.asarray(D, float).ravel())
-        res = q.reshape(-1, 2) - p[ok]
-        ssr += float(np.sum(res ** 2))
-        m += res.size
-        Jp, Ji = J[:, :6], J[:, 6:6 + ni][:, :ni]
-        Ji = Ji * free
-        U += Ji.T @ Ji
-        S_terms.append((Ji.T @ Jp, Jp.T @ Jp))
-    S = U.copy()
-    for Wv, Vv in S_terms:
-        S -= Wv @ np.linalg.solve(Vv, Wv.T)
-    S = S + np.diag(~free * 1.0)
-    sigma2 = ssr / max(m - int(free.sum()) - 6 * len(S_terms), 1)
-    C = np.linalg.inv(S) * sigma2
-    C[~free, :] = 0.0
-    C[:, ~free] = 0.0
-    return C, float(np.sqrt(sigma2))
+UNCERTAINTY_LEVELS = (0.05, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0)
 
 
-def uncertainty_figure(cams, X, W, H, path, held=None) -> str:
-    """Projection uncertainty over the image (mrcal's picture): for the ray through each pixel, √λmax of the
-    covariance of its projected pixel under the intrinsics' covariance (poses eliminated)."""
-    import cv2
+def uncertainty_figure(maps: dict, sigma: float, W, H, path) -> str:
+    """Projection uncertainty over the image, mrcal's method (``_uncertainty.uncertainty_maps``): for the point
+    at infinity seen at each pixel, the 1σ of its projection in the worst direction, one panel per camera on
+    one shared logarithmic colour scale, contour lines labelled in pixels, and the region the board's corners
+    cover (their convex hull) outlined. ``sigma``: the corners' noise per coordinate it assumes [px]."""
     from matplotlib.colors import BoundaryNorm
 
-    fig, axes = _subplots(1, len(cams), (6.6 * len(cams), 5.0), right=0.1, top=0.65, wspace=0.22)
-    for ax, (name, K, D, rv, tv, px) in zip(axes[0], cams):
-        K, D = np.asarray(K, float), np.asarray(D, float).ravel()
-        C, sigma = intrinsics_covariance(K, D, rv, tv, X, px, None if held is None else held.get(name))
-        uu, vv = _pixel_grid(W, H, 40)
-        q = np.stack([uu.ravel(), vv.ravel()], -1)
-        xn = cv2.undistortPoints(q.reshape(-1, 1, 2), K, D,
-                                 criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(-1, 2)
-        P = np.column_stack([xn, np.ones(len(xn))])
-        _, J = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, D)
-        Ji = J[:, 6:6 + C.shape[0]].reshape(-1, 2, C.shape[0])
-        Cq = np.einsum("nij,jk,nlk->nil", Ji, C, Ji)
-        worst = np.sqrt(np.linalg.eigvalsh(Cq)[:, -1]).reshape(uu.shape)
-        lev = np.unique(np.round(np.quantile(worst, np.linspace(0, 1, 14)), 4))   # bands of equal area
-        cs = ax.contourf(uu, vv, worst, levels=lev, cmap="viridis", norm=BoundaryNorm(lev, 256))
-        ax.contour(uu, vv, worst, levels=lev, colors="w", linewidths=0.3)
-        cb = fig.colorbar(cs, ax=ax, shrink=0.8, label="projection uncertainty, worst direction [px]")
-        cb.set_ticks(lev[::2])
-        cb.set_ticklabels([f"{v:.3g}" for v in lev[::2]])
-        ok = np.all(np.isfinite(px), -1)
-        ax.plot(px[ok][:, 0], px[ok][:, 1], ".", ms=1, color="w", alpha=0.5)
-        _image_axes(ax, W, H, f"{name}: projection uncertainty, 1σ (intrinsics' covariance, poses held;\n"
-                              f"noise σ = {sigma:.3f} px; white: the corners; colour bands of equal area)")
+    top = max(float(np.nanmax(m.stddev)) for m in maps.values())
+    low = min(float(np.nanmin(m.stddev)) for m in maps.values())
+    lev = [x for x in UNCERTAINTY_LEVELS if low / 1.5 <= x <= top * 1.5]
+    lev = [lev[0] / 1.5] * (lev[0] > low) + lev + [top * 1.01] * (lev[-1] < top)
+    norm = BoundaryNorm(lev, 256)
+    fig, axes = _subplots(1, len(maps), (6.2 * len(maps) + 1.2, 5.3), right=1.3, top=0.9, wspace=0.18)
+    for ax, (name, m) in zip(axes[0], maps.items()):
+        cs = ax.contourf(m.u, m.v, m.stddev, levels=lev, cmap="viridis", norm=norm, extend="neither")
+        lines = ax.contour(m.u, m.v, m.stddev, levels=lev, colors="k", linewidths=0.5)
+        ax.clabel(lines, fmt=lambda x: f"{x:g}", fontsize=7)
+        hull = np.vstack([m.hull, m.hull[:1]])
+        ax.plot(hull[:, 0], hull[:, 1], color="w", lw=1.6, ls="--", label="the corners' region (convex hull)")
+        worst = float(np.max(m.stddev[m.inside])) if np.any(m.inside) else float("nan")
+        ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
+        _image_axes(ax, W, H, f"{name}: {m.grid_stddev[4]:.3g} px at the centre, at most {worst:.3g} px "
+                              "inside the corners' region")
+    cb = fig.colorbar(cs, ax=list(axes[0]), fraction=0.04, pad=0.02, ticks=lev)
+    cb.set_ticklabels([f"{x:.3g}" for x in lev])
+    cb.set_label("projection uncertainty, 1σ in the worst direction [px]")
+    fig.suptitle("Projection uncertainty (mrcal's method: the whole solution's covariance, board poses included, "
+                 f"\nin the frame the boards define), a point at infinity, corner noise σ = {sigma:.3f} px per "
+                 "coordinate", fontsize=10)
     _save(fig, path, 100)
     _plt().close(fig)
     return path
@@ -531,7 +501,8 @@ def fast_calibration_figures(res, rec, X, pix, residuals, out, paths=None, bad_f
     residuals = {k: np.asarray(v) for k, v in residuals.items()}
     # Longest first, as the workers take them in this order (BENCHMARKS.md has each figure's time).
     jobs = [(histogram_figure, (residuals, n_free, os.path.join(out, "residual_histogram.png"))),
-            (uncertainty_figure, (cams, X, W, H, os.path.join(out, "uncertainty.png"), held)),
+            (uncertainty_figure, (uncertainty_maps(res, (W, H)), float(res.rms_px) / np.sqrt(2.0), W, H,
+                                  os.path.join(out, "uncertainty.png"))),
             (distortion_figure, (cams, W, H, os.path.join(out, "distortion.png"))),
             (residuals_figure, (cams, residuals, views, W, H, os.path.join(out, "residuals.png")))]
     if "K1" in rec:

@@ -1,7 +1,8 @@
 """calibration.yml / calibration.json in OpenCV's own names, readable by ``cv2.FileStorage`` as they are.
 
 A *record* is a flat dict {OpenCV name: value}: numpy arrays (written as
-``!!opencv-matrix``), numbers, strings and lists of strings. The same record
+``!!opencv-matrix``), numbers, strings and lists of strings (and maps of them:
+``projection_uncertainty``). The same record
 goes to YAML/XML (``write_opencv_yaml``) and to JSON (``write_opencv_json``);
 ``read_opencv_yaml`` reads either back to the same dict (matrices and numeric
 sequences as float64/int arrays). Stereo records carry the names of
@@ -26,6 +27,7 @@ from ..camera import frustum_to_fov, intrinsics_to_frustum
 from ..camera._pixels import OPENCV_FLIP, flip_axes
 from ..geometry import quat_from_matrix
 from ._rectify import essential_fundamental, stereo_rectify
+from ._uncertainty import uncertainty_record
 
 INTRINSIC_STDDEV_NAMES = ("fx", "fy", "cx", "cy")
 DIST_NAMES_8 = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
@@ -105,6 +107,8 @@ def stereo_record(res, image_size, views, *, units: str = "m", method: str = "jo
                openxr_left_fov=_fov(K1, (W, H)), openxr_left_position=np.zeros(3),
                openxr_left_orientation_xyzw=np.array([0.0, 0.0, 0.0, 1.0]),
                openxr_right_fov=_fov(K2, (W, H)), openxr_right_position=pos_r, openxr_right_orientation_xyzw=q_r)
+    if getattr(res, "observations", None) is not None:   # a joint fit's result: mrcal's projection uncertainty
+        rec["projection_uncertainty"] = uncertainty_record(res, (W, H))
     rec.update(extra or {})
     return rec
 
@@ -131,6 +135,8 @@ def camera_record(res, image_size, views, *, units: str = "m", fixed=(), distort
                openxr_reference="the camera (OpenXR axes: x right, y up, z backward)",
                openxr_camera_fov=_fov(K, (W, H)), openxr_camera_position=np.zeros(3),
                openxr_camera_orientation_xyzw=np.array([0.0, 0.0, 0.0, 1.0]))
+    if getattr(res, "observations", None) is not None:
+        rec["projection_uncertainty"] = uncertainty_record(res, (W, H))
     rec.update(extra or {})
     return rec
 
@@ -155,32 +161,43 @@ def write_opencv_yaml(path, record: dict) -> str:
     try:
         fs.writeComment(_units_comment(record.get("units", "the board's units")))
         for k, v in record.items():
-            if isinstance(v, bool):
-                fs.write(k, int(v))
-            elif isinstance(v, (int, np.integer)):
-                fs.write(k, int(v))
-            elif isinstance(v, (float, np.floating)):
-                fs.write(k, float(v))
-            elif isinstance(v, str):
-                fs.write(k, v)
-            elif _is_numeric_array(v) and v.ndim == 1:
-                fs.startWriteStruct(k, cv2.FileNode_SEQ | cv2.FileNode_FLOW)
-                for x in v:
-                    fs.write("", int(x) if v.dtype.kind in "iu" else float(x))
-                fs.endWriteStruct()
-            elif _is_numeric_array(v) and v.ndim == 2:
-                fs.write(k, np.ascontiguousarray(v, np.float64))
-            elif isinstance(v, (list, tuple)) and all(isinstance(s, str) for s in v):
-                fs.startWriteStruct(k, cv2.FileNode_SEQ)
-                for s in v:
-                    fs.write("", s)
-                fs.endWriteStruct()
-            else:
-                raise ValueError(f"argument `record` field {k!r} has a value of type {type(v).__name__} that "
-                                 "FileStorage cannot hold here.")
+            _write_field(fs, k, v)
     finally:
         fs.release()
     return path
+
+
+def _write_field(fs, k: str, v) -> None:
+    """One field of ``write_opencv_yaml``'s record; a dict is a map of such fields."""
+    import cv2
+    if isinstance(v, bool):
+        fs.write(k, int(v))
+    elif isinstance(v, (int, np.integer)):
+        fs.write(k, int(v))
+    elif isinstance(v, (float, np.floating)):
+        fs.write(k, float(v))
+    elif isinstance(v, str):
+        fs.write(k, v)
+    elif _is_numeric_array(v) and v.ndim == 1:
+        fs.startWriteStruct(k, cv2.FileNode_SEQ | cv2.FileNode_FLOW)
+        for x in v:
+            fs.write("", int(x) if v.dtype.kind in "iu" else float(x))
+        fs.endWriteStruct()
+    elif _is_numeric_array(v) and v.ndim == 2:
+        fs.write(k, np.ascontiguousarray(v, np.float64))
+    elif isinstance(v, (list, tuple)) and all(isinstance(s, str) for s in v):
+        fs.startWriteStruct(k, cv2.FileNode_SEQ)
+        for s in v:
+            fs.write("", s)
+        fs.endWriteStruct()
+    elif isinstance(v, dict):
+        fs.startWriteStruct(k, cv2.FileNode_MAP)
+        for kk, vv in v.items():
+            _write_field(fs, str(kk), vv)
+        fs.endWriteStruct()
+    else:
+        raise ValueError(f"argument `record` field {k!r} has a value of type {type(v).__name__} that "
+                         "FileStorage cannot hold here.")
 
 
 def _to_json(v):
@@ -196,6 +213,8 @@ def _to_json(v):
         return float(v) if np.isfinite(v) else None
     if isinstance(v, tuple):
         return list(v)
+    if isinstance(v, dict):
+        return {k: _to_json(x) for k, x in v.items()}
     return v
 
 
@@ -236,7 +255,7 @@ def _node(n):
     if n.isString():
         return n.string()
     if n.isMap():
-        m = n.mat()
+        m = n.mat() if n.getNode("dt").isString() else None    # an !!opencv-matrix, or a map of fields
         if m is not None:
             return np.asarray(m, np.float64).reshape(int(n.getNode("rows").real()), int(n.getNode("cols").real()))
         return {k: _node(n.getNode(k)) for k in n.keys()}

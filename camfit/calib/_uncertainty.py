@@ -25,9 +25,11 @@ as R ← Exp(δ)·R, the fit's tangent steps; the covariance does not depend on 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..camera._distortion import undistort_normalized
@@ -36,6 +38,8 @@ from ..numerics import arrow_inverse
 from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal
 
 CAMERAS = ("left", "right")
+GRID_FRACTIONS = (0.1, 0.5, 0.9)   # the reported 3 × 3 grid: 10/50/90 % of the width and height, rows from the top
+MAP_COLUMNS = 48                   # the dense map's columns over the width (rows in proportion)
 
 
 def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera: str = "left", distance=None,
@@ -63,16 +67,33 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
         raise ValueError(f"argument `pixels` must have shape (..., 2), got {tuple(pixels.shape)}.")
     sigma = calibration.rms_px / jnp.sqrt(2.0) if pixel_sigma is None else jnp.asarray(pixel_sigma)
     obs = jax.tree.map(lambda a: jnp.asarray(a, params[0].dtype), tuple(calibration.observations))
-    cov = _covariance(params, obs, pixels, sigma, 0.0 if distance is None else distance, float(right), mono=mono,
-                      finite=distance is not None)
+    Ninv = _solution_inverse(params, obs, mono=mono)
+    # The pixels in chunks of CHUNK (the last one padded with the principal point): one compiled program for
+    # any number of pixels.
+    flat = pixels.reshape(-1, 2)
+    n = flat.shape[0]
+    intr = params[1] if right else params[0]
+    pad = jnp.broadcast_to(intr[2:4], (-n % CHUNK, 2))
+    chunks = jnp.concatenate([flat, pad]).reshape(-1, CHUNK, 2)
+    dist = 0.0 if distance is None else distance
+    cov = jnp.concatenate([_chunk_covariance(params, obs[2], Ninv, c, sigma, dist, float(right),
+                                             finite=distance is not None) for c in chunks])
+    cov = cov[:n].reshape(pixels.shape[:-1] + (2, 2))
     return cov if covariance else worst_direction_stddev(cov)
 
 
-@functools.partial(jax.jit, static_argnames=("mono", "finite"))
-def _covariance(params, observations, pixels, sigma, distance, right, *, mono: bool, finite: bool):
-    """Var(q) (…, 2, 2) = σ²·G·(JᵀJ)⁻¹·Gᵀ of ``projection_uncertainty``: one program serves both cameras."""
-    Ninv = solution_inverse(params, observations, mono)
-    G = query_jacobian(params, observations[2], pixels, right=right, distance=distance if finite else None)
+CHUNK = 256   # pixels per call of the compiled program
+
+
+@functools.partial(jax.jit, static_argnames=("mono",))
+def _solution_inverse(params, observations, *, mono: bool):
+    return solution_inverse(params, observations, mono)
+
+
+@functools.partial(jax.jit, static_argnames=("finite",))
+def _chunk_covariance(params, tie, Ninv, pixels, sigma, distance, right, *, finite: bool):
+    """Var(q) (CHUNK, 2, 2) = σ²·G·(JᵀJ)⁻¹·Gᵀ of ``projection_uncertainty``: one program serves both cameras."""
+    G = query_jacobian(params, tie, pixels, right=right, distance=distance if finite else None)
     return sigma ** 2 * jnp.einsum("...in,nm,...jm->...ij", G, Ninv, G)
 
 
@@ -173,4 +194,92 @@ def worst_direction_stddev(cov: Float[Array, "*P 2 2"]) -> Float[Array, "*P"]:
     return jnp.where(lam > tiny, jnp.sqrt(jnp.where(lam > tiny, lam, 1.0)), 0.0)
 
 
-__all__ = ["projection_uncertainty", "worst_direction_stddev"]
+class UncertaintyMap(NamedTuple):
+    """One camera's projection uncertainty (1σ worst direction [px], a point at infinity) over its image:
+    ``grid`` (9, 2) pixels of the 3 × 3 grid (``GRID_FRACTIONS``, rows from the top) and ``grid_stddev`` (9,);
+    the dense map ``stddev`` (ny, nx) at ``u`` (nx,) × ``v`` (ny,); ``hull`` (k, 2) the convex hull of the
+    board's corners as the fit predicts them in this camera (the region the data cover); ``inside`` (ny, nx)
+    the map's pixels within it."""
+
+    grid: np.ndarray
+    grid_stddev: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    stddev: np.ndarray
+    hull: np.ndarray
+    inside: np.ndarray
+
+
+def camera_names(calibration) -> tuple:
+    """The cameras' names in a calibration's records and figures: ("left", "right"), or ("camera",) alone."""
+    return ("camera",) if isinstance(calibration, CameraCalibration) else CAMERAS
+
+
+def grid_pixels(image_size) -> np.ndarray:
+    """(9, 2) the 3 × 3 grid at 10/50/90 % of width W and height H (OpenCV pixels), rows from the top."""
+    W, H = image_size
+    return np.array([[f * W, g * H] for g in GRID_FRACTIONS for f in GRID_FRACTIONS], np.float64)
+
+
+def uncertainty_maps(calibration, image_size, *, columns: int = MAP_COLUMNS) -> dict:
+    """{camera name: ``UncertaintyMap``} of one joint calibration over its image ``image_size`` (W, H): the grid
+    and the dense map in one call per camera (one program for every camera of the rig), on the host."""
+    W, H = (int(x) for x in image_size)
+    u = np.linspace(0.0, W - 1.0, columns)
+    v = np.linspace(0.0, H - 1.0, max(int(round(columns * H / W)), 2))
+    uu, vv = np.meshgrid(u, v)
+    grid = grid_pixels((W, H))
+    pixels = np.concatenate([grid, np.stack([uu.ravel(), vv.ravel()], -1)])
+    corners = predicted_corners(calibration)
+    out = {}
+    for name, corner_px in zip(camera_names(calibration), corners):
+        worst = np.asarray(projection_uncertainty(calibration, pixels, camera="left" if name == "camera" else name))
+        hull = _convex_hull(corner_px)
+        out[name] = UncertaintyMap(grid, worst[:9], u, v, worst[9:].reshape(uu.shape), hull,
+                                   _inside_convex(np.stack([uu, vv], -1), hull))
+    return out
+
+
+def predicted_corners(calibration) -> list:
+    """Each camera's seen board corners (M, 2) as the fit predicts them (OpenCV pixels), on the host."""
+    params = rig_params(calibration)
+    intrL, intrR, Rs, Ts, Rv, tv = params
+    X, w, _ = (jnp.asarray(a, intrL.dtype) for a in calibration.observations)
+    p_left = jnp.einsum("vij,vnj->vni", Rv, X) + tv[:, None, :]
+    seen = np.asarray(w) > 0
+    cams = [(p_left, intrL)] + ([] if isinstance(calibration, CameraCalibration) else
+                                [(jnp.einsum("ij,vnj->vni", Rs, p_left) + Ts, intrR)])
+    return [np.asarray(_eye_rows(p, intr, jnp.zeros(p.shape[:-1] + (2,), p.dtype))[0])[seen] for p, intr in cams]
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    """The convex hull (k, 2) of 2-D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(points, np.float64).tolist()))
+
+    def chain(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    return np.array(chain(pts) + chain(pts[::-1]))
+
+
+def _inside_convex(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """Whether each of ``points`` (…, 2) lies inside the counter-clockwise convex polygon ``hull`` (k, 2)."""
+    edge = np.roll(hull, -1, 0) - hull
+    rel = points[..., None, :] - hull
+    return np.all(edge[:, 0] * rel[..., 1] - edge[:, 1] * rel[..., 0] >= 0, -1)
+
+
+def uncertainty_record(calibration, image_size, maps: dict | None = None) -> dict:
+    """The calibration files' ``projection_uncertainty``: {camera: {"pixels": (9, 2), "stddev_px": (9,)}} on the
+    3 × 3 grid (``grid_pixels``), mrcal's method, a point at infinity."""
+    maps = uncertainty_maps(calibration, image_size) if maps is None else maps
+    return {name: {"pixels": m.grid, "stddev_px": m.grid_stddev} for name, m in maps.items()}
+
+
+__all__ = ["UncertaintyMap", "grid_pixels", "projection_uncertainty", "uncertainty_maps", "worst_direction_stddev"]

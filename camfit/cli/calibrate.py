@@ -22,7 +22,7 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      calibration_section, calibration_summary, camera_record, load_stored_corners, run_calibration,
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
-from ..calib._export import sequential_record
+from ..calib._export import sequential_record, uncertainty_summary
 from ..calib._view_checks import MIN_VIEWS_FREE, corners_outside
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
@@ -341,6 +341,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     yml = write_opencv_yaml(os.path.join(args.out, "calibration.yml"), rec)
     js = write_opencv_json(os.path.join(args.out, "calibration.json"), rec)
     _print_joint(res, rec, stereo)
+    print(uncertainty_summary(res, size))
     _print_views(rows, missing, dropped, first_rows)
     if not args.no_figures:
         _err("drawing the figures" + (" (in worker processes)" if figure_worker_started() else "") + " …")

@@ -9,8 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from camfit.calib import calibrate_camera, calibrate_stereo, load_stored_corners, projection_uncertainty
+from camfit.calib import (calibrate_camera, calibrate_stereo, load_stored_corners, projection_uncertainty,
+                          read_opencv_yaml, stereo_record, write_opencv_json, write_opencv_yaml)
 from camfit.calib import _uncertainty as U
+from camfit.calib._export import uncertainty_summary
 
 # mrcal 2.2 (Debian's python3-mrcal), issue 37: mrcal-calibrate-cameras --lensmodel LENSMODEL_OPENCV5
 # --skip-regularization --skip-outlier-rejection --skip-calobject-warp-solve --pairs on the stored corners
@@ -143,6 +145,21 @@ def test_gradients_match_finite_differences(sample):
     np.testing.assert_allclose(np.asarray(gq), np.asarray(fd_q), rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(gf), float(fd_f), rtol=1e-5)
     assert np.all(np.isfinite(np.asarray(jax.grad(lambda c: U.worst_direction_stddev(c))(jnp.eye(2)))))
+
+
+def test_the_calibration_files_carry_the_grid(sample, tmp_path):
+    """calibration.yml/.json: projection_uncertainty {camera: {pixels (9, 2), stddev_px (9,)}} on the issue's
+    grid, read back as written; the printed line gives the centre values of mrcal's table."""
+    res, size = sample[:2]
+    rec = stereo_record(res, size, [f"{i:02d}" for i in range(len(res.rvecs))])
+    for path in (write_opencv_yaml(tmp_path / "c.yml", rec), write_opencv_json(tmp_path / "c.json", rec)):
+        back = read_opencv_yaml(path)["projection_uncertainty"]
+        for camera in ("left", "right"):
+            np.testing.assert_array_equal(np.asarray(back[camera]["pixels"]), [
+                [64, 48], [320, 48], [576, 48], [64, 240], [320, 240], [576, 240], [64, 432], [320, 432], [576, 432]])
+            np.testing.assert_allclose(np.asarray(back[camera]["stddev_px"]), MRCAL_WORST_PX[camera], rtol=0.02)
+    line = uncertainty_summary(res, size)
+    assert "left 0.194 px at the centre" in line and "right 0.227 px at the centre" in line
 
 
 def test_refuses_what_it_cannot_serve(sample):
