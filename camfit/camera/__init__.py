@@ -52,6 +52,29 @@ from ._distortion import radial_monotonic_limit as radial_monotonic_limit
 from ._distortion import radial_monotonic_over_image as radial_monotonic_over_image
 from ._distortion import undistort_normalized as undistort_normalized
 from ._distortion import undistort_pixels as undistort_pixels
+from ._distortion import OPENCV_DIST_FIELDS as OPENCV_DIST_FIELDS
+from ._distortion import dist_to_model as dist_to_model
+from ._fisheye import FISHEYE_FIELDS as FISHEYE_FIELDS
+from ._fisheye import fisheye_distort_points as fisheye_distort_points
+from ._fisheye import fisheye_project as fisheye_project
+from ._fisheye import fisheye_undistort_points as fisheye_undistort_points
+from ._fisheye import fisheye_unproject as fisheye_unproject
+from ._omnidir import OMNIDIR_FIELDS as OMNIDIR_FIELDS
+from ._omnidir import omnidir_project as omnidir_project
+from ._omnidir import omnidir_unproject as omnidir_unproject
+from ._double_sphere import DOUBLE_SPHERE_FIELDS as DOUBLE_SPHERE_FIELDS
+from ._double_sphere import EUCM_FIELDS as EUCM_FIELDS
+from ._double_sphere import double_sphere_project as double_sphere_project
+from ._double_sphere import double_sphere_unproject as double_sphere_unproject
+from ._double_sphere import eucm_project as eucm_project
+from ._double_sphere import eucm_unproject as eucm_unproject
+from ._models import CAMERA_MODELS as CAMERA_MODELS
+from ._models import CameraModel as CameraModel
+from ._models import ModelProjection as ModelProjection
+from ._models import ModelUnprojection as ModelUnprojection
+from ._models import camera_model as camera_model
+from ._models import project_model as project_model
+from ._models import unproject_model as unproject_model
 
 # The public names are the ones imported above, one line each (the helpers stay in their private modules).
 __all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]

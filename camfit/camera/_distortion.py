@@ -593,6 +593,14 @@ def normalized_to_pixels(xy: Float[Array, "*batch 2"], K: Float[Array, "*batch 3
     return _apply_K(xy, K)
 
 
+def _intrinsic_matrix(fx, fy, cx, cy, skew=None) -> jax.Array:
+    """K (…, 3, 3) of broadcast arrays fx, fy, cx, cy and skew s = K[0, 1] (0 when None), for ``_apply_K``."""
+    fx, fy, cx, cy = jnp.broadcast_arrays(fx, fy, cx, cy)
+    s = jnp.zeros_like(fx) if skew is None else jnp.broadcast_to(skew, fx.shape).astype(fx.dtype)
+    z, o = jnp.zeros_like(fx), jnp.ones_like(fx)
+    return jnp.stack([fx, s, cx, z, fy, cy, z, z, o], -1).reshape(fx.shape + (3, 3))
+
+
 def _apply_K(xy, K):
     x, y = xy[..., 0], xy[..., 1]
     u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
@@ -639,7 +647,11 @@ def project_opencv(
         batch = jnp.broadcast_shapes(X.shape[:-1], R.shape[:-2], t.shape[:-1])
         R = jnp.broadcast_to(R, batch + (3, 3))
         X = jnp.einsum("...ij,...j->...i", R, jnp.broadcast_to(X, batch + (3,))) + jnp.broadcast_to(t, batch + (3,))
-    d8 = _dist8_or_zeros(dist, X.dtype)
+    return _project_camera(X, K, _dist8_or_zeros(dist, X.dtype))
+
+
+def _project_camera(X, K, d8):
+    """Pixels of camera-frame points: the perspective divide (1/Z read as 1 at Z = 0), the distortion, K."""
     z = X[..., 2]
     zero = z == 0
     inv_z = jnp.where(zero, jnp.ones_like(z), 1 / jnp.where(zero, jnp.ones_like(z), z))
