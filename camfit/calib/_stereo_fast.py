@@ -179,43 +179,27 @@ def _evaluate(params, X, uvL, uvR, intrinsics: bool = True, w=None, mono: bool =
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     pl = q + tv[:, None, :]
     s = jnp.einsum("ij,vnj->vni", Rs, pl)                # R p_left
-    pr = s + Ts
-    rL, JpL, JiL = _eye_rows(pl, intrL, uvL)
-    rR, JpR, JiR = _eye_rows(pr, intrR, uvR)
-    # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
-    colsL, colsR = [], []
-    for k in range(2):                                   # u rows, then v rows
-        jl, jr = JpL[k], JpR[k]
-        jr_l = [sum(jr[i] * Rs[i, j] for i in range(3)) for j in range(3)]   # rows of ∂uv_r/∂p_left
-        iL, iR = (JiL[k], JiR[k]) if intrinsics else ([], [])
-        colsL.append(jnp.stack(iL + _cross(q, jl) + jl, 1))                       # (V, 15, N)
-        colsR.append(jnp.stack(iR + _cross(s, jr) + jr + _cross(q, jr_l) + jr_l, 1))   # (V, 21, N)
-    AL = jnp.concatenate(colsL, -1)
-    AR = jnp.concatenate(colsR, -1)
-    r_L = jnp.concatenate([rL[..., 0], rL[..., 1]], -1)
-    r_R = jnp.concatenate([rR[..., 0], rR[..., 1]], -1)
-    if w is not None:
-        w2 = jnp.concatenate([w, w], -1)
-        AL, AR, r_L, r_R = AL * w2[:, None, :], AR * w2[:, None, :], r_L * w2, r_R * w2
-    ML = jnp.einsum("vcr,vdr->vcd", AL, AL)
-    MR = jnp.einsum("vcr,vdr->vcd", AR, AR)
-    gL = jnp.einsum("vcr,vr->vc", AL, r_L)
-    gR = jnp.einsum("vcr,vr->vc", AR, r_R)
-    if not intrinsics:
-        ni = intrL.shape[-1]
-        pad = [(0, 0), (ni, 0)]
-        ML, MR = jnp.pad(ML, pad + [(ni, 0)]), jnp.pad(MR, pad + [(ni, 0)])
-        gL, gR = jnp.pad(gL, pad), jnp.pad(gR, pad)
+    r_L, ML, gL = _eye_blocks(_eye_rows, pl, intrL, uvL, q, None, intrinsics, w)
+    r_R, MR, gR = _eye_blocks(_eye_rows, s + Ts, intrR, uvR, q, (s, Rs), intrinsics, w)
     return jnp.sum(r_L * r_L) + jnp.sum(r_R * r_R), (ML, MR), (gL, gR)
 
 
-def _evaluate_mono(params, X, uv, intrinsics: bool, w):
-    """``_evaluate`` for one camera: the left eye's blocks, the right's zero."""
-    intr, _, _, _, Rv, tv = params
-    ni = intr.shape[-1]
-    q = jnp.einsum("vij,vnj->vni", Rv, X)
-    r, Jp, Ji = _eye_rows(q + tv[:, None, :], intr, uv)
-    cols = [jnp.stack((Ji[k] if intrinsics else []) + _cross(q, Jp[k]) + Jp[k], 1) for k in range(2)]
+def _eye_blocks(rows, p, intr, uv, q, placed=None, intrinsics: bool = True, w=None):
+    """One camera's residual rows (2VN: u then v, times ``w``) and its per-view blocks of JᵀJ (V, k+6, k+6)
+    and Jᵀr (V, k+6) over [intrinsics | R 3, T 3 where ``placed`` | the view's pose 6]. ``rows``: the camera
+    model's residuals and Jacobian rows (``_eye_rows``'s signature); ``p`` (V, N, 3) the corners in this camera;
+    ``q`` = R_v·X the board rotated into the reference camera; ``placed`` = (s = R·p_ref, R) for a camera at
+    p = R·p_ref + T, None for the reference camera. Without ``intrinsics`` their columns are zero."""
+    r, Jp, Ji = rows(p, intr, uv)
+    cols = []
+    for k in range(2):                                   # u rows, then v rows
+        j, ext, j_ref = Jp[k], [], Jp[k]
+        if placed is not None:
+            s, R = placed
+            j_ref = [sum(j[i] * R[i, m] for i in range(3)) for m in range(3)]   # rows of ∂uv/∂p_ref
+            ext = _cross(s, j) + j
+        # Tangent updates R ← Exp(δ)R: ∂p/∂δ = −[q]ₓ, so a row r of ∂uv/∂p gives q × r.
+        cols.append(jnp.stack((Ji[k] if intrinsics else []) + ext + _cross(q, j_ref) + j_ref, 1))
     A = jnp.concatenate(cols, -1)
     rr = jnp.concatenate([r[..., 0], r[..., 1]], -1)
     if w is not None:
@@ -224,24 +208,37 @@ def _evaluate_mono(params, X, uv, intrinsics: bool, w):
     M = jnp.einsum("vcr,vdr->vcd", A, A)
     g = jnp.einsum("vcr,vr->vc", A, rr)
     if not intrinsics:
+        ni = intr.shape[-1]
         M, g = jnp.pad(M, [(0, 0), (ni, 0), (ni, 0)]), jnp.pad(g, [(0, 0), (ni, 0)])
+    return rr, M, g
+
+
+def _evaluate_mono(params, X, uv, intrinsics: bool, w):
+    """``_evaluate`` for one camera: the left eye's blocks, the right's zero."""
+    intr, _, _, _, Rv, tv = params
+    ni = intr.shape[-1]
+    q = jnp.einsum("vij,vnj->vni", Rv, X)
+    rr, M, g = _eye_blocks(_eye_rows, q + tv[:, None, :], intr, uv, q, None, intrinsics, w)
     V = M.shape[0]
     return (jnp.sum(rr * rr), (M, jnp.zeros((V, ni + 12, ni + 12), M.dtype)),
             (g, jnp.zeros((V, ni + 12), M.dtype)))
 
 
 def _blocks(M, g):
-    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks."""
-    ML, MR = M
-    gL, gR = g
-    ni = ML.shape[-1] - 6                                                      # intrinsics per eye
-    ng = 2 * ni + 6
-    U = jnp.zeros((ng, ng), ML.dtype)
-    U = U.at[:ni, :ni].set(jnp.sum(ML[:, :ni, :ni], 0)).at[ni:, ni:].set(jnp.sum(MR[:, :ni + 6, :ni + 6], 0))
-    W = jnp.concatenate([ML[:, :ni, ni:], MR[:, :ni + 6, ni + 6:]], 1)         # (V, ng, 6)
-    Vb = ML[:, ni:, ni:] + MR[:, ni + 6:, ni + 6:]
-    gg = jnp.concatenate([jnp.sum(gL[:, :ni], 0), jnp.sum(gR[:, :ni + 6], 0)])
-    gv = gL[:, ni:] + gR[:, ni + 6:]
+    """The blocks of JᵀJ = [[U, W], [Wᵀ, blockdiag(V_v)]] and Jᵀr = [g_global; g_v] from the eyes' blocks: each
+    eye's (V, k+6, k+6) over [its k global parameters | the view's pose 6], the eyes' global parameters laid
+    end to end (two eyes: [intrL | intrR, R, T]; a rig's cameras: ``calib._rig``)."""
+    ks = [m.shape[-1] - 6 for m in M]                                          # global parameters per eye
+    U = jnp.zeros((sum(ks), sum(ks)), M[0].dtype)
+    o = 0
+    for m, k in zip(M, ks):
+        U = U.at[o:o + k, o:o + k].set(jnp.sum(m[:, :k, :k], 0))
+        o += k
+    W = jnp.concatenate([m[:, :k, k:] for m, k in zip(M, ks)], 1)             # (V, ng, 6)
+    Vb, gv = M[0][:, ks[0]:, ks[0]:], g[0][:, ks[0]:]
+    for m, gi, k in zip(M[1:], g[1:], ks[1:]):
+        Vb, gv = Vb + m[:, k:, k:], gv + gi[:, k:]
+    gg = jnp.concatenate([jnp.sum(gi[:, :k], 0) for gi, k in zip(g, ks)])
     return U, W, Vb, gg, gv
 
 
@@ -291,15 +288,23 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
         cost, M, g = _evaluate(p, X, uvL, uvR, intrinsics, w, mono)
         return cost, (M, g)
 
-    def solve(normal, lam):
-        dg, dv, pred = _damped_step(*normal, lam, free)
-        return (dg, dv), pred
-
     def coordinates(p):
         # Rotations are tangent steps about the current rotation (their coordinate is 0).
         intrL, intrR, _, Ts, _, tv = p
         return (jnp.concatenate([intrL, intrR, jnp.zeros(3, Ts.dtype), Ts]),
                 jnp.concatenate([jnp.zeros_like(tv), tv], -1))
+
+    return _refine_views(evaluate, _apply, coordinates, params, free, max_iterations, xtol, anderson)
+
+
+def _refine_views(evaluate, apply, coordinates, params, free, max_iterations: int, xtol: float,
+                  anderson: bool = False):
+    """camfit's one loop on a fit laid out as ``_blocks``' eyes: ``evaluate(p) -> (cost, (M, g))`` the eyes'
+    blocks, ``apply(p, δglobal, δviews)``, ``coordinates(p)`` the (global, per-view) coordinates of the step
+    test; ``free`` is P of g = P·θ. Returns ``_refine``'s (parameters, iterations, converged, (cost, M, g))."""
+    def solve(normal, lam):
+        dg, dv, pred = _damped_step(*normal, lam, free)
+        return (dg, dv), pred
 
     def measure(p, step):
         x_g, x_v = coordinates(p)
@@ -313,7 +318,7 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
     def units(p):   # ``measure``'s
         return jax.tree.map(lambda x: 1.0 / (1.0 + jnp.abs(x)), coordinates(p))
 
-    out = levenberg_marquardt(evaluate, solve, lambda p, st: _apply(p, *st), measure, params,
+    out = levenberg_marquardt(evaluate, solve, lambda p, st: apply(p, *st), measure, params,
                               max_steps=max_iterations, tol=xtol, start_in_loop=True,
                               anderson=(CONFIG.anderson_memory, predict, units) if anderson else None)
     return out.x, out.steps, out.converged, (out.cost,) + tuple(out.normal)
@@ -346,9 +351,10 @@ def _k_matrix(i):
     return jnp.stack([jnp.stack([i[0], z, i[2]]), jnp.stack([z, i[1], i[3]]), jnp.stack([z, z, o])])
 
 
-def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_from=None):
+def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_from=None, view_w=None):
     """One camera's intrinsics (9- or 12-vector) and per-view poses from the closed form; ``start_from``
-    (booleans, or None): entries taken from ``intr0`` instead (values given for held parameters)."""
+    (booleans, or None): entries taken from ``intr0`` instead (values given for held parameters); ``view_w``
+    (V,): each view's weight in Zhang's focal lengths (None: 1; 0 for a view the camera did not see)."""
     if have_intrinsics:
         # Undistort the corners with the given model (OpenCV's 5 fixed-point steps suffice for a start),
         # then the homographies of normalised points give the poses with K = I.
@@ -361,7 +367,8 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_f
     Hs = _homographies(x2, uv, w)
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
-    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype), cx, cy, f0)
+    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype) if view_w is None else view_w, cx, cy,
+                                        f0)
     intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
                             jnp.zeros((intr0.shape[-1] - 4,), uv.dtype)])
     intr = jnp.where(start_from, intr0, intr) if start_from is not None else intr
@@ -491,18 +498,25 @@ def _fix_indices(fix, n_dist: int) -> dict:
             more = "" if n_dist == 8 or coef not in INTRINSIC_NAMES_8 else " (k4 k5 k6 need distortion='rational8')"
             raise ValueError(f"argument `fix` names {name!r}; use one of {', '.join(names)}, optionally prefixed "
                              f"by 'left.' or 'right.'{more}.")
-        if value is not None:
-            try:
-                value = float(value)
-            except (TypeError, ValueError) as err:
-                raise ValueError(f"argument `fix` gives {name!r} the value {value!r}, not a number.") from err
-            if not np.isfinite(value):
-                raise ValueError(f"argument `fix` gives {name!r} a value that is not finite.")
+        value = _fix_value(name, value)
         j = names.index(coef)
         for e, eye_name in enumerate(EYES):
             if eye in ("", eye_name):
                 out[ni * e + j] = value
     return out
+
+
+def _fix_value(name: str, value):
+    """The value ``fix`` gives the parameter ``name`` as a float (None: held at its start), checked finite."""
+    if value is None:
+        return None
+    try:
+        value = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"argument `fix` gives {name!r} the value {value!r}, not a number.") from err
+    if not np.isfinite(value):
+        raise ValueError(f"argument `fix` gives {name!r} a value that is not finite.")
+    return value
 
 
 def _tie_matrix(ni: int, held, *, fix_intrinsics: bool = False, aspect=None, same_focal_length: bool = False,
