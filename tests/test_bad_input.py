@@ -503,3 +503,26 @@ def test_cli_files_that_are_not_json_or_obj(tmp_path, capsys):
         for w in words:
             assert w in err, (w, err)
         assert not out.exists()
+
+
+def test_calibration_json_fields_are_strict_unless_lenient(tmp_path):
+    """calibration.json read back (``read_opencv_yaml``): a field outside ``JSON_FIELDS`` (a typo of
+    ``avg_reprojection_error``) is a ValueError naming it with the nearest field; ``strict=False`` warns and
+    drops it. Every field ``camera_record``/``stereo_record`` write is in the set (their keys, listed here)."""
+    from camfit.calib import write_opencv_json
+    from camfit.calib._opencv_yaml import JSON_FIELDS
+
+    rec = {"image_width": 640, "image_height": 480, "avg_reprojection_eror": 0.41, "rms": 0.44}
+    path = write_opencv_json(tmp_path / "c.json", rec)
+    with pytest.raises(ValueError, match=r"field `avg_reprojection_eror` is not a known field \(did you mean "
+                                         r"`avg_reprojection_error`\?\)") as err:
+        camfit.read_opencv_yaml(path)
+    assert "c.json" in str(err.value)
+    with pytest.warns(UserWarning, match="field `avg_reprojection_eror`"):
+        back = camfit.read_opencv_yaml(path, strict=False)
+    assert back == {"image_width": 640, "image_height": 480, "rms": 0.44}
+    # The writers' fields (camfit/calib/_opencv_yaml.py's stereo_record and camera_record, docs/formats.md).
+    written = {"K1", "D1", "K2", "D2", "R", "T", "E", "F", "R1", "R2", "P1", "P2", "Q", "camera_matrix",
+               "distortion_coefficients", "avg_reprojection_error", "per_view_reprojection_errors",
+               "extrinsic_parameters", "std_dev_camera_matrix", "projection_uncertainty", "sigma_untrusted"}
+    assert written <= set(JSON_FIELDS)

@@ -18,11 +18,13 @@ from __future__ import annotations
 import functools
 import json
 import os
+import warnings
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from .._json_fields import check_keys
 from ..camera import frustum_to_fov, intrinsics_to_frustum
 from ..camera._pixels import OPENCV_FLIP, flip_axes
 from ..geometry import quat_from_matrix
@@ -31,6 +33,20 @@ from ._uncertainty import uncertainty_record
 
 INTRINSIC_STDDEV_NAMES = ("fx", "fy", "cx", "cy")
 DIST_NAMES_8 = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+# The top-level fields a calibration.json may hold: ``stereo_record``'s, ``camera_record``'s, the command line's
+# extras (``camfit calibrate``, the sequential rig's seed model) and the units comment.
+JSON_FIELDS = (
+    "_comment", "calibration_tool", "calibration_model", "units", "image_size", "image_width", "image_height",
+    "distortion_model", "K1", "D1", "K2", "D2", "R", "T", "E", "F", "R1", "R2", "P1", "P2", "Q", "validPixROI1",
+    "validPixROI2", "rectify_alpha", "rms", "rms_1", "rms_2", "nr_of_frames", "per_view_errors", "view_names",
+    "std_dev_K1", "std_dev_D1", "std_dev_K2", "std_dev_D2", "std_dev_R", "std_dev_T", "fixed", "converged",
+    "iterations", "openxr_reference", "openxr_left_fov", "openxr_left_position", "openxr_left_orientation_xyzw",
+    "openxr_right_fov", "openxr_right_position", "openxr_right_orientation_xyzw", "projection_uncertainty",
+    "camera_matrix", "distortion_coefficients", "avg_reprojection_error", "per_view_reprojection_errors",
+    "std_dev_camera_matrix", "std_dev_distortion_coefficients", "extrinsic_parameters", "openxr_camera_fov",
+    "openxr_camera_position", "openxr_camera_orientation_xyzw", "dropped_views", "board_not_found", "seconds",
+    "loss", "sigma_untrusted", "seed_ipd_model", "seed_ipd", "seed_ipd_rms")
 
 
 def _units_comment(units: str) -> str:
@@ -269,11 +285,12 @@ def _node(n):
     return None
 
 
-def read_opencv_yaml(path) -> dict:
+def read_opencv_yaml(path, strict: bool = True) -> dict:
     """Read a calibration file written by ``write_opencv_yaml`` (.yml/.yaml/.xml, via ``cv2.FileStorage``) or
     ``write_opencv_json`` (.json) back to its record: matrices as float64 arrays, numeric sequences as arrays,
     lists of strings as lists. Any FileStorage file of top-level fields reads (e.g. OpenCV's own
-    intrinsics.yml)."""
+    intrinsics.yml). A .json holds the fields of ``JSON_FIELDS`` only: another is a ValueError naming it
+    (``strict``), or with ``strict=False`` a warning."""
     import cv2  # here: most commands never need OpenCV, and its import is long
     path = str(path)
     if not os.path.isfile(path):
@@ -285,7 +302,14 @@ def read_opencv_yaml(path) -> dict:
             raise ValueError(f"argument `path`: {path!r} is not valid JSON: {err}") from err
         if not isinstance(d, dict):
             raise ValueError(f"argument `path`: {path!r} must hold a JSON object.")
-        return {k: _from_json(v) for k, v in d.items() if k != "_comment"}
+        try:
+            unknown = check_keys(d, JSON_FIELDS, strict=strict)
+        except ValueError as err:
+            raise ValueError(f"argument `path`: {path!r}: {err}") from None
+        for k in unknown:
+            warnings.warn(f"calibration file {path!r}: field `{k}` is not a known field; ignored.", UserWarning,
+                          stacklevel=2)
+        return {k: _from_json(v) for k, v in d.items() if k != "_comment" and k not in unknown}
     try:
         fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
     except cv2.error as err:
