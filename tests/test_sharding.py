@@ -58,16 +58,25 @@ def _diff(a, b) -> dict:
             "shape": list(a.shape), "ref_shape": list(b.shape)}
 
 
+# Not outputs: the names, and the inputs a calibration carries for projection_uncertainty.
+NOT_OUTPUTS = ("names", "observations")
+
+
+def _outputs(out) -> dict:
+    items = out._asdict() if hasattr(out, "_asdict") else out
+    return {k: v for k, v in items.items() if k not in NOT_OUTPUTS}
+
+
 def _compare(out, ref, inp) -> dict:
     """Per field of ``out`` (a NamedTuple or dict): the difference to ``ref`` and whether its layout is ``inp``'s."""
-    items = out._asdict() if hasattr(out, "_asdict") else {k: v for k, v in out.items() if k != "names"}
+    items = _outputs(out)
     refs = ref._asdict() if hasattr(ref, "_asdict") else ref
     return {k: dict(_diff(v, refs[k]), layout_is_input=bool(v.sharding == inp.sharding),
                     n_shards=len(v.addressable_shards)) for k, v in items.items()}
 
 
 def _uneven(out, ref, n: int) -> dict:
-    items = out._asdict() if hasattr(out, "_asdict") else {k: v for k, v in out.items() if k != "names"}
+    items = _outputs(out)
     refs = ref._asdict() if hasattr(ref, "_asdict") else ref
     return {k: _diff(v, refs[k][:n]) for k, v in items.items()}
 
