@@ -526,3 +526,25 @@ def test_calibration_json_fields_are_strict_unless_lenient(tmp_path):
                "distortion_coefficients", "avg_reprojection_error", "per_view_reprojection_errors",
                "extrinsic_parameters", "std_dev_camera_matrix", "projection_uncertainty", "sigma_untrusted"}
     assert written <= set(JSON_FIELDS)
+
+
+def test_cli_calibrate_names_views_by_their_files(tmp_path, capsys):
+    """`camfit calibrate` names a refused view by its key and its image files, and the camera by its option,
+    not by the fit's 0-based view index and argument name (OpenCV's sample: pair 05 a copy of pair 03)."""
+    import os
+
+    from camfit.calib import sample_stereo_9x6
+    from camfit.cli.main import main
+
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for i in ("01", "02", "03", "04"):
+        for eye in ("left", "right"):
+            os.symlink(sample_stereo_9x6() / f"{eye}{i}.jpg", d / f"{eye}{i}.jpg")
+            (d / f"{eye}05.jpg").unlink(missing_ok=True)
+            os.symlink(sample_stereo_9x6() / f"{eye}03.jpg", d / f"{eye}05.jpg")
+    code = main(["calibrate", "--left", str(d / "left*.jpg"), "--right", str(d / "right*.jpg"), "--no-figures",
+                 "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "the images: view 05 (left05.jpg, right05.jpg) repeats 03 (left03.jpg, right03.jpg)" in err
+    assert "pixels_left" not in err and "view 4 " not in err, err

@@ -177,44 +177,48 @@ def _listed(items: list, k: int = 3) -> str:
 
 
 def refuse_bad_views(object_points: Float[np.ndarray, "N 3"], pixels: dict, image_size, free_intrinsics,
-                     rig: str = "") -> None:
+                     rig: str = "", names=None, labels: dict | None = None) -> None:
     """Refuse, with a ValueError naming the argument and the views, the inputs of a calibration that give
     confident wrong answers: coordinates far outside the image (``views_far_outside``), corners outside it
     (``corners_outside``), duplicate board poses (``duplicate_views``, over every camera's corners together),
     too few views for ``free_intrinsics`` (``check_view_count``) and a view whose scale disagrees with the
     others' (``scale_outliers``; not with ``object_points`` None: boards that differ per view). ``pixels``:
     {argument name: (V, N, 2)}, NaN where a corner is not seen, one entry per camera; ``rig``: where in a batch
-    (" of rig 3"), or empty."""
+    (" of rig 3"), or empty. ``names`` (V,): the views' names in the messages (default: their indices);
+    ``labels``: {argument name: what the messages call it} (default "argument `name`"), and "views": what the
+    duplicates' message calls them all."""
     W, H = (int(s) for s in image_size)
+    label = {a: (labels or {}).get(a, f"argument `{a}`") for a in pixels}
+    names = [str(n) for n in (range(len(next(iter(pixels.values())))) if names is None else names)]
     for arg, px in pixels.items():
-        far = views_far_outside(px, image_size)
+        far = views_far_outside(px, image_size, names)
         if far:
-            raise ValueError(f"argument `{arg}`: view{'s' if len(far) > 1 else ''}{rig} "
+            raise ValueError(f"{label[arg]}: view{'s' if len(far) > 1 else ''}{rig} "
                              f"{_listed([v for v, _ in far])} hold coordinates up to {far[0][1]:.3g} px, far outside "
                              f"any {W}×{H} image of `image_size`: are the pixels scaled, or in other units?")
     for arg, px in pixels.items():
-        out = corners_outside(px, image_size)
+        out = corners_outside(px, image_size, names)
         if out:
             v, k, u, w = out[0]
-            views = sorted({o[0] for o in out}, key=int)
+            views = list(dict.fromkeys(o[0] for o in out))
             s = "s" if len(views) > 1 else ""
-            raise ValueError(f"argument `{arg}`: view {v}{rig} corner {k} at ({u:.1f}, {w:.1f}) px lies outside the "
+            raise ValueError(f"{label[arg]}: view {v}{rig} corner {k} at ({u:.1f}, {w:.1f}) px lies outside the "
                              f"{W}×{H} image of `image_size` ({len(out)} corners of view{s} {_listed(views)} do): "
                              "are the corners from another image size?")
     both = np.concatenate(list(pixels.values()), axis=1)
-    dups = duplicate_views(both)
+    dups = duplicate_views(both, names)
     if dups:
         pairs = [f"{b} repeats {a} ({d:.2g} px RMS)" for a, b, d in dups]
-        args = "/".join(f"`{a}`" for a in pixels)
-        raise ValueError(f"argument{'s' if len(pixels) > 1 else ''} {args}: view {_listed(pairs)}{rig}: the same "
-                         f"board pose within {DUPLICATE_PX:g} px adds no information but shrinks the standard deviations; "
-                         "drop the repeats.")
+        what = (labels or {}).get("views") or \
+            f"argument{'s' if len(pixels) > 1 else ''} {'/'.join(f'`{a}`' for a in pixels)}"
+        raise ValueError(f"{what}: view {_listed(pairs)}{rig}: the same board pose within {DUPLICATE_PX:g} px adds "
+                         "no information but shrinks the standard deviations; drop the repeats.")
     check_view_count(len(both) - len({d for _, d, _ in dups}), free_intrinsics, argument=next(iter(pixels)))
     for arg, px in pixels.items() if object_points is not None else ():
-        odd = scale_outliers(px, object_points)
+        odd = scale_outliers(px, object_points, names)
         if odd:
             views = [f"{v} ({s:.2g}× the median view's)" for v, s in odd]
-            raise ValueError(f"argument `{arg}`: the board of view{'s' if len(odd) > 1 else ''}{rig} {_listed(views)} "
+            raise ValueError(f"{label[arg]}: the board of view{'s' if len(odd) > 1 else ''}{rig} {_listed(views)} "
                              "has a size that disagrees with the other views' by far: are its corners from an image "
                              "of another size?")
 

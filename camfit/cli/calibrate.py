@@ -23,7 +23,7 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
 from ..calib._export import sequential_record, uncertainty_summary
-from ..calib._view_checks import MIN_VIEWS_FREE, corners_outside
+from ..calib._view_checks import MIN_VIEWS_FREE, corners_outside, refuse_bad_views
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -224,6 +224,22 @@ def _check_inside(views: dict, size) -> None:
                                  "do): are the corners from another image size?")
 
 
+def _refuse_views(obj, size, eyes: dict, names, fix: dict, paths: dict, where: str) -> None:
+    """The joint fit's refusals (``refuse_bad_views``) before it, naming each view by its key and, from
+    images, its files (the fit itself would name view indices and its arguments)."""
+    stacked = {e: stack_views(obj, eyes[e], names) for e in eyes}
+    X = next(iter(stacked.values()))[0]
+    stereo = len(eyes) > 1
+    files = {v: [os.path.basename(paths[e][v]) for e in eyes if v in paths.get(e, {})] for v in names}
+    shown = [f"{v} ({', '.join(files[v])})" if files[v] else v for v in names]
+    labels = {e: (f"{where}, {e} views" if stereo else where) if "{}" not in where else
+              where.format(e if stereo else "camera").replace("camera images", "images") for e in eyes}
+    labels["views"] = where.format("").replace("  ", " ") if stereo else labels["left"]
+    free = [n for n in ("fx", "fy", "cx", "cy") if not {n, f"left.{n}", f"right.{n}"} & set(fix)]
+    refuse_bad_views(X[0] if np.all(X == X[:1]) else None, {e: p for e, (_, p) in stacked.items()}, size, free,
+                     names=shown, labels=labels)
+
+
 def _found(views: dict, eye: str) -> dict:
     return {v: c for v, c in (views.get(eye) or {}).items() if c is not None}
 
@@ -325,6 +341,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
 
     eyes, names, missing = _joint_views(views)
     stereo = "right" in eyes
+    _refuse_views(obj, size, eyes, names, fix, paths, "option `--corners`" if args.corners else "the {} images")
     started = None
     if not args.no_figures:
         started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
