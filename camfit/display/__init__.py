@@ -7,5 +7,8 @@ from ._formats import DisplayCalibration as DisplayCalibration
 from ._formats import DisplayEye as DisplayEye
 from ._formats import DisplayScreen as DisplayScreen
 from ._formats import screens_from_dict as screens_from_dict
+from ._next import NextAlignment as NextAlignment
+from ._next import next_alignment as next_alignment
 
-__all__ = ["calibrate_display", "DisplayCalibration", "DisplayEye", "DisplayScreen", "screens_from_dict"]
+__all__ = ["calibrate_display", "DisplayCalibration", "DisplayEye", "DisplayScreen", "screens_from_dict",
+           "NextAlignment", "next_alignment"]
