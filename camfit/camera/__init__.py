@@ -75,6 +75,10 @@ from ._models import ModelUnprojection as ModelUnprojection
 from ._models import camera_model as camera_model
 from ._models import project_model as project_model
 from ._models import unproject_model as unproject_model
+from ._maps import RECTIFIED_PROJECTIONS as RECTIFIED_PROJECTIONS
+from ._maps import estimate_new_K as estimate_new_K
+from ._maps import rectified_rays as rectified_rays
+from ._maps import undistort_rectify_map as undistort_rectify_map
 
 # The public names are the ones imported above, one line each (the helpers stay in their private modules).
 __all__ = [_n for _n in dict(globals()) if not _n.startswith("_")]
