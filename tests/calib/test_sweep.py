@@ -87,3 +87,45 @@ def test_duplicated_and_scaled_views_are_refused(sample):
         big_L[a] = big_L[a].mean(0) + rng.uniform(1.8, 2.5) * (big_L[a] - big_L[a].mean(0))   # another image's size
         with pytest.raises(ValueError, match=f"argument `pixels_left`: (the board of )?view {a} "):
             calibrate_stereo(X, big_L, R[s], size)
+
+
+def _fronto_parallel(rng, n_views=13):
+    """OpenCV's 9×6 board seen square-on (turned about the optical axis only) by K = 600 px, 0.3 px noise."""
+    cv2 = pytest.importorskip("cv2")
+    from camfit.calib import board_object_points
+
+    X = np.asarray(board_object_points(9, 6, 0.025), np.float64)
+    K = np.array([[600.0, 0, 322], [0, 600.0, 236], [0, 0, 1]])
+    views = []
+    for _ in range(n_views):
+        rv = np.array([0.0, 0.0, rng.uniform(-0.3, 0.3)])
+        tv = np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(0.3, 0.45)]) \
+            - cv2.Rodrigues(rv)[0] @ [0.1, 0.0625, 0]
+        views.append(cv2.projectPoints(X, rv, tv, K, np.zeros(5))[0][:, 0] + rng.normal(0, 0.3, (len(X), 2)))
+    return X, np.array(views), K
+
+
+def test_parallel_boards_are_flagged_and_the_cli_exits_1(tmp_path, capsys):
+    """Boards all parallel leave the focal length undetermined (Zhang 2000, §3.3): on them OpenCV
+    (cv2.calibrateCameraExtended) answers fx ≈ 7000 px ± 1.3 for the true 600, a σ that cannot be trusted;
+    camfit's result says so in ``degenerate``, and `camfit calibrate` prints one line naming why, writes it
+    as ``sigma_untrusted`` and exits 1."""
+    import json
+
+    import cv2
+
+    from camfit.cli.main import main
+
+    X, views, K = _fronto_parallel(np.random.default_rng(3))
+    _, K_cv, _, _, _, sd_cv, _, _ = cv2.calibrateCameraExtended(
+        [X.astype(np.float32)] * len(views), list(views.astype(np.float32)), (640, 480), None, None)
+    assert abs(K_cv[0, 0] - K[0, 0]) > 100 * sd_cv[0, 0]
+    path = tmp_path / "fronto.json"
+    path.write_text(json.dumps({"image_size": [640, 480], "object_points": X.tolist(),
+                                "camera": {f"{i + 1:02d}": v.tolist() for i, v in enumerate(views)}}))
+    code = main(["calibrate", "--corners", str(path), "--no-figures", "-o", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    lines = [s for s in out.splitlines() if "cannot be trusted" in s]
+    assert code == 1 and len(lines) == 1 and ("parallel" in lines[0] or "% of the focal length" in lines[0]), out
+    rec = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert rec["sigma_untrusted"] in lines[0]
