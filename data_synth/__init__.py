@@ -41,5 +41,10 @@ from ._scenes import front_facing_vertices as front_facing_vertices
 from ._scenes import mesh_shape as mesh_shape
 from ._scenes import mesh_vertices as mesh_vertices
 from ._scenes import random_points as random_points
+from .wide import FOV_BUCKETS as FOV_BUCKETS
+from .wide import WIDE_MODELS as WIDE_MODELS
+from .wide import WideRig as WideRig
+from .wide import draw_lens as draw_lens
+from .wide import wide_rig as wide_rig
 
 __version__ = "0.1.0"
