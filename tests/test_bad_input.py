@@ -548,3 +548,26 @@ def test_cli_calibrate_names_views_by_their_files(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "the images: view 05 (left05.jpg, right05.jpg) repeats 03 (left03.jpg, right03.jpg)" in err
     assert "pixels_left" not in err and "view 4 " not in err, err
+
+
+def test_board_size_hint_names_the_size_opencv_finds(tmp_path, capsys):
+    """The sample is a 9×6 board (OpenCV's own sample, its README): ``board_size_in`` finds 9×6 from 10×7 and
+    from 8×5 (larger only) with cv2.findChessboardCorners; `camfit calibrate --board 10x7`, which finds no
+    board, suggests it and exits 2."""
+    import os
+
+    from camfit.calib import sample_stereo_9x6
+    from camfit.calib._view_checks import board_size_in
+    from camfit.cli.main import main
+
+    left01 = sample_stereo_9x6() / "left01.jpg"
+    assert board_size_in(left01, (10, 7)) == (9, 6)
+    assert board_size_in(left01, (8, 5), larger_only=True) == (9, 6)
+    assert board_size_in(left01, (9, 6), larger_only=True) is None
+    for i in ("01", "02", "03"):
+        os.symlink(sample_stereo_9x6() / f"left{i}.jpg", tmp_path / f"left{i}.jpg")
+    code = main(["calibrate", "--left", str(tmp_path / "left*.jpg"), "--board", "10x7", "--no-figures",
+                 "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "not found in 3 of 3 images; left01.jpg shows 9x6 inner corners: rerun with --board 9x6" \
+        in err, err

@@ -12,6 +12,9 @@ decides whether to refuse, warn or drop. Nothing is printed and nothing is fitte
 - ``scale_outliers``: a view whose board looks far larger or smaller than the others' (corners from an
   image of another size).
 
+Before one, ``board_size_in`` looks for the chessboard size an image shows among the given size's neighbours
+(a board larger than ``--board``, or one not found at all).
+
 After a joint fit, ``untrusted_sigma`` says why its σ cannot be trusted (a degenerate set of views), from the
 result alone: it is the results' ``degenerate`` property.
 """
@@ -287,3 +290,22 @@ def _reason(share, spread: float, focal_free: bool, eyes) -> str:
         return (f"σ of {label[e]}{_SIGMA_NAMES[k]} is {100 * share[e, k]:.0f} % of the focal length: these views "
                 "barely determine the intrinsics; add views of the board tilted in other directions")
     return ""
+
+
+def board_size_in(path, board: tuple[int, int], *, larger_only: bool = False) -> tuple[int, int] | None:
+    """The largest chessboard (cols, rows inner corners) that cv2.findChessboardCorners finds in the image at
+    ``path`` among the neighbours of ``board`` (each count ±1, at least 3), or None (none, or no image).
+    ``larger_only``: only boards at least as large in both counts (the board found may be part of a larger
+    one: OpenCV finds an 8 × 6 board inside a 9 × 6)."""
+    import cv2  # here: most of camfit never needs OpenCV, and its import is long
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        return None
+    c, r = (int(b) for b in board)
+    sizes = {(c + i, r + j) for i in (-1, 0, 1) for j in (-1, 0, 1)} - {(c, r)}
+    sizes = [s for s in sizes if min(s) >= 3 and (not larger_only or (s[0] >= c and s[1] >= r))]
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    for s in sorted(sizes, key=lambda s: (-s[0] * s[1], s)):
+        if cv2.findChessboardCorners(img, s, flags)[0]:
+            return s
+    return None

@@ -23,7 +23,7 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
 from ..calib._export import sequential_record, uncertainty_summary
-from ..calib._view_checks import MIN_VIEWS_FREE, corners_outside, refuse_bad_views
+from ..calib._view_checks import MIN_VIEWS_FREE, board_size_in, corners_outside, refuse_bad_views
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
@@ -138,6 +138,8 @@ def _corners_from_images(args, board):
         size = det.image_size
         for p, why in det.problems.items():
             _err(f"  skipped {p}: {why}")
+        if eye == "left":
+            _board_hint(det, board)
         for p, why in det.blurred.items():
             _err(f"  {p}: {why}")
             blurred[(label, view_key(p))] = why
@@ -145,6 +147,23 @@ def _corners_from_images(args, board):
         paths[eye] = {view_key(p): p for p in det.corners}
     paths["blurred"] = blurred
     return size, views, paths
+
+
+def _board_hint(det, board) -> None:
+    """A warning naming the board size the images show where it is not ``--board``: tried on one image
+    without the board where most have none, else on one with it for a larger board (a part of one is found)."""
+    found = [p for p, c in det.corners.items() if c is not None]
+    missing = [p for p, why in det.problems.items() if why.startswith("board")]
+    if not found and not missing:
+        return
+    probe = missing[0] if len(missing) > len(found) else found[0]
+    size = board_size_in(probe, board, larger_only=probe in det.corners and probe in found)
+    if size is None:
+        return
+    why = (f"the {board[0]}x{board[1]} board was not found in {len(missing)} of {len(det.corners)} images"
+           if probe in missing else f"a {board[0]}x{board[1]} board may be part of a larger one")
+    _err(f"warning: {why}; {os.path.basename(probe)} shows {size[0]}x{size[1]} inner corners: rerun with "
+         f"--board {size[0]}x{size[1]}")
 
 
 def run(args) -> int:
