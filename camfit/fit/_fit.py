@@ -155,40 +155,148 @@ def solution_arrays(theta_base, qref, points, pixels, depth, depth_mask, weights
 
 
 def optimum_arrays(theta, qref, theta_base, points, pixels, depth, depth_mask, weights=None, *,
-                   structure: FitStructure, model: FitModel):
+                   structure: FitStructure, model: FitModel, sensitivity: tuple | None = None):
     """(θ, qref) of ``solution_arrays``' optimum as a function of θ_base's fixed entries, the points, pixels,
     depth and weights, by implicit differentiation: the optimum is a root of ∇½‖r‖² in the chart at the
-    solution (its primal is the solution itself, re-centred)."""
+    solution (its primal is the solution itself, re-centred). ``sensitivity``: (wrt, S), ``sensitivity_arrays``
+    at this optimum, computed on values: the first derivative is then S times the tangents of the arguments
+    named in ``wrt`` (the others must be constants), with nothing of the residuals traced, and no higher one."""
     layout = build_layout(structure, model)
     free = layout.free_index
     depth, depth_mask = depth_arrays(depth, depth_mask, structure.n_obs, pixels.dtype)
-    fn = _chart_residuals(layout, structure, model, depth_mask)
-    x = _at_optimum(fn, jax.lax.stop_gradient(theta)[free],
-                    (theta_base, jax.lax.stop_gradient(qref), points, pixels, depth, weights))
+    args = (theta_base, jax.lax.stop_gradient(qref), points, pixels, depth, depth_mask, weights)
+    x0 = jax.lax.stop_gradient(theta)[free]
+    if sensitivity is None:
+        x = _at_optimum(_Chart(layout, structure, model), x0, args)
+    else:
+        wrt, S = sensitivity
+        x = _at_linear(x0, jax.lax.stop_gradient(S), tuple(args[IMPLICIT_ARGS.index(k)] for k in wrt))
     return _recentre(theta_base.at[free].set(x), jax.lax.stop_gradient(qref), layout)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _at_optimum(fn, x, args):
-    """``x``, the minimiser of ½‖fn(x, args)‖², as a function of ``args`` by implicit differentiation.
+# The arguments of the optimum, by name (``sensitivity_arrays``' ``wrt`` names some of them, in this order).
+IMPLICIT_ARGS = ("theta_base", "qref", "points", "pixels", "depth", "depth_mask", "weights")
 
-    The primal is the identity (``x`` comes from the engine); the tangent solves H·ẋ = −∂g/∂args·ȧrgs with
-    g = ∇ₓ½‖fn‖² and H its exact Hessian, so derivatives are traced and compiled only when asked for.
+
+def sensitivity_arrays(theta, qref, points, pixels, depth, depth_mask, weights=None, *, structure: FitStructure,
+                       model: FitModel, wrt: tuple):
+    """∂x/∂a at the optimum θ (x its free entries) for each argument a named in ``wrt`` (of ``IMPLICIT_ARGS``,
+    θ_base standing for θ, whose fixed entries count): one (n_free, a.size) matrix each, the implicit
+    derivative (``_implicit_tangent``) of every tangent at once."""
+    layout = build_layout(structure, model)
+    chart = _Chart(layout, structure, model)
+    curv = curvature_arrays(theta, qref, points, pixels, depth, depth_mask, weights, structure=structure, model=model)
+    args = (theta, qref, points, pixels, depth, depth_mask, weights)
+    zero = [None if a is None else jnp.zeros(jnp.shape(a), pixels.dtype) for a in args]
+
+    def tangent(ts):
+        return _implicit_tangent(chart, curv, tuple(ts[wrt.index(k)] if k in wrt else z
+                                                    for k, z in zip(IMPLICIT_ARGS, zero)))
+
+    S = jax.jacrev(tangent)([zero[IMPLICIT_ARGS.index(k)] for k in wrt])
+    return tuple(s.reshape(s.shape[0], -1) for s in S)
+
+
+@jax.custom_jvp
+def _at_linear(x, S, args):
+    """``x`` as a function of ``args`` whose derivative is ``S`` (``sensitivity_arrays``): ẋ = Σₖ Sₖ·vec(ȧₖ)."""
+    return x
+
+
+@_at_linear.defjvp
+def _at_linear_jvp(primals, tangents):
+    x, S, _ = primals
+    return x, sum((s @ jnp.reshape(d, -1) for s, d in zip(S, tangents[2])), jnp.zeros_like(x))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Chart:
+    """The static side of the implicit derivative: which θ entries are free, which observation sees what."""
+    layout: Layout
+    structure: FitStructure
+    model: FitModel
+
+
+def curvature_arrays(theta, qref, points, pixels, depth, depth_mask, weights=None, *, structure: FitStructure,
+                     model: FitModel):
+    """The exact second derivatives of ½‖r‖² at θ, as the implicit derivative needs them: (H (P, P), the
+    Hessian in θ; C (M, L, E), per observation, ∂²/∂θ_obs∂e of its own ½‖r‖², θ_obs its pose block and the
+    shared block (``_observation_columns``), e its pixel, point, then weight (if ``weights``) and depth (if the
+    structure has depth)).
+
+    Each observation's residual depends on its own few entries only, so the derivatives are taken per
+    observation (forward over reverse) and H is their sum: less to compile than a Hessian of the whole."""
+    layout = build_layout(structure, model)
+    ol = obs_layout(layout, structure, model)
+    idx = _observation_columns(layout, structure)
+    d = obs_data(points, pixels, depth, depth_mask, structure)
+    e = _observation_extras(d["point"], pixels, depth, weights, structure)
+
+    def loss(v, ex, dd):
+        dd = dict(dd, pixel=ex[:2], point=ex[2:5])
+        if weights is not None:
+            dd["sqrt_weight"] = jnp.sqrt(ex[5])        # as ``obs_data`` puts it
+        if structure.has_depth:
+            dd["depth"] = ex[-1]
+        return 0.5 * jnp.sum(obs_residual(v[:6], v[6:], qref, dd, ol) ** 2)
+
+    def second(v, ex, dd):
+        return jax.jacfwd(jax.grad(loss), argnums=(0, 1))(v, ex, dd)
+
+    hv, he = jax.vmap(second)(theta[idx], e, d)
+    H = jnp.zeros((layout.size, layout.size), hv.dtype).at[idx[:, :, None], idx[:, None, :]].add(hv)
+    return H, he
+
+
+def _observation_columns(layout: Layout, structure: FitStructure) -> np.ndarray:
+    """(M, L): the θ indices each observation's residual depends on: its rig pose's block, then the shared one."""
+    pose = np.array(structure.image_pose)[np.array(structure.obs_image)]
+    gc = global_columns(layout)
+    return np.concatenate([pose_columns(layout)[pose], np.broadcast_to(gc, (structure.n_obs, gc.size))], 1)
+
+
+def _observation_extras(point, pixel, depth, weights, structure: FitStructure):
+    """(M, E): each observation's own data as ``curvature_arrays`` orders it (pixel, point, weight, depth)."""
+    cols = [pixel, point]
+    if weights is not None:
+        cols.append(jnp.asarray(weights, pixel.dtype)[:, None])
+    if structure.has_depth:
+        cols.append(depth[:, None])
+    return jnp.concatenate(cols, 1)
+
+
+def _implicit_tangent(chart: _Chart, curvature, dargs):
+    """ẋ = −H_ff⁻¹·(∂g/∂args·ȧrgs), g = ∇ₓ½‖r‖² over the free entries x, from ``curvature_arrays``' (H, C)."""
+    H, C = curvature
+    layout, st = chart.layout, chart.structure
+    free = layout.free_index
+    dbase, _, dpoints, dpixels, ddepth, _, dweights = dargs
+    de = _observation_extras(dpoints[np.array(st.obs_point)], dpixels, ddepth, dweights, st)
+    held = ~np.array(layout.free)   # the entries of θ_base that reach the residuals (the free ones are x)
+    gdot = jnp.zeros(layout.size, de.dtype).at[_observation_columns(layout, st)].add(jnp.einsum("mle,me->ml", C, de))
+    gdot = gdot + H @ jnp.where(held, dbase, 0.0)
+    return -jnp.linalg.solve(H[free][:, free], gdot[free])
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _at_optimum(chart: _Chart, x, args):
+    """``x``, the minimiser of ½‖r‖² over the free entries of θ = θ_base with x put in, as a function of
+    ``args`` = (θ_base, qref, points, pixels, depth, depth_mask, weights) by implicit differentiation.
+
+    The primal is the identity (``x`` comes from the solver); the tangent solves H·ẋ = −∂g/∂args·ȧrgs with
+    g = ∇ₓ½‖r‖² and H its exact Hessian (``curvature_arrays``, itself differentiable), so derivatives are
+    traced and compiled only when asked for.
     """
     return x
 
 
 @_at_optimum.defjvp
-def _at_optimum_jvp(fn, primals, tangents):
+def _at_optimum_jvp(chart, primals, tangents):
     x, args = primals
-    _, dargs = tangents
-
-    def grad(y, a):
-        return jax.grad(lambda z: 0.5 * jnp.sum(fn(z, a) ** 2))(y)
-
-    H = jax.jacfwd(grad, argnums=0)(x, args)
-    _, gdot = jax.jvp(lambda a: grad(x, a), (args,), (dargs,))
-    return x, -jnp.linalg.solve(H, gdot)
+    theta_base, qref, points, pixels, depth, depth_mask, weights = args
+    curv = curvature_arrays(theta_base.at[chart.layout.free_index].set(x), qref, points, pixels, depth, depth_mask,
+                            weights, structure=chart.structure, model=chart.model)
+    return x, _implicit_tangent(chart, curv, tangents[1])
 
 
 def _engine_fit(theta, qref, points, pixels, depth, depth_mask, layout: Layout, structure: FitStructure,

@@ -14,8 +14,9 @@ import numpy as np
 
 from .._checks import concrete_values, is_concrete
 from .._compile_cache import call_traced_once, program_key, program_options
-from ._fit import check_counts, given_values, optimum_arrays, solution_arrays, start_arrays, with_given
-from ._model import build_layout, expand_values
+from ._fit import (IMPLICIT_ARGS, check_counts, given_values, optimum_arrays, sensitivity_arrays, solution_arrays,
+                   start_arrays, with_given)
+from ._model import build_layout, depth_arrays, expand_values
 from ._problem import FitModel, FitProblem
 from ._solvers import DEFAULT_SOLVER, canonical_solver
 
@@ -51,15 +52,38 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     static = (st, model, solver, int(max_steps), tol, tuple(bool(b) for b in gmask))
     args = (pts, px, dep, dmask, theta_given, wts)
     values = concrete_values(args)
-    if values is not None:
-        # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
-        # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
-        # derivative at the optimum.
-        solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static), *values,
-                                    options=program_options("often"))
-    else:   # inside the caller's jit or vmap: traced with the caller's program
+    if values is None:   # inside the caller's jit or vmap: traced with the caller's program
         solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
-    return _optimum_program(*static)(solution, *args)
+        return _optimum_program(*static)(solution, *args)
+    # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
+    # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
+    # derivative at the optimum.
+    solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static),
+                                *values, options=program_options("often"))
+    wrt = _first_derivative(args)
+    if not wrt:   # no derivative asked for, or a higher one: the exact rule, traced in the caller's derivative
+        return _optimum_program(*static)(solution, *args)
+    # A first derivative over values: the optimum's sensitivities to the arguments differentiated, as one
+    # program of its own kept like the solve's; the derivative traced in the caller's is then their product
+    # with the tangents.
+    S = call_traced_once(_sensitivity_program(*static, wrt), program_key("camfit.fit_params.S", *static, wrt),
+                         solution, *values, options=program_options("once"))
+    return _optimum_program(*static, wrt)(solution, *args, S)
+
+
+# Where ``args`` holds each argument of the optimum that a caller may differentiate (θ_base carries the
+# derivatives of ``theta_given``).
+_ARG_AT = {"theta_base": 4, "points": 0, "pixels": 1, "depth": 2, "weights": 5}
+
+
+def _first_derivative(args) -> tuple:
+    """The names (``IMPLICIT_ARGS``, in order) of the ``args`` that are tracers of a first derivative over
+    values (a JVP or linearize tracer of a value), or () when none is, or one is a tracer of another tracer
+    (a higher derivative, which needs the derivatives of the sensitivities themselves)."""
+    traced = [k for k in IMPLICIT_ARGS if k in _ARG_AT and isinstance(args[_ARG_AT[k]], jax.core.Tracer)]
+    if any(isinstance(getattr(args[_ARG_AT[k]], "primal", args[_ARG_AT[k]]), jax.core.Tracer) for k in traced):
+        return ()
+    return tuple(traced)
 
 
 def _with_fixed(theta_given, layout, fixed: dict | None, dtype):
@@ -125,15 +149,33 @@ def _solution_program(structure, model, solver, max_steps, tol, given_mask, top:
 
 
 @functools.lru_cache(maxsize=64)
-def _optimum_program(structure, model, solver, max_steps, tol, given_mask):
-    """The jitted named parameters at ``_solution_program``'s solution, differentiable in the arrays by implicit
-    differentiation (``optimum_arrays``); its primal is the solution itself."""
+def _sensitivity_program(structure, model, solver, max_steps, tol, given_mask, wrt):
+    """The jitted sensitivities of ``_solution_program``'s optimum to the arguments named in ``wrt``
+    (``sensitivity_arrays``), on values, with the XLA options of a program run once."""
     layout = build_layout(structure, model)
+    free = layout.free_index
 
     def run(solution, pts, px, dep, dmask, theta_given, wts):
+        base, th, q, _, _ = solution
+        theta = with_given(base, theta_given, layout, given_mask).at[free].set(th[free])
+        dep, dmask = depth_arrays(dep, dmask, structure.n_obs, px.dtype)
+        return sensitivity_arrays(theta, q, pts, px, dep, dmask, wts, structure=structure, model=model, wrt=wrt)
+
+    return jax.jit(run, compiler_options=program_options("once") or None)
+
+
+@functools.lru_cache(maxsize=64)
+def _optimum_program(structure, model, solver, max_steps, tol, given_mask, wrt: tuple = ()):
+    """The jitted named parameters at ``_solution_program``'s solution, differentiable in the arrays by implicit
+    differentiation (``optimum_arrays``); its primal is the solution itself. With ``wrt``, it takes
+    ``_sensitivity_program``'s output last and is differentiable once, in those arguments only."""
+    layout = build_layout(structure, model)
+
+    def run(solution, pts, px, dep, dmask, theta_given, wts, S=None):
         base, th, q, ok, steps = solution
         base = with_given(base, theta_given, layout, given_mask)   # as ``start_arrays`` put them
-        theta, qref = optimum_arrays(th, q, base, pts, px, dep, dmask, wts, structure=structure, model=model)
+        theta, qref = optimum_arrays(th, q, base, pts, px, dep, dmask, wts, structure=structure, model=model,
+                                     sensitivity=(wrt, S) if wrt else None)
         return _named(theta, qref, ok, steps, layout)
 
     return jax.jit(run)
