@@ -4,8 +4,9 @@ calibration is either refused, flagged (``degenerate``), or within 5 of its own 
 13-pair calibration, moved as the variation moves it (a shrink by s about the centre c maps fx → s·fx and
 cx → c + s·(cx − c), and leaves the distortion and T alone).
 
-The subsets have 8 views: on 3–6 views of this sample the σ is about half the scatter of the subsets' answers
-(experiments/exp9_degenerate_views.py), which no flag of a degenerate set names."""
+The subsets have 8 views: of this sample's subsets of 3, 4 and 5 pairs 14, 8.7 and 2.5 % lie beyond 5σ of the
+13-pair fit, unflagged, as none is a degenerate set (their σ over f ≤ 0.03, board normals ≥ 7° apart); of 6–10
+pairs none (``python experiments/exp9_degenerate_views.py``, 80 subsets per size)."""
 
 import numpy as np
 import pytest
