@@ -274,7 +274,8 @@ def _node(n):
         m = n.mat() if n.getNode("dt").isString() else None    # an !!opencv-matrix, or a map of fields
         if m is not None:
             return np.asarray(m, np.float64).reshape(int(n.getNode("rows").real()), int(n.getNode("cols").real()))
-        return {k: _node(n.getNode(k)) for k in n.keys()}
+        # A map's fields as plain lists (as JSON reads them), so that both files read back equal.
+        return {k: (lambda x: x.tolist() if isinstance(x, np.ndarray) else x)(_node(n.getNode(k))) for k in n.keys()}
     if n.isSeq():
         items = [_node(n.at(i)) for i in range(n.size())]
         if items and all(isinstance(s, str) for s in items):
@@ -288,7 +289,7 @@ def _node(n):
 def read_opencv_yaml(path, strict: bool = True) -> dict:
     """Read a calibration file written by ``write_opencv_yaml`` (.yml/.yaml/.xml, via ``cv2.FileStorage``) or
     ``write_opencv_json`` (.json) back to its record: matrices as float64 arrays, numeric sequences as arrays,
-    lists of strings as lists. Any FileStorage file of top-level fields reads (e.g. OpenCV's own
+    lists of strings as lists, a map's fields (``projection_uncertainty``) as nested lists. Any FileStorage file of top-level fields reads (e.g. OpenCV's own
     intrinsics.yml). A .json holds the fields of ``JSON_FIELDS`` only: another is a ValueError naming it
     (``strict``), or with ``strict=False`` a warning."""
     import cv2  # here: most commands never need OpenCV, and its import is long
