@@ -74,7 +74,7 @@ class WideRig:
             return np.array([[p[0], p[8] * p[0], p[2]], [0, p[1], p[3]], [0, 0, 1]]), p[4:8].copy(), None
         if self.model == "omnidir":
             return np.array([[p[0], p[4], p[2]], [0, p[1], p[3]], [0, 0, 1]]), p[6:10].copy(), float(p[5])
-        raise ValueError(f"argument `self.model` {self.model!r} has no OpenCV form (only fisheye and omnidir have).")
+        raise ValueError(f"a {self.model!r} rig has no OpenCV form (only fisheye and omnidir have one).")
 
 
 def _off_axis_rays(theta, phi=0.0):

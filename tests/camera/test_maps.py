@@ -97,3 +97,15 @@ def test_remap_round_trip_of_a_synthetic_image():
     inside = (mx > 1) & (mx < W - 2) & (my > 1) & (my < H - 2)
     assert inside.mean() > 0.9   # balance 0 crops to the lens' image
     np.testing.assert_allclose(out[inside], scene(a, b, np.ones_like(a))[inside], atol=1.5)
+
+
+def test_longlat_new_K_of_an_equidistant_lens_is_the_lens_focal_length():
+    # An equidistant lens (k = 0) centred on the image: the edge midpoints lie θ = (W/2)/f and (H/2)/f off the
+    # axis, so longitude and latitude are π/2 ∓ θ and every candidate focal length is f; the centre (π/2, π/2)
+    # lands at the image's centre: c = (W/2, H/2) − (π/2) f.
+    W, H = SIZE
+    f = 60.0   # the edges 76° and 57° off the axis, inside longitudes and latitudes of (0, π)
+    lens = np.array([f, f, W / 2, H / 2, 0, 0, 0, 0, 0])
+    got = estimate_new_K("fisheye", lens, SIZE, projection="longlat", balance=0.4)
+    want = np.array([[f, 0, W / 2 - np.pi / 2 * f], [0, f, H / 2 - np.pi / 2 * f], [0, 0, 1]])
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
