@@ -69,10 +69,10 @@ def _coords_of(rays: np.ndarray, projection: str) -> np.ndarray:
     return np.stack([np.arccos(np.clip(-x / norm, -1, 1)), np.arctan2(z, -y)], -1)
 
 
-def _pixel_grid(W: int, H: int, dtype):
-    """(H, W, 2) OpenCV pixel centres (j, i) of a W × H image."""
-    jj, ii = jnp.meshgrid(jnp.arange(W, dtype=dtype), jnp.arange(H, dtype=dtype))
-    return jnp.stack([jj, ii], -1)
+def _grid_rays(K, W: int, H: int, projection: str):
+    """(H, W, 3) rays of the OpenCV pixel centres (j, i) of a W × H rectified image with camera matrix K."""
+    jj, ii = jnp.meshgrid(jnp.arange(W, dtype=K.dtype), jnp.arange(H, dtype=K.dtype))
+    return _rays_of(_remove_K(jnp.stack([jj, ii], -1), K), projection)
 
 
 def rectified_rays(new_K: Float[Array, "3 3"], size, projection: str = "perspective") -> Float[Array, "H W 3"]:
@@ -83,14 +83,13 @@ def rectified_rays(new_K: Float[Array, "3 3"], size, projection: str = "perspect
     """
     K = jnp.asarray(check_K(new_K, "new_K", allow_skew=True, batch=False))
     W, H = check_image_size(size)
-    return _rays_of(_remove_K(_pixel_grid(W, H, K.dtype), K), _check_projection(projection))
+    return _grid_rays(K, W, H, _check_projection(projection))
 
 
 @partial(jax.jit, static_argnames=("model", "projection", "shape"))
 def _map_program(params, R, new_K, *, model: str, projection: str, shape: tuple):
     H, W = shape
-    rays = _rays_of(_remove_K(_pixel_grid(W, H, new_K.dtype), new_K), projection)
-    pixels, valid = project_model(model, params, rays @ R)   # rᵀ R = (Rᵀ r)ᵀ: the rays in the camera's frame
+    pixels, valid = project_model(model, params, _grid_rays(new_K, W, H, projection) @ R)   # rᵀ R = (Rᵀ r)ᵀ: the rays in the camera's frame
     pixels = jnp.where(valid[..., None], pixels, _UNMAPPED).astype(jnp.float32)
     return pixels[..., 0], pixels[..., 1]
 
