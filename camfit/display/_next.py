@@ -83,29 +83,44 @@ def next_alignment(calibration, candidates=None, *, sessions, n: int = 1, sessio
     candidates and of the evaluation grid; None: ``DEPTH_QUANTILES`` of each eye's alignments' depths."""
     if int(n) < 1:
         raise ValueError(f"argument `n` must be at least 1, got {n}.")
-    lin = linearize(calibration, sessions, session=session, eye_prior=eye_prior)
-    picked = range(len(lin.names)) if eye is None else [_eye_index(lin.names, eye)]
-    W, H = calibration.image_size
-    work = [_working_depths(lin.eyes[k], sessions, session, lin.names[k], depths) for k in range(len(lin.names))]
-    ev = [points_under(lin.eyes[k], _cell_centres((W, H), EVAL_GRID, work[k]), _cell_depths(EVAL_GRID, work[k]))
-          for k in range(len(lin.names))]
-    cand = [(k, _candidates(candidates, (W, H), work[k])) for k in picked]
-    pts = np.stack([points_under(lin.eyes[k], c[:, :2], c[:, 2]) for k, c in cand])
-    G, Jc = _jacobians(lin, np.stack(ev), picked, pts)
-    s2 = np.repeat(lin.sigma2[list(picked)], pts.shape[1])
-    C, scores, best = jnp.asarray(lin.cov), [], []
-    current = float(mean_stddev(C, G))
+    pb = _problem(calibration, sessions, candidates, session, eye, depths, eye_prior)
+    C, s2, scores, best = jnp.asarray(pb.lin.cov), jnp.asarray(pb.sigma2), [], []
+    current = float(mean_stddev(C, pb.G))
     for _ in range(int(n)):
-        s = np.asarray(_scores(C, Jc, jnp.asarray(s2), G))
+        s = np.asarray(_scores(C, pb.Jc, s2, pb.G))
         b = int(np.argmin(np.where(np.isfinite(s), s, np.inf)))
         best.append(b)
         scores.append(s[b])
-        C = rank_update(C, Jc[b], s2[b])
+        C = rank_update(C, pb.Jc[b], s2[b])
+    return NextAlignment(tuple(pb.lin.names[pb.eye_of[b]] for b in best), pb.candidates[best, :2],
+                         pb.candidates[best, 2], pb.points[best], np.asarray(scores), current)
+
+
+class _Problem(NamedTuple):
+    lin: Linearized
+    G: jnp.ndarray             # (E·M, 2, P) the evaluation points' Jacobians
+    Jc: jnp.ndarray            # (K, 2, P) each candidate's rows, the picked eyes' candidates one after another
+    sigma2: np.ndarray         # (K,) each candidate's pixel variance (its eye's)
+    eye_of: np.ndarray         # (K,) each candidate's eye (index into lin.names)
+    candidates: np.ndarray     # (K, 3) [u, v, depth]
+    points: np.ndarray         # (K, 3) head frame
+
+
+def _problem(calibration, sessions, candidates, session, eye, depths, eye_prior) -> _Problem:
+    """What ``next_alignment`` ranks: the linearised session, its evaluation grid and the candidates."""
+    lin = linearize(calibration, sessions, session=session, eye_prior=eye_prior)
+    E = len(lin.names)
+    picked = list(range(E)) if eye is None else [_eye_index(lin.names, eye)]
+    size = tuple(calibration.image_size)
+    work = [_working_depths(lin.eyes[k], sessions, session, lin.names[k], depths) for k in range(E)]
+    ev = np.stack([points_under(lin.eyes[k], _cell_centres(size, EVAL_GRID, work[k]),
+                                _cell_depths(EVAL_GRID, work[k])) for k in range(E)])
+    cand = np.stack([_candidates(candidates, size, work[k]) for k in picked])
+    pts = np.stack([points_under(lin.eyes[k], c[:, :2], c[:, 2]) for k, c in zip(picked, cand)])
+    G, Jc = _jacobians(lin, ev, picked, pts)
     K = pts.shape[1]
-    rows = [(cand[b // K][0], cand[b // K][1][b % K], pts[b // K, b % K]) for b in best]
-    return NextAlignment(tuple(lin.names[k] for k, _, _ in rows), np.array([c[:2] for _, c, _ in rows]),
-                         np.array([c[2] for _, c, _ in rows]), np.array([p for _, _, p in rows]),
-                         np.asarray(scores), current)
+    return _Problem(lin, G, Jc, np.repeat(lin.sigma2[picked], K), np.repeat(picked, K), cand.reshape(-1, 3),
+                    pts.reshape(-1, 3))
 
 
 def rank_update(C, Jh, sigma2):
@@ -133,9 +148,9 @@ def _jacobians(lin: Linearized, ev, picked, pts):
     call (one compiled shape): each eye's points through its own eye."""
     M, P = ev.shape[1], lin.cov.shape[0]
     cand = np.repeat(pts[:1], len(lin.names), 0)      # the eyes not picked: rows computed and dropped
-    cand[list(picked)] = pts
+    cand[picked] = pts
     J = lin.jacobian(np.concatenate([ev, cand], 1))
-    return jnp.asarray(J[:, :M].reshape(-1, 2, P)), jnp.asarray(J[list(picked), M:].reshape(-1, 2, P))
+    return jnp.asarray(J[:, :M].reshape(-1, 2, P)), jnp.asarray(J[picked, M:].reshape(-1, 2, P))
 
 
 def points_under(eye: DisplayEye, pixels, depths) -> np.ndarray:
@@ -186,7 +201,7 @@ def _unit_linearized(cal: DisplayCalibration, units) -> Linearized:
         cov[k * p:(k + 1) * p, k * p:(k + 1) * p] = C
         s2[k] = _sigma2(C, stats(*args, sigma2=1.0).cov)
 
-    def jacobian(points):
+    def chunk(points):
         J = np.asarray(dm.unit_outputs_fn(tuple(cal.image_size), False)(
             theta, qref, points, np.zeros(points.shape[:-1] + (2,)), np.ones(points.shape[:-1])).jacobian)
         full = np.zeros(points.shape[:2] + (2, E * p))
@@ -194,7 +209,7 @@ def _unit_linearized(cal: DisplayCalibration, units) -> Linearized:
             full[k, ..., k * p:(k + 1) * p] = J[k].reshape(points.shape[1], 2, p)
         return full
 
-    return Linearized(cov, s2, eyes, tuple(u.eye for u in units), jacobian)
+    return Linearized(cov, s2, eyes, tuple(u.eye for u in units), lambda pts: _in_chunks(chunk, pts, X.shape[1]))
 
 
 def _screen_linearized(cal: DisplayCalibration, units, i: int, eye_prior: bool) -> Linearized:
@@ -227,7 +242,7 @@ def _screen_linearized(cal: DisplayCalibration, units, i: int, eye_prior: bool) 
                         cal.loss_scale, s) for s in (sigma_px, 1.0)]
     U = len(units)
 
-    def jacobian(points):
+    def chunk(points):
         Xs = np.repeat(points[:1], U, 0)      # the other wearings' rows are computed and dropped
         Xs[sel] = points
         d = data._replace(X=jnp.asarray(Xs), uv=jnp.zeros(Xs.shape[:-1] + (2,)), w=jnp.ones(Xs.shape[:-1]),
@@ -236,7 +251,15 @@ def _screen_linearized(cal: DisplayCalibration, units, i: int, eye_prior: bool) 
         return J.reshape(U, Xs.shape[1], 2, len(theta))[sel]
 
     return Linearized(st[0].cov, np.full(len(sel), _sigma2(st[0].cov, st[1].cov)), eyes,
-                      tuple(units[k].eye for k in sel), jacobian)
+                      tuple(units[k].eye for k in sel), lambda pts: _in_chunks(chunk, pts, X.shape[1]))
+
+
+def _in_chunks(fn, points, size: int):
+    """``fn`` of points (E, N, 3) in chunks of ``size`` along N, the fit's own padded shape (its compiled
+    program serves them), joined."""
+    N = points.shape[1]
+    padded = points[:, np.minimum(np.arange(-(-N // size) * size), N - 1)]
+    return np.concatenate([fn(padded[:, j:j + size]) for j in range(0, padded.shape[1], size)], 1)[:, :N]
 
 
 def _sigma2(C, C1) -> float:
