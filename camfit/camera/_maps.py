@@ -132,18 +132,47 @@ def undistort_rectify_map(model: str, params: Float[Array, " n"], R: Float[Array
     return to_host(maps)
 
 
+_EDGE_STEPS = 64
+"""Points on each segment from the principal point to an edge midpoint, where ``estimate_new_K`` trims it
+(then refined by ``_EDGE_BISECTIONS`` halvings)."""
+
+_EDGE_BISECTIONS = 40
+"""Halvings of the last scan step, which put a trimmed edge point within 2⁻⁴⁰ of the segment of its limit."""
+
+_MAX_OFF_AXIS_DEG = {"perspective": 80.0, "longlat": 89.0, "cylindrical": 180.0}
+"""The widest angle off the rectified z axis that ``estimate_new_K`` lets a view reach: a perspective view's
+tangents grow without bound towards 90°, and longlat's latitude is undefined at its poles (±x, 90° off) and
+jumps behind the rectified plane."""
+
+
+def _edge_rays(model: str, params, q: np.ndarray, R: np.ndarray, projection: str):
+    """Rotated rays (…, 3) of pixels ``q`` (…, 2) and whether each may frame a rectified view of ``projection``."""
+    rays, valid = to_host(_unproject(model, params, jnp.asarray(q, params.dtype)))
+    rays = rays @ R.T
+    cos_max = np.cos(np.radians(_MAX_OFF_AXIS_DEG[projection]))
+    return rays, valid & (rays[..., 2] >= cos_max * np.linalg.norm(rays, axis=-1))
+
+
 def _edge_coords(model: str, params, image_size, R, projection: str) -> np.ndarray:
-    """The rectified coordinates (a, b) (4, 2) of the image's four edge midpoints, as cv2.fisheye takes them."""
+    """The rectified coordinates (a, b) (4, 2) of the image's four edge midpoints, as cv2.fisheye takes them,
+    each moved in towards the principal point to the last point that may frame the view, where it may not."""
     W, H = image_size
     edges = np.array([[W // 2, 0], [W, H // 2], [W // 2, H], [0, H // 2]], np.float64)
-    rays, valid = to_host(_unproject(model, params, jnp.asarray(edges, params.dtype)))
-    rays = rays @ np.asarray(R, np.float64).T
-    if not np.all(valid):
-        raise ValueError("argument `params` leaves an edge midpoint of `image_size` outside the model's valid "
-                         "region, so no rectified view can be fitted to it.")
-    if projection == "perspective" and np.any(rays[:, 2] <= 0):
-        raise ValueError("argument `projection` is 'perspective' but an edge midpoint of the image lies 90° or "
-                         "more off the rectified axis; choose 'longlat' (or 'cylindrical').")
+    centre = np.asarray(params[2:4], np.float64)
+    R = np.asarray(R, np.float64)
+    t = np.linspace(0.0, 1.0, _EDGE_STEPS + 1)
+    keep = np.logical_and.accumulate(
+        _edge_rays(model, params, centre + t[None, :, None] * (edges - centre)[:, None], R, projection)[1], axis=1)
+    if not np.all(keep[:, 0]):
+        raise ValueError("argument `params` puts the principal point outside the model's valid region (or, with "
+                         f"`R`, more than {_MAX_OFF_AXIS_DEG[projection]}° off the rectified axis).")
+    lo = t[keep.sum(1) - 1]
+    hi = np.minimum(lo + t[1], 1.0)
+    for _ in range(_EDGE_BISECTIONS if not np.all(lo == 1.0) else 0):
+        mid = (lo + hi) / 2
+        ok = _edge_rays(model, params, centre + mid[:, None] * (edges - centre), R, projection)[1]
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    rays = _edge_rays(model, params, centre + lo[:, None] * (edges - centre), R, projection)[0]
     return _coords_of(rays, projection)
 
 
@@ -154,9 +183,12 @@ def estimate_new_K(model: str, params: Float[Array, " n"], image_size, R: Float[
     cv2.fisheye.estimateNewCameraMatrixForUndistortRectify chooses it, for any model and ``projection``.
 
     The four edge midpoints of ``image_size`` are unprojected, rotated by ``R`` and taken to the rectified
-    coordinates (a, b); the principal point puts their mean at the image's centre, and the focal length is
-    ``balance`` (clipped to [0, 1]) of the way from the largest one (0: only valid pixels, the edges cropped)
-    to the smallest (1: all four edges in view), divided by ``fov_scale``, with the lens' aspect fx/fy.
+    coordinates (a, b); a midpoint outside the model's valid region (a circular fisheye's dark border) or
+    further off the rectified axis than the view can reach (80° for "perspective", 89° for "longlat") is moved in towards the principal point
+    to the last point that is not (cv2 takes it as it is; the two agree where no midpoint moves). The
+    principal point puts their mean at the image's centre, and the focal length is ``balance`` (clipped to
+    [0, 1]) of the way from the largest one (0: only valid pixels, the edges cropped) to the smallest (1: all
+    four edges in view), divided by ``fov_scale``, with the lens' aspect fx/fy.
     ``new_size`` scales the result to another (W, H).
     """
     p = _check_params(model, params)

@@ -109,3 +109,13 @@ def test_longlat_new_K_of_an_equidistant_lens_is_the_lens_focal_length():
     got = estimate_new_K("fisheye", lens, SIZE, projection="longlat", balance=0.4)
     want = np.array([[f, 0, W / 2 - np.pi / 2 * f], [0, f, H / 2 - np.pi / 2 * f], [0, 0, 1]])
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
+def test_perspective_new_K_of_a_lens_wider_than_the_view_stops_at_80_degrees():
+    # An equidistant lens whose edge midpoints lie 115° and 86° off the axis: each is moved in to 80°, so the
+    # normalised edges are ±tan 80° and balance 0 gives f = (W/2)/tan 80°.
+    W, H = SIZE
+    lens = np.array([40.0, 40.0, W / 2, H / 2, 0, 0, 0, 0, 0])
+    got = estimate_new_K("fisheye", lens, SIZE, balance=0.0)
+    np.testing.assert_allclose(got[0, 0], (W / 2) / np.tan(np.radians(80)), rtol=1e-9)
+    np.testing.assert_allclose(got[:2, 2], [W / 2, H / 2], atol=1e-9)
