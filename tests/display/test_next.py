@@ -102,16 +102,12 @@ def test_top_ranked_beats_every_candidate_by_brute_force(case):
     model, sessions, cal = case
     pb = _next._problem(cal, sessions, None, 0, None, None, True)
     best = next_alignment(cal, sessions=sessions, session=0)
-    C = pb.lin.cov
-    info = scaled_covariance(C, 1.0)
-    G = np.asarray(pb.G)
-    brute = []
-    for k in range(len(pb.Jc)):
-        Jh = np.asarray(pb.Jc[k])
-        Ck = scaled_covariance(info + Jh.T @ Jh / pb.sigma2[k], 1.0)
-        lam = np.linalg.eigvalsh(np.einsum("mip,mjp->mij", G @ Ck, G))[:, -1]
-        brute.append(np.mean(np.sqrt(np.maximum(lam, 0.0))))
-    brute = np.array(brute)
+    Jc, G = np.asarray(pb.Jc), np.asarray(pb.G)
+    N = scaled_covariance(pb.lin.cov, 1.0) + np.einsum("kip,kiq->kpq", Jc, Jc) / pb.sigma2[:, None, None]
+    d = np.sqrt(np.einsum("kpp->kp", N))
+    Ck = np.linalg.inv(N / (d[:, :, None] * d[:, None, :])) / (d[:, :, None] * d[:, None, :])   # all at once
+    lam = np.linalg.eigvalsh(np.einsum("kmip,kmjp->kmij", np.einsum("mip,kpq->kmiq", G, Ck), G[None]))[..., -1]
+    brute = np.mean(np.sqrt(np.maximum(lam, 0.0)), 1)
     k = int(np.argmin(brute))
     assert best.mean_stddev_px[0] <= brute.min() * (1 + 1e-9)
     assert abs(best.mean_stddev_px[0] - brute[k]) <= 1e-9 * brute[k]
