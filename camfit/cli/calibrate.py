@@ -157,7 +157,7 @@ def _board_hint(det, board) -> None:
     if not found and not missing:
         return
     probe = missing[0] if len(missing) > len(found) else found[0]
-    size = board_size_in(probe, board, larger_only=probe in det.corners and probe in found)
+    size = board_size_in(probe, board, larger_only=probe in found)
     if size is None:
         return
     why = (f"the {board[0]}x{board[1]} board was not found in {len(missing)} of {len(det.corners)} images"
@@ -243,17 +243,17 @@ def _check_inside(views: dict, size) -> None:
                                  "do): are the corners from another image size?")
 
 
-def _refuse_views(obj, size, eyes: dict, names, fix: dict, paths: dict, where: str) -> None:
+def _refuse_views(obj, size, eyes: dict, names, fix: dict, paths: dict, from_images: bool) -> None:
     """The joint fit's refusals (``refuse_bad_views``) before it, naming each view by its key and, from
-    images, its files (the fit itself would name view indices and its arguments)."""
+    images, its files, and each camera by its option (the fit itself names view indices and its arguments)."""
     stacked = {e: stack_views(obj, eyes[e], names) for e in eyes}
     X = next(iter(stacked.values()))[0]
     stereo = len(eyes) > 1
     files = {v: [os.path.basename(paths[e][v]) for e in eyes if v in paths.get(e, {})] for v in names}
     shown = [f"{v} ({', '.join(files[v])})" if files[v] else v for v in names]
-    labels = {e: (f"{where}, {e} views" if stereo else where) if "{}" not in where else
-              where.format(e if stereo else "camera").replace("camera images", "images") for e in eyes}
-    labels["views"] = where.format("").replace("  ", " ") if stereo else labels["left"]
+    where = "the images" if from_images else "option `--corners`"
+    labels = {e: (f"the {e} images" if from_images else f"{where}, {e} views") if stereo else where for e in eyes}
+    labels["views"] = where
     free = [n for n in ("fx", "fy", "cx", "cy") if not {n, f"left.{n}", f"right.{n}"} & set(fix)]
     refuse_bad_views(X[0] if np.all(X == X[:1]) else None, {e: p for e, (_, p) in stacked.items()}, size, free,
                      names=shown, labels=labels)
@@ -360,7 +360,7 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
 
     eyes, names, missing = _joint_views(views)
     stereo = "right" in eyes
-    _refuse_views(obj, size, eyes, names, fix, paths, "option `--corners`" if args.corners else "the {} images")
+    _refuse_views(obj, size, eyes, names, fix, paths, from_images=not args.corners)
     started = None
     if not args.no_figures:
         started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
