@@ -24,9 +24,16 @@ B. Leave-one-out over each session's 20 alignments (fit 19, predict the 20th)
 
 Writes results/exp8_display/{results.md, prediction.png, eye_ipd.png, loo.png}.
 
+C. (``--next``) The next alignment (``camfit.display.next_alignment``): per wearing (one headset each), model
+   "frustum", held-out error against the clicks per eye, for the recorded order (the first k of the 20) and the
+   ranked order: the first 6 recorded (the least the model fits), then each click where ``next_alignment``
+   asks for it (re-fitted after each), made by the true eye with the session's noise. Writes
+   results/exp8_display/next_alignment/{results.md, next_alignment.png, rows.json.gz}.
+
     python experiments/exp8_display.py            # 4 headsets × 10 sessions
     python experiments/exp8_display.py --quick    # 1 headset × 5 sessions
     python experiments/exp8_display.py --replot   # the figures again, from results/exp8_display/rows.json.gz
+    python experiments/exp8_display.py --next     # part C: 20 wearings (--next --smoke: 2)
 """
 
 from __future__ import annotations
@@ -134,7 +141,159 @@ def medians(rows, key):
     return out
 
 
+NEXT_SEEDS = 20
+NEXT_FIRST, NEXT_LAST = 6, 20     # clicks per eye: the frustum's least (its DLT start), the recorded session's all
+NEXT_TAIL_DOF = 3.0               # the clicks' Student-t noise, as data_synth's alignments
+
+
+def true_eyes(ds, i):
+    """Session i's true eyes (``DisplayEye``, no fit) from data_synth's screens and eye centres."""
+    out = {}
+    for e, c in ds.screens.items():
+        p = ds.eye_positions[i][e]
+        out[e] = camfit.display.DisplayScreen.from_corners(c["lower_left"], c["lower_right"], c["upper_left"], SIZE,
+                                                           p, e).eye_at(p)
+    return out
+
+
+def held_errors(cal, ds, e):
+    """(RMS px against the held-out alignments' noise-free pixels, against the observed ones) of eye e."""
+    pred = cal.sessions[0][e].project(ds.sessions[0][e]["points"][N_FIT:])
+    return rms(pred, ds.pixels_true[0][e][N_FIT:]), rms(pred, ds.sessions[0][e]["pixels"][N_FIT:])
+
+
+def ranked_wearing(seed, rows, picks):
+    """One wearing's recorded and ranked orders (module docstring, C): a row per eye, order and click count."""
+    ds = data_synth.alignment_sessions(seed, n_sessions=1, n_alignments=N_FIT + N_HELD)
+    truth, rng = true_eyes(ds, 0), np.random.default_rng([seed, 2])
+    for k in range(NEXT_FIRST, NEXT_LAST + 1):
+        cal = camfit.calibrate_display([sub(ds.sessions[0], 0, k)], SIZE, model="frustum")
+        for e in EYES:
+            rows.append(dict(seed=seed, eye=e, order="recorded", k=k, **dict(zip(("held_true", "held_obs"),
+                                                                                held_errors(cal, ds, e)))))
+    sess, spare = sub(ds.sessions[0], 0, NEXT_FIRST), dict.fromkeys(EYES, NEXT_FIRST)   # the unused recorded clicks
+    for k in range(NEXT_FIRST, NEXT_LAST + 1):
+        cal = camfit.calibrate_display([sess], SIZE, model="frustum")
+        for e in EYES:
+            rows.append(dict(seed=seed, eye=e, order="ranked", k=k, **dict(zip(("held_true", "held_obs"),
+                                                                              held_errors(cal, ds, e)))))
+        if k == NEXT_LAST:
+            break
+        asked = {e: ask(cal, sess, e) for e in EYES}
+        for e, nxt in asked.items():
+            if nxt is None:       # a failed fit: the wearer makes the next recorded click instead
+                j = spare[e]
+                spare[e] += 1
+                X, px = ds.sessions[0][e]["points"][j:j + 1], ds.sessions[0][e]["pixels"][j:j + 1]
+                picks.append(dict(seed=seed, eye=e, k=k + 1, fallback=True))
+            else:
+                X = camfit.display._next.points_under(truth[e], nxt.pixels, nxt.depths)
+                err = rng.standard_t(NEXT_TAIL_DOF, (1, 2)) / np.sqrt(NEXT_TAIL_DOF / (NEXT_TAIL_DOF - 2))
+                px = nxt.pixels + ds.noise_px[0] * err
+                picks.append(dict(seed=seed, eye=e, k=k + 1, u=float(nxt.pixels[0, 0]), v=float(nxt.pixels[0, 1]),
+                                  depth=float(nxt.depths[0]), predicted_px=float(nxt.mean_stddev_px[0]),
+                                  current_px=nxt.current_px, fallback=False))
+            sess[e] = {"points": np.concatenate([sess[e]["points"], X]),
+                       "pixels": np.concatenate([sess[e]["pixels"], px])}
+
+
+def ask(cal, sess, e):
+    """``next_alignment`` for eye e, or None where the fit failed (not converged, or the ranking refuses it)."""
+    if not cal.sessions[0][e].converged:
+        return None
+    try:
+        return camfit.display.next_alignment(cal, sessions=[sess], eye=e)
+    except ValueError:
+        return None
+
+
+def clicks_to_reach(med, order, target):
+    """The fewest clicks at which ``order``'s median error is at or below ``target`` (None: not within 20)."""
+    return next((k for k in range(NEXT_FIRST, NEXT_LAST + 1) if med[(order, k)] <= target), None)
+
+
+def next_run(argv):
+    """Part C (module docstring): the ranked against the recorded order over ``NEXT_SEEDS`` wearings."""
+    seeds = range(300, 300 + (2 if "--smoke" in argv else NEXT_SEEDS))
+    d = out_dir("exp8_display/next_alignment")
+    rows, picks, t0 = [], [], time.perf_counter()
+    for s in seeds:
+        ranked_wearing(s, rows, picks)
+        progress(f"wearing {s}: done ({time.perf_counter() - t0:.0f} s)")
+    ks = range(NEXT_FIRST, NEXT_LAST + 1)
+    med = {key: {(o, k): float(np.median([r[key] for r in rows if r["order"] == o and r["k"] == k]))
+                 for o in ("recorded", "ranked") for k in ks} for key in ("held_true", "held_obs")}
+    curve = [dict(clicks=k, **{f"{o}_{key}": med[key][(o, k)] for key in ("held_true", "held_obs")
+                               for o in ("recorded", "ranked")}) for k in ks]
+    reach = [dict(against=key, recorded_clicks=kr, target_px=med[key][("recorded", kr)],
+                  ranked_clicks=clicks_to_reach(med[key], "ranked", med[key][("recorded", kr)]))
+             for key in ("held_true", "held_obs") for kr in (10, 15, 20)]
+    n_eyes = len(seeds) * len(EYES)
+    sections = [
+        ("What is measured", __doc__.split("\n\n")[4]),
+        ("Clicks to reach the recorded order's error", table(reach, None, {"target_px": ".2f"})
+         + f"\n`target_px`: the recorded order's median held-out RMS (px, {n_eyes} eyes) after `recorded_clicks`; "
+           "`ranked_clicks`: the fewest clicks after which the ranked order's median is at or below it "
+           "(`held_true`: against the noise-free pixels; `held_obs`: the observed ones).\n"),
+        ("Held-out RMS error per click (px, median over eyes)",
+         table(curve, None, {c: ".2f" for c in curve[0] if c != "clicks"})),
+        ("Time", f"The whole run {time.perf_counter() - t0:.0f} s ({len(picks)} ranked clicks, of which "
+                 f"{sum(p['fallback'] for p in picks)} fell back to the next recorded click: a fit that did not "
+                 "converge, or put the eye's alignments behind it, has no uncertainty to rank by).\n"),
+    ]
+    write_markdown(d, "Experiment 8, part C — the next alignment to ask the wearer for", header(__file__, argv),
+                   sections)
+    import gzip
+    import json
+
+    with gzip.open(d / "rows.json.gz", "wt") as f:
+        json.dump(dict(rows=rows, picks=picks), f, default=float)
+    next_figure(d, rows, picks, med, n_eyes)
+    progress(f"wrote {d}/results.md")
+
+
+def next_figure(d, rows, picks, med, n_eyes):
+    """next_alignment.png: the held-out error per click of both orders (median, quartiles), and the ranked picks."""
+    import matplotlib.pyplot as plt
+
+    ks = np.arange(NEXT_FIRST, NEXT_LAST + 1)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
+    for ax, key, title in ((axes[0], "held_true", "against the noise-free pixels"),
+                           (axes[1], "held_obs", "against the observed pixels")):
+        for o, c in (("recorded", "C3"), ("ranked", "C0")):
+            q = np.array([np.percentile([r[key] for r in rows if r["order"] == o and r["k"] == k], [25, 75])
+                          for k in ks])
+            ax.fill_between(ks, q[:, 0], q[:, 1], color=c, alpha=0.15, lw=0)
+            ax.plot(ks, [med[key][(o, k)] for k in ks], "o-", color=c, ms=4,
+                    label=f"{o} order (median, quartiles)")
+        ax.set_yscale("log")
+        ax.set_xlabel("clicks (alignments) per eye")
+        ax.set_ylabel("held-out RMS error (px)")
+        ax.set_title(title, fontsize=10)
+        ax.set_xticks(ks[::2])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    ax = axes[2]
+    picks = [p for p in picks if not p["fallback"]]
+    sc = ax.scatter([p["u"] for p in picks], [p["v"] for p in picks], c=[p["depth"] for p in picks], s=14,
+                    cmap="viridis", alpha=0.6)
+    fig.colorbar(sc, ax=ax, label="depth asked for (m)")
+    ax.set_xlim(0, SIZE[0])
+    ax.set_ylim(SIZE[1], 0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title("where the ranked clicks were asked for (display pixels)", fontsize=10)
+    fig.suptitle(f"Model \"frustum\": the recorded order against next_alignment's ({n_eyes} eyes, "
+                 f"{NEXT_FIRST} recorded clicks first)", fontsize=11)
+    fig.savefig(d / "next_alignment.png", dpi=90)
+    plt.close(fig)
+
+
 def main(argv):
+    if "--next" in argv:
+        next_run(argv)
+        return
     if "--replot" in argv:     # redraw the figures from the last run's rows.json.gz
         import gzip
         import json

@@ -290,14 +290,19 @@ def _eye_index(names, eye) -> int:
 
 
 def _working_depths(eye: DisplayEye, sessions, i, name, depths) -> np.ndarray:
-    """The working depths: ``depths`` if given, else ``DEPTH_QUANTILES`` of the eye's alignments' depths."""
+    """The working depths: ``depths`` if given, else ``DEPTH_QUANTILES`` of the eye's alignments' depths (those in
+    front of the fitted eye)."""
     if depths is not None:
         d = np.asarray(depths, np.float64).reshape(-1)
         if len(d) == 0 or not np.all(np.isfinite(d) & (d > 0)):
             raise ValueError("argument `depths` must hold one or more positive finite depths in metres.")
         return d
     X = np.asarray(sessions[i][name]["points"], np.float64)
-    return np.quantile(X @ eye.R[2] + eye.tvec[2], DEPTH_QUANTILES)
+    z = X @ eye.R[2] + eye.tvec[2]
+    if not np.any(z > 0):
+        raise ValueError(f"argument `calibration` puts every alignment of sessions[{i}]['{name}'] behind the eye: "
+                         "a failed fit has no uncertainty to rank by (give `depths`, or add alignments).")
+    return np.quantile(z[z > 0], DEPTH_QUANTILES)
 
 
 def _cell_centres(size, grid, work) -> np.ndarray:
