@@ -20,10 +20,13 @@ import warnings
 import numpy as np
 
 from ._calibrate import sequential_camera, sequential_stereo
+from ._rig import calibrate_rig
 from ._stereo_fast import CameraCalibration, StereoCalibration
 from ._stereo_fast import calibrate_camera_fast as _joint_camera
 from ._stereo_fast import calibrate_stereo_fast as _joint_stereo
 from ._view_checks import refuse_bad_views
+from ._wide_rows import (WIDE_MODELS, WideCameraCalibration, WideStereoCalibration, rig_start, wide_camera,
+                         wide_fix)
 
 METHODS = ("joint", "sequential")
 
@@ -78,6 +81,8 @@ def calibrate_camera(object_points, pixels, image_size, *, method: str | None = 
     ``method="sequential"`` takes camfit's general fitter's (``distortion``, ``fix`` as name → value,
     ``solver``, ``max_steps``, ``loss``, ``loss_scale``) and returns a ``FitResult``.
     """
+    if options.get("distortion") in WIDE_MODELS and method in (None, "joint"):
+        return _wide_camera(object_points, pixels, image_size, **options)
     method = _method("camera", method, options)
     _check("camera", method, options)
     if method == "sequential":
@@ -110,6 +115,8 @@ def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_
                       "image_size, method='sequential', left=left, right=right)", DeprecationWarning, stacklevel=2)
         options.update(left=old_positional[0], right=old_positional[1])
         method = "sequential"
+    if options.get("distortion") in WIDE_MODELS and method in (None, "joint"):
+        return _wide_stereo(object_points, pixels_left, pixels_right, image_size, **options)
     method = _method("stereo", method, options)
     _check("stereo", method, options)
     if method == "joint":
@@ -122,6 +129,64 @@ def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_
         if options.get(eye) is None:
             options[eye] = sequential_camera(object_points, list(pixels), image_size, fix=fix, **mono)
     return sequential_stereo(object_points, list(pixels_left), list(pixels_right), image_size, **options)
+
+
+def _one_board(object_points):
+    """The rig's board (N, 3) of ``object_points`` (N, 3), or (V, N, 3) holding one board V times."""
+    X = np.asarray(object_points, np.float64)
+    if X.ndim == 3 and np.all(X == X[:1]):
+        X = X[0]
+    if X.ndim != 2:
+        raise ValueError("argument `object_points` must be one board (N, 3) for a wide-angle model (or V copies).")
+    return X
+
+
+def _stacked(arrays, n: int):
+    """(n, …) of ``arrays`` (a sequence of n arrays or None), or None."""
+    return None if arrays is None or any(a is None for a in arrays) else np.stack([np.asarray(a) for a in arrays])
+
+
+def _per_eye(a):
+    """(2, V, N) of a mask or weights given for both images (V, N) or per image (2, V, N), or None."""
+    return None if a is None else np.broadcast_to(np.asarray(a), (2,) + np.shape(a)[-2:])
+
+
+def _wide_camera(object_points, pixels, image_size, *, distortion: str, K=None, D=None, xi=None, fix=(),
+                 fix_skew: bool = True, mask=None, weights=None, max_iterations: int = 500,
+                 xtol=None) -> WideCameraCalibration:
+    """``calibrate_camera`` for a wide-angle model: one camera of ``calibrate_rig`` (the skew held unless
+    ``fix_skew=False``; ``K``, ``D``, ``xi``: a start, as cv2.fisheye/cv2.omnidir take them)."""
+    K0, d0 = rig_start(distortion, K, D, xi, "")
+    res = calibrate_rig(_one_board(object_points), np.asarray(pixels, np.float64)[None], _stacked([mask], 1)
+                        if mask is not None else None, image_size, distortion=distortion,
+                        fix=wide_fix(distortion, fix, fix_skew), K=None if K0 is None else [K0],
+                        dist=None if K0 is None else [d0], weights=None if weights is None else _stacked([weights], 1),
+                        max_iterations=max_iterations, xtol=xtol)
+    c = res.cameras["cam0"]
+    return WideCameraCalibration(*wide_camera(distortion, np.r_[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], c.dist],
+                                              c.stddev, c.rms_px, c.per_view_rms_px),
+                                 res.rvecs, res.tvecs, res.iterations, res.converged)
+
+
+def _wide_stereo(object_points, pixels_left, pixels_right, image_size, *, distortion: str, K_left=None,
+                 D_left=None, xi_left=None, K_right=None, D_right=None, xi_right=None, fix=(),
+                 fix_skew: bool = True, fix_intrinsics: bool = False, mask=None, weights=None,
+                 max_iterations: int = 500, xtol=None) -> WideStereoCalibration:
+    """``calibrate_stereo`` for a wide-angle model: the two cameras "left" and "right" of ``calibrate_rig``
+    (``fix`` names "k1" for both, "left.k1" for one; ``mask``/``weights`` (V, N) for both images, or (2, V, N))."""
+    starts = [rig_start(distortion, K_left, D_left, xi_left, "_left"),
+              rig_start(distortion, K_right, D_right, xi_right, "_right")]
+    res = calibrate_rig(_one_board(object_points), np.stack([np.asarray(pixels_left, np.float64),
+                                                             np.asarray(pixels_right, np.float64)]),
+                        _per_eye(mask), image_size, distortion=distortion, fix=wide_fix(distortion, fix, fix_skew),
+                        camera_names=("left", "right"), K=_stacked([k for k, _ in starts], 2),
+                        dist=_stacked([d for _, d in starts], 2), fix_intrinsics=fix_intrinsics,
+                        weights=_per_eye(weights), max_iterations=max_iterations, xtol=xtol)
+    cams = [res.cameras[n] for n in ("left", "right")]
+    left, right = (wide_camera(distortion, np.r_[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], c.dist], c.stddev,
+                               c.rms_px, c.per_view_rms_px) for c in cams)
+    return WideStereoCalibration(left, right, cams[1].R, cams[1].T, cams[1].stddev_R, cams[1].stddev_T, res.rvecs,
+                                 res.tvecs, res.rms_px, res.iterations, res.converged)
 
 
 def calibrate_camera_fast(*args, **kwargs) -> CameraCalibration:
