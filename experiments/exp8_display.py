@@ -27,7 +27,8 @@ Writes results/exp8_display/{results.md, prediction.png, eye_ipd.png, loo.png}.
 C. (``--next``) The next alignment (``camfit.display.next_alignment``): per wearing (one headset each), model
    "frustum", held-out error against the clicks per eye, for the recorded order (the first k of the 20) and the
    ranked order: the first 6 recorded (the least the model fits), then each click where ``next_alignment``
-   asks for it (re-fitted after each), made by the true eye with the session's noise. Writes
+   asks for it (re-fitted after each; at the tracked points' depths 0.15, 1.075 or 2 m), made by the true eye
+   with the session's noise (a fit that failed takes the next recorded click instead). Writes
    results/exp8_display/next_alignment/{results.md, next_alignment.png, rows.json.gz}.
 
     python experiments/exp8_display.py            # 4 headsets × 10 sessions
@@ -144,6 +145,7 @@ def medians(rows, key):
 NEXT_SEEDS = 20
 NEXT_FIRST, NEXT_LAST = 6, 20     # clicks per eye: the frustum's least (its DLT start), the recorded session's all
 NEXT_TAIL_DOF = 3.0               # the clicks' Student-t noise, as data_synth's alignments
+NEXT_DEPTHS = (0.15, 1.075, 2.0)  # m: the depths asked for, data_synth's range of tracked points (its ends, middle)
 
 
 def true_eyes(ds, i):
@@ -202,7 +204,7 @@ def ask(cal, sess, e):
     if not cal.sessions[0][e].converged:
         return None
     try:
-        return camfit.display.next_alignment(cal, sessions=[sess], eye=e)
+        return camfit.display.next_alignment(cal, sessions=[sess], eye=e, depths=NEXT_DEPTHS)
     except ValueError:
         return None
 
@@ -255,6 +257,7 @@ def next_run(argv):
 def next_figure(d, rows, picks, med, n_eyes):
     """next_alignment.png: the held-out error per click of both orders (median, quartiles), and the ranked picks."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
 
     ks = np.arange(NEXT_FIRST, NEXT_LAST + 1)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
@@ -267,6 +270,9 @@ def next_figure(d, rows, picks, med, n_eyes):
             ax.plot(ks, [med[key][(o, k)] for k in ks], "o-", color=c, ms=4,
                     label=f"{o} order (median, quartiles)")
         ax.set_yscale("log")
+        ax.yaxis.set_major_locator(FixedLocator([1, 1.5, 2, 3, 5, 7, 10, 15, 20, 30]))
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("clicks (alignments) per eye")
         ax.set_ylabel("held-out RMS error (px)")
         ax.set_title(title, fontsize=10)
@@ -276,8 +282,8 @@ def next_figure(d, rows, picks, med, n_eyes):
     ax = axes[2]
     picks = [p for p in picks if not p["fallback"]]
     sc = ax.scatter([p["u"] for p in picks], [p["v"] for p in picks], c=[p["depth"] for p in picks], s=14,
-                    cmap="viridis", alpha=0.6)
-    fig.colorbar(sc, ax=ax, label="depth asked for (m)")
+                    cmap="viridis", alpha=0.6, vmin=min(NEXT_DEPTHS), vmax=max(NEXT_DEPTHS))
+    fig.colorbar(sc, ax=ax, label="depth asked for (m)", ticks=NEXT_DEPTHS)
     ax.set_xlim(0, SIZE[0])
     ax.set_ylim(SIZE[1], 0)
     ax.set_aspect("equal")
