@@ -77,13 +77,16 @@ _ARG_AT = {"theta_base": 4, "points": 0, "pixels": 1, "depth": 2, "weights": 5}
 
 
 def _first_derivative(args) -> tuple:
-    """The names (``IMPLICIT_ARGS``, in order) of the ``args`` that are tracers of a first derivative over
-    values (a JVP or linearize tracer of a value), or () when none is, or one is a tracer of another tracer
-    (a higher derivative, which needs the derivatives of the sensitivities themselves)."""
-    traced = [k for k in IMPLICIT_ARGS if k in _ARG_AT and isinstance(args[_ARG_AT[k]], jax.core.Tracer)]
-    if any(isinstance(getattr(args[_ARG_AT[k]], "primal", args[_ARG_AT[k]]), jax.core.Tracer) for k in traced):
+    """The names (``IMPLICIT_ARGS``, in order) of the ``args`` that are tracers of one first derivative over
+    values (JVP or linearize tracers of values, all of one trace), or () when none is, or when the derivative
+    is of a higher order (a tracer of a tracer, or tracers of two traces), which needs the derivatives of the
+    sensitivities themselves."""
+    traced = {k: args[i] for k, i in _ARG_AT.items() if isinstance(args[i], jax.core.Tracer)}
+    if any(isinstance(getattr(a, "primal", a), jax.core.Tracer) for a in traced.values()):
         return ()
-    return tuple(traced)
+    if len({id(getattr(a, "_trace", a)) for a in traced.values()}) > 1:
+        return ()
+    return tuple(k for k in IMPLICIT_ARGS if k in traced)
 
 
 def _with_fixed(theta_given, layout, fixed: dict | None, dtype):

@@ -291,6 +291,11 @@ def test_implicit_derivatives_match_finite_differences():
     fd_w = (np.asarray(f(pix0, w0 + hw * wdir)) - np.asarray(f(pix0, w0 - hw * wdir))) / (2 * hw)
     assert np.all(np.abs(fd_w) > 1e-7)                 # the fit does depend on the weights
     np.testing.assert_allclose(np.asarray(jvp_w), fd_w, rtol=1e-4, atol=1e-9)
+    # Over values (not under jit), a first derivative comes from the optimum's sensitivities, computed by a
+    # program of their own: the same as the rule traced under jit, for both arguments at once.
+    _, jvp_values = jax.jvp(out, (pix0, w0), (direction, wdir))
+    _, jvp_traced = jax.jvp(f, (pix0, w0), (direction, wdir))
+    np.testing.assert_allclose(np.asarray(jvp_values), np.asarray(jvp_traced), rtol=1e-9, atol=1e-15)
     # The named parameters are the fit's own (the primal of the differentiated function), to the solver's
     # convergence: the two compiled programs round differently (seen 4e-13 on the IPD, 3e-9 m on the
     # 12-point rig's position, its least well-determined parameter).
