@@ -40,8 +40,8 @@ from ._id_corners import id_corners_from_detections as id_corners_from_detection
 from ._id_corners import read_id_corners as read_id_corners
 from ._id_corners import write_id_corners as write_id_corners
 from ._sample import sample_stereo_9x6 as sample_stereo_9x6
-from ._rig import CAMERA_MODELS as CAMERA_MODELS
-from ._rig import CameraModel as CameraModel
+from ._rig import RIG_MODELS as RIG_MODELS
+from ._rig import RigModel as RigModel
 from ._rig import RigCalibration as RigCalibration
 from ._rig import RigCamera as RigCamera
 from ._rig import calibrate_rig as calibrate_rig

@@ -1,7 +1,7 @@
 """An N-camera rig calibrated in one fit from views of a planar board, whole or in part (cv2.calibrateMultiview's
 model, with partial views).
 
-``calibrate_rig`` fits, jointly, each camera's intrinsics and distortion (its own model, ``CAMERA_MODELS``), the
+``calibrate_rig`` fits, jointly, each camera's intrinsics and distortion (its own model, ``RIG_MODELS``), the
 board's pose per view in the reference camera (T_ref_board) and each camera's pose relative to the reference
 camera (p_cam = R·p_ref + T), from the corners each camera saw of each view (``mask``).
 
@@ -15,7 +15,11 @@ camera (p_cam = R·p_ref + T), from the corners each camera saw of each view (``
   blocks of ``_stereo_fast`` (``_eye_blocks`` per camera, ``_blocks``, ``_normal``, ``_refine_views``): the Schur
   complement over the views' 6 × 6 pose blocks onto the cameras' parameters.
 - A camera model is a residual: its intrinsics' names and a ``rows`` function of ``_eye_rows``'s signature (the
-  residuals and their Jacobian rows with respect to the point in the camera and to the intrinsics).
+  residuals and their Jacobian rows with respect to the point in the camera and to the intrinsics), and a start
+  (``RIG_MODELS``).
+- One program whatever the number of cameras: the cameras of one model are stacked on a camera axis and go
+  through one ``jax.vmap``-ed evaluation (and start, per model and image size), scattered into the global
+  normal equations at once (``_Layout``, ``_rig_blocks``); the poses chain along the tree in a ``fori_loop``.
 - Uncertainty: σ of each camera's intrinsics and of its R, T from σ²·S⁻¹ at the optimum (``_global_stddev``).
 """
 
@@ -34,19 +38,20 @@ from jaxtyping import Array, Bool, Float
 
 from .._compile_cache import compiled_once
 from ..camera._intrinsics import check_K
+from ..camera._models import camera_model
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
-from ._stereo_fast import (INTRINSIC_NAMES, INTRINSIC_NAMES_8, _board_frame, _checked_board, _eye_blocks, _eye_rows,
+from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
                            _fix_value, _global_stddev, _k_matrix, _refine_views, _start_eye, default_xtol)
 from ._view_checks import check_view_count, refuse_bad_views
 from ._wide_rows import wide_model
 
 
-class CameraModel(NamedTuple):
-    """One camera's model in the rig fit: its intrinsics (fx fy cx cy first, then the distortion's), ``rows``
-    (``_eye_rows``'s signature: (p (V, N, 3), intrinsics, uv) → residuals (V, N, 2), the rows of ∂uv/∂p and of
-    ∂uv/∂intrinsics), the coefficients it holds at 0, and ``start`` (``_start_eye``'s signature: its closed-form
-    intrinsics and board poses)."""
+class RigModel(NamedTuple):
+    """What the rig fit adds to a camera model of ``camera.CAMERA_MODELS``: its intrinsics (the camera model's
+    fields, fx fy cx cy first), ``rows`` (``_eye_rows``'s signature: (p (V, N, 3), intrinsics, uv) → residuals
+    (V, N, 2), the rows of ∂uv/∂p and of ∂uv/∂intrinsics), the coefficients it holds at 0, and ``start``
+    (``_start_eye``'s signature: its closed-form intrinsics and board poses)."""
 
     names: tuple
     rows: Callable
@@ -54,15 +59,17 @@ class CameraModel(NamedTuple):
     start: Callable = _start_eye
 
 
-CAMERA_MODELS = {
-    "radtan5": CameraModel(INTRINSIC_NAMES, _eye_rows),
-    "rational8": CameraModel(INTRINSIC_NAMES_8, _eye_rows),
-    "none": CameraModel(INTRINSIC_NAMES, _eye_rows, INTRINSIC_NAMES[4:]),
-    "fisheye": CameraModel(*wide_model("fisheye")),          # the wide-angle models: calib/_wide_rows.py
-    "omnidir": CameraModel(*wide_model("omnidir")),
-    "eucm": CameraModel(*wide_model("eucm")),
-    "double_sphere": CameraModel(*wide_model("double_sphere")),
+RIG_MODELS = {
+    **{name: RigModel(camera_model(name).fields, _eye_rows) for name in ("radtan5", "rational8")},
+    "none": RigModel(camera_model("radtan5").fields, _eye_rows, camera_model("radtan5").fields[4:]),  # all held
+    "fisheye": RigModel(*wide_model("fisheye")),          # the wide-angle models: calib/_wide_rows.py
+    "omnidir": RigModel(*wide_model("omnidir")),
+    "eucm": RigModel(*wide_model("eucm")),
+    "double_sphere": RigModel(*wide_model("double_sphere")),
 }
+"""The rig's models by name: one line each, ``"name": RigModel(fields, rows, held_at_zero, start)`` with the
+fields of ``camera.CAMERA_MODELS[name]`` ("none": radtan5 with its coefficients held at 0, as
+``calibrate_stereo``'s ``distortion="none"``)."""
 
 MIN_START_CORNERS = 6
 """Corners a camera must see of a view for the view to give it a homography: its start, and a link of the rig's
@@ -76,7 +83,7 @@ class RigCamera(NamedTuple):
 
     ``K`` (3, 3), ``dist`` (D,) in OpenCV's order; ``R``, ``T``: p_cam = R·p_ref + T (the reference camera: I, 0);
     ``rms_px`` over its seen corners; ``per_view_rms_px`` (V,), NaN for a view it saw nothing of; ``stddev`` (4 + D,)
-    of its intrinsics (``CAMERA_MODELS[model].names``), ``stddev_R`` (3,) of R's rotation vector (a left
+    of its intrinsics (``RIG_MODELS[model].names``), ``stddev_R`` (3,) of R's rotation vector (a left
     perturbation) and ``stddev_T`` (3,): σ²·S⁻¹ with the board poses eliminated (0 where held)."""
 
     name: str
@@ -111,101 +118,188 @@ class RigCalibration(NamedTuple):
 
 
 # ---------------------------------------------------------------------------------------------
+# The cameras' layout: the cameras of one model go through one traced evaluation, stacked on a camera axis
+
+
+class _Layout(NamedTuple):
+    """Where each camera's parameters sit (cameras in tree order, the reference first) in the global vector
+    [intr₀ | intr₁ R₁ T₁ | …]: ``groups`` (model, cameras) in the order of first use; per group, ``intr_at``
+    (C_g, n) the intrinsics' indices, ``block_at`` (C_g, n + 6) those of [intrinsics | R, T] of each camera's
+    blocks (the reference's R, T at ``size``, a slot that is dropped), ``flat_at`` (C_g, n) the intrinsics'
+    indices in the cameras' intrinsics laid end to end; ``ext_at`` (C − 1, 6) the indices of R, T; ``inverse``
+    the cameras' order in the groups' concatenation; ``size`` G."""
+
+    groups: tuple
+    intr_at: tuple
+    block_at: tuple
+    flat_at: tuple
+    ext_at: np.ndarray
+    inverse: np.ndarray
+    size: int
+
+
+def _layout(models: tuple) -> _Layout:
+    """The ``_Layout`` of cameras with these models (in tree order)."""
+    ns = [len(RIG_MODELS[m].names) for m in models]
+    glob, ext, off = [], [], 0
+    for c, n in enumerate(ns):
+        glob.append(np.arange(off, off + n))
+        ext.append(np.arange(off + n, off + n + 6) if c else None)
+        off += n + (6 if c else 0)
+    flat = np.cumsum([0] + ns)
+    groups = tuple((m, tuple(c for c, mc in enumerate(models) if mc == m)) for m in dict.fromkeys(models))
+    per = lambda f: tuple(np.stack([f(c) for c in cams]) for _, cams in groups)  # noqa: E731
+    return _Layout(groups, per(lambda c: glob[c]),
+                   per(lambda c: np.concatenate([glob[c], ext[c] if c else np.full(6, off)])),
+                   per(lambda c: np.arange(flat[c], flat[c + 1])),
+                   np.stack(ext[1:]) if len(models) > 1 else np.zeros((0, 6), np.int64),
+                   np.argsort(np.concatenate([cams for _, cams in groups])), off)
+
+
+def _placed(params):
+    """Every camera's R, T (C, 3, 3), (C, 3): p_cam = R·p_ref + T, the reference's I, 0."""
+    Rs, Ts = params[1], params[2]
+    return (jnp.concatenate([jnp.eye(3, dtype=Rs.dtype)[None], Rs]),
+            jnp.concatenate([jnp.zeros((1, 3), Ts.dtype), Ts]))
+
+
+# ---------------------------------------------------------------------------------------------
 # The model on the loop
 
 
-def _evaluate(params, X, uv, w, models: tuple, intrinsics: bool = True):
-    """Cost Σr² and each camera's per-view blocks (``_eye_blocks``): the reference camera's over [intrinsics |
-    pose], each other's over [intrinsics | R, T | pose]; ``w`` (C, V, N) the corners' weights or None."""
-    intrs, Rs, Ts, Rv, tv = params
+def _camera_blocks(rows, intrinsics: bool, intr, R, T, uv, w, p_ref, q):
+    """One camera's residual rows and blocks over [intrinsics | R, T | pose] (``_eye_blocks``); the reference's
+    R, T columns (at I, 0) are formed too and dropped by ``_rig_blocks``."""
+    s = jnp.einsum("ij,vnj->vni", R, p_ref)
+    return _eye_blocks(rows, s + T, intr, uv, q, (s, R), intrinsics, w)
+
+
+def _evaluate(params, X, uv, w, layout: _Layout, intrinsics: bool = True):
+    """Cost Σr² and each model's cameras' per-view blocks, stacked (C_g, V, n+12, n+12) (``_camera_blocks``
+    vmapped over them); ``w`` (C, V, N) the corners' weights."""
+    intrs, _, _, Rv, tv = params
     q = jnp.einsum("vij,vnj->vni", Rv, X)                # R_v X
     p_ref = q + tv[:, None, :]
-    cost, M, g = 0.0, [], []
-    for c, intr in enumerate(intrs):
-        placed, p = None, p_ref
-        if c:
-            s = jnp.einsum("ij,vnj->vni", Rs[c - 1], p_ref)
-            placed, p = (s, Rs[c - 1]), s + Ts[c - 1]
-        rr, Mc, gc = _eye_blocks(CAMERA_MODELS[models[c]].rows, p, intr, uv[c], q, placed, intrinsics,
-                                 None if w is None else w[c])
-        cost, M, g = cost + jnp.sum(rr * rr), M + [Mc], g + [gc]
-    return cost, (tuple(M), tuple(g))
+    R, T = _placed(params)
+    costs, M, g = [], [], []
+    for (model, cams), intr in zip(layout.groups, intrs):
+        c = np.asarray(cams)
+        fn = functools.partial(_camera_blocks, RIG_MODELS[model].rows, intrinsics)
+        rr, Mc, gc = jax.vmap(fn, (0, 0, 0, 0, 0, None, None))(intr, R[c], T[c], uv[c], w[c], p_ref, q)
+        costs.append(jnp.sum(rr * rr, axis=(1, 2)))
+        M.append(Mc)
+        g.append(gc)
+    return jnp.sum(jnp.concatenate(costs)[layout.inverse]), (tuple(M), tuple(g))
 
 
-def _residuals(params, X, uv, models: tuple):
+def _rig_blocks(M, g, layout: _Layout):
+    """``_stereo_fast._blocks`` of ``_evaluate``'s stacked blocks: (U, W, V_v, g_global, g_v) over the global
+    vector of ``layout``, each model's cameras scattered into place at once."""
+    G, V = layout.size, M[0].shape[1]
+    U, W, gg = jnp.zeros((G + 1, G + 1), M[0].dtype), jnp.zeros((V, G + 1, 6), M[0].dtype), jnp.zeros(G + 1, M[0].dtype)
+    Vb = gv = 0.0
+    for m, gi, at in zip(M, g, layout.block_at):
+        k = at.shape[1]
+        U = U.at[at[:, :, None], at[:, None, :]].add(jnp.sum(m[:, :, :k, :k], 1))
+        W = W.at[:, at].add(jnp.swapaxes(m[:, :, :k, k:], 0, 1))
+        gg = gg.at[at].add(jnp.sum(gi[:, :, :k], 1))
+        Vb, gv = Vb + jnp.sum(m[:, :, k:, k:], 0), gv + jnp.sum(gi[:, :, k:], 0)
+    return U[:G, :G], W[:, :G], Vb, gg[:G], gv
+
+
+def _residuals(params, X, uv, layout: _Layout):
     """Each camera's residuals (C, V, N, 2)."""
-    intrs, Rs, Ts, Rv, tv = params
+    intrs, _, _, Rv, tv = params
     p_ref = jnp.einsum("vij,vnj->vni", Rv, X) + tv[:, None, :]
-    return jnp.stack([CAMERA_MODELS[models[c]].rows(
-        p_ref if c == 0 else jnp.einsum("ij,vnj->vni", Rs[c - 1], p_ref) + Ts[c - 1], intr, uv[c])[0]
-        for c, intr in enumerate(intrs)])
+    R, T = _placed(params)
+    out = []
+    for (model, cams), intr in zip(layout.groups, intrs):
+        c, rows = np.asarray(cams), RIG_MODELS[model].rows
+        out.append(jax.vmap(lambda i, R_, T_, u: rows(jnp.einsum("ij,vnj->vni", R_, p_ref) + T_, i, u)[0])(
+            intr, R[c], T[c], uv[c]))
+    return jnp.concatenate(out)[layout.inverse]
 
 
-def _apply(params, dg, dv):
-    """The step: each camera's [intrinsics | tangent R, T] from the global one, R ← Exp(δ)R, the views' poses."""
+def _apply(params, dg, dv, layout: _Layout):
+    """The step: each camera's intrinsics and tangent R, T from the global one, R ← Exp(δ)R, the views' poses."""
     intrs, Rs, Ts, Rv, tv = params
-    out_i, out_R, out_T, o = [], [], [], 0
-    for c, intr in enumerate(intrs):
-        n = intr.shape[-1]
-        out_i.append(intr + dg[o:o + n])
-        o += n
-        if c:
-            out_R.append(rotvec_to_matrix(dg[o:o + 3]) @ Rs[c - 1])
-            out_T.append(Ts[c - 1] + dg[o + 3:o + 6])
-            o += 6
-    return (tuple(out_i), tuple(out_R), tuple(out_T), rotvec_to_matrix(dv[:, :3]) @ Rv, tv + dv[:, 3:])
+    e = dg[layout.ext_at]
+    return (tuple(i + dg[at] for i, at in zip(intrs, layout.intr_at)), rotvec_to_matrix(e[:, :3]) @ Rs,
+            Ts + e[:, 3:], rotvec_to_matrix(dv[:, :3]) @ Rv, tv + dv[:, 3:])
 
 
-def _coordinates(params):
+def _coordinates(params, layout: _Layout):
     """The (global, per-view) coordinates of the step test: rotations are tangent steps (their coordinate 0)."""
-    intrs, Rs, Ts, Rv, tv = params
-    z = jnp.zeros(3, tv.dtype)
-    glob = [intrs[0]] + [jnp.concatenate([i, z, T]) for i, T in zip(intrs[1:], Ts)]
-    return jnp.concatenate(glob), jnp.concatenate([jnp.zeros_like(tv), tv], -1)
+    intrs, _, Ts, _, tv = params
+    glob = jnp.zeros(layout.size, tv.dtype).at[layout.ext_at[:, 3:]].set(Ts)
+    for i, at in zip(intrs, layout.intr_at):
+        glob = glob.at[at].set(i)
+    return glob, jnp.concatenate([jnp.zeros_like(tv), tv], -1)
 
 
 # ---------------------------------------------------------------------------------------------
 # The closed-form start
 
 
-def _start(X, uv, w, good, parent, source, intr0, start_from, sizes: tuple, splits: tuple, models: tuple):
-    """Each camera's intrinsics and board poses from its own views (``_start_eye``), the cameras' poses chained
-    to the reference along the spanning tree ``parent`` (C,) (each camera after its parent), each view's board
-    pose from its ``source`` camera (V,). A view a camera did not use (``good`` 0) gives it a stand-in
-    homography (the board's plane coordinates laid into the image) with weight 0 in Zhang's equations."""
+def _start_cameras(start, size: tuple, x2, c, B, span, uv, w, good, intr0, start_from):
+    """The start (``start``: ``_start_eye``'s signature) of cameras of one model and image size, vmapped over
+    them: a view a camera did not use (``good`` 0) gives it a stand-in homography (the board's plane
+    coordinates laid into the image) with weight 0 in Zhang's equations."""
+    W, H = size
+    stand_in = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uv.dtype) + x2 / span * (0.25 * min(W, H))
+
+    def one(uv_k, w_k, good_k, i0, sf):
+        use = good_k[:, None] > 0
+        return start(x2, c, B, jnp.where(use[..., None], uv_k, stand_in), i0, False, W, H, jnp.where(use, w_k, 1.0),
+                     sf, good_k)
+    return jax.vmap(one)(uv, w, good, intr0, start_from)
+
+
+def _chained(Rcb, tcb, good, parent):
+    """Each camera's pose relative to the reference (C, 3, 3), (C, 3): relative to its parent the per-component
+    median over the views both saw, chained along the tree (each camera after its parent)."""
+    R_rel = Rcb @ jnp.swapaxes(Rcb[parent], -1, -2)                     # camera parent → camera k, per view
+    t_rel = tcb - jnp.einsum("cvij,cvj->cvi", R_rel, tcb[parent])
+    shared = (good * good[parent] > 0)[..., None]
+    R_link = rotvec_to_matrix(jnp.nanmedian(jnp.where(shared, matrix_to_rotvec(R_rel), jnp.nan), axis=1))
+    t_link = jnp.nanmedian(jnp.where(shared, t_rel, jnp.nan), axis=1)
+
+    def link(k, RT):
+        R_ref, T_ref = RT
+        p = parent[k]
+        return R_ref.at[k].set(R_link[k] @ R_ref[p]), T_ref.at[k].set(R_link[k] @ T_ref[p] + t_link[k])
+    C = Rcb.shape[0]
+    return jax.lax.fori_loop(1, C, link, (jnp.broadcast_to(jnp.eye(3, dtype=tcb.dtype), (C, 3, 3)),
+                                          jnp.zeros((C, 3), tcb.dtype)))
+
+
+def _start(X, uv, w, good, parent, source, intr0, start_from, models: tuple, sizes: tuple, layout: _Layout):
+    """Each camera's intrinsics and board poses from its own views (``_start_cameras``, once per model and image
+    size), the cameras' poses chained to the reference along the spanning tree ``parent`` (C,) (``_chained``),
+    each view's board pose from its ``source`` camera (V,)."""
     x2, c, B = _board_frame(X)
     C, V = good.shape
     span = jnp.max(jnp.abs(x2), axis=(1, 2), keepdims=True)
-    intrs, Rcb, tcb = [], [], []
-    for k in range(C):
-        W, H = sizes[k]
-        stand_in = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uv.dtype) + x2 / span * (0.25 * min(W, H))
-        use = good[k][:, None] > 0
-        i0, i1 = splits[k], splits[k + 1]
-        intr, R, t = CAMERA_MODELS[models[k]].start(x2, c, B, jnp.where(use[..., None], uv[k], stand_in),
-                                                    intr0[i0:i1], False, W, H, jnp.where(use, w[k], 1.0),
-                                                    start_from[i0:i1], good[k])
-        intrs.append(intr)
-        Rcb.append(R)
-        tcb.append(t)
-    Rcb, tcb = jnp.stack(Rcb), jnp.stack(tcb)                          # (C, V, 3, 3), (C, V, 3) board → camera
-    R_ref, T_ref = [jnp.eye(3, dtype=uv.dtype)], [jnp.zeros(3, uv.dtype)]
-    for k in range(1, C):
-        p = parent[k]
-        R_rel = Rcb[k] @ jnp.swapaxes(Rcb[p], -1, -2)                   # camera p → camera k, per view
-        t_rel = tcb[k] - jnp.einsum("vij,vj->vi", R_rel, tcb[p])
-        shared = (good[k] * good[p] > 0)[:, None]
-        rv = jnp.nanmedian(jnp.where(shared, matrix_to_rotvec(R_rel), jnp.nan), axis=0)
-        R = rotvec_to_matrix(rv)
-        R_p, T_p = jnp.stack(R_ref)[p], jnp.stack(T_ref)[p]
-        R_ref.append(R @ R_p)
-        T_ref.append(R @ T_p + jnp.nanmedian(jnp.where(shared, t_rel, jnp.nan), axis=0))
-    R_ref, T_ref = jnp.stack(R_ref), jnp.stack(T_ref)
+    flat = np.cumsum([0] + [len(RIG_MODELS[m].names) for m in models])
+    parts = []
+    for model, size in dict.fromkeys(zip(models, sizes)):
+        cams = np.array([k for k in range(C) if (models[k], sizes[k]) == (model, size)])
+        at = np.stack([np.arange(flat[k], flat[k + 1]) for k in cams])
+        parts.append((cams, _start_cameras(RIG_MODELS[model].start, size, x2, c, B, span, uv[cams], w[cams],
+                                           good[cams], intr0[at], start_from[at])))
+    order = np.argsort(np.concatenate([cams for cams, _ in parts]))
+    Rcb, tcb = (jnp.concatenate([out[j] for _, out in parts])[order] for j in (1, 2))   # (C, V, …) board → camera
+    intrs = []
+    for model, cams in layout.groups:
+        mine = [(cs, out[0]) for cs, out in parts if models[cs[0]] == model]
+        listed = list(np.concatenate([cs for cs, _ in mine]))
+        intrs.append(jnp.concatenate([i for _, i in mine])[np.array([listed.index(k) for k in cams])])
+    R_ref, T_ref = _chained(Rcb, tcb, good, parent)
     views = jnp.arange(V)
     Rs_b, ts_b, Rs_c, Ts_c = Rcb[source, views], tcb[source, views], R_ref[source], T_ref[source]
     Rv = jnp.swapaxes(Rs_c, -1, -2) @ Rs_b
     tv = jnp.einsum("vji,vj->vi", Rs_c, ts_b - Ts_c)
-    return tuple(intrs), tuple(R_ref[1:]), tuple(T_ref[1:]), Rv, tv
+    return tuple(intrs), R_ref[1:], T_ref[1:], Rv, tv
 
 
 def _core(X, uv, w, wfit, good, parent, source, intr0, tie, start_from, *, models: tuple, sizes: tuple,
@@ -213,21 +307,22 @@ def _core(X, uv, w, wfit, good, parent, source, intr0, tie, start_from, *, model
     """Start, refinement and statistics in one program: ``w`` (C, V, N) is 1 where a camera saw a corner,
     ``wfit`` its √weight in the fit; held, given and fixed intrinsics are arrays (``tie``, ``intr0``,
     ``start_from``), so one program serves every flag."""
-    ns = [len(CAMERA_MODELS[m].names) for m in models]
-    splits = tuple(int(v) for v in np.cumsum([0] + ns))
+    layout = _layout(models)
     V = uv.shape[1]
     Xv = jnp.broadcast_to(X, (V,) + X.shape)
-    params = _start(Xv, uv, w, good, parent, source, intr0, start_from, sizes, splits, models)
+    params = _start(Xv, uv, w, good, parent, source, intr0, start_from, models, sizes, layout)
+    blocks = functools.partial(_rig_blocks, layout=layout)
 
     def evaluate(p):
-        return _evaluate(p, Xv, uv, wfit, models)
+        return _evaluate(p, Xv, uv, wfit, layout)
 
-    params, it, ok, normal = _refine_views(evaluate, _apply, _coordinates, params, tie, max_iterations, xtol,
-                                           anderson="rational8" in models)
-    r = _residuals(params, Xv, uv, models)
+    params, it, ok, normal = _refine_views(evaluate, functools.partial(_apply, layout=layout),
+                                           functools.partial(_coordinates, layout=layout), params, tie,
+                                           max_iterations, xtol, anderson="rational8" in models, blocks=blocks)
+    r = _residuals(params, Xv, uv, layout)
     e = jnp.sum(r * r, -1) * w                                          # (C, V, N)
     w_views = jnp.swapaxes(w, 0, 1).reshape(V, -1)                      # one row pair per seen corner
-    sd = _global_stddev(normal, tie, w_views, mono=True)
+    sd = _global_stddev(normal, tie, w_views, mono=True, blocks=blocks)
     return params, matrix_to_rotvec(params[3]), it, ok, jnp.sum(e, -1), jnp.sum(w, -1), sd
 
 
@@ -259,9 +354,9 @@ def _cameras(C: int, camera_names, distortion, image_sizes) -> tuple:
         raise ValueError("argument `camera_names` must name each camera once.")
     models = _per_camera("distortion", distortion, names, isinstance(distortion, str))
     for n, m in zip(names, models):
-        if m not in CAMERA_MODELS:
+        if m not in RIG_MODELS:
             raise ValueError(f"argument `distortion` gives camera {n!r} the model {m!r}; use one of "
-                             f"{', '.join(CAMERA_MODELS)}.")
+                             f"{', '.join(RIG_MODELS)}.")
     one = not isinstance(image_sizes, dict) and np.asarray(image_sizes, dtype=object).shape == (2,)
     sizes = tuple(check_image_size(s) for s in _per_camera("image_sizes", image_sizes, names, one))
     return names, models, sizes
@@ -357,7 +452,7 @@ def _fix_values(fix, names: tuple, models: tuple) -> dict:
             raise ValueError(f"argument `fix` names {name!r}, but the rig has no camera {cam!r} "
                              f"({', '.join(map(repr, names))}).")
         targets = [c for c in ([names.index(cam)] if cam else range(len(names)))
-                   if coef in CAMERA_MODELS[models[c]].names]
+                   if coef in RIG_MODELS[models[c]].names]
         if not targets:
             raise ValueError(f"argument `fix` names {name!r}; use one of a camera model's parameters (radtan5: "
                              f"{', '.join(INTRINSIC_NAMES)}), optionally prefixed by a camera's name and '.'.")
@@ -380,7 +475,7 @@ def _given_intrinsics(K, dist, names: tuple, models: tuple) -> list:
             out.append(None)
             continue
         k = check_K(np.asarray(k, np.float64), f"K[{n!r}]")
-        nd = len(CAMERA_MODELS[m].names) - 4
+        nd = len(RIG_MODELS[m].names) - 4
         d = np.zeros(0) if d is None else np.asarray(d, np.float64).ravel()
         if d.size > nd:
             raise ValueError(f"argument `dist` gives camera {n!r} {d.size} coefficients; its model {m} has {nd}.")
@@ -394,7 +489,7 @@ def _held(values: dict, names: tuple, models: tuple, given: list, fix_intrinsics
     with ``fix_intrinsics``) and each model's coefficients held at 0."""
     intr0, start_from, free, free_names = [], [], [], []
     for c, m in enumerate(models):
-        model = CAMERA_MODELS[m]
+        model = RIG_MODELS[m]
         if fix_intrinsics and given[c] is None:
             raise ValueError(f"argument `fix_intrinsics=True` holds the given intrinsics: `K` has none for camera "
                              f"{names[c]!r}.")
@@ -487,7 +582,7 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     of each corner in each camera and view; ``mask`` (C, V, N): True where that camera saw that corner in that
     view (None: where the pixels are finite). ``image_sizes``: one (W, H), or one per camera (a sequence or a
     mapping by name). ``reference``: the camera (index or name) whose frame holds the poses. ``distortion``: a
-    model of ``CAMERA_MODELS`` for every camera, or one per camera. ``fix``: intrinsics held at their start
+    model of ``RIG_MODELS`` for every camera, or one per camera. ``fix``: intrinsics held at their start
     ("k3" for every camera, "cam1.k3" for one), or a mapping name → value. ``K``/``dist``: intrinsics to start
     from, per camera (a sequence or a mapping by name; None for a camera starts it from the closed form);
     ``fix_intrinsics=True`` holds them. ``weights`` (C, V, N) ≥ 0: per-corner weights of the squared residuals
@@ -505,10 +600,14 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     static = dict(models=tuple(models[c] for c in order), sizes=tuple(sizes[c] for c in order),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(np.float64) if xtol is None else xtol))
     params, rv, it, ok, e, n, sd = jax.device_get(_run(args, static))
-    sd, cams, at = np.asarray(sd), {}, 0
+    intrs = [None] * len(order)
+    for (_, group), stacked in zip(_layout(static["models"]).groups, params[0]):
+        for j, k in enumerate(group):
+            intrs[k] = stacked[j]
+    params, sd, cams, at = (tuple(intrs),) + tuple(params[1:]), np.asarray(sd), {}, 0
     for k, c in enumerate(order):
         cams[names[c]] = _camera_result(names[c], models[c], sizes[c], k, params, sd, at, e[k], n[k], views, V)
-        at += len(CAMERA_MODELS[models[c]].names) + (6 if k else 0)
+        at += len(RIG_MODELS[models[c]].names) + (6 if k else 0)
     rvecs, tvecs = np.full((V, 3), np.nan), np.full((V, 3), np.nan)
     rvecs[views], tvecs[views] = rv, np.asarray(params[4])
     return RigCalibration({nm: cams[nm] for nm in names if nm in cams}, names[ref], rvecs, tvecs,
@@ -527,7 +626,7 @@ def rig_calibration_dict(res: RigCalibration) -> dict:
     the overall RMS and the cameras left out (docs/formats.md's names; NaN as null)."""
     cameras = {}
     for name, cam in res.cameras.items():
-        sd = dict(zip(CAMERA_MODELS[cam.model].names, _listed(cam.stddev)))
+        sd = dict(zip(RIG_MODELS[cam.model].names, _listed(cam.stddev)))
         cameras[name] = {"model": cam.model, "image_size": [int(v) for v in cam.image_size],
                          "camera_matrix": _listed(cam.K), "distortion_coefficients": _listed(cam.dist),
                          "R": _listed(cam.R), "T": _listed(cam.T), "rms": float(cam.rms_px),
@@ -544,5 +643,5 @@ def write_rig_calibration(res: RigCalibration, path) -> str:
     return str(path)
 
 
-__all__ = ["CAMERA_MODELS", "CameraModel", "RigCalibration", "RigCamera", "calibrate_rig", "rig_calibration_dict",
+__all__ = ["RIG_MODELS", "RigCalibration", "RigCamera", "RigModel", "calibrate_rig", "rig_calibration_dict",
            "write_rig_calibration"]

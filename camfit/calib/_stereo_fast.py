@@ -249,12 +249,13 @@ def _residuals(params, X, uvL, uvR):
     return _eye_rows(pl, intrL, uvL)[0], _eye_rows(pr, intrR, uvR)[0]
 
 
-def _normal(M, g, tie=None):
+def _normal(M, g, tie=None, blocks=_blocks):
     """The eyes' blocks as the engine's ``NormalEquations``: the views are its pose blocks (U = the views' 6 × 6
     blocks, W (V, 6, ng)), the intrinsics and R, T its shared block. With ``tie`` (P of g = P·θ, (ng, ng): a
     held parameter's column zero, a tied one's — e.g. fx = a·fy — spread over its rows) the shared block is
-    over the free parameters θ: PᵀUP (a zero column's diagonal set to 1, so its step is 0), PᵀW, Pᵀg."""
-    U, W, Vb, gg, gv = _blocks(M, g)
+    over the free parameters θ: PᵀUP (a zero column's diagonal set to 1, so its step is 0), PᵀW, Pᵀg. ``blocks``
+    assembles (U, W, V_v, g_global, g_v) from (M, g) (``_blocks``; a rig's cameras stacked per model: ``_rig``)."""
+    U, W, Vb, gg, gv = blocks(M, g)
     if tie is not None:
         P = jnp.asarray(tie, U.dtype)
         held = (~jnp.any(P != 0, axis=0)).astype(U.dtype)
@@ -262,10 +263,10 @@ def _normal(M, g, tie=None):
     return NormalEquations(Vb, jnp.swapaxes(W, -1, -2), U, gv, gg, jnp.zeros((), U.dtype))
 
 
-def _damped_step(M, g, lam, tie):
+def _damped_step(M, g, lam, tie, blocks=_blocks):
     """The LM step (the engine's damped Schur-complement solve, ``numerics.solve_damped``, over the per-view
     6 × 6 blocks) in the global parameters g = P·θ, and its predicted decrease of Σr²."""
-    ne = _normal(M, g, tie)
+    ne = _normal(M, g, tie, blocks)
     dv, dtheta = solve_damped(ne, lam, jnp.ones(ne.bp.shape, bool))
     return jnp.asarray(tie, dtheta.dtype) @ dtheta, dv, predicted_decrease(ne, (dv, dtheta))
 
@@ -298,12 +299,13 @@ def _refine(params, X, uvL, uvR, free, max_iterations: int, xtol: float, w=None,
 
 
 def _refine_views(evaluate, apply, coordinates, params, free, max_iterations: int, xtol: float,
-                  anderson: bool = False):
+                  anderson: bool = False, blocks=_blocks):
     """camfit's one loop on a fit laid out as ``_blocks``' eyes: ``evaluate(p) -> (cost, (M, g))`` the eyes'
     blocks, ``apply(p, δglobal, δviews)``, ``coordinates(p)`` the (global, per-view) coordinates of the step
-    test; ``free`` is P of g = P·θ. Returns ``_refine``'s (parameters, iterations, converged, (cost, M, g))."""
+    test; ``free`` is P of g = P·θ; ``blocks`` as ``_normal``'s. Returns ``_refine``'s (parameters, iterations,
+    converged, (cost, M, g))."""
     def solve(normal, lam):
-        dg, dv, pred = _damped_step(*normal, lam, free)
+        dg, dv, pred = _damped_step(*normal, lam, free, blocks)
         return (dg, dv), pred
 
     def measure(p, step):
@@ -313,7 +315,7 @@ def _refine_views(evaluate, apply, coordinates, params, free, max_iterations: in
     def predict(normal, step):
         # The undamped model's decrease for any step in the global parameters (a combination of steps in
         # range(P): the tied parameters' blocks need no reduction).
-        return predicted_decrease(_normal(*normal), step[::-1])
+        return predicted_decrease(_normal(*normal, blocks=blocks), step[::-1])
 
     def units(p):   # ``measure``'s
         return jax.tree.map(lambda x: 1.0 / (1.0 + jnp.abs(x)), coordinates(p))
@@ -444,12 +446,12 @@ def _fitted_weights(uvL, uvR, w, xp=jnp):
     return seen, xp.where(seen, w, 0.0).astype(uvL.dtype)
 
 
-def _global_stddev(normal, free, w, mono=False):
+def _global_stddev(normal, free, w, mono=False, blocks=_blocks):
     """σ of the global parameters: √diag of σ²·P·S_θ⁻¹·Pᵀ, S_θ the Schur complement of JᵀJ over the poses in the
     free parameters θ of g = P·θ (``free`` = P; ``normal``: the cost and normal equations at the optimum, from
     ``_refine``). Held parameters get 0, tied ones their share (σ_fx = a·σ_fy)."""
     cost, M, g = normal
-    ne = _normal(M, g, free)
+    ne = _normal(M, g, free, blocks)
     P = jnp.asarray(free, ne.V.dtype)
     S = schur_complement(ne.V, ne.W, block_solve(ne.U, ne.W))
     # The inverse over the directions the data determine (``numerics.scaled_inverse``). Where S is numerically
