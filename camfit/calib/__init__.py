@@ -58,6 +58,7 @@ from ._sources import video_frames as video_frames
 from ._sources import view_names_by_stem as view_names_by_stem
 from ._stereo_fast import CameraCalibration as CameraCalibration
 from ._stereo_fast import StereoCalibration as StereoCalibration
+from ._next_view import next_view as next_view
 from ._uncertainty import projection_uncertainty as projection_uncertainty
 from ._targets import AprilGridTarget as AprilGridTarget
 from ._targets import CharucoTarget as CharucoTarget

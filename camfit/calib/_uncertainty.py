@@ -11,8 +11,8 @@ Var(q) = σ²·G·(JᵀJ)⁻¹·Gᵀ with the whole solution's JᵀJ: intrinsics
 translations drop out.
 
 - JᵀJ: the joint fit's own analytic blocks (``_stereo_fast._evaluate``, ``_normal`` with the flags' P of
-  g = P·θ), inverted by the Schur complement over the board poses (``numerics.arrow_inverse``), its columns
-  scaled to unit diagonal first.
+  g = P·θ); G·(JᵀJ)⁻¹·Gᵀ from the blocks of ``numerics.arrow_inverse``'s inverse (the Schur complement over
+  the board poses, inverted at unit diagonal), without forming the whole inverse (``covariance_of``).
 - σ of a pixel coordinate: the fit's RMS over corners divided by √2 (``rms_px`` is per corner, √(du² + dv²);
   mrcal's per coordinate), with no correction for the degrees of freedom, as mrcal 2.2 estimates it.
 - The "naive" number (the intrinsics' marginal covariance through a camera frame held fixed) counts board
@@ -34,7 +34,7 @@ from jaxtyping import Array, Float
 
 from ..camera._distortion import undistort_normalized
 from ..geometry._rotvec import rotvec_to_matrix
-from ..numerics import arrow_inverse
+from ..numerics import block_solve, schur_complement, spd_inverse
 from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal
 
 CAMERAS = ("left", "right")
@@ -67,7 +67,7 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
         raise ValueError(f"argument `pixels` must have shape (..., 2), got {tuple(pixels.shape)}.")
     sigma = calibration.rms_px / jnp.sqrt(2.0) if pixel_sigma is None else jnp.asarray(pixel_sigma)
     obs = jax.tree.map(lambda a: jnp.asarray(a, params[0].dtype), tuple(calibration.observations))
-    Ninv = _solution_inverse(params, obs, mono=mono)
+    parts = _solution_parts(params, obs, mono=mono)
     # The pixels in chunks of CHUNK (the last one padded with the principal point): one compiled program for
     # any number of pixels.
     flat = pixels.reshape(-1, 2)
@@ -76,7 +76,7 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
     pad = jnp.broadcast_to(intr[2:4], (-n % CHUNK, 2))
     chunks = jnp.concatenate([flat, pad]).reshape(-1, CHUNK, 2)
     dist = 0.0 if distance is None else distance
-    cov = jnp.concatenate([_chunk_covariance(params, obs[2], Ninv, c, sigma, dist, float(right),
+    cov = jnp.concatenate([_chunk_covariance(params, obs[2], parts, c, sigma, dist, float(right),
                                              finite=distance is not None) for c in chunks])
     cov = cov[:n].reshape(pixels.shape[:-1] + (2, 2))
     return cov if covariance else worst_direction_stddev(cov)
@@ -86,15 +86,15 @@ CHUNK = 256   # pixels per call of the compiled program
 
 
 @functools.partial(jax.jit, static_argnames=("mono",))
-def _solution_inverse(params, observations, *, mono: bool):
-    return solution_inverse(params, observations, mono)
+def _solution_parts(params, observations, *, mono: bool):
+    return schur_parts(solution_normal(params, observations, mono))
 
 
 @functools.partial(jax.jit, static_argnames=("finite",))
-def _chunk_covariance(params, tie, Ninv, pixels, sigma, distance, right, *, finite: bool):
+def _chunk_covariance(params, tie, parts, pixels, sigma, distance, right, *, finite: bool):
     """Var(q) (CHUNK, 2, 2) = σ²·G·(JᵀJ)⁻¹·Gᵀ of ``projection_uncertainty``: one program serves both cameras."""
     G = query_jacobian(params, tie, pixels, right=right, distance=distance if finite else None)
-    return sigma ** 2 * jnp.einsum("...in,nm,...jm->...ij", G, Ninv, G)
+    return sigma ** 2 * covariance_of(G, parts)
 
 
 def _which_camera(calibration, camera: str) -> tuple[bool, bool]:
@@ -132,26 +132,37 @@ def _intrinsics(K, dist, dtype):
     return jnp.concatenate([jnp.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), jnp.asarray(dist, dtype)])
 
 
-def solution_inverse(params: tuple, observations, mono: bool):
-    """(JᵀJ)⁻¹ of the whole solution over [the V board poses (6 each) | the free global parameters θ of
-    g = P·θ], ``observations`` the fit's (object points, weights, P), from the joint fit's blocks at ``params`` (``_evaluate``, ``_normal``) by the Schur complement
-    over the poses (``arrow_inverse``), the columns scaled to unit diagonal first."""
+def solution_normal(params: tuple, observations, mono: bool):
+    """The whole solution's JᵀJ as the engine's block normal equations (``NormalEquations``: the V board poses'
+    6 × 6 blocks, their coupling W to the free global parameters θ of g = P·θ, the global block), from the joint
+    fit's blocks at ``params`` (``_evaluate``, ``_normal``); ``observations`` the fit's (object points,
+    weights, P)."""
     X, w, tie = (jnp.asarray(a, params[0].dtype) for a in observations)
     uv = jnp.zeros(X.shape[:-1] + (2,), X.dtype)          # the residuals are not needed, only JᵀJ
     _, M, g = _evaluate(params, X, uv, uv, True, w, mono)
-    return normal_inverse(_normal(M, g, tie))
+    return _normal(M, g, tie)
 
 
-def normal_inverse(ne):
-    """N⁻¹ of the engine's block normal equations ``ne`` (pose blocks first), scaled to unit diagonal for
-    ``arrow_inverse`` and back."""
-    V = ne.U.shape[0]
-    eye = jnp.eye(V, dtype=ne.U.dtype)
-    poses = (ne.U[:, :, None, :] * eye[:, None, :, None]).reshape(6 * V, 6 * V)
-    Wf = ne.W.reshape(6 * V, -1)
-    N = jnp.block([[poses, Wf], [Wf.T, ne.V]])
-    d = jnp.sqrt(jnp.diagonal(N))
-    return arrow_inverse(N / jnp.outer(d, d), V) / jnp.outer(d, d)
+def schur_parts(ne) -> tuple:
+    """(U_v⁻¹ (V, 6, 6), Z_v = U_v⁻¹W_v (V, 6, G), S⁻¹ (G, G)) of block normal equations ``ne``: the pieces of
+    ``numerics.arrow_inverse``'s N⁻¹, S = V − Σ W_vᵀZ_v the Schur complement over the poses (``block_solve``,
+    ``schur_complement``), inverted at unit diagonal (``spd_inverse``)."""
+    Z = block_solve(ne.U, ne.W)
+    S = schur_complement(ne.V, ne.W, Z)
+    d = jnp.sqrt(jnp.diagonal(S))
+    return spd_inverse(ne.U), Z, spd_inverse(S / jnp.outer(d, d)) / jnp.outer(d, d)
+
+
+def covariance_of(G, parts):
+    """G·N⁻¹·Gᵀ (…, 2, 2) for G (…, 2, 6V + G) over [poses | θ] without forming N⁻¹: with N⁻¹'s blocks
+    (``arrow_inverse``), Σ_v G_v U_v⁻¹ G_vᵀ + H S⁻¹ Hᵀ, H = G_θ − Σ_v G_v Z_v."""
+    Ui, Z, Si = parts
+    V = Ui.shape[0]
+    Gp = G[..., :6 * V].reshape(G.shape[:-1] + (V, 6))
+    Hm = G[..., 6 * V:] - jnp.einsum("...ivk,vkg->...ig", Gp, Z)
+    GU = jnp.einsum("...ivk,vkl->...ivl", Gp, Ui)
+    HS = jnp.einsum("...ig,gh->...ih", Hm, Si)
+    return jnp.einsum("...ivl,...jvl->...ij", GU, Gp) + jnp.einsum("...ih,...jh->...ij", HS, Hm)
 
 
 def query_jacobian(params: tuple, tie, pixels, *, right, distance=None):

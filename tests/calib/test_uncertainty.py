@@ -13,6 +13,7 @@ from camfit.calib import (calibrate_camera, calibrate_stereo, load_stored_corner
                           read_opencv_yaml, stereo_record, write_opencv_json, write_opencv_yaml)
 from camfit.calib import _uncertainty as U
 from camfit.calib._export import uncertainty_summary
+from camfit.calib._next_view import mean_grid_pixels, next_view
 
 # mrcal 2.2 (Debian's python3-mrcal), issue 37: mrcal-calibrate-cameras --lensmodel LENSMODEL_OPENCV5
 # --skip-regularization --skip-outlier-rejection --skip-calobject-warp-solve --pairs on the stored corners
@@ -160,6 +161,24 @@ def test_the_calibration_files_carry_the_grid(sample, tmp_path):
             np.testing.assert_allclose(np.asarray(back[camera]["stddev_px"]), MRCAL_WORST_PX[camera], rtol=0.02)
     line = uncertainty_summary(res, size)
     assert "left 0.194 px at the centre" in line and "right 0.227 px at the centre" in line
+
+
+def test_next_view_equals_refitting_with_the_view_added(sample):
+    """A candidate's score (JᵀJ grown by its predicted corners, no fit) equals the mean uncertainty of the
+    calibration re-fitted with that view's noise-free corners added, σ held; a board that leaves the image
+    ranks last (no view)."""
+    res, size, obj, corners = sample
+    rv, tv = np.asarray(res.rvecs), np.asarray(res.tvecs)
+    cand = (np.stack([rv[0], rv[3] + 0.3, rv[5]]), np.stack([tv[0] + [0.05, 0.0, 0.0], tv[3], tv[5] + [5.0, 0, 0]]))
+    best = next_view(res, cand, n=3, image_size=size)
+    assert np.isinf(best.mean_stddev_px[-1]) and best.mean_stddev_px[0] < best.current_px
+    L2 = np.concatenate([corners["left"], best.corners[:1, 0]])
+    R2 = np.concatenate([corners["right"], best.corners[:1, 1]])
+    refit = calibrate_stereo(obj, L2, R2, size)
+    sigma = float(res.rms_px) / np.sqrt(2.0)
+    mean = np.mean([np.asarray(projection_uncertainty(refit, mean_grid_pixels(size), camera=c, pixel_sigma=sigma))
+                    for c in ("left", "right")])
+    np.testing.assert_allclose(best.mean_stddev_px[0], mean, rtol=1e-6)
 
 
 def test_refuses_what_it_cannot_serve(sample):
