@@ -104,6 +104,16 @@ def uncertainty_summary(res, image_size, maps: dict | None = None) -> str:
     return "projection uncertainty (mrcal's method; 1σ, worst direction, a point at infinity): " + "; ".join(parts)
 
 
+def next_view_summary(suggested) -> str:
+    """The lines ``camfit calibrate --suggest N`` prints: each suggested board pose (``_next_view.NextView``,
+    board → left camera) and the mean projection uncertainty it would leave."""
+    lines = [f"suggested next views (mean projection uncertainty now {suggested.current_px:.3f} px; board → left "
+             "camera, rvec [rad], tvec [board units]):"]
+    for i, (r, t, m) in enumerate(zip(suggested.rvecs, suggested.tvecs, suggested.mean_stddev_px), 1):
+        lines.append(f"  {i}: rvec {np.round(r, 3).tolist()} tvec {np.round(t, 3).tolist()} -> {m:.3f} px")
+    return "\n".join(lines)
+
+
 def fast_calibration_dict(res, pairs, size, fix, seconds) -> dict:
     """calibration.json of the joint stereo fit (``calibrate_stereo``): K, dist, σ, R, T, per-view RMS."""
     out = {"model": "joint stereo calibration (camfit.calibrate_stereo_fast; cv2.stereoCalibrate's model)",

@@ -11,7 +11,7 @@ import os
 import numpy as np
 
 from ._figure_worker import draw_split, submit
-from ._uncertainty import uncertainty_maps
+from ._uncertainty import _convex_hull, uncertainty_maps
 from ._views import natural_key, right_poses
 
 
@@ -387,6 +387,28 @@ def uncertainty_figure(maps: dict, sigma: float, W, H, path) -> str:
     fig.suptitle("Projection uncertainty (mrcal's method: the whole solution's covariance, board poses included, "
                  f"\nin the frame the boards define), a point at infinity, corner noise σ = {sigma:.3f} px per "
                  "coordinate", fontsize=10)
+    _save(fig, path, 100)
+    _plt().close(fig)
+    return path
+
+
+def suggested_views_figure(suggested, pixels, image_size, path) -> str:
+    """The corners of the fitted views (grey) and the outlines of the suggested next boards (``next_view``),
+    numbered in rank, one panel per camera. ``pixels``: each camera's corners (V, N, 2)."""
+    W, H = image_size
+    fig, axes = _subplots(1, len(pixels), (6.4 * len(pixels), 5.0), right=0.2, wspace=0.25)
+    for e, (ax, px) in enumerate(zip(axes[0], pixels)):
+        p = np.asarray(px, np.float64).reshape(-1, 2)
+        ax.plot(p[:, 0], p[:, 1], ".", ms=2, color="0.6", label="corners of the fitted views")
+        for i, c in enumerate(suggested.corners[:, e]):
+            hull = _convex_hull(c)
+            hull = np.vstack([hull, hull[:1]])                 # the board's outline: its corners' convex hull
+            ax.plot(hull[:, 0], hull[:, 1], color=f"C{i % 10}", lw=1.5,
+                    label=f"{i + 1}: → {suggested.mean_stddev_px[i]:.3f} px")
+            ax.text(*c.mean(0), str(i + 1), color=f"C{i % 10}", ha="center", va="center", fontsize=11)
+        ax.legend(fontsize=7, loc="upper right", title="next board (mean uncertainty after)", title_fontsize=7)
+        _image_axes(ax, W, H, f"{_camera_names(len(pixels))[e]}: suggested next views (now "
+                              f"{suggested.current_px:.3f} px mean, mrcal's method)")
     _save(fig, path, 100)
     _plt().close(fig)
     return path

@@ -22,13 +22,14 @@ from ..calib import (board_object_points, calibrate_camera, calibrate_stereo, ca
                      calibration_section, calibration_summary, camera_record, load_stored_corners, run_calibration,
                      stereo_record, write_opencv_json, write_opencv_yaml)
 from ..calib._calibrate import find_images, view_key
-from ..calib._export import sequential_record, uncertainty_summary
+from ..calib._export import next_view_summary, sequential_record, uncertainty_summary
 from ..calib._view_checks import MIN_VIEWS_FREE, board_size_in, corners_outside, refuse_bad_views
 from ..calib._views import (corner_residuals, detect_views, flag_views, format_view_table, natural_sorted,
                             right_poses, stack_views)
 from ..calib._reweight import combined_errors, reweighted_fit
 from ..calib._figure_worker import figure_worker_started, start_figure_worker, stop_figure_worker
-from ..calib._figures import fast_calibration_figures, start_calibration_figures
+from ..calib._figures import fast_calibration_figures, start_calibration_figures, suggested_views_figure
+from ..calib._next_view import next_view
 from ..fit import result_to_dict
 from ._progress import progress_bar
 from .main import InputError, output_errors
@@ -91,6 +92,9 @@ def register(sub) -> None:
     p.add_argument("--solver", default="optimistix.levenberg_marquardt", help="solver of --method sequential")
     p.add_argument("-o", "--out", default="camfit-calib", help="output folder (default camfit-calib)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--suggest", type=int, default=0, metavar="N",
+                   help="print the N board poses that would most shrink the projection uncertainty (joint fit), "
+                        "and draw them over the coverage (suggested_views.png)")
     p.set_defaults(func=run)
 
 
@@ -378,6 +382,11 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     js = write_opencv_json(os.path.join(args.out, "calibration.json"), rec)
     _print_joint(res, rec, stereo)
     print(uncertainty_summary(res, size))
+    if args.suggest > 0:
+        suggested = next_view(res, n=args.suggest, image_size=size)
+        print(next_view_summary(suggested))
+        if not args.no_figures:
+            print(f"figure: {suggested_views_figure(suggested, pix, size, os.path.join(args.out, 'suggested_views.png'))}")
     _print_views(rows, missing, dropped, first_rows)
     if not args.no_figures:
         _err("drawing the figures" + (" (in worker processes)" if figure_worker_started() else "") + " …")
