@@ -1,0 +1,130 @@
+"""Wide-angle calibration on calibrate_rig's engine (calib/_wide_rows.py): the same optimum as cv2.fisheye.calibrate,
+cv2.fisheye.stereoCalibrate and cv2.omnidir.calibrate on the same corners, and each model's truth recovered from a
+cold start on synthetic rigs (data_synth.wide). Each model compiles one program: a model's tests share its shapes."""
+
+import cv2
+import numpy as np
+import pytest
+
+from camfit.calib import calibrate_camera, calibrate_stereo
+from data_synth.wide import wide_rig
+
+V = 8
+BOARD = np.stack([*np.meshgrid(np.arange(7) * 0.04, np.arange(5) * 0.04), np.zeros((5, 7))], -1).reshape(-1, 3)
+CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-16)
+FISHEYE_FLAGS = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+
+
+def _poses(rng, max_angle_deg: float):
+    """V board poses (R, t) whose centres lie up to ``max_angle_deg`` off the axis, 0.3–0.5 m away."""
+    out = []
+    for _ in range(V):
+        ang, az = np.radians(rng.uniform(0, max_angle_deg)), rng.uniform(0, 2 * np.pi)
+        d = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)])
+        R = cv2.Rodrigues(rng.normal(size=3) * 0.4)[0]
+        out.append((R, d * rng.uniform(0.3, 0.5) - R @ BOARD.mean(0)))
+    return out
+
+
+def _fisheye_views(seed: int, sigma: float, K, D, R_rel=np.eye(3), T_rel=np.zeros(3)):
+    """(V, N, 2) corners rendered by cv2.fisheye.projectPoints, with ``sigma`` px of noise, for the camera at
+    p = R_rel·p₀ + T_rel of the seeded poses."""
+    rng = np.random.default_rng(seed)
+    views = [cv2.fisheye.projectPoints(BOARD[None], cv2.Rodrigues(R_rel @ R)[0], R_rel @ t + T_rel, K, D)[0][0]
+             for R, t in _poses(rng, 50)]
+    return np.array(views) + np.random.default_rng(seed + 100).normal(scale=sigma, size=(V, len(BOARD), 2))
+
+
+K_FISH = np.array([[230.0, 0, 322], [0, 231, 238], [0, 0, 1]])
+D_FISH = np.array([0.02, -0.01, 0.003, -0.001])
+
+
+@pytest.fixture(scope="module")
+def fisheye_cv2():
+    img = _fisheye_views(1, 0.3, K_FISH, D_FISH)
+    rms, K, D, _, _ = cv2.fisheye.calibrate([BOARD[None]] * V, [v[None] for v in img], (640, 480), None, None,
+                                             flags=FISHEYE_FLAGS, criteria=CRITERIA)
+    return img, rms, K, D.ravel()
+
+
+def test_fisheye_equals_cv2_fisheye_calibrate(fisheye_cv2):
+    # cv2.fisheye.calibrate's RMS is per corner, √(Σ|r|²/N), as camfit's.
+    img, rms, K, D = fisheye_cv2
+    res = calibrate_camera(BOARD, img, (640, 480), distortion="fisheye")
+    assert res.rms_px == pytest.approx(rms, rel=1e-6)
+    np.testing.assert_allclose(res.K, K, atol=1e-4)
+    np.testing.assert_allclose(res.D, D, atol=1e-6)
+    assert res.D.shape == (4,) and res.xi is None and res.coefficients["alpha"] == 0.0
+    assert res.stddev["alpha"] == 0.0 and res.stddev["fx"] > 0
+
+
+def test_fisheye_truth_and_fix(fisheye_cv2):
+    # Noise-free corners of the same shapes (the same program): the lens itself; k4 held at a given value.
+    img = _fisheye_views(1, 0.0, K_FISH, D_FISH)
+    res = calibrate_camera(BOARD, img, (640, 480), distortion="fisheye", fix={"k4": D_FISH[3]})
+    np.testing.assert_allclose(res.K, K_FISH, atol=1e-6)
+    np.testing.assert_allclose(res.D, D_FISH, atol=1e-8)
+    assert res.stddev["k4"] == 0.0 and res.rms_px < 1e-8
+
+
+def test_fisheye_stereo_equals_cv2_fisheye_stereo_calibrate():
+    # cv2.fisheye.stereoCalibrate's RMS is per corner over both images (Σ|r|² over 2VN corners), as camfit's.
+    K1, D1 = np.array([[226.0, 0, 318], [0, 227, 243], [0, 0, 1]]), np.array([0.01, -0.005, 0.002, -0.0005])
+    R_rel, T_rel = cv2.Rodrigues(np.array([0.02, -0.1, 0.01]))[0], np.array([-0.1, 0.002, 0.003])
+    left = _fisheye_views(2, 0.3, K_FISH, D_FISH)
+    right = _fisheye_views(2, 0.3, K1, D1, R_rel, T_rel)
+    out = cv2.fisheye.stereoCalibrate([BOARD[None]] * V, [v[None] for v in left], [v[None] for v in right], None,
+                                      None, None, None, (640, 480), flags=FISHEYE_FLAGS, criteria=CRITERIA)
+    rms, KL, DL, KR, DR, R, T = out[:7]
+    res = calibrate_stereo(BOARD, left, right, (640, 480), distortion="fisheye")
+    assert res.rms_px == pytest.approx(rms, rel=1e-6)
+    for cam, K, D in ((res.left, KL, DL), (res.right, KR, DR)):
+        np.testing.assert_allclose(cam.K, K, atol=1e-4)
+        np.testing.assert_allclose(cam.D, D.ravel(), atol=1e-6)
+    np.testing.assert_allclose(res.R, R, atol=1e-8)
+    np.testing.assert_allclose(res.T, T.ravel(), atol=1e-8)
+
+
+K_OMNI = np.array([[330.0, 0, 322], [0, 331, 238], [0, 0, 1]])
+XI_OMNI, D_OMNI = 1.1, np.array([-0.02, 0.005, 1e-4, -2e-4])
+
+
+def _omnidir_views(seed: int, sigma: float):
+    rng = np.random.default_rng(seed)
+    views = [cv2.omnidir.projectPoints(BOARD[None], cv2.Rodrigues(R)[0], t, K_OMNI, XI_OMNI, D_OMNI)[0][0]
+             for R, t in _poses(rng, 75)]
+    return np.array(views) + np.random.default_rng(seed + 100).normal(scale=sigma, size=(V, len(BOARD), 2))
+
+
+def test_omnidir_equals_cv2_omnidir_calibrate():
+    # cv2.omnidir.calibrate's RMS is per corner; it fits only the views its initialisation accepts (idx: all 8
+    # here). ξ, f and k1, k2 trade off along a flat valley with two minima on these views: from a cold start camfit
+    # stops at ξ = 0.92, f = 300 (RMS 0.40118, nearer the truth ξ = 1.1, f = 330), OpenCV at ξ = 1.92, f = 460
+    # (RMS 0.40023); started from OpenCV's answer camfit stays on it.
+    img = _omnidir_views(3, 0.3)
+    rms, K, xi, D, _, _, idx = cv2.omnidir.calibrate([BOARD[None]] * V, [v[None] for v in img], (640, 480), None,
+                                                     None, None, cv2.omnidir.CALIB_FIX_SKEW, CRITERIA)
+    used = np.ravel(idx)
+    assert used.tolist() == list(range(V))
+    res = calibrate_camera(BOARD, img, (640, 480), distortion="omnidir", K=K, xi=float(np.ravel(xi)[0]), D=D)
+    assert res.rms_px == pytest.approx(rms, rel=1e-6)
+    np.testing.assert_allclose(res.K, K, atol=1e-4)
+    assert res.xi == pytest.approx(float(np.ravel(xi)[0]), abs=1e-6)
+    np.testing.assert_allclose(res.D, np.ravel(D), atol=1e-6)
+
+
+def test_omnidir_truth_with_xi_fixed():
+    # ξ held at its true value (fix takes ξ like any coefficient): the lens is recovered from a cold start.
+    res = calibrate_camera(BOARD, _omnidir_views(3, 0.0), (640, 480), distortion="omnidir", fix={"xi": XI_OMNI})
+    np.testing.assert_allclose(res.K, K_OMNI, atol=1e-6)
+    np.testing.assert_allclose(res.D, D_OMNI, atol=1e-8)
+    assert res.xi == XI_OMNI and res.stddev["xi"] == 0.0
+
+
+@pytest.mark.parametrize("model", ["eucm", "double_sphere"])
+def test_truth_from_a_cold_start(model):
+    # A 180–200° lens with boards near the image circle's rim, noise-free: the truth, from no initial guess.
+    rig = wide_rig(model, seed=1, fov_bucket=(180, 200), n_views=V, board=(5, 7))
+    res = calibrate_camera(rig.object_points, rig.pixels[0], rig.image_size, distortion=model)
+    np.testing.assert_allclose([res.coefficients[f] for f in res.coefficients], rig.params[0], rtol=1e-7, atol=1e-7)
+    assert res.rms_px < 1e-8 and res.converged
