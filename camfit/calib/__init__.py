@@ -32,6 +32,9 @@ from ._views import flag_views as flag_views
 from ._views import format_view_table as format_view_table
 from ._figures import calibration_figures as calibration_figures
 from ._wide_figures import distortion_figure_wide as distortion_figure_wide
+from ._wide_rows import WideCamera as WideCamera
+from ._wide_rows import WideCameraCalibration as WideCameraCalibration
+from ._wide_rows import WideStereoCalibration as WideStereoCalibration
 from ._id_corners import DenseIdCorners as DenseIdCorners
 from ._id_corners import IdCorners as IdCorners
 from ._id_corners import ViewCorners as ViewCorners

@@ -173,22 +173,13 @@ class WideCamera(NamedTuple):
     per_view_rms_px: np.ndarray
 
 
-class WideCameraCalibration(NamedTuple):
-    """``calibrate_camera``'s answer for a wide model: ``WideCamera``'s fields, then ``rvecs``/``tvecs`` (V, 3)
-    board → camera (NaN for a view left out), ``iterations``, ``converged``."""
 
-    model: str
-    K: np.ndarray
-    D: np.ndarray
-    xi: float | None
-    coefficients: dict
-    stddev: dict
-    rms_px: float
-    per_view_rms_px: np.ndarray
-    rvecs: np.ndarray
-    tvecs: np.ndarray
-    iterations: int
-    converged: bool
+
+WideCameraCalibration = NamedTuple("WideCameraCalibration", [
+    *WideCamera.__annotations__.items(), ("rvecs", np.ndarray), ("tvecs", np.ndarray), ("iterations", int),
+    ("converged", bool)])
+WideCameraCalibration.__doc__ = """``calibrate_camera``'s answer for a wide model: ``WideCamera``'s fields, then
+``rvecs``/``tvecs`` (V, 3) board → camera (NaN for a view left out), ``iterations``, ``converged``."""
 
 
 class WideStereoCalibration(NamedTuple):
@@ -251,5 +242,5 @@ def wide_fix(model: str, fix, fix_skew: bool):
     return tuple(fix or ()) + ((skew,) if fix_skew and skew and skew not in (fix or ()) else ())
 
 
-__all__ = ["OPENCV_D", "SKEW", "WIDE_MODELS", "WideCamera", "WideCameraCalibration", "WideStereoCalibration", "model_rows", "rig_start", "wide_camera", "wide_fix",
-           "wide_model", "wide_start"]
+__all__ = ["OPENCV_D", "SKEW", "WIDE_MODELS", "WideCamera", "WideCameraCalibration", "WideStereoCalibration",
+           "model_rows", "rig_start", "wide_camera", "wide_fix", "wide_model", "wide_start"]
