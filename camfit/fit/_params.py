@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import concrete_values, is_concrete
-from .._compile_cache import call_traced_once, program_key, program_options
+from .._compile_cache import Stages, call_traced_once, program_key, program_options
 from ._fit import (IMPLICIT_ARGS, check_counts, given_values, optimum_arrays, sensitivity_arrays, solution_arrays,
                    start_arrays, with_given)
 from ._model import build_layout, depth_arrays, expand_values
@@ -55,11 +55,10 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     if values is None:   # inside the caller's jit or vmap: traced with the caller's program
         solution = _solution_program(*static)(*jax.lax.stop_gradient(args))
         return _optimum_program(*static)(solution, *args)
-    # Called on values, or under grad/jvp over values: the solve runs as its own program with its own XLA
-    # options, its trace kept in the persistent cache; a gradient then reuses it and adds only the
-    # derivative at the optimum.
-    solution = call_traced_once(_solution_program(*static, top=True), program_key("camfit.fit_params", *static),
-                                *values, options=program_options("often"))
+    # Called on values, or under grad/jvp over values: the start and the solve run as programs of their own
+    # with their own XLA options, their traces kept in the persistent cache; a gradient then reuses them and
+    # adds only the derivative at the optimum.
+    solution = call_traced_once(_solution_on_values(*static), program_key("camfit.fit_params", *static), *values)[1]
     wrt = _first_derivative(args)
     if not wrt:   # no derivative asked for, or a higher one: the exact rule, traced in the caller's derivative
         return _optimum_program(*static)(solution, *args)
@@ -135,20 +134,37 @@ def _as(x, dtype):
     return jnp.asarray(x, dtype)
 
 
-@functools.lru_cache(maxsize=64)
-def _solution_program(structure, model, solver, max_steps, tol, given_mask, top: bool = False):
-    """The jitted solve of ``fit_params`` for one static structure and set of options, with no derivatives:
-    (θ_base, θ, qref, converged, steps). Kept, so that every call and every ``jax.grad``/``jax.vmap``/``jax.jit``
-    of a new function around ``fit_params`` reuses one trace. ``top``: the program called on values, with its
-    own XLA options (JAX allows them only on a program that is not inside another)."""
+def _solution_stages(structure, model, solver, max_steps, tol, given_mask) -> tuple:
+    """The solve of ``fit_params`` for one static structure and set of options, with no derivatives, in two
+    stages ``(args, prior) → …``: the start, (θ_base, qref), then the solve, (θ_base, θ, qref, converged, steps)."""
 
-    def run(pts, px, dep, dmask, theta_given, wts):
-        base, qref = start_arrays(pts, px, theta_given, wts, structure=structure, model=model, given_mask=given_mask)
+    def start(args, _):
+        pts, px, _, _, theta_given, wts = args
+        return start_arrays(pts, px, theta_given, wts, structure=structure, model=model, given_mask=given_mask)
+
+    def solve(args, prior):
+        pts, px, dep, dmask, _, wts = args
+        base, qref = prior[0]
         th, q, ok, steps, _ = solution_arrays(base, qref, pts, px, dep, dmask, wts, structure=structure, model=model,
                                               solver=solver, max_steps=max_steps, tol=tol)
         return base, th, q, ok, steps
 
-    return jax.jit(run, compiler_options=(program_options("often") or None) if top else None)
+    return start, solve
+
+
+@functools.lru_cache(maxsize=64)
+def _solution_program(*static):
+    """``_solution_stages`` as one jitted program (inside the caller's jit or vmap). Kept, so that every call and
+    every ``jax.grad``/``jax.vmap``/``jax.jit`` of a new function around ``fit_params`` reuses one trace."""
+    start, solve = _solution_stages(*static)
+    return jax.jit(lambda *args: solve(args, (start(args, ()),)))
+
+
+@functools.lru_cache(maxsize=64)
+def _solution_on_values(*static) -> Stages:
+    """``_solution_stages`` on values: compiled stage by stage, the start with the XLA options of a program run
+    once (it compiles several times faster so, and runs once per call), the solve with those of a loop."""
+    return Stages(_solution_stages(*static), runs=("once", "often"))
 
 
 @functools.lru_cache(maxsize=64)
