@@ -31,6 +31,7 @@ from ..calib._figure_worker import figure_worker_started, start_figure_worker, s
 from ..calib._figures import fast_calibration_figures, start_calibration_figures, suggested_views_figure
 from ..calib._next_view import next_view
 from ..fit import result_to_dict
+from . import _calibrate_rig
 from ._progress import progress_bar
 from .main import InputError, output_errors
 
@@ -41,6 +42,8 @@ EXAMPLES = """examples:
   camfit calibrate --corners c.npz --fix cx=303.1 --fix cy=241.7 --fix-aspect-ratio --zero-tangent
   camfit calibrate --left 'cam/*.png' --drop-bad -o calib     (flagged views dropped, then refitted)
   camfit calibrate --corners c.npz --method sequential --seed-ipd   (per-camera fits, and the seed's IPD model)
+  camfit calibrate --camera cam0=v/cam0.mp4 --camera cam1=v/cam1.mp4 --every 5 \\
+      --board charuco:5x7:0.04:0.03:DICT_5X5_100 --pair-out cam0,cam1 -o rig   (N cameras: docs/rigs.md)
 """
 
 INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
@@ -55,10 +58,23 @@ def register(sub) -> None:
     p.add_argument("--corners", help="stored corners (.npz or .json, docs/formats.md) instead of images")
     p.add_argument("--lenient", action="store_true",
                    help="ignore unknown fields of a --corners .json with a warning (default: exit 2 naming the field)")
-    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
+    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6, with --square), or a board "
+                   "spec chessboard:…|charuco:…|aprilgrid:…|circles:… (docs/rigs.md)")
     p.add_argument("--square", type=float, default=0.025, help="square size in metres (default 0.025)")
-    p.add_argument("--distortion", default="radtan5", choices=("none", "radtan5", "rational8"),
-                   help="radtan5: k1 k2 p1 p2 k3 (OpenCV's default); rational8: + k4 k5 k6 (CALIB_RATIONAL_MODEL)")
+    p.add_argument("--distortion", default="radtan5",
+                   choices=("none", "radtan5", "rational8", "fisheye", "omnidir", "eucm", "double_sphere"),
+                   help="radtan5: k1 k2 p1 p2 k3 (OpenCV's default); rational8: + k4 k5 k6 (CALIB_RATIONAL_MODEL); "
+                        "the wide models fisheye (cv2.fisheye), omnidir (cv2.omnidir), eucm, double_sphere")
+    p.add_argument("--camera", action="append", default=[], metavar="NAME=SOURCE",
+                   help="a camera of an N-camera rig: an image glob, a folder or a video; repeatable")
+    p.add_argument("--every", type=int, default=1, metavar="K", help="every K-th frame or image (default 1)")
+    p.add_argument("--pair", default="auto", choices=("auto", "index", "name"),
+                   help="views across cameras by frame index or file name (default: index for videos)")
+    p.add_argument("--allow-unequal-frames", action="store_true",
+                   help="pair by index cameras whose frame counts differ")
+    p.add_argument("--reference", metavar="NAME", help="the camera whose frame holds the rig (default: the first)")
+    p.add_argument("--pair-out", action="append", default=[], metavar="A,B",
+                   help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable")
     p.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
                    help="hold an intrinsic: fx fy cx cy k1..k6 p1 p2 (optionally left./right.), at VALUE or at its "
                         "start; e.g. --fix k3 (CALIB_FIX_K3), --fix cx=303.1; repeatable")
@@ -174,6 +190,8 @@ def run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if _calibrate_rig.wanted(args):
+        return _calibrate_rig.run(args)
     fix = _parse_fix(args)
     try:
         cols, rows = (int(v) for v in args.board.lower().split("x"))
