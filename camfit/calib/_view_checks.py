@@ -46,14 +46,14 @@ MIN_VIEWS_FREE = 3
 
 SIGMA_SHARE_MAX = 0.05
 """σ of fx, fy, cx or cy over the focal length above which the views barely determine the intrinsics and the
-linear σ is no guide to the error. Measured (``python experiments/exp9_degenerate_views.py``): ≤ 0.030 on 640
+linear σ is no guide to the error. Measured (``python experiments/exp10_degenerate_views.py``): ≤ 0.030 on 640
 subsets of 3–10 of OpenCV's 13 sample pairs; ≤ 0.048 on synthetic boards all turned about one axis (σ right);
 ≥ 0.079 on boards tilted ≤ 3°, ≥ 0.36 on fronto-parallel boards (σ NaN or z > 5 in up to 10 % of them)."""
 
 NORMAL_SPREAD_MIN_DEG = 5.0
 """The largest angle between two views' board normals below which the boards are parallel, which leaves the
 focal length undetermined (Zhang 2000, §3.3): OpenCV's sample's subsets spread ≥ 7.2°, boards all
-parallel 0° (their σ over f down to 0.047, and z > 5 in up to 10 % of the sets; exp9 as above)."""
+parallel 0° (their σ over f down to 0.047, and z > 5 in up to 10 % of the sets; exp10 as above)."""
 
 
 def _checked(pixels, names) -> tuple[np.ndarray, list[str]]:
