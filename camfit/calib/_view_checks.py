@@ -46,7 +46,7 @@ MIN_VIEWS_FREE = 3
 
 SIGMA_SHARE_MAX = 0.05
 """σ of fx, fy, cx or cy over the focal length above which the views barely determine the intrinsics and the
-linear σ is no guide to the error. Measured (``python experiments/exp10_degenerate_views.py``): ≤ 0.030 on 640
+linear σ is no guide to the error. Measured (``python experiments/exp12_degenerate_views.py``): ≤ 0.030 on 640
 subsets of 3–10 of OpenCV's 13 sample pairs; ≤ 0.048 on synthetic boards all turned about one axis (σ right);
 ≥ 0.079 on boards tilted ≤ 3°, ≥ 0.36 on fronto-parallel boards (σ NaN or z > 5 in up to 10 % of them)."""
 

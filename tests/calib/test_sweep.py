@@ -6,7 +6,7 @@ cx → c + s·(cx − c), and leaves the distortion and T alone).
 
 The subsets have 8 views: of this sample's subsets of 3, 4 and 5 pairs 14, 8.7 and 2.5 % lie beyond 5σ of the
 13-pair fit, unflagged, as none is a degenerate set (their σ over f ≤ 0.03, board normals ≥ 7° apart); of 6–10
-pairs none (``python experiments/exp10_degenerate_views.py``, 80 subsets per size)."""
+pairs none (``python experiments/exp12_degenerate_views.py``, 80 subsets per size)."""
 
 import numpy as np
 import pytest

@@ -9,8 +9,8 @@ the focal length (σ_share), the smallest spread of the board normals, and the s
 Synthetic views (cv2.projectPoints, K = 600 px, 0.3 px noise, one camera, 4 and 8 views): boards tilted
 freely ("good"), fronto-parallel, all turned about the x or the y axis only, all parallel, tilted ≤ 3°.
 
-    python experiments/exp10_degenerate_views.py            # 80 subsets per V, 20 synthetic sets per kind
-    python experiments/exp10_degenerate_views.py --quick    # 20 and 5
+    python experiments/exp12_degenerate_views.py            # 80 subsets per V, 20 synthetic sets per kind
+    python experiments/exp12_degenerate_views.py --quick    # 20 and 5
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main(quick: bool) -> None:
     rng = np.random.default_rng(9)
     real = real_subsets(20 if quick else 80, rng)
     syn = synthetic(5 if quick else 20, rng)
-    d = out_dir("exp10_degenerate_views")
+    d = out_dir("exp12_degenerate_views")
     cols_r = ["V", "subsets", "share z > 5", "max z", "median z", "max σ/f", "min normal spread °", "share flagged"]
     cols_s = ["kind", "V", "sets", "share z > 5 or σ NaN", "min σ/f", "max σ/f", "min normal spread °",
               "share flagged"]
