@@ -234,11 +234,13 @@ def curvature_arrays(theta, qref, points, pixels, depth, depth_mask, weights=Non
 
     def loss(v, ex, dd):
         dd = dict(dd, pixel=ex[:2], point=ex[2:5])
-        if weights is not None:
-            dd["sqrt_weight"] = jnp.sqrt(ex[5])        # as ``obs_data`` puts it
         if structure.has_depth:
             dd["depth"] = ex[-1]
-        return 0.5 * jnp.sum(obs_residual(v[:6], v[6:], qref, dd, ol) ** 2)
+        r2 = obs_residual(v[:6], v[6:], qref, dd, ol) ** 2
+        # The weight scales the pixel rows' squares (``obs_data``'s √w on them), here as w itself: the loss is
+        # smooth in w where √w has no derivative (a weight of 0).
+        w = ex[5] if weights is not None else 1.0
+        return 0.5 * (w * jnp.sum(r2[:2]) + jnp.sum(r2[2:]))
 
     def second(v, ex, dd):
         return jax.jacfwd(jax.grad(loss), argnums=(0, 1))(v, ex, dd)
