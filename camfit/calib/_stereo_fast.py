@@ -61,7 +61,7 @@ from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_fr
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
 from ..camera._stereo import EYES as STEREO_EYES
-from ._view_checks import check_view_count, refuse_bad_views, suspect_rigs
+from ._view_checks import check_view_count, refuse_bad_views, suspect_rigs, untrusted_sigma
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from .._sharding import batch_layout, compute_dtype, finish, per_device, place_batch
 
@@ -80,6 +80,9 @@ class FitInputs(NamedTuple):
     object_points: Float[Array, "*B V N 3"]
     weights: Float[Array, "*B V N"]
     tie: Float[Array, "*B G G"]
+
+_DEGENERATE_DOC = ("Why the σ cannot be trusted (a degenerate set of views: ``calib._view_checks.untrusted_sigma``), "
+                   "or \"\" where it can; an array of them over a batch; on the host, from the result's fields.")
 
 
 class StereoCalibration(NamedTuple):
@@ -121,6 +124,8 @@ class StereoCalibration(NamedTuple):
     rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
     per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
                             doc="Deprecated: ``per_view_rms_px``.")
+    degenerate = property(lambda self: untrusted_sigma(np.stack([self.K_left, self.K_right]), np.stack(
+        [self.stddev_left, self.stddev_right]), self.rvecs, EYES), doc=_DEGENERATE_DOC)
 
 
 def _renamed(result, old: str, new: str):
@@ -927,6 +932,8 @@ class CameraCalibration(NamedTuple):
     rms = property(lambda self: _renamed(self, "rms", "rms_px"), doc="Deprecated: ``rms_px``.")
     per_view_rms = property(lambda self: _renamed(self, "per_view_rms", "per_view_rms_px"),
                             doc="Deprecated: ``per_view_rms_px``.")
+    degenerate = property(lambda self: untrusted_sigma(np.asarray(self.K)[None], np.asarray(self.stddev)[None],
+                                                       self.rvecs), doc=_DEGENERATE_DOC)
 
 
 def calibrate_camera_fast(object_points: Float[Array, "*BV N 3"], pixels: Float[Array, "*B V N 2"], image_size, *,
