@@ -65,16 +65,7 @@ def register(sub) -> None:
                    choices=("none", "radtan5", "rational8", "fisheye", "omnidir", "eucm", "double_sphere"),
                    help="radtan5: k1 k2 p1 p2 k3 (OpenCV's default); rational8: + k4 k5 k6 (CALIB_RATIONAL_MODEL); "
                         "the wide models fisheye (cv2.fisheye), omnidir (cv2.omnidir), eucm, double_sphere")
-    p.add_argument("--camera", action="append", default=[], metavar="NAME=SOURCE",
-                   help="a camera of an N-camera rig: an image glob, a folder or a video; repeatable")
-    p.add_argument("--every", type=int, default=1, metavar="K", help="every K-th frame or image (default 1)")
-    p.add_argument("--pair", default="auto", choices=("auto", "index", "name"),
-                   help="views across cameras by frame index or file name (default: index for videos)")
-    p.add_argument("--allow-unequal-frames", action="store_true",
-                   help="pair by index cameras whose frame counts differ")
-    p.add_argument("--reference", metavar="NAME", help="the camera whose frame holds the rig (default: the first)")
-    p.add_argument("--pair-out", action="append", default=[], metavar="A,B",
-                   help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable")
+    _register_rig(p)
     p.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
                    help="hold an intrinsic: fx fy cx cy k1..k6 p1 p2 (optionally left./right.), at VALUE or at its "
                         "start; e.g. --fix k3 (CALIB_FIX_K3), --fix cx=303.1; repeatable")
@@ -112,6 +103,20 @@ def register(sub) -> None:
                    help="print the N board poses that would most shrink the projection uncertainty (joint fit), "
                         "and draw them over the coverage (suggested_views.png)")
     p.set_defaults(func=run)
+
+
+def _register_rig(p) -> None:
+    """The options of an N-camera rig (cli/_calibrate_rig.py)."""
+    p.add_argument("--camera", action="append", default=[], metavar="NAME=SOURCE",
+                   help="a camera of an N-camera rig: an image glob, a folder or a video; repeatable")
+    p.add_argument("--every", type=int, default=1, metavar="K", help="every K-th frame or image (default 1)")
+    p.add_argument("--pair", default="auto", choices=("auto", "index", "name"),
+                   help="views across cameras by frame index or file name (default: index for videos)")
+    p.add_argument("--allow-unequal-frames", action="store_true",
+                   help="pair by index cameras whose frame counts differ")
+    p.add_argument("--reference", metavar="NAME", help="the camera whose frame holds the rig (default: the first)")
+    p.add_argument("--pair-out", action="append", default=[], metavar="A,B",
+                   help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable")
 
 
 def _err(*a):
