@@ -645,10 +645,8 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     iterations are a ``lax.while_loop``): for derivatives of a fit with respect
     to the observations use ``camfit.fit_arrays`` (implicit differentiation).
 
-    Refused with a ValueError naming the view (concrete inputs; ``calib._view_checks``, skipped under the
-    caller's jit/vmap): corners outside ``image_size`` or far outside any image, a view that repeats another
-    within ``DUPLICATE_PX``, fewer than ``MIN_VIEWS_FREE`` views with any intrinsic free, a view whose board
-    scale disagrees with the others' by far. These gave converged fits with σ far below the error.
+    Bad views are refused with a ValueError naming the view (``calib._view_checks.refuse_bad_views``, on
+    concrete inputs only): they gave converged fits with σ far below the error.
 
     Batches: pixels (B, V, N, 2) calibrate B rigs in one call (one compiled
     ``jax.vmap``; each rig stops on its own criterion, the call when all have);
