@@ -34,7 +34,7 @@ def rig_views(cameras: int, views: int, seed: int = 0, noise_px: float = 0.2) ->
 def bench_rig(cameras: int = 4, views=(50, 200, 1000), repeats: int = 3) -> list[dict]:
     """Warm wall and CPU seconds of ``calibrate_rig`` and of cv2.calibrateMultiview (default criteria) on the same
     observations, per number of views; with both RMS values (camfit's is the joint optimum, below OpenCV's,
-    which holds each camera's own calibrateCamera intrinsics)."""
+    which holds each camera's own calibrateCamera intrinsics), and each one's milliseconds per view."""
     rows = []
     for V in views:
         X, uv = rig_views(cameras, V)
@@ -47,5 +47,7 @@ def bench_rig(cameras: int = 4, views=(50, 200, 1000), repeats: int = 3) -> list
         t = best_of_alternating(fns, repeats, block=1)
         rows.append({"cameras": cameras, "views": V, **{f"{k}_{m}": t[k][m] for k in t for m in t[k]},
                      "camfit_rms_px": float(rms["camfit"]), "opencv_rms_px": float(rms["opencv"]),
-                     "speedup": t["opencv"]["wall_s"] / t["camfit"]["wall_s"]})
+                     "speedup": t["opencv"]["wall_s"] / t["camfit"]["wall_s"],
+                     # Milliseconds per view: constant where the cost grows linearly in views.
+                     **{f"{k}_ms_per_view": 1e3 * t[k]["wall_s"] / V for k in t}})
     return rows
