@@ -189,7 +189,9 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio, _cost)
     refine = _refiner(Y, a, b, fx, fy, max_iterations, xtol)
     first = refine(q, d, jnp.zeros((B,), bool))
-    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), lambda: _mirror_start(refine, first, nrm, flat, Y),
+    twice = _refiner(jnp.concatenate([Y, Y], 1), *(jnp.concatenate([z, z]) for z in (a, b, fx, fy)),
+                     max_iterations, xtol)
+    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), lambda: _mirror_start(twice, first, nrm, flat, Y),
                                                  lambda: first)
     converged = _not_outlying(cost, converged, pixels.shape[1])
     return _pose_result(q, d, c, cost, converged, passes, pixels.shape[1])
@@ -232,14 +234,23 @@ def _refiner(Y, a, b, fx, fy, max_iterations: int, xtol: float):
     return refine
 
 
-def _mirror_start(refine, first, nrm, flat, Y):
+def _mirror_start(refine_twice, first, nrm, flat, Y):
     """(Near-)planar points: the other pose of planar PnP's two-fold ambiguity, refined from the mirror of the
-    ``first`` refined one (q, d, cost, converged, passes); the better of the two is kept. Where both converged
+    ``first`` refined one (q, d, cost, converged, passes); the better of the two is kept. ``refine_twice``
+    refines two stacked copies of the batch. Where both converged
     to distinct poses that the data cannot tell apart (their costs differ by less than AMBIGUOUS_CHI2 noise
     variances), the pose is ambiguous and is not reported as converged."""
     q, d, cost, converged, passes = first
     qm, dm = _mirror_pose(q, d, nrm)
-    q2, d2, cost2, conv2, passes2 = refine(qm, dm, ~flat)
+    # The first start goes on where it ran out of steps, in the mirror's loop: else a mirror that converged to
+    # a local minimum would win against an unfinished first start and be called converged.
+    B, go_on = q.shape[0], flat & ~converged
+    both = refine_twice(jnp.concatenate([qm, q]), jnp.concatenate([dm, d], axis=1), jnp.concatenate([~flat, ~go_on]))
+    (q2, qc), (d2, dc) = (both[0][:B], both[0][B:]), (both[1][:, :B], both[1][:, B:])
+    (cost2, conv2, passes2), (costc, convc, passesc) = ((a[:B] for a in both[2:]), (a[B:] for a in both[2:]))
+    q, d = jnp.where(go_on[:, None], qc, q), jnp.where(go_on, dc, d)
+    cost, converged = jnp.where(go_on, costc, cost), jnp.where(go_on, convc, converged)
+    passes = passes + jnp.where(go_on, passesc, 0)
     rot = quat_multiply(q2, quat_conjugate(q))
     apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, q.dtype) / 2)
     # Two starts that converged to the same minimum keep the first (their costs differ by the convergence
