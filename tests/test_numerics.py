@@ -224,3 +224,43 @@ def test_scaled_inverse_and_covariance_against_numpy():
     cs = np.sqrt(np.diag(N))
     want = 2.5 * np.linalg.pinv(N / np.outer(cs, cs), rcond=1e-12) / np.outer(cs, cs)
     np.testing.assert_allclose(numerics.scaled_covariance(N, 2.5), want, rtol=1e-8, atol=1e-12 * np.abs(want).max())
+
+
+def test_arrow_inverse_blocks_and_covariance_against_the_dense_inverse():
+    """arrow_inverse_blocks' (U_k⁻¹, U_k⁻¹W_k, S⁻¹) are the blocks of numpy's N⁻¹ (S⁻¹ its shared block);
+    reduced_sensitivity and arrow_covariance give G N⁻¹ Gᵀ (and its shared share) of a dense G; a G whose
+    columns do not match is refused by name."""
+    ne, N, _ = _arrow(np.random.default_rng(7), P=3, dp=6, G=4, rows=20)
+    P, dp, G = 3, 6, 4
+    n = P * dp
+    inv = np.linalg.inv(N)
+    Ui, Z, Si = numerics.arrow_inverse_blocks(ne)
+    U = np.asarray(ne.U)
+    np.testing.assert_allclose(np.asarray(Ui), np.linalg.inv(U), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(Z), np.linalg.solve(U, np.asarray(ne.W)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(Si), inv[n:, n:], rtol=1e-9)
+    Gs = np.random.default_rng(8).normal(size=(5, 2, n + G))
+    want = np.einsum("mip,pq,mjq->mij", Gs, inv, Gs)
+    got = np.asarray(numerics.arrow_covariance(jnp.asarray(Gs), (Ui, Z, Si)))
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-12 * np.abs(want).max())
+    # H S⁻¹ Hᵀ, H = G_g − Σ G_k Z_k: the covariance of G's outputs were the poses known (their Schur share).
+    H = numerics.reduced_sensitivity(jnp.asarray(Gs[..., :n].reshape(5, 2, P, dp)), jnp.asarray(Gs[..., n:]), Z)
+    Hd = Gs[..., n:] - Gs[..., :n] @ np.linalg.solve(N[:n, :n], N[:n, n:])
+    np.testing.assert_allclose(np.asarray(H), Hd, rtol=1e-9, atol=1e-12 * np.abs(Hd).max())
+    with pytest.raises(ValueError, match="argument `G`"):
+        numerics.arrow_covariance(jnp.zeros((2, n + G + 1)), (Ui, Z, Si))
+
+
+def test_propagate_covariance_and_rank_update_against_numpy():
+    """propagate_covariance is the dense G C Gᵀ; rank_update of C = σ²(JᵀJ)⁻¹ by rows Jₕ is numpy's
+    σ²(JᵀJ + JₕᵀJₕ)⁻¹ formed anew; rows of the wrong width are refused by name."""
+    rng = np.random.default_rng(9)
+    J, Jh, Gs, s2 = rng.normal(size=(30, 5)), rng.normal(size=(2, 5)), rng.normal(size=(4, 2, 5)), 0.7
+    C = s2 * np.linalg.inv(J.T @ J)
+    np.testing.assert_allclose(np.asarray(numerics.propagate_covariance(jnp.asarray(Gs), jnp.asarray(C))),
+                               np.einsum("mip,pq,mjq->mij", Gs, C, Gs), rtol=1e-12)
+    want = s2 * np.linalg.inv(J.T @ J + Jh.T @ Jh)
+    np.testing.assert_allclose(np.asarray(numerics.rank_update(jnp.asarray(C), jnp.asarray(Jh), s2)), want,
+                               rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    with pytest.raises(ValueError, match="argument `Jh`"):
+        numerics.rank_update(jnp.asarray(C), jnp.zeros((2, 4)), s2)

@@ -20,8 +20,9 @@ import numpy as np
 
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
+from ..numerics import arrow_covariance, arrow_inverse_blocks
 from ._stereo_fast import CameraCalibration, _evaluate, _eye_rows, _normal
-from ._uncertainty import covariance_of, query_jacobian, rig_params, schur_parts, worst_direction_stddev
+from ._uncertainty import query_jacobian, rig_params, worst_direction_stddev
 
 MEAN_GRID = (12, 9)           # columns, rows: the pixels (cell centres) whose mean uncertainty a view is scored by
 CANDIDATE_GRID = (5, 4)       # default candidates: board centres on the rays through these image cells …
@@ -140,9 +141,9 @@ def _scores(params, obs, sigma, grid, rv, tv, size, *, mono: bool):
     cams = (0.0,) if mono else (0.0, 1.0)
 
     def mean_with(M_all, g_all, Rv, tv_all):
-        parts = schur_parts(_normal(M_all, g_all, tie))
+        parts = arrow_inverse_blocks(_normal(M_all, g_all, tie))
         p = params[:4] + (Rv, tv_all)
-        worst = [worst_direction_stddev(sigma ** 2 * covariance_of(query_jacobian(p, tie, grid, right=r), parts))
+        worst = [worst_direction_stddev(sigma ** 2 * arrow_covariance(query_jacobian(p, tie, grid, right=r), parts))
                  for r in cams]
         return jnp.mean(jnp.stack(worst))
 

@@ -11,8 +11,9 @@ Var(q) = σ²·G·(JᵀJ)⁻¹·Gᵀ with the whole solution's JᵀJ: intrinsics
 translations drop out.
 
 - JᵀJ: the joint fit's own analytic blocks (``_stereo_fast._evaluate``, ``_normal`` with the flags' P of
-  g = P·θ); G·(JᵀJ)⁻¹·Gᵀ from the blocks of ``numerics.arrow_inverse``'s inverse (the Schur complement over
-  the board poses, inverted at unit diagonal), without forming the whole inverse (``covariance_of``).
+  g = P·θ); G·(JᵀJ)⁻¹·Gᵀ from the blocks of its inverse (``numerics.arrow_inverse_blocks``: the Schur
+  complement over the board poses, inverted at unit diagonal), without forming the whole inverse
+  (``numerics.arrow_covariance``).
 - σ of a pixel coordinate: the fit's RMS over corners divided by √2 (``rms_px`` is per corner, √(du² + dv²);
   mrcal's per coordinate), with no correction for the degrees of freedom, as mrcal 2.2 estimates it.
 - The "naive" number (the intrinsics' marginal covariance through a camera frame held fixed) counts board
@@ -34,7 +35,7 @@ from jaxtyping import Array, Float
 
 from ..camera._distortion import undistort_normalized
 from ..geometry._rotvec import rotvec_to_matrix
-from ..numerics import block_solve, schur_complement, spd_inverse
+from ..numerics import arrow_covariance, arrow_inverse_blocks
 from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal
 
 CAMERAS = ("left", "right")
@@ -87,14 +88,14 @@ CHUNK = 256   # pixels per call of the compiled program
 
 @functools.partial(jax.jit, static_argnames=("mono",))
 def _solution_parts(params, observations, *, mono: bool):
-    return schur_parts(solution_normal(params, observations, mono))
+    return arrow_inverse_blocks(solution_normal(params, observations, mono))
 
 
 @functools.partial(jax.jit, static_argnames=("finite",))
 def _chunk_covariance(params, tie, parts, pixels, sigma, distance, right, *, finite: bool):
     """Var(q) (CHUNK, 2, 2) = σ²·G·(JᵀJ)⁻¹·Gᵀ of ``projection_uncertainty``: one program serves both cameras."""
     G = query_jacobian(params, tie, pixels, right=right, distance=distance if finite else None)
-    return sigma ** 2 * covariance_of(G, parts)
+    return sigma ** 2 * arrow_covariance(G, parts)
 
 
 def _which_camera(calibration, camera: str) -> tuple[bool, bool]:
@@ -143,34 +144,11 @@ def solution_normal(params: tuple, observations, mono: bool):
     return _normal(M, g, tie)
 
 
-def schur_parts(ne) -> tuple:
-    """(U_v⁻¹ (V, 6, 6), Z_v = U_v⁻¹W_v (V, 6, G), S⁻¹ (G, G)) of block normal equations ``ne``: the pieces of
-    ``numerics.arrow_inverse``'s N⁻¹, S = V − Σ W_vᵀZ_v the Schur complement over the poses (``block_solve``,
-    ``schur_complement``), inverted at unit diagonal (``spd_inverse``)."""
-    Z = block_solve(ne.U, ne.W)
-    S = schur_complement(ne.V, ne.W, Z)
-    d = jnp.sqrt(jnp.diagonal(S))
-    return spd_inverse(ne.U), Z, spd_inverse(S / jnp.outer(d, d)) / jnp.outer(d, d)
-
-
-def covariance_of(G, parts):
-    """G·N⁻¹·Gᵀ (…, 2, 2) for G (…, 2, 6V + G) over [poses | θ] without forming N⁻¹: with N⁻¹'s blocks
-    (``arrow_inverse``), Σ_v G_v U_v⁻¹ G_vᵀ + H S⁻¹ Hᵀ, H = G_θ − Σ_v G_v Z_v."""
-    Ui, Z, Si = parts
-    V = Ui.shape[0]
-    Gp = G[..., :6 * V].reshape(G.shape[:-1] + (V, 6))
-    Hm = G[..., 6 * V:] - jnp.einsum("...ivk,vkg->...ig", Gp, Z)
-    GU = jnp.einsum("...ivk,vkl->...ivl", Gp, Ui)
-    HS = jnp.einsum("...ig,gh->...ih", Hm, Si)
-    return jnp.einsum("...ivl,...jvl->...ij", GU, Gp) + jnp.einsum("...ih,...jh->...ij", HS, Hm)
-
-
 def query_jacobian(params: tuple, tie, pixels, *, right, distance=None):
     """G = ∂q/∂[board poses | θ] (…, 2, 6V + G) of the point seen at ``pixels`` (module docstring) by the left
     (``right`` 0) or right (1, a traced number) camera: its intrinsics, its extrinsics (the right camera's R, T;
     the left camera is the reference), and each board pose through the mean of the boards' frames (1/V each)."""
     intrL, intrR, Rs, Ts, Rv, tv = params
-    ni = intrL.shape[-1]
     right = jnp.asarray(right, intrL.dtype)
     intr = jnp.where(right > 0, intrR, intrL)
     R_c = jnp.where(right > 0, Rs, jnp.eye(3, dtype=Rs.dtype))

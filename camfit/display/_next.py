@@ -4,7 +4,7 @@ mean projection uncertainty most (issue 37; ``camfit.calib.next_view``'s rule fo
 A hypothetical alignment is the crosshair at pixel u with the tracked point at depth d along the eye's axis,
 where the fitted eye puts it (``points_under``): its predicted pixel is u, so it adds only its two Jacobian
 rows Jₕ at the current optimum (no pixels, no re-fit). The fit's covariance C = σ²(JᵀJ)⁺ (``_statistics``,
-as the fit reports it) becomes, by the Sherman–Morrison–Woodbury identity (``rank_update``),
+as the fit reports it) becomes, by the Sherman–Morrison–Woodbury identity (``numerics.rank_update``),
 
     C' = C − C Jₕᵀ (σ² I₂ + Jₕ C Jₕᵀ)⁻¹ Jₕ C,
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from ..camera._pixels import flip_pixels
 from ..geometry._quaternion import quat_from_matrix
-from ..numerics import spd_inverse
+from ..numerics import propagate_covariance, rank_update
 from . import _model as dm
 from ._alignments import pad_units, read_sessions
 from ._formats import EYE_NAMES, DisplayCalibration, DisplayEye
@@ -123,17 +123,9 @@ def _problem(calibration, sessions, candidates, session, eye, depths, eye_prior)
                     pts.reshape(-1, 3))
 
 
-def rank_update(C, Jh, sigma2):
-    """C' = C − C Jₕᵀ (σ² I + Jₕ C Jₕᵀ)⁻¹ Jₕ C: the covariance σ²(JᵀJ + JₕᵀJₕ)⁻¹ of C = σ²(JᵀJ)⁻¹ with the rows
-    Jₕ (k, P) added (Sherman–Morrison–Woodbury; one k × k inverse, ``spd_inverse``)."""
-    CJt = C @ Jh.T
-    S = sigma2 * jnp.eye(Jh.shape[0], dtype=C.dtype) + Jh @ CJt
-    return C - CJt @ spd_inverse(S) @ CJt.T
-
-
 def mean_stddev(C, G):
     """The mean over pixels of the worst-direction 1σ √λmax(G C Gᵀ) [px], G (M, 2, P) their Jacobians."""
-    cov = jnp.einsum("mip,pq,mjq->mij", G, C, G)
+    cov = propagate_covariance(G, C)
     return jnp.mean(jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(cov)[..., -1], 0.0)))
 
 

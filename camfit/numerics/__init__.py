@@ -1,7 +1,7 @@
 """camfit's numerics core, below ``fit``, ``calib`` and ``display``: the one Levenberg–Marquardt loop, its named
 state and documented configuration, and its stopping rule (``_engine``); the block normal equations with their
 damped Schur-complement solve and predicted decrease (``_schur``); the inverses of the matrices they form
-(``_inverse``); the robust losses and their reweighting (``_robust``); and the planarity test of a point set
+and the covariance algebra on them (``_inverse``); the robust losses and their reweighting (``_robust``); and the planarity test of a point set
 (``_planarity``). Each formula is written here once; fit, calib and display calibration call it."""
 
 from ._engine import CONFIG as CONFIG
@@ -15,8 +15,14 @@ from ._engine import levenberg_marquardt as levenberg_marquardt
 from ._engine import normal_equations as normal_equations
 from ._engine import scaled_step as scaled_step
 from ._engine import step_small as step_small
+from ._inverse import ArrowInverse as ArrowInverse
+from ._inverse import arrow_covariance as arrow_covariance
 from ._inverse import arrow_inverse as arrow_inverse
+from ._inverse import arrow_inverse_blocks as arrow_inverse_blocks
 from ._inverse import NULL_RTOL as NULL_RTOL
+from ._inverse import propagate_covariance as propagate_covariance
+from ._inverse import rank_update as rank_update
+from ._inverse import reduced_sensitivity as reduced_sensitivity
 from ._inverse import scaled_covariance as scaled_covariance
 from ._inverse import scaled_inverse as scaled_inverse
 from ._inverse import spd_inverse as spd_inverse
