@@ -209,6 +209,7 @@ def wide_rig(model: str, seed: int = 0, *, fov_deg: float | None = None, fov_buc
         rvecs, tvecs, true, mask = _views(rng, model, cameras, np.radians(fov) / 2, obj, (W, H), int(n_views),
                                           grazing_deg, distance, min_visible)
     noisy = true + rng.normal(scale=pixel_sigma, size=true.shape) if pixel_sigma > 0 else true.copy()
+    mask = mask & ~outside_image(noisy, (W, H))     # a detector reports no corner outside the image
     noisy[~mask] = np.nan
     return WideRig(model, int(seed), fov, (W, H), np.array([p for p, _ in lenses]),
                    np.array([radius for _, radius in lenses]), obj, rvecs, tvecs, np.array([R for R, _ in poses]),

@@ -44,7 +44,7 @@ from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
                            _fix_value, _global_stddev, _k_matrix, _refine_views, _start_eye, default_xtol)
 from ._view_checks import check_view_count, refuse_bad_views
-from ._wide_rows import wide_model
+from ._wide_rows import WIDE_MODELS, wide_model
 
 
 class RigModel(NamedTuple):
@@ -549,7 +549,10 @@ def _prepared(object_points, pixels, mask, image_sizes, reference, distortion, f
     values, given = _fix_values(fix, names, models), _given_intrinsics(K, dist, names, models)
     wfit = _weights(weights, seen)
     for c in range(C):
-        refuse_bad_views(X, {f"pixels[{c}] ({names[c]})": uv[c]}, sizes[c], [])
+        # A board near the rim of a wide lens looks up to a few times larger or smaller than at the centre, so
+        # the wide models skip the pinhole scale test (object_points None).
+        refuse_bad_views(None if models[c] in WIDE_MODELS else X, {f"pixels[{c}] ({names[c]})": uv[c]},
+                         sizes[c], [])
     good = _usable(X, seen)
     order, parent, empty = _rig_tree(good, names, int(ref))
     views, source = _view_sources(good[order], seen[order])
