@@ -115,6 +115,20 @@ class RigCalibration(NamedTuple):
     converged: bool
     left_out: tuple
     views_left_out: tuple
+    observations: "RigInputs | None" = None
+
+
+class RigInputs(NamedTuple):
+    """What the rig fit saw besides the pixels (attached on the host after the compiled fit, as
+    ``_stereo_fast.FitInputs``; ``calib.projection_uncertainty`` forms the fit's JᵀJ from it): ``object_points``
+    (N, 3), ``weights`` (C, V', N) each corner's √weight in the fit, ``tie`` (G, G) P of g = P·θ, ``order`` the
+    cameras' names in the fit's (tree) order, the reference first, ``views`` (V',) the views kept."""
+
+    object_points: Float[np.ndarray, "N 3"]
+    weights: Float[np.ndarray, "C V N"]
+    tie: Float[np.ndarray, "G G"]
+    order: tuple
+    views: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------
@@ -615,7 +629,8 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     rvecs[views], tvecs[views] = rv, np.asarray(params[4])
     return RigCalibration({nm: cams[nm] for nm in names if nm in cams}, names[ref], rvecs, tvecs,
                           float(np.sqrt(e.sum() / n.sum())), int(it), bool(ok), empty,
-                          tuple(int(v) for v in sorted(set(range(V)) - set(views))))
+                          tuple(int(v) for v in sorted(set(range(V)) - set(views))),
+                          RigInputs(args[0], args[3], args[8], tuple(names[c] for c in order), np.asarray(views)))
 
 
 def _listed(a) -> list:
@@ -646,5 +661,5 @@ def write_rig_calibration(res: RigCalibration, path) -> str:
     return str(path)
 
 
-__all__ = ["RIG_MODELS", "RigCalibration", "RigCamera", "RigModel", "calibrate_rig", "rig_calibration_dict",
+__all__ = ["RIG_MODELS", "RigCalibration", "RigCamera", "RigInputs", "RigModel", "calibrate_rig", "rig_calibration_dict",
            "write_rig_calibration"]

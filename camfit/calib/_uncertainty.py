@@ -14,6 +14,10 @@ translations drop out.
   g = P·θ); G·(JᵀJ)⁻¹·Gᵀ from the blocks of its inverse (``numerics.arrow_inverse_blocks``: the Schur
   complement over the board poses, inverted at unit diagonal), without forming the whole inverse
   (``numerics.arrow_covariance``).
+- A rig of ``calibrate_rig`` (any number of cameras, any model of ``RIG_MODELS``): JᵀJ by the rig fit's own
+  evaluation and scatter (``_rig._evaluate``, ``_rig._rig_blocks``, ``_normal``) from the ``observations`` it
+  carries (``_rig.RigInputs``), the ray by the model's ``camera.unproject_model``, ∂q by the fit's rows; the
+  frame columns of G are the stereo path's (``frame_columns``).
 - σ of a pixel coordinate: the fit's RMS over corners divided by √2 (``rms_px`` is per corner, √(du² + dv²);
   mrcal's per coordinate), with no correction for the degrees of freedom, as mrcal 2.2 estimates it.
 - The "naive" number (the intrinsics' marginal covariance through a camera frame held fixed) counts board
@@ -34,8 +38,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..camera._distortion import undistort_normalized
+from ..camera._models import unproject_model
 from ..geometry._rotvec import rotvec_to_matrix
 from ..numerics import arrow_covariance, arrow_inverse_blocks
+from . import _rig
 from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal
 
 CAMERAS = ("left", "right")
@@ -54,7 +60,12 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
     (the joint fit); a batch of them (leading axes) gives leading axes to the output. ``distance``: the
     point's range along the ray, in the board's units; None puts it at infinity. ``pixel_sigma``: σ of an
     observed corner coordinate [px]; None takes it from the residuals (``rms_px / √2``). Differentiable in
-    the pixels and in the calibration's arrays (jax.grad, jax.jit)."""
+    the pixels and in the calibration's arrays (jax.grad, jax.jit).
+
+    A ``RigCalibration`` (``camfit.calib.calibrate_rig``: any number of cameras, any model of ``RIG_MODELS``)
+    takes ``camera`` as a camera's name or its index in ``calibration.cameras`` (default: the reference)."""
+    if isinstance(calibration, _rig.RigCalibration):
+        return _rig_uncertainty(calibration, pixels, camera, distance, pixel_sigma, covariance)
     right, mono = _which_camera(calibration, camera)
     if calibration.observations is None:
         raise ValueError("argument `calibration` carries no `observations` (the board and the corners' "
@@ -157,19 +168,140 @@ def query_jacobian(params: tuple, tie, pixels, *, right, distance=None):
     ray = jnp.concatenate([xn, jnp.ones_like(xn[..., :1])], -1)
     finite = distance is not None
     p_cam = distance * ray / jnp.linalg.norm(ray, axis=-1, keepdims=True) if finite else ray
-    _, (ju, jv), (iu, iv) = _eye_rows(p_cam, intr, jnp.zeros_like(pixels))
-    Jp = jnp.stack([jnp.stack(ju, -1), jnp.stack(jv, -1)], -2)                 # (…, 2, 3) ∂q/∂p_cam
-    Ji = jnp.stack([jnp.stack(iu, -1), jnp.stack(iv, -1)], -2)                 # (…, 2, ni) ∂q/∂intrinsics
-    moved = p_cam - right * Ts if finite else p_cam                            # R_c·p_ref
-    ext = jnp.concatenate([jnp.cross(moved[..., None, :], Jp), Jp * (1.0 if finite else 0.0)], -1)
+    Jp, Ji = _point_rows(_eye_rows, p_cam, intr)
+    poses, ext = frame_columns(p_cam, Jp, R_c, right * Ts, Rv, tv, finite)
     G = jnp.concatenate([Ji * (1.0 - right), Ji * right, ext * right], -1)    # (…, 2, 2·ni + 6)
+    return jnp.concatenate([poses, G @ jnp.asarray(tie, G.dtype)], -1)
+
+
+def _point_rows(rows, p_cam, intr):
+    """(∂q/∂p_cam (…, 2, 3), ∂q/∂intrinsics (…, 2, n)) of points ``p_cam`` (…, 3) by a camera model's ``rows``
+    (``_eye_rows``' signature, the fit's own rows)."""
+    flat = p_cam.reshape(1, -1, 3)
+    _, (ju, jv), (iu, iv) = rows(flat, intr, jnp.zeros(flat.shape[:-1] + (2,), flat.dtype))
+    Jp = jnp.stack([jnp.stack(ju, -1), jnp.stack(jv, -1)], -2)                 # (1, P, 2, 3)
+    Ji = jnp.stack([jnp.stack(iu, -1), jnp.stack(iv, -1)], -2)                 # (1, P, 2, n)
+    return Jp.reshape(p_cam.shape[:-1] + (2, 3)), Ji.reshape(p_cam.shape[:-1] + (2, Ji.shape[-1]))
+
+
+def frame_columns(p_cam, Jp, R_c, T_c, Rv, tv, finite: bool):
+    """(∂q/∂[board poses] (…, 2, 6V), ∂q/∂[R_c 3, T_c 3] (…, 2, 6)) of the point p_cam (…, 3) of a camera at
+    p_cam = R_c·p_ref + T_c (tangent updates R ← Exp(δ)R), ``Jp`` (…, 2, 3) = ∂q/∂p_cam: p_ref the mean of the V
+    boards' frames carried back (module docstring); at infinity (not ``finite``) the translations drop out."""
+    moved = p_cam - T_c if finite else p_cam                                   # R_c·p_ref
+    ext = jnp.concatenate([jnp.cross(moved[..., None, :], Jp), Jp * (1.0 if finite else 0.0)], -1)
     p_ref, J_ref = moved @ R_c, Jp @ R_c                                       # R_cᵀ(p − T_c), ∂q/∂p_ref
     V = Rv.shape[0]
     lever = p_ref[..., None, :] - (tv if finite else jnp.zeros_like(tv))        # (…, V, 3): R_v·p_v
     rot = jnp.cross(lever[..., None, :, :], J_ref[..., :, None, :])            # (…, 2, V, 3)
     shift = jnp.broadcast_to(J_ref[..., :, None, :], rot.shape) * (1.0 if finite else 0.0)
-    poses = jnp.concatenate([rot, shift], -1).reshape(pixels.shape[:-1] + (2, 6 * V)) / V
-    return jnp.concatenate([poses, G @ jnp.asarray(tie, G.dtype)], -1)
+    poses = jnp.concatenate([rot, shift], -1).reshape(p_cam.shape[:-1] + (2, 6 * V)) / V
+    return poses, ext
+
+
+# ---------------------------------------------------------------------------------------------
+# A rig of calibrate_rig: its own normal equations (``_rig._evaluate``, ``_rig._rig_blocks``, ``_normal``)
+
+
+def _rig_camera(calibration, camera) -> int:
+    """The index in the fit's (tree) order of ``camera`` (a name, or an index into ``calibration.cameras``;
+    None: the reference)."""
+    names = list(calibration.cameras)
+    if camera is None or camera == "left" and "left" not in names:
+        name = calibration.reference
+    elif isinstance(camera, (int, np.integer)) and not isinstance(camera, bool) and 0 <= camera < len(names):
+        name = names[camera]
+    elif isinstance(camera, str) and camera in names:
+        name = camera
+    else:
+        raise ValueError(f"argument `camera` must name a camera of the rig ({', '.join(map(repr, names))}) or be "
+                         f"its index (0 … {len(names) - 1}), got {camera!r}.")
+    return calibration.observations.order.index(name)
+
+
+def rig_fit_params(calibration) -> tuple:
+    """The rig fit's parameter tuple (intrinsics stacked per model group, R (C−1, 3, 3), T (C−1, 3), R_v, t_v)
+    of a ``RigCalibration`` and its static models (tree order)."""
+    obs = calibration.observations
+    cams = [calibration.cameras[n] for n in obs.order]
+    models = tuple(c.model for c in cams)
+    dtype = jnp.result_type(float)
+    intr = [jnp.concatenate([jnp.stack([c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2]]), jnp.asarray(c.dist)])
+            .astype(dtype) for c in cams]
+    layout = _rig._layout(models)
+    intrs = tuple(jnp.stack([intr[k] for k in ks]) for _, ks in layout.groups)
+    Rs = jnp.asarray(np.reshape([c.R for c in cams[1:]], (-1, 3, 3)), dtype)
+    Ts = jnp.asarray(np.reshape([c.T for c in cams[1:]], (-1, 3)), dtype)
+    views = np.asarray(obs.views)
+    Rv = rotvec_to_matrix(jnp.asarray(np.asarray(calibration.rvecs)[views], dtype))
+    return (intrs, Rs, Ts, Rv, jnp.asarray(np.asarray(calibration.tvecs)[views], dtype)), models
+
+
+def rig_solution_normal(params: tuple, observations, models: tuple):
+    """The whole rig solution's JᵀJ as block normal equations (``solution_normal`` for ``calibrate_rig``): the
+    rig fit's own evaluation and scatter (``_rig._evaluate``, ``_rig._rig_blocks``) through ``_normal``."""
+    layout = _rig._layout(models)
+    X, w, tie = (jnp.asarray(a, params[3].dtype) for a in observations[:3])
+    Xv = jnp.broadcast_to(X, (w.shape[1],) + X.shape)
+    uv = jnp.zeros(w.shape + (2,), X.dtype)              # the residuals are not needed, only JᵀJ
+    _, (M, g) = _rig._evaluate(params, Xv, uv, w, layout)
+    return _normal(M, g, tie, functools.partial(_rig._rig_blocks, layout=layout))
+
+
+def rig_query_jacobian(params: tuple, tie, pixels, *, camera: int, models: tuple, distance=None):
+    """``query_jacobian`` for camera ``camera`` (tree order) of a rig: G (…, 2, 6V + G) over [board poses | θ],
+    the ray by the model's unprojection (``camera.unproject_model``), ∂q by the fit's rows (``RIG_MODELS``)."""
+    layout = _rig._layout(models)
+    g, j = next((gi, list(ks).index(camera)) for gi, (_, ks) in enumerate(layout.groups) if camera in ks)
+    model = models[camera]
+    intr = params[0][g][j]
+    R, T = _rig._placed(params)
+    ray = unproject_model("radtan5" if model == "none" else model, intr, pixels).rays
+    finite = distance is not None
+    p_cam = distance * ray if finite else ray
+    Jp, Ji = _point_rows(_rig.RIG_MODELS[model].rows, p_cam, intr)
+    poses, ext = frame_columns(p_cam, Jp, R[camera], T[camera], params[3], params[4], finite)
+    at = layout.block_at[g][j]                                                 # [intrinsics | R, T] (ref: dropped)
+    Gg = jnp.zeros(pixels.shape[:-1] + (2, layout.size + 1), Ji.dtype).at[..., at].set(
+        jnp.concatenate([Ji, ext], -1))[..., :layout.size]
+    return jnp.concatenate([poses, Gg @ jnp.asarray(tie, Gg.dtype)], -1)
+
+
+@functools.partial(jax.jit, static_argnames=("models",))
+def _rig_parts(params, observations, *, models: tuple):
+    return arrow_inverse_blocks(rig_solution_normal(params, observations, models))
+
+
+@functools.partial(jax.jit, static_argnames=("camera", "models", "finite"))
+def _rig_chunk_covariance(params, tie, parts, pixels, sigma, distance, *, camera: int, models: tuple, finite: bool):
+    G = rig_query_jacobian(params, tie, pixels, camera=camera, models=models, distance=distance if finite else None)
+    return sigma ** 2 * arrow_covariance(G, parts)
+
+
+def _rig_uncertainty(calibration, pixels, camera, distance, pixel_sigma, covariance: bool):
+    """``projection_uncertainty`` of a ``RigCalibration``."""
+    if calibration.observations is None:
+        raise ValueError("argument `calibration` carries no `observations` (the board, the corners' weights, the "
+                         "flags): give the result of camfit.calib.calibrate_rig as returned.")
+    k = _rig_camera(calibration, camera)
+    params, models = rig_fit_params(calibration)
+    dtype = params[3].dtype
+    pixels = jnp.asarray(pixels, dtype)
+    if pixels.ndim < 1 or pixels.shape[-1] != 2:
+        raise ValueError(f"argument `pixels` must have shape (..., 2), got {tuple(pixels.shape)}.")
+    obs = tuple(jnp.asarray(a, dtype) for a in calibration.observations[:3])
+    sigma = jnp.asarray(calibration.rms_px / np.sqrt(2.0) if pixel_sigma is None else pixel_sigma, dtype)
+    parts = _rig_parts(params, obs, models=models)
+    flat = pixels.reshape(-1, 2)
+    n = flat.shape[0]
+    cam = calibration.cameras[calibration.observations.order[k]]
+    pad = jnp.broadcast_to(jnp.asarray(cam.K[:2, 2], dtype), (-n % CHUNK, 2))
+    chunks = jnp.concatenate([flat, pad]).reshape(-1, CHUNK, 2)
+    dist = jnp.asarray(0.0 if distance is None else distance, dtype)
+    cov = jnp.concatenate([_rig_chunk_covariance(params, obs[2], parts, c, sigma, dist, camera=k, models=models,
+                                                 finite=distance is not None) for c in chunks])
+    cov = cov[:n].reshape(pixels.shape[:-1] + (2, 2))
+    return cov if covariance else worst_direction_stddev(cov)
 
 
 def worst_direction_stddev(cov: Float[Array, "*P 2 2"]) -> Float[Array, "*P"]:

@@ -189,3 +189,90 @@ def test_refuses_what_it_cannot_serve(sample):
         projection_uncertainty(res, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="observations"):
         projection_uncertainty(res._replace(observations=None), [[1.0, 2.0]])
+
+
+# --- RigCalibration (calibrate_rig): any number of cameras, any model of RIG_MODELS --------------------------
+
+
+def test_a_two_camera_rig_equals_the_stereo_path(sample):
+    """calibrate_rig on the shipped sample's pairs (the shapes of tests/calib/test_rig.py: one compiled program)
+    reaches calibrate_stereo's optimum: the same uncertainty, both cameras, at infinity and at 2 m, to 1e-6; by
+    name or index."""
+    from camfit.calib import calibrate_rig
+
+    res, size, obj, corners = sample
+    rig = calibrate_rig(obj, np.stack([corners["left"], corners["right"]]), None, size,
+                        camera_names=("left", "right"))
+    q = _grid(*size)
+    for camera in ("left", "right"):
+        for distance in (None, 2.0):
+            want = np.asarray(projection_uncertainty(res, q, camera=camera, distance=distance, covariance=True))
+            got = np.asarray(projection_uncertainty(rig, q, camera=camera, distance=distance, covariance=True))
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
+    np.testing.assert_allclose(np.asarray(projection_uncertainty(rig, q, camera=1)),
+                               np.asarray(projection_uncertainty(res, q, camera="right")), rtol=1e-6)
+    with pytest.raises(ValueError, match="`camera`"):
+        projection_uncertainty(rig, q, camera="top")
+    with pytest.raises(ValueError, match="observations"):
+        projection_uncertainty(rig._replace(observations=None), q)
+
+
+def test_a_fisheye_camera_equals_the_dense_computation():
+    """A fisheye camera (calibrate_rig's one-camera fit, as calibrate_camera(distortion="fisheye") runs it, the
+    skew held; the shapes of tests/calib/test_wide_calibration.py) against σ²·G·(JᵀJ)⁻¹·Gᵀ formed densely: J of
+    every residual and G of the query by jax.jacfwd through camera.project_model, over the free intrinsics and
+    every board pose, to 1e-6."""
+    from camfit.calib import calibrate_rig
+    from camfit.camera._models import project_model, unproject_model
+    from camfit.geometry._rotvec import rotvec_to_matrix
+
+    rng = np.random.default_rng(1)
+    board = np.stack([*np.meshgrid(np.arange(7) * 0.04, np.arange(5) * 0.04), np.zeros((5, 7))], -1).reshape(-1, 3)
+    K = np.array([[230.0, 0, 322], [0, 231, 238], [0, 0, 1]])
+    D = np.array([0.02, -0.01, 0.003, -0.001])
+    views = []
+    for _ in range(8):
+        ang, az = np.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * np.pi)
+        d = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)])
+        R = cv2.Rodrigues(rng.normal(size=3) * 0.4)[0]
+        t = d * rng.uniform(0.3, 0.5) - R @ board.mean(0)
+        views.append(cv2.fisheye.projectPoints(board[None], cv2.Rodrigues(R)[0], t, K, D)[0][0])
+    img = np.array(views) + np.random.default_rng(101).normal(scale=0.3, size=(8, len(board), 2))
+    rig = calibrate_rig(board, img[None], None, (640, 480), distortion="fisheye", fix=("alpha",))
+    assert rig.converged
+    cam = rig.cameras["cam0"]
+    intr0 = jnp.asarray(np.r_[cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], cam.dist])
+    free = np.arange(8)                                               # alpha (the 9th) held
+    Rv0, tv0 = rotvec_to_matrix(jnp.asarray(rig.rvecs)), jnp.asarray(rig.tvecs)
+    X = jnp.asarray(board)
+
+    def unpack(theta):
+        intr = intr0.at[free].add(theta[:8])
+        d = theta[8:].reshape(-1, 6)
+        return intr, rotvec_to_matrix(d[:, :3]) @ Rv0, tv0 + d[:, 3:]
+
+    def residuals(theta):
+        intr, Rv, tv = unpack(theta)
+        p = jnp.einsum("vij,nj->vni", Rv, X) + tv[:, None]
+        return (project_model("fisheye", intr, p).pixels - img).ravel()
+
+    theta0 = jnp.zeros(8 + 6 * 8)
+    J = jax.jacfwd(residuals)(theta0)
+    sigma = rig.rms_px / np.sqrt(2.0)
+    C = sigma ** 2 * jnp.linalg.inv(J.T @ J)
+    q = np.array([[322.0, 238], [64, 48], [576, 432], [100, 400], [500, 100]])
+    rays = unproject_model("fisheye", intr0, jnp.asarray(q)).rays
+    for distance in (None, 1.0):
+        def query(theta, ray):
+            intr, Rv, tv = unpack(theta)
+            if distance is None:                                       # a direction: the rotations alone
+                p = jnp.mean(jnp.einsum("vij,vkj,k->vi", Rv, Rv0, ray), 0)
+            else:
+                p_v = jnp.einsum("vji,vj->vi", Rv0, distance * ray - tv0)
+                p = jnp.mean(jnp.einsum("vij,vj->vi", Rv, p_v) + tv, 0)
+            return project_model("fisheye", intr, p).pixels
+
+        G = jax.vmap(lambda r: jax.jacfwd(query)(theta0, r))(rays)
+        want = np.asarray(jnp.einsum("nip,pq,njq->nij", G, C, G))
+        got = np.asarray(projection_uncertainty(rig, q, distance=distance, covariance=True))
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
