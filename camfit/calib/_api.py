@@ -165,7 +165,7 @@ def _wide_camera(object_points, pixels, image_size, *, distortion: str, K=None, 
     c = res.cameras["cam0"]
     return WideCameraCalibration(*wide_camera(distortion, np.r_[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], c.dist],
                                               c.stddev, c.rms_px, c.per_view_rms_px),
-                                 res.rvecs, res.tvecs, res.iterations, res.converged)
+                                 res.rvecs, res.tvecs, res.iterations, res.converged, res)
 
 
 def _wide_stereo(object_points, pixels_left, pixels_right, image_size, *, distortion: str, K_left=None,
@@ -186,7 +186,7 @@ def _wide_stereo(object_points, pixels_left, pixels_right, image_size, *, distor
     left, right = (wide_camera(distortion, np.r_[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], c.dist], c.stddev,
                                c.rms_px, c.per_view_rms_px) for c in cams)
     return WideStereoCalibration(left, right, cams[1].R, cams[1].T, cams[1].stddev_R, cams[1].stddev_T, res.rvecs,
-                                 res.tvecs, res.rms_px, res.iterations, res.converged)
+                                 res.tvecs, res.rms_px, res.iterations, res.converged, res)
 
 
 def calibrate_camera_fast(*args, **kwargs) -> CameraCalibration:

@@ -63,7 +63,11 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
     the pixels and in the calibration's arrays (jax.grad, jax.jit).
 
     A ``RigCalibration`` (``camfit.calib.calibrate_rig``: any number of cameras, any model of ``RIG_MODELS``)
-    takes ``camera`` as a camera's name or its index in ``calibration.cameras`` (default: the reference)."""
+    takes ``camera`` as a camera's name or its index in ``calibration.cameras`` (default: the reference); so do
+    the wide models' ``WideCameraCalibration`` and ``WideStereoCalibration`` (through their ``rig``)."""
+    if isinstance(getattr(calibration, "rig", None), _rig.RigCalibration):   # a wide model's calibrate_camera/stereo
+        calibration, camera = calibration.rig, (0 if camera == "left" and "cam0" in calibration.rig.cameras
+                                                else camera)
     if isinstance(calibration, _rig.RigCalibration):
         return _rig_uncertainty(calibration, pixels, camera, distance, pixel_sigma, covariance)
     right, mono = _which_camera(calibration, camera)

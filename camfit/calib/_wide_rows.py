@@ -177,15 +177,18 @@ class WideCamera(NamedTuple):
 
 WideCameraCalibration = NamedTuple("WideCameraCalibration", [
     *WideCamera.__annotations__.items(), ("rvecs", np.ndarray), ("tvecs", np.ndarray), ("iterations", int),
-    ("converged", bool)])
+    ("converged", bool), ("rig", object)])
+WideCameraCalibration.__new__.__defaults__ = (None,)
 WideCameraCalibration.__doc__ = """``calibrate_camera``'s answer for a wide model: ``WideCamera``'s fields, then
-``rvecs``/``tvecs`` (V, 3) board → camera (NaN for a view left out), ``iterations``, ``converged``."""
+``rvecs``/``tvecs`` (V, 3) board → camera (NaN for a view left out), ``iterations``, ``converged``, and ``rig``,
+the ``RigCalibration`` it was read from (``projection_uncertainty`` takes it)."""
 
 
 class WideStereoCalibration(NamedTuple):
     """``calibrate_stereo``'s answer for a wide model: the two ``WideCamera``s, ``R``, ``T`` (p_right = R·p_left + T,
     cv2.fisheye.stereoCalibrate's) and their σ (``stddev_R`` of R's rotation vector, ``stddev_T``), the board's
-    pose per view in the left camera, ``rms_px`` over every corner of both, ``iterations``, ``converged``."""
+    pose per view in the left camera, ``rms_px`` over every corner of both, ``iterations``, ``converged``, and
+    ``rig``, the ``RigCalibration`` it was read from (``projection_uncertainty`` takes it)."""
 
     left: WideCamera
     right: WideCamera
@@ -198,6 +201,7 @@ class WideStereoCalibration(NamedTuple):
     rms_px: float
     iterations: int
     converged: bool
+    rig: object = None
 
 
 def wide_camera(model: str, intrinsics, stddev, rms_px: float, per_view_rms_px) -> WideCamera:

@@ -276,3 +276,9 @@ def test_a_fisheye_camera_equals_the_dense_computation():
         want = np.asarray(jnp.einsum("nip,pq,njq->nij", G, C, G))
         got = np.asarray(projection_uncertainty(rig, q, distance=distance, covariance=True))
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
+    # The public call's result (a WideCameraCalibration, the same fit inside) gives the same answer.
+    from camfit.calib import calibrate_camera
+
+    wide = calibrate_camera(board, img, (640, 480), distortion="fisheye")
+    np.testing.assert_allclose(np.asarray(projection_uncertainty(wide, q, distance=1.0, covariance=True)), want,
+                               rtol=1e-6, atol=1e-6 * np.abs(want).max())
