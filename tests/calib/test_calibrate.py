@@ -3,6 +3,7 @@ cv2.calibrateCamera / cv2.stereoCalibrate computed here in the same run (issue 4
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -135,13 +136,15 @@ def test_joint_is_the_default_and_the_fast_names_warn_with_the_same_result(data)
     with pytest.warns(DeprecationWarning, match=r"calibrate_stereo_fast is deprecated; use camfit\.calib\."
                                                 r"calibrate_stereo"):
         old = camfit.calib.calibrate_stereo_fast(obj, L, R, size)
-    for a, b, c in zip(new, ref, old):
+    # Every array of the results, the inputs they carry (observations) included.
+    leaves = jax.tree.leaves
+    for a, b, c in zip(leaves(new), leaves(ref), leaves(old), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         np.testing.assert_array_equal(np.asarray(c), np.asarray(b))
     mono = calibrate_camera(obj, L, size)
     with pytest.warns(DeprecationWarning, match=r"use camfit\.calib\.calibrate_camera"):
         old = camfit.calib.calibrate_camera_fast(obj, L, size)
-    for a, b in zip(mono, old):
+    for a, b in zip(leaves(mono), leaves(old), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
