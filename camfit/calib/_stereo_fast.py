@@ -661,8 +661,7 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
         object_points, pixels_left, pixels_right, image_size, (K_left, dist_left, K_right, dist_right),
         fix_intrinsics=fix_intrinsics, fix=fix, fix_aspect_ratio=fix_aspect_ratio,
         same_focal_length=same_focal_length, zero_tangent=zero_tangent, distortion=distortion,
-        max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, devices=devices, weights=weights,
-        mono=_mono)
+        max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, devices=devices, weights=weights, mono=_mono)
     res = _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
     # The inputs the fit's JᵀJ needs again, attached on the host: the compiled program is unchanged.
     X, uvL, uvR, _, wts, tie, _ = args
