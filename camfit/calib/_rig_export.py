@@ -22,6 +22,7 @@ import numpy as np
 from ._id_corners import IdCorners, ViewCorners, check_id_corners, dense_id_corners
 from ._rectify import essential_fundamental, stereo_rectify
 from ._rig import RIG_MODELS, calibrate_rig, rig_calibration_dict
+from ._uncertainty import grid_pixels, projection_uncertainty
 from ._views import natural_sorted
 from ._wide_rows import WIDE_MODELS, wide_camera
 
@@ -98,7 +99,8 @@ def opencv_camera(cam) -> tuple:
 def rig_record(res, view_names=(), *, target: str | None = None, units: str = "m") -> dict:
     """The calibration.json / calibration.yml record of a rig (module docstring): ``rig_calibration_dict(res)``
     as arrays, each camera's ``name``, a wide model's OpenCV K, D (and ``xi``) and ``coefficients``, the
-    ``view_names`` of ``per_view_errors``, the ``target`` and the ``units``."""
+    ``view_names`` of ``per_view_errors``, the ``target``, the ``units`` and each camera's
+    ``projection_uncertainty`` on the 3 × 3 grid (as the stereo files', docs/formats.md)."""
     rec = {"calibration_tool": "camfit calibrate (N-camera rig)", "units": units, **_arrays(rig_calibration_dict(res))}
     rec["view_names"] = [str(v) for v in view_names]
     if target is not None:
@@ -112,6 +114,10 @@ def rig_record(res, view_names=(), *, target: str | None = None, units: str = "m
             if xi is not None:
                 entry["xi"] = float(xi)
             entry["coefficients"] = dict(zip(RIG_MODELS[cam.model].names, map(float, _intrinsics(cam))))
+        if res.observations is not None:
+            grid = grid_pixels(cam.image_size)
+            entry["projection_uncertainty"] = {"pixels": grid, "stddev_px": np.asarray(
+                projection_uncertainty(res, grid, camera=name), np.float64)}
         rec["cameras"][name] = entry
     return rec
 

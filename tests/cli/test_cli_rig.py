@@ -113,6 +113,15 @@ def test_calibration_yml_reads_in_filestorage_as_the_json(session):
         np.testing.assert_allclose(node.getNode("camera_matrix").mat(), cam["camera_matrix"], rtol=1e-12)
         np.testing.assert_allclose(node.getNode("R").mat(), cam["R"], rtol=1e-12, atol=1e-15)
         assert node.getNode("model").string() == cam["model"]
+        # The 3 × 3 grid of docs/formats.md (10/50/90 % of W and H, rows from the top) and its σ, in both files.
+        unc = cam["projection_uncertainty"]
+        W, H = SIZE
+        want = [[f * W, g * H] for g in (0.1, 0.5, 0.9) for f in (0.1, 0.5, 0.9)]   # (64, 48) … as issue 37
+        np.testing.assert_allclose(unc["pixels"], want, rtol=1e-12)
+        seq = node.getNode("projection_uncertainty").getNode("stddev_px")
+        sd = np.array([seq.at(i).real() for i in range(seq.size())])
+        np.testing.assert_allclose(sd, unc["stddev_px"], rtol=1e-12)
+        assert np.all(np.isfinite(sd)) and np.all(sd > 0)
     assert fs.getNode("reference").string() == "a"
     fs.release()
 
