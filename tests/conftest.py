@@ -36,6 +36,21 @@ def stereo_9x6_dir() -> Path:
     return sample_stereo_9x6()
 
 
+@pytest.fixture(scope="session")
+def stereo_9x6_pairs(stereo_9x6_dir):
+    """The sample's stored corners as float64 pairs: (object_points, image_size, left (V, N, 2), right (V, N, 2)),
+    the views both cameras saw, in name order."""
+    import numpy as np
+
+    from camfit.calib import load_stored_corners
+
+    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
+    names = sorted(set(views["left"]) & set(views["right"]))
+    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
+    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+    return obj, size, L, R
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_unconfigure(config):
     if "PYTEST_XDIST_WORKER" in os.environ:

@@ -173,8 +173,6 @@ class WideCamera(NamedTuple):
     per_view_rms_px: np.ndarray
 
 
-
-
 WideCameraCalibration = NamedTuple("WideCameraCalibration", [
     *WideCamera.__annotations__.items(), ("rvecs", np.ndarray), ("tvecs", np.ndarray), ("iterations", int),
     ("converged", bool), ("rig", object)])

@@ -10,19 +10,14 @@ import numpy as np
 import pytest
 
 from camfit.calib import _stereo_fast as fs
-from camfit.calib._calibrate import load_stored_corners
 from camfit.calib._stereo_fast import calibrate_stereo_fast
 
 CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
 
 
 @pytest.fixture(scope="module")
-def corners(stereo_9x6_dir):
-    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
-    names = sorted(set(views["left"]) & set(views["right"]))
-    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
-    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
-    return obj, size, L, R
+def corners(stereo_9x6_pairs):
+    return stereo_9x6_pairs
 
 
 def _cv(obj, L, R):

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from camfit.calib import (calibrate_camera, calibrate_stereo, load_stored_corners, projection_uncertainty,
+from camfit.calib import (calibrate_camera, calibrate_stereo, projection_uncertainty,
                           read_opencv_yaml, stereo_record, write_opencv_json, write_opencv_yaml)
 from camfit.calib import _uncertainty as U
 from camfit.calib._export import uncertainty_summary
@@ -34,11 +34,8 @@ def _grid(W, H):
 
 
 @pytest.fixture(scope="module")
-def sample(stereo_9x6_dir):
-    obj, size, views = load_stored_corners(str(stereo_9x6_dir / "corners_9x6_subpix.npz"))
-    names = sorted(set(views["left"]) & set(views["right"]))
-    L = np.stack([views["left"][v] for v in names]).astype(np.float64)
-    R = np.stack([views["right"][v] for v in names]).astype(np.float64)
+def sample(stereo_9x6_pairs):
+    obj, size, L, R = stereo_9x6_pairs
     return calibrate_stereo(obj, L, R, size), size, obj, {"left": L, "right": R}
 
 
