@@ -4,7 +4,10 @@ from ._bench import bench_pose as bench_pose
 from ._compile import bench_compile as bench_compile
 from ._compile import compile_summary_lines as compile_summary_lines
 from ._bench_fit import bench_fit as bench_fit
+from ._bench_rig import bench_calibrate as bench_calibrate
 from ._bench_rig import bench_rig as bench_rig
+from ._bench_rig import calibrate_summary_lines as calibrate_summary_lines
+from ._bench_wide import bench_fisheye as bench_fisheye
 from ._bench_fit import fit_summary_lines as fit_summary_lines
 from ._bench import bench_project as bench_project
 from ._bench import bench_scaling as bench_scaling

@@ -1,7 +1,8 @@
-"""``camfit bench pose|project|stereo|fit|scaling|compile``: parses, calls ``camfit.bench`` and prints.
+"""``camfit bench pose|project|stereo|fit|scaling|calibrate|compile``: parses, calls ``camfit.bench`` and prints.
 
-What each kind measures, and how it is timed, is in ``camfit/bench/_bench.py`` and
-``camfit/bench/_bench_fit.py`` (the library these commands call).
+What each kind measures, and how it is timed, is in ``camfit/bench/_bench.py``,
+``camfit/bench/_bench_fit.py``, ``camfit/bench/_bench_rig.py`` and ``camfit/bench/_bench_wide.py`` (the library
+these commands call).
 """
 
 from __future__ import annotations
@@ -10,8 +11,8 @@ import json
 import os
 import sys
 
-from ..bench import (bench_compile, bench_fit, bench_pose, bench_project, bench_scaling, bench_stereo,
-                     compile_summary_lines, fit_summary_lines, summary_lines)
+from ..bench import (bench_calibrate, bench_compile, bench_fit, bench_pose, bench_project, bench_scaling,
+                     bench_stereo, calibrate_summary_lines, compile_summary_lines, fit_summary_lines, summary_lines)
 from .main import InputError
 
 
@@ -26,6 +27,7 @@ def register(sub) -> None:
                               "  camfit bench fit --json\n"
                               "  camfit bench pose --batch 10000 --devices 2 --json\n"
                               "  camfit bench scaling --out-dir benchmarks/results\n"
+                              "  camfit bench calibrate --views 50,200,1000 --json\n"
                               "  camfit bench compile --json",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     kinds = p.add_subparsers(dest="bench_kind", metavar="KIND")
@@ -68,6 +70,16 @@ def register(sub) -> None:
     sc.add_argument("--scaling-points", type=int, default=50)
     sc.add_argument("--scaling-batch", type=int, default=100)
     sc.add_argument("--out-dir", default=None, help="write scaling.png (and scaling.json) here")
+    ca = kinds.add_parser("calibrate", parents=[common],
+                          help="N-camera rig calibration against cv2.calibrateMultiview by number of views, and a "
+                               "fisheye camera against cv2.fisheye.calibrate")
+    ca.add_argument("--cameras", type=int, default=4, help="cameras of the rig (4)")
+    ca.add_argument("--views", default="50,200,1000", help="numbers of views of the rig (50,200,1000)")
+    ca.add_argument("--opencv-max-views", type=int, default=200, metavar="N",
+                    help="run cv2.calibrateMultiview up to N views only (200): its time grows faster than linearly")
+    ca.add_argument("--fisheye-views", type=int, default=20, metavar="V",
+                    help="views of the 150° fisheye camera (20; 0: no fisheye row)")
+    ca.set_defaults(repeats=3)   # OpenCV's rig takes seconds a call at 200 views
     cp = kinds.add_parser("compile", help="the first answer: the README's tour and two commands in fresh processes, "
                                           "empty cache then warm (per program: trace, lower, compile, HLO size)")
     cp.add_argument("--json", action="store_true", help="print the JSON record (default: a summary)")
@@ -107,7 +119,7 @@ def run(args) -> int:
         if kind not in ("pose", "stereo"):
             raise
         raise InputError(str(err)) from err
-    _print(rec, args.json, fit_summary_lines if kind == "fit" else summary_lines)
+    _print(rec, args.json, {"fit": fit_summary_lines, "calibrate": calibrate_summary_lines}.get(kind, summary_lines))
     return 0
 
 
@@ -166,4 +178,32 @@ def _scaling(args) -> dict:
     return rec
 
 
-RUNS = {"pose": _pose, "stereo": _stereo, "fit": _fit, "project": _project, "scaling": _scaling}
+FISHEYE_RIG = dict(fov_deg=150.0, board=(5, 7), min_visible=1.0, pixel_sigma=0.3)
+"""The fisheye row's rig (``data_synth.wide.wide_rig("fisheye", seed, n_views=…, **FISHEYE_RIG)``): a 150° lens, a
+5 × 7 board seen whole in every view, 0.3 px of noise."""
+
+
+def _calibrate(args) -> dict:
+    views = _ints(args.views, "--views")
+    if args.cameras < 2:
+        raise InputError("argument `--cameras` must be at least 2 (a rig).")
+    if args.opencv_max_views < 0:
+        raise InputError("argument `--opencv-max-views` must be non-negative.")
+    if args.fisheye_views != 0 and args.fisheye_views < 4:
+        raise InputError("argument `--fisheye-views` must be 0 (no fisheye row) or at least 4.")
+    rig, source = None, ""
+    if args.fisheye_views:
+        # Three times the views asked for: bench_fisheye keeps those whose corners lie near enough the axis.
+        import data_synth.wide
+
+        n = 3 * args.fisheye_views + 10
+        rig = data_synth.wide.wide_rig("fisheye", args.seed, n_views=n, **FISHEYE_RIG)
+        source = (f"data_synth.wide.wide_rig('fisheye', {args.seed}, n_views={n}, "
+                  + ", ".join(f"{k}={v!r}" for k, v in FISHEYE_RIG.items()) + ")")
+    return bench_calibrate(args.cameras, views, args.opencv_max_views, args.repeats, rig, args.fisheye_views, source,
+                           args.seed, args.cache_dir,
+                           progress=lambda msg: print(f"camfit bench calibrate: {msg}", file=sys.stderr, flush=True))
+
+
+RUNS = {"pose": _pose, "stereo": _stereo, "fit": _fit, "project": _project, "scaling": _scaling,
+        "calibrate": _calibrate}
