@@ -43,6 +43,11 @@ from ._id_corners import id_corners_from_detections as id_corners_from_detection
 from ._id_corners import read_id_corners as read_id_corners
 from ._id_corners import write_id_corners as write_id_corners
 from ._sample import sample_stereo_9x6 as sample_stereo_9x6
+from ._multiview_sample import MULTIVIEW_SESSIONS as MULTIVIEW_SESSIONS
+from ._multiview_sample import MultiviewSession as MultiviewSession
+from ._multiview_sample import load_opencv_points as load_opencv_points
+from ._multiview_sample import multiview_session as multiview_session
+from ._multiview_sample import sample_multiview as sample_multiview
 from ._rig import RIG_MODELS as RIG_MODELS
 from ._rig import RigModel as RigModel
 from ._rig import RigCalibration as RigCalibration
