@@ -44,7 +44,11 @@ def bench_rig(cameras: int = 4, views=(50, 200, 1000), repeats: int = 3, opencv_
     observations, per number of views, each library's first call timed apart (camfit compiles in it); with both
     RMS values (camfit's is the joint optimum, below OpenCV's, which holds each camera's own calibrateCamera
     intrinsics), and each one's milliseconds per view. OpenCV runs only up to ``opencv_max_views`` views (None:
-    at every size); a row without it has ``opencv_run`` False."""
+    at every size); a row without it has ``opencv_run`` False. camfit runs in float64 (JAX's x64, turned on here:
+    without it ``calibrate_rig`` computes in float32)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     say = progress or (lambda msg: None)
     rows = []
     for V in views:
@@ -90,9 +94,6 @@ def bench_calibrate(cameras: int = 4, views=(50, 200, 1000), opencv_max_views: i
     """The record of ``camfit bench calibrate --json``: ``bench_rig``'s rows with camfit's growth exponent over
     every size (``camfit_linear``: at most ``LINEAR_SLOPE``) and OpenCV's over the sizes it ran, and, given a
     ``fisheye_rig`` (a ``data_synth.wide.WideRig``, drawn as ``fisheye_source`` says), ``bench_fisheye``'s."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)   # calibrate_rig's float64 (the RMS comparisons are float64 claims)
     _enable_cache(cache_dir)
     rec = {"benchmark": "calibrate", "machine": machine_info(), "repeats": repeats,
            "timing": "warm: the best call of `repeats` rounds, camfit then OpenCV in each; first calls apart",

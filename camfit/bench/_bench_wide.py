@@ -56,7 +56,11 @@ def bench_fisheye(rig, n_views: int = 20, repeats: int = 3, source: str = "", pr
     """Warm wall and CPU seconds of camfit's fisheye calibration and of cv2.fisheye.calibrate on ``n_views``
     views of ``rig`` (``views_within``), both from no initial guess, with both RMS values and whether they
     agree (``same_optimum``); ``source`` says how the rig was drawn. Where cv2.fisheye refuses the views, the
-    record holds its error in ``opencv_error`` and no ratio."""
+    record holds its error in ``opencv_error`` and no ratio. camfit runs in float64 (JAX's x64, turned on here:
+    the same-optimum test is a float64 claim)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     say = progress or (lambda msg: None)
     views = views_within(rig, n_views)
     X = np.asarray(rig.object_points, np.float64)
