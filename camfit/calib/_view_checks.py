@@ -74,7 +74,8 @@ def _close_pairs(px, tol_px: float):
     # Σₙ mᵢmⱼ|zᵢ − zⱼ|² as products of (V, N) matrices (z is 0 where unseen); float64 keeps the cancellation
     # (|z|² ≲ 1e8 per view) far below the threshold's 1 px².
     zz = np.sum(z * z, -1)
-    d2 = zz @ np.swapaxes(m, -1, -2) + m @ np.swapaxes(zz, -1, -2) - 2 * np.einsum("...ink,...jnk->...ij", z, z)
+    zf = z.reshape(z.shape[:-2] + (-1,))                                 # (…, V, 2N): the cross term by BLAS
+    d2 = zz @ np.swapaxes(m, -1, -2) + m @ np.swapaxes(zz, -1, -2) - 2 * (zf @ np.swapaxes(zf, -1, -2))
     n = m @ np.swapaxes(m, -1, -2)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.sqrt(np.clip(d2, 0.0, None) / n)
