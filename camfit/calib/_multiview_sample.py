@@ -51,14 +51,14 @@ def sample_multiview(session: str) -> Path:
 
 
 def load_opencv_points(path) -> dict[int, Float[np.ndarray, "88 2"]]:
-    """One camera's points file: frame number → (88, 2) pixels (float64 of OpenCV's float32), for the frames in
-    the file (those the camera saw the whole board in)."""
+    """One camera's points file: frame number → (88, 2) pixels (the file's float32 values, as cv2.FileStorage
+    reads them, in float64), for the frames in the file (those the camera saw the whole board in)."""
     raw = json.loads(Path(path).read_text())
     out = {}
     for key, node in raw.items():
         if not key.startswith("frame_") or not isinstance(node, dict) or node.get("type_id") != "opencv-matrix":
             raise ValueError(f"{path}: {key!r} is not an OpenCV matrix node frame_N.")
-        data = np.asarray(node["data"], np.float64)
+        data = np.asarray(node["data"], np.float32).astype(np.float64)     # "dt": "f", as OpenCV reads it
         if data.size != 2 * BOARD_COLS * BOARD_ROWS:
             raise ValueError(f"{path}: {key} holds {data.size} values, not {2 * BOARD_COLS * BOARD_ROWS}.")
         out[int(key[len("frame_"):])] = data.reshape(-1, 2)
