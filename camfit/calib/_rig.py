@@ -7,8 +7,8 @@ camera (p_cam = R·p_ref + T), from the corners each camera saw of each view (``
 
 - Frames: OpenCV's camera frame (x right, y down, looking down +z) throughout, as ``calib._stereo_fast``.
 - Start (closed form, inside the compiled call): each camera's intrinsics from its own views (Zhang's focal
-  lengths from the homographies, the median over the views of each view's own for a pinhole model
-  (``_median_focal``), the principal point at the image centre, no distortion: ``_start_eye``); each
+  lengths from the homographies, of all views at once or the median of each view's own, whichever reprojects
+  better, the principal point at the image centre, no distortion: ``_start_eye``); each
   camera's pose relative to its parent in a spanning tree of the rig's graph (cameras linked by the views both
   saw, the tree of most shared views) as the per-component median over their shared views, chained to the
   reference; each view's board pose from the reference camera, or else the camera that saw most of it.
@@ -42,10 +42,8 @@ from ..camera._intrinsics import check_K
 from ..camera._models import camera_model
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
-from ..fit._closed_form import focal_from_homographies
 from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
-                           _fix_value, _global_stddev, _homographies, _k_matrix, _refine_views, _start_eye,
-                           default_xtol)
+                           _fix_value, _global_stddev, _k_matrix, _refine_views, _start_eye, default_xtol)
 from ._view_checks import check_view_count, refuse_bad_views
 from ._wide_rows import WIDE_MODELS, wide_model
 
@@ -268,25 +266,8 @@ def _start_cameras(start, size: tuple, x2, c, B, span, uv, w, good, intr0, start
     def one(uv_k, w_k, good_k, i0, sf):
         use = good_k[:, None] > 0
         uv_k, w_k = jnp.where(use[..., None], uv_k, stand_in), jnp.where(use, w_k, 1.0)
-        if start is _start_eye:                      # a pinhole model: its focal lengths from the views' median
-            f = _median_focal(x2, uv_k, w_k, good_k, W, H)
-            i0 = i0.at[:2].set(jnp.where(sf[:2], i0[:2], f))
-            sf = sf.at[:2].set(sf[:2] | jnp.isfinite(f))
         return start(x2, c, B, uv_k, i0, False, W, H, w_k, sf, good_k)
     return jax.vmap(one)(uv, w, good, intr0, start_from)
-
-
-def _median_focal(x2, uv, w, good, W: int, H: int):
-    """fx, fy (2,): the median over the views a camera used of Zhang's focal lengths from each view alone (the
-    principal point at the image centre), NaN where no view gives them. Zhang's equations of all the views
-    solved at once can land far off where some views' equations are ill-conditioned, and the fit does not come
-    back from there (opencv_extra's 3cams-hetero cam_7, 47 views of a distorted lens: per view 160 to 11600 px;
-    fx, fy ≈ 9600, 38500 px solved at once, 1015, 982 px the median, 1132, 1125 px the optimum)."""
-    f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))
-    fx, fy, ok = jax.vmap(lambda Hv: focal_from_homographies(Hv[None], jnp.ones(1, uv.dtype), (W - 1) / 2.0,
-                                                              (H - 1) / 2.0, f0))(_homographies(x2, uv, w))
-    keep = (good > 0) & ok
-    return jnp.nanmedian(jnp.where(keep[:, None], jnp.stack([fx, fy], -1), jnp.nan), axis=0)
 
 
 def _chained(Rcb, tcb, good, parent):

@@ -57,7 +57,8 @@ from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..numerics import (BOARD_PLANAR_RTOL, COLLINEAR_RTOL, CONFIG, NormalEquations, block_solve, levenberg_marquardt,
                         planarity, predicted_decrease, scaled_inverse, scaled_step, schur_complement, solve_damped)
-from ..fit._closed_form import dlt_homography, focal_from_homographies, plane_frame, pose_from_homography
+from ..fit._closed_form import (dlt_homography, focal_from_homographies, median_focal_from_homographies, plane_frame,
+                                pose_from_homography)
 from ..camera._intrinsics import check_K
 from ..camera._pixels import check_image_size
 from ..camera._stereo import EYES as STEREO_EYES
@@ -374,13 +375,35 @@ def _start_eye(x2, c, B, uv, intr0, have_intrinsics: bool, W, H, w=None, start_f
     Hs = _homographies(x2, uv, w)
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     f0 = float(0.5 * (W + H) / 2 / np.tan(np.deg2rad(30.0)))   # a Python float: keeps float32 float32
-    fx, fy, _ = focal_from_homographies(Hs, jnp.ones(Hs.shape[0], uv.dtype) if view_w is None else view_w, cx, cy,
-                                        f0)
+    fx, fy = _start_focal(x2, c, B, uv, Hs, cx, cy, f0, w, view_w)
     intr = jnp.concatenate([jnp.stack([fx, fy, jnp.asarray(cx, uv.dtype), jnp.asarray(cy, uv.dtype)]),
                             jnp.zeros((intr0.shape[-1] - 4,), uv.dtype)])
     intr = jnp.where(start_from, intr0, intr) if start_from is not None else intr
     R, t = _poses(Hs, _k_matrix(intr), c, B)
     return intr, R, t
+
+
+def _start_focal(x2, c, B, uv, Hs, cx, cy, f0: float, w, view_w):
+    """The start's fx, fy: Zhang's focal lengths of all the views at once, or the median of each view's own,
+    whichever reprojects the corners better (pinhole, principal point at the centre, no distortion). Solved at
+    once, a few ill-conditioned views can put them far off, and the fit does not come back from there."""
+    vw = jnp.ones(Hs.shape[0], uv.dtype) if view_w is None else view_w
+    fa, ga, _ = focal_from_homographies(Hs, vw, cx, cy, f0)
+    fm, gm, ok = median_focal_from_homographies(Hs, vw > 0, cx, cy, f0)
+    X = c[:, None, :] + jnp.einsum("vij,vnj->vni", B[:, :, :2], x2)
+    wc = jnp.ones(uv.shape[:2], uv.dtype) if w is None else w
+
+    def cost(fx, fy):
+        K = jnp.array([[1.0, 0, cx], [0, 1.0, cy], [0, 0, 1.0]], uv.dtype).at[0, 0].set(fx).at[1, 1].set(fy)
+        R, t = _poses(Hs, K, c, B)
+        Xc = jnp.einsum("vij,vnj->vni", R, X) + t[:, None, :]
+        z = jnp.where(jnp.abs(Xc[..., 2]) > 1e-12, Xc[..., 2], 1e-12)
+        d = jnp.stack([fx * Xc[..., 0] / z + cx, fy * Xc[..., 1] / z + cy], -1) - uv
+        e = jnp.sum(vw[:, None] * wc * jnp.sum(d * d, -1))
+        return jnp.where(jnp.isfinite(e), e, jnp.inf)
+
+    median = ok & (cost(fm, gm) < cost(fa, ga))
+    return jnp.where(median, fm, fa), jnp.where(median, gm, ga)
 
 
 def _on_ties(intr, tie):

@@ -210,6 +210,16 @@ def focal_from_homographies(Hs, ws, cx, cy, default_f):
     return default_f / jnp.sqrt(sol[0]), default_f / jnp.sqrt(sol[1]), ok
 
 
+def median_focal_from_homographies(Hs, keep, cx, cy, default_f):
+    """fx, fy, ok: the median over the views ``keep`` (V,) marks of each view's own ``focal_from_homographies``;
+    ``ok`` is False where no kept view gives them (fx, fy are then NaN)."""
+    one = jnp.ones(1, Hs.dtype)
+    fx, fy, ok = jax.vmap(lambda H: focal_from_homographies(H[None], one, cx, cy, default_f))(Hs)
+    use = keep & ok
+    f = jnp.nanmedian(jnp.where(use[:, None], jnp.stack([fx, fy], -1), jnp.nan), axis=0)
+    return f[0], f[1], jnp.any(use)
+
+
 def plane_frame(points):
     """(centroid, B) with B's columns an orthonormal basis: the plane's two axes, then its normal."""
     c = points.mean(0)

@@ -189,9 +189,10 @@ def test_bad_flags_are_named(sample):
 
 def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsys):
     """`camfit calibrate --distortion rational8` on the sample's 13 views: the coefficients whose σ is NaN in
-    calibration.json (null) are named on one line, every k of the left camera among them: the numerator's k1,
-    k2 equal the denominator's k4, k5 within 5 % (they nearly cancel, a valley the data cannot resolve); a fit
-    that ran out of steps says it still drifts along them."""
+    calibration.json (null) are named on one line, the left camera's k1, k2, k4, k5 among them: the numerator's
+    k1, k2 equal the denominator's k4, k5 within 5 % (they nearly cancel, a valley the data cannot resolve; k3
+    and k6 fall on either side of the rank test by the start); a fit that ran out of steps says it still drifts
+    along them."""
     import json
 
     from camfit.cli.main import main
@@ -206,7 +207,7 @@ def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsy
     line = [ln for ln in out.splitlines() if ln.startswith("undetermined by these views")]
     assert len(line) == 1, out
     printed = set(line[0].split(": ", 1)[1].split(";")[0].split(", "))
-    assert printed == null and {f"left.k{i}" for i in range(1, 7)} <= null
+    assert printed == null and {f"left.k{i}" for i in (1, 2, 4, 5)} <= null
     assert (rc == 0) == ("; the fit still drifts" not in line[0])
 
     d = np.asarray(sum(rec["D1"], []))          # k1 k2 p1 p2 k3 k4 k5 k6: numerator ≈ denominator
