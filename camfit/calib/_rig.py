@@ -604,13 +604,17 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     ("k3" for every camera, "cam1.k3" for one), or a mapping name → value. ``K``/``dist``: intrinsics to start
     from, per camera (a sequence or a mapping by name; None for a camera starts it from the closed form);
     ``fix_intrinsics=True`` holds them. ``weights`` (C, V, N) ≥ 0: per-corner weights of the squared residuals
-    (a robust loss by reweighting); the RMS values stay unweighted. Float64 throughout.
+    (a robust loss by reweighting); the RMS values stay unweighted. Float64 throughout where JAX's x64 is on
+    (a warning says so where it is off).
 
     A camera that saw no view well enough to start from (``MIN_START_CORNERS``, ``START_SPREAD``) is named in a
     warning and left out (``RigCalibration.left_out``); cameras not linked to the reference by shared views
     are refused with a ValueError naming them; a view no camera can start from is left out of the fit
     (``views_left_out``, its pose NaN). Each camera's corners go through ``refuse_bad_views`` first.
     """
+    if not jax.config.jax_enable_x64:
+        warnings.warn("calibrate_rig: JAX's x64 is off, so the fit runs in float32; "
+                      "call jax.config.update('jax_enable_x64', True) first for float64", stacklevel=2)
     args, names, models, sizes, order, views, ref, empty = _prepared(
         object_points, pixels, mask, image_sizes, reference, distortion, fix, camera_names, K, dist,
         fix_intrinsics, weights)
