@@ -23,8 +23,9 @@ is the share whose RMS is within 1.05× of stereoCalibrate started at the truth.
 "Wrong and converged": reported converged but not at the optimum. Writes
 results/exp7_cold_start/{results.md, rate_per_kind.png, records.json}.
 
-    python experiments/exp7_cold_start.py            # 2080 pose problems, 504 stereo rigs
-    python experiments/exp7_cold_start.py --quick    # 260 pose problems, 48 stereo rigs
+    python experiments/exp7_cold_start.py                # 2080 pose problems, 504 stereo rigs
+    python experiments/exp7_cold_start.py --quick        # 260 pose problems, 48 stereo rigs
+    python experiments/exp7_cold_start.py --only pose    # one part; the other's section is kept from the last run
 """
 
 from __future__ import annotations
@@ -386,18 +387,39 @@ def figure(pose_rows, stereo_rows, path):
     fig.savefig(path, dpi=110)
 
 
+def _kept_part(out: Path, part: str):
+    """The rows, records and "Made by" line of ``part`` ("pose" or "stereo") from the last run's files in
+    ``out`` (``--only`` reruns the other part and keeps this one as it is)."""
+    old = json.loads((out / "records.json").read_text())
+    made_by = old.get(f"{part}_made_by")
+    if made_by is None:   # files written before the line was kept in records.json: the results' own line
+        made_by = next(line for line in (out / "results.md").read_text().splitlines() if line.startswith("Made by"))
+    return old[f"{part}_rows"], old[part], made_by
+
+
 def main(argv):
     quick = "--quick" in argv
+    only = argv[argv.index("--only") + 1] if "--only" in argv else None
+    if only not in (None, "pose", "stereo"):
+        raise SystemExit(f"--only takes pose or stereo, got {only!r}")
     n_pose = 20 if quick else 160
     n_stereo = 6 if quick else 63
-    t0 = time.perf_counter()
-    pose_rows, pose_rec = run_pose(n_pose)
-    t1 = time.perf_counter()
-    stereo_rows, stereo_rec = run_stereo(n_stereo)
-    t2 = time.perf_counter()
     out = out_dir("exp7_cold_start" + ("_quick" if quick else ""))
+    made_by = header(__file__, argv)
+    t0 = time.perf_counter()
+    if only == "stereo":
+        pose_rows, pose_rec, pose_made_by = _kept_part(out, "pose")
+    else:
+        (pose_rows, pose_rec), pose_made_by = run_pose(n_pose), made_by
+    t1 = time.perf_counter()
+    if only == "pose":
+        stereo_rows, stereo_rec, stereo_made_by = _kept_part(out, "stereo")
+    else:
+        (stereo_rows, stereo_rec), stereo_made_by = run_stereo(n_stereo), made_by
+    t2 = time.perf_counter()
     (out / "records.json").write_text(json.dumps(dict(pose_rows=pose_rows, stereo_rows=stereo_rows,
-                                                      pose=pose_rec, stereo=stereo_rec), default=float))
+                                                      pose=pose_rec, stereo=stereo_rec, pose_made_by=pose_made_by,
+                                                      stereo_made_by=stereo_made_by), default=float))
     figure(pose_rows, stereo_rows, out / "rate_per_kind.png")
     n_p, n_s = len(pose_rec), len(stereo_rec)
     ok_p = sum(r["ok"] for r in pose_rec)
@@ -407,16 +429,21 @@ def main(argv):
     cvp = [r["cv_ok"] for r in pose_rec]
     cvs = [r["cv_ok"] for r in stereo_rec if r["cv_ok"] is not None]
     pct = lambda v: f"{100 * v:.2f} %"  # noqa: E731
+    secs_p = "" if only == "stereo" else f" ({t1 - t0:.0f} s with the OpenCV references)"
+    secs_s = "" if only == "pose" else f" ({t2 - t1:.0f} s)"
+    kept = [] if only is None else [
+        f"Only the {only} part was run (the line above); the {'stereo' if only == 'pose' else 'pose'} section is "
+        f"kept from an earlier run: {stereo_made_by if only == 'pose' else pose_made_by}", ""]
     text = [
-        "# Experiment 7 — cold starts on hard problems", "", header(__file__, argv), "",
+        "# Experiment 7 — cold starts on hard problems", "", made_by, "", *kept,
         __doc__.split("\n\n", 1)[1].split("\n    python")[0], "",
         "## Summary", "",
         f"- pose problems: **{ok_p}/{n_p} = {pct(ok_p / n_p)}** reach the optimum (OpenCV SQPNP + LM: "
         f"{pct(np.mean(cvp))}); wrong answers reported converged: **{wc_p}**; not converged: "
-        f"{sum(not r['converged'] for r in pose_rec)} ({t1 - t0:.0f} s with the OpenCV references).",
+        f"{sum(not r['converged'] for r in pose_rec)}{secs_p}.",
         f"- stereo rigs: **{ok_s}/{n_s} = {pct(ok_s / n_s)}** reach the optimum (OpenCV stereoCalibrate on "
         f"the board kind: {pct(np.mean(cvs)) if cvs else 'n/a'}); wrong answers reported converged: "
-        f"**{wc_s}**; not converged: {sum(not r['converged'] for r in stereo_rec)} ({t2 - t1:.0f} s).", "",
+        f"**{wc_s}**; not converged: {sum(not r['converged'] for r in stereo_rec)}{secs_s}.", "",
         "## Pose problems", "",
         table(pose_rows, fmt=dict(camfit=pct, opencv=pct)), "",
         "## Stereo rigs", "",

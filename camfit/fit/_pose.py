@@ -27,7 +27,13 @@ another way.
   by Newton's polar iteration. For (near-)planar points the same elimination in
   the plane's frame gives the homography start; where the points are flat
   enough to matter, both starts are scored by their pixel error and the better
-  one is kept.
+  one is kept. There, too, the start's twin on the other side of the eye (the
+  same pixels for points on the plane) is taken where it puts more points in
+  front (``_far_side``); the two poses an affine camera cannot tell apart
+  (IPPE's construction on the affine map of the plane, ``_affine_pair``) are
+  scored with it, the least pixel error starting the refinement
+  (``_flat_start``); and the other pose of planar PnP's two-fold ambiguity is
+  refined from the mirror of the first's refined one (``_mirror_start``).
 - Refinement: Levenberg–Marquardt on the 6-vector (τ, δ) of the update
   R ← Exp(δ)·R, d ← d + τ, where d is the centroid in the camera frame (the
   rotation is about the centroid, which decouples it from the translation).
@@ -61,16 +67,16 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import check_finite, check_trailing, is_concrete
 from .._compile_cache import compiled_once
-from ._batchlast import _bl, _mv, _sum0, _sum_points, _t
+from ._batchlast import _bl, _cross, _inv, _mm, _mv, _sum0, _sum_points, _t, _unit
 from ..numerics import HOMOGRAPHY_START_RATIO, levenberg_marquardt, model_decrease, scaled_step, solve_damped_small
-from ._closed_form import _linear_start, _mirror_pose
+from ._closed_form import _SYM3, _linear_start, _mirror_pose
 from ._sanity import check_step_count, check_tolerance
 from ..camera._intrinsics import check_K, frustum_to_intrinsics
 from ..camera._pixels import (check_image_size, check_pixel_convention, eye_quat_of_opencv, flip_pixels,
                               opencv_to_eye_frame)
 from ..camera._project_fast import FastProjection, project_fast  # noqa: F401 - re-exported by camfit.fit
-from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_log, quat_multiply,
-                          quat_to_matrix)
+from ..geometry._quaternion import (quat_canonical, quat_conjugate, quat_exp, quat_from_matrix, quat_log,
+                                   quat_multiply, quat_to_matrix)
 from ..geometry._rigid import rigid_transform
 from .._sharding import (batch_layout, broadcast_batch, compute_dtype, finish, per_device, place_batch, place_shared,
                          replicated)
@@ -187,6 +193,7 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
     q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio, _cost)
+    q, d = jax.lax.cond(jnp.any(flat), lambda: _flat_start(q, d, nrm, flat, Y, a, b, fx, fy), lambda: (q, d))
     refine = _refiner(Y, a, b, fx, fy, max_iterations, xtol)
     first = refine(q, d, jnp.zeros((B,), bool))
     twice = _refiner(jnp.concatenate([Y, Y], 1), *(jnp.concatenate([z, z]) for z in (a, b, fx, fy)),
@@ -234,16 +241,98 @@ def _refiner(Y, a, b, fx, fy, max_iterations: int, xtol: float):
     return refine
 
 
+def _flat_start(q, d, nrm, flat, Y, a, b, fx, fy):
+    """(Near-)planar points: the start that Levenberg–Marquardt refines first, of the linear one (or its twin on
+    the other side of the eye, ``_far_side``) and the two of ``_affine_pair``, the one of least pixel error.
+
+    The homography's pose takes the plane's tilt from its perspective terms, which a narrow view buries in
+    the noise (starts tens of degrees off, and slow valleys after them); the affine pair takes it from the
+    foreshortening, exact in that limit. Where the view is wide the linear start wins on its error."""
+    q, d = _far_side(q, d, nrm, flat, Y)
+    (q1, d1), (q2, d2) = _affine_pair(Y, a, b, nrm)
+    # The three scored in one pass, side by side along the batch axis.
+    qs, ds = jnp.concatenate([q, q1, q2]), jnp.concatenate([d, d1, d2], -1)
+    a3, b3, fx3, fy3 = (jnp.concatenate([x] * 3) for x in (a, b, fx, fy))
+    costs = _cost(_bl(quat_to_matrix(qs)), ds, jnp.concatenate([Y] * 3, 1), a3, b3, fx3, fy3).reshape(3, -1)
+    pick = jnp.where(flat, jnp.argmin(costs, 0), 0)            # ties keep the linear start
+    take = pick * q.shape[0] + jnp.arange(q.shape[0])
+    return qs[take], ds[:, take]
+
+
+def _affine_pair(Y, a, b, nrm):
+    """The two poses ((q, d), (q', d')) of the plane ⊥ ``nrm`` that an affine camera cannot tell apart, from the
+    affine map of the plane to the normalised image (IPPE's construction, Collins & Bartoli 2014, with that
+    map in place of the homography's Jacobian at the centroid).
+
+    With the centroid's ray v = (m, 1) turned onto the optical axis by R_v, the map's rows are, to first
+    order, the top two rows of R_v·R on the plane over the centroid's depth: the depth is 1 over their
+    largest singular value, and orthonormality gives the third row on the plane up to its sign (the
+    plane's tilt towards or away from the eye)."""
+    sums = _sum_points([a, b] + [a * y for y in Y] + [b * y for y in Y] + [Y[i] * Y[j] for i, j in _UPPER3])
+    n = jnp.asarray(Y.shape[-1], Y.dtype)
+    m = jnp.stack(sums[:2]) / n                                  # (2, B): ≈ the image of the centroid
+    C = jnp.stack(sums[8:])[_SYM3]
+    Ci = _inv(C + (1e-12 * (C[0, 0] + C[1, 1] + C[2, 2])) * jnp.eye(3, dtype=C.dtype)[:, :, None])
+    plane = jnp.eye(3, dtype=C.dtype)[:, :, None] - nrm[:, None] * nrm[None]
+    rows = [_mv(plane, _mv(Ci, jnp.stack(sums[2 + 3 * i:5 + 3 * i]))) for i in range(2)]   # the map on the plane
+    v = _unit(jnp.concatenate([m, jnp.ones_like(m[:1])]))
+    z = jnp.zeros_like(v[0])
+    kx = jnp.stack([jnp.stack([z, z, -v[0]]), jnp.stack([z, z, -v[1]]), jnp.stack([v[0], v[1], z])])
+    R_v = jnp.eye(3, dtype=C.dtype)[:, :, None] + kx + _mm(kx, kx) / (1.0 + v[2])   # R_v·v = e_z
+    # The projection's differential at v, in R_v's frame: [B₂ | 0] with B₂ = [[1, 0, −m₀], [0, 1, −m₁]]·R_vᵀ.
+    B2 = jnp.stack([jnp.stack([R_v[j, i] - m[i] * R_v[j, 2] for j in range(2)]) for i in range(2)])
+    Bi = _inv(B2)
+    g = [Bi[i, 0] * rows[0] + Bi[i, 1] * rows[1] for i in range(2)]   # (R_v·R)'s top rows / depth
+    p, q_, r = _sum0(g[0] * g[0]), _sum0(g[1] * g[1]), _sum0(g[0] * g[1])
+    gamma = jnp.sqrt(0.5 * (p + q_ + jnp.sqrt((p - q_) ** 2 + 4 * r * r)))   # 1 / the centroid's depth
+    g = [gi / gamma for gi in g]
+    rest = plane - g[0][:, None] * g[0][None] - g[1][:, None] * g[1][None]   # β βᵀ: the third row's square
+    diag = jnp.stack([rest[0, 0], rest[1, 1], rest[2, 2]])
+    j = jnp.argmax(diag, 0)
+    col, top = jnp.take_along_axis(rest, j[None, None, :], axis=1)[:, 0], jnp.take_along_axis(diag, j[None], 0)[0]
+    beta = jnp.where(top > 0, col * jax.lax.rsqrt(jnp.where(top > 0, top, 1.0)), 0.0)   # 0: facing the eye
+    e1 = _unit(g[0] - _sum0(g[0] * nrm) * nrm)
+    e2 = _cross(nrm, e1)
+    d = jnp.concatenate([m, jnp.ones_like(m[:1])]) / gamma
+    # Both signs side by side along the batch axis (one program for the two).
+    G = jnp.concatenate([jnp.stack([g[0], g[1], beta]), jnp.stack([g[0], g[1], -beta])], -1)   # R_v·R on the plane
+    n2, e1, e2 = (jnp.concatenate([x, x], -1) for x in (nrm, e1, e2))
+    R = _mm(jnp.concatenate([_t(R_v)] * 2, -1), G + _cross(_mv(G, e1), _mv(G, e2))[:, None] * n2[None])
+    q = quat_from_matrix(jnp.moveaxis(R, -1, 0))
+    B = nrm.shape[-1]
+    return (q[:B], d), (q[B:], d)
+
+
+_UPPER3 = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]   # the order of _closed_form._SYM3's six moments
+
+
+def _far_side(q, d, nrm, flat, Y):
+    """(Near-)planar points: the start's twin on the other side of the eye's centre, (R·Rot_n(π), −d), where
+    it puts more of the points in front of the eye than the start does.
+
+    The closed form takes the points' centroid to be in front of the eye; a wide view of a steep plane can
+    put it behind (a few far points behind the eye outweigh the near ones in front). For points on the
+    plane the twin negates every camera point (Rot_n(π)·Y = −Y for Y ⊥ n), so it has the same pixels and
+    only the points' side of the eye tells the two apart; off the plane they differ, and Levenberg–Marquardt
+    started on the wrong side stops in a local minimum."""
+    q_twin = quat_multiply(q, jnp.concatenate([jnp.zeros_like(nrm[:1]), nrm]).T)   # Rot_n(π): (0, n)
+
+    def in_front(q_, d_):
+        return jnp.sum(_camera_points(_bl(quat_to_matrix(q_)), d_, Y)[1][2] > 0, -1)
+
+    use = flat & (in_front(q_twin, -d) > in_front(q, d))
+    return jnp.where(use[:, None], q_twin, q), jnp.where(use, -d, d)
+
+
 def _mirror_start(refine_twice, first, nrm, flat, Y):
     """(Near-)planar points: the other pose of planar PnP's two-fold ambiguity, refined from the mirror of the
     ``first`` refined one (q, d, cost, converged, passes); the better of the two is kept. ``refine_twice``
-    refines two stacked copies of the batch. Where both converged
-    to distinct poses that the data cannot tell apart (their costs differ by less than AMBIGUOUS_CHI2 noise
-    variances), the pose is ambiguous and is not reported as converged."""
+    refines two stacked copies of the batch: the mirrors, and the first where it ran out of steps (it goes
+    on, else a mirror that converged to a local minimum would win against an unfinished first start). Where
+    both converged to distinct poses that the data cannot tell apart (their costs differ by less than
+    AMBIGUOUS_CHI2 noise variances), the pose is ambiguous and is not reported as converged."""
     q, d, cost, converged, passes = first
     qm, dm = _mirror_pose(q, d, nrm)
-    # The first start goes on where it ran out of steps, in the mirror's loop: else a mirror that converged to
-    # a local minimum would win against an unfinished first start and be called converged.
     B, go_on = q.shape[0], flat & ~converged
     both = refine_twice(jnp.concatenate([qm, q]), jnp.concatenate([dm, d], axis=1), jnp.concatenate([~flat, ~go_on]))
     (q2, qc), (d2, dc) = (both[0][:B], both[0][B:]), (both[1][:, :B], both[1][:, B:])
@@ -253,9 +342,10 @@ def _mirror_start(refine_twice, first, nrm, flat, Y):
     passes = passes + jnp.where(go_on, passesc, 0)
     rot = quat_multiply(q2, quat_conjugate(q))
     apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, q.dtype) / 2)
-    # Two starts that converged to the same minimum keep the first (their costs differ by the convergence
-    # error; a choice on that would hang on how the program was compiled).
-    better = flat & (cost2 < cost) & (conv2 | ~converged) & ~(converged & conv2 & ~apart)
+    # A lower cost wins, even unconverged: the first is then no minimum's best. But a converged first keeps
+    # its place against a mirror that came to the same pose (their costs differ by the convergence error; a
+    # choice on that would hang on how the program was compiled).
+    better = flat & (cost2 < cost) & ~(converged & ~apart)
     dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
     sigma2 = jnp.minimum(cost, cost2) / dof
     ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
