@@ -11,7 +11,7 @@ import pytest
 import camfit
 from camfit.fit import _model, _result
 from camfit.numerics import _engine, _inverse
-from fit_scenes import H, W, board_sequence, make_scene
+from fit_scenes import H, W, make_scene
 
 MODELS = {
     "ipd_per_eye": dict(stereo="ipd", frustum="per_eye"),
@@ -31,6 +31,18 @@ def _problem(name, rng):
     return camfit.make_problem(pts, obs, (W, H))
 
 
+def _start_point(prob, model, rng):
+    """(θ, qref): the fit's linear start (its first stage, ``start_arrays``, in one program; a point to
+    differentiate at, not an optimum), then every entry of θ moved by ~1e-3 (rotation increments δ ≠ 0)."""
+    from camfit.fit import _fit
+
+    st = prob.structure
+    vals, gmask = _fit.given_values(_model.build_layout(st, model), st, model)
+    start = jax.jit(functools.partial(_fit.start_arrays, structure=st, model=model, given_mask=tuple(gmask.tolist())))
+    theta, qref = start(prob.points, prob.pixels, vals, prob.weights)
+    return np.asarray(theta) + 1e-3 * rng.normal(size=theta.shape), np.asarray(qref)
+
+
 # mono: through the report test's fits
 @pytest.mark.parametrize("name", ["ipd_per_eye", "free_rational8_cauchy", "ipd_depth_huber_weights"])
 def test_structured_jacobian_equals_forward_mode_per_observation(name):
@@ -40,21 +52,18 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
     st = prob.structure
     layout = _model.build_layout(st, model)
     ol = _model.obs_layout(layout, st, model)
-    res = camfit.fit(prob, model, restarts=False, max_steps=20)   # a point to differentiate at, not an optimum
     # Away from the recentred solution too: rotation increments δ ≠ 0 and every parameter moved.
-    theta = jnp.asarray(res.theta) + 1e-3 * jnp.asarray(rng.normal(size=res.theta.shape))
-    qref = jnp.asarray(res.qref)
-    depth = jnp.zeros(st.n_obs) if prob.depth is None else jnp.asarray(prob.depth)
-    dmask = jnp.zeros(st.n_obs, bool) if prob.depth_mask is None else jnp.asarray(prob.depth_mask)
-    d = _model.obs_data(jnp.asarray(prob.points), jnp.asarray(prob.pixels), depth, dmask, st,
-                        None if prob.weights is None else jnp.asarray(prob.weights))
+    theta, qref = _start_point(prob, model, rng)
+    depth = np.zeros(st.n_obs) if prob.depth is None else prob.depth
+    dmask = np.zeros(st.n_obs, bool) if prob.depth_mask is None else prob.depth_mask
     pc, gc = _model.pose_columns(layout), _model.global_columns(layout)
     f_obs = lambda p, g, ref, dd: _model.obs_residual(p, g, ref, dd, ol)  # noqa: E731
     rows, _ = _model.image_rows(st)
     table = (st.image_pose, st.image_eye)
 
     @jax.jit
-    def both(theta, d):
+    def both(theta, qref, points, pixels, depth, dmask, weights):
+        d = _model.obs_data(points, pixels, depth, dmask, st, weights)
         want = _engine.per_observation_jacobian(f_obs)(theta[pc], theta[gc], qref, d, d["pose"])
         got = _model.obs_jacobians(theta[pc], theta[gc], qref, d, ol, st.eyes_present, every_column=True)
         # And in the image-table layout the fit uses (rows grouped by image, padded).
@@ -63,12 +72,13 @@ def test_structured_jacobian_equals_forward_mode_per_observation(name):
                                      table=table)
         return want, got, got_t
 
-    want, got, got_t = both(theta, d)
+    want, got, got_t = jax.tree.map(np.asarray, both(theta, qref, prob.points, prob.pixels, depth, dmask,
+                                                     prob.weights))
     for a, b, c in zip(got, got_t, want):
-        scale = float(jnp.max(jnp.abs(c)))
+        scale = float(np.max(np.abs(c)))
         # rounding: the two orders of the chain rule (a wrong term is O(1))
-        assert float(jnp.max(jnp.abs(a - c))) <= 1e-9 * scale
-        assert float(jnp.max(jnp.abs(b - c[rows.reshape(-1)]))) <= 1e-9 * scale
+        assert float(np.max(np.abs(a - c))) <= 1e-9 * scale
+        assert float(np.max(np.abs(b - c[rows.reshape(-1)]))) <= 1e-9 * scale
 
 
 REPORT_MODELS = {
@@ -159,13 +169,14 @@ def test_arrow_inverse_equals_numpys_inverse_and_the_report_uses_it():
         J[k * n:(k + 1) * n, 6 * k:6 * k + 6] = rng.normal(size=(n, 6)) * rng.uniform(0.1, 100.0, 6)
     J[:, 6 * P:] = rng.normal(size=(P * n, G)) * rng.uniform(0.1, 100.0, G)
     names = [f"p{i}" for i in range(J.shape[1])]
+    arrow = jax.jit(_inverse.arrow_inverse, static_argnums=1)    # one program, as in the fit's
 
     def program(J):
         """N, and what the fit hands ``_full_rank_inverse``: (Nₛ⁻¹ by the arrow, its bound, diag N, its columns)."""
         N = J.T @ J
         d = np.sqrt(np.diag(N))
         Ns = N / np.outer(d, d)
-        inv = np.asarray(_inverse.arrow_inverse(Ns, P))
+        inv = np.asarray(arrow(Ns, P))
         return N, Ns, (inv, np.linalg.norm(inv) * np.max(np.sum(np.abs(Ns), 1)), np.diag(N), np.ones(len(N), bool))
 
     N, Ns, pre = program(J)
@@ -182,13 +193,25 @@ def test_arrow_inverse_equals_numpys_inverse_and_the_report_uses_it():
     assert _result._full_rank_inverse(N, names)[0] is None
 
 
-def test_the_reports_candidate_inverse_is_numpys():
+@pytest.fixture(scope="module")
+def board_fit():
+    """``camfit bench fit``'s mono board (13 views; a real distortion, whose k3 converges slowly under
+    Gauss–Newton) and its fit with radtan5, by default (with Anderson steps): (problem, model, result)."""
+    from camfit.bench import _bench_fit as B
+
+    rng = np.random.default_rng(0)
+    for n in (3, 20):    # the bench's draws after its two stereo problems'
+        B._views(rng, n, ("left", "right"), 0.3)
+    obj, views = B._views(rng, 13, ("mono",), 0.3, dist=B.MONO_DIST)
+    problem = B._problem(obj, views, ("mono",))
+    model = camfit.FitModel(stereo="mono", distortion="radtan5")
+    return problem, model, camfit.fit(problem, model)
+
+
+def test_the_reports_candidate_inverse_is_numpys(board_fit):
     """A 13-view board fit: the candidates' inverse computed in the fit's program (by the arrow) equals
     numpy's inverse of the column-normalised JᵀJ to rounding, and the covariance is σ² times it, scaled."""
-    obs, pts, _ = board_sequence(np.random.default_rng(3), n_views=13, stereo=False, noise=0.3)
-    prob = camfit.make_problem(pts, obs, (W, H))
-    model = camfit.FitModel(stereo="mono")
-    res = camfit.fit(prob, model)
+    prob, model, res = board_fit
     blocks = _result._blocks_of(res.theta, res.qref, prob, res.layout, model)
     N = np.asarray(blocks[5][0])
     cand = _result.report_candidates(res.layout, model)
@@ -198,7 +221,7 @@ def test_the_reports_candidate_inverse_is_numpys():
     d = np.sqrt(np.diag(N)[free])
     Ns = N[np.ix_(free, free)] / np.outer(d, d)
     want = np.linalg.inv(Ns)
-    # Two inverses of one matrix differ by up to ~eps·cond(Nₛ) of its largest entry (cond ~1e6 here).
+    # Two inverses of one matrix differ by up to ~eps·cond(Nₛ) of its largest entry (cond ~4e5 here).
     tol = 100 * np.finfo(float).eps * np.linalg.cond(Ns) * np.abs(want).max()
     inv, bound = (np.asarray(a) for a in blocks[5][2])
     np.testing.assert_allclose(inv, want, rtol=0, atol=tol)
@@ -226,9 +249,9 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(v
 
     rng = np.random.default_rng(11)
     data = [_exp_fit(2.0, -1.3, 0.02, rng), _exp_fit(0.5, 0.7, 0.05, rng), _exp_fit(3.0, 0.1, 0.01, rng)]
-    T = jnp.asarray(np.stack([d[0] for d in data]))       # (B, 25): batch first (the loop's default select)
-    Yd = jnp.asarray(np.stack([d[1] for d in data]))
-    x0 = jnp.asarray([[1.9, -1.2], [0.1, 2.0], [1.0, -1.0]])   # (B, 2): a, b
+    T = np.stack([d[0] for d in data])       # (B, 25): batch first (the loop's default select)
+    Yd = np.stack([d[1] for d in data])
+    x0 = np.asarray([[1.9, -1.2], [0.1, 2.0], [1.0, -1.0]])   # (B, 2): a, b
 
     def run(T, Yd, x0, variant=variant):
         def evaluate(x):
@@ -250,13 +273,14 @@ def test_one_loop_batch_steps_each_problem_as_alone_and_reaches_scipys_optimum(v
         return _engine.levenberg_marquardt(evaluate, solve, lambda x, st: x + st, measure, x0, max_steps=100,
                                            tol=1e-12, **kw)
 
-    out = jax.jit(run)(T, Yd, x0)
-    assert bool(jnp.all(out.converged))
+    host = functools.partial(jax.tree.map, np.asarray)
+    out = host(jax.jit(run)(T, Yd, x0))
+    assert bool(np.all(out.converged))
     assert len(set(np.asarray(out.steps).tolist())) > 1               # they did stop at different steps
-    base = jax.jit(functools.partial(run, variant="default"))(T, Yd, x0)
+    base = out if variant == "default" else host(jax.jit(functools.partial(run, variant="default"))(T, Yd, x0))
     np.testing.assert_array_equal(np.asarray(out.steps), np.asarray(base.steps))
     for k in range(3):
-        alone = jax.jit(run)(T[k:k + 1], Yd[k:k + 1], x0[k:k + 1])
+        alone = host(jax.jit(run)(T[k:k + 1], Yd[k:k + 1], x0[k:k + 1]))
         np.testing.assert_array_equal(np.asarray(out.x[k]), np.asarray(alone.x[0]))
         assert int(out.steps[k]) == int(alone.steps[0])
         ref = scipy_least_squares(lambda x, k=k: x[0] * np.exp(x[1] * data[k][0]) - data[k][1], np.asarray(x0[k]),
@@ -283,49 +307,40 @@ def test_anderson_step_solves_a_linear_contraction_in_a_few_steps():
     m = 3
     x, dX, dF, cols, f_prev, d_prev = rng.normal(size=n), np.zeros((m, n)), np.zeros((m, n)), 0, None, None
     x_plain = x.copy()
+    step = jax.jit(_engine.anderson_step)    # one program for every history length
     for k in range(5):
         fk = f(x)
         if f_prev is not None:
             dX, dF = np.roll(dX, 1, 0), np.roll(dF, 1, 0)
             dX[0], dF[0], cols = d_prev, fk - f_prev, min(cols + 1, m)
-        d = np.asarray(_engine.anderson_step(jnp.asarray(fk), jnp.asarray(dX), jnp.asarray(dF), cols,
-                                             jnp.ones(n), cols > 0))
+        d = np.asarray(step(fk, dX, dF, cols, np.ones(n), cols > 0))
         x, f_prev, d_prev = x + d, fk, d
         x_plain = x_plain + f(x_plain)
     assert np.max(np.abs(x - xs)) < 1e-12
     assert np.max(np.abs(x_plain - xs)) > 1e-3
 
 
-def test_anderson_steps_reach_the_plain_loops_optimum_in_fewer_steps(monkeypatch):
+def test_anderson_steps_reach_the_plain_loops_optimum_in_fewer_steps(board_fit, monkeypatch):
     """least_squares with Anderson steps (the default) and without, on a board calibration whose k3 converges
     slowly under Gauss–Newton (real residuals): the same optimum to 1e-10 (relative to 1 + |θ|), in fewer
     steps."""
     from camfit import _compile_cache
-    from camfit.bench import _bench_fit as B
     from camfit.fit import _fit
 
-    # The two programs differ only in a default the persistent cache's key does not see: trace both.
+    problem, model, a = board_fit     # with Anderson steps
+    # The plain loop's program differs only in a default the persistent cache's key does not see: trace it.
     monkeypatch.setattr(_compile_cache, "persistent_cache_dir", lambda: None)
-
-    rng = np.random.default_rng(0)
-    for n in (3, 20):    # ``camfit bench fit``'s mono board: its draws after the two stereo problems'
-        B._views(rng, n, ("left", "right"), 0.3)
-    obj, views = B._views(rng, 13, ("mono",), 0.3, dist=B.MONO_DIST)
-    problem = B._problem(obj, views, ("mono",))
-    model = camfit.FitModel(stereo="mono", distortion="radtan5")
-    out = {}
-    for anderson in (True, False):
+    _fit._jitted_core.cache_clear()
+    kw = _engine.least_squares.__kwdefaults__
+    saved = dict(kw)
+    assert saved["anderson"] is True
+    kw["anderson"] = False
+    try:
+        p = camfit.fit(problem, model)
+    finally:
+        kw.clear()
+        kw.update(saved)
         _fit._jitted_core.cache_clear()
-        kw = _engine.least_squares.__kwdefaults__
-        saved = dict(kw)
-        kw["anderson"] = anderson
-        try:
-            out[anderson] = camfit.fit(problem, model)
-        finally:
-            kw.clear()
-            kw.update(saved)
-            _fit._jitted_core.cache_clear()
-    a, p = out[True], out[False]
     assert a.converged and p.converged
     assert a.iterations < p.iterations
     np.testing.assert_array_less(np.abs(a.theta - p.theta) / (1 + np.abs(p.theta)), 1e-10)
