@@ -31,36 +31,41 @@ def from_scratch(corners):
     return calibrate_stereo_fast(obj, L, R, size)
 
 
-def test_jacobian_normal_equations_match_forward_mode(corners):
+def test_jacobian_normal_equations_match_forward_mode(corners, from_scratch):
     """JᵀJ and Jᵀr from the analytic blocks equal those of jax.jacfwd through the tangent update."""
     obj, size, L, R = corners
-    X = jnp.broadcast_to(jnp.asarray(obj), L.shape[:2] + (3,))
-    L, R = jnp.asarray(L), jnp.asarray(R)
-    params = fs._start(X, L, R, jnp.zeros(18), False, *size)
-    # Move off the start so that distortion and all terms are non-zero.
-    params = (params[0].at[4:9].set(jnp.array([-0.2, 0.1, 1e-3, -2e-3, 0.05])),
-              params[1].at[4:9].set(jnp.array([-0.25, 0.05, -1e-3, 1e-3, -0.02])), *params[2:])
+    X = np.broadcast_to(obj, L.shape[:2] + (3,))
     V = X.shape[0]
+    # The calibrated rig, moved off its optimum so that distortion and all terms are non-zero.
+    fast = from_scratch
+    dist = ([-0.2, 0.1, 1e-3, -2e-3, 0.05], [-0.25, 0.05, -1e-3, 1e-3, -0.02])
+    intr = [np.concatenate([np.asarray(K)[[0, 1, 0, 1], [0, 1, 2, 2]], d])      # fx fy cx cy, k1 k2 p1 p2 k3
+            for K, d in zip((fast.K_left, fast.K_right), dist)]
+    Rv = np.stack([cv2.Rodrigues(np.asarray(v, np.float64))[0] for v in np.asarray(fast.rvecs)])
+    params = (*intr, np.asarray(fast.R), np.asarray(fast.T), Rv, np.asarray(fast.tvecs))
 
-    def flat(delta):
-        p = fs._apply(params, delta[:24], delta[24:].reshape(V, 6))
-        rL, rR = fs._residuals(p, X, L, R)
-        return jnp.concatenate([rL.reshape(-1), rR.reshape(-1)])
+    @jax.jit     # one program: forward mode and the analytic blocks
+    def both(params, X, L, R):
+        def flat(delta):
+            p = fs._apply(params, delta[:24], delta[24:].reshape(V, 6))
+            rL, rR = fs._residuals(p, X, L, R)
+            return jnp.concatenate([rL.reshape(-1), rR.reshape(-1)])
 
-    d0 = jnp.zeros(24 + 6 * V)
-    J = jax.jit(jax.jacfwd(flat))(d0)
-    r = flat(d0)
+        d0 = jnp.zeros(24 + 6 * V)
+        cost, M, g = fs._evaluate(params, X, L, R)
+        return jax.jacfwd(flat)(d0), flat(d0), cost, fs._blocks(M, g)
+
+    J, r, cost, (U, W, Vb, gg, gv) = jax.tree.map(np.asarray, both(params, X, L, R))
     H_ref, g_ref = J.T @ J, J.T @ r
-    cost, M, g = fs._evaluate(params, X, L, R)
-    U, W, Vb, gg, gv = fs._blocks(M, g)
-    H = jnp.zeros_like(H_ref).at[:24, :24].set(U)
+    H = np.zeros_like(H_ref)
+    H[:24, :24] = U
     for v in range(V):
         s = slice(24 + 6 * v, 30 + 6 * v)
-        H = H.at[:24, s].set(W[v]).at[s, :24].set(W[v].T).at[s, s].set(Vb[v])
-    scale = jnp.sqrt(jnp.outer(jnp.diag(H_ref), jnp.diag(H_ref)))
-    assert float(jnp.max(jnp.abs(H - H_ref) / scale)) < 1e-10
-    g_all = jnp.concatenate([gg, gv.reshape(-1)])
-    assert float(jnp.max(jnp.abs(g_all - g_ref) / jnp.sqrt(jnp.diag(H_ref) * cost))) < 1e-10
+        H[:24, s], H[s, :24], H[s, s] = W[v], W[v].T, Vb[v]
+    scale = np.sqrt(np.outer(np.diag(H_ref), np.diag(H_ref)))
+    assert float(np.max(np.abs(H - H_ref) / scale)) < 1e-10
+    g_all = np.concatenate([gg, gv.reshape(-1)])
+    assert float(np.max(np.abs(g_all - g_ref) / np.sqrt(np.diag(H_ref) * cost))) < 1e-10
     assert abs(float(cost) - float(r @ r)) < 1e-10 * float(cost)
 
 
@@ -142,9 +147,11 @@ def test_fixed_intrinsics_match_stereocalibrate_fix_intrinsic(corners):
 
 
 def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
-    """Pixels from cv2.projectPoints of a known rig (k3 = 0); calibrate from scratch with fix=('k3',)."""
+    """Pixels from cv2.projectPoints of a known rig (k3 = 0); calibrate from scratch with fix=('k3',). (The
+    sample's board and number of views: ``fix`` is an argument of the program, not a static option, so this is
+    the program ``from_scratch`` compiled.)"""
     rng = np.random.default_rng(3)
-    cols, rows, sq = 7, 5, 0.03
+    cols, rows, sq = 9, 6, 0.025
     g = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2) * sq
     obj = np.column_stack([g, np.zeros(len(g))])
     K1 = np.array([[610.0, 0, 318.0], [0, 605.0, 243.0], [0, 0, 1]])
@@ -154,7 +161,7 @@ def test_noise_free_synthetic_rig_is_recovered_with_k3_fixed():
     rs, Ts = np.array([0.01, -0.03, 0.005]), np.array([-0.065, 0.001, 0.002])
     Rs = cv2.Rodrigues(rs)[0]
     L, R, rv_true, tv_true = [], [], [], []
-    for _ in range(8):
+    for _ in range(13):
         rv = rng.normal(0, 0.3, 3) + np.array([np.pi, 0, 0])
         Rv = cv2.Rodrigues(rv)[0]
         tv = -Rv @ obj.mean(0) + np.array([0.0, 0.0, 0.45]) + rng.normal(0, 0.02, 3)   # board centre ahead
@@ -344,10 +351,9 @@ def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
             full[:, idx] = J
             out.append(full)
     cost = 12.5
-    w = jnp.ones((V, n))
-    normal = (jnp.asarray(cost), (jnp.asarray(np.stack(ML)), jnp.asarray(np.stack(MR))),
-              (jnp.zeros((V, ni + 6)), jnp.zeros((V, ni + 12))))
-    sd = np.asarray(_global_stddev(normal, jnp.eye(2 * ni + 6), w))
+    w = np.ones((V, n))
+    normal = (np.asarray(cost), (np.stack(ML), np.stack(MR)), (np.zeros((V, ni + 6)), np.zeros((V, ni + 12))))
+    sd = np.asarray(jax.jit(_global_stddev)(normal, np.eye(2 * ni + 6), w))     # one program, as in the fit's
     assert np.all(np.isnan(sd[[4, 5]])) and np.all(np.isfinite(np.delete(sd, [4, 5])))
     J = np.concatenate(rows_l + rows_r)
     keep = np.delete(np.arange(cols), 5)
@@ -357,7 +363,7 @@ def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
     np.testing.assert_allclose(np.delete(sd, [4, 5]), np.delete(ref, 4), rtol=1e-8)
 
 
-def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
+def test_anderson_steps_reach_the_plain_loops_optimum(corners, from_scratch, monkeypatch):
     """The joint calibration with Anderson steps (by default rational8's only) and without, on OpenCV's 13
     pairs: radtan5 ends at the same RMS (to 1e-12 relative) and the same intrinsics (to 1e-6 relative: xtol is
     1e-8); on rational8, whose k4–k6 trade against k1–k3 along a nearly flat valley, both end in that valley
@@ -365,14 +371,14 @@ def test_anderson_steps_reach_the_plain_loops_optimum(corners, monkeypatch):
     from camfit import _compile_cache
 
     obj, size, L, R = corners
+    # The defaults: radtan5 without Anderson steps (``from_scratch``), rational8 with them.
+    p5, a8 = from_scratch, calibrate_stereo_fast(obj, L, R, size, distortion="rational8")
+    # Each the other way (radtan5 with, rational8 without): programs the executables' key does not tell from
+    # the defaults' (traced afresh).
+    monkeypatch.setattr(_compile_cache, "_EXECUTABLES", {})
     refine = fs._refine
-    out = {}
-    for anderson in (True, False):   # (by default only rational8 takes Anderson steps)
-        monkeypatch.setattr(_compile_cache, "_EXECUTABLES", {})
-        monkeypatch.setattr(fs, "_refine",
-                            lambda *a, anderson_=anderson, **k: refine(*a, **{**k, "anderson": anderson_}))
-        out[anderson] = [calibrate_stereo_fast(obj, L, R, size, distortion=d) for d in ("radtan5", "rational8")]
-    (a5, a8), (p5, p8) = out[True], out[False]
+    monkeypatch.setattr(fs, "_refine", lambda *a, **k: refine(*a, **{**k, "anderson": not k["anderson"]}))
+    a5, p8 = (calibrate_stereo_fast(obj, L, R, size, distortion=d) for d in ("radtan5", "rational8"))
     np.testing.assert_allclose(float(a5.rms_px), float(p5.rms_px), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(a5.K_left), np.asarray(p5.K_left), rtol=1e-6)
     # rational8's path is chaotic (rounding alone moved the plain loop's end from RMS 0.43745 to 0.43850 between
