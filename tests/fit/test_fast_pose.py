@@ -1,6 +1,6 @@
 """The fast batched eye-pose fit (camfit.fit._pose) against the general fitter, OpenCV and the truth.
 
-References: ``camfit.fit_batch`` (the optimistix path, mono eye, frustum fixed),
+References: the general fitter, ``camfit.fit_params`` (mono eye, frustum fixed),
 ``cv2.solvePnP`` (ITERATIVE and SQPNP) on the same pixels, the ground-truth
 eyes that made the pixels, and ``camfit.project`` for the fused projection.
 Every fit here has the same shapes (B = 8, N = 16), so the fast path compiles
@@ -82,10 +82,12 @@ def _cost(pts, pix, rvec, tvec):
 
 
 def test_agrees_with_the_optimistix_fitter(noisy, noisy_fit):
-    """camfit.fit_batch (optimistix LM, frustum fixed, mono) reaches the same optimum to 1e-8.
+    """The general fitter (``camfit.fit_params``: mono, frustum fixed) reaches the same optimum to 1e-8, and the
+    RMS there (cv2.projectPoints at its pose) is the fast fit's.
 
-    fit_batch's structure (and so its linear start) is that of one problem, here the cube scenes; the
-    board scenes would need a planar structure of their own, so only the cubes are compared.
+    The general fitter's structure (and so its linear start) is that of one problem, here the cube scenes'; the
+    board scenes would need a planar structure of their own, so only the cubes are compared (one program for
+    the four).
     """
     pts, _, pix = noisy
     pts, pix = pts[: B // 2], pix[: B // 2]
@@ -93,18 +95,22 @@ def test_agrees_with_the_optimistix_fitter(noisy, noisy_fit):
                                (W, H))
     tans = FRUSTUM[:4] / -FRUSTUM[4]
     fixed = {f"frustum.mono.{k}": float(v) for k, v in zip(("tan_left", "tan_right", "tan_down", "tan_up"), tans)}
-    ref = camfit.fit_batch(jnp.asarray(pts), jnp.asarray(pix), prob.structure,
-                           camfit.FitModel(stereo="mono", fixed=fixed))
-    assert bool(np.all(ref["converged"]))
-    names = list(ref["names"])
-    pos = np.asarray(ref["theta"])[:, [names.index(f"rig_pose[0].position.{c}") for c in "xyz"]]
-    rot = np.asarray(ref["theta"])[:, [names.index(f"rig_pose[0].rotation.{c}") for c in "xyz"]]
-    R_ref = np.asarray(camfit.quat_to_matrix(camfit.quat_multiply(ref["qref"][:, 0], camfit.geometry.quat_exp(rot))))
+    model = camfit.FitModel(stereo="mono", fixed=fixed)
+    ref = [camfit.fit_params(prob, model, points=p, pixels=x) for p, x in zip(pts, pix)]
+    assert all(bool(r["converged"]) for r in ref)
+    pos = np.stack([np.asarray(r["rig_poses"]["position"][0]) for r in ref])
+    q = np.stack([np.asarray(r["rig_poses"]["quaternion_wxyz"][0]) for r in ref])
+    R_ref = np.asarray(camfit.quat_to_matrix(q))                        # R_world_eye
     assert bool(np.all(noisy_fit.converged))
     fast = noisy_fit._replace(**{k: v[: B // 2] for k, v in noisy_fit._asdict().items()})
     np.testing.assert_allclose(np.asarray(fast.position), pos, rtol=0, atol=1e-8)
     np.testing.assert_allclose(np.asarray(camfit.quat_to_matrix(fast.quaternion)), R_ref, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(np.asarray(fast.rms_px), np.asarray(ref["rms_px"]), rtol=1e-8)
+    # OpenCV's camera of the reference eye: its axes flip the eye's y and z.
+    flip = np.diag([1.0, -1.0, -1.0])
+    R_cv = flip @ np.swapaxes(R_ref, 1, 2)
+    rv = np.stack([cv2.Rodrigues(R)[0].ravel() for R in R_cv])
+    tv = -np.einsum("bij,bj->bi", R_cv, pos)
+    np.testing.assert_allclose(np.asarray(fast.rms_px), np.sqrt(_cost(pts, pix, rv, tv) / N), rtol=1e-8)
 
 
 def test_exact_recovery_without_noise():
@@ -231,8 +237,8 @@ def test_shape_errors():
 def test_degenerate_points_are_refused_by_name():
     """Issue 12, defect 7: identical or collinear points came back converged with RMS 0."""
     rng = np.random.default_rng(4)
-    pix = rng.uniform(0, 400, (2, N, 2))
-    pts = rng.normal(size=(2, N, 3))
+    pix = rng.uniform(0, 400, (B, N, 2))       # the module's shapes: the fit's program is compiled already
+    pts = rng.normal(size=(B, N, 3))
     line = pts.copy()
     line[1] = np.outer(np.linspace(-1, 1, N), [0.3, -0.2, 1.0]) + [0, 0, 5.0]
     with pytest.raises(ValueError, match="`points_world` is degenerate in problem 1: its points lie on one line"):
