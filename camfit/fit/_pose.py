@@ -31,9 +31,10 @@ another way.
   same pixels for points on the plane) is taken where it puts more points in
   front (``_far_side``); the two poses an affine camera cannot tell apart
   (IPPE's construction on the affine map of the plane, ``_affine_pair``) are
-  scored with it, the least pixel error starting the refinement
-  (``_flat_start``); and the other pose of planar PnP's two-fold ambiguity is
-  refined from the mirror of the first's refined one (``_mirror_start``).
+  scored with it, the least pixel error starting the refinement and the
+  runner-up refined as well (``_flat_starts``); and the other pose of planar
+  PnP's two-fold ambiguity is refined from the mirror of the first's refined
+  one (``_mirror_start``), the best of the three kept (``_choose``).
 - Refinement: Levenberg–Marquardt on the 6-vector (τ, δ) of the update
   R ← Exp(δ)·R, d ← d + τ, where d is the centroid in the camera frame (the
   rotation is about the centroid, which decouples it from the translation).
@@ -178,6 +179,9 @@ def _normal_equations(R, d, Y, a, b, fx, fy):
 AMBIGUOUS_CHI2 = 4.0       # two distinct minima closer in cost than this many noise variances: ambiguous
 OUTLIER_RMS_FACTOR = 4.0   # an RMS above this multiple of the batch's median converged RMS …
 OUTLIER_RMS_FLOOR = 0.05   # … plus this many pixels (so rounding-level RMS of noise-free data never counts): not converged
+SAME_POSE_RAD = 1e-3       # two converged fits whose rotations differ by less than this found the same minimum …
+SAME_POSE_XTOLS = 100      # … or by less than this many xtol, where that is more: float32's converged fits scatter
+                           #   by ~1e-3 rad along a flat valley, where the cost's rounding cannot order them
 
 
 def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_ratio: float):
@@ -193,13 +197,14 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
     a = (pixels[..., 0] - cx[:, None]) / fx[:, None]   # normalised image coordinates (B, N)
     b = (pixels[..., 1] - cy[:, None]) / fy[:, None]
     q, d, nrm, flat = _linear_start(Y, a, b, fx, fy, planar_ratio, _cost)
-    q, d = jax.lax.cond(jnp.any(flat), lambda: _flat_start(q, d, nrm, flat, Y, a, b, fx, fy), lambda: (q, d))
+    (q, d), other = jax.lax.cond(jnp.any(flat), lambda: _flat_starts(q, d, nrm, flat, Y, a, b, fx, fy),
+                                 lambda: ((q, d), (q, d)))
     refine = _refiner(Y, a, b, fx, fy, max_iterations, xtol)
     first = refine(q, d, jnp.zeros((B,), bool))
-    twice = _refiner(jnp.concatenate([Y, Y], 1), *(jnp.concatenate([z, z]) for z in (a, b, fx, fy)),
-                     max_iterations, xtol)
-    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), lambda: _mirror_start(twice, first, nrm, flat, Y),
-                                                 lambda: first)
+    thrice = _refiner(jnp.concatenate([Y] * 3, 1), *(jnp.concatenate([z] * 3) for z in (a, b, fx, fy)),
+                      max_iterations, xtol)
+    q, d, cost, converged, passes = jax.lax.cond(
+        jnp.any(flat), lambda: _mirror_start(thrice, first, other, nrm, flat, Y, xtol), lambda: first)
     converged = _not_outlying(cost, converged, pixels.shape[1])
     return _pose_result(q, d, c, cost, converged, passes, pixels.shape[1])
 
@@ -241,22 +246,27 @@ def _refiner(Y, a, b, fx, fy, max_iterations: int, xtol: float):
     return refine
 
 
-def _flat_start(q, d, nrm, flat, Y, a, b, fx, fy):
-    """(Near-)planar points: the start that Levenberg–Marquardt refines first, of the linear one (or its twin on
-    the other side of the eye, ``_far_side``) and the two of ``_affine_pair``, the one of least pixel error.
+def _flat_starts(q, d, nrm, flat, Y, a, b, fx, fy):
+    """(Near-)planar points: the two starts that Levenberg–Marquardt refines, ((q, d), (q', d')): of the linear
+    one (or its twin on the other side of the eye, ``_far_side``) and the two of ``_affine_pair``, the one of
+    least pixel error and the runner-up.
 
     The homography's pose takes the plane's tilt from its perspective terms, which a narrow view buries in
     the noise (starts tens of degrees off, and slow valleys after them); the affine pair takes it from the
-    foreshortening, exact in that limit. Where the view is wide the linear start wins on its error."""
+    foreshortening, exact in that limit. Where the view is wide the linear start wins on its error. The
+    runner-up is refined too: where the plane nearly faces the eye, the two minima are not each other's
+    mirror, and the start of least error can lie in the basin of the worse one."""
     q, d = _far_side(q, d, nrm, flat, Y)
     (q1, d1), (q2, d2) = _affine_pair(Y, a, b, nrm)
     # The three scored in one pass, side by side along the batch axis.
     qs, ds = jnp.concatenate([q, q1, q2]), jnp.concatenate([d, d1, d2], -1)
     a3, b3, fx3, fy3 = (jnp.concatenate([x] * 3) for x in (a, b, fx, fy))
     costs = _cost(_bl(quat_to_matrix(qs)), ds, jnp.concatenate([Y] * 3, 1), a3, b3, fx3, fy3).reshape(3, -1)
-    pick = jnp.where(flat, jnp.argmin(costs, 0), 0)            # ties keep the linear start
-    take = pick * q.shape[0] + jnp.arange(q.shape[0])
-    return qs[take], ds[:, take]
+    order = jnp.argsort(costs, axis=0, stable=True)             # ties keep the linear start first
+    B = q.shape[0]
+    best = jnp.where(flat, order[0], 0) * B + jnp.arange(B)
+    runner_up = jnp.where(flat, order[1], 0) * B + jnp.arange(B)
+    return (qs[best], ds[:, best]), (qs[runner_up], ds[:, runner_up])
 
 
 def _affine_pair(Y, a, b, nrm):
@@ -324,33 +334,48 @@ def _far_side(q, d, nrm, flat, Y):
     return jnp.where(use[:, None], q_twin, q), jnp.where(use, -d, d)
 
 
-def _mirror_start(refine_twice, first, nrm, flat, Y):
+def _mirror_start(refine_thrice, first, other, nrm, flat, Y, xtol: float):
     """(Near-)planar points: the other pose of planar PnP's two-fold ambiguity, refined from the mirror of the
-    ``first`` refined one (q, d, cost, converged, passes); the better of the two is kept. ``refine_twice``
-    refines two stacked copies of the batch: the mirrors, and the first where it ran out of steps (it goes
-    on, else a mirror that converged to a local minimum would win against an unfinished first start). Where
-    both converged to distinct poses that the data cannot tell apart (their costs differ by less than
-    AMBIGUOUS_CHI2 noise variances), the pose is ambiguous and is not reported as converged."""
-    q, d, cost, converged, passes = first
+    ``first`` refined one (q, d, cost, converged, passes), and the ``other`` start (q, d) refined; the best of
+    the three is kept (``_choose``). ``refine_thrice`` refines three stacked copies of the batch: the
+    mirrors, the first where it ran out of steps (it goes on, else a start that converged to a local
+    minimum would win against an unfinished first one), and the other starts."""
+    q, d = first[:2]
     qm, dm = _mirror_pose(q, d, nrm)
-    B, go_on = q.shape[0], flat & ~converged
-    both = refine_twice(jnp.concatenate([qm, q]), jnp.concatenate([dm, d], axis=1), jnp.concatenate([~flat, ~go_on]))
-    (q2, qc), (d2, dc) = (both[0][:B], both[0][B:]), (both[1][:, :B], both[1][:, B:])
-    (cost2, conv2, passes2), (costc, convc, passesc) = ((a[:B] for a in both[2:]), (a[B:] for a in both[2:]))
-    q, d = jnp.where(go_on[:, None], qc, q), jnp.where(go_on, dc, d)
-    cost, converged = jnp.where(go_on, costc, cost), jnp.where(go_on, convc, converged)
-    passes = passes + jnp.where(go_on, passesc, 0)
-    rot = quat_multiply(q2, quat_conjugate(q))
-    apart = jnp.abs(rot[:, 0]) < jnp.cos(jnp.asarray(1e-3, q.dtype) / 2)
-    # A lower cost wins, even unconverged: the first is then no minimum's best. But a converged first keeps
-    # its place against a mirror that came to the same pose (their costs differ by the convergence error; a
-    # choice on that would hang on how the program was compiled).
-    better = flat & (cost2 < cost) & ~(converged & ~apart)
-    dof = jnp.maximum(2 * Y.shape[-1] - 6, 1)
-    sigma2 = jnp.minimum(cost, cost2) / dof
-    ambiguous = flat & converged & conv2 & apart & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
-    return (jnp.where(better[:, None], q2, q), jnp.where(better, d2, d), jnp.where(better, cost2, cost),
-            jnp.where(better, conv2, converged) & ~ambiguous, passes + passes2)
+    B, go_on = q.shape[0], flat & ~first[3]
+    out = refine_thrice(jnp.concatenate([qm, q, other[0]]), jnp.concatenate([dm, d, other[1]], axis=1),
+                        jnp.concatenate([~flat, ~go_on, ~flat]))
+    mirror, on, second = ((out[0][k * B:(k + 1) * B], out[1][:, k * B:(k + 1) * B])
+                          + tuple(x[k * B:(k + 1) * B] for x in out[2:]) for k in range(3))
+    first = (jnp.where(go_on[:, None], on[0], q), jnp.where(go_on, on[1], d), jnp.where(go_on, on[2], first[2]),
+             jnp.where(go_on, on[3], first[3]), first[4] + jnp.where(go_on, on[4], 0))
+    return _choose([first, mirror, second], flat, Y, xtol)
+
+
+def _choose(states, flat, Y, xtol: float):
+    """The best of ``states`` (each (q, d, cost, converged, passes)) where ``flat``, else the first; passes add up.
+
+    A lower cost wins, even unconverged: the other is then no minimum's best. But a converged pose keeps its
+    place against one that came to the same pose (within SAME_POSE_RAD, or SAME_POSE_XTOLS steps of
+    convergence where that is more: their costs differ by the convergence error; a choice on that would hang
+    on how the program was compiled). Where another converged to a distinct pose that the data cannot tell
+    apart (its cost within AMBIGUOUS_CHI2 noise variances of the best's), the pose is ambiguous and is not
+    reported as converged."""
+    same = jnp.cos(jnp.asarray(max(SAME_POSE_RAD, SAME_POSE_XTOLS * xtol), Y.dtype) / 2)
+
+    def apart(q1, q2):
+        return jnp.abs(quat_multiply(q1, quat_conjugate(q2))[:, 0]) < same
+
+    q, d, cost, converged, _ = states[0]
+    for q2, d2, cost2, conv2, _ in states[1:]:
+        better = flat & (cost2 < cost) & ~(converged & ~apart(q2, q))
+        q, d = jnp.where(better[:, None], q2, q), jnp.where(better, d2, d)
+        cost, converged = jnp.where(better, cost2, cost), jnp.where(better, conv2, converged)
+    sigma2 = cost / jnp.maximum(2 * Y.shape[-1] - 6, 1)
+    ambiguous = jnp.zeros_like(flat)
+    for q2, _, cost2, conv2, _ in states:
+        ambiguous |= flat & converged & conv2 & apart(q2, q) & (jnp.abs(cost2 - cost) < AMBIGUOUS_CHI2 * sigma2)
+    return q, d, cost, converged & ~ambiguous, sum(st[4] for st in states)
 
 
 def _not_outlying(cost, converged, n_points: int):

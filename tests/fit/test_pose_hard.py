@@ -3,9 +3,9 @@
 A board of six points seen in one corner of a 5° view (nearly an affine camera) is planar PnP's worst case:
 the homography's pose takes the plane's tilt from perspective terms that the noise buries, its start is tens
 of degrees off, and Levenberg–Marquardt crawls in the valley between the two poses an affine camera cannot
-tell apart. Before the affine pair of starts (``_pose._affine_pair``) and the mirror taken of the first fit's
-final pose, these stopped unconverged above the optimum, or converged to the other, worse, minimum (the
-wrong answer that experiment 7 found called converged: RMS 0.482 px against 0.469 px).
+tell apart. Before the affine pair of starts (``_pose._affine_pair``, both refined: ``_flat_starts``), these
+stopped unconverged above the optimum, or converged to the other, worse, minimum (the wrong answer that
+experiment 7 found called converged: RMS 0.482 px against 0.469 px).
 
 Reference: the least cost of cv2.solvePnP (SQPNP and IPPE) and of the truth, each refined by
 cv2.solvePnPRefineLM; the fit must reach it within 1 % of RMS (experiment 7's criterion).
