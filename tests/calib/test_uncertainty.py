@@ -107,7 +107,7 @@ def test_monte_carlo_spread_of_fixed_world_points(capsys):
     res = calibrate_camera(obj, px, (640, 480))
     assert bool(np.all(np.asarray(res.converged)))
     q = np.array([[320.0, 240], [64, 48], [576, 432], [100, 400], [500, 100]])
-    truth = jax.tree.map(lambda a: a[0], res)                 # the noise-free corners give the truth back
+    truth = jax.tree.map(lambda a: np.asarray(a)[0], res)     # the noise-free corners give the truth back
     pred = np.asarray(projection_uncertainty(truth, q, distance=1.0, pixel_sigma=sigma, covariance=True))
     # The empirical side in OpenCV's own projection: each ray's point at 1 m carried into every true board
     # frame, back through each solve's boards (their mean), and projected by that solve's camera.
@@ -125,7 +125,7 @@ def test_monte_carlo_spread_of_fixed_world_points(capsys):
     emp = np.einsum("sni,snj->nij", d, d) / (S - 1)
     worst_emp, worst_pred = np.sqrt(np.linalg.eigvalsh(emp)[:, -1]), np.sqrt(np.linalg.eigvalsh(pred)[:, -1])
     np.testing.assert_allclose(worst_emp, worst_pred, rtol=0.15)
-    np.testing.assert_allclose(np.asarray(U.worst_direction_stddev(jnp.asarray(pred))), worst_pred, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(jax.jit(U.worst_direction_stddev)(pred)), worst_pred, rtol=1e-12)
 
 
 def test_gradients_match_finite_differences(sample):
@@ -133,16 +133,16 @@ def test_gradients_match_finite_differences(sample):
     res, size = sample[:2]
 
     def f(q, fx):
-        return projection_uncertainty(res._replace(K_left=res.K_left.at[0, 0].set(fx)), q)
+        return projection_uncertainty(res._replace(K_left=jnp.asarray(res.K_left).at[0, 0].set(fx)), q)
 
-    q0, fx0 = jnp.array([200.0, 150.0]), res.K_left[0, 0]
+    q0, fx0 = np.array([200.0, 150.0]), float(np.asarray(res.K_left)[0, 0])
     gq, gf = jax.grad(f, argnums=(0, 1))(q0, fx0)
-    h = 1e-3
-    fd_q = [(f(q0.at[i].add(h), fx0) - f(q0.at[i].add(-h), fx0)) / (2 * h) for i in range(2)]
-    fd_f = (f(q0, fx0 + h) - f(q0, fx0 - h)) / (2 * h)
+    h = 1e-3                                   # the differences on the host: no eager program per step
+    fd_q = [(float(f(q0 + h * e, fx0)) - float(f(q0 - h * e, fx0))) / (2 * h) for e in np.eye(2)]
+    fd_f = (float(f(q0, fx0 + h)) - float(f(q0, fx0 - h))) / (2 * h)
     np.testing.assert_allclose(np.asarray(gq), np.asarray(fd_q), rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(gf), float(fd_f), rtol=1e-5)
-    assert np.all(np.isfinite(np.asarray(jax.grad(lambda c: U.worst_direction_stddev(c))(jnp.eye(2)))))
+    assert np.all(np.isfinite(np.asarray(jax.jit(jax.grad(U.worst_direction_stddev))(jnp.eye(2)))))
 
 
 def test_the_calibration_files_carry_the_grid(sample, tmp_path):
@@ -158,6 +158,21 @@ def test_the_calibration_files_carry_the_grid(sample, tmp_path):
             np.testing.assert_allclose(np.asarray(back[camera]["stddev_px"]), MRCAL_WORST_PX[camera], rtol=0.02)
     line = uncertainty_summary(res, size)
     assert "left 0.194 px at the centre" in line and "right 0.227 px at the centre" in line
+
+
+def test_the_record_runs_kept_programs(sample):
+    """The record's programs are kept as traced programs (``call_traced_once``, ``jax.export``), so that a later
+    process neither traces nor compiles them: none fell back to a program traced in every process (as one whose
+    output ``jax.export`` cannot serialize would)."""
+    from camfit import _compile_cache
+
+    if _compile_cache.persistent_cache_dir() is None:
+        pytest.skip("the persistent cache is off (CAMFIT_NO_CACHE)")
+    res, size = sample[:2]
+    U.uncertainty_record(res, size)
+    ours = [(k[0], v) for k, v in _compile_cache._EXPORTS.items() if "uncertainty" in k[0]]
+    plain = (U._once(U._joint_solution(False)), U._once(U._joint_covariances(False)))
+    assert len(ours) >= 2 and not [k for k, v in ours if any(v is p for p in plain)]
 
 
 def test_next_view_equals_refitting_with_the_view_added(sample):
@@ -240,7 +255,7 @@ def test_a_fisheye_camera_equals_the_dense_computation():
     cam = rig.cameras["cam0"]
     intr0 = jnp.asarray(np.r_[cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], cam.dist])
     free = np.arange(8)                                               # alpha (the 9th) held
-    Rv0, tv0 = rotvec_to_matrix(jnp.asarray(rig.rvecs)), jnp.asarray(rig.tvecs)
+    Rv0, tv0 = jax.jit(rotvec_to_matrix)(jnp.asarray(rig.rvecs)), jnp.asarray(rig.tvecs)
     X = jnp.asarray(board)
 
     def unpack(theta):
@@ -253,12 +268,13 @@ def test_a_fisheye_camera_equals_the_dense_computation():
         p = jnp.einsum("vij,nj->vni", Rv, X) + tv[:, None]
         return (project_model("fisheye", intr, p).pixels - img).ravel()
 
+    # The dense side jitted, each a program of its own (not hundreds of eager ones).
     theta0 = jnp.zeros(8 + 6 * 8)
-    J = jax.jacfwd(residuals)(theta0)
+    J = jax.jit(jax.jacfwd(residuals))(theta0)
     sigma = rig.rms_px / np.sqrt(2.0)
-    C = sigma ** 2 * jnp.linalg.inv(J.T @ J)
+    C = jax.jit(lambda J: sigma ** 2 * jnp.linalg.inv(J.T @ J))(J)
     q = np.array([[322.0, 238], [64, 48], [576, 432], [100, 400], [500, 100]])
-    rays = unproject_model("fisheye", intr0, jnp.asarray(q)).rays
+    rays = jax.jit(lambda q: unproject_model("fisheye", intr0, q).rays)(jnp.asarray(q))
     for distance in (None, 1.0):
         def query(theta, ray):
             intr, Rv, tv = unpack(theta)
@@ -269,8 +285,11 @@ def test_a_fisheye_camera_equals_the_dense_computation():
                 p = jnp.mean(jnp.einsum("vij,vj->vi", Rv, p_v) + tv, 0)
             return project_model("fisheye", intr, p).pixels
 
-        G = jax.vmap(lambda r: jax.jacfwd(query)(theta0, r))(rays)
-        want = np.asarray(jnp.einsum("nip,pq,njq->nij", G, C, G))
+        def dense(rays, C):
+            G = jax.vmap(lambda r: jax.jacfwd(query)(theta0, r))(rays)
+            return jnp.einsum("nip,pq,njq->nij", G, C, G)
+
+        want = np.asarray(jax.jit(dense)(rays, C))
         got = np.asarray(projection_uncertainty(rig, q, distance=distance, covariance=True))
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
     # The public call's result (a WideCameraCalibration, the same fit inside) gives the same answer.
