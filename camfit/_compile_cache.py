@@ -180,6 +180,7 @@ def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
 
 _EXECUTABLES: dict = {}
 _EXPORTS: dict = {}
+_STAGES: dict = {}     # (cache folder, a stage's ``_stage_ident``) -> (its compiled program, its output's spec)
 
 
 def compiled_once(key: tuple, lower, compiler_options: dict | None = None, max_entries: int = 96):
@@ -220,15 +221,21 @@ class Stages:
     ``call_traced_once`` each stage is traced, stored and compiled on its own, and each compilation (XLA, which
     leaves Python free) runs in a thread while the next stage is traced: with an empty cache the first answer
     comes sooner by the time the stages' compilations overlap the tracing (BENCHMARKS.md).
+
+    ``keys``: for each stage, a ``program_key`` of all that stage depends on besides the shapes and dtypes of
+    the arguments and of the earlier stages' outputs, or None for the whole program's key. Two programs whose
+    keys differ (another solver, another step limit) then trace and compile a stage with the same key once,
+    in one process (and with the persistent cache, once at all).
     """
 
-    def __init__(self, stages, runs: tuple[str, ...] | None = None):
+    def __init__(self, stages, runs: tuple[str, ...] | None = None, keys: tuple | None = None):
         import jax
 
         self.stages = tuple(stages)
         # How often each stage runs per call (``program_options``); the whole chain as one program takes the
         # options of a program that runs often.
         self.runs = tuple(runs or ("often",) * len(self.stages))
+        self.keys = tuple(keys or (None,) * len(self.stages))
         self._jitted = jax.jit(self._chain, compiler_options=program_options("often") or None)
 
     def _chain(self, *args):
@@ -281,25 +288,47 @@ def _traced(fn, ident: str, cache: Path, spec):
     return exp
 
 
-def _staged_program(fn: Stages, ident: str, cache: Path, args):
-    """A callable running ``fn``'s stages, each loaded or traced (``_traced``) and compiled in a thread of its
-    own while the next is traced; None where a stage cannot be exported."""
-    from concurrent.futures import ThreadPoolExecutor
+def _stage_ident(fn: Stages, k: int, key: str, tail: str, prior) -> str:
+    """The identity of ``fn``'s stage k (its persistent entry's name, its in-process key): the program's key
+    and ``tail`` (the arguments' spec, the versions), or the stage's own key, ``tail`` and the spec of the earlier
+    stages' outputs (which another program with that stage may compute otherwise)."""
+    if fn.keys[k] is None:
+        return f"{key}{tail}|stage {k}/{len(fn.stages)}"
+    return f"{fn.keys[k]}{tail}|after {prior}"
+
+
+def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):
+    """A callable running ``fn``'s stages, each kept from another program with that stage (``Stages.keys``), or
+    loaded or traced (``_traced``) and compiled in a thread of its own while the next is traced; None where a
+    stage cannot be exported."""
+    from concurrent.futures import Future, ThreadPoolExecutor
 
     import jax
 
-    spec, prior, futures = _spec(args), (), []
+    spec, prior, futures, idents = _spec(args), (), [], []
     with ThreadPoolExecutor(max_workers=len(fn.stages), thread_name_prefix="camfit-compile") as pool:
         for k, stage in enumerate(fn.stages):
-            exp = _traced(jax.jit(stage), f"{ident}|stage {k}/{len(fn.stages)}", cache, (spec, prior))
-            if exp is None:
-                return None
-            lowered = jax.jit(exp.call).trace(spec, prior).lower()
-            futures.append(pool.submit(lowered.compile, program_options(fn.runs[k]) or None))
-            prior += (jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
-                                                                  for a in exp.out_avals]),)
+            ident = (str(cache), _stage_ident(fn, k, key, tail, prior))
+            kept = _STAGES.get(ident)
+            if kept is None:
+                exp = _traced(jax.jit(stage), ident[1], cache, (spec, prior))
+                if exp is None:
+                    return None
+                lowered = jax.jit(exp.call).trace(spec, prior).lower()
+                out = jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
+                                                                  for a in exp.out_avals])
+                kept = (pool.submit(lowered.compile, program_options(fn.runs[k]) or None), out)
+            else:
+                done = Future()
+                done.set_result(kept[0])
+                kept = (done, kept[1])
+            futures.append(kept[0])
+            idents.append((ident, kept[1]))
+            prior += (kept[1],)
         compiled = [f.result() for f in futures]   # a compilation's error is raised here
-
+    if len(_STAGES) >= 256:
+        _STAGES.clear()
+    _STAGES.update((ident, (c, out)) for (ident, out), c in zip(idents, compiled))
     return lambda *a: _run_chain(compiled, a)
 
 
@@ -341,11 +370,11 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
     if call is not None:
         return call(*args)
     spec = _spec(args)
-    ident = f"{key}|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
+    tail = f"|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
     if isinstance(fn, Stages):
-        call = _staged_program(fn, ident, cache, args) or fn
+        call = _staged_program(fn, key, tail, cache, args) or fn
     else:
-        exp = _traced(fn, ident, cache, spec)
+        exp = _traced(fn, key + tail, cache, spec)
         # not exportable: trace in every process
         call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
     _EXPORTS[fast] = call

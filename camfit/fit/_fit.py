@@ -353,7 +353,10 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
     the report's residuals and Jacobian blocks, its transforms and poses. Called, the stages are one program.
 
     The order puts the stage that compiles quickest last: with an empty cache, each stage compiles while the
-    next is traced, and only the last one's compilation is waited for."""
+    next is traced, and only the last one's compilation is waited for. Each stage is keyed by what it depends
+    on (``Stages.keys``): fits that differ in the solver, its steps or tolerance share the start and the report's
+    stages, fits that differ in the start's given values (the further starts) the solve and the report's. The
+    start depends on the model only through the layout of θ (not on the loss, say)."""
     if report_structure is None:
         return jax.jit(functools.partial(fit_arrays, structure=structure, model=model, solver=solver,
                                          max_steps=max_steps, tol=tol, given_mask=given_mask))
@@ -380,7 +383,11 @@ def _jitted_core(structure, model, solver, max_steps, tol, given_mask, report_st
     def poses(_, prior):
         return report_poses(*prior[1][:2], layout)
 
-    return Stages((start, solve, jacobian, poses), runs=("once", "often", "once", "once"))
+    start_layout = build_layout(structure, model)
+    keys = (program_key("camfit.fit.start", structure, report_structure, start_layout, given_mask),
+            program_key("camfit.fit.solve", structure, model, solver, max_steps, tol),
+            program_key("camfit.fit.report", report_structure, model), program_key("camfit.fit.poses", layout))
+    return Stages((start, solve, jacobian, poses), runs=("once", "often", "once", "once"), keys=keys)
 
 
 def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEFAULT_SOLVER,
