@@ -201,10 +201,13 @@ def _fit_core(points, pixels, K, *, max_iterations: int, xtol: float, planar_rat
                                  lambda: ((q, d), (q, d)))
     refine = _refiner(Y, a, b, fx, fy, max_iterations, xtol)
     first = refine(q, d, jnp.zeros((B,), bool))
-    thrice = _refiner(jnp.concatenate([Y] * 3, 1), *(jnp.concatenate([z] * 3) for z in (a, b, fx, fy)),
-                      max_iterations, xtol)
-    q, d, cost, converged, passes = jax.lax.cond(
-        jnp.any(flat), lambda: _mirror_start(thrice, first, other, nrm, flat, Y, xtol), lambda: first)
+
+    def planar():   # the stacked copies are made in the branch: a batch with no flat problem never makes them
+        thrice = _refiner(jnp.concatenate([Y] * 3, 1), *(jnp.concatenate([z] * 3) for z in (a, b, fx, fy)),
+                          max_iterations, xtol)
+        return _mirror_start(thrice, first, other, nrm, flat, Y, xtol)
+
+    q, d, cost, converged, passes = jax.lax.cond(jnp.any(flat), planar, lambda: first)
     converged = _not_outlying(cost, converged, pixels.shape[1])
     return _pose_result(q, d, c, cost, converged, passes, pixels.shape[1])
 
