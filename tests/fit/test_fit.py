@@ -2,6 +2,7 @@
 identifiability, robust losses, implicit derivatives, and bad input."""
 
 import contextlib
+import dataclasses
 import logging
 
 import numpy as np
@@ -22,13 +23,17 @@ def rel_err(a, b):
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
+# 12 points per image, and the stereo rigs with one frustum in 2 poses, as later tests fit them too (mono: the
+# free fit of test_every_parameter_fixed_reports_the_fixed_camera; stereo: the solvers' and the implicit
+# derivatives' scenes): the same images, point count and model share one compiled fit.
 CASES = {
-    "mono": dict(scene=dict(stereo=False), model=dict()),
-    "stereo_ipd_shared": dict(scene=dict(stereo=True), model=dict(stereo="ipd")),
+    "mono": dict(scene=dict(stereo=False, n_points=12), model=dict()),
+    "stereo_ipd_shared_2poses": dict(scene=dict(stereo=True, n_poses=2, n_points=12), model=dict(stereo="ipd")),
     "stereo_ipd_per_eye_3poses": dict(scene=dict(stereo=True, per_eye=True, n_poses=3),
                                       model=dict(stereo="ipd", frustum="per_eye")),
-    "stereo_looking_straight_up": dict(scene=dict(stereo=True, pitch=np.pi / 2), model=dict(stereo="ipd")),
-    "stereo_looking_straight_down_2poses": dict(scene=dict(stereo=True, pitch=-np.pi / 2, n_poses=2),
+    "stereo_looking_straight_up_2poses": dict(scene=dict(stereo=True, pitch=np.pi / 2, n_poses=2, n_points=12),
+                                              model=dict(stereo="ipd")),
+    "stereo_looking_straight_down_2poses": dict(scene=dict(stereo=True, pitch=-np.pi / 2, n_poses=2, n_points=12),
                                                 model=dict(stereo="ipd")),
 }
 
@@ -154,12 +159,14 @@ def test_reported_stddev_matches_observed_spread(mono_pose_problem):
     clean = np.asarray(camfit.project(pts, camfit.eye_transform(e, R), FRUSTUM_L, (W, H)).pixels)
     trials = 300
     pix = clean[None] + rng.normal(size=(trials,) + clean.shape) * 0.5
-    out = camfit.fit_batch(np.broadcast_to(pts, (trials,) + pts.shape), pix, prob.structure, model)
-    assert bool(np.all(out["converged"]))
-    names = list(out["names"])
+    # Each trial is the same fit as ``res`` on other pixels: the program compiled for it runs 300 times
+    # (a vmapped fit_batch would compile a program of its own, for ~5× the time of the 300 runs).
+    fits = [camfit.fit(dataclasses.replace(prob, pixels=p), model, restarts=False) for p in pix]
+    assert all(r.converged for r in fits)
+    names = list(res.layout.names)
     for c in "xyz":
         i = names.index(f"rig_pose[0].position.{c}")
-        observed = np.std(np.asarray(out["theta"])[:, i], ddof=1)
+        observed = np.std([r.theta[i] for r in fits], ddof=1)
         reported = res.stddev[f"rig_pose[0].position.{c}"]
         assert 0.8 < reported / observed < 1.2, (c, reported, observed)
 
@@ -167,7 +174,7 @@ def test_reported_stddev_matches_observed_spread(mono_pose_problem):
 @pytest.fixture(scope="module")
 def noisy_stereo():
     rng = np.random.default_rng(8)
-    obs, pts, truth = make_scene(rng, stereo=True, n_points=25, noise=0.5)
+    obs, pts, truth = make_scene(rng, stereo=True, n_poses=2, n_points=12, noise=0.5)
     prob = camfit.make_problem(pts, obs, (W, H))
     return prob, camfit.fit(prob, camfit.FitModel())      # camfit's own engine, the default
 
@@ -184,7 +191,7 @@ def test_every_solver_reaches_the_engines_optimum(noisy_stereo, solver):
 
 def test_identifiability_ipd_with_one_eye_and_depth_fits_near_far():
     rng = np.random.default_rng(4)
-    obs, pts, truth = make_scene(rng, stereo=True, n_points=20)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=12)
     left_only = [o for o in obs if o["eye"] == "left"]
     res = camfit.fit(camfit.make_problem(pts, left_only, (W, H)), camfit.FitModel(stereo="ipd"))
     assert "ipd" in res.unidentifiable and res.stddev["ipd"] is None
@@ -250,12 +257,12 @@ def _count_programs():
 
 def test_implicit_derivatives_match_finite_differences():
     """d(fitted ipd, position)/d(pixels) and /d(observation weights) by implicit differentiation
-    (``camfit.fit_params``, forward and reverse mode, under jit and vmap) against central differences."""
+    (``camfit.fit_params``, forward and reverse mode, under jit and over values) against central differences."""
     import jax
     import jax.numpy as jnp
 
     rng = np.random.default_rng(2)
-    obs, pts, truth = make_scene(rng, stereo=True, n_points=12, noise=0.5)
+    obs, pts, truth = make_scene(rng, stereo=True, n_poses=2, n_points=12, noise=0.5)
     prob = camfit.make_problem(pts, obs, (W, H))
     model = camfit.FitModel()
 
@@ -266,40 +273,51 @@ def test_implicit_derivatives_match_finite_differences():
     f = jax.jit(out)
     pix0 = jnp.asarray(prob.pixels)
     w0 = jnp.ones(prob.structure.n_obs)
+
+    def value(pix, w):
+        """``f`` at (pix, w): the primal output of its forward-mode program (one compiled program gives the
+        values and the derivatives)."""
+        return np.asarray(jax.jvp(f, (pix, w), (jnp.zeros_like(pix), jnp.zeros_like(w)))[0])
+
     direction = jnp.asarray(rng.normal(size=pix0.shape))
     _, jvp = jax.jvp(f, (pix0, w0), (direction, jnp.zeros_like(w0)))
-    g = jax.grad(lambda p: camfit.fit_params(prob, model, pixels=p)["ipd"])(pix0)
+    # Reverse mode over values, in the pixels and the weights at once.
+    g, g_w = jax.grad(lambda p, w: camfit.fit_params(prob, model, pixels=p, weights=w)["ipd"], (0, 1))(pix0, w0)
     # ``fit_params`` keeps one jitted program per structure: the gradient of a new lambda around it neither
     # traces nor compiles anything again, and gives the same values.
     with _count_programs() as counts:
-        g2 = jax.grad(lambda q: camfit.fit_params(prob, model, pixels=q)["ipd"])(pix0)
+        g2, g2_w = jax.grad(lambda q, v: camfit.fit_params(prob, model, pixels=q, weights=v)["ipd"],
+                            (0, 1))(pix0, w0)
     assert counts == {"traced": 0, "compiled": 0}, counts
     np.testing.assert_array_equal(np.asarray(g2), np.asarray(g))
+    np.testing.assert_array_equal(np.asarray(g2_w), np.asarray(g_w))
     # A step of 0.01 px: the fit is linear in the pixels at that scale (noise is 0.5 px), and the
     # solver's own convergence error (~1e-11) stays far below h·(derivative).
     h = 1e-2
-    fd = (np.asarray(f(pix0 + h * direction, w0)) - np.asarray(f(pix0 - h * direction, w0))) / (2 * h)
+    fd = (value(pix0 + h * direction, w0) - value(pix0 - h * direction, w0)) / (2 * h)
     np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(float(jnp.sum(g * direction)), fd[0], rtol=1e-5, atol=1e-9)
     # The weights (the same compiled programs): a direction of ±0.5 on each, steps of 1e-2. The fit's own
-    # convergence error, ~1e-9 m on the 12-point rig's position, must stay far below 2h·derivative: under
+    # convergence error, ~1e-9 m on a 12-point rig's position, must stay far below 2h·derivative: under
     # the suite's XLA options the difference quotient's error was up to 3e-4 (relative) at h = 3e-4, 1.2e-4
-    # at 1e-3 and 4e-5 at 3e-3, whichever rounding the compiled fit had; at 1e-2 it is 5e-6, the O(h²) term.
+    # at 1e-3 and 4e-5 at 3e-3, whichever rounding the compiled fit had; at 1e-2 it is 5e-6, the O(h²) term
+    # (measured with one rig pose; with two, the quotients here are within 5 % of these tolerances).
     wdir = jnp.asarray(rng.uniform(-0.5, 0.5, w0.shape))
     _, jvp_w = jax.jvp(f, (pix0, w0), (jnp.zeros_like(pix0), wdir))
     hw = 1e-2
-    fd_w = (np.asarray(f(pix0, w0 + hw * wdir)) - np.asarray(f(pix0, w0 - hw * wdir))) / (2 * hw)
+    fd_w = (value(pix0, w0 + hw * wdir) - value(pix0, w0 - hw * wdir)) / (2 * hw)
     assert np.all(np.abs(fd_w) > 1e-7)                 # the fit does depend on the weights
     np.testing.assert_allclose(np.asarray(jvp_w), fd_w, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(float(jnp.sum(g_w * wdir)), fd_w[0], rtol=1e-4, atol=1e-9)
     # Over values (not under jit), a first derivative comes from the optimum's sensitivities, computed by a
     # program of their own: the same as the rule traced under jit, for both arguments at once.
     _, jvp_values = jax.jvp(out, (pix0, w0), (direction, wdir))
     _, jvp_traced = jax.jvp(f, (pix0, w0), (direction, wdir))
     np.testing.assert_allclose(np.asarray(jvp_values), np.asarray(jvp_traced), rtol=1e-9, atol=1e-15)
     # The named parameters are the fit's own (the primal of the differentiated function), to the solver's
-    # convergence: the two compiled programs round differently (seen 4e-13 on the IPD, 3e-9 m on the
+    # convergence: the two compiled programs round differently (seen 4e-13 on the IPD, 3e-9 m on a
     # 12-point rig's position, its least well-determined parameter).
-    primal = np.asarray(f(pix0, w0))
+    primal = value(pix0, w0)
     res = camfit.fit(prob, model)
     assert abs(primal[0] - res.param("ipd")) < 1e-9 and abs(primal[1] - res.param("rig_pose[0].position.x")) < 1e-7
     with pytest.raises(ValueError, match="fixed"):
@@ -308,7 +326,7 @@ def test_implicit_derivatives_match_finite_differences():
 
 def test_fixed_parameters_are_held():
     rng = np.random.default_rng(6)
-    obs, pts, truth = make_scene(rng, stereo=True, n_points=20, noise=0.5)
+    obs, pts, truth = make_scene(rng, stereo=True, n_points=12, noise=0.5)
     res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(fixed={"ipd": 0.07}))
     assert res.param("ipd") == 0.07 and "ipd" not in res.stddev
 
@@ -319,9 +337,9 @@ def test_every_parameter_fixed_reports_the_fixed_camera():
     candidate set once crashed the report's inverse)."""
     obs, pts, _ = make_scene(np.random.default_rng(2), stereo=False, n_points=12, noise=0.5)
     prob = camfit.make_problem(pts, obs, (W, H))
-    free = camfit.fit(prob, camfit.FitModel(stereo="mono"))
+    free = camfit.fit(prob, camfit.FitModel())      # mono data: a mono fit (the program of noise_free[mono])
     fixed = {free.layout.names[i]: float(free.theta[i]) for i in free.layout.free_index}
-    res = camfit.fit(prob, camfit.FitModel(stereo="mono", fixed=fixed))
+    res = camfit.fit(prob, camfit.FitModel(fixed=fixed))
     assert res.converged and res.n_free == 0 and res.rank == 0 and res.covariance.shape == (0, 0)
     assert res.unidentifiable == ["frustum.mono.near", "frustum.mono.far"]
     np.testing.assert_allclose(res.rms_px, free.rms_px, rtol=1e-12)
@@ -335,7 +353,7 @@ def test_every_parameter_fixed_reports_the_fixed_camera():
 ])
 def test_bad_problems_are_refused_with_the_field_named(mutate, message):
     rng = np.random.default_rng(3)
-    obs, pts, _ = make_scene(rng, stereo=False, n_points=10)
+    obs, pts, _ = make_scene(rng, stereo=False, n_points=12)
     mutate(obs, pts)
     with pytest.raises(ValueError, match=message):
         camfit.make_problem(pts, obs, (W, H))
@@ -356,8 +374,6 @@ def test_gross_outliers_do_not_break_the_linear_start():
     """A stereo board sequence with 3% outliers (data_synth seed 3), Huber loss: the Cauchy-reweighted
     homography start keeps the fit on track (with the plain DLT start this case diverged to
     RMS 4e9 px; checked by setting IRLS_ROUNDS = 0)."""
-    import dataclasses
-
     import data_synth
     from camfit.fit import problem_from_dict as parse_problem
 

@@ -13,7 +13,9 @@ from fit_scenes import H, W, make_scene
 
 @pytest.mark.parametrize("solver", ["optimistix.levenberg_marquardt", "optimistix.dogleg"])
 def test_float32_fit_reaches_the_float64_optimum(solver):
-    obs, pts, truth = make_scene(np.random.default_rng(0), stereo=True, noise=0.3)
+    # 12 points: the float64 reference is then the program of tests/fit/test_fit.py's one-pose stereo fits
+    # (the suite's workers share compiled programs through the persistent cache).
+    obs, pts, truth = make_scene(np.random.default_rng(0), stereo=True, n_points=12, noise=0.3)
     prob = camfit.make_problem(pts, obs, (W, H))
     r64 = camfit.fit(prob, camfit.FitModel(stereo="ipd"))
     r32 = camfit.fit(prob, camfit.FitModel(stereo="ipd"), dtype=jnp.float32, solver=solver)

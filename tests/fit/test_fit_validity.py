@@ -2,7 +2,9 @@
 observations are refused by name before any fit (defects 1, 2, 8, 12, 13, 14)."""
 
 import dataclasses
+import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +16,10 @@ from fit_scenes import H, W, make_scene
 
 @pytest.fixture(scope="module")
 def mono():
+    # 12 points, the default model: the program of tests/fit/test_fit.py's mono fits (the suite's workers share
+    # compiled programs through the persistent cache).
     rng = np.random.default_rng(12)
-    obs, pts, truth = make_scene(rng, stereo=False, n_points=14, noise=0.3)
+    obs, pts, truth = make_scene(rng, stereo=False, n_points=12, noise=0.3)
     prob = camfit.make_problem(pts, obs, (W, H))
     return obs, pts, prob, camfit.fit(prob, camfit.FitModel(), restarts=False)
 
@@ -93,6 +97,12 @@ def test_a_mirror_image_is_named(mono):
     assert dataclasses.replace(res).converged
 
 
+def _six_point_rig(rig: int):
+    """(the problem, the stored record) of tests/fit/data/six_point_rig_{rig}.json: 6 points per eye."""
+    d = json.loads((Path(__file__).parent / "data" / f"six_point_rig_{rig}.json").read_text())
+    return camfit.make_problem(d["points"], d["observations"], d["image_size"]), d
+
+
 @pytest.mark.parametrize("rig", [7, 10])
 def test_doubtful_cold_start_tries_more_starts(rig):
     """Defect 4: 6 points per eye, unknown IPD, frustum and pose. The linear start's fit did not converge
@@ -101,11 +111,7 @@ def test_doubtful_cold_start_tries_more_starts(rig):
     image's pose by the PnP with that K) the fit reaches the optimum and says which start won. (Since the
     linear start stopped reweighting errors that are no gross outliers, its own fit reaches the optimum on
     rig 10 as well, and is kept there: the test asks that the further starts are tried and the best kept.)"""
-    import json
-    from pathlib import Path
-
-    d = json.loads((Path(__file__).parent / "data" / f"six_point_rig_{rig}.json").read_text())
-    prob = camfit.make_problem(d["points"], d["observations"], d["image_size"])
+    prob, d = _six_point_rig(rig)
     res = camfit.fit(prob, camfit.FitModel())
     assert res.converged and res.rms_px <= 1.05 * d["rms_at_truth"]
     # The grid's five starts were tried (and, where the linear start's fit ran out of steps, that fit with more
@@ -120,11 +126,11 @@ def test_doubtful_cold_start_tries_more_starts(rig):
 
 
 def test_a_fit_out_of_steps_is_continued_before_other_starts():
-    """A linear start's fit that ran out of steps (``max_steps=3`` on a scene that needs 7–8) is in a slow
-    valley, not at a bad start: the first further start is that fit with more steps, and the fit kept is the
-    optimum that the linear start's fit reaches with enough steps (its cost to 1e-9 relative), converged."""
-    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_points=20, noise=0.5)
-    prob = camfit.make_problem(pts, obs, (W, H))
+    """A linear start's fit that ran out of steps (``max_steps=3`` on a scene that needs 8: six-point rig 7) is
+    in a slow valley, not at a bad start: the first further start is that fit with more steps, and the fit kept
+    is the optimum that the linear start's fit reaches with enough steps (its cost to 1e-9 relative), converged.
+    (The rig of test_doubtful_cold_start_tries_more_starts: its fits' start and report programs serve here.)"""
+    prob = _six_point_rig(7)[0]
     # The reference: the linear start's fit with the steps the further starts get (5 × 3: one program for both).
     ref = camfit.fit(prob, camfit.FitModel(), max_steps=15, restarts=False)
     assert ref.converged and ref.iterations > 3
@@ -134,15 +140,14 @@ def test_a_fit_out_of_steps_is_continued_before_other_starts():
     assert res.converged and abs(res.cost - ref.cost) <= 1e-9 * ref.cost
 
 
-def test_a_converged_worse_minimum_does_not_replace_a_better_fit_out_of_steps():
+def test_a_converged_worse_minimum_does_not_replace_a_better_fit_out_of_steps(mono):
     """The rule by which ``fit`` keeps a further start (``_better_start``), on one real fit's result given other
     costs and reasons: a converged fit replaces one that ran out of steps only with a lower cost (a rational8
     board, BENCHMARKS.md session 20, kept a converged 1.31 px minimum over a 0.41 px fit still descending),
     and replaces a diverged one whatever its cost; of two fits out of steps the lower one is kept."""
     from camfit.fit._fit import _better_start
 
-    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_points=20, noise=0.5)
-    res = camfit.fit(camfit.make_problem(pts, obs, (W, H)), camfit.FitModel(), max_steps=15, restarts=False)
+    res = mono[3]
     c = res.cost
 
     def as_(converged, reason, cost):

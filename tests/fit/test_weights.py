@@ -17,7 +17,9 @@ from fit_scenes import H, W, make_scene
 
 
 def _scene():
-    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_poses=2, n_points=30, noise=0.5)
+    # 48 points per image, 43 without the five left out: one shape bucket (41–48 rows, camfit/fit/_buckets.py),
+    # so that the problems of every test here but the one with extra images run one compiled fit.
+    obs, pts, _ = make_scene(np.random.default_rng(3), stereo=True, n_poses=2, n_points=48, noise=0.5)
     return obs, pts
 
 
