@@ -100,7 +100,9 @@ def uncertainty_summary(res, image_size, maps: dict | None = None) -> str:
     maps = uncertainty_maps(res, image_size) if maps is None else maps
     parts = [f"{name} {m.grid_stddev[4]:.3f} px at the centre, at most "
              f"{float(np.max(m.stddev[m.inside])) if np.any(m.inside) else float('nan'):.3f} px inside the corners' "
-             "region" for name, m in maps.items()]
+             "region" if np.all(np.isfinite(m.stddev)) else
+             f"{name} undetermined (the views leave some of the model's parameters undetermined, their σ NaN: "
+             "hold them with --fix or choose a model with fewer coefficients)" for name, m in maps.items()]
     return "projection uncertainty (mrcal's method; 1σ, worst direction, a point at infinity): " + "; ".join(parts)
 
 

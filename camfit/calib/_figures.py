@@ -365,17 +365,24 @@ def uncertainty_figure(maps: dict, sigma: float, W, H, path) -> str:
     cover (their convex hull) outlined. ``sigma``: the corners' noise per coordinate it assumes [px]."""
     from matplotlib.colors import BoundaryNorm
 
-    top = max(float(np.nanmax(m.stddev)) for m in maps.values())
-    low = min(float(np.nanmin(m.stddev)) for m in maps.values())
+    known = [m.stddev for m in maps.values() if np.all(np.isfinite(m.stddev))] or [np.array([0.1, 1.0])]
+    top, low = max(float(np.max(s)) for s in known), min(float(np.min(s)) for s in known)
     lev = [x for x in UNCERTAINTY_LEVELS if low / 1.5 <= x <= top * 1.5]
     lev = [lev[0] / 1.5] * (lev[0] > low) + lev + [top * 1.01] * (lev[-1] < top)
     norm = BoundaryNorm(lev, 256)
     fig, axes = _subplots(1, len(maps), (6.2 * len(maps) + 1.2, 5.3), right=1.3, top=0.9, wspace=0.18)
+    cs = _plt().cm.ScalarMappable(norm=norm, cmap="viridis")
     for ax, (name, m) in zip(axes[0], maps.items()):
+        hull = np.vstack([m.hull, m.hull[:1]])
+        if not np.all(np.isfinite(m.stddev)):   # a NaN covariance: say so, draw no made-up map
+            ax.text(W / 2, H / 2, "undetermined: the views leave some of\nthe model's parameters undetermined",
+                    ha="center", va="center", fontsize=10)
+            ax.plot(hull[:, 0], hull[:, 1], color="k", lw=1.2, ls="--")
+            _image_axes(ax, W, H, f"{name}: projection uncertainty undetermined")
+            continue
         cs = ax.contourf(m.u, m.v, m.stddev, levels=lev, cmap="viridis", norm=norm, extend="neither")
         lines = ax.contour(m.u, m.v, m.stddev, levels=lev, colors="k", linewidths=0.5)
         ax.clabel(lines, fmt=lambda x: f"{x:g}", fontsize=7)
-        hull = np.vstack([m.hull, m.hull[:1]])
         ax.plot(hull[:, 0], hull[:, 1], color="w", lw=1.6, ls="--", label="the corners' region (convex hull)")
         worst = float(np.max(m.stddev[m.inside])) if np.any(m.inside) else float("nan")
         ax.legend(loc="lower left", fontsize=7, framealpha=0.8)

@@ -464,13 +464,14 @@ def _rig_uncertainty(calibration, pixels, camera, distance, pixel_sigma, covaria
 
 def worst_direction_stddev(cov: Float[Array, "*P 2 2"]) -> Float[Array, "*P"]:
     """√λmax of 2 × 2 covariances (mrcal's ``worst_direction_stdev``): √((a + c)/2 + √((a − c)²/4 + b²)),
-    NaN-free with its gradient where the two eigenvalues meet (double-where guard)."""
+    NaN-free with its gradient where the two eigenvalues meet (double-where guard); NaN where ``cov`` is (a fit
+    whose parameters the data leave undetermined: its (JᵀJ)⁻¹ has no Cholesky factor), never a silent 0."""
     a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
     d2 = 0.25 * (a - c) ** 2 + b * b
     tiny = jnp.finfo(cov.dtype).tiny
     root = jnp.where(d2 > tiny, jnp.sqrt(jnp.where(d2 > tiny, d2, 1.0)), 0.0)
     lam = 0.5 * (a + c) + root
-    return jnp.where(lam > tiny, jnp.sqrt(jnp.where(lam > tiny, lam, 1.0)), 0.0)
+    return jnp.where(lam > tiny, jnp.sqrt(jnp.where(lam > tiny, lam, 1.0)), jnp.where(jnp.isnan(lam), lam, 0.0))
 
 
 class UncertaintyMap(NamedTuple):

@@ -209,6 +209,10 @@ def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsy
     printed = set(line[0].split(": ", 1)[1].split(";")[0].split(", "))
     assert printed == null and {f"left.k{i}" for i in (1, 2, 4, 5)} <= null
     assert (rc == 0) == ("; the fit still drifts" not in line[0])
+    # The projection uncertainty through those coefficients is undetermined too: NaN (null), never 0 px.
+    assert [ln for ln in out.splitlines() if ln.startswith("projection uncertainty")][0].count(" undetermined (") == 2
+    for eye in ("left", "right"):
+        assert rec["projection_uncertainty"][eye]["stddev_px"] == [None] * 9
 
     d = np.asarray(sum(rec["D1"], []))          # k1 k2 p1 p2 k3 k4 k5 k6: numerator ≈ denominator
     np.testing.assert_allclose(d[[0, 1]], d[[5, 6]], rtol=0.05)

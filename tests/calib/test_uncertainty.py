@@ -298,3 +298,19 @@ def test_a_fisheye_camera_equals_the_dense_computation():
     wide = calibrate_camera(board, img, (640, 480), distortion="fisheye")
     np.testing.assert_allclose(np.asarray(projection_uncertainty(wide, q, distance=1.0, covariance=True)), want,
                                rtol=1e-6, atol=1e-6 * np.abs(want).max())
+
+
+def test_an_undetermined_covariance_is_nan_not_zero(tmp_path):
+    """A covariance with no Cholesky factor (NaN, as a fit whose coefficients the views leave undetermined gives)
+    is reported NaN, not 0 px (rational8 on OpenCV's sample once printed "0.000 px"); the figure says so in its
+    panel and still draws the determined camera."""
+    from camfit.calib._figures import uncertainty_figure
+
+    cov = np.array([np.full((2, 2), np.nan), [[4.0, 0.0], [0.0, 1.0]], np.zeros((2, 2))])
+    np.testing.assert_array_equal(np.asarray(jax.jit(U.worst_direction_stddev)(cov)), [np.nan, 2.0, 0.0])
+    u, v = np.linspace(0, 639, 4), np.linspace(0, 479, 3)
+    good = U.UncertaintyMap(np.zeros((9, 2)), np.full(9, 0.2), u, v, np.full((3, 4), 0.2) + u / 1000,
+                            np.array([[100.0, 100], [500, 100], [300, 400]]), np.ones((3, 4), bool))
+    bad = good._replace(grid_stddev=np.full(9, np.nan), stddev=np.full((3, 4), np.nan))
+    path = uncertainty_figure({"left": bad, "right": good}, 0.1, 640, 480, str(tmp_path / "u.png"))
+    assert (tmp_path / "u.png").stat().st_size > 10_000 and path.endswith("u.png")
