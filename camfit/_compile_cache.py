@@ -180,6 +180,7 @@ def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
 
 _EXECUTABLES: dict = {}
 _EXPORTS: dict = {}
+_PENDING: dict = {}   # call_traced_once's look-up key -> the Future of a program prepare_traced_once is making
 _STAGES: dict = {}     # (cache folder, a stage's ``_stage_ident``) -> (its compiled program, its output's spec)
 
 
@@ -357,16 +358,17 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
     ``fn(*args)``.
     """
     import jax
-    import numpy as np
 
     cache = persistent_cache_dir()
     if cache is None:
         return fn(*args)
     # This process's own look-up first, by the key and the arguments' shapes and dtypes (no digest).
-    fast = (key, str(cache), tuple(None if a is None else (np.shape(a), _dtype_of(a).str)
-                                   for a in jax.tree_util.tree_leaves(args, is_leaf=lambda x: x is None)),
-            jax.tree_util.tree_structure(args))
+    fast = _fast_key(key, cache, args)
     call = _EXPORTS.get(fast)
+    if call is None and fast in _PENDING:     # being prepared in a thread (``prepare_traced_once``): wait for it
+        call = _PENDING.pop(fast).result()
+        if call is not None:
+            _EXPORTS[fast] = call
     if call is not None:
         return call(*args)
     spec = _spec(args)
@@ -379,6 +381,49 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
         call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
     _EXPORTS[fast] = call
     return call(*args)
+
+
+def _fast_key(key: str, cache: Path, args) -> tuple:
+    """``call_traced_once``'s in-process look-up key of ``args`` (arrays or ``ShapeDtypeStruct``s)."""
+    import jax
+    import numpy as np
+
+    return (key, str(cache), tuple(None if a is None else (np.shape(a), _dtype_of(a).str)
+                                   for a in jax.tree_util.tree_leaves(args, is_leaf=lambda x: x is None)),
+            jax.tree_util.tree_structure(args))
+
+
+def prepare_traced_once(fn, key: str, *spec, options: dict | None = None):
+    """Make, in the calling thread, the program ``call_traced_once(fn, key, *args)`` will run for arguments of
+    ``spec`` (``jax.ShapeDtypeStruct``s): traced or loaded, and compiled, so that a later call (in any thread)
+    only runs it, or waits for it while it is being made. Returns the spec of its output, or None without the
+    persistent cache or where it cannot be exported (the call then traces as usual).
+
+    Run in a worker thread before the inputs exist (XLA's compilation releases the GIL): a command that knows
+    the shapes of a later step compiles it while an earlier one compiles."""
+    from concurrent.futures import Future
+
+    import jax
+
+    cache = persistent_cache_dir()
+    if cache is None:
+        return None
+    fast = _fast_key(key, cache, spec)
+    if fast in _EXPORTS or fast in _PENDING:
+        return None
+    done = Future()
+    _PENDING[fast] = done
+    try:
+        tail = f"|{_spec(spec)}|{jax.tree_util.tree_structure(spec)}|jax {jax.__version__}|{_camfit_version()}"
+        exp = _traced(fn, key + tail, cache, spec)
+        if exp is None:
+            done.set_result(fn)
+            return None
+        done.set_result(jax.jit(exp.call, compiler_options=options or None).trace(*spec).lower().compile())
+    except Exception:  # noqa: BLE001 - the call then traces and compiles it itself, raising what it raises
+        done.set_result(None)
+        return None
+    return jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exp.out_avals])
 
 
 @functools.lru_cache(maxsize=1)

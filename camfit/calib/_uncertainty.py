@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import threading
 from typing import NamedTuple
 
 import jax
@@ -43,13 +44,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._compile_cache import call_traced_once, program_key, program_options
+from .._compile_cache import call_traced_once, prepare_traced_once, program_key, program_options
 from ..camera._distortion import undistort_normalized
 from ..camera._models import unproject_model
 from ..geometry._rotvec import rotvec_to_matrix
 from ..numerics import arrow_covariance, arrow_inverse_blocks
 from . import _rig
-from ._stereo_fast import CameraCalibration, StereoCalibration, _d8, _eye_rows, _evaluate, _normal
+from ._stereo_fast import DISTORTION_MODELS, CameraCalibration, StereoCalibration, _d8, _eye_rows, _evaluate, _normal
 
 CAMERAS = ("left", "right")
 GRID_FRACTIONS = (0.1, 0.5, 0.9)   # the reported 3 × 3 grid: 10/50/90 % of the width and height, rows from the top
@@ -94,6 +95,33 @@ def projection_uncertainty(calibration, pixels: Float[Array, "*P 2"], *, camera:
     rest = (_sigma(calibration.rms_px, pixel_sigma, dtype), *_range(distance, dtype), np.asarray(float(right), dtype))
     keys = (program_key("camfit.uncertainty.solution", mono), program_key("camfit.projection_uncertainty", mono))
     return _per_pixel(_joint_solution(mono), _joint_covariances(mono), keys, data, rest, pixels, covariance)
+
+
+def start_uncertainty_programs(mono: bool, n_views: int, n_corners: int, distortion: str):
+    """Trace and compile, in a thread of their own, the two programs ``projection_uncertainty`` runs for a joint
+    calibration of ``n_views`` views of ``n_corners`` corners (``calibrate_camera`` where ``mono``, else
+    ``calibrate_stereo``; float64 or float32 as JAX runs) with ``distortion``: a command starts them before its
+    fit, whose compilation they then overlap. Nothing without the persistent cache. Returns the thread."""
+    sds = jax.ShapeDtypeStruct
+    dtype, V, N, nd = _float(), int(n_views), int(n_corners), DISTORTION_MODELS[distortion]
+    cam, poses = (sds((3, 3), dtype), sds((nd,), dtype)), (sds((V, 3), dtype), sds((V, 3), dtype))
+    fields = cam + poses if mono else cam + cam + (sds((3, 3), dtype), sds((3,), dtype)) + poses
+    ng = 2 * (4 + nd) + 6
+    obs = (sds((V, N, 3), dtype), sds((V, N), dtype), sds((ng, ng), dtype))
+    scalar = sds((), dtype)
+
+    def prepare():
+        opts = program_options("once")
+        out = prepare_traced_once(_once(_joint_solution(mono)), program_key("camfit.uncertainty.solution", mono),
+                                  fields, obs, options=opts)
+        if out is not None:
+            prepare_traced_once(_once(_joint_covariances(mono)), program_key("camfit.projection_uncertainty", mono),
+                                out[0], out[1], obs[2], scalar, scalar, scalar, scalar, sds((CHUNK, 2), dtype),
+                                options=opts)
+
+    thread = threading.Thread(target=prepare, name="camfit-uncertainty", daemon=True)
+    thread.start()
+    return thread
 
 
 def _range(distance, dtype) -> tuple:

@@ -30,6 +30,7 @@ from ..calib._reweight import combined_errors, reweighted_fit
 from ..calib._figure_worker import figure_worker_started, start_figure_worker, stop_figure_worker
 from ..calib._figures import fast_calibration_figures, start_calibration_figures, suggested_views_figure
 from ..calib._next_view import next_view
+from ..calib._uncertainty import start_uncertainty_programs
 from ..fit import result_to_dict
 from . import _calibrate_rig
 from ._progress import progress_bar
@@ -391,6 +392,8 @@ def _run_joint(args, obj, size, views, fix, paths) -> int:
     started = None
     if not args.no_figures:
         started = start_calibration_figures([stack_views(obj, eyes[e], names)[1] for e in eyes], names, size, args.out)
+    n_corners = stack_views(obj, eyes["left"], names)[0].shape[-2]
+    start_uncertainty_programs(not stereo, len(names), n_corners, args.distortion)   # compiled during the fit
     _err(f"fitting the {'stereo rig (joint fit)' if stereo else 'camera'} on {len(names)} views …")
     t0 = time.perf_counter()
     res, X, pix, resid, rows, names, dropped, first_rows = _fit_and_flag(args, obj, size, eyes, names, fix, paths)

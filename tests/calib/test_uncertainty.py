@@ -175,6 +175,46 @@ def test_the_record_runs_kept_programs(sample):
     assert len(ours) >= 2 and not [k for k, v in ours if any(v is p for p in plain)]
 
 
+def test_programs_started_before_the_fit_are_the_ones_run(sample):
+    """``start_uncertainty_programs`` (which ``camfit calibrate`` starts beside its fit) makes, from the shapes
+    alone, the very programs ``projection_uncertainty`` then runs: the call traces and compiles nothing, where
+    without them it traces its two programs (this test's first half)."""
+    import logging
+
+    from camfit import _compile_cache
+
+    if _compile_cache.persistent_cache_dir() is None:
+        pytest.skip("the persistent cache is off (CAMFIT_NO_CACHE)")
+    res, size = sample[:2]
+    q = np.array([[200.0, 150.0]])
+
+    def counted():
+        """(the left camera's worst-direction σ at q, the programs traced and compiled meanwhile)."""
+        seen = []
+        handler = logging.Handler(logging.DEBUG)
+        handler.emit = lambda r: seen.append(r.getMessage())
+        log = logging.getLogger("jax")      # jax_log_compiles' records reach it from each of jax's modules
+        log.addHandler(handler)
+        try:
+            with jax.log_compiles(True):
+                return float(np.asarray(projection_uncertainty(res, q))[0]), seen
+        finally:
+            log.removeHandler(handler)
+
+    def forget():
+        for k in [k for k in _compile_cache._EXPORTS if "uncertainty" in k[0]]:
+            del _compile_cache._EXPORTS[k]
+
+    forget()
+    want, seen = counted()
+    assert any(m.startswith("Finished tracing") for m in seen)
+    forget()
+    V, N = np.shape(res.observations[1])
+    U.start_uncertainty_programs(False, V, N, "radtan5").join()
+    got, seen = counted()
+    assert seen == [] and got == want
+
+
 def test_next_view_equals_refitting_with_the_view_added(sample):
     """A candidate's score (JᵀJ grown by its predicted corners, no fit) equals the mean uncertainty of the
     calibration re-fitted with that view's noise-free corners added, σ held; a board that leaves the image
