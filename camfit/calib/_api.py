@@ -25,7 +25,7 @@ from ._stereo_fast import CameraCalibration, StereoCalibration
 from ._stereo_fast import calibrate_camera_fast as _joint_camera
 from ._stereo_fast import calibrate_stereo_fast as _joint_stereo
 from ._view_checks import refuse_bad_views
-from ._wide_rows import (WIDE_MODELS, WideCameraCalibration, WideStereoCalibration, rig_start, wide_camera,
+from ._wide_rows import (RIG_PATH_MODELS, WideCameraCalibration, WideStereoCalibration, rig_start, wide_camera,
                          wide_fix)
 
 METHODS = ("joint", "sequential")
@@ -81,7 +81,7 @@ def calibrate_camera(object_points, pixels, image_size, *, method: str | None = 
     ``method="sequential"`` takes camfit's general fitter's (``distortion``, ``fix`` as name → value,
     ``solver``, ``max_steps``, ``loss``, ``loss_scale``) and returns a ``FitResult``.
     """
-    if options.get("distortion") in WIDE_MODELS and method in (None, "joint"):
+    if options.get("distortion") in RIG_PATH_MODELS and method in (None, "joint"):
         return _wide_camera(object_points, pixels, image_size, **options)
     method = _method("camera", method, options)
     _check("camera", method, options)
@@ -115,7 +115,7 @@ def calibrate_stereo(object_points, pixels_left, pixels_right, image_size, *old_
                       "image_size, method='sequential', left=left, right=right)", DeprecationWarning, stacklevel=2)
         options.update(left=old_positional[0], right=old_positional[1])
         method = "sequential"
-    if options.get("distortion") in WIDE_MODELS and method in (None, "joint"):
+    if options.get("distortion") in RIG_PATH_MODELS and method in (None, "joint"):
         return _wide_stereo(object_points, pixels_left, pixels_right, image_size, **options)
     method = _method("stereo", method, options)
     _check("stereo", method, options)

@@ -45,7 +45,7 @@ from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
                            _fix_value, _global_stddev, _k_matrix, _refine_views, _start_eye, default_xtol)
 from ._view_checks import check_view_count, refuse_bad_views
-from ._wide_rows import WIDE_MODELS, wide_model
+from ._wide_rows import WIDE_MODELS, model_rows, wide_model
 
 
 class RigModel(NamedTuple):
@@ -67,6 +67,8 @@ RIG_MODELS = {
     "omnidir": RigModel(*wide_model("omnidir")),
     "eucm": RigModel(*wide_model("eucm")),
     "double_sphere": RigModel(*wide_model("double_sphere")),
+    # OpenCV's thin prism and tilted sensor: pinhole starts, rows by forward-mode differentiation of the model
+    **{name: RigModel(camera_model(name).fields, model_rows(name)) for name in ("thin_prism", "tilted")},
 }
 """The rig's models by name: one line each, ``"name": RigModel(fields, rows, held_at_zero, start)`` with the
 fields of ``camera.CAMERA_MODELS[name]`` ("none": radtan5 with its coefficients held at 0, as

@@ -153,9 +153,15 @@ def wide_model(name: str) -> tuple:
 SKEW = {"fisheye": "alpha", "omnidir": "s"}
 """The skew's name per model (cv2.fisheye's alpha = K[0,1]/fx, cv2.omnidir's s = K[0,1]); held unless freed."""
 OPENCV_D = {"fisheye": ("k1", "k2", "k3", "k4"), "omnidir": ("k1", "k2", "p1", "p2"), "eucm": ("alpha", "beta"),
-            "double_sphere": ("xi", "alpha")}
+            "double_sphere": ("xi", "alpha"), "thin_prism": camera_model("thin_prism").fields[4:],
+            "tilted": camera_model("tilted").fields[4:]}
 """Each model's distortion coefficients D in a calibration file: 1×4 as cv2.fisheye and cv2.omnidir take them
-(omnidir's ξ apart, as ``xi``), EUCM's (α, β), the double sphere's (ξ, α)."""
+(omnidir's ξ apart, as ``xi``), EUCM's (α, β), the double sphere's (ξ, α); OpenCV's 12 and 14 pinhole
+coefficients (CALIB_THIN_PRISM_MODEL, CALIB_TILTED_MODEL) in cv2.calibrateCamera's order."""
+
+RIG_PATH_MODELS = WIDE_MODELS + ("thin_prism", "tilted")
+"""The models ``calibrate_camera``/``calibrate_stereo`` fit as cameras of ``calibrate_rig`` (its rows by
+``model_rows``): the wide-angle ones and OpenCV's 12- and 14-coefficient pinhole models."""
 
 
 class WideCamera(NamedTuple):
@@ -244,5 +250,5 @@ def wide_fix(model: str, fix, fix_skew: bool):
     return tuple(fix or ()) + ((skew,) if fix_skew and skew and skew not in (fix or ()) else ())
 
 
-__all__ = ["OPENCV_D", "SKEW", "WIDE_MODELS", "WideCamera", "WideCameraCalibration", "WideStereoCalibration",
+__all__ = ["OPENCV_D", "RIG_PATH_MODELS", "SKEW", "WIDE_MODELS", "WideCamera", "WideCameraCalibration", "WideStereoCalibration",
            "model_rows", "rig_start", "wide_camera", "wide_fix", "wide_model", "wide_start"]

@@ -16,7 +16,7 @@ from ..calib import detect_sources, load_stored_corners, parse_camera_options, p
 from ..calib import write_id_corners, write_opencv_json, write_opencv_yaml
 from ..calib._rig_export import (calibrate_id_corners, id_corners_from_stored, is_id_corners_file, pair_record,
                                  rig_record, rig_summary, yaml_record)
-from ..calib._wide_rows import WIDE_MODELS
+from ..calib._wide_rows import RIG_PATH_MODELS
 from ._progress import progress_bar
 from .main import InputError, output_errors
 
@@ -29,8 +29,9 @@ _OPTIONS = {"argument `reference`": "option `--reference`", "argument `fix`": "o
 
 
 def wanted(args) -> bool:
-    """Whether the command takes this path: cameras by name, a board spec, corners with ids or a wide model."""
-    return bool(args.camera) or ":" in args.board or args.distortion in WIDE_MODELS or bool(
+    """Whether the command takes this path: cameras by name, a board spec, corners with ids or a model of the rig's
+    engine (``RIG_PATH_MODELS``: the wide ones, thin prism, tilted)."""
+    return bool(args.camera) or ":" in args.board or args.distortion in RIG_PATH_MODELS or bool(
         args.corners and is_id_corners_file(args.corners))
 
 

@@ -63,8 +63,10 @@ def register(sub) -> None:
                    "spec chessboard:…|charuco:…|aprilgrid:…|circles:… (docs/rigs.md)")
     p.add_argument("--square", type=float, default=0.025, help="square size in metres (default 0.025)")
     p.add_argument("--distortion", default="radtan5",
-                   choices=("none", "radtan5", "rational8", "fisheye", "omnidir", "eucm", "double_sphere"),
+                   choices=("none", "radtan5", "rational8", "thin_prism", "tilted", "fisheye", "omnidir", "eucm",
+                            "double_sphere"),
                    help="radtan5: k1 k2 p1 p2 k3 (OpenCV's default); rational8: + k4 k5 k6 (CALIB_RATIONAL_MODEL); "
+                        "thin_prism: + s1..s4 (CALIB_THIN_PRISM_MODEL); tilted: + tau_x tau_y (CALIB_TILTED_MODEL); "
                         "the wide models fisheye (cv2.fisheye), omnidir (cv2.omnidir), eucm, double_sphere")
     _register_rig(p)
     p.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",

@@ -136,6 +136,39 @@ def test_rational8_equals_calib_rational_model(rational_lens, fix_k):
         assert np.asarray(f.dist)[6] == 0.0 and D.ravel()[6] == 0.0
 
 
+@pytest.fixture(scope="module")
+def prism_lens():
+    """A synthetic lens with OpenCV's thin prism s1–s4 and tilt τx, τy (k4–k6 zero), 16 views, 0.1 px noise."""
+    rng = np.random.default_rng(3)
+    obj = board_object_points(9, 6, 0.025)
+    K = np.array([[520.0, 0, 318.0], [0, 515.0, 242.0], [0, 0, 1]])
+    D = np.array([-0.3, 0.12, 0.001, -0.0005, -0.02, 0, 0, 0, 0.002, -0.001, 0.001, 0.0005, 0.01, -0.008])
+    pix = []
+    for _ in range(16):
+        r = rng.normal(0, 0.35, 3)
+        t = np.array([rng.uniform(-0.08, -0.02), rng.uniform(-0.06, 0.0), rng.uniform(0.26, 0.40)])
+        pix.append(cv2.projectPoints(obj, r, t, K, D)[0].reshape(-1, 2) + rng.normal(0, 0.1, (len(obj), 2)))
+    return obj, np.array(pix).astype(np.float32).astype(np.float64)
+
+
+@pytest.mark.parametrize("model, flags, n", [("thin_prism", C.CALIB_THIN_PRISM_MODEL, 12),
+                                             ("tilted", C.CALIB_THIN_PRISM_MODEL | C.CALIB_TILTED_MODEL, 14)])
+def test_thin_prism_and_tilted_equal_calibratecamera(prism_lens, model, flags, n):
+    """``distortion="thin_prism"``/``"tilted"`` with k4–k6 held (OpenCV holds them without CALIB_RATIONAL_MODEL)
+    against cv2.calibrateCamera with those flags: the same optimum, camfit's RMS no higher (OpenCV's stops
+    2e-10 above it, and goes back there when started at camfit's answer), K within 1e-3 px (σ of cx ≈ 3 px)."""
+    obj, pix = prism_lens
+    size = (760, 560)
+    f = calibrate_camera(obj, pix, size, distortion=model, fix=("k4", "k5", "k6"))
+    O, P = _cv(obj, pix)
+    _, K, D, rv, tv = cv2.calibrateCamera(O, P, size, None, None, flags=flags, criteria=CRIT)
+    ours, theirs = _rms(obj, pix, f.K, f.D, f.rvecs, f.tvecs), _rms(obj, pix, K, D, rv, tv)
+    assert bool(f.converged) and np.shape(f.D) == (n,) == np.shape(D.ravel())
+    assert ours <= theirs + 1e-12 and abs(ours - theirs) < 1e-9 * theirs
+    np.testing.assert_allclose(np.asarray(f.K), K, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(f.D), D.ravel(), atol=1e-5)
+
+
 def test_stereo_aspect_ratio_and_fix_k3_equal_stereocalibrates(sample):
     obj, size, L, R = sample
     s = calibrate_stereo(obj, L, R, size, fix_aspect_ratio=True, fix=("k3",))
