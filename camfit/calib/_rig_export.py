@@ -26,7 +26,7 @@ from ._uncertainty import grid_pixels, projection_uncertainty
 from ._views import natural_sorted
 from ._wide_rows import WIDE_MODELS, wide_camera
 
-PINHOLE_RIG_MODELS = ("none", "radtan5", "rational8")
+PINHOLE_RIG_MODELS = ("none", "radtan5", "rational8", "thin_prism", "tilted")
 """The rig's models whose pairs ``cv2.stereoRectify`` rectifies."""
 _YAML_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
 

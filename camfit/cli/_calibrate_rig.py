@@ -3,7 +3,8 @@ videos, stored corners with ids, and the wide-angle models (``calib.calibrate_ri
 
 Writes calibration.json and calibration.yml (``cameras: {name: {...}}``, calib/_rig_export.py), corners.json
 (the detected corners with ids: ``--corners corners.json`` re-runs without detection) and, per ``--pair-out A,B``,
-stereo_A_B.yml/.json in OpenCV's stereo names.
+stereo_A_B.yml/.json in OpenCV's stereo names (for a rig of the two cameras "left" and "right" — ``--left``/
+``--right``, stored stereo corners — stereo_left_right without asking).
 """
 
 from __future__ import annotations
@@ -159,6 +160,8 @@ def run(args) -> int:
         corners, unseen = _stored(args)
     else:
         corners, unseen = _detect(args, _target(args))
+    if not pairs and list(corners.cameras) == ["left", "right"]:
+        pairs = [("left", "right")]    # a stereo rig (--left/--right, stereo corners): the classic stereo file too
     for a, b in pairs:
         for n in (a, b):
             if n not in corners.cameras:

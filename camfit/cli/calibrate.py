@@ -119,7 +119,8 @@ def _register_rig(p) -> None:
                    help="pair by index cameras whose frame counts differ")
     p.add_argument("--reference", metavar="NAME", help="the camera whose frame holds the rig (default: the first)")
     p.add_argument("--pair-out", action="append", default=[], metavar="A,B",
-                   help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable")
+                   help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable "
+                        "(default for the cameras left, right: stereo_left_right)")
 
 
 def _err(*a):

@@ -143,6 +143,32 @@ def test_pair_out_is_an_opencv_stereo_file(session):
         np.testing.assert_allclose(m[k], v, rtol=1e-9, atol=1e-9)
 
 
+def test_a_stereo_pair_on_the_rig_path_writes_the_classic_stereo_file(tmp_path):
+    """OpenCV's 13 stored pairs with ``--distortion thin_prism`` (a model of the rig's engine): without
+    ``--pair-out`` the command writes stereo_left_right.yml, OpenCV's stereo names with 12 coefficients, whose
+    K1 D1 R T are calibration.json's and whose R1 R2 P1 P2 Q are cv2.stereoRectify's of its own K1 D1 K2 D2 R T;
+    the rig's baseline is OpenCV's reference stereoCalibrate's (83.45 mm, the sample's README) within 1 mm."""
+    from camfit.calib import sample_stereo_9x6
+
+    corners = sample_stereo_9x6() / "corners_9x6_subpix.npz"
+    code, stdout, _ = _run("calibrate", "--corners", corners, "--distortion", "thin_prism", "--fix", "k4",
+                           "--fix", "k5", "--fix", "k6", "-o", tmp_path)
+    assert code == 0 and "stereo_left_right.yml" in stdout
+    cal = _calibration(tmp_path)
+    fs = cv2.FileStorage(str(tmp_path / "stereo_left_right.yml"), cv2.FILE_STORAGE_READ)
+    m = {k: fs.getNode(k).mat() for k in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q")}
+    fs.release()
+    assert m["D1"].size == m["D2"].size == 12
+    np.testing.assert_allclose(m["K1"], cal["cameras"]["left"]["camera_matrix"], rtol=1e-12)
+    np.testing.assert_allclose(m["D1"].ravel(), np.ravel(cal["cameras"]["left"]["distortion_coefficients"]),
+                               rtol=1e-12)
+    assert abs(np.linalg.norm(m["T"]) - 0.08345) < 1e-3
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(m["K1"], m["D1"], m["K2"], m["D2"], (640, 480), m["R"], m["T"],
+                                                flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
+    for k, v in dict(R1=R1, R2=R2, P1=P1, P2=P2, Q=Q).items():
+        np.testing.assert_allclose(m[k], v, rtol=1e-9, atol=1e-9)
+
+
 def test_a_rerun_from_the_stored_corners_gives_the_same_calibration(session, tmp_path):
     """corners.json (corners with ids) re-runs without the images: the same cameras and K to 1e-9."""
     _, out, _, _, _ = session
