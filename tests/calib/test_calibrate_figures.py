@@ -13,23 +13,17 @@ FIGURES = ["coverage.png", "distortion.png", "epipolar.png", "per_view_rms.png",
            "residuals.png", "residuals_per_view.png", "uncertainty.png"]
 
 
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    """One persistent compile cache for every run here: the joint fit of the 13 views is the same program in
-    both cases, so only the first run compiles it (the suite's time)."""
-    return tmp_path_factory.mktemp("compile_cache")
-
-
 @pytest.mark.parametrize("extra", [[], ["--drop-bad"]], ids=["all-views", "drop-bad"])
-def test_figures_from_the_worker_equal_those_drawn_in_one_process(tmp_path, cache_dir, extra):
+def test_figures_from_the_worker_equal_those_drawn_in_one_process(tmp_path, extra):
     # With --drop-bad the coverage started during the first fit shows a view that is then dropped: it must be
     # drawn again from the views kept (as the one-process run draws it).
     corners = str(sample_stereo_9x6() / "corners_9x6_subpix.npz")
     out = {}
     for worker in ("1", "0"):
-        # One persistent cache for all runs: the later ones compile nothing they share (the suite's time).
+        # The suite's own persistent cache (conftest.py's CAMFIT_CACHE_DIR, kept in the environment): the sample's
+        # fits are programs that the in-process calibrations of other test files compile too, so they are read.
         env = {k: v for k, v in os.environ.items() if k != "CAMFIT_NO_CACHE"}
-        env.update(CAMFIT_FIGURE_WORKER=worker, CAMFIT_CACHE_DIR=str(cache_dir))
+        env.update(CAMFIT_FIGURE_WORKER=worker)
         d = tmp_path / f"worker{worker}"
         run = subprocess.run([sys.executable, "-m", "camfit.cli.main", "calibrate", "--corners", corners, "-o", str(d)] + extra,
                              capture_output=True, text=True, env=env, timeout=600)
