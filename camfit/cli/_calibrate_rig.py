@@ -14,7 +14,7 @@ import sys
 import warnings
 
 from ..calib import detect_sources, load_stored_corners, parse_camera_options, parse_target, read_id_corners
-from ..calib import write_id_corners, write_opencv_json, write_opencv_yaml
+from ..calib import RIG_MODELS, write_id_corners, write_opencv_json, write_opencv_yaml
 from ..calib._rig_export import (calibrate_id_corners, id_corners_from_stored, is_id_corners_file, pair_record,
                                  rig_record, rig_summary, yaml_record)
 from ..calib._wide_rows import RIG_PATH_MODELS
@@ -32,8 +32,8 @@ _OPTIONS = {"argument `reference`": "option `--reference`", "argument `fix`": "o
 def wanted(args) -> bool:
     """Whether the command takes this path: cameras by name, a board spec, corners with ids or a model of the rig's
     engine (``RIG_PATH_MODELS``: the wide ones, thin prism, tilted)."""
-    return bool(args.camera) or ":" in args.board or args.distortion in RIG_PATH_MODELS or bool(
-        args.corners and is_id_corners_file(args.corners))
+    return (bool(args.camera) or bool(args.camera_model) or ":" in args.board or args.distortion in RIG_PATH_MODELS
+            or bool(args.corners and is_id_corners_file(args.corners)))
 
 
 def _err(*a):
@@ -125,17 +125,33 @@ def _stored(args):
     return corners, unseen
 
 
+def _models(args, names: list) -> dict:
+    """{camera: model} of ``--distortion`` and the ``--camera-model NAME=MODEL`` overrides, checked by option."""
+    out = dict.fromkeys(names, args.distortion)
+    for text in args.camera_model:
+        name, eq, model = (s.strip() for s in text.partition("="))
+        if not eq or not name or not model:
+            raise InputError(f"option `--camera-model {text}` must be NAME=MODEL (e.g. --camera-model cam0=fisheye).")
+        if name not in out:
+            raise InputError(f"option `--camera-model {text}`: {name!r} is not a camera ({', '.join(names)}).")
+        if model not in RIG_MODELS:
+            raise InputError(f"option `--camera-model {text}`: the model must be one of {', '.join(RIG_MODELS)}.")
+        out[name] = model
+    return out
+
+
 def _calibrate(args, corners):
     """``calibrate_id_corners`` with the options; its warnings printed, its errors named by option."""
     names = list(corners.cameras)
     if args.reference is not None and args.reference not in names:
         raise InputError(f"option `--reference`: {args.reference!r} is not a camera ({', '.join(names)}).")
-    _err(f"fitting the rig of {len(names)} camera(s) ({args.distortion}) …")
+    models = _models(args, names)
+    _err(f"fitting the rig of {len(names)} camera(s) ({', '.join(dict.fromkeys(models.values()))}) …")
     try:
         with warnings.catch_warnings(record=True) as said:
             warnings.simplefilter("always", UserWarning)
             res, dense = calibrate_id_corners(corners, reference=args.reference or names[0],
-                                              distortion=args.distortion, fix=_fix(args) or None,
+                                              distortion=models, fix=_fix(args) or None,
                                               max_iterations=args.max_iterations)
     except ValueError as err:
         text = str(err)

@@ -118,6 +118,9 @@ def _register_rig(p) -> None:
     p.add_argument("--allow-unequal-frames", action="store_true",
                    help="pair by index cameras whose frame counts differ")
     p.add_argument("--reference", metavar="NAME", help="the camera whose frame holds the rig (default: the first)")
+    p.add_argument("--camera-model", action="append", default=[], metavar="NAME=MODEL",
+                   help="camera NAME's own model (any of --distortion's), the others taking --distortion; "
+                        "repeatable, e.g. --camera-model cam_4=fisheye")
     p.add_argument("--pair-out", action="append", default=[], metavar="A,B",
                    help="write stereo_A_B.yml/.json (K1 D1 K2 D2 R T, rectification) for cameras A, B; repeatable "
                         "(default for the cameras left, right: stereo_left_right)")

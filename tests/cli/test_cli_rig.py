@@ -180,6 +180,23 @@ def test_a_rerun_from_the_stored_corners_gives_the_same_calibration(session, tmp
                                    rtol=1e-9)
 
 
+def test_a_camera_of_its_own_model(session, tmp_path):
+    """``--camera-model b=radtan5`` (the stored corners again): camera b is fitted with OpenCV's five coefficients,
+    a and c keep ``--distortion none`` (coefficients 0). The models nest (none is radtan5 held at 0), so b's RMS
+    can only fall below its RMS in the all-``none`` rig; a camera that is not in the rig is named."""
+    _, out, _, _, _ = session
+    code, _, err = _run("calibrate", "--corners", out / "corners.json", "--distortion", "none",
+                        "--camera-model", "b=radtan5", "-o", tmp_path)
+    assert code == 0 and "(none, radtan5)" in err
+    cal, plain = _calibration(tmp_path), _calibration(out)
+    assert [cal["cameras"][n]["model"] for n in "abc"] == ["none", "radtan5", "none"]
+    assert np.ravel(cal["cameras"]["a"]["distortion_coefficients"]).tolist() == [0.0] * 5
+    assert np.any(np.ravel(cal["cameras"]["b"]["distortion_coefficients"]) != 0)
+    assert cal["cameras"]["b"]["rms"] < plain["cameras"]["b"]["rms"]
+    code, _, err = _run("calibrate", "--corners", out / "corners.json", "--camera-model", "e=fisheye", "-o", tmp_path)
+    assert code == 2 and "option `--camera-model e=fisheye`: 'e' is not a camera" in err
+
+
 @pytest.mark.parametrize("extra, option", [
     (["--board", "charuco:6x5:0.035"], "--board"),
     (["--camera", "nonsense"], "--camera"),
