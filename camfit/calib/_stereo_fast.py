@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._compile_cache import call_traced_once, compiled_once, persistent_cache_dir
+from .._compile_cache import Stages, call_traced_once, compiled_once, persistent_cache_dir
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..numerics import (BOARD_PLANAR_RTOL, COLLINEAR_RTOL, CONFIG, NormalEquations, block_solve, levenberg_marquardt,
@@ -434,24 +434,54 @@ def _start(X, uvL, uvR, intr0, have_intrinsics: bool, W, H, w=None, start_from=N
 
 def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max_iterations, xtol, masked=True,
           mono=False, intrinsics=True):
-    # ``free``: P of g = P·θ (the flags: held, tied, free global parameters) and ``start_from``: the entries of
-    # ``intr0`` that replace the closed-form start (values given for held parameters) — arrays, so that one
-    # executable serves every flag.
-    # A corner missing from a view (NaN in either image) has weight 0; its pixels are replaced by the
-    # image centre (double-where: nothing NaN enters the arithmetic). ``masked=False`` (every corner seen,
-    # known on the host) leaves the weights out of the iterations.
-    seen, wfit = _fitted_weights(uvL, uvR, w)          # √weights of the seen corners (1 without ``weights``)
-    centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
-    uvL = jnp.where(seen[..., None], uvL, centre)
-    uvR = jnp.where(seen[..., None], uvR, centre)
-    w = seen.astype(uvL.dtype)                         # seen (1) or not (0): the statistics count corners
-    wi = wfit if masked else None
-    params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wi, start_from, free)
-    # Anderson steps for the rational model only: its k4–k6 valley is slow, while radtan5's short fits gain
-    # nothing and would pay more compilation per program (BENCHMARKS.md).
-    rational = params[0].shape[-1] == 12          # 4 + 8 coefficients, as ``_d8`` tells them
-    params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wi, mono, intrinsics,
-                                     anderson=rational)
+    """The joint fit of one rig (``StereoCalibration``): its three stages (``_stages``) in one program."""
+    stages = _stage_functions(have_intrinsics=have_intrinsics, W=W, H=H, max_iterations=max_iterations, xtol=xtol,
+                              masked=masked, mono=mono, intrinsics=intrinsics)
+    args, prior = (X, uvL, uvR, intr0, w, free, start_from), ()
+    for stage in stages:
+        prior += (stage(args, prior),)
+    return StereoCalibration(*prior[-1])
+
+
+def _stage_functions(*, have_intrinsics, W, H, max_iterations, xtol, masked, mono, intrinsics) -> tuple:
+    """The joint fit as (start, refine, report), each ``stage(args, prior)`` (``_compile_cache.Stages``) of the
+    arguments ``_prepared`` assembles and the earlier stages' outputs (plain tuples of arrays)."""
+
+    def start(args, _):
+        # ``free``: P of g = P·θ (the flags: held, tied, free global parameters) and ``start_from``: the entries
+        # of ``intr0`` that replace the closed-form start (values given for held parameters) — arrays, so that
+        # one executable serves every flag. A corner missing from a view (NaN in either image) has weight 0; its
+        # pixels are replaced by the image centre (double-where: nothing NaN enters the arithmetic).
+        # ``masked=False`` (every corner seen, known on the host) leaves the weights out of the iterations.
+        X, uvL, uvR, intr0, w, free, start_from = args
+        seen, wfit = _fitted_weights(uvL, uvR, w)          # √weights of the seen corners (1 without ``weights``)
+        centre = jnp.asarray([(W - 1) / 2.0, (H - 1) / 2.0], uvL.dtype)
+        uvL, uvR = jnp.where(seen[..., None], uvL, centre), jnp.where(seen[..., None], uvR, centre)
+        params = _start(X, uvL, uvR, intr0, have_intrinsics, W, H, wfit if masked else None, start_from, free)
+        return uvL, uvR, seen.astype(uvL.dtype), wfit, tuple(params)   # seen (1) or not (0): what statistics count
+
+    def refine(args, prior):
+        X, free = args[0], args[5]
+        uvL, uvR, _, wfit, params = prior[0]
+        # Anderson steps for the rational model only: its k4–k6 valley is slow, while radtan5's short fits gain
+        # nothing and would pay more compilation per program (BENCHMARKS.md).
+        rational = params[0].shape[-1] == 12          # 4 + 8 coefficients, as ``_d8`` tells them
+        params, it, ok, normal = _refine(params, X, uvL, uvR, free, max_iterations, xtol, wfit if masked else None,
+                                         mono, intrinsics, anderson=rational)
+        return tuple(params), it, ok, normal
+
+    def report(args, prior):
+        X, free = args[0], args[5]
+        uvL, uvR, w, _, _ = prior[0]
+        params, it, ok, normal = prior[1]
+        return _report(params, it, ok, normal, X, uvL, uvR, w, free, mono)
+
+    return start, refine, report
+
+
+def _report(params, it, ok, normal, X, uvL, uvR, w, free, mono: bool) -> tuple:
+    """``StereoCalibration``'s fields (a plain tuple) at the fit's end: the RMS per corner coordinate, per view,
+    and the σ of the global parameters (``_global_stddev``)."""
     intrL, intrR, Rs, Ts, Rv, tv = params
     ni = intrL.shape[-1]
     rL, rR = _residuals(params, X, uvL, uvR)
@@ -462,9 +492,19 @@ def _core(X, uvL, uvR, intr0, w, free, start_from, *, have_intrinsics, W, H, max
     rms = jnp.sqrt((jnp.sum(eL) + jnp.sum(eR)) / ((1 if mono else 2) * jnp.sum(w)))
     per_view = jnp.sqrt(jnp.stack([jnp.sum(eL, -1) / n_view, jnp.sum(eR, -1) / n_view], -1))
     sd = _global_stddev(normal, free, w, mono)
-    return StereoCalibration(_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv),
-                             tv, rms, per_view, it, ok, sd[:ni], sd[ni:2 * ni], sd[2 * ni:2 * ni + 3],
-                             sd[2 * ni + 3:2 * ni + 6])
+    return (_k_matrix(intrL), intrL[4:], _k_matrix(intrR), intrR[4:], Rs, Ts, matrix_to_rotvec(Rv), tv, rms, per_view,
+            it, ok, sd[:ni], sd[ni:2 * ni], sd[2 * ni:2 * ni + 3], sd[2 * ni + 3:2 * ni + 6])
+
+
+@functools.lru_cache(maxsize=64)
+def _staged(static: tuple) -> Stages:
+    """The joint fit's three stages (``_stage_functions``) for ``static`` (``_prepared``'s options, sorted items) as
+    a ``Stages`` program, each stage vmapped over a batch of rigs where ``batched``."""
+    opts = {k: v for k, v in static if k != "batched"}
+    stages = _stage_functions(**opts)
+    if dict(static)["batched"]:
+        stages = tuple(jax.vmap(f) for f in stages)
+    return Stages(stages, runs=("once", "often", "once"))
 
 
 def _fitted_weights(uvL, uvR, w, xp=jnp):
@@ -920,11 +960,10 @@ def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels) -> StereoC
         if persistent_cache_dir() is not None:
             # The persistent cache is on (the command line): keep the traced program too, so that a later
             # process neither traces nor compiles it.
-            core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
-            run = jax.vmap(core) if static["batched"] else core
-            jitted = jax.jit(lambda *a: tuple(run(*a)))
-            key = repr(("camfit.calibrate_stereo_fast", tuple(sorted(static.items()))))
-            return StereoCalibration(*call_traced_once(jitted, key, *(np.asarray(a) for a in args)))
+            # In stages: each compiles in a thread while the next is traced (``Stages``).
+            key = repr(("camfit.calibrate_stereo_fast.stages", tuple(sorted(static.items()))))
+            out = call_traced_once(_staged(tuple(sorted(static.items()))), key, *(np.asarray(a) for a in args))
+            return StereoCalibration(*out[-1])
         return _compiled(args, static)(*args)
     args = place_batch(layout, args)
     return finish(layout, _compiled(args, static, layout.sharding)(*args))

@@ -217,7 +217,7 @@ def test_bad_flags_are_named(sample):
     with pytest.raises(ValueError, match="`fix_aspect_ratio`"):
         calibrate_camera(obj, L, size, fix_aspect_ratio=-1.0)
     with pytest.raises(ValueError, match="`distortion`"):
-        calibrate_camera(obj, L, size, distortion="thin_prism")
+        calibrate_camera(obj, L, size, distortion="thin-prism")
 
 
 def test_cli_names_the_coefficients_the_views_leave_undetermined(tmp_path, capsys):
