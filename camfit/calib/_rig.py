@@ -39,7 +39,7 @@ from jaxtyping import Array, Bool, Float
 
 from .._compile_cache import compiled_once
 from ..camera._intrinsics import check_K
-from ..camera._models import camera_model
+from ..camera._models import camera_model, project_model
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
@@ -634,10 +634,66 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
         at += len(RIG_MODELS[models[c]].names) + (6 if k else 0)
     rvecs, tvecs = np.full((V, 3), np.nan), np.full((V, 3), np.nan)
     rvecs[views], tvecs[views] = rv, np.asarray(params[4])
-    return RigCalibration({nm: cams[nm] for nm in names if nm in cams}, names[ref], rvecs, tvecs,
-                          float(np.sqrt(e.sum() / n.sum())), int(it), bool(ok), empty,
-                          tuple(int(v) for v in sorted(set(range(V)) - set(views))),
-                          RigInputs(args[0], args[3], args[8], tuple(names[c] for c in order), np.asarray(views)))
+    res = RigCalibration({nm: cams[nm] for nm in names if nm in cams}, names[ref], rvecs, tvecs,
+                         float(np.sqrt(e.sum() / n.sum())), int(it), bool(ok), empty,
+                         tuple(int(v) for v in sorted(set(range(V)) - set(views))),
+                         RigInputs(args[0], args[3], args[8], tuple(names[c] for c in order), np.asarray(views)))
+    if K is None and dist is None and not fix_intrinsics and "omnidir" in static["models"] and not _holds_xi(fix):
+        res = _omnidir_restarts(res, lambda K0, d0: calibrate_rig(
+            object_points, pixels, mask, image_sizes, reference=reference, distortion=distortion, fix=fix,
+            camera_names=camera_names, K=K0, dist=d0, weights=weights, max_iterations=max_iterations, xtol=xtol))
+    return res
+
+
+OMNIDIR_RESTARTS = (lambda xi: xi + 1.0, lambda xi: 0.5 * xi)
+"""The further starts of a rig with Mei (omnidir) cameras: each such camera's ξ moved so (its focal lengths and
+skew scaled by (1 + ξ')/(1 + ξ), which keeps the lens near the axis; its distortion at 0). ξ and f trade along a
+valley with more than one minimum: on tests/calib/test_wide_calibration.py's views the cold start stops at
+ξ 0.92 (RMS 0.40118 px) and ξ + 1 reaches cv2.omnidir.calibrate's lower ξ 1.92 (0.40023 px)."""
+
+
+def _holds_xi(fix) -> bool:
+    """Whether ``fix`` (names, or a mapping) holds some camera's ξ."""
+    return any(str(k).split(".")[-1] == "xi" for k in (fix or ()))
+
+
+def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
+    """The lowest-RMS converged fit of ``res`` and ``rerun(K, dist)`` from each of ``OMNIDIR_RESTARTS`` (every
+    calibrated camera started at its fit, each omnidir camera's ξ moved)."""
+    best = res
+    at = RIG_MODELS["omnidir"].names.index("xi") - 4
+    for move in OMNIDIR_RESTARTS:
+        K0, d0 = {}, {}
+        for name, cam in res.cameras.items():
+            K, d = np.array(cam.K, np.float64), np.array(cam.dist, np.float64)
+            if cam.model == "omnidir":
+                xi = max(float(move(d[at])), 0.0)
+                scale = (1.0 + xi) / (1.0 + d[at])
+                K[:2, :2] *= scale
+                d = np.r_[d[:at] * scale, xi, np.zeros(len(d) - at - 1)]
+            K0[name], d0[name] = K, d
+        other = rerun(K0, d0)
+        # A lower RMS counts only over as many corners: Mei's model leaves out (weight 0) a corner it cannot see.
+        if (other.converged and other.rms_px < best.rms_px * (1.0 - 1e-9)
+                and _valid_corners(other) >= _valid_corners(best)):
+            best = other
+    return best
+
+
+def _valid_corners(res: RigCalibration) -> int:
+    """How many of the fit's seen corners its cameras' models can project (``camera.project_model``'s ``valid``)."""
+    X, w, _, order, views = res.observations
+    Rv = np.asarray(rotvec_to_matrix(jnp.asarray(res.rvecs[views])))
+    p_ref = np.einsum("vij,nj->vni", Rv, X) + res.tvecs[views][:, None]
+    count = 0
+    for k, name in enumerate(order):
+        cam = res.cameras[name]
+        intr = np.r_[cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], cam.dist]
+        p = p_ref @ np.asarray(cam.R).T + np.asarray(cam.T)
+        valid = np.asarray(project_model("radtan5" if cam.model == "none" else cam.model, jnp.asarray(intr),
+                                         jnp.asarray(p)).valid)
+        count += int(np.sum(valid & (np.asarray(w[k]) > 0)))
+    return count
 
 
 def _listed(a) -> list:

@@ -98,9 +98,10 @@ def _omnidir_views(seed: int, sigma: float):
 
 def test_omnidir_equals_cv2_omnidir_calibrate():
     # cv2.omnidir.calibrate's RMS is per corner; it fits only the views its initialisation accepts (idx: all 8
-    # here). ξ, f and k1, k2 trade off along a flat valley with two minima on these views: from a cold start camfit
-    # stops at ξ = 0.92, f = 300 (RMS 0.40118, nearer the truth ξ = 1.1, f = 330), OpenCV at ξ = 1.92, f = 460
-    # (RMS 0.40023); started from OpenCV's answer camfit stays on it.
+    # here). ξ, f and k1, k2 trade off along a flat valley with two minima on these views: ξ = 0.92, f = 300
+    # (RMS 0.40118, where camfit's cold start alone stops) and ξ = 1.92, f = 460 (RMS 0.40023, OpenCV's). From a
+    # cold start camfit's further starts (``_rig.OMNIDIR_RESTARTS``) reach the lower one; started from OpenCV's
+    # answer camfit stays on it.
     img = _omnidir_views(3, 0.3)
     rms, K, xi, D, _, _, idx = cv2.omnidir.calibrate([BOARD[None]] * V, [v[None] for v in img], (640, 480), None,
                                                      None, None, cv2.omnidir.CALIB_FIX_SKEW, CRITERIA)
@@ -111,6 +112,8 @@ def test_omnidir_equals_cv2_omnidir_calibrate():
     np.testing.assert_allclose(res.K, K, atol=1e-4)
     assert res.xi == pytest.approx(float(np.ravel(xi)[0]), abs=1e-6)
     np.testing.assert_allclose(res.D, np.ravel(D), atol=1e-6)
+    cold = calibrate_camera(BOARD, img, (640, 480), distortion="omnidir")
+    assert cold.converged and cold.rms_px <= rms * (1 + 1e-6) and cold.xi == pytest.approx(res.xi, abs=1e-4)
 
 
 def test_omnidir_truth_with_xi_fixed():
