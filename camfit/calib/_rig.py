@@ -682,18 +682,25 @@ def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
 
 def _valid_corners(res: RigCalibration) -> int:
     """How many of the fit's seen corners its cameras' models can project (``camera.project_model``'s ``valid``)."""
-    X, w, _, order, views = res.observations
+    w = res.observations.weights
+    return sum(int(np.sum(valid & (np.asarray(w[k]) > 0)))
+               for k, (_, valid) in enumerate(predicted_pixels(res).values()))
+
+
+def predicted_pixels(res: RigCalibration) -> dict:
+    """{camera: (pixels (V', N, 2), valid (V', N))} of the board's corners in each kept view as the fit projects
+    them (OpenCV pixels), in the fit's (tree) order ``res.observations.order``."""
+    X, _, _, order, views = res.observations
     Rv = np.asarray(rotvec_to_matrix(jnp.asarray(res.rvecs[views])))
     p_ref = np.einsum("vij,nj->vni", Rv, X) + res.tvecs[views][:, None]
-    count = 0
-    for k, name in enumerate(order):
+    out = {}
+    for name in order:
         cam = res.cameras[name]
         intr = np.r_[cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], cam.dist]
         p = p_ref @ np.asarray(cam.R).T + np.asarray(cam.T)
-        valid = np.asarray(project_model("radtan5" if cam.model == "none" else cam.model, jnp.asarray(intr),
-                                         jnp.asarray(p)).valid)
-        count += int(np.sum(valid & (np.asarray(w[k]) > 0)))
-    return count
+        uv, valid = project_model("radtan5" if cam.model == "none" else cam.model, jnp.asarray(intr), jnp.asarray(p))
+        out[name] = (np.asarray(uv), np.asarray(valid))
+    return out
 
 
 def _listed(a) -> list:
@@ -724,5 +731,5 @@ def write_rig_calibration(res: RigCalibration, path) -> str:
     return str(path)
 
 
-__all__ = ["RIG_MODELS", "RigCalibration", "RigCamera", "RigInputs", "RigModel", "calibrate_rig", "rig_calibration_dict",
-           "write_rig_calibration"]
+__all__ = ["RIG_MODELS", "RigCalibration", "RigCamera", "RigInputs", "RigModel", "calibrate_rig", "predicted_pixels",
+           "rig_calibration_dict", "write_rig_calibration"]

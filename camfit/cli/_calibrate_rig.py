@@ -1,7 +1,8 @@
 """``camfit calibrate``'s N-camera path: ``--camera NAME=SOURCE`` (any number), any target (``--board`` spec),
 videos, stored corners with ids, and the wide-angle models (``calib.calibrate_rig``).
 
-Writes calibration.json and calibration.yml (``cameras: {name: {...}}``, calib/_rig_export.py), corners.json
+Writes calibration.json and calibration.yml (``cameras: {name: {...}}``, calib/_rig_export.py), the figures
+rig.png and coverage.png (``calib/_rig_figures.py``; not with ``--no-figures``), corners.json
 (the detected corners with ids: ``--corners corners.json`` re-runs without detection) and, per ``--pair-out A,B``,
 stereo_A_B.yml/.json in OpenCV's stereo names (for a rig of the two cameras "left" and "right" — ``--left``/
 ``--right``, stored stereo corners — stereo_left_right without asking).
@@ -17,6 +18,7 @@ from ..calib import detect_sources, load_stored_corners, parse_camera_options, p
 from ..calib import RIG_MODELS, write_id_corners, write_opencv_json, write_opencv_yaml
 from ..calib._rig_export import (calibrate_id_corners, id_corners_from_stored, is_id_corners_file, pair_record,
                                  rig_record, rig_summary, yaml_record)
+from ..calib._rig_figures import rig_figures
 from ..calib._wide_rows import RIG_PATH_MODELS
 from ._progress import progress_bar
 from .main import InputError, output_errors
@@ -186,7 +188,10 @@ def run(args) -> int:
     with output_errors(args.out):
         os.makedirs(args.out, exist_ok=True)
         written = _write(args, corners, res, dense, pairs)
+        figures = [] if args.no_figures else rig_figures(res, dense, args.out)
     print(rig_summary(res, unseen))
+    for f in figures:
+        print(f"figure: {f}")
     print(f"wrote {', '.join(written)}")
     return 0 if res.converged else 1
 

@@ -14,6 +14,7 @@ import pytest
 
 from camfit.calib import calibrate_camera, calibrate_rig, calibrate_stereo, write_rig_calibration
 from camfit.calib._calibrate import load_stored_corners
+from camfit.calib._rig_figures import shared_views
 
 SIZE = (640, 480)
 C, V, COLS, ROWS = 3, 10, 6, 5
@@ -120,6 +121,11 @@ def test_partial_views_recover_the_truth_better_than_whole_views_only():
         cams = list(res.cameras.values())
         errs[name] = (sum(np.abs(np.asarray(cam.K) - truth["K"][c]).sum() for c, cam in enumerate(cams)),
                       sum(np.abs(cam.T - truth["T"][c]).sum() for c, cam in enumerate(cams)))
+        # The rig figure's graph (``_rig_figures.shared_views``): per pair, the kept views both cameras saw.
+        seen = mask[:, np.asarray(res.observations.views)].any(-1)
+        idx = {f"cam{c}": c for c in range(len(mask))}
+        assert shared_views(res) == {(a, b): int(np.sum(seen[idx[a]] & seen[idx[b]])) for a, b in shared_views(res)}
+        assert len(shared_views(res)) == len(mask) * (len(mask) - 1) // 2
     assert errs["partial"][0] < errs["whole"][0]
     assert errs["partial"][1] < errs["whole"][1]
 

@@ -103,6 +103,21 @@ def test_three_cameras_calibrate_near_the_truth_and_the_blind_one_is_named(sessi
         assert cam["model"] == "none" and cam["image_size"] == list(SIZE) and cam["rms"] < 0.5
 
 
+def test_the_rig_figures(session):
+    """rig.png and coverage.png are drawn and named; the centres the rig figure draws (−RᵀT of the calibration's
+    R, T) are the true cameras' within 1 cm."""
+    from camfit.calib._rig_figures import camera_centres
+
+    _, out, _, stdout, _ = session
+    for name in ("rig.png", "coverage.png"):
+        assert f"figure: {out / name}" in stdout and (out / name).stat().st_size > 20_000
+    cams = {n: type("Cam", (), {"R": np.array(c["R"]), "T": np.array(c["T"])})
+            for n, c in _calibration(out)["cameras"].items()}
+    centres = camera_centres(type("Rig", (), {"cameras": cams}))
+    for c, name in enumerate("abc"):
+        np.testing.assert_allclose(centres[name][0], -TRUTH["R"][c].T @ TRUTH["T"][c], atol=0.01)
+
+
 def test_calibration_yml_reads_in_filestorage_as_the_json(session):
     """calibration.yml, read by cv2.FileStorage, holds each camera's K, D, R, T as calibration.json does."""
     _, out, _, _, _ = session
