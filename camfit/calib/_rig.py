@@ -225,16 +225,24 @@ def _rig_blocks(M, g, layout: _Layout):
 
 
 def _residuals(params, X, uv, layout: _Layout):
-    """Each camera's residuals (C, V, N, 2)."""
+    """Each camera's residuals (C, V, N, 2) (0 where its model cannot project the corner), and where it can
+    (C, V, N) (``camera.project_model``'s ``valid``)."""
     intrs, _, _, Rv, tv = params
     p_ref = jnp.einsum("vij,vnj->vni", Rv, X) + tv[:, None, :]
     R, T = _placed(params)
-    out = []
+    out, ok = [], []
     for (model, cams), intr in zip(layout.groups, intrs):
         c, rows = np.asarray(cams), RIG_MODELS[model].rows
-        out.append(jax.vmap(lambda i, R_, T_, u: rows(jnp.einsum("ij,vnj->vni", R_, p_ref) + T_, i, u)[0])(
-            intr, R[c], T[c], uv[c]))
-    return jnp.concatenate(out)[layout.inverse]
+        name = "radtan5" if model == "none" else model
+
+        def one(i, R_, T_, u):
+            p = jnp.einsum("ij,vnj->vni", R_, p_ref) + T_
+            return rows(p, i, u)[0], project_model(name, i, p).valid
+
+        r, v = jax.vmap(one)(intr, R[c], T[c], uv[c])
+        out.append(r)
+        ok.append(v)
+    return jnp.concatenate(out)[layout.inverse], jnp.concatenate(ok)[layout.inverse]
 
 
 def _apply(params, dg, dv, layout: _Layout):
@@ -336,11 +344,13 @@ def _core(X, uv, w, wfit, good, parent, source, intr0, tie, start_from, *, model
     params, it, ok, normal = _refine_views(evaluate, functools.partial(_apply, layout=layout),
                                            functools.partial(_coordinates, layout=layout), params, tie,
                                            max_iterations, xtol, anderson="rational8" in models, blocks=blocks)
-    r = _residuals(params, Xv, uv, layout)
-    e = jnp.sum(r * r, -1) * w                                          # (C, V, N)
+    r, valid = _residuals(params, Xv, uv, layout)
+    counted = w * valid.astype(w.dtype)                                 # the RMS is over the corners projected
+    e = jnp.sum(r * r, -1) * counted                                    # (C, V, N)
     w_views = jnp.swapaxes(w, 0, 1).reshape(V, -1)                      # one row pair per seen corner
     sd = _global_stddev(normal, tie, w_views, mono=True, blocks=blocks)
-    return params, matrix_to_rotvec(params[3]), it, ok, jnp.sum(e, -1), jnp.sum(w, -1), sd
+    lost = jnp.sum(w - counted, (1, 2))                                 # (C,) seen corners the model cannot project
+    return params, matrix_to_rotvec(params[3]), it, ok, jnp.sum(e, -1), jnp.sum(counted, -1), sd, lost
 
 
 # ---------------------------------------------------------------------------------------------
@@ -623,7 +633,10 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     V = np.shape(pixels)[1]
     static = dict(models=tuple(models[c] for c in order), sizes=tuple(sizes[c] for c in order),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(np.float64) if xtol is None else xtol))
-    params, rv, it, ok, e, n, sd = jax.device_get(_run(args, static))
+    params, rv, it, ok, e, n, sd, lost = jax.device_get(_run(args, static))
+    for k in np.nonzero(lost)[0]:
+        warnings.warn(f"calibrate_rig: {int(lost[k])} seen corner(s) of camera {names[order[k]]!r} lie outside its "
+                      f"{models[order[k]]} model's valid region at the fit; its RMS leaves them out", stacklevel=2)
     intrs = [None] * len(order)
     for (_, group), stacked in zip(_layout(static["models"]).groups, params[0]):
         for j, k in enumerate(group):
