@@ -169,6 +169,44 @@ def test_thin_prism_and_tilted_equal_calibratecamera(prism_lens, model, flags, n
     np.testing.assert_allclose(np.asarray(f.D), D.ravel(), atol=1e-5)
 
 
+def test_thin_prism_stereo_equals_stereocalibrate():
+    """``calibrate_stereo(distortion="thin_prism")`` (the rig's engine; k4–k6 held) on a synthetic pair with thin
+    prism lenses, 13 views of the 9×6 board in 640×480 (the shapes of the CLI test's thin-prism pair), against
+    cv2.stereoCalibrate with CALIB_THIN_PRISM_MODEL started at each camera's cv2.calibrateCamera (OpenCV 5.1
+    refuses a cold thin-prism stereoCalibrate: "Thin prism model must have 12 parameters"). The same optimum:
+    camfit's RMS no higher and within 1e-6 relative; K within 0.2 px (OpenCV's stops along the right camera's
+    flat K–distortion direction, 0.11 px off, at a higher RMS), R within 1e-3, T within 0.1 mm."""
+    rng = np.random.default_rng(3)
+    obj = board_object_points(9, 6, 0.025)
+    K1 = np.array([[520.0, 0, 318.0], [0, 515.0, 242.0], [0, 0, 1]])
+    D1 = np.array([-0.3, 0.12, 0.001, -0.0005, -0.02, 0, 0, 0, 0.002, -0.001, 0.001, 0.0005])
+    K2 = np.array([[530.0, 0, 322.0], [0, 528.0, 238.0], [0, 0, 1]])
+    D2 = np.array([-0.28, 0.1, -0.0008, 0.0006, -0.015, 0, 0, 0, -0.001, 0.0015, -0.0008, 0.001])
+    Rr, Tr = cv2.Rodrigues(np.array([0.01, -0.03, 0.005]))[0], np.array([-0.06, 0.001, 0.002])
+    L, R = [], []
+    for _ in range(13):
+        r = rng.normal(0, 0.25, 3)
+        t = np.array([rng.uniform(-0.05, 0.0), rng.uniform(-0.07, -0.02), rng.uniform(0.32, 0.42)])
+        L.append(cv2.projectPoints(obj, r, t, K1, D1)[0].reshape(-1, 2) + rng.normal(0, 0.1, (len(obj), 2)))
+        rb = cv2.Rodrigues(Rr @ cv2.Rodrigues(r)[0])[0]
+        R.append(cv2.projectPoints(obj, rb, Rr @ t + Tr, K2, D2)[0].reshape(-1, 2) + rng.normal(0, 0.1, (len(obj), 2)))
+    L, R = (np.array(v).astype(np.float32).astype(np.float64) for v in (L, R))
+    size = (640, 480)
+    s = calibrate_stereo(obj, L, R, size, distortion="thin_prism", fix=("k4", "k5", "k6"))
+    O, Lc = _cv(obj, L)
+    _, Rc = _cv(obj, R)
+    flags = C.CALIB_THIN_PRISM_MODEL
+    starts = [cv2.calibrateCamera(O, P, size, None, None, flags=flags, criteria=CRIT)[1:3] for P in (Lc, Rc)]
+    out = cv2.stereoCalibrate(O, Lc, Rc, *starts[0], *starts[1], size, flags=flags | C.CALIB_USE_INTRINSIC_GUESS,
+                              criteria=CRIT)
+    assert bool(s.converged) and np.shape(s.left.D) == (12,)
+    assert s.rms_px <= out[0] + 1e-12 and out[0] - s.rms_px < 1e-6 * out[0]
+    np.testing.assert_allclose(s.left.K, out[1], atol=0.2)
+    np.testing.assert_allclose(s.right.K, out[3], atol=0.2)
+    np.testing.assert_allclose(s.R, out[5], atol=1e-3)
+    np.testing.assert_allclose(np.ravel(s.T), out[6].ravel(), atol=1e-4)
+
+
 def test_stereo_aspect_ratio_and_fix_k3_equal_stereocalibrates(sample):
     obj, size, L, R = sample
     s = calibrate_stereo(obj, L, R, size, fix_aspect_ratio=True, fix=("k3",))
