@@ -38,8 +38,9 @@ SCALE_SIGMAS = 4.0
 """A view's log board scale this many robust σ from the median is named by ``scale_outliers`` …"""
 SCALE_FLOOR = 1.5
 """… and only if it is also more than this factor from the median (a set of near-equal scales has a tiny σ).
-OpenCV's sample: scales 0.79–1.14 of the median, robust σ 0.12 of the log; its median view doubled is named
-(2.0), its smallest doubled (1.58) is not, and is named by ``corners_outside``."""
+OpenCV's sample: scales 0.79–1.14 of the median by the corners' spread (0.77–1.15 by ``_stretch``), robust σ
+0.12 of the log; its median view doubled is named (1.93), its smallest doubled (1.49–1.58) is not, and is named by
+``corners_outside``."""
 
 MIN_VIEWS_FREE = 3
 """Distinct views needed when some intrinsic is free (the command line's rule: 2 views fitted fx 9σ off)."""
@@ -156,25 +157,51 @@ def scale_outliers(pixels: Float[np.ndarray, "V N 2"], object_points: Float[np.n
 
 def _scale_flags(px, X, sigmas: float, floor: float):
     """(the views ``scale_outliers`` names (…, V), each view's scale over the median (…, V)) of corners
-    (…, V, N, 2) of the board ``X`` (N, 3) or (…, V, N, 3); none in a set of fewer than 4 measurable views."""
+    (…, V, N, 2) of the board ``X`` (N, 3) or (…, V, N, 3); none in a set of fewer than 4 measurable views.
+
+    Two measures of a view's scale, each against its own median: the corners' spread (which a board tilted away
+    shrinks) and the affine map's largest stretch (``_stretch``, which perspective on a part of the board near
+    the image's edge inflates). A view is named only where both are off; its ratio is the one nearer 1."""
     s = np.all(np.isfinite(px), -1)                                      # (…, V, N) seen
     n = s.sum(-1)
     w = s / np.maximum(n, 1)[..., None]
     img = np.where(s[..., None], px, 0.0)
+    Xb = np.broadcast_to(X, img.shape[:-1] + (3,))
+
     def spread(y):   # the mean squared distance of the seen corners from their centroid, per view
         return np.sum(w * np.sum((y - np.einsum("...n,...ni->...i", w, y)[..., None, :]) ** 2, -1), -1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        scales = np.sqrt(spread(img) / np.maximum(spread(np.broadcast_to(X, img.shape[:-1] + (3,))), 1e-300))
-        logs = np.where((n >= 3) & np.isfinite(scales) & (scales > 0), np.log(scales), np.nan)
+        measures = (np.sqrt(spread(img) / np.maximum(spread(Xb), 1e-300)), _stretch(img, Xb, w))
+        flags, devs = zip(*(_off_median(np.where((n >= 3) & np.isfinite(m) & (m > 0), np.log(m), np.nan), sigmas,
+                                        floor) for m in measures))
+    dev = np.where(np.abs(devs[0]) <= np.abs(devs[1]), devs[0], devs[1])
+    return flags[0] & flags[1], np.exp(dev)
+
+
+def _off_median(logs, sigmas: float, floor: float):
+    """(where a log scale (…, V) is more than ``sigmas`` robust σ and ``floor`` from its set's median, its
+    deviation); none in a set of fewer than 4 measurable views."""
     ok = np.isfinite(logs)
     enough = ok.sum(-1, keepdims=True) >= 4
-    logs_ok = np.where(enough, logs, 0.0)                                # a set too small is not measured
+    logs_ok = np.where(enough & ok, logs, 0.0)                           # a set too small is not measured
     median = np.median if np.all(ok | ~enough) else np.nanmedian         # nanmedian is slow; rarely needed
-    med = median(logs_ok, -1, keepdims=True)
-    sigma = 1.4826 * median(np.abs(logs_ok - med), -1, keepdims=True)
+    med = median(np.where(enough, logs, 0.0), -1, keepdims=True)
+    sigma = 1.4826 * median(np.abs(np.where(enough, logs, 0.0) - med), -1, keepdims=True)
     lim = np.maximum(sigmas * sigma, np.log(floor))
     dev = logs_ok - med
-    return ok & enough & (np.abs(np.where(ok, dev, 0.0)) > lim), np.exp(dev)
+    return ok & enough & (np.abs(np.where(ok, dev, 0.0)) > lim), dev
+
+
+def _stretch(img, X, w):
+    """Per view, the largest stretch (σ_max) of the least-squares affine map from the board's corners X (…, N, 3)
+    to their pixels (…, N, 2), weights w (…, N): a board tilted away keeps its full scale across the tilt axis,
+    where the corners' spread shrinks with the cosine."""
+    def centred(y):
+        return y - np.einsum("...n,...ni->...i", w, y)[..., None, :]
+    Xc, Yc = centred(X), centred(img)
+    Sxx = np.einsum("...n,...ni,...nj->...ij", w, Xc, Xc)
+    Syx = np.einsum("...n,...ni,...nj->...ij", w, Yc, Xc)
+    return np.linalg.svd(Syx @ np.linalg.pinv(Sxx), compute_uv=False)[..., 0]
 
 
 def _listed(items: list, k: int = 3) -> str:

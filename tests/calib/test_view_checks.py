@@ -60,11 +60,11 @@ def test_a_view_from_an_image_twice_the_size_is_named(sample):
         assert out and {v for v, *_ in out} == {names[i]}
         expect = np.nonzero((bad[i, :, 0] > W - 0.5) | (bad[i, :, 1] > H - 0.5))[0]
         assert [k for _, k, _, _ in out] == expect.tolist()
-    # The scale check names left11 doubled (2.0 of the median); left07 doubled (1.58) lies within the set's own
-    # range of scales (0.79–1.14, robust σ 0.12 of the log), so only corners_outside names it.
+    # The scale check names left11 doubled (1.93 of the median by the measure nearer 1); left07 doubled (1.49–1.58)
+    # lies within the set's own range of scales (0.77–1.15), so only corners_outside names it.
     assert scale_outliers(np.where(np.arange(13)[:, None, None] == 6, 2 * px, px), X, names) == []
     (name, ratio), = scale_outliers(bad, X, names)
-    assert name == names[9] and ratio == pytest.approx(2.0, rel=0.05)
+    assert name == names[9] and ratio == pytest.approx(1.93, rel=0.02)
 
 
 def test_pixels_scaled_far_outside_any_image_are_named(sample):
@@ -119,3 +119,27 @@ def test_the_batch_screen_flags_exactly_the_rigs_refused_one_by_one(sample):
             refused.append(True)
     np.testing.assert_array_equal(flagged, refused)
     assert 10 < sum(refused) < 50                                             # the sweep holds both kinds
+
+
+def test_a_board_tilted_away_is_not_from_another_image_size():
+    """A board seen at 70° and a third farther than the others is a sound view: its corners' spread shrinks by
+    the distance and by about cos 70° along the tilt (0.58× the median: the spread alone would name it), while
+    the affine map's stretch across the tilt axis keeps the distance's 0.75×, so the check does not name it.
+    Another view's pixels doubled about the image centre are still named, and only they."""
+    import cv2
+
+    from camfit.calib import board_object_points
+
+    X = board_object_points(9, 6, 0.025)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    rng = np.random.default_rng(5)
+    poses = [(rng.normal(0, 0.15, 3), np.array([-0.1, -0.06, 0.45])) for _ in range(11)]
+    poses.append((np.array([np.radians(70.0), 0.0, 0.0]), np.array([-0.1, -0.06, 0.6])))
+    px = np.stack([cv2.projectPoints(X, r, t, K, None)[0].reshape(-1, 2) for r, t in poses])
+    names = [f"v{i}" for i in range(len(px))]
+    spread = np.sqrt(np.sum(np.var(px, axis=1), -1))
+    assert spread[-1] / np.median(spread) < 0.62
+    assert scale_outliers(px, X, names) == []
+    doubled = px.copy()
+    doubled[3] = 2 * (px[3] - [319.5, 239.5]) + [319.5, 239.5]
+    assert [n for n, _ in scale_outliers(doubled, X, names)] == ["v3"]
