@@ -673,7 +673,7 @@ def _holds_xi(fix) -> bool:
 def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
     """The lowest-RMS converged fit of ``res`` and ``rerun(K, dist)`` from each of ``OMNIDIR_RESTARTS`` (every
     calibrated camera started at its fit, each omnidir camera's ξ moved)."""
-    best = res
+    best, said = res, []
     at = RIG_MODELS["omnidir"].names.index("xi") - 4
     for move in OMNIDIR_RESTARTS:
         K0, d0 = {}, {}
@@ -685,11 +685,15 @@ def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
                 K[:2, :2] *= scale
                 d = np.r_[d[:at] * scale, xi, np.zeros(len(d) - at - 1)]
             K0[name], d0[name] = K, d
-        other = rerun(K0, d0)
+        with warnings.catch_warnings(record=True) as caught:   # a further start's warnings: only if it is kept
+            warnings.simplefilter("always")
+            other = rerun(K0, d0)
         # A lower RMS counts only over as many corners: Mei's model leaves out (weight 0) a corner it cannot see.
         if (other.converged and other.rms_px < best.rms_px * (1.0 - 1e-9)
                 and _valid_corners(other) >= _valid_corners(best)):
-            best = other
+            best, said = other, caught
+    for w in said:
+        warnings.warn(w.message, w.category, stacklevel=3)
     return best
 
 
