@@ -647,8 +647,9 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
         at += len(RIG_MODELS[models[c]].names) + (6 if k else 0)
     rvecs, tvecs = np.full((V, 3), np.nan), np.full((V, 3), np.nan)
     rvecs[views], tvecs[views] = rv, np.asarray(params[4])
+    rms = float(np.sqrt(e.sum() / n.sum())) if n.sum() > 0 else float("nan")   # no corner projected: no fit
     res = RigCalibration({nm: cams[nm] for nm in names if nm in cams}, names[ref], rvecs, tvecs,
-                         float(np.sqrt(e.sum() / n.sum())), int(it), bool(ok), empty,
+                         rms, int(it), bool(ok) and np.isfinite(rms), empty,
                          tuple(int(v) for v in sorted(set(range(V)) - set(views))),
                          RigInputs(args[0], args[3], args[8], tuple(names[c] for c in order), np.asarray(views)))
     if K is None and dist is None and not fix_intrinsics and "omnidir" in static["models"] and not _holds_xi(fix):

@@ -131,3 +131,45 @@ def test_truth_from_a_cold_start(model):
     res = calibrate_camera(rig.object_points, rig.pixels[0], rig.image_size, distortion=model)
     np.testing.assert_allclose([res.coefficients[f] for f in res.coefficients], rig.params[0], rtol=1e-7, atol=1e-7)
     assert res.rms_px < 1e-8 and res.converged
+
+
+def test_corners_outside_the_models_valid_region_are_named_and_not_counted():
+    """exp10's omnidir rig 1204 (180–200°): started at ξ + 1 from its cold fit, the rig fit ends with seen corners
+    outside Mei's valid region (200 of them in one run, more under the suite's XLA options: the path is chaotic),
+    which it then cannot project: a warning names the camera and the count, the count is a host recount's, and
+    the RMS is over the corners it projects. The cold call, whose further starts include that one, keeps the
+    better fit and says nothing."""
+    import re
+    import warnings
+
+    from data_synth.wide import wide_rig
+
+    from camfit.calib import calibrate_rig
+    from camfit.calib._rig import predicted_pixels
+
+    rig = wide_rig("omnidir", seed=1204, fov_bucket=(180.0, 200.0), n_views=12, pixel_sigma=0.3)
+    px = np.where(rig.mask[..., None], rig.pixels, np.nan)[:1]
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        cold = calibrate_camera(rig.object_points, px[0], rig.image_size, distortion="omnidir", mask=rig.mask[0])
+    assert cold.converged and cold.rms_px < 0.45 and not [w for w in said if "valid region" in str(w.message)]
+    cam = cold.rig.cameras["cam0"]
+    K, d = np.array(cam.K), np.array(cam.dist)
+    scale = (2.0 + d[1]) / (1.0 + d[1])
+    K[:2, :2] *= scale
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        other = calibrate_rig(rig.object_points, px, rig.mask[:1], rig.image_size, distortion="omnidir", K=[K],
+                              dist=[np.r_[d[0] * scale, d[1] + 1.0, np.zeros(len(d) - 2)]], fix=("s",))
+    named = [re.search(r"(\d+) seen corner\(s\) of camera 'cam0' lie outside its omnidir model's valid region",
+                       str(w.message)) for w in said]
+    named = [int(m.group(1)) for m in named if m]
+    views = np.asarray(other.observations.views)
+    uv, valid = predicted_pixels(other)["cam0"]
+    seen = rig.mask[0][views]
+    assert named == [int((seen & ~valid).sum())] and named[0] > 0
+    err = np.sum((uv - px[0][views]) ** 2, -1)[seen & valid]
+    if err.size:
+        assert other.rms_px == pytest.approx(float(np.sqrt(np.mean(err))), rel=1e-9)
+    else:
+        assert np.isnan(other.rms_px)
