@@ -372,7 +372,7 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
     if call is not None:
         return call(*args)
     spec = _spec(args)
-    tail = f"|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
+    tail = _ident_tail(spec, args)
     if isinstance(fn, Stages):
         call = _staged_program(fn, key, tail, cache, args) or fn
     else:
@@ -381,6 +381,13 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
         call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
     _EXPORTS[fast] = call
     return call(*args)
+
+
+def _ident_tail(spec, args) -> str:
+    """What a kept program's identity adds to its key: the arguments' spec and tree, the JAX and camfit versions."""
+    import jax
+
+    return f"|{spec}|{jax.tree_util.tree_structure(args)}|jax {jax.__version__}|{_camfit_version()}"
 
 
 def _fast_key(key: str, cache: Path, args) -> tuple:
@@ -414,7 +421,7 @@ def prepare_traced_once(fn, key: str, *spec, options: dict | None = None):
     done = Future()
     _PENDING[fast] = done
     try:
-        tail = f"|{_spec(spec)}|{jax.tree_util.tree_structure(spec)}|jax {jax.__version__}|{_camfit_version()}"
+        tail = _ident_tail(_spec(spec), spec)
         exp = _traced(fn, key + tail, cache, spec)
         if exp is None:
             done.set_result(fn)

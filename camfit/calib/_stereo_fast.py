@@ -589,13 +589,18 @@ def _fix_value(name: str, value):
     return value
 
 
+def global_size(ni: int) -> int:
+    """The joint fit's global parameters: two cameras' ``ni`` intrinsics, R and T (a mono fit holds the rest)."""
+    return 2 * ni + 6
+
+
 def _tie_matrix(ni: int, held, *, fix_intrinsics: bool = False, aspect=None, same_focal_length: bool = False,
                 mono: bool = False) -> np.ndarray:
     """P of g = P·θ over the ng = 2·ni + 6 global parameters (an array passed to the executable): held parameters
     (``held`` indices, ``fix_intrinsics``, the right eye and R, T of ``mono``) have zero columns and rows;
     ``aspect`` (a_left, a_right) ties fx = a·fy per eye (CALIB_FIX_ASPECT_RATIO); ``same_focal_length`` ties the
     right eye's fx, fy to the left's (CALIB_SAME_FOCAL_LENGTH)."""
-    ng = 2 * ni + 6
+    ng = global_size(ni)
     link = {i: (i, 1.0) for i in range(ng)}                 # g_i = coef · g_master
     held = set(held)
     if fix_intrinsics:

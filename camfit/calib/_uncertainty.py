@@ -44,13 +44,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._checks import any_traced, is_concrete
 from .._compile_cache import call_traced_once, prepare_traced_once, program_key, program_options
 from ..camera._distortion import undistort_normalized
 from ..camera._models import unproject_model
 from ..geometry._rotvec import rotvec_to_matrix
 from ..numerics import arrow_covariance, arrow_inverse_blocks
 from . import _rig
-from ._stereo_fast import DISTORTION_MODELS, CameraCalibration, StereoCalibration, _d8, _eye_rows, _evaluate, _normal
+from ._stereo_fast import (DISTORTION_MODELS, CameraCalibration, StereoCalibration, _d8, _evaluate, _eye_rows, _normal,
+                           global_size)
 
 CAMERAS = ("left", "right")
 GRID_FRACTIONS = (0.1, 0.5, 0.9)   # the reported 3 × 3 grid: 10/50/90 % of the width and height, rows from the top
@@ -106,7 +108,7 @@ def start_uncertainty_programs(mono: bool, n_views: int, n_corners: int, distort
     dtype, V, N, nd = _float(), int(n_views), int(n_corners), DISTORTION_MODELS[distortion]
     cam, poses = (sds((3, 3), dtype), sds((nd,), dtype)), (sds((V, 3), dtype), sds((V, 3), dtype))
     fields = cam + poses if mono else cam + cam + (sds((3, 3), dtype), sds((3,), dtype)) + poses
-    ng = 2 * (4 + nd) + 6
+    ng = global_size(4 + nd)
     obs = (sds((V, N, 3), dtype), sds((V, N), dtype), sds((ng, ng), dtype))
     scalar = sds((), dtype)
 
@@ -166,7 +168,7 @@ def _per_pixel(solution, covariances, keys: tuple, data: tuple, rest: tuple, pix
     traced; else each a kept program (``_kept``), the second on CHUNK pixels a call (the last chunk padded)."""
     lead, flat = pixels.shape[:-1], pixels.reshape(-1, 2)
     pick = 0 if covariance else 1
-    if _is_traced((data, rest, pixels)):
+    if any_traced(data, rest, pixels):
         out = _jitted(_whole(solution, covariances))(data, rest, flat)[pick]
         return out.reshape(lead + out.shape[1:])
     params, blocks = _kept(solution, keys[0], *data)[:2]
@@ -217,10 +219,6 @@ def _padded(flat: np.ndarray) -> np.ndarray:
     return np.concatenate([flat, np.broadcast_to(first, (CHUNK * max(1, -(-n // CHUNK)) - n, 2))])
 
 
-def _is_traced(tree) -> bool:
-    return any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(tree))
-
-
 def _float():
     """The dtype of camfit's arrays here: float64 where JAX runs in 64 bits, else float32."""
     return np.dtype(jnp.result_type(float))
@@ -233,7 +231,7 @@ def _host(tree, dtype):
 
 def _array(a, dtype):
     """``a`` in ``dtype``: a numpy array on the host, a traced one left to the trace."""
-    return jnp.asarray(a, dtype) if isinstance(a, jax.core.Tracer) else np.asarray(a, dtype)
+    return np.asarray(a, dtype) if is_concrete(a) else jnp.asarray(a, dtype)
 
 
 def _pixel_array(pixels, dtype):

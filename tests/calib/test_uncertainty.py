@@ -160,14 +160,28 @@ def test_the_calibration_files_carry_the_grid(sample, tmp_path):
     assert "left 0.194 px at the centre" in line and "right 0.227 px at the centre" in line
 
 
-def test_the_record_runs_kept_programs(sample):
+@pytest.fixture
+def kept_cache(tmp_path):
+    """A persistent cache folder for camfit's kept programs (``call_traced_once``): the suite's own, or under
+    CAMFIT_NO_CACHE=1 one of this test's for its duration."""
+    from camfit import _compile_cache
+
+    if _compile_cache.persistent_cache_dir() is not None:
+        yield
+        return
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    try:
+        yield
+    finally:
+        jax.config.update("jax_compilation_cache_dir", None)
+
+
+def test_the_record_runs_kept_programs(sample, kept_cache):
     """The record's programs are kept as traced programs (``call_traced_once``, ``jax.export``), so that a later
     process neither traces nor compiles them: none fell back to a program traced in every process (as one whose
     output ``jax.export`` cannot serialize would)."""
     from camfit import _compile_cache
 
-    if _compile_cache.persistent_cache_dir() is None:
-        pytest.skip("the persistent cache is off (CAMFIT_NO_CACHE)")
     res, size = sample[:2]
     U.uncertainty_record(res, size)
     ours = [(k[0], v) for k, v in _compile_cache._EXPORTS.items() if "uncertainty" in k[0]]
@@ -175,7 +189,7 @@ def test_the_record_runs_kept_programs(sample):
     assert len(ours) >= 2 and not [k for k, v in ours if any(v is p for p in plain)]
 
 
-def test_programs_started_before_the_fit_are_the_ones_run(sample):
+def test_programs_started_before_the_fit_are_the_ones_run(sample, kept_cache):
     """``start_uncertainty_programs`` (which ``camfit calibrate`` starts beside its fit) makes, from the shapes
     alone, the very programs ``projection_uncertainty`` then runs: the call traces and compiles nothing, where
     without them it traces its two programs (this test's first half)."""
@@ -183,8 +197,6 @@ def test_programs_started_before_the_fit_are_the_ones_run(sample):
 
     from camfit import _compile_cache
 
-    if _compile_cache.persistent_cache_dir() is None:
-        pytest.skip("the persistent cache is off (CAMFIT_NO_CACHE)")
     res, size = sample[:2]
     q = np.array([[200.0, 150.0]])
 
