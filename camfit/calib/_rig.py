@@ -627,6 +627,20 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     if not jax.config.jax_enable_x64:
         warnings.warn("calibrate_rig: JAX's x64 is off, so the fit runs in float32; "
                       "call jax.config.update('jax_enable_x64', True) first for float64", stacklevel=2)
+    fit = functools.partial(_fit, object_points, pixels, mask, image_sizes, reference, distortion, fix,
+                            camera_names, fix_intrinsics=fix_intrinsics, weights=weights,
+                            max_iterations=max_iterations, xtol=xtol)
+    res, projected = fit(K, dist)
+    if (K is None and dist is None and not fix_intrinsics and not _holds_xi(fix)
+            and any(c.model == "omnidir" for c in res.cameras.values())):
+        res = _omnidir_restarts(res, projected, fit)
+    return res
+
+
+def _fit(object_points, pixels, mask, image_sizes, reference, distortion, fix, camera_names, K, dist, *,
+         fix_intrinsics, weights, max_iterations, xtol) -> tuple:
+    """``calibrate_rig``'s one fit from the start ``K``, ``dist``: (its ``RigCalibration``, how many seen corners
+    its cameras' models project at the fit, the corners its RMS counts)."""
     args, names, models, sizes, order, views, ref, empty = _prepared(
         object_points, pixels, mask, image_sizes, reference, distortion, fix, camera_names, K, dist,
         fix_intrinsics, weights)
@@ -636,7 +650,7 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
     params, rv, it, ok, e, n, sd, lost = jax.device_get(_run(args, static))
     for k in np.nonzero(lost)[0]:
         warnings.warn(f"calibrate_rig: {int(lost[k])} seen corner(s) of camera {names[order[k]]!r} lie outside its "
-                      f"{models[order[k]]} model's valid region at the fit; its RMS leaves them out", stacklevel=2)
+                      f"{models[order[k]]} model's valid region at the fit; its RMS leaves them out", stacklevel=3)
     intrs = [None] * len(order)
     for (_, group), stacked in zip(_layout(static["models"]).groups, params[0]):
         for j, k in enumerate(group):
@@ -652,11 +666,7 @@ def calibrate_rig(object_points: Float[np.ndarray, "N 3"], pixels: Float[np.ndar
                          rms, int(it), bool(ok) and np.isfinite(rms), empty,
                          tuple(int(v) for v in sorted(set(range(V)) - set(views))),
                          RigInputs(args[0], args[3], args[8], tuple(names[c] for c in order), np.asarray(views)))
-    if K is None and dist is None and not fix_intrinsics and "omnidir" in static["models"] and not _holds_xi(fix):
-        res = _omnidir_restarts(res, lambda K0, d0: calibrate_rig(
-            object_points, pixels, mask, image_sizes, reference=reference, distortion=distortion, fix=fix,
-            camera_names=camera_names, K=K0, dist=d0, weights=weights, max_iterations=max_iterations, xtol=xtol))
-    return res
+    return res, int(n.sum())
 
 
 OMNIDIR_RESTARTS = (lambda xi: xi + 1.0, lambda xi: 0.5 * xi)
@@ -671,9 +681,9 @@ def _holds_xi(fix) -> bool:
     return any(str(k).split(".")[-1] == "xi" for k in (fix or ()))
 
 
-def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
-    """The lowest-RMS converged fit of ``res`` and ``rerun(K, dist)`` from each of ``OMNIDIR_RESTARTS`` (every
-    calibrated camera started at its fit, each omnidir camera's ξ moved)."""
+def _omnidir_restarts(res: RigCalibration, projected: int, rerun) -> RigCalibration:
+    """The lowest-RMS converged fit of ``res`` (``projected`` corners) and ``rerun(K, dist)`` (``_fit``) from each of
+    ``OMNIDIR_RESTARTS`` (every calibrated camera started at its fit, each omnidir camera's ξ moved)."""
     best, said = res, []
     at = RIG_MODELS["omnidir"].names.index("xi") - 4
     for move in OMNIDIR_RESTARTS:
@@ -688,21 +698,13 @@ def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
             K0[name], d0[name] = K, d
         with warnings.catch_warnings(record=True) as caught:   # a further start's warnings: only if it is kept
             warnings.simplefilter("always")
-            other = rerun(K0, d0)
+            other, counted = rerun(K0, d0)
         # A lower RMS counts only over as many corners: Mei's model leaves out (weight 0) a corner it cannot see.
-        if (other.converged and other.rms_px < best.rms_px * (1.0 - 1e-9)
-                and _valid_corners(other) >= _valid_corners(best)):
-            best, said = other, caught
+        if other.converged and other.rms_px < best.rms_px * (1.0 - 1e-9) and counted >= projected:
+            best, projected, said = other, counted, caught
     for w in said:
         warnings.warn(w.message, w.category, stacklevel=3)
     return best
-
-
-def _valid_corners(res: RigCalibration) -> int:
-    """How many of the fit's seen corners its cameras' models can project (``camera.project_model``'s ``valid``)."""
-    w = res.observations.weights
-    return sum(int(np.sum(valid & (np.asarray(w[k]) > 0)))
-               for k, (_, valid) in enumerate(predicted_pixels(res).values()))
 
 
 def predicted_pixels(res: RigCalibration) -> dict:
