@@ -9,6 +9,9 @@ corners outside the image or the image circle are masked out; 0.3 px of noise), 
 Methods, each from no initial guess:
 - camfit: ``camfit.calib.calibrate_camera(..., distortion=<the rig's model>, mask=...)`` on every view, whole or
   in part (skew held).
+- camfit.fit: the general fitter (``camfit.fit(make_problem(...), FitModel(distortion=<the rig's model>))``: the
+  chapter's frustum with the model's lens in place of the perspective divide, the corners seen, skew 0), from its
+  linear (perspective DLT) start and its further starts.
 - cv2.fisheye.calibrate (fisheye rigs; CALIB_RECOMPUTE_EXTRINSIC | CALIB_FIX_SKEW) and cv2.omnidir.calibrate
   (every rig; CALIB_FIX_SKEW; on a non-omnidir rig it fits Mei's model to another lens) on the *whole* views only
   (every corner seen: OpenCV takes no partial boards); the table says how many views that kept.
@@ -34,7 +37,8 @@ rim of a wide lens a board does) — it is counted as failing to start, and cali
 or views (what a user would do next): the list below gives that outcome.
 
 Time: wall clock per calibration, warm (camfit's first call per model compiles its program, reported apart; the
-later calls reuse it, every rig having the same shapes).
+later calls reuse it, every rig having the same shapes). camfit.fit's programs are shaped by the corners seen,
+which differ per rig: each rig is fitted twice and the second call timed.
 
     python experiments/exp10_fisheye.py            # 4 models × 4 buckets × 13 seeds = 208 rigs
     python experiments/exp10_fisheye.py --quick    # 4 × 4 × 2 = 32 rigs
@@ -85,7 +89,7 @@ C_TOL_PX = 5.0
 F_TOL = 0.01
 N_VIEWS = 12
 CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-METHODS = ("camfit", "cv2.fisheye", "cv2.omnidir")
+METHODS = ("camfit", "camfit.fit", "cv2.fisheye", "cv2.omnidir")
 OUTCOMES = ("fails to start", "fails to converge", "converged wrong", "reaches truth")
 
 _project = jax.jit(project_model, static_argnums=0)
@@ -161,6 +165,39 @@ def run_camfit(rig, start_at_truth=False, mask=None):
         rec["start"] = "non-finite answer"
         return rec, None
     rec["rms"] = reprojection_rms(rig.model, params, rig, views, (r.rvecs[views], r.tvecs[views]), mask[views])
+    return rec, params
+
+
+def run_camfit_fit(rig):
+    """(record, fitted params in the model's field order, skew 0, or None) of camfit's general fitter on camera 0's
+    seen corners, each view with a corner a rig pose."""
+    from camfit import result_to_dict
+    from camfit.camera import camera_model
+    from camfit.fit import FitModel, fit, make_problem
+
+    mask = rig.mask[0]
+    views = np.flatnonzero(mask.any(-1))
+    obs = [dict(eye="mono", rig_pose=k, point_index=np.flatnonzero(mask[v]).tolist(),
+                pixels=rig.pixels[0][v][mask[v]].tolist()) for k, v in enumerate(views)]
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            r = fit(make_problem(rig.object_points, obs, rig.image_size), FitModel(distortion=rig.model))
+    except (ValueError, RuntimeError) as err:
+        return dict(start=f"{type(err).__name__}: {err}", seconds=time.perf_counter() - t0), None
+    dt = time.perf_counter() - t0
+    cam = result_to_dict(r)["eyes"]["mono"]["opencv"]
+    K = np.asarray(cam["K"])
+    named = dict(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]) | cam["lens"]
+    params = np.array([named.get(f, 0.0) for f in camera_model(rig.model).fields])
+    rec = dict(seconds=dt, converged=bool(r.converged), iterations=int(r.iterations), rms_reported=r.rms_px,
+               start_kept=r.start, views_used=len(views), warnings=[str(w.message)[:300] for w in caught] + r.warnings)
+    if not np.all(np.isfinite(params)):
+        rec["start"] = "non-finite answer"
+        return rec, None
+    poses = ([p["rvec"] for p in cam["poses"]], [p["tvec"] for p in cam["poses"]])
+    rec["rms"] = reprojection_rms(rig.model, params, rig, views, poses, mask[views])
     return rec, params
 
 
@@ -291,6 +328,13 @@ def run(seeds: int) -> tuple[list, dict]:
                     gap = map_error(model, cold, (grid[0], np.asarray(_project(model, params, grid[0])[0])))
                     rows[-2].update(gap_to_truth_start_px=gap, same_optimum=bool(
                         abs(cold_rms - ref["rms"]) <= SAME_RMS_REL * ref["rms"] or gap <= SAME_MAP_PX))
+                first_rec, _ = run_camfit_fit(rig)    # compiles where this rig's corner count is a new shape
+                rec, params = run_camfit_fit(rig)
+                rec["seconds_first"] = first_rec["seconds"]
+                if "fit " + model not in first:
+                    first["fit " + model] = first_rec["seconds"]
+                rows.append(base | dict(method="camfit.fit", fit_model=model) | judge(rec, model, params, rig, grid)
+                            | dict(params=None if params is None else params.tolist()))
                 if model == "fisheye":
                     rec, params = run_cv_fisheye(rig)
                     rows.append(base | dict(method="cv2.fisheye", fit_model="fisheye")
@@ -351,7 +395,9 @@ def summary(rows, first) -> list[dict]:
 def figure(summ, path):
     import matplotlib.pyplot as plt
 
-    colors = {"camfit": "C0", "cv2.fisheye": "C3", "cv2.omnidir": "C2"}
+    colors = {"camfit": "C0", "camfit.fit": "C9", "cv2.fisheye": "C3", "cv2.omnidir": "C2"}
+    labels = {"camfit": "camfit calibrate_camera", "camfit.fit": "camfit.fit (the general fitter)"}
+    width = 0.8 / len(METHODS)
     fig, axes = plt.subplots(1, len(WIDE_MODELS), figsize=(15, 4.6), sharey=True)
     for ax, model in zip(axes, WIDE_MODELS):
         buckets = list(dict.fromkeys(r["fov"] for r in summ if r["model"] == model))
@@ -361,14 +407,14 @@ def figure(summ, path):
                          None) for b in buckets]
             if all(v is None for v in vals):
                 for xi in x:
-                    ax.text(xi + (j - 1) * 0.27, 3, "n/a", ha="center", fontsize=7, rotation=90, color=colors[method])
+                    ax.text(xi + (j - 1.5) * width, 3, "n/a", ha="center", fontsize=7, rotation=90, color=colors[method])
                 continue
             h = [100 * v["share"] if v else 0 for v in vals]
-            bars = ax.bar(x + (j - 1) * 0.27, h, 0.27, color=colors[method], label=method)
+            bars = ax.bar(x + (j - 1.5) * width, h, width, color=colors[method], label=labels.get(method, method))
             for b, v in zip(bars, vals):
                 if v:
                     ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{100 * v['share']:.0f}",
-                            ha="center", fontsize=7)
+                            ha="center", fontsize=5.5)
         ax.set_xticks(x, buckets, fontsize=8)
         ax.set_xlabel("field of view")
         ax.set_title(f"{model} rigs" + (" (OpenCV: Mei's model)" if model in ("eucm", "double_sphere") else ""),
@@ -377,17 +423,17 @@ def figure(summ, path):
         ax.axhline(99, color="k", lw=0.6, ls="--")
     axes[0].set_ylabel("reaches truth (%)   [dashed: 99 %]")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(METHODS), fontsize=8, frameon=False)
     fig.suptitle("Cold-start calibrations that reach the truth, per fov bucket (experiment 10); OpenCV on the "
                  "whole views only", fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=110)
 
 
-def failures_text(rows) -> str:
-    bad = [r for r in rows if r["method"] == "camfit" and r["outcome"] != "reaches truth"]
+def failures_text(rows, method: str = "camfit") -> str:
+    bad = [r for r in rows if r["method"] == method and r["outcome"] != "reaches truth"]
     if not bad:
-        return "None: camfit reached the truth on every rig."
+        return f"None: {method} reached the truth on every rig."
     lines = []
     for r in bad:
         why = r.get("start") or r.get("wrong_why") or "not converged"
@@ -396,6 +442,7 @@ def failures_text(rows) -> str:
             what = f"{t['views_dropped']} view(s)" if t.get("views_dropped") else f"{t['dropped']} corner(s)"
             why += (f" — again without those {what}: {t['outcome']}, RMS {t.get('rms') or float('nan'):.3g} px,"
                     f" map err {t.get('map_px') or float('nan'):.3g} px")
+        why += f" (start kept: {r['start_kept']})" if r.get("start_kept") else ""
         fit = "" if r["outcome"] == "fails to start" else (
             f"; RMS {r['rms']:.3g} px, map err {r['map_px']:.3g} px, |Δc| {r['dc_px']:.3g} px (σ_c "
             f"{r.get('sd_c_px', float('nan')):.3g} px), the truth-started fit's optimum: {r.get('same_optimum')}, "
@@ -463,14 +510,19 @@ def main(argv):
                sum(r["method"] == m for r in rows)) for m in METHODS + ("camfit from truth",)}
     cf_warm = [r["seconds"] for r in rows if r["method"] == "camfit" and not r.get("first_call")
                and r["outcome"] != "fails to start"]
+    gf_warm = [r["seconds"] for r in rows if r["method"] == "camfit.fit" and r["outcome"] != "fails to start"]
+    gf_first = [r["seconds_first"] for r in rows if r["method"] == "camfit.fit" and r["outcome"] != "fails to start"]
     fe = [r["seconds"] for r in rows if r["method"] == "cv2.fisheye" and r["outcome"] != "fails to start"]
     om = [r["seconds"] for r in rows if r["method"] == "cv2.omnidir" and r["outcome"] != "fails to start"]
     lines = [f"- {n_rigs} rigs ({seeds} seeds per model × fov bucket), {total:.0f} s in all (rig generation, "
-             "camfit twice, OpenCV)."]
+             "camfit's calibrate_camera twice and camfit.fit once, OpenCV)."]
     lines += [f"- {m}: reaches truth on **{a}/{b} = {100 * a / max(b, 1):.1f} %**" for m, (a, b) in tot.items()]
-    lines += [f"- camfit's first call per model (compiles the program): "
+    lines += [f"- camfit's first call per model (compiles the program; `fit …`: camfit.fit's): "
               + ", ".join(f"{m} {s:.1f} s" for m, s in first.items()),
-              f"- warm time per calibration (median): camfit {1e3 * _median(cf_warm):.0f} ms, cv2.fisheye "
+              f"- warm time per calibration (median): camfit {1e3 * _median(cf_warm):.0f} ms, camfit.fit "
+              f"{1e3 * (_median(gf_warm) or np.nan):.0f} ms (its further starts included; the rig's second call: "
+              f"the first, {1e3 * (_median(gf_first) or np.nan):.0f} ms, compiles where its corner count is a new "
+              "shape), cv2.fisheye "
               f"{1e3 * (_median(fe) or np.nan):.0f} ms (where it started), cv2.omnidir "
               f"{1e3 * (_median(om) or np.nan):.0f} ms."]
     cols = ["model", "fov", "method", "rigs", "views kept (of 12)", "fails to start", "fails to converge",
@@ -490,6 +542,7 @@ def main(argv):
          "`camfit from truth` starts at the true lens: the data's own limit."),
         ("Why camfit failed", diagnosis(rows)),
         ("Where camfit did not reach the truth", failures_text(rows)),
+        ("Where camfit.fit did not reach the truth", failures_text(rows, "camfit.fit")),
         ("Why OpenCV failed to start", cv_reasons(rows)),
         ("Figure", "![success per bucket](success_per_bucket.png)"),
     ])

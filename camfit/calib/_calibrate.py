@@ -21,7 +21,8 @@ import numpy as np
 
 from .. import _json_fields as J
 from ..fit._fit import FitResult, fit
-from ..fit._problem import DIST_NAMES, FitModel, make_problem
+from ..fit._model import dist_slots
+from ..fit._problem import FitModel, make_problem
 from ._views import detect_views, natural_sorted
 
 TANS = ("tan_left", "tan_right", "tan_down", "tan_up")
@@ -189,7 +190,7 @@ def intrinsics_of(res: FitResult, group: str, eye: str) -> dict:
     """The fitted tangents and distortion of a mono fit, renamed for a stereo fit's group/eye."""
     out = {f"frustum.{group}.{t}": res.param(f"frustum.mono.{t}") for t in TANS}
     if res.layout.dist is not None:
-        for c in DIST_NAMES:
+        for c in dist_slots(res.model.distortion):
             out[f"distortion.{eye}.{c}"] = res.param(f"distortion.mono.{c}")
     return out
 

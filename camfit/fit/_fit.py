@@ -23,9 +23,9 @@ from ._closed_form import image_dlts, mirrored_images
 from ._start import initial_theta
 from .._compile_cache import Stages, call_traced_once, program_key
 from ..numerics import NEAR_PLANAR, least_squares, planarity
-from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, obs_data,
-                     obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
-from ._problem import FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
+from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, global_columns, image_rows, lens_slots,
+                     lens_start, obs_data, obs_jacobians, obs_layout, obs_residual, pose_columns, residuals)
+from ._problem import WIDE_LENSES, FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_jacobian, report_poses
 from ._sanity import check_fit_arguments, check_step_count, check_tolerance, checked_result
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
@@ -34,13 +34,17 @@ from .._sharding import batch_layout, finish, per_device, place_batch, to_host
 
 
 def given_values(layout: Layout, structure: FitStructure, model: FitModel):
-    """θ-sized (values, initial-or-fixed mask) from the model's ``fixed``/``initial`` and near/far defaults."""
+    """θ-sized (values, initial-or-fixed mask) from the model's ``fixed``/``initial``, the near/far defaults and a
+    wide lens' start (``lens_start``)."""
     vals = np.zeros(layout.size)
     mask = np.zeros(layout.size, bool)
     near_far = [(near, far) for *_tangents, near, far in layout.frustum]   # θ indices of each group's planes
     for near, far in near_far:
         vals[near], vals[far] = model.near, model.far
         mask[near] = mask[far] = True
+    for i, v in expand_values(layout.names, lens_start(model.distortion), "initial").items():
+        vals[i] = v
+        mask[i] = True
     for src, field in ((model.initial_dict, "initial"), (model.fixed_dict, "fixed")):
         for i, v in expand_values(layout.names, src, field).items():
             vals[i] = v
@@ -424,7 +428,7 @@ def fit(problem: FitProblem, model: FitModel | None = None, *, solver: str = DEF
         return _mirror_checked(res, mirrored, problem, model, solver, max_steps, tol, dtype)
     best = res
     tried = []
-    for name, structure, tangents in _more_starts(res, problem, model):
+    for name, structure, tangents in _more_starts(res, problem, model, why):
         alt, _ = _fit_once(problem, model, solver, MORE_STEPS * int(max_steps), tol, dtype, tangents=tangents,
                            structure=structure)
         alt.start = name
@@ -494,12 +498,44 @@ def doubtful_start(res: FitResult, problem: FitProblem) -> str:
         return f"an image has {int(counts.min())} points"
     if not st.planar and _flatness(problem.points) < NEAR_PLANAR:
         return "the points are near-planar"
-    for i_left, i_right, *_ in res.layout.frustum:
-        tl, tr = res.theta[i_left], res.theta[i_right]
-        hfov = np.degrees(np.arctan(tr) - np.arctan(tl))
-        if not 15.0 <= hfov <= 100.0:
-            return f"the fitted field of view is {hfov:.3g}°"
+    if res.model.distortion not in WIDE_LENSES:   # a wide lens' tangents are not its field of view
+        for i_left, i_right, *_ in res.layout.frustum:
+            tl, tr = res.theta[i_left], res.theta[i_right]
+            hfov = np.degrees(np.arctan(tr) - np.arctan(tl))
+            if not 15.0 <= hfov <= 100.0:
+                return f"the fitted field of view is {hfov:.3g}°"
+    if _xi_starts(res):
+        return XI_VALLEY
     return ""
+
+
+XI_VALLEY = "Mei's ξ and the focal length trade along a valley with more than one minimum"
+
+
+def _xi_starts(res: FitResult) -> list:
+    """The further starts of an omnidir fit with ξ free (``calib._rig.OMNIDIR_RESTARTS``' moves): [(name, θ index →
+    value)], each eye's ξ moved to ξ + 1 and ξ/2, its tangents divided by (1 + ξ')/(1 + ξ) (the same lens near
+    the axis), its distortion at 0; empty for other models."""
+    lay = res.layout
+    if res.model.distortion != "omnidir":
+        return []
+    at = lens_slots("omnidir").index("xi")
+    starts = []
+    for name, move in (("ξ + 1", lambda xi: xi + 1.0), ("ξ/2", lambda xi: 0.5 * xi)):
+        given = {}
+        for r, row in enumerate(lay.dist):
+            if not lay.free[row[at]]:
+                continue
+            xi = float(res.theta[row[at]])
+            xi_new = max(move(xi), 0.0)
+            given.update({i: (xi_new if j == at else 0.0) for j, i in enumerate(row) if lay.free[i]})
+            for g in {lay.eye_group[c] for c in range(3) if lay.eye_dist[c] == r}:   # a shared frustum: the first
+                for i in lay.frustum[g][:4]:
+                    if lay.free[i]:
+                        given.setdefault(i, float(res.theta[i]) * (1.0 + xi) / (1.0 + xi_new))
+        if given:
+            starts.append((f"{name} start", given))
+    return starts
 
 
 def _better_start(alt: FitResult, best: FitResult) -> bool:
@@ -523,12 +559,16 @@ def _points_behind(res: FitResult) -> bool:
     return any("behind" in w for w in res.warnings)
 
 
-def _more_starts(res: FitResult, problem: FitProblem, model: FitModel):
+def _more_starts(res: FitResult, problem: FitProblem, model: FitModel, why: str):
     """(name, structure or None, tangents θ-index → value or None) of each further start."""
     st = problem.structure
     W, H = st.image_size
     if _out_of_steps(res):
         yield "linear start with more steps", None, None
+    for name, given in _xi_starts(res):
+        yield name, None, given
+    if why == XI_VALLEY:
+        return
     fixed = set()
     for key in model.fixed_dict:
         fixed.update(_match(res.layout.names, key))

@@ -15,7 +15,9 @@ The parameter vector θ is flat and every entry has a name:
 - ``frustum.<g>.{tan_left,tan_right,tan_down,tan_up}`` — l/|n|, r/|n|, b/|n|,
   t/|n|: what the image can tell (the tangents of OpenXR's angles);
   ``frustum.<g>.{near,far}`` — n and f, fitted only from observed depth;
-- ``distortion.<eye>.{k1,…,k6,p1,p2}`` — OpenCV's coefficients.
+- ``distortion.<eye>.{k1,…,k6,p1,p2}`` — OpenCV's coefficients; for a wide lens (``WIDE_LENSES``) its
+  own terms instead (``lens_slots``: fisheye k1–k4, omnidir xi k1 k2 p1 p2, eucm alpha beta, double
+  sphere xi alpha), which replace the perspective divide.
 """
 
 from __future__ import annotations
@@ -29,22 +31,62 @@ import numpy as np
 
 from ..camera._distortion import OPENCV_DIST_FIELDS, distort_normalized
 from ..camera._eye import eye_transform
-from ..camera._pixels import flip_rows
-from ._problem import DIST_NAMES, EYE_NAMES, FitModel, FitStructure
+from ..camera._models import camera_model
+from ..camera._pixels import flip_axes, flip_rows
+from ._problem import DIST_NAMES, EYE_NAMES, WIDE_LENSES, FitModel, FitStructure
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_to_matrix
 from ..geometry._rigid import rigid_transform
 from ..geometry._rotvec import rotvec_right_jacobian
 from ..camera._stereo import stereo_offset
 from ..numerics import robust_factor   # the robust losses' one home (numerics/_robust.py)
 
-ALIASES_SCALAR = ("near", "far", "ipd") + OPENCV_DIST_FIELDS
-N_DIST = {"none": 0, "radtan5": 5, "rational8": 8, "thin_prism": 12, "tilted": 14}
+ALIASES_SCALAR = ("near", "far", "ipd") + OPENCV_DIST_FIELDS + ("xi", "alpha", "beta")
+_LENS_SKEW = {"fisheye": "alpha", "omnidir": "s"}   # held at 0: the chapter's frustum has no skew
+
+
+def lens_slots(lens: str) -> tuple:
+    """A wide lens' terms in θ: its ``CAMERA_MODELS`` fields after fx fy cx cy, its skew left out."""
+    return tuple(f for f in camera_model(lens).fields[4:] if f != _LENS_SKEW.get(lens))
+
+
+N_DIST = {"none": 0, "radtan5": 5, "rational8": 8, "thin_prism": 12, "tilted": 14,
+          **{lens: len(lens_slots(lens)) for lens in WIDE_LENSES}}
 
 
 def dist_slots(distortion: str) -> tuple:
-    """The distortion coefficients a model's θ carries per eye, in OpenCV's order: 8 (``DIST_NAMES``), or all 14
-    for the thin prism and tilted models; those beyond the model's own ``N_DIST`` are held at 0."""
+    """The distortion coefficients a model's θ carries per eye: for OpenCV's pinhole models 8 in OpenCV's order
+    (``DIST_NAMES``), or all 14 for the thin prism and tilted models, those beyond the model's own ``N_DIST``
+    held at 0; for a wide lens its ``lens_slots``."""
+    if distortion in WIDE_LENSES:
+        return lens_slots(distortion)
     return OPENCV_DIST_FIELDS if N_DIST[distortion] > len(DIST_NAMES) else DIST_NAMES
+
+
+def lens_start(distortion: str) -> dict:
+    """The start of a wide lens' terms: a lens that near the axis is the perspective camera the linear start fits,
+    with the same tangents. Fisheye: the first terms of tan θ's series, θ_d = θ (1 + θ²/3 + 2θ⁴/15 + 17θ⁶/315 +
+    62θ⁸/2835); omnidir: ξ = 0, the pinhole; EUCM and the double sphere: α = 1/2 (β = 1, ξ = 0), the unified
+    lens valid out to 180° off the axis (``calib._wide_rows.START_SHAPE``'s)."""
+    if distortion not in WIDE_LENSES:
+        return {}
+    if distortion == "fisheye":
+        return dict(zip(lens_slots("fisheye"), (1 / 3, 2 / 15, 17 / 315, 62 / 2835)))
+    if distortion == "omnidir":
+        return dict.fromkeys(lens_slots("omnidir"), 0.0)
+    return {"eucm": dict(alpha=0.5, beta=1.0), "double_sphere": dict(xi=0.0, alpha=0.5)}[distortion]
+
+
+def lens_project(lens: str, terms, p_eye):
+    """Normalised seed coordinates (a, b) of eye-frame points (…, 3) through the wide lens ``lens`` with its
+    ``lens_slots`` terms (…, n), and its valid mask: the model's own projection with fx = fy = 1, cx = cy = 0 and
+    no skew, in OpenCV's axes (the flip F there and back)."""
+    model, slots = camera_model(lens), lens_slots(lens)
+    shape = jnp.broadcast_shapes(terms.shape[:-1], p_eye.shape[:-1])
+    cols = [terms[..., slots.index(f)] if f in slots else jnp.full((), d, terms.dtype)
+            for f, d in zip(model.fields, model.defaults)]
+    params = jnp.stack([jnp.broadcast_to(c, shape) for c in cols], -1)
+    xy, valid = model.project(params, flip_axes(p_eye))
+    return xy[..., 0], -xy[..., 1], valid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +246,7 @@ class ObsLayout:
     loss_scale: float
     depth_sigma: float
     n_dist: int = 0
+    lens: str = ""          # a wide lens of ``WIDE_LENSES``, or "" for the perspective divide
 
 
 @functools.lru_cache(maxsize=64)
@@ -214,7 +257,8 @@ def obs_layout(layout: Layout, structure: FitStructure, model: FitModel) -> ObsL
                      loc(layout.rel_rot), tuple(loc(r) for r in layout.frustum),
                      None if layout.dist is None else tuple(loc(r) for r in layout.dist), layout.eye_group,
                      layout.eye_dist, tuple(structure.image_size), bool(structure.has_depth), model.loss,
-                     float(model.loss_scale), float(model.depth_sigma), N_DIST[model.distortion])
+                     float(model.loss_scale), float(model.depth_sigma), N_DIST[model.distortion],
+                     model.distortion if model.distortion in WIDE_LENSES else "")
 
 
 def _eye_offsets(x, q_rel, stereo: str, ipd, rel_pos, rel_rot):
@@ -245,8 +289,8 @@ def _rig_transform(pose6, q_pose):
 
 
 def obs_camera(glob, eye, ol: ObsLayout):
-    """(6 + 8 or 14,): the eye's frustum (tan_left, tan_right, tan_down, tan_up, near, far) and its distortion
-    coefficients (zeros without distortion), taken from the shared block."""
+    """(6 + 8 or 14 or a wide lens' terms,): the eye's frustum (tan_left, tan_right, tan_down, tan_up, near, far)
+    and its distortion coefficients (``dist_slots``; zeros without distortion), taken from the shared block."""
     fr = glob[np.array(ol.frustum)][jnp.asarray(ol.eye_group)[eye]]
     if ol.dist is None:
         return jnp.concatenate([fr, jnp.zeros((8,), glob.dtype)])
@@ -280,14 +324,18 @@ def eye_columns(ol: ObsLayout) -> np.ndarray:
 
 def obs_pixel(p, cam, ol: ObsLayout):
     """OpenCV pixel (2,), NDC z and eye depth −z of the eye-frame point ``p`` through the camera ``cam``
-    (``obs_camera``): the perspective divide, OpenCV's distortion, then T_can and T_vp in frustum tangents."""
+    (``obs_camera``): the perspective divide and OpenCV's distortion (or a wide lens, ``lens_project``), then
+    T_can and T_vp in frustum tangents."""
     W, H = ol.image_size
     z = p[2]
     tiny = jnp.asarray(1e-12, p.dtype)
     zs = jnp.where(z < -tiny, z, -tiny)
-    a, b = p[0] / -zs, p[1] / -zs
-    if ol.dist is not None:
-        a, b = _distort(a, b, cam[6:])
+    if ol.lens:
+        a, b, _ = lens_project(ol.lens, cam[6:6 + ol.n_dist], p)
+    else:
+        a, b = p[0] / -zs, p[1] / -zs
+        if ol.dist is not None:
+            a, b = _distort(a, b, cam[6:])
     tl, tr, td, tu, n, f = (cam[j] for j in range(6))
     x_ndc = (2 * a - (tr + tl)) / (tr - tl)
     y_ndc = (2 * b - (tu + td)) / (tu - td)

@@ -39,7 +39,7 @@ def fit_params(problem: FitProblem, model: FitModel | None = None, *, pixels=Non
     ``ipd`` (stereo "ipd"); ``stereo``: {``translation`` (3,), ``quaternion_wxyz`` (4,)} (stereo "free",
     the right eye from the left, seed eye axes); ``frustum``: {group: {tan_left, tan_right, tan_down,
     tan_up, near, far}}; ``distortion``: {eye: (8,) k1 k2 p1 p2 k3 k4 k5 k6, or (14,) with s1–s4 τx τy for
-    thin_prism and tilted}; ``converged``, ``steps``.
+    thin_prism and tilted, or a wide lens' terms, ``fit._model.lens_slots``}; ``converged``, ``steps``.
     """
     model = model or FitModel()
     solver = canonical_solver(solver)

@@ -22,7 +22,8 @@ from ..numerics import COLLINEAR_RTOL, PLANAR_RTOL, planarity
 EYE_CODES = {"left": 0, "right": 1, "mono": 2}
 EYE_NAMES = ("left", "right", "mono")
 LOSSES = ("l2", "huber", "cauchy")
-DISTORTIONS = ("none", "radtan5", "rational8", "thin_prism", "tilted")
+WIDE_LENSES = ("fisheye", "omnidir", "eucm", "double_sphere")
+DISTORTIONS = ("none", "radtan5", "rational8", "thin_prism", "tilted") + WIDE_LENSES
 DIST_NAMES = DIST_FIELDS   # OpenCV's order of the distortion coefficients (one home: camera/_distortion.py)
 
 
@@ -49,16 +50,20 @@ class FitModel:
     - ``frustum``: ``"shared"`` by both eyes (the seed) or ``"per_eye"``.
     - ``distortion``: ``"none"``, ``"radtan5"`` (k1 k2 p1 p2 k3) or
       ``"rational8"`` (+ k4 k5 k6), ``"thin_prism"`` (+ s1 s2 s3 s4, CALIB_THIN_PRISM_MODEL) or ``"tilted"``
-      (+ tau_x tau_y, CALIB_TILTED_MODEL), per eye, in OpenCV's order.
+      (+ tau_x tau_y, CALIB_TILTED_MODEL), per eye, in OpenCV's order; or a wide lens in place of the
+      perspective divide (``camera/_models.py``, skew 0): ``"fisheye"`` (cv2.fisheye's k1–k4),
+      ``"omnidir"`` (cv2.omnidir's xi, k1 k2 p1 p2), ``"eucm"`` (alpha, beta) or ``"double_sphere"``
+      (xi, alpha).
     - ``loss``: ``"l2"``, ``"huber"`` or ``"cauchy"`` with scale ``loss_scale`` px.
     - ``fixed``: parameter name (or alias: ``near``, ``far``, ``ipd``,
-      ``k1`` … ``k6``, ``p1``, ``p2``) → value, held fixed.
+      ``k1`` … ``k6``, ``p1``, ``p2``, ``xi``, ``alpha``, ``beta``) → value, held fixed.
     - ``initial``: parameter name → starting value (overrides the linear start).
     """
 
     stereo: Literal["ipd", "free", "mono"] = "ipd"
     frustum: Literal["shared", "per_eye"] = "shared"
-    distortion: Literal["none", "radtan5", "rational8", "thin_prism", "tilted"] = "none"
+    distortion: Literal["none", "radtan5", "rational8", "thin_prism", "tilted", "fisheye", "omnidir", "eucm",
+                        "double_sphere"] = "none"
     loss: Literal["l2", "huber", "cauchy"] = "l2"
     loss_scale: float = 1.0
     fixed: tuple = ()

@@ -15,10 +15,9 @@ from threadpoolctl import ThreadpoolController
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._closed_form import tangents_to_k
 from ..numerics import arrow_inverse, normal_equations, scaled_covariance, spd_inverse
-from ._model import (N_DIST, Layout, _match, dense_jacobian, depth_arrays, global_columns, image_table,
-                     observation_jacobian, pose_columns, rig_transforms)
-from ._problem import FitModel, FitStructure, observations_in_use, structure_arrays
-from ._problem import EYE_NAMES
+from ._model import (N_DIST, Layout, _match, dense_jacobian, depth_arrays, global_columns, image_table, lens_project,
+                     lens_slots, observation_jacobian, pose_columns, rig_transforms)
+from ._problem import EYE_NAMES, WIDE_LENSES, FitModel, FitStructure, observations_in_use, structure_arrays
 from ..geometry._quaternion import quat_from_matrix, quat_log
 from ._solvers import REASONS
 
@@ -508,17 +507,31 @@ def _status(layout, theta, ok, code, stddev: dict):
     return ok, reason, warnings, stddev
 
 
-def observation_depths(structure, points, T_rig, E_off) -> np.ndarray:
-    """(M,) depth −z of each observed point in its eye's frame under the fitted rig (> 0: in front)."""
+def observation_points(structure, points, T_rig, E_off) -> np.ndarray:
+    """(M, 3) each observed point in its eye's frame under the fitted rig."""
     image_eye, image_pose, obs_point, obs_image = structure_arrays(structure)
     E = (np.asarray(E_off)[image_eye] @ np.asarray(T_rig)[image_pose])[obs_image]
     X = np.asarray(points)[obs_point]
-    return -(np.einsum("nj,nj->n", E[:, 2, :3], X) + E[:, 2, 3])
+    return np.einsum("nij,nj->ni", E[:, :3, :3], X) + E[:, :3, 3]
 
 
-def _points_behind_count(problem, T_rig, E_off) -> int:
-    """How many observed points lie behind their eye (z ≥ 0 in the eye frame) in the fitted model."""
-    return int(np.sum(observation_depths(problem.structure, problem.points, T_rig, E_off) <= 0))
+def observations_unseen(structure, points, model: FitModel, layout: Layout, theta, T_rig, E_off) -> np.ndarray:
+    """(M,) whether the fitted model cannot see each observed point: behind its eye (depth −z not > 0), or for a
+    wide lens outside its valid region (``lens_project``'s mask), where its pixel means nothing."""
+    p = observation_points(structure, points, T_rig, E_off)
+    if model.distortion not in WIDE_LENSES:
+        with np.errstate(all="ignore"):
+            return ~(-p[:, 2] > 0)
+    image_eye, _, _, obs_image = structure_arrays(structure)
+    rows = np.array(layout.dist)[np.array(layout.eye_dist)[np.asarray(image_eye)[obs_image]]]
+    return ~np.asarray(lens_project(model.distortion, jnp.asarray(np.asarray(theta)[rows]), jnp.asarray(p))[2])
+
+
+def _points_behind_warning(problem, model, layout, theta, T_rig, E_off) -> list[str]:
+    """The warning on observed points the fitted model cannot see (``observations_unseen``)."""
+    n = int(np.sum(observations_unseen(problem.structure, problem.points, model, layout, theta, T_rig, E_off)))
+    where = f", outside the {model.distortion} lens' valid region," if model.distortion in WIDE_LENSES else ""
+    return [f"{n} observed points lie behind their eye{where} in the fitted model."] if n else []
 
 
 def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, blocks):
@@ -544,12 +557,24 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     for i, v in zip(free.tolist(), sd.tolist()):
         stddev[layout.names[i]] = None if layout.names[i] in not_seen else v
     ok, reason, warnings, stddev = _status(layout, theta, ok, code, stddev)
-    behind = _points_behind_count(problem, T_rig, E_off)
-    if behind:
-        warnings.append(f"{behind} observed points lie behind their eye in the fitted model.")
+    warnings += _points_behind_warning(problem, model, layout, theta, T_rig, E_off)
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
                      reason, rows.res_px, rows.rms, float(np.sum(rows.r ** 2)), sigma2, cov, stddev, rank, len(free),
                      unident, combos, outliers, warnings, T_rig, E_off, opencv_poses=poses)
+
+
+def _opencv_lens(res, eye: int) -> dict:
+    """An eye's lens as OpenCV takes it: ``dist``, OpenCV's coefficients (5 zeros without distortion; cv2.fisheye's
+    k1–k4; cv2.omnidir's k1 k2 p1 p2, with ``xi``); a wide lens also gives ``lens``, its terms by name."""
+    lay, lens = res.layout, res.model.distortion
+    if lay.dist is None:
+        return dict(dist=[0.0] * 5)
+    terms = [float(res.theta[i]) for i in lay.dist[lay.eye_dist[eye]]][:N_DIST[lens]]
+    if lens not in WIDE_LENSES:
+        return dict(dist=terms)
+    named = dict(zip(lens_slots(lens), terms))
+    out = dict(dist=[v for k, v in named.items() if k != "xi"] if lens in ("fisheye", "omnidir") else [], lens=named)
+    return {**out, "xi": named["xi"]} if lens == "omnidir" else out
 
 
 def _frustum_of(res, g):
@@ -588,12 +613,8 @@ def result_to_dict(res) -> dict:
         per_pose = [dict(rvec=rv[e * P + k].tolist(), tvec=tv[e * P + k].tolist(),
                          position=centres[e * P + k].tolist(), quaternion_wxyz=quats[e * P + k].tolist())
                     for k in range(P)]
-        if lay.dist is None:
-            dist = [0.0] * 5
-        else:
-            dist = [float(res.theta[i]) for i in lay.dist[lay.eye_dist[e]]][:N_DIST[res.model.distortion]]
         eyes_out[name] = dict(fov=fov, frustum={k: float(v) for k, v in fr.items()},
-                              opencv=dict(K=K.tolist(), dist=dist, poses=per_pose))
+                              opencv=dict(K=K.tolist(), **_opencv_lens(res, e), poses=per_pose))
     # Rig poses: the cyclopean eye (for "free": midpoint of the eye centres, left eye's orientation).
     rig = []
     for k in range(P):

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from ._problem import FitModel, FitProblem, observations_in_use, structure_arrays
-from ._result import FitResult, observation_depths
+from ._result import FitResult, observations_unseen
 
 COLLAPSED_FOV_DEG = 175.0
 """A fitted field of view (per axis) at or above this is a collapsed focal length: a pinhole's fx = W/(r − l)
@@ -50,9 +50,9 @@ def plausibility(res: FitResult, problem: FitProblem) -> list[str]:
     as large as the pixels' own spread (``UNEXPLAINED``)."""
     out = []
     used = observations_in_use(res.structure, problem.weights)
-    with np.errstate(all="ignore"):
-        depth = observation_depths(res.structure, problem.points, res.T_rig, res.E_offsets)
-    behind = int(np.sum(~(depth[used] > 0)))
+    unseen = observations_unseen(res.structure, problem.points, res.model, res.layout, res.theta, res.T_rig,
+                                 res.E_offsets)
+    behind = int(np.sum(unseen[used]))
     if behind:
         out.append(f"{behind} of {int(used.sum())} observed points lie behind their eye")
     W, H = res.structure.image_size

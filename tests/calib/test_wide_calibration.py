@@ -58,6 +58,20 @@ def test_fisheye_equals_cv2_fisheye_calibrate(fisheye_cv2):
     assert res.stddev["alpha"] == 0.0 and res.stddev["fx"] > 0
 
 
+def test_the_general_fitter_takes_fisheye_to_cv2_fisheye_calibrates_optimum(fisheye_cv2):
+    # camfit.fit (method="sequential"): the chapter's frustum with cv2.fisheye's lens in place of the perspective
+    # divide, from no guess; its RESULT.json gives the K and D cv2.fisheye takes.
+    from camfit import result_to_dict
+
+    img, rms, K, D = fisheye_cv2
+    res = calibrate_camera(BOARD, img, (640, 480), method="sequential", distortion="fisheye")
+    cam = result_to_dict(res)["eyes"]["mono"]["opencv"]
+    assert res.converged and res.rms_px == pytest.approx(rms, rel=1e-6)
+    np.testing.assert_allclose(cam["K"], K, atol=1e-4)
+    np.testing.assert_allclose(cam["dist"], D, atol=1e-6)
+    assert list(cam["lens"]) == ["k1", "k2", "k3", "k4"]
+
+
 def test_fisheye_truth_and_fix(fisheye_cv2):
     # Noise-free corners of the same shapes (the same program): the lens itself; k4 held at a given value.
     img = _fisheye_views(1, 0.0, K_FISH, D_FISH)
@@ -67,15 +81,20 @@ def test_fisheye_truth_and_fix(fisheye_cv2):
     assert res.stddev["k4"] == 0.0 and res.rms_px < 1e-8
 
 
-def test_fisheye_stereo_equals_cv2_fisheye_stereo_calibrate():
-    # cv2.fisheye.stereoCalibrate's RMS is per corner over both images (Σ|r|² over 2VN corners), as camfit's.
+@pytest.fixture(scope="module")
+def fisheye_pair_cv2():
     K1, D1 = np.array([[226.0, 0, 318], [0, 227, 243], [0, 0, 1]]), np.array([0.01, -0.005, 0.002, -0.0005])
     R_rel, T_rel = cv2.Rodrigues(np.array([0.02, -0.1, 0.01]))[0], np.array([-0.1, 0.002, 0.003])
     left = _fisheye_views(2, 0.3, K_FISH, D_FISH)
     right = _fisheye_views(2, 0.3, K1, D1, R_rel, T_rel)
     out = cv2.fisheye.stereoCalibrate([BOARD[None]] * V, [v[None] for v in left], [v[None] for v in right], None,
                                       None, None, None, (640, 480), flags=FISHEYE_FLAGS, criteria=CRITERIA)
-    rms, KL, DL, KR, DR, R, T = out[:7]
+    return left, right, out[:7]
+
+
+def test_fisheye_stereo_equals_cv2_fisheye_stereo_calibrate(fisheye_pair_cv2):
+    # cv2.fisheye.stereoCalibrate's RMS is per corner over both images (Σ|r|² over 2VN corners), as camfit's.
+    left, right, (rms, KL, DL, KR, DR, R, T) = fisheye_pair_cv2
     res = calibrate_stereo(BOARD, left, right, (640, 480), distortion="fisheye")
     assert res.rms_px == pytest.approx(rms, rel=1e-6)
     for cam, K, D in ((res.left, KL, DL), (res.right, KR, DR)):
@@ -83,6 +102,24 @@ def test_fisheye_stereo_equals_cv2_fisheye_stereo_calibrate():
         np.testing.assert_allclose(cam.D, D.ravel(), atol=1e-6)
     np.testing.assert_allclose(res.R, R, atol=1e-8)
     np.testing.assert_allclose(res.T, T.ravel(), atol=1e-8)
+
+
+def test_the_general_fitter_takes_a_fisheye_pair_to_cv2_fisheye_stereo_calibrates_optimum(fisheye_pair_cv2):
+    # camfit.fit with every parameter free (stereo="free", a frustum and lens per eye), from no guess.
+    from camfit import result_to_dict
+    from camfit.fit import FitModel, fit, make_problem
+
+    left, right, (rms, KL, DL, KR, DR, R, T) = fisheye_pair_cv2
+    obs = [dict(eye=e, rig_pose=k, point_index=list(range(len(BOARD))), pixels=v[k].tolist())
+           for k in range(V) for e, v in (("left", left), ("right", right))]
+    res = fit(make_problem(BOARD, obs, (640, 480)), FitModel(stereo="free", frustum="per_eye", distortion="fisheye"))
+    out = result_to_dict(res)
+    assert res.converged and res.rms_px == pytest.approx(rms, rel=1e-6)
+    for eye, K, D in (("left", KL, DL), ("right", KR, DR)):
+        np.testing.assert_allclose(out["eyes"][eye]["opencv"]["K"], K, atol=1e-4)
+        np.testing.assert_allclose(out["eyes"][eye]["opencv"]["dist"], D.ravel(), atol=1e-6)
+    np.testing.assert_allclose(out["stereo_opencv"]["R"], R, atol=1e-8)
+    np.testing.assert_allclose(np.ravel(out["stereo_opencv"]["T"]), T.ravel(), atol=1e-8)
 
 
 K_OMNI = np.array([[330.0, 0, 322], [0, 331, 238], [0, 0, 1]])
@@ -116,6 +153,22 @@ def test_omnidir_equals_cv2_omnidir_calibrate():
     assert cold.converged and cold.rms_px <= rms * (1 + 1e-6) and cold.xi == pytest.approx(res.xi, abs=1e-4)
 
 
+def test_the_general_fitter_takes_omnidir_to_cv2_omnidir_calibrates_optimum():
+    # camfit.fit from no guess: its linear start (ξ = 0) stops in the valley's upper minimum, and its further
+    # starts at ξ + 1 and ξ/2 (``fit._fit._xi_starts``) reach OpenCV's lower one; the warning names them.
+    from camfit import result_to_dict
+
+    img = _omnidir_views(3, 0.3)
+    rms, K, xi, D, _, _, _ = cv2.omnidir.calibrate([BOARD[None]] * V, [v[None] for v in img], (640, 480), None,
+                                                   None, None, cv2.omnidir.CALIB_FIX_SKEW, CRITERIA)
+    res = calibrate_camera(BOARD, img, (640, 480), method="sequential", distortion="omnidir")
+    cam = result_to_dict(res)["eyes"]["mono"]["opencv"]
+    assert res.converged and res.start == "ξ + 1 start" and res.rms_px == pytest.approx(rms, rel=1e-6)
+    np.testing.assert_allclose(cam["K"], K, atol=1e-4)
+    assert cam["xi"] == pytest.approx(float(np.ravel(xi)[0]), abs=1e-6) == cam["lens"]["xi"]
+    np.testing.assert_allclose(cam["dist"], np.ravel(D), atol=1e-6)
+
+
 def test_omnidir_truth_with_xi_fixed():
     # ξ held at its true value (fix takes ξ like any coefficient): the lens is recovered from a cold start.
     res = calibrate_camera(BOARD, _omnidir_views(3, 0.0), (640, 480), distortion="omnidir", fix={"xi": XI_OMNI})
@@ -131,6 +184,24 @@ def test_truth_from_a_cold_start(model):
     res = calibrate_camera(rig.object_points, rig.pixels[0], rig.image_size, distortion=model)
     np.testing.assert_allclose([res.coefficients[f] for f in res.coefficients], rig.params[0], rtol=1e-7, atol=1e-7)
     assert res.rms_px < 1e-8 and res.converged
+
+
+@pytest.mark.parametrize("model", ["eucm", "double_sphere"])
+def test_the_general_fitter_reaches_the_truth_from_a_cold_start(model):
+    # camfit.fit on the same rigs (the corners a camera sees, masked ones left out): the truth from no guess.
+    # (Some double-sphere rigs end in a second minimum a few 1e-5 px above the truth, as calibrate_camera's.)
+    from camfit import result_to_dict
+    from camfit.fit import FitModel, fit, make_problem
+
+    rig = wide_rig(model, seed=1, fov_bucket=(180, 200), n_views=V, board=(5, 7))
+    obs = [dict(eye="mono", rig_pose=v, point_index=np.nonzero(m)[0].tolist(), pixels=px[m].tolist())
+           for v, (px, m) in enumerate(zip(rig.pixels[0], rig.mask[0]))]
+    res = fit(make_problem(rig.object_points, obs, rig.image_size), FitModel(distortion=model))
+    cam = result_to_dict(res)["eyes"]["mono"]["opencv"]
+    K = np.array(cam["K"])
+    got = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *cam["lens"].values()]
+    np.testing.assert_allclose(got, rig.params[0], rtol=1e-7, atol=1e-7)
+    assert res.rms_px < 1e-8 and res.converged and not res.warnings
 
 
 def test_corners_outside_the_models_valid_region_are_named_and_not_counted():
