@@ -407,7 +407,8 @@ def figure(summ, path):
                          None) for b in buckets]
             if all(v is None for v in vals):
                 for xi in x:
-                    ax.text(xi + (j - 1.5) * width, 3, "n/a", ha="center", fontsize=7, rotation=90, color=colors[method])
+                    ax.text(xi + (j - 1.5) * width, 3, "n/a", ha="center", fontsize=7, rotation=90,
+                            color=colors[method])
                 continue
             h = [100 * v["share"] if v else 0 for v in vals]
             bars = ax.bar(x + (j - 1.5) * width, h, width, color=colors[method], label=labels.get(method, method))

@@ -47,8 +47,13 @@ def summary(d: dict) -> str:
         lines.append("standard deviations: none (they are not valid for a fit that did not converge)")
     for name, e in d["eyes"].items():
         K = e["opencv"]["K"]
+        head = f"{name} eye: fx={K[0][0]:.4f} fy={K[1][1]:.4f} cx={K[0][2]:.4f} cy={K[1][2]:.4f}"
+        if "lens" in e["opencv"]:   # a wide lens: its terms, since the tangents' angles are not its field of view
+            lens = " ".join(f"{k}={v:.6g}" for k, v in e["opencv"]["lens"].items())
+            lines.append(f"{head}  {d['model']['distortion']} lens {lens}")
+            continue
         fov = {k: round(float(np.degrees(v)), 4) for k, v in e["fov"].items()}
-        lines.append(f"{name} eye: fx={K[0][0]:.4f} fy={K[1][1]:.4f} cx={K[0][2]:.4f} cy={K[1][2]:.4f}  fov° {fov}")
+        lines.append(f"{head}  fov° {fov}")
     for k, p in enumerate(d["rig_poses"]):
         lines.append(f"rig pose {k}: position {np.round(p['position'], 6).tolist()}, "
                      f"q_wxyz {np.round(p['quaternion_wxyz'], 6).tolist()}")

@@ -89,16 +89,19 @@ def _pose_rows(result: dict, k: int, p: dict, tp: dict | None, stereo: str) -> l
 
 
 def _eye_rows(result: dict, eye: str, e: dict, te: dict | None) -> list[dict]:
-    """The eye's rows: its four frustum angles, OpenCV's fx, fy, cx, cy and its near and far planes."""
+    """The eye's rows: its four frustum angles, OpenCV's fx, fy, cx, cy, its near and far planes and its
+    distortion coefficients (or wide lens' terms) that are fitted or held away from 0."""
     rows = []
     unident = set(result.get("unidentifiable") or [])
     g = _group(result, eye)
+    wide = "lens" in e["opencv"]
     for a, tn in _TAN.items():
         tan = math.tan(e["fov"][a])
         sd = _sd(result, f"frustum.{g}.{tn}")
         sd_deg = None if sd is None else math.degrees(sd / (1 + tan * tan))
         rows.append(_row(f"{eye} {a}", "deg", math.degrees(e["fov"][a]), sd_deg,
-                         math.degrees(te["fov"][a]) if te else None))
+                         math.degrees(te["fov"][a]) if te else None,
+                         "the tangents' angle (K's), not the lens' field of view" if wide else ""))
     K = e["opencv"]["K"]
     for lab, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
         rows.append(_row(f"{eye} {lab}", "px", float(K[i][j]), None,
@@ -111,7 +114,15 @@ def _eye_rows(result: dict, eye: str, e: dict, te: dict | None) -> list[dict]:
         if note:
             r["z"] = None
         rows.append(r)
-    return rows
+    return rows + _distortion_rows(result, eye)
+
+
+def _distortion_rows(result: dict, eye: str) -> list[dict]:
+    """The eye's distortion coefficients (``distortion.<eye>.*``) that are fitted or held away from 0."""
+    prefix, sd = f"distortion.{eye}.", result.get("stddev") or {}
+    return [_row(f"{eye} {name[len(prefix):]}", "", float(v), _sd(result, name), None)
+            for name, v in (result.get("parameters") or {}).items()
+            if name.startswith(prefix) and (name in sd or v != 0)]
 
 
 def _stereo_error_rows(fitted: dict, true: dict) -> list[dict]:

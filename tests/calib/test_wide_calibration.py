@@ -72,6 +72,26 @@ def test_the_general_fitter_takes_fisheye_to_cv2_fisheye_calibrates_optimum(fish
     assert list(cam["lens"]) == ["k1", "k2", "k3", "k4"]
 
 
+def test_the_general_fitters_fisheye_lens_is_differentiable_in_the_pixels(fisheye_cv2):
+    # fit_params' implicit derivative through the optimum (second derivatives of the lens' projection) against a
+    # central finite difference of two fits, along a random direction of all the pixels.
+    import jax
+    import jax.numpy as jnp
+
+    from camfit.fit import FitModel, fit_params, make_problem
+
+    img = fisheye_cv2[0][:4]
+    obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(BOARD))), pixels=v.tolist())
+           for k, v in enumerate(img)]
+    prob = make_problem(BOARD, obs, (640, 480))
+    k1 = lambda px: fit_params(prob, FitModel(distortion="fisheye"), pixels=px)["distortion"]["mono"][0]  # noqa: E731
+    px0 = jnp.asarray(img.reshape(-1, 2))
+    d = jnp.asarray(np.random.default_rng(0).normal(size=px0.shape))
+    g = jax.grad(k1)(px0)
+    fd = (k1(px0 + 1e-4 * d) - k1(px0 - 1e-4 * d)) / 2e-4
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.sum(g * d)) == pytest.approx(float(fd), rel=1e-6)
+
+
 def test_fisheye_truth_and_fix(fisheye_cv2):
     # Noise-free corners of the same shapes (the same program): the lens itself; k4 held at a given value.
     img = _fisheye_views(1, 0.0, K_FISH, D_FISH)

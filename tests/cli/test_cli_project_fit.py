@@ -178,3 +178,19 @@ def test_fit_cli_on_uniformly_random_pixels_exits_1(tmp_path, capsys):
     st = json.loads(out)["status"]
     assert st["converged"] is False
     assert any("cannot have taken these pictures" in w for w in st["warnings"]), st["warnings"]
+
+
+def test_fit_summary_gives_a_wide_lens_terms_not_its_tangents_angles():
+    """For a wide lens the frustum's tangents are K's, not the lens' field of view: the summary prints the lens'
+    terms as RESULT.json names them (``eyes.<eye>.opencv.lens``) and no fov° that would mislead."""
+    from camfit.cli.fit import summary
+
+    eye = dict(fov=dict(angle_left=-0.9, angle_right=0.9, angle_up=0.7, angle_down=-0.7),
+               opencv=dict(K=[[230.0, 0, 322.0], [0, 231.0, 238.0], [0, 0, 1]], dist=[0.02, -0.01, 0.003, -0.001],
+                           lens=dict(k1=0.02, k2=-0.01, k3=0.003, k4=-0.001), poses=[]))
+    d = dict(status=dict(converged=True, iterations=9, reason="converged", solver="s", warnings=[]), rms_px=0.4,
+             rank=12, n_free=12, ipd=None, eyes=dict(mono=eye), rig_poses=[], unidentifiable=[], outliers=[],
+             model=dict(distortion="fisheye"))
+    line = summary(d).splitlines()[2]
+    assert line == ("mono eye: fx=230.0000 fy=231.0000 cx=322.0000 cy=238.0000  fisheye lens k1=0.02 k2=-0.01 "
+                    "k3=0.003 k4=-0.001")
