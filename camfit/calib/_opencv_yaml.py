@@ -53,7 +53,9 @@ def _units_comment(units: str) -> str:
     return (f"units: translations (T, tvecs, P2[0,3], Q, camera positions) in {units} (the board's square "
             "size units); K, P1/P2 focal lengths and principal points, RMS errors and the stddevs of fx fy cx cy "
             "in pixels (origin at the centre of the top-left pixel); rotations as matrices or rotation vectors in "
-            "radians; distortion coefficients unitless (OpenCV's order k1 k2 p1 p2 k3 [k4 k5 k6])")
+            "radians; distortion coefficients unitless, in the order of the OpenCV function that takes the model "
+            "(cv2.calibrateCamera's k1 k2 p1 p2 k3 [k4 k5 k6 [s1 s2 s3 s4 [tau_x tau_y]]], cv2.fisheye's k1 k2 k3 "
+            "k4, cv2.omnidir's k1 k2 p1 p2 with xi apart; eucm alpha beta; double_sphere xi alpha)")
 
 
 @functools.partial(jax.jit, static_argnums=1)

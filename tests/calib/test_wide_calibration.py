@@ -142,6 +142,33 @@ def test_the_general_fitter_takes_a_fisheye_pair_to_cv2_fisheye_stereo_calibrate
     np.testing.assert_allclose(np.ravel(out["stereo_opencv"]["T"]), T.ravel(), atol=1e-8)
 
 
+def test_a_fisheye_pair_file_goes_into_cv2_fisheye_stereo_rectify_as_it_is(fisheye_pair_cv2, tmp_path, capsys):
+    # `camfit calibrate --distortion fisheye --fix alpha` on the pair's corners: stereo_left_right.yml read by
+    # cv2.FileStorage holds cv2.fisheye.stereoCalibrate's R and T, D1/D2 are 1 × 4, and cv2.fisheye.stereoRectify
+    # of the file's own K1 D1 K2 D2 R T gives the file's R1 R2 P1 P2 Q.
+    import json
+
+    from camfit.cli.main import main
+
+    left, right, (_, _, _, _, _, R, T) = fisheye_pair_cv2
+    corners = tmp_path / "pair.json"
+    corners.write_text(json.dumps(dict(image_size=[640, 480], object_points=BOARD.tolist(),
+                                       left={f"{k:02d}": v.tolist() for k, v in enumerate(left)},
+                                       right={f"{k:02d}": v.tolist() for k, v in enumerate(right)})))
+    code = main(["calibrate", "--corners", str(corners), "--distortion", "fisheye", "--fix", "alpha", "--no-figures",
+                 "-o", str(tmp_path / "out")])
+    assert code == 0, capsys.readouterr().err
+    fs = cv2.FileStorage(str(tmp_path / "out" / "stereo_left_right.yml"), cv2.FILE_STORAGE_READ)
+    m = {k: fs.getNode(k).mat() for k in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q")}
+    assert fs.getNode("distortion_model").string() == "fisheye" and m["D1"].shape == m["D2"].shape == (1, 4)
+    np.testing.assert_allclose(m["R"], R, atol=1e-8)
+    np.testing.assert_allclose(m["T"].ravel(), T.ravel(), atol=1e-8)
+    out = cv2.fisheye.stereoRectify(m["K1"], m["D1"], m["K2"], m["D2"], (640, 480), m["R"], m["T"],
+                                    flags=cv2.CALIB_ZERO_DISPARITY)
+    for name, v in zip(("R1", "R2", "P1", "P2", "Q"), out):
+        np.testing.assert_allclose(m[name], v, atol=1e-12, err_msg=name)
+
+
 K_OMNI = np.array([[330.0, 0, 322], [0, 331, 238], [0, 0, 1]])
 XI_OMNI, D_OMNI = 1.1, np.array([-0.02, 0.005, 1e-4, -2e-4])
 
