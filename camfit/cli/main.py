@@ -48,7 +48,20 @@ def output_errors(path, option: str = "-o"):
         raise InputError(f"option `{option}`: cannot write {str(target)!r} ({why}).") from None
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is not an option or ``--cache-dir``'s value), if known."""
+    rest = iter(argv)
+    for a in rest:
+        if a == "--cache-dir":
+            next(rest, None)
+        elif not a.startswith("-"):
+            return a if a in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``only`` (one command's run need not import the others' modules,
+    some of which import OpenCV)."""
     parser = argparse.ArgumentParser(
         prog="camfit",
         description="Differentiable camera models and camera fitting (LaValle ch. 3, matched to OpenCV).",
@@ -58,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cache-dir", metavar="DIR",
                         help="where to keep compiled programs (default: $CAMFIT_CACHE_DIR or ~/.cache/camfit/jax)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    for name in SUBCOMMANDS if only is None else (only,):
         modname = f"camfit.cli.{name}"
         if importlib.util.find_spec(modname) is None:
             continue
@@ -70,7 +83,8 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the command and return its exit code. ``own_process``: the
     process ends with the command (``entry``), so a one-shot command may turn off the garbage collector; called as
     a function (tests, scripts) it leaves the garbage collector as it is."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

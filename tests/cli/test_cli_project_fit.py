@@ -194,3 +194,21 @@ def test_fit_summary_gives_a_wide_lens_terms_not_its_tangents_angles():
     line = summary(d).splitlines()[2]
     assert line == ("mono eye: fx=230.0000 fy=231.0000 cx=322.0000 cy=238.0000  fisheye lens k1=0.02 k2=-0.01 "
                     "k3=0.003 k4=-0.001")
+
+
+def test_a_command_imports_only_its_own_module_and_not_opencv():
+    """``camfit fit …`` builds the parser of ``fit`` alone (``--cache-dir``'s value is not the command): the other
+    commands' modules, and OpenCV, which some import, stay unloaded; ``camfit --help`` still lists every command."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from camfit.cli.main import build_parser, _command_of\n"
+            "assert _command_of(['--cache-dir', 'fit', '--no-cache', 'fit', 'P.json']) == 'fit'\n"
+            "assert _command_of(['--help']) is None and _command_of(['nosuch']) is None\n"
+            "p = build_parser(_command_of(['fit', 'P.json']))\n"
+            "print('cv2' in sys.modules, sorted(m for m in sys.modules if m.startswith('camfit.cli.')))\n"
+            "print(sorted(build_parser()._subparsers._group_actions[0].choices))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0] == "False ['camfit.cli.fit', 'camfit.cli.main']"
+    assert out[1] == str(sorted(("demo", "project", "fit", "synth", "calibrate", "board", "mesh", "report", "bench",
+                                 "display")))
