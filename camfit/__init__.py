@@ -28,12 +28,9 @@ try:
     from ._compile_cache import enable_default_cache as _enable_default_cache
 
     _enable_default_cache()
-    from . import calib as calib
-    from . import display as display
     from . import camera as camera
     from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (camfit/fit/__init__.py)
     from . import geometry as geometry
-    from . import mesh as mesh
 finally:
     if _GC_WAS_ON:
         _gc.enable()
@@ -72,30 +69,15 @@ from .fit import fit_params as fit_params
 from .fit import result_to_dict as result_to_dict
 from .fit import fit_pose_batch as fit_pose_batch
 from .fit import SOLVERS as SOLVERS
-# mesh
-from .mesh import read_mesh as read_mesh
-from .mesh import write_mesh as write_mesh
-from .mesh import icosphere as icosphere
-from .mesh import torus as torus
-from .mesh import cube as cube
-from .mesh import build_halfedges as build_halfedges
-from .mesh import mesh_report as mesh_report
-from .mesh import inside_mesh as inside_mesh
-from .mesh import project_mesh as project_mesh
-# calib
-from .calib import calibrate_camera as calibrate_camera
-from .calib import calibrate_stereo as calibrate_stereo
-from .calib import board_object_points as board_object_points
-from .calib import detect_corners as detect_corners
-from .calib import load_stored_corners as load_stored_corners
-from .calib import sample_stereo_9x6 as sample_stereo_9x6
-from .calib import read_opencv_yaml as read_opencv_yaml
-from .calib import write_opencv_yaml as write_opencv_yaml
-from .calib import stereo_rectify as stereo_rectify
-# display
-from .display import calibrate_display as calibrate_display
-from .display import DisplayCalibration as DisplayCalibration
-from .display import DisplayScreen as DisplayScreen
+# calib, display and mesh (and their names below) are imported on first use (``__getattr__``): what the tour and
+# ``camfit fit`` use does not wait for OpenCV's board detectors, the display fits or the mesh readers.
+_LAZY_NAMES = {n: f"camfit.{sub}" for sub, names in {
+    "mesh": "read_mesh write_mesh icosphere torus cube build_halfedges mesh_report inside_mesh project_mesh",
+    "calib": "calibrate_camera calibrate_stereo board_object_points detect_corners load_stored_corners "
+             "sample_stereo_9x6 read_opencv_yaml write_opencv_yaml stereo_rectify",
+    "display": "calibrate_display DisplayCalibration DisplayScreen",
+}.items() for n in names.split()}
+_LAZY_SUBPACKAGES = ("calib", "display", "mesh")
 # devices (docs/scaling.md)
 from ._sharding import shard_batch as shard_batch
 
@@ -114,7 +96,7 @@ __all__ = [
 
 # The names this module re-exported before, each now reached through its subpackage: one release with a
 # DeprecationWarning that names the new spelling.
-__getattr__ = _moved_getattr(__name__, {n: (f"camfit.{sub}", f"camfit.{sub}.{n}") for sub, names in {
+_moved = _moved_getattr(__name__, {n: (f"camfit.{sub}", f"camfit.{sub}.{n}") for sub, names in {
     "geometry": ("YawPitchRoll gimbal_tolerance rotation_pitch rotation_roll rotation_yaw quat_canonical "
                  "quat_conjugate quat_exp quat_identity quat_inverse quat_log quat_normalize quat_to_axis_angle "
                  "compose rigid_rotation rigid_translation translation_matrix LinearMapKind classify_linear_map "
@@ -138,6 +120,26 @@ __getattr__ = _moved_getattr(__name__, {n: (f"camfit.{sub}", f"camfit.{sub}.{n}"
     "calibrate_camera_fast": ("camfit.calib", "camfit.calib.calibrate_camera"),
     "calibrate_stereo_fast": ("camfit.calib", "camfit.calib.calibrate_stereo"),
 }, where=" at the top level")
+
+
+def __getattr__(name: str):
+    """calib, display, mesh and their names of ``__all__``, imported on first use; then the moved names."""
+    import importlib
+
+    if name in _LAZY_SUBPACKAGES:
+        return importlib.import_module(f"{__name__}.{name}")
+    if name in _LAZY_NAMES:
+        value = getattr(importlib.import_module(_LAZY_NAMES[name]), name)
+        globals()[name] = value
+        return value
+    return _moved(name, stacklevel=3)   # the warning points at the caller's line
+
+
+__getattr__.moved = _moved.moved
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
 
 try:
     __version__ = _version("camfit")
