@@ -32,6 +32,7 @@ from ..calib._figures import fast_calibration_figures, start_calibration_figures
 from ..calib._next_view import next_view
 from ..calib._uncertainty import start_uncertainty_programs
 from ..fit import result_to_dict
+from ..fit._solvers import DEFAULT_SOLVER
 from . import _calibrate_rig
 from ._progress import progress_bar
 from .main import InputError, output_errors
@@ -99,7 +100,9 @@ def register(sub) -> None:
                    help="flag a view whose RMS exceeds this many times the median view RMS (default 3)")
     p.add_argument("--corner-sigma", type=float, default=8.0,
                    help="name a corner whose error exceeds this many robust σ (default 8)")
-    p.add_argument("--solver", default="optimistix.levenberg_marquardt", help="solver of --method sequential")
+    p.add_argument("--solver", default=DEFAULT_SOLVER,
+                   help=f"solver of --method sequential (default {DEFAULT_SOLVER}, camfit's engine; the others as "
+                        "`camfit fit --solver`)")
     p.add_argument("-o", "--out", default="camfit-calib", help="output folder (default camfit-calib)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--suggest", type=int, default=0, metavar="N",
