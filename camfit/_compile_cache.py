@@ -192,7 +192,7 @@ def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
 _EXECUTABLES: dict = {}
 _EXPORTS: dict = {}
 _PENDING: dict = {}   # call_traced_once's look-up key -> the Future of a program prepare_traced_once is making
-_STAGES: dict = {}     # (cache folder, a stage's ``_stage_ident``) -> (its compiled program, its output's spec)
+_STAGES: dict = {}     # (cache folder, a stage's ``_stage_ident``) -> (compiled, its output's spec, lowering or None)
 
 
 def compiled_once(key: tuple, lower, compiler_options: dict | None = None, max_entries: int = 96):
@@ -309,15 +309,80 @@ def _stage_ident(fn: Stages, k: int, key: str, tail: str, prior) -> str:
     return f"{fn.keys[k]}{tail}|after {prior}"
 
 
+TIER_UP_CALLS = 3
+"""The call of a staged program at which its ``runs="once"`` stages (compiled at backend optimisation 0, for a
+quick first answer) are compiled again with the options of a program that runs often. A process that fits the
+same structure again and again (a benchmark, an experiment's loop) then runs those stages about twice as fast,
+and later processes load that compilation from the cache (BENCHMARKS.md, session 27). Off in the one-shot CLI
+commands and where ``CAMFIT_TIER_UP=0``."""
+
+_TIER_UP = [True]
+
+
+def set_tier_up(on: bool) -> bool:
+    """Turn the tier-up of ``TIER_UP_CALLS`` on or off for this process (the one-shot CLI commands turn it off);
+    returns the setting it replaces."""
+    was, _TIER_UP[0] = _TIER_UP[0], bool(on)
+    return was
+
+
+def tier_up_enabled() -> bool:
+    return _TIER_UP[0] and os.environ.get("CAMFIT_TIER_UP", "1") != "0"
+
+
+def _tier_marker(cache: Path, ident: str) -> Path:
+    """The file that says a stage was compiled again for running often, under these XLA flags."""
+    import hashlib
+
+    digest = hashlib.sha256(f"{ident}|{os.environ.get('XLA_FLAGS', '')}".encode()).hexdigest()[:40]
+    return cache / "camfit-traced" / f"{digest}.often"
+
+
+class _StagedCall:
+    """A staged program's stages, compiled, called in turn; at its ``TIER_UP_CALLS``-th call its "once" stages
+    are compiled again from their kept lowerings (``_tier_up``)."""
+
+    def __init__(self, compiled: list, lowered: list, idents: list, cache: Path):
+        self.compiled, self.lowered, self.idents, self.cache = compiled, lowered, idents, cache
+        self.calls = 0
+
+    def __call__(self, *args):
+        self.calls += 1
+        if self.calls == TIER_UP_CALLS and tier_up_enabled():
+            self._tier_up()
+        return _run_chain(self.compiled, args)
+
+    def _tier_up(self):
+        for k, low in enumerate(self.lowered):
+            if low is None:
+                continue
+            ident, out = self.idents[k]
+            self.compiled[k] = low.compile(program_options("often") or None)
+            _STAGES[ident] = (self.compiled[k], out, None)
+            try:
+                _tier_marker(self.cache, ident[1]).touch()
+            except OSError:
+                pass
+        self.lowered = [None] * len(self.lowered)
+
+
+def _compile_stage(pool, lowered, runs: str, cache: Path, ident: str):
+    """(the Future of ``lowered``'s compilation, the lowering kept for the tier-up or None): a "once" stage that
+    was compiled again for running often before (``_tier_marker``) is compiled, or loaded, so at once."""
+    if runs == "once" and _tier_marker(cache, ident).is_file():
+        runs = "often"
+    return pool.submit(lowered.compile, program_options(runs) or None), (lowered if runs == "once" else None)
+
+
 def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):
-    """A callable running ``fn``'s stages, each kept from another program with that stage (``Stages.keys``), or
-    loaded or traced (``_traced``) and compiled in a thread of its own while the next is traced; None where a
-    stage cannot be exported."""
+    """A callable running ``fn``'s stages (``_StagedCall``), each kept from another program with that stage
+    (``Stages.keys``), or loaded or traced (``_traced``) and compiled in a thread of its own while the next is
+    traced; None where a stage cannot be exported."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
     import jax
 
-    spec, prior, futures, idents = _spec(args), (), [], []
+    spec, prior, futures, idents, lowerings = _spec(args), (), [], [], []
     with ThreadPoolExecutor(max_workers=len(fn.stages), thread_name_prefix="camfit-compile") as pool:
         for k, stage in enumerate(fn.stages):
             ident = (str(cache), _stage_ident(fn, k, key, tail, prior))
@@ -329,19 +394,21 @@ def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):
                 lowered = jax.jit(exp.call).trace(spec, prior).lower()
                 out = jax.tree_util.tree_unflatten(exp.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
                                                                   for a in exp.out_avals])
-                kept = (pool.submit(lowered.compile, program_options(fn.runs[k]) or None), out)
+                future, low = _compile_stage(pool, lowered, fn.runs[k], cache, ident[1])
+                kept = (future, out, low)
             else:
                 done = Future()
                 done.set_result(kept[0])
-                kept = (done, kept[1])
+                kept = (done, kept[1], kept[2])
             futures.append(kept[0])
             idents.append((ident, kept[1]))
+            lowerings.append(kept[2])
             prior += (kept[1],)
         compiled = [f.result() for f in futures]   # a compilation's error is raised here
     if len(_STAGES) >= 256:
         _STAGES.clear()
-    _STAGES.update((ident, (c, out)) for (ident, out), c in zip(idents, compiled))
-    return lambda *a: _run_chain(compiled, a)
+    _STAGES.update((ident, (c, out, low)) for (ident, out), c, low in zip(idents, compiled, lowerings))
+    return _StagedCall(compiled, lowerings, idents, cache)
 
 
 @functools.lru_cache(maxsize=128)

@@ -16,7 +16,8 @@ every image, Gaussian pixel noise):
 Times are warm, wall clock, the best call of ``repeats`` rounds in each of which camfit and OpenCV run three
 times each in turn (``best_of_alternating``: a burst of load falls on both, and each side's later calls in a
 block run back to back), with camfit's covariance / identifiability report included; ``compile_s`` is
-camfit's first call on the structure. ``speedup_vs_*`` = OpenCV's time over camfit's.
+camfit's first call on the structure. The calls up to the tier-up (``_compile_cache.TIER_UP_CALLS``: the run-once
+stages compiled again to run often) come before the timing. ``speedup_vs_*`` = OpenCV's time over camfit's.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import numpy as np
 from ..calib import board_object_points
 from ..camera import eye_to_opencv_frame, frustum_to_intrinsics, look_at, project
 from ..fit import FitModel, fit, make_problem
+from .._compile_cache import TIER_UP_CALLS
 from ._bench import _enable_cache, best_of_alternating, machine_info
 
 IMAGE_SIZE = (640, 480)
@@ -82,9 +84,14 @@ def _problem(obj, views, eyes):
 
 
 def _first_fit(prob, model):
+    """The first fit and its seconds (its compilation), then the calls up to the tier-up
+    (``_compile_cache.TIER_UP_CALLS``), so that the timed calls all run the programs a user's loop runs."""
     t0 = time.perf_counter()
     res = fit(prob, model)
-    return res, time.perf_counter() - t0
+    dt = time.perf_counter() - t0
+    for _ in range(TIER_UP_CALLS - 1):
+        fit(prob, model)
+    return res, dt
 
 
 def _side_by_side(prob, model, opencv, repeats):

@@ -25,7 +25,7 @@ import os
 import sys
 
 from .._compile_cache import (cache_disabled_by_env, disable_persistent_cache, enable_persistent_cache, preload_lapack,
-                              use_fast_compile)
+                              set_tier_up, use_fast_compile)
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "board", "mesh", "report", "bench", "display")
 
@@ -68,7 +68,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-cache", action="store_true",
                         help="do not keep compiled programs between runs (also: CAMFIT_NO_CACHE=1)")
-    parser.add_argument("--cache-dir", metavar="DIR",
+    parser.add_argument("--cache-dir", metavar="DIR", dest="main_cache_dir",   # not a subcommand's --cache-dir
                         help="where to keep compiled programs (default: $CAMFIT_CACHE_DIR or ~/.cache/camfit/jax)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS if only is None else (only,):
@@ -89,6 +89,7 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    tier_up = set_tier_up(args.command == "bench")   # a one-shot job never compiles a program again to run faster
     if args.command != "bench":   # one-shot jobs: compile quickly (the benchmarks keep XLA's defaults)
         use_fast_compile()
         if own_process:
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
     if args.no_cache or cache_disabled_by_env():
         disable_persistent_cache()   # ``import camfit`` turned it on
     else:
-        enable_persistent_cache(args.cache_dir)
+        enable_persistent_cache(args.main_cache_dir)
     try:
         return int(args.func(args) or 0)
     except InputError as err:
@@ -118,6 +119,8 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
         print(f"camfit {args.command}: internal error: {type(err).__name__}: {err} "
               "(set CAMFIT_DEBUG=1 for the traceback)", file=sys.stderr)
         return 3
+    finally:
+        set_tier_up(tier_up)      # called as a function: the caller's setting again
 
 
 def entry() -> None:

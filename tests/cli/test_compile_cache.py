@@ -101,3 +101,52 @@ def test_python_users_get_the_cache_by_default_and_the_same_switches(tmp_path):
     res = _python(code, dict(env, CAMFIT_CACHE_DIR=str(off)))
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines()[1] == str(mine) and not off.exists()
+
+
+def test_a_fits_third_call_compiles_its_run_once_stages_again_with_the_same_answer(monkeypatch):
+    """The tier-up (``_compile_cache.TIER_UP_CALLS``): the third fit of one structure in a process compiles the
+    start, report and poses stages again for running often and marks them in the cache. Its answer equals the
+    first's (the stages' optimisation changes rounding only), and once marked, a program made again from the cache
+    compiles those stages so at once (nothing left to compile again)."""
+    import numpy as np
+
+    import camfit
+    from camfit import _compile_cache as cc
+
+    monkeypatch.setenv("CAMFIT_TIER_UP", "1")
+    rng = np.random.default_rng(27)
+    pts = rng.uniform(-0.5, 0.5, (17, 3)) + [0.0, 1.0, 0.0]
+    fr = camfit.make_frustum(-0.1, 0.12, -0.08, 0.09, -0.1, -100.0)
+    obs = []
+    for k in range(3):
+        T = camfit.look_at(np.array([0.3 * k - 0.3, 1.5, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+        px = np.asarray(camfit.project(pts, T, fr, (640, 480)).pixels) + rng.normal(0, 0.3, (17, 2))
+        obs.append(dict(eye="mono", rig_pose=k, point_index=list(range(17)), pixels=px.tolist()))
+    prob = camfit.make_problem(pts, obs, (640, 480))
+    marks = lambda: set((cc.persistent_cache_dir() / "camfit-traced").glob("*.often"))   # noqa: E731
+    before = marks()
+    first, _ = camfit.fit(prob), camfit.fit(prob)
+    assert marks() == before
+    third = camfit.fit(prob)
+    assert len(marks() - before) == 3
+    np.testing.assert_allclose(third.theta, first.theta, rtol=1e-9, atol=1e-12)
+    assert abs(third.rms_px - first.rms_px) <= 1e-9 * first.rms_px
+    staged = [c for c in cc._EXPORTS.values() if isinstance(c, cc._StagedCall) and c.calls >= 3]
+    assert staged and all(low is None for low in staged[-1].lowered)
+    monkeypatch.setattr(cc, "_EXPORTS", {})   # this process's programs gone: made again from the cache
+    monkeypatch.setattr(cc, "_STAGES", {})
+    again = camfit.fit(prob)
+    fresh = [c for c in cc._EXPORTS.values() if isinstance(c, cc._StagedCall)]
+    assert len(fresh) == 1 and all(low is None for low in fresh[0].lowered)
+    np.testing.assert_allclose(again.theta, third.theta, rtol=1e-12, atol=1e-14)
+
+
+def test_the_global_cache_dir_is_not_overwritten_by_a_benchs_own():
+    """``camfit --cache-dir D bench fit``: D is the command's cache folder; the bench's own ``--cache-dir`` (its
+    opt-in folder) had the same destination and its default None replaced D."""
+    from camfit.cli.main import build_parser
+
+    args = build_parser("bench").parse_args(["--cache-dir", "D", "bench", "fit"])
+    assert args.main_cache_dir == "D" and args.cache_dir is None
+    args = build_parser("fit").parse_args(["--cache-dir", "D", "fit", "P.json"])
+    assert args.main_cache_dir == "D"
