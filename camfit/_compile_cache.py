@@ -311,10 +311,10 @@ def _stage_ident(fn: Stages, k: int, key: str, tail: str, prior) -> str:
 
 TIER_UP_CALLS = 3
 """The call of a staged program at which its ``runs="once"`` stages (compiled at backend optimisation 0, for a
-quick first answer) are compiled again with the options of a program that runs often. A process that fits the
-same structure again and again (a benchmark, an experiment's loop) then runs those stages about twice as fast,
-and later processes load that compilation from the cache (BENCHMARKS.md, session 27). Off in the one-shot CLI
-commands and where ``CAMFIT_TIER_UP=0``."""
+quick first answer) start compiling again, in a worker thread, with the options of a program that runs often. A
+process that fits the same structure again and again (a benchmark, an experiment's loop) then runs those stages
+about twice as fast, and later processes load that compilation from the cache (BENCHMARKS.md, session 27). Off in
+the one-shot CLI commands and where ``CAMFIT_TIER_UP=0``."""
 
 _TIER_UP = [True]
 
@@ -338,9 +338,20 @@ def _tier_marker(cache: Path, ident: str) -> Path:
     return cache / "camfit-traced" / f"{digest}.often"
 
 
+_TIER_POOL: list = []      # the one worker thread of the tier-up's compilations, made on first use
+_TIER_PENDING: list = []   # their Futures
+
+
+def wait_for_tier_up() -> None:
+    """Wait until the tier-up's compilations started so far are done and in use (a benchmark, before it times)."""
+    for f in list(_TIER_PENDING):
+        f.result()
+
+
 class _StagedCall:
-    """A staged program's stages, compiled, called in turn; at its ``TIER_UP_CALLS``-th call its "once" stages
-    are compiled again from their kept lowerings (``_tier_up``)."""
+    """A staged program's stages, compiled, called in turn. At its ``TIER_UP_CALLS``-th call its "once" stages are
+    compiled again from their kept lowerings for running often, in a worker thread, and used from the call after
+    that compilation ends (``_tier_up``): no call waits for it."""
 
     def __init__(self, compiled: list, lowered: list, idents: list, cache: Path):
         self.compiled, self.lowered, self.idents, self.cache = compiled, lowered, idents, cache
@@ -348,8 +359,12 @@ class _StagedCall:
 
     def __call__(self, *args):
         self.calls += 1
-        if self.calls == TIER_UP_CALLS and tier_up_enabled():
-            self._tier_up()
+        if self.calls == TIER_UP_CALLS and tier_up_enabled() and any(low is not None for low in self.lowered):
+            if not _TIER_POOL:
+                from concurrent.futures import ThreadPoolExecutor
+
+                _TIER_POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="camfit-tier-up"))
+            _TIER_PENDING.append(_TIER_POOL[0].submit(self._tier_up))
         return _run_chain(self.compiled, args)
 
     def _tier_up(self):
@@ -357,8 +372,9 @@ class _StagedCall:
             if low is None:
                 continue
             ident, out = self.idents[k]
-            self.compiled[k] = low.compile(program_options("often") or None)
-            _STAGES[ident] = (self.compiled[k], out, None)
+            compiled = low.compile(program_options("often") or None)
+            self.compiled[k] = compiled    # one list item: a call in another thread sees the old or the new
+            _STAGES[ident] = (compiled, out, None)
             try:
                 _tier_marker(self.cache, ident[1]).touch()
             except OSError:

@@ -105,7 +105,7 @@ def test_python_users_get_the_cache_by_default_and_the_same_switches(tmp_path):
 
 def test_a_fits_third_call_compiles_its_run_once_stages_again_with_the_same_answer(monkeypatch):
     """The tier-up (``_compile_cache.TIER_UP_CALLS``): the third fit of one structure in a process compiles the
-    start, report and poses stages again for running often and marks them in the cache. Its answer equals the
+    start, report and poses stages again for running often, in a worker thread, and marks them in the cache. Its answer equals the
     first's (the stages' optimisation changes rounding only), and once marked, a program made again from the cache
     compiles those stages so at once (nothing left to compile again)."""
     import numpy as np
@@ -128,6 +128,7 @@ def test_a_fits_third_call_compiles_its_run_once_stages_again_with_the_same_answ
     first, _ = camfit.fit(prob), camfit.fit(prob)
     assert marks() == before
     third = camfit.fit(prob)
+    cc.wait_for_tier_up()   # it compiles in a worker thread
     assert len(marks() - before) == 3
     np.testing.assert_allclose(third.theta, first.theta, rtol=1e-9, atol=1e-12)
     assert abs(third.rms_px - first.rms_px) <= 1e-9 * first.rms_px
