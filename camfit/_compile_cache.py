@@ -309,12 +309,13 @@ def _stage_ident(fn: Stages, k: int, key: str, tail: str, prior) -> str:
     return f"{fn.keys[k]}{tail}|after {prior}"
 
 
-TIER_UP_CALLS = 3
+TIER_UP_CALLS = 10
 """The call of a staged program at which its ``runs="once"`` stages (compiled at backend optimisation 0, for a
-quick first answer) start compiling again, in a worker thread, with the options of a program that runs often. A
-process that fits the same structure again and again (a benchmark, an experiment's loop) then runs those stages
-about twice as fast, and later processes load that compilation from the cache (BENCHMARKS.md, session 27). Off in
-the one-shot CLI commands and where ``CAMFIT_TIER_UP=0``."""
+quick first answer) start compiling again, in a worker thread, with the options of a program that runs often: a
+loop, not a tour. The process then runs those stages about twice as fast, and later processes load that
+compilation from the cache at once. It costs one compilation per structure and cache (about 2 s of CPU here),
+which a process that ends soon after waits for at exit (BENCHMARKS.md, session 27). Off in the one-shot CLI
+commands and where ``CAMFIT_TIER_UP=0``."""
 
 _TIER_UP = [True]
 

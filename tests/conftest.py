@@ -16,8 +16,8 @@ gc.set_threshold(100_000, 50, 100)
 if "PYTEST_XDIST_WORKER" not in os.environ:
     os.environ["CAMFIT_TEST_CACHE"] = tempfile.mkdtemp(prefix="camfit-test-cache-")
 os.environ["CAMFIT_CACHE_DIR"] = os.environ["CAMFIT_TEST_CACHE"]
-# A staged program's third call compiles its run-once stages again to run faster (``_compile_cache.TIER_UP_CALLS``):
-# CPU the suite, which times nothing, would spend on every structure it fits three times. tests/cli/
+# A staged program's tenth call compiles its run-once stages again to run faster (``_compile_cache.TIER_UP_CALLS``):
+# CPU the suite, which times nothing, would spend on every structure it fits ten times. tests/cli/
 # test_compile_cache.py turns it on where it checks it.
 os.environ["CAMFIT_TIER_UP"] = "0"
 # The suite's time is XLA compilation, not running: compile with the CLI's quick-compile XLA options
