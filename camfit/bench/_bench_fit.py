@@ -16,8 +16,9 @@ every image, Gaussian pixel noise):
 Times are warm, wall clock, the best call of ``repeats`` rounds in each of which camfit and OpenCV run three
 times each in turn (``best_of_alternating``: a burst of load falls on both, and each side's later calls in a
 block run back to back), with camfit's covariance / identifiability report included; ``compile_s`` is
-camfit's first call on the structure. The calls up to the tier-up (``_compile_cache.TIER_UP_CALLS``: the run-once
-stages compiled again to run often) and that compilation come before the timing. ``speedup_vs_*`` = OpenCV's time over camfit's.
+camfit's first call on the structure. The calls up to the tier-up (``_compile_cache.TIER_UP_CALLS``: the
+run-once stages compiled again to run often) and that compilation come before the timing. ``speedup_vs_*`` =
+OpenCV's time over camfit's.
 """
 
 from __future__ import annotations
