@@ -385,10 +385,12 @@ class _StagedCall:
 
 def _compile_stage(pool, lowered, runs: str, cache: Path, ident: str):
     """(the Future of ``lowered``'s compilation, the lowering kept for the tier-up or None): a "once" stage that
-    was compiled again for running often before (``_tier_marker``) is compiled, or loaded, so at once."""
+    was compiled again for running often before (``_tier_marker``) is compiled, or loaded, so at once; without the
+    tier-up no lowering is kept (a process holds one per structure otherwise)."""
     if runs == "once" and _tier_marker(cache, ident).is_file():
         runs = "often"
-    return pool.submit(lowered.compile, program_options(runs) or None), (lowered if runs == "once" else None)
+    keep = runs == "once" and tier_up_enabled()
+    return pool.submit(lowered.compile, program_options(runs) or None), (lowered if keep else None)
 
 
 def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):
