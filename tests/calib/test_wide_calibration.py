@@ -224,6 +224,22 @@ def test_omnidir_truth_with_xi_fixed():
     assert res.xi == XI_OMNI and res.stddev["xi"] == 0.0
 
 
+def test_the_general_fitter_holds_xi_and_recovers_the_lens():
+    # FitModel(fixed={"xi": ...}) (an alias of every eye's ξ): no ξ starts, the lens to 1e-9 px from no guess.
+    from camfit import result_to_dict
+    from camfit.fit import FitModel, fit, make_problem
+
+    img = _omnidir_views(3, 0.0)
+    obs = [dict(eye="mono", rig_pose=k, point_index=list(range(len(BOARD))), pixels=v.tolist())
+           for k, v in enumerate(img)]
+    res = fit(make_problem(BOARD, obs, (640, 480)), FitModel(distortion="omnidir", fixed={"xi": XI_OMNI}))
+    cam = result_to_dict(res)["eyes"]["mono"]["opencv"]
+    assert res.converged and res.start == "linear start" and cam["xi"] == XI_OMNI
+    assert "distortion.mono.xi" not in res.stddev and res.rms_px < 1e-9
+    np.testing.assert_allclose(cam["K"], K_OMNI, atol=1e-9)
+    np.testing.assert_allclose(cam["dist"], D_OMNI, atol=1e-12)
+
+
 @pytest.mark.parametrize("model", ["eucm", "double_sphere"])
 def test_truth_from_a_cold_start(model):
     # A 180–200° lens with boards near the image circle's rim, noise-free: the truth, from no initial guess.
