@@ -89,7 +89,6 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    tier_up = set_tier_up(args.command == "bench")   # a one-shot job never compiles a program again to run faster
     if args.command != "bench":   # one-shot jobs: compile quickly (the benchmarks keep XLA's defaults)
         use_fast_compile()
         if own_process:
@@ -102,6 +101,7 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
         disable_persistent_cache()   # ``import camfit`` turned it on
     else:
         enable_persistent_cache(args.main_cache_dir)
+    tier_up = set_tier_up(args.command == "bench")   # a one-shot job never compiles a program again to run faster
     try:
         return int(args.func(args) or 0)
     except InputError as err:

@@ -114,6 +114,7 @@ def test_a_fits_tier_up_compiles_its_run_once_stages_again_with_the_same_answer(
     from camfit import _compile_cache as cc
 
     monkeypatch.setenv("CAMFIT_TIER_UP", "1")
+    monkeypatch.setattr(cc, "_TIER_UP", [True])   # whatever an earlier test in this worker left
     rng = np.random.default_rng(27)
     pts = rng.uniform(-0.5, 0.5, (17, 3)) + [0.0, 1.0, 0.0]
     fr = camfit.make_frustum(-0.1, 0.12, -0.08, 0.09, -0.1, -100.0)
