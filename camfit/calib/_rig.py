@@ -40,6 +40,7 @@ from jaxtyping import Array, Bool, Float
 from .._compile_cache import compiled_once
 from ..camera._intrinsics import check_K
 from ..camera._models import camera_model, project_model
+from ..camera._omnidir import XI_MOVES, moved_xi
 from ..camera._pixels import check_image_size
 from ..geometry._rotvec import matrix_to_rotvec, rotvec_to_matrix
 from ._stereo_fast import (INTRINSIC_NAMES, _board_frame, _checked_board, _eye_blocks, _eye_rows,
@@ -683,31 +684,23 @@ def _fit(object_points, pixels, mask, image_sizes, reference, distortion, fix, c
     return res
 
 
-OMNIDIR_RESTARTS = (lambda xi: xi + 1.0, lambda xi: 0.5 * xi)
-"""The further starts of a rig with Mei (omnidir) cameras: each such camera's ξ moved so (its focal lengths and
-skew scaled by (1 + ξ')/(1 + ξ), which keeps the lens near the axis; its distortion at 0). ξ and f trade along a
-valley with more than one minimum: on tests/calib/test_wide_calibration.py's views the cold start stops at
-ξ 0.92 (RMS 0.40118 px) and ξ + 1 reaches cv2.omnidir.calibrate's lower ξ 1.92 (0.40023 px)."""
-
-
 def _holds_xi(fix) -> bool:
     """Whether ``fix`` (names, or a mapping) holds some camera's ξ."""
     return any(str(k).split(".")[-1] == "xi" for k in (fix or ()))
 
 
 def _omnidir_restarts(res: RigCalibration, rerun) -> RigCalibration:
-    """The lowest-RMS converged fit of ``res`` and ``rerun(K, dist)`` (``_fit``) from each of ``OMNIDIR_RESTARTS``
-    (every calibrated camera started at its fit, each omnidir camera's ξ moved); a converged one replaces ``res``
-    where ``res`` is not converged."""
+    """The lowest-RMS converged fit of ``res`` and ``rerun(K, dist)`` (``_fit``) from each of
+    ``camera._omnidir.XI_MOVES`` (every calibrated camera started at its fit, each omnidir camera's ξ moved by
+    ``moved_xi``, its distortion at 0); a converged one replaces ``res`` where ``res`` is not converged."""
     best, said = res, []
     at = RIG_MODELS["omnidir"].names.index("xi") - 4
-    for move in OMNIDIR_RESTARTS:
+    for _, move in XI_MOVES:
         K0, d0 = {}, {}
         for name, cam in res.cameras.items():
             K, d = np.array(cam.K, np.float64), np.array(cam.dist, np.float64)
             if cam.model == "omnidir":
-                xi = max(float(move(d[at])), 0.0)
-                scale = (1.0 + xi) / (1.0 + d[at])
+                xi, scale = moved_xi(d[at], move)
                 K[:2, :2] *= scale
                 d = np.r_[d[:at] * scale, xi, np.zeros(len(d) - at - 1)]
             K0[name], d0[name] = K, d

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..camera._models import camera_model, project_model, unproject_model
+from ..camera._models import OPENCV_D, SKEW, camera_model, project_model, unproject_model
 from ..fit._closed_form import _hom, _normaliser, _null_vector, _polar
 
 WIDE_MODELS = ("fisheye", "omnidir", "eucm", "double_sphere")
@@ -149,15 +149,6 @@ def wide_model(name: str) -> tuple:
 # ---------------------------------------------------------------------------------------------
 # What a user reads: OpenCV's K, D and xi of each model
 
-
-SKEW = {"fisheye": "alpha", "omnidir": "s"}
-"""The skew's name per model (cv2.fisheye's alpha = K[0,1]/fx, cv2.omnidir's s = K[0,1]); held unless freed."""
-OPENCV_D = {"fisheye": ("k1", "k2", "k3", "k4"), "omnidir": ("k1", "k2", "p1", "p2"), "eucm": ("alpha", "beta"),
-            "double_sphere": ("xi", "alpha"), "thin_prism": camera_model("thin_prism").fields[4:],
-            "tilted": camera_model("tilted").fields[4:]}
-"""Each model's distortion coefficients D in a calibration file: 1×4 as cv2.fisheye and cv2.omnidir take them
-(omnidir's ξ apart, as ``xi``), EUCM's (α, β), the double sphere's (ξ, α); OpenCV's 12 and 14 pinhole
-coefficients (CALIB_THIN_PRISM_MODEL, CALIB_TILTED_MODEL) in cv2.calibrateCamera's order."""
 
 RIG_PATH_MODELS = WIDE_MODELS + ("thin_prism", "tilted")
 """The models ``calibrate_camera``/``calibrate_stereo`` fit as cameras of ``calibrate_rig`` (its rows by

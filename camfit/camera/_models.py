@@ -102,6 +102,16 @@ CAMERA_MODELS: dict[str, CameraModel] = {
 """Every camera model by name: its parameter names (fields), neutral values (defaults), project and unproject."""
 
 
+SKEW = {"fisheye": "alpha", "omnidir": "s"}
+"""The skew's name per model (cv2.fisheye's alpha = K[0,1]/fx, cv2.omnidir's s = K[0,1])."""
+OPENCV_D = {"fisheye": ("k1", "k2", "k3", "k4"), "omnidir": ("k1", "k2", "p1", "p2"), "eucm": ("alpha", "beta"),
+            "double_sphere": ("xi", "alpha"), "thin_prism": CAMERA_MODELS["thin_prism"].fields[4:],
+            "tilted": CAMERA_MODELS["tilted"].fields[4:]}
+"""Each model's distortion coefficients D in a calibration file: 1×4 as cv2.fisheye and cv2.omnidir take them
+(omnidir's ξ apart, as ``xi``), EUCM's (α, β), the double sphere's (ξ, α); OpenCV's 12 and 14 pinhole
+coefficients (CALIB_THIN_PRISM_MODEL, CALIB_TILTED_MODEL) in cv2.calibrateCamera's order."""
+
+
 def camera_model(name: str) -> CameraModel:
     """The entry of ``CAMERA_MODELS`` called ``name``; a ``ValueError`` names the known ones otherwise."""
     if name not in CAMERA_MODELS:

@@ -23,6 +23,18 @@ from ._distortion import _apply_K, _broadcast, _distort, _intrinsic_matrix, _rem
 OMNIDIR_FIELDS = ("fx", "fy", "cx", "cy", "s", "xi", "k1", "k2", "p1", "p2")
 """cv2.omnidir's intrinsics: K's fx, fy, cx, cy and skew s, then ξ and the distortion (k1, k2, p1, p2)."""
 
+XI_MOVES = (("ξ + 1", lambda xi: xi + 1.0), ("ξ/2", lambda xi: 0.5 * xi))
+"""The further starts of a fit of Mei's model, by name: ξ moved so (``moved_xi``). ξ and f trade along a valley
+with more than one minimum: on tests/calib/test_wide_calibration.py's views the cold start stops at ξ 0.92 (RMS
+0.40118 px) and ξ + 1 reaches cv2.omnidir.calibrate's lower ξ 1.92 (0.40023 px)."""
+
+
+def moved_xi(xi: float, move) -> tuple[float, float]:
+    """(ξ', s) of a further start: ξ' = ``move``(ξ), at least 0, and s = (1 + ξ')/(1 + ξ), the factor on the focal
+    lengths (and skew) that keeps the lens near the axis the same (there x_u ≈ (X, Y)/((1 + ξ) Z))."""
+    xi_new = max(float(move(xi)), 0.0)
+    return xi_new, (1.0 + xi_new) / (1.0 + float(xi))
+
 
 def _inputs(params, values, name: str, n: int):
     p = check_trailing("params", params, (10,))

@@ -28,6 +28,7 @@ from ._model import (Layout, _match, build_layout, depth_arrays, expand_values, 
 from ._problem import WIDE_LENSES, FitModel, FitProblem, FitStructure, observations_in_use, structure_arrays
 from ._result import FitResult, make_result, report_jacobian, report_poses
 from ._sanity import check_fit_arguments, check_step_count, check_tolerance, checked_result
+from ..camera._omnidir import XI_MOVES, moved_xi
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_normalize
 from ._solvers import DEFAULT_SOLVER, REASONS, canonical_solver, default_tol, solve_least_squares
 from .._sharding import batch_layout, finish, per_device, place_batch, to_host
@@ -513,26 +514,25 @@ XI_VALLEY = "Mei's ξ and the focal length trade along a valley with more than o
 
 
 def _xi_starts(res: FitResult) -> list:
-    """The further starts of an omnidir fit with ξ free (``calib._rig.OMNIDIR_RESTARTS``' moves): [(name, θ index →
-    value)], each eye's ξ moved to ξ + 1 and ξ/2, its tangents divided by (1 + ξ')/(1 + ξ) (the same lens near
-    the axis), its distortion at 0; empty for other models."""
+    """The further starts of an omnidir fit with ξ free (``camera._omnidir.XI_MOVES``, as the rig path's): [(name,
+    θ index → value)], each eye's ξ moved (``moved_xi``), its tangents divided by the focal lengths' factor (the
+    same lens near the axis), its distortion at 0; empty for other models."""
     lay = res.layout
     if res.model.distortion != "omnidir":
         return []
     at = lens_slots("omnidir").index("xi")
     starts = []
-    for name, move in (("ξ + 1", lambda xi: xi + 1.0), ("ξ/2", lambda xi: 0.5 * xi)):
+    for name, move in XI_MOVES:
         given = {}
         for r, row in enumerate(lay.dist):
             if not lay.free[row[at]]:
                 continue
-            xi = float(res.theta[row[at]])
-            xi_new = max(move(xi), 0.0)
+            xi_new, scale = moved_xi(res.theta[row[at]], move)
             given.update({i: (xi_new if j == at else 0.0) for j, i in enumerate(row) if lay.free[i]})
             for g in {lay.eye_group[c] for c in range(3) if lay.eye_dist[c] == r}:   # a shared frustum: the first
                 for i in lay.frustum[g][:4]:
                     if lay.free[i]:
-                        given.setdefault(i, float(res.theta[i]) * (1.0 + xi) / (1.0 + xi_new))
+                        given.setdefault(i, float(res.theta[i]) / scale)
         if given:
             starts.append((f"{name} start", given))
     return starts

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera._distortion import OPENCV_DIST_FIELDS, distort_normalized
 from ..camera._eye import eye_transform
-from ..camera._models import camera_model
+from ..camera._models import SKEW, camera_model
 from ..camera._pixels import flip_axes, flip_rows
 from ._problem import DIST_NAMES, EYE_NAMES, WIDE_LENSES, FitModel, FitStructure
 from ..geometry._quaternion import quat_exp, quat_multiply, quat_to_matrix
@@ -41,12 +41,10 @@ from ..camera._stereo import stereo_offset
 from ..numerics import robust_factor   # the robust losses' one home (numerics/_robust.py)
 
 ALIASES_SCALAR = ("near", "far", "ipd") + OPENCV_DIST_FIELDS + ("xi", "alpha", "beta")
-_LENS_SKEW = {"fisheye": "alpha", "omnidir": "s"}   # held at 0: the chapter's frustum has no skew
-
-
 def lens_slots(lens: str) -> tuple:
-    """A wide lens' terms in θ: its ``CAMERA_MODELS`` fields after fx fy cx cy, its skew left out."""
-    return tuple(f for f in camera_model(lens).fields[4:] if f != _LENS_SKEW.get(lens))
+    """A wide lens' terms in θ: its ``CAMERA_MODELS`` fields after fx fy cx cy, its skew (``SKEW``) left out: the
+    chapter's frustum has none."""
+    return tuple(f for f in camera_model(lens).fields[4:] if f != SKEW.get(lens))
 
 
 N_DIST = {"none": 0, "radtan5": 5, "rational8": 8, "thin_prism": 12, "tilted": 14,

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from ..camera._models import OPENCV_D
 from ..camera._pixels import OPENCV_FLIP, eye_to_opencv_frame, flip_axes, opencv_quat_of_eye
 from ._closed_form import tangents_to_k
 from ..numerics import arrow_inverse, normal_equations, scaled_covariance, spd_inverse
@@ -54,6 +55,7 @@ class FitResult:
     E_offsets: np.ndarray          # (3, 4, 4) rig eye → left, right, mono eye
     start: str = "linear start"    # which start the kept result came from (``fit`` tries more when doubtful)
     opencv_poses: tuple | None = None   # (rvec, tvec, centre, quaternion) of every eye × pose, then each rig pose
+    unseen: np.ndarray | None = None    # (M,) observations the fitted model cannot see (``observations_unseen``)
 
     def param(self, name: str) -> float:
         return float(self.theta[self.layout.index(name)])
@@ -524,12 +526,18 @@ def observations_unseen(structure, points, model: FitModel, layout: Layout, thet
             return ~(-p[:, 2] > 0)
     image_eye, _, _, obs_image = structure_arrays(structure)
     rows = np.array(layout.dist)[np.array(layout.eye_dist)[np.asarray(image_eye)[obs_image]]]
-    return ~np.asarray(lens_project(model.distortion, jnp.asarray(np.asarray(theta)[rows]), jnp.asarray(p))[2])
+    return ~np.asarray(_lens_valid(model.distortion, np.asarray(theta)[rows], p))
 
 
-def _points_behind_warning(problem, model, layout, theta, T_rig, E_off) -> list[str]:
-    """The warning on observed points the fitted model cannot see (``observations_unseen``)."""
-    n = int(np.sum(observations_unseen(problem.structure, problem.points, model, layout, theta, T_rig, E_off)))
+@functools.partial(jax.jit, static_argnums=0)
+def _lens_valid(lens: str, terms, p):
+    """``lens_project``'s valid mask, one program (eager, its dozens of operations would each be dispatched)."""
+    return lens_project(lens, terms, p)[2]
+
+
+def _points_behind_warning(model, unseen) -> list[str]:
+    """The warning on the observed points the fitted model cannot see (``observations_unseen``)."""
+    n = int(np.sum(unseen))
     where = f", outside the {model.distortion} lens' valid region," if model.distortion in WIDE_LENSES else ""
     return [f"{n} observed points lie behind their eye{where} in the fitted model."] if n else []
 
@@ -557,15 +565,17 @@ def _make_result(problem, model, layout, solver, theta, qref, ok, steps, code, b
     for i, v in zip(free.tolist(), sd.tolist()):
         stddev[layout.names[i]] = None if layout.names[i] in not_seen else v
     ok, reason, warnings, stddev = _status(layout, theta, ok, code, stddev)
-    warnings += _points_behind_warning(problem, model, layout, theta, T_rig, E_off)
+    unseen = observations_unseen(st, problem.points, model, layout, theta, T_rig, E_off)
+    warnings += _points_behind_warning(model, unseen)
     return FitResult(layout, st, model, solver, np.asarray(theta), np.asarray(qref), bool(ok), int(steps),
                      reason, rows.res_px, rows.rms, float(np.sum(rows.r ** 2)), sigma2, cov, stddev, rank, len(free),
-                     unident, combos, outliers, warnings, T_rig, E_off, opencv_poses=poses)
+                     unident, combos, outliers, warnings, T_rig, E_off, opencv_poses=poses, unseen=unseen)
 
 
 def _opencv_lens(res, eye: int) -> dict:
-    """An eye's lens as OpenCV takes it: ``dist``, OpenCV's coefficients (5 zeros without distortion; cv2.fisheye's
-    k1–k4; cv2.omnidir's k1 k2 p1 p2, with ``xi``); a wide lens also gives ``lens``, its terms by name."""
+    """An eye's lens as a calibration file gives it: ``dist``, OpenCV's coefficients (5 zeros without distortion;
+    a wide lens' ``OPENCV_D``: cv2.fisheye's k1–k4, cv2.omnidir's k1 k2 p1 p2 with ``xi``, EUCM's α β, the double
+    sphere's ξ α); a wide lens also gives ``lens``, its terms by name."""
     lay, lens = res.layout, res.model.distortion
     if lay.dist is None:
         return dict(dist=[0.0] * 5)
@@ -573,7 +583,7 @@ def _opencv_lens(res, eye: int) -> dict:
     if lens not in WIDE_LENSES:
         return dict(dist=terms)
     named = dict(zip(lens_slots(lens), terms))
-    out = dict(dist=[v for k, v in named.items() if k != "xi"] if lens in ("fisheye", "omnidir") else [], lens=named)
+    out = dict(dist=[named[n] for n in OPENCV_D[lens]], lens=named)
     return {**out, "xi": named["xi"]} if lens == "omnidir" else out
 
 

@@ -50,8 +50,10 @@ def plausibility(res: FitResult, problem: FitProblem) -> list[str]:
     as large as the pixels' own spread (``UNEXPLAINED``)."""
     out = []
     used = observations_in_use(res.structure, problem.weights)
-    unseen = observations_unseen(res.structure, problem.points, res.model, res.layout, res.theta, res.T_rig,
-                                 res.E_offsets)
+    unseen = res.unseen
+    if unseen is None:   # a FitResult assembled by hand
+        unseen = observations_unseen(res.structure, problem.points, res.model, res.layout, res.theta, res.T_rig,
+                                     res.E_offsets)
     behind = int(np.sum(unseen[used]))
     if behind:
         out.append(f"{behind} of {int(used.sum())} observed points lie behind their eye")

@@ -184,7 +184,7 @@ def test_omnidir_equals_cv2_omnidir_calibrate():
     # cv2.omnidir.calibrate's RMS is per corner; it fits only the views its initialisation accepts (idx: all 8
     # here). ξ, f and k1, k2 trade off along a flat valley with two minima on these views: ξ = 0.92, f = 300
     # (RMS 0.40118, where camfit's cold start alone stops) and ξ = 1.92, f = 460 (RMS 0.40023, OpenCV's). From a
-    # cold start camfit's further starts (``_rig.OMNIDIR_RESTARTS``) reach the lower one; started from OpenCV's
+    # cold start camfit's further starts (``camera._omnidir.XI_MOVES``) reach the lower one; started from OpenCV's
     # answer camfit stays on it.
     img = _omnidir_views(3, 0.3)
     rms, K, xi, D, _, _, idx = cv2.omnidir.calibrate([BOARD[None]] * V, [v[None] for v in img], (640, 480), None,
