@@ -244,8 +244,8 @@ class Stages:
         import jax
 
         self.stages = tuple(stages)
-        # How often each stage runs per call (``program_options``); the whole chain as one program takes the
-        # options of a program that runs often.
+        # How often each stage runs per call (``program_options``: without the tier-up, ``_compile_stage``); the
+        # whole chain as one program takes the options of a program that runs often.
         self.runs = tuple(runs or ("often",) * len(self.stages))
         self.keys = tuple(keys or (None,) * len(self.stages))
         self._jitted = jax.jit(self._chain, compiler_options=program_options("often") or None)
@@ -310,12 +310,12 @@ def _stage_ident(fn: Stages, k: int, key: str, tail: str, prior) -> str:
 
 
 TIER_UP_CALLS = 10
-"""The call of a staged program at which its ``runs="once"`` stages (compiled at backend optimisation 0, for a
-quick first answer) start compiling again, in a worker thread, with the options of a program that runs often: a
-loop, not a tour. The process then runs those stages about twice as fast, and later processes load that
-compilation from the cache at once. It costs one compilation per structure and cache (about 2 s of CPU here),
-which a process that ends soon after waits for at exit (BENCHMARKS.md, session 27). Off in the one-shot CLI
-commands and where ``CAMFIT_TIER_UP=0``."""
+"""The call of a staged program at which its stages (compiled at backend optimisation 0, for a quick first
+answer: ``_compile_stage``) start compiling again, in a worker thread, with the options of a program that runs
+often: a loop, not a tour. The process then runs them about twice as fast, and later processes load that
+compilation from the cache at once. It costs one compilation per structure and cache (3–4 s of CPU here),
+which a process that ends soon after waits for at exit (BENCHMARKS.md, sessions 27 and 28). Off in the one-shot
+CLI commands and where ``CAMFIT_TIER_UP=0``: each stage is then compiled as its ``Stages.runs`` says."""
 
 _TIER_UP = [True]
 
@@ -350,8 +350,8 @@ def wait_for_tier_up() -> None:
 
 
 class _StagedCall:
-    """A staged program's stages, compiled, called in turn. At its ``TIER_UP_CALLS``-th call its "once" stages are
-    compiled again from their kept lowerings for running often, in a worker thread, and used from the call after
+    """A staged program's stages, compiled, called in turn. At its ``TIER_UP_CALLS``-th call the stages first
+    compiled quickly (``_compile_stage``) are compiled again from their kept lowerings for running often, in a worker thread, and used from the call after
     that compilation ends (``_tier_up``): no call waits for it."""
 
     def __init__(self, compiled: list, lowered: list, idents: list, cache: Path):
@@ -384,13 +384,16 @@ class _StagedCall:
 
 
 def _compile_stage(pool, lowered, runs: str, cache: Path, ident: str):
-    """(the Future of ``lowered``'s compilation, the lowering kept for the tier-up or None): a "once" stage that
-    was compiled again for running often before (``_tier_marker``) is compiled, or loaded, so at once; without the
-    tier-up no lowering is kept (a process holds one per structure otherwise)."""
-    if runs == "once" and _tier_marker(cache, ident).is_file():
-        runs = "often"
-    keep = runs == "once" and tier_up_enabled()
-    return pool.submit(lowered.compile, program_options(runs) or None), (lowered if keep else None)
+    """(the Future of ``lowered``'s compilation, the lowering kept for the tier-up or None). With the tier-up on,
+    every stage, a solver's loop too, is first compiled as a program run once (quickly: the first answer) and
+    its lowering kept, for ``TIER_UP_CALLS``; a stage compiled again for running often before (``_tier_marker``)
+    is compiled, or loaded, so at once. Without the tier-up each stage is compiled as ``runs`` says and no
+    lowering is kept (a process holds one per structure otherwise)."""
+    if _tier_marker(cache, ident).is_file():
+        return pool.submit(lowered.compile, program_options("often") or None), None
+    if not tier_up_enabled():
+        return pool.submit(lowered.compile, program_options(runs) or None), None
+    return pool.submit(lowered.compile, program_options("once") or None), lowered
 
 
 def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):

@@ -57,6 +57,16 @@ def machine_info() -> dict:
             "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "python": platform.python_version()}
 
 
+def warm_to_tier_up(fn) -> None:
+    """Call ``fn`` (after its first call) up to the tier-up of its staged programs (``_compile_cache.TIER_UP_CALLS``)
+    and wait for that compilation, so that the timed calls run the programs a user's loop runs."""
+    from .._compile_cache import TIER_UP_CALLS, wait_for_tier_up
+
+    for _ in range(TIER_UP_CALLS - 1):
+        fn()
+    wait_for_tier_up()
+
+
 def best_of(fn, repeats: int) -> dict:
     """Run ``fn`` ``repeats`` times; the best wall-clock and CPU (process, all threads) seconds."""
     return best_of_alternating({"fn": fn}, repeats, block=1)["fn"]
@@ -345,6 +355,7 @@ def _stereo_setting(obj, L, R, size, kw: dict, opencv: tuple, repeats: int) -> d
     c0, t0 = time.process_time(), time.perf_counter()
     res = jax.block_until_ready(calibrate_stereo(obj, L, R, size, **kw))
     compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    warm_to_tier_up(lambda: jax.block_until_ready(calibrate_stereo(obj, L, R, size, **kw)))
     t_cf = best_of(lambda: jax.block_until_ready(calibrate_stereo(obj, L, R, size, **kw)), repeats)
 
     def cv_run():

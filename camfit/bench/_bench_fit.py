@@ -17,7 +17,7 @@ Times are warm, wall clock, the best call of ``repeats`` rounds in each of which
 times each in turn (``best_of_alternating``: a burst of load falls on both, and each side's later calls in a
 block run back to back), with camfit's covariance / identifiability report included; ``compile_s`` is
 camfit's first call on the structure. The calls up to the tier-up (``_compile_cache.TIER_UP_CALLS``: the
-run-once stages compiled again to run often) and that compilation come before the timing. ``speedup_vs_*`` =
+stages compiled again to run often) and that compilation come before the timing. ``speedup_vs_*`` =
 OpenCV's time over camfit's.
 """
 
@@ -31,8 +31,7 @@ import numpy as np
 from ..calib import board_object_points
 from ..camera import eye_to_opencv_frame, frustum_to_intrinsics, look_at, project
 from ..fit import FitModel, fit, make_problem
-from .._compile_cache import TIER_UP_CALLS, wait_for_tier_up
-from ._bench import _enable_cache, best_of_alternating, machine_info
+from ._bench import _enable_cache, best_of_alternating, machine_info, warm_to_tier_up
 
 IMAGE_SIZE = (640, 480)
 BOARD = (9, 6)
@@ -90,9 +89,7 @@ def _first_fit(prob, model):
     t0 = time.perf_counter()
     res = fit(prob, model)
     dt = time.perf_counter() - t0
-    for _ in range(TIER_UP_CALLS - 1):
-        fit(prob, model)
-    wait_for_tier_up()
+    warm_to_tier_up(lambda: fit(prob, model))
     return res, dt
 
 

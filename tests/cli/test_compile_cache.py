@@ -103,11 +103,12 @@ def test_python_users_get_the_cache_by_default_and_the_same_switches(tmp_path):
     assert res.stdout.splitlines()[1] == str(mine) and not off.exists()
 
 
-def test_a_fits_tier_up_compiles_its_run_once_stages_again_with_the_same_answer(monkeypatch):
-    """The tier-up (``_compile_cache.TIER_UP_CALLS``): that call of one structure's fit in a process compiles the
-    start, report and poses stages again for running often, in a worker thread, and marks them in the cache. The
-    answer after it equals the first's (the stages' optimisation changes rounding only), and once marked, a
-    program made again from the cache compiles those stages so at once (nothing left to compile again)."""
+def test_a_fits_tier_up_compiles_its_stages_again_with_the_same_answer(monkeypatch):
+    """The tier-up (``_compile_cache.TIER_UP_CALLS``): that call of one structure's fit in a process compiles its
+    four stages (start, solve, report, poses), first compiled quickly, again for running often, in a worker
+    thread, and marks them in the cache. The answer after it equals the first's (the stages' optimisation changes
+    rounding only), and once marked, a program made again from the cache compiles those stages so at once
+    (nothing left to compile again)."""
     import numpy as np
 
     import camfit
@@ -132,7 +133,7 @@ def test_a_fits_tier_up_compiles_its_run_once_stages_again_with_the_same_answer(
     assert marks() == before
     third = camfit.fit(prob)
     cc.wait_for_tier_up()   # it compiles in a worker thread
-    assert len(marks() - before) == 3
+    assert len(marks() - before) == 4
     np.testing.assert_allclose(third.theta, first.theta, rtol=1e-9, atol=1e-12)
     assert abs(third.rms_px - first.rms_px) <= 1e-9 * first.rms_px
     staged = [c for c in cc._EXPORTS.values() if isinstance(c, cc._StagedCall) and c.calls >= cc.TIER_UP_CALLS]
