@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from pathlib import Path
 
 
@@ -313,8 +314,9 @@ TIER_UP_CALLS = 10
 """The call of a staged program at which its stages (compiled at backend optimisation 0, for a quick first
 answer: ``_compile_stage``) start compiling again, in a worker thread, with the options of a program that runs
 often: a loop, not a tour. The process then runs them about twice as fast, and later processes load that
-compilation from the cache at once. It costs one compilation per structure and cache (3–4 s of CPU here),
-which a process that ends soon after waits for at exit (BENCHMARKS.md, sessions 27 and 28). Off in the one-shot
+compilation from the cache at once. It costs one compilation per structure and cache (3–4 s of CPU here); a
+process that ends before it is done waits at exit for the stage being compiled only (BENCHMARKS.md, sessions 27
+and 28). Off in the one-shot
 CLI commands and where ``CAMFIT_TIER_UP=0``: each stage is then compiled as its ``Stages.runs`` says."""
 
 _TIER_UP = [True]
@@ -339,20 +341,20 @@ def _tier_marker(cache: Path, ident: str) -> Path:
     return cache / "camfit-traced" / f"{digest}.often"
 
 
-_TIER_POOL: list = []      # the one worker thread of the tier-up's compilations, made on first use
-_TIER_PENDING: list = []   # their Futures
+_TIER_LOCK = threading.Lock()   # one tier-up compiles at a time
+_TIER_PENDING: list = []        # the tier-up's threads
 
 
 def wait_for_tier_up() -> None:
     """Wait until the tier-up's compilations started so far are done and in use (a benchmark, before it times)."""
-    for f in list(_TIER_PENDING):
-        f.result()
+    for t in list(_TIER_PENDING):
+        t.join()
 
 
 class _StagedCall:
     """A staged program's stages, compiled, called in turn. At its ``TIER_UP_CALLS``-th call the stages first
-    compiled quickly (``_compile_stage``) are compiled again from their kept lowerings for running often, in a worker thread, and used from the call after
-    that compilation ends (``_tier_up``): no call waits for it."""
+    compiled quickly (``_compile_stage``) are compiled again from their kept lowerings for running often, in a
+    thread of its own, and used from the call after each compilation ends (``_tier_up``): no call waits for it."""
 
     def __init__(self, compiled: list, lowered: list, idents: list, cache: Path):
         self.compiled, self.lowered, self.idents, self.cache = compiled, lowered, idents, cache
@@ -361,26 +363,32 @@ class _StagedCall:
     def __call__(self, *args):
         self.calls += 1
         if self.calls == TIER_UP_CALLS and tier_up_enabled() and any(low is not None for low in self.lowered):
-            if not _TIER_POOL:
-                from concurrent.futures import ThreadPoolExecutor
-
-                _TIER_POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="camfit-tier-up"))
-            _TIER_PENDING.append(_TIER_POOL[0].submit(self._tier_up))
+            # A thread of threading's own (not an executor's): at exit Python stops the main thread before it
+            # joins such threads, and ``_tier_up`` sees that between two stages.
+            thread = threading.Thread(target=self._tier_up, name="camfit-tier-up")
+            _TIER_PENDING.append(thread)
+            thread.start()
         return _run_chain(self.compiled, args)
 
     def _tier_up(self):
-        for k, low in enumerate(self.lowered):
-            if low is None:
-                continue
-            ident, out = self.idents[k]
-            compiled = low.compile(program_options("often") or None)
-            self.compiled[k] = compiled    # one list item: a call in another thread sees the old or the new
-            _STAGES[ident] = (compiled, out, None)
-            try:
-                _tier_marker(self.cache, ident[1]).touch()
-            except OSError:
-                pass
-        self.lowered = [None] * len(self.lowered)
+        with _TIER_LOCK:
+            for k, low in enumerate(self.lowered):
+                if low is None:
+                    continue
+                if not threading.main_thread().is_alive():   # the process is ending: it would only wait for these
+                    return
+                ident, out = self.idents[k]
+                try:
+                    compiled = low.compile(program_options("often") or None)
+                except Exception:  # noqa: BLE001 - the quick compilation stays in use
+                    return
+                self.compiled[k] = compiled    # one list item: a call in another thread sees the old or the new
+                self.lowered[k] = None
+                _STAGES[ident] = (compiled, out, None)
+                try:
+                    _tier_marker(self.cache, ident[1]).touch()
+                except OSError:
+                    pass
 
 
 def _compile_stage(pool, lowered, runs: str, cache: Path, ident: str):
