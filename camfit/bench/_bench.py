@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from .._compile_cache import enable_persistent_cache
+from .._compile_cache import TIER_UP_CALLS, enable_persistent_cache, wait_for_tier_up
 from ..calib import calibrate_stereo, load_stored_corners, sample_stereo_9x6
 from ..camera import eye_to_opencv, eye_to_opencv_frame, frustum_to_intrinsics, look_at, project
 from ..fit import fit_pose_batch, project_fast
@@ -60,8 +60,6 @@ def machine_info() -> dict:
 def warm_to_tier_up(fn) -> None:
     """Call ``fn`` (after its first call) up to the tier-up of its staged programs (``_compile_cache.TIER_UP_CALLS``)
     and wait for that compilation, so that the timed calls run the programs a user's loop runs."""
-    from .._compile_cache import TIER_UP_CALLS, wait_for_tier_up
-
     for _ in range(TIER_UP_CALLS - 1):
         fn()
     wait_for_tier_up()
