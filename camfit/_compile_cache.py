@@ -366,7 +366,7 @@ class _StagedCall:
             # A thread of threading's own (not an executor's): at exit Python stops the main thread before it
             # joins such threads, and ``_tier_up`` sees that between two stages.
             thread = threading.Thread(target=self._tier_up, name="camfit-tier-up")
-            _TIER_PENDING.append(thread)
+            _TIER_PENDING[:] = [t for t in _TIER_PENDING if t.is_alive()] + [thread]
             thread.start()
         return _run_chain(self.compiled, args)
 
