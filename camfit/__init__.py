@@ -26,8 +26,10 @@ try:
     # JAX's persistent compilation cache, on unless CAMFIT_NO_CACHE=1: a second Python process compiles
     # nothing camfit compiled before (camfit/_compile_cache.py says where it lives and how to move it).
     from ._compile_cache import enable_default_cache as _enable_default_cache
+    from ._compile_cache import preload_lapack as _preload_lapack
 
     _enable_default_cache()
+    _preload_lapack()   # JAX's LAPACK kernels, for the first fit, without importing all of scipy.linalg
     from . import camera as camera
     from . import fit as fit  # the subpackage, callable as camfit.fit(problem, model) (camfit/fit/__init__.py)
     from . import geometry as geometry

@@ -141,9 +141,9 @@ def preload_lapack() -> bool:
 
     The first lowering of a program with a factorisation (every camfit fit: Cholesky, SVD) initialises
     JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``, a large
-    part of a short command (BENCHMARKS.md). For the command line only: the package
-    ``scipy.linalg``, if imported later, works as usual (``from scipy.linalg import cython_lapack`` too)
-    but lacks these two as attributes.
+    part of a short command and of a script's first fit (BENCHMARKS.md). ``import camfit`` and the command
+    line call it. The package ``scipy.linalg``, if imported later, works as usual and gets the two as attributes
+    (``_LinalgAttributes``).
     Does nothing where scipy.linalg is already imported, or where the files are not found.
     """
     import importlib.machinery
@@ -171,11 +171,43 @@ def preload_lapack() -> bool:
             sub.loader.exec_module(mod)
             sys.modules[name] = mod
             added.append(name)
+        if added:
+            sys.meta_path.insert(0, _LinalgAttributes())
         return True
     except Exception:  # noqa: BLE001 - any surprise: leave it to JAX's own import
         for name in added:
             sys.modules.pop(name, None)
         return False
+
+
+class _LinalgAttributes:
+    """A finder on ``sys.meta_path`` for one import, ``scipy.linalg`` after ``preload_lapack``: the package is found
+    and loaded as usual, then given the preloaded modules as its attributes ``cython_blas`` and ``cython_lapack``
+    (the import system sets a submodule's attribute only where it loads the submodule, and Cython modules load
+    once per process)."""
+
+    def find_spec(self, name, path=None, target=None):
+        import importlib.machinery
+        import sys
+
+        if name != "scipy.linalg":
+            return None
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        loader = getattr(spec, "loader", None)
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        run = loader.exec_module
+
+        def exec_module(module):
+            run(module)
+            for full in LAPACK_MODULES:
+                if full in sys.modules:
+                    setattr(module, full.rsplit(".", 1)[1], sys.modules[full])
+
+        loader.exec_module = exec_module   # this spec's own loader only
+        return spec
 
 
 def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
