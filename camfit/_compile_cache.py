@@ -348,8 +348,8 @@ answer: ``_compile_stage``) start compiling again, in a worker thread, with the 
 often: a loop, not a tour. The process then runs them about twice as fast, and later processes load that
 compilation from the cache at once. It costs one compilation per structure and cache (3–4 s of CPU here); a
 process that ends before it is done waits at exit for the stage being compiled only (BENCHMARKS.md, sessions 27
-and 28). Off in the one-shot
-CLI commands and where ``CAMFIT_TIER_UP=0``: each stage is then compiled as its ``Stages.runs`` says."""
+and 28). Off in the one-shot CLI commands and where ``CAMFIT_TIER_UP=0``: each stage is then compiled as its
+``Stages.runs`` says."""
 
 _TIER_UP = [True]
 
