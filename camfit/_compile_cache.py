@@ -388,8 +388,9 @@ class _StagedCall:
     compiled quickly (``_compile_stage``) are compiled again from their kept lowerings for running often, in a
     thread of its own, and used from the call after each compilation ends (``_tier_up``): no call waits for it."""
 
-    def __init__(self, compiled: list, lowered: list, idents: list, cache: Path):
+    def __init__(self, compiled: list, lowered: list, idents: list, cache: Path, order: list):
         self.compiled, self.lowered, self.idents, self.cache = compiled, lowered, idents, cache
+        self.order = order   # the tier-up's: the stages that run often (a solver's loop) first
         self.calls = 0
 
     def __call__(self, *args):
@@ -404,7 +405,8 @@ class _StagedCall:
 
     def _tier_up(self):
         with _TIER_LOCK:
-            for k, low in enumerate(self.lowered):
+            for k in self.order:
+                low = self.lowered[k]
                 if low is None:
                     continue
                 if not threading.main_thread().is_alive():   # the process is ending: it would only wait for these
@@ -470,7 +472,8 @@ def _staged_program(fn: Stages, key: str, tail: str, cache: Path, args):
     if len(_STAGES) >= 256:
         _STAGES.clear()
     _STAGES.update((ident, (c, out, low)) for (ident, out), c, low in zip(idents, compiled, lowerings))
-    return _StagedCall(compiled, lowerings, idents, cache)
+    order = sorted(range(len(fn.stages)), key=lambda k: fn.runs[k] != "often")
+    return _StagedCall(compiled, lowerings, idents, cache, order)
 
 
 @functools.lru_cache(maxsize=128)
