@@ -141,9 +141,9 @@ def preload_lapack() -> bool:
 
     The first lowering of a program with a factorisation (every camfit fit: Cholesky, SVD) initialises
     JAX's LAPACK kernels, which imports those modules by name, and with them all of ``scipy.linalg``, a large
-    part of a short command and of a script's first fit (BENCHMARKS.md). ``import camfit`` and the command
-    line call it. The package ``scipy.linalg``, if imported later, works as usual and gets the two as attributes
-    (``_LinalgAttributes``).
+    part of a short command and of a script's first fit (BENCHMARKS.md). ``import camfit`` calls it (the
+    command line's modules import camfit first). The package ``scipy.linalg``, if imported later, works as usual
+    and gets the two as attributes (``_LinalgAttributes``).
     Does nothing where scipy.linalg is already imported, or where the files are not found.
     """
     import importlib.machinery

@@ -24,8 +24,8 @@ import importlib.util
 import os
 import sys
 
-from .._compile_cache import (cache_disabled_by_env, disable_persistent_cache, enable_persistent_cache, preload_lapack,
-                              set_tier_up, use_fast_compile)
+from .._compile_cache import (cache_disabled_by_env, disable_persistent_cache, enable_persistent_cache, set_tier_up,
+                              use_fast_compile)
 
 SUBCOMMANDS = ("demo", "project", "fit", "synth", "calibrate", "board", "mesh", "report", "bench", "display")
 
@@ -96,7 +96,6 @@ def main(argv: list[str] | None = None, *, own_process: bool = False) -> int:
             # collections over them are a large part of a short command (BENCHMARKS.md). The
             # process ends with the command; the benchmarks keep the collector.
             gc.disable()
-    preload_lapack()   # JAX's LAPACK kernels without importing all of scipy.linalg, whose import is long
     if args.no_cache or cache_disabled_by_env():
         disable_persistent_cache()   # ``import camfit`` turned it on
     else:

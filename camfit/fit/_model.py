@@ -41,6 +41,8 @@ from ..camera._stereo import stereo_offset
 from ..numerics import robust_factor   # the robust losses' one home (numerics/_robust.py)
 
 ALIASES_SCALAR = ("near", "far", "ipd") + OPENCV_DIST_FIELDS + ("xi", "alpha", "beta")
+
+
 def lens_slots(lens: str) -> tuple:
     """A wide lens' terms in θ: its ``CAMERA_MODELS`` fields after fx fy cx cy, its skew (``SKEW``) left out: the
     chapter's frustum has none."""
