@@ -13,7 +13,9 @@ answer is the user's time); ``camfit bench`` and library users keep XLA's defaul
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import os
 import threading
 from pathlib import Path
@@ -220,6 +222,29 @@ def bucket_size(n: int, least: int = 1, per_octave: int = 1) -> int:
         step = b // (2 * per_octave)
         b = b // 2 + step * -(-(n - b // 2) // step)
     return max(int(least), b)
+
+
+_GC_LOCK = threading.Lock()
+_GC_PAUSES = [0, False]   # how many threads are making a program now; whether the collector was on before
+
+
+@contextlib.contextmanager
+def gc_paused():
+    """Python's cyclic garbage collector off while camfit makes a program (JAX's tracing and lowering): they
+    make hundreds of thousands of young objects, and each collection walks JAX's whole heap (BENCHMARKS.md,
+    "Session 29"). Back as it was when the last thread leaves; the cycles made meanwhile are collected then."""
+    with _GC_LOCK:
+        if _GC_PAUSES[0] == 0:
+            _GC_PAUSES[1] = gc.isenabled()
+            gc.disable()
+        _GC_PAUSES[0] += 1
+    try:
+        yield
+    finally:
+        with _GC_LOCK:
+            _GC_PAUSES[0] -= 1
+            if _GC_PAUSES[0] == 0 and _GC_PAUSES[1]:
+                gc.enable()
 
 
 _EXECUTABLES: dict = {}
@@ -514,16 +539,17 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
             _EXPORTS[fast] = call
     if call is not None:
         return call(*args)
-    spec = _spec(args)
-    tail = _ident_tail(spec, args)
-    if isinstance(fn, Stages):
-        call = _staged_program(fn, key, tail, cache, args) or fn
-    else:
-        exp = _traced(fn, key + tail, cache, spec)
-        # not exportable: trace in every process
-        call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
-    _EXPORTS[fast] = call
-    return call(*args)
+    with gc_paused():
+        spec = _spec(args)
+        tail = _ident_tail(spec, args)
+        if isinstance(fn, Stages):
+            call = _staged_program(fn, key, tail, cache, args) or fn
+        else:
+            exp = _traced(fn, key + tail, cache, spec)
+            # not exportable: trace in every process
+            call = fn if exp is None else jax.jit(exp.call, compiler_options=options or None)
+        _EXPORTS[fast] = call
+        return call(*args)
 
 
 def _ident_tail(spec, args) -> str:
@@ -564,12 +590,13 @@ def prepare_traced_once(fn, key: str, *spec, options: dict | None = None):
     done = Future()
     _PENDING[fast] = done
     try:
-        tail = _ident_tail(_spec(spec), spec)
-        exp = _traced(fn, key + tail, cache, spec)
-        if exp is None:
-            done.set_result(fn)
-            return None
-        done.set_result(jax.jit(exp.call, compiler_options=options or None).trace(*spec).lower().compile())
+        with gc_paused():
+            tail = _ident_tail(_spec(spec), spec)
+            exp = _traced(fn, key + tail, cache, spec)
+            if exp is None:
+                done.set_result(fn)
+                return None
+            done.set_result(jax.jit(exp.call, compiler_options=options or None).trace(*spec).lower().compile())
     except Exception:  # noqa: BLE001 - the call then traces and compiles it itself, raising what it raises
         done.set_result(None)
         return None

@@ -155,3 +155,44 @@ def test_the_global_cache_dir_is_not_overwritten_by_a_benchs_own():
     assert args.main_cache_dir == "D" and args.cache_dir is None
     args = build_parser("fit").parse_args(["--cache-dir", "D", "fit", "P.json"])
     assert args.main_cache_dir == "D"
+
+
+def test_the_collector_is_off_while_a_program_is_made_and_as_it_was_after():
+    """``gc_paused``: while ``call_traced_once`` traces a program, Python's cyclic collector is off; after it, it is
+    as it was before (on, or off where the caller had turned it off), and a pause inside a pause ends with the
+    outer one."""
+    import gc
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import pytest
+
+    from camfit import _compile_cache as cc
+
+    if cc.persistent_cache_dir() is None:
+        pytest.skip("without the persistent cache call_traced_once is the function's own call")
+    seen = []
+
+    @jax.jit
+    def f(x):
+        seen.append(gc.isenabled())   # at trace time
+        return jnp.sin(x) * 2.0
+
+    assert gc.isenabled()
+    x = np.linspace(0.0, 1.0, 7)
+    out = cc.call_traced_once(f, cc.program_key("test_gc_paused", 1), x)
+    np.testing.assert_allclose(np.asarray(out), np.sin(x) * 2.0, rtol=1e-15)
+    assert seen == [False] and gc.isenabled()
+    gc.disable()
+    try:
+        cc.call_traced_once(f, cc.program_key("test_gc_paused", 2), x[:5])
+        assert seen == [False, False] and not gc.isenabled()
+    finally:
+        gc.enable()
+    with cc.gc_paused():
+        with cc.gc_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    assert gc.isenabled()
