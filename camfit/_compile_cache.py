@@ -552,6 +552,13 @@ def call_traced_once(fn, key: str, *args, options: dict | None = None):
         return call(*args)
 
 
+def program_made(key: str, *args) -> bool:
+    """Whether ``call_traced_once(fn, key, *args)`` finds its program made in this process (it then only runs it,
+    asynchronously: a caller may do host work while it runs)."""
+    cache = persistent_cache_dir()
+    return cache is not None and _fast_key(key, cache, args) in _EXPORTS
+
+
 def _ident_tail(spec, args) -> str:
     """What a kept program's identity adds to its key: the arguments' spec and tree, the JAX and camfit versions."""
     import jax

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._compile_cache import Stages, call_traced_once, compiled_once, persistent_cache_dir
+from .._compile_cache import Stages, call_traced_once, compiled_once, persistent_cache_dir, program_made
 from .._checks import check_trailing, is_concrete
 from ..camera._distortion import _distort_with_jacobian, undistort_normalized
 from ..numerics import (BOARD_PLANAR_RTOL, COLLINEAR_RTOL, CONFIG, NormalEquations, block_solve, levenberg_marquardt,
@@ -725,12 +725,12 @@ def calibrate_stereo_fast(object_points: Float[Array, "*BV N 3"], pixels_left: F
     results laid out the same way; ``devices`` lays B rigs of any number out
     over them (padded with copies of the last rig, cut back to B).
     """
-    args, static, xp, batch = _prepared(
+    args, static, xp, batch, checks = _prepared(
         object_points, pixels_left, pixels_right, image_size, (K_left, dist_left, K_right, dist_right),
         fix_intrinsics=fix_intrinsics, fix=fix, fix_aspect_ratio=fix_aspect_ratio,
         same_focal_length=same_focal_length, zero_tangent=zero_tangent, distortion=distortion,
         max_iterations=max_iterations, xtol=xtol, dtype=dtype, mask=mask, devices=devices, weights=weights, mono=_mono)
-    res = _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right))
+    res = _calibrate(args, static, xp, batch, devices, (pixels_left, pixels_right), checks)
     # The inputs the fit's JᵀJ needs again, attached on the host: the compiled program is unchanged.
     X, uvL, uvR, _, wts, tie, _ = args
     return res._replace(observations=FitInputs(X, _fitted_weights(uvL, uvR, wts, xp)[1], tie))
@@ -740,7 +740,8 @@ def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrin
               fix, fix_aspect_ratio, same_focal_length, zero_tangent, distortion, max_iterations, xtol, dtype, mask,
               devices, weights, mono):
     """``calibrate_stereo_fast``'s arguments checked and assembled for ``_core``: (its array arguments, its
-    static options, numpy or jax.numpy (the inputs concrete or not), the batch shape)."""
+    static options, numpy or jax.numpy (the inputs concrete or not), the batch shape, the views' checks still to
+    run (``_refuse_bad_views``; a no-op where the inputs are not concrete))."""
     K_left, dist_left, K_right, dist_right = given_intrinsics
     # Checks and argument assembly on the host (numpy) where the inputs are concrete: eager jnp ops
     # would cost more than the compiled fit itself.
@@ -772,8 +773,8 @@ def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrin
         raise ValueError(f"argument `max_iterations` must be at least 1, got {max_iterations}.")
     tie = _tie_matrix(ni, fixed, fix_intrinsics=fix_intrinsics, aspect=aspect,
                       same_focal_length=bool(same_focal_length), mono=bool(mono))
-    if xp is np:
-        _refuse_bad_views(X, uvL, uvR, wts, (W, H), tie, ni, batch, mono)
+    checks = functools.partial(_refuse_bad_views, X, uvL, uvR, wts, (W, H), tie, ni, batch, mono) if xp is np \
+        else (lambda: None)
     static = dict(intrinsics=bool(np.any(tie[:2 * ni])), have_intrinsics=bool(have), W=int(W), H=int(H),
                   batched=bool(batch), masked=masked, mono=bool(mono),
                   max_iterations=int(max_iterations), xtol=float(default_xtol(dtype) if xtol is None else xtol))
@@ -783,7 +784,7 @@ def _prepared(object_points, pixels_left, pixels_right, image_size, given_intrin
     if devices is not None and (not batch or xp is jnp):
         raise ValueError("argument `devices` lays out a batch of rigs (pixels (B, V, N, 2)) outside any "
                          "jit/vmap of the caller's.")
-    return args, static, xp, batch
+    return args, static, xp, batch, checks
 
 
 def _refuse_bad_views(X, uvL, uvR, wts, image_size, tie, ni: int, batch: tuple, mono: bool) -> None:
@@ -952,9 +953,10 @@ def _aspect_ratios(fix_aspect_ratio, K, xp, fixed: dict, ni: int):
     return aspect
 
 
-def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels) -> StereoCalibration:
+def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels, checks=lambda: None) -> StereoCalibration:
     """Run the core on the assembled arguments: traced into the caller's jit/vmap, or compiled once (kept
-    with its traced program where the persistent cache is on), or laid out over devices."""
+    with its traced program where the persistent cache is on), or laid out over devices. ``checks()`` (the
+    views', which raise) runs before the program is made, or, where it is made already, while it runs."""
     if xp is jnp:   # called under the caller's own jit/vmap: trace the core into it
         core = functools.partial(_core, **{k: v for k, v in static.items() if k != "batched"})
         return (jax.vmap(core) if batch else core)(*args)
@@ -967,9 +969,17 @@ def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels) -> StereoC
             # process neither traces nor compiles it.
             # In stages: each compiles in a thread while the next is traced (``Stages``).
             key = repr(("camfit.calibrate_stereo_fast.stages", tuple(sorted(static.items()))))
-            out = call_traced_once(_staged(tuple(sorted(static.items()))), key, *(np.asarray(a) for a in args))
+            host = tuple(np.asarray(a) for a in args)
+            made = program_made(key, *host)
+            if not made:   # bad views are refused before anything is compiled for them
+                checks()
+            out = call_traced_once(_staged(tuple(sorted(static.items()))), key, *host)
+            if made:       # the host checks the views while the device fits (JAX dispatches asynchronously)
+                checks()
             return StereoCalibration(*out[-1])
+        checks()
         return _compiled(args, static)(*args)
+    checks()
     args = place_batch(layout, args)
     return finish(layout, _compiled(args, static, layout.sharding)(*args))
 

@@ -328,6 +328,28 @@ def test_degenerate_boards_and_views_are_refused(corners):
         calibrate_stereo_fast(obj, L, Rl, size)
 
 
+def test_bad_views_are_refused_before_compiling_and_once_the_program_is_made(corners, from_scratch, monkeypatch):
+    """The views' checks (``_refuse_bad_views``) run before a program is made for new shapes (a refused call
+    compiles nothing), and after the dispatch where the program is made (the host checks while the device
+    fits): both refuse a repeated view with the same message."""
+    from camfit import _compile_cache as cc
+
+    obj, size, L, R = corners
+    L2, R2 = L.copy(), R.copy()
+    L2[3], R2[3] = L2[2], R2[2]                         # view 3 repeats view 2
+    found = []
+    monkeypatch.setattr(fs, "program_made", lambda *a: found.append(cc.program_made(*a)) or found[-1])
+    made = len(cc._EXPORTS)
+    with pytest.raises(ValueError, match="view 3 repeats 2"):
+        calibrate_stereo_fast(obj, L2[:12], R2[:12], size)   # 12 views: shapes not fitted before
+    assert len(cc._EXPORTS) == made
+    with pytest.raises(ValueError, match="view 3 repeats 2"):
+        calibrate_stereo_fast(obj, L2, R2, size)         # the sample's shapes: its program is made
+    assert len(cc._EXPORTS) == made
+    if cc.persistent_cache_dir() is not None:
+        assert found == [False, True]
+
+
 def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():
     """Normal equations with two identical columns (the left k1 and k2 seen alike by every corner: the data
     fix only their sum). Their σ are NaN; every other global σ equals the one of the dense Jacobian with the
