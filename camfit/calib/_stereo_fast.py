@@ -953,7 +953,7 @@ def _aspect_ratios(fix_aspect_ratio, K, xp, fixed: dict, ni: int):
     return aspect
 
 
-def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels, checks=lambda: None) -> StereoCalibration:
+def _calibrate(args, static: dict, xp, batch: tuple, devices, pixels, checks) -> StereoCalibration:
     """Run the core on the assembled arguments: traced into the caller's jit/vmap, or compiled once (kept
     with its traced program where the persistent cache is on), or laid out over devices. ``checks()`` (the
     views', which raise) runs before the program is made, or, where it is made already, while it runs."""

@@ -328,13 +328,18 @@ def test_degenerate_boards_and_views_are_refused(corners):
         calibrate_stereo_fast(obj, L, Rl, size)
 
 
-def test_bad_views_are_refused_before_compiling_and_once_the_program_is_made(corners, from_scratch, monkeypatch):
+def test_bad_views_are_refused_before_compiling_and_once_the_program_is_made(corners, from_scratch, monkeypatch,
+                                                                            tmp_path):
     """The views' checks (``_refuse_bad_views``) run before a program is made for new shapes (a refused call
     compiles nothing), and after the dispatch where the program is made (the host checks while the device
     fits): both refuse a repeated view with the same message."""
     from camfit import _compile_cache as cc
 
     obj, size, L, R = corners
+    if cc.persistent_cache_dir() is None:   # the suite with CAMFIT_NO_CACHE=1: this test's own cache, the sample fitted
+        monkeypatch.setattr(cc, "persistent_cache_dir", lambda: tmp_path)
+        monkeypatch.setattr(fs, "persistent_cache_dir", lambda: tmp_path)
+        calibrate_stereo_fast(obj, L, R, size)
     L2, R2 = L.copy(), R.copy()
     L2[3], R2[3] = L2[2], R2[2]                         # view 3 repeats view 2
     found = []
@@ -346,8 +351,7 @@ def test_bad_views_are_refused_before_compiling_and_once_the_program_is_made(cor
     with pytest.raises(ValueError, match="view 3 repeats 2"):
         calibrate_stereo_fast(obj, L2, R2, size)         # the sample's shapes: its program is made
     assert len(cc._EXPORTS) == made
-    if cc.persistent_cache_dir() is not None:
-        assert found == [False, True]
+    assert found == [False, True]
 
 
 def test_stddevs_of_a_singular_fit_name_the_undetermined_parameters():

@@ -157,7 +157,7 @@ def test_the_global_cache_dir_is_not_overwritten_by_a_benchs_own():
     assert args.main_cache_dir == "D"
 
 
-def test_the_collector_is_off_while_a_program_is_made_and_as_it_was_after():
+def test_the_collector_is_off_while_a_program_is_made_and_as_it_was_after(tmp_path, monkeypatch):
     """``gc_paused``: while ``call_traced_once`` traces a program, Python's cyclic collector is off; after it, it is
     as it was before (on, or off where the caller had turned it off), and a pause inside a pause ends with the
     outer one."""
@@ -167,12 +167,11 @@ def test_the_collector_is_off_while_a_program_is_made_and_as_it_was_after():
     import jax.numpy as jnp
     import numpy as np
 
-    import pytest
-
     from camfit import _compile_cache as cc
 
-    if cc.persistent_cache_dir() is None:
-        pytest.skip("without the persistent cache call_traced_once is the function's own call")
+    # A folder of this test's own for the traced programs (also where the suite runs with CAMFIT_NO_CACHE=1,
+    # where call_traced_once would otherwise be the function's own call).
+    monkeypatch.setattr(cc, "persistent_cache_dir", lambda: tmp_path)
     seen = []
 
     @jax.jit
